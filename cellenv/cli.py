@@ -1,0 +1,148 @@
+"""The ``cellenv`` command line: ``run``, ``validate``, ``bench``, ``info``.
+
+``cellenv run SCENE --out DIR`` runs a preset and writes its trajectory to DIR;
+``cellenv validate [CASE ...]`` compares the solver with closed forms (exit status 1 on a miss);
+``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _limit_threads():
+    # Thread oversubscription on small machines made sparse solves up to 50x slower.
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
+def _print_table(rows, out=sys.stdout):
+    head = ("case", "level", "N", "quantity", "simulated", "closed form", "error", "order", "tol", "ok")
+    lines = []
+    for r in rows:
+        kind = "" if r["error_kind"] == "relative" else " (abs)"
+        lines.append((r["case"], str(r["level"]), str(r["n_vertices"]), r["quantity"],
+                      f"{r['simulated']:.6g}", f"{r['expected']:.6g}", f"{r['rel_error']:.2e}{kind}",
+                      "" if r.get("order") is None else f"{r['order']:.2f}",
+                      "" if r["tolerance"] is None else f"{r['tolerance']:.0e}",
+                      "ok" if r["passed"] else "FAIL"))
+    widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    print(fmt.format(*head), file=out)
+    print("  ".join("-" * w for w in widths), file=out)
+    for l in lines:
+        print(fmt.format(*l), file=out)
+    for r in rows:
+        if r.get("note"):
+            print(f"note: {r['case']} level {r['level']} {r['quantity']}: {r['note']}", file=out)
+
+
+def cmd_validate(args) -> int:
+    from solver.validation import CASES, run_cases
+    names = args.cases or [c for c in CASES]
+    levels = args.levels or ([args.level] if args.level is not None else None)
+    try:
+        results = run_cases(names, levels, args.set or [])
+    except ValueError as e:
+        print(f"cellenv validate: {e}", file=sys.stderr)
+        return 2
+    rows = [r for res in results for r in res.rows]
+    if args.json:
+        for r in rows:
+            r = dict(r)
+            r.pop("order_range", None)
+            print(json.dumps(r))
+    else:
+        _print_table(rows)
+    if args.plots:
+        from .validation_plots import write_plots
+        paths = write_plots(results, args.plots)
+        if not args.json:
+            for p in paths:
+                print(f"wrote {p}")
+    failed = [res.case for res in results if not res.passed]
+    if failed:
+        print(f"FAILED: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .run import run_scene
+    try:
+        summary = run_scene(args.scene, args.out, steps=args.steps, t_end=args.t_end,
+                            overrides=args.set or [], every=args.every, progress=not args.quiet)
+    except ValueError as e:
+        print(f"cellenv run: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    return 0 if summary.get("failure") is None else 1
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_step
+    result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+def cmd_info(args) -> int:
+    import solver
+    from solver.scene import PRESETS
+    print(f"cellenv {solver.__version__}")
+    for name, sc in PRESETS.items():
+        print(f"  {name:12s} terms: {', '.join(sc.terms)}")
+        print(f"  {'':12s} {sc.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cellenv", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    v = sub.add_parser("validate", help="compare the solver with closed-form solutions")
+    v.add_argument("cases", nargs="*", help="cases to run (default: all): sphere, migration, "
+                   "migration-viscous, poiseuille, shear, shear-viscous")
+    v.add_argument("--level", type=int, help="run one mesh level (icosphere subdivision; lattice refinement for poiseuille)")
+    v.add_argument("--levels", type=int, nargs="+", help="run several levels (observed order between them)")
+    v.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
+    v.add_argument("--json", action="store_true", help="one JSON object per row")
+    v.add_argument("--plots", metavar="DIR", help="write PNG plots to DIR")
+    v.set_defaults(func=cmd_validate)
+
+    r = sub.add_parser("run", help="run a preset scene and write its trajectory")
+    r.add_argument("scene", nargs="?", default="migration", help="preset name (default: migration)")
+    r.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    r.add_argument("--steps", type=int, help="number of steps (default: 250 τ of simulated time)")
+    r.add_argument("--t-end", type=float, help="simulated time to reach")
+    r.add_argument("--every", type=int, default=10, help="record every N steps (default 10)")
+    r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="bench", required=True)
+    bs = bsub.add_parser("step", help="median ms per step at 642 / 2562 / 10242 vertices")
+    bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5])
+    bs.add_argument("--repeats", type=int, default=200)
+    bs.add_argument("--variants", nargs="+", default=["friction", "viscous"],
+                    help="friction (tension+bending+osmotic, diagonal solve) and/or viscous")
+    bs.add_argument("--json", action="store_true")
+    bs.set_defaults(func=cmd_bench)
+
+    i = sub.add_parser("info", help="version and presets")
+    i.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv=None) -> int:
+    _limit_threads()
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""cellenv's membrane solver: a non-conservative viscous fluid membrane on a closed triangle mesh.
+
+Pure numerics (numpy, scipy, numba); knows nothing of gymnasium, rerun or mcap.
+
+Quick start::
+
+    import solver
+    scene = solver.preset("migration", level=3)
+    sim = solver.Simulation(scene)
+    sim.run(t_end=5.0)
+    sim.vertices, sim.faces, sim.velocities, sim.diagnostics()
+"""
+from .errors import (EnergyIncreaseError, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
+                     OscillationError, SolverError, VolumeCollapseError)
+from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
+from .integrate import StabilityWarning
+from .mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
+from .scene import PRESETS, Scene, preset
+from .simulation import Simulation, build_mesh
+from .tension import PolarizedTension, UniformTension, VertexTension
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CallableFlow", "EnergyIncreaseError", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",
+    "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "PolarizedTension", "Scene", "ShearFlow",
+    "Simulation", "SolverError", "StabilityWarning", "UniformFlow", "UniformTension", "VertexTension",
+    "VolumeCollapseError", "build_mesh", "icosphere", "icosphere_by_edge_length", "periodic_patch", "preset",
+]

@@ -1,0 +1,78 @@
+"""Exception types raised by the solver.
+
+Bad input raises ``ValueError`` subclasses (:class:`MeshError` for meshes, plain
+``ValueError`` for scene parameters).  A numerical failure during a run raises a
+:class:`SolverError` subclass that carries the step, the simulated time and a
+snapshot of the diagnostics at the moment of failure, so that a caller (the
+Gymnasium env, a recorder, a script) can report it instead of propagating NaN.
+"""
+from __future__ import annotations
+
+
+class MeshError(ValueError):
+    """A mesh passed in by a user is not a valid closed, oriented 2-manifold."""
+
+
+class SolverError(RuntimeError):
+    """A numerical failure detected during time stepping.
+
+    Attributes
+    ----------
+    step : int
+        Index of the step that failed (0-based count of completed steps).
+    time : float
+        Simulated time at the start of the failed step.
+    reason : str
+        Short machine-readable reason, e.g. ``"non_finite"``.
+    diagnostics : dict
+        Diagnostics of the last valid state (volume, area, max |v|, ...).
+    """
+
+    reason = "solver_failure"
+
+    def __init__(self, message: str, *, step: int, time: float, diagnostics: dict | None = None):
+        self.step = int(step)
+        self.time = float(time)
+        self.diagnostics = dict(diagnostics or {})
+        super().__init__(f"{message} (step {self.step}, t = {self.time:.6g})")
+
+    def as_dict(self) -> dict:
+        """JSON-friendly description, used for ``info["failure"]`` in the env."""
+        return {"reason": self.reason, "message": str(self), "step": self.step,
+                "time": self.time, "diagnostics": self.diagnostics}
+
+
+class NonFiniteError(SolverError):
+    """Velocities or positions became NaN or infinite."""
+
+    reason = "non_finite"
+
+
+class InvertedFaceError(SolverError):
+    """A face normal flipped during one step, or a face degenerated to zero area."""
+
+    reason = "inverted_face"
+
+
+class EnergyIncreaseError(SolverError):
+    """The energy rose in a scene where it must decrease (uniform tension, no flow)."""
+
+    reason = "energy_increase"
+
+
+class OscillationError(SolverError):
+    """Period-2 flicker: consecutive velocities point in opposite directions (dt too large)."""
+
+    reason = "oscillation"
+
+
+class VolumeCollapseError(SolverError):
+    """The enclosed volume became non-positive or changed by more than 5 % in one step."""
+
+    reason = "volume_jump"
+
+
+class LinearSolveError(SolverError):
+    """The sparse velocity solve did not converge."""
+
+    reason = "linear_solve"

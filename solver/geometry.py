@@ -1,0 +1,305 @@
+"""Numba kernels for the discrete geometry of a closed triangle mesh and its exact gradients.
+
+Formulas: physics.md §2.1–2.2 and numerics.md §6.  Inputs are plain arrays:
+``X`` (N, 3) float64 positions, ``F`` (F, 3) int64 faces (CCW from outside), ``E`` (E, 2) edges
+``(i, j)`` and ``O`` (E, 2) their opposite vertices ``(k, l)`` from :class:`solver.topology.Topology`.
+
+Kernels are scalar loops (numba heap-allocates small temporary arrays, which costs ~30x) and
+write into caller-provided buffers so nothing is allocated per step.  Gradients are accumulated
+with a sign chosen by the caller (forces are minus gradients).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def face_pass(X, F, A, normals, prev_normals, check_flips):
+    """Vertex areas, total area, enclosed volume, volume centroid and face unit normals.
+
+    Parameters
+    ----------
+    A : (N,) out          barycentric vertex areas (sum of incident face areas / 3)
+    normals : (F, 3) out  unit face normals
+    prev_normals : (F, 3) normals of the previous state (read only when ``check_flips``)
+
+    Returns
+    -------
+    (area, volume, cx, cy, cz, n_flipped, min_face_area)
+        ``n_flipped`` counts faces whose normal turned by more than 90° since ``prev_normals``.
+    """
+    for i in range(A.shape[0]):
+        A[i] = 0.0
+    area = 0.0
+    vol6 = 0.0
+    cx = 0.0
+    cy = 0.0
+    cz = 0.0
+    n_flipped = 0
+    min_area = np.inf
+    for t in range(F.shape[0]):
+        i = F[t, 0]
+        j = F[t, 1]
+        k = F[t, 2]
+        x0, y0, z0 = X[i, 0], X[i, 1], X[i, 2]
+        x1, y1, z1 = X[j, 0], X[j, 1], X[j, 2]
+        x2, y2, z2 = X[k, 0], X[k, 1], X[k, 2]
+        ax, ay, az = x1 - x0, y1 - y0, z1 - z0
+        bx, by, bz = x2 - x0, y2 - y0, z2 - z0
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        a = 0.5 * nn
+        if a < min_area:
+            min_area = a
+        inv = 1.0 / nn if nn > 0.0 else 0.0
+        ux, uy, uz = nx * inv, ny * inv, nz * inv
+        if check_flips:
+            if ux * prev_normals[t, 0] + uy * prev_normals[t, 1] + uz * prev_normals[t, 2] <= 0.0:
+                n_flipped += 1
+        normals[t, 0] = ux
+        normals[t, 1] = uy
+        normals[t, 2] = uz
+        a3 = a / 3.0
+        A[i] += a3
+        A[j] += a3
+        A[k] += a3
+        area += a
+        # six times the signed volume of the tetrahedron (origin, p0, p1, p2)
+        v6 = x0 * (y1 * z2 - z1 * y2) + y0 * (z1 * x2 - x1 * z2) + z0 * (x1 * y2 - y1 * x2)
+        vol6 += v6
+        cx += v6 * (x0 + x1 + x2)
+        cy += v6 * (y0 + y1 + y2)
+        cz += v6 * (z0 + z1 + z2)
+    vol = vol6 / 6.0
+    s = 1.0 / (4.0 * vol6) if vol6 != 0.0 else 0.0
+    return area, vol, cx * s, cy * s, cz * s, n_flipped, min_area
+
+
+@njit(cache=True)
+def dihedral_pass(X, E, O, theta, length, M):
+    """Signed exterior dihedral angles, edge lengths and Jülicher mean curvature.
+
+    ``theta`` (E,) out: positive on convex edges; ``length`` (E,) out;
+    ``M`` (N,) out: M_i = Σ_{e∋i} l_e θ_e / 4 (≈ ∫_{A_i} H dA, H = 1/R on a sphere).
+    Returns the total mean curvature M_t = Σ_i M_i.
+    """
+    for i in range(M.shape[0]):
+        M[i] = 0.0
+    total = 0.0
+    for e in range(E.shape[0]):
+        i = E[e, 0]
+        j = E[e, 1]
+        k = O[e, 0]
+        l = O[e, 1]
+        ex, ey, ez = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1], X[j, 2] - X[i, 2]
+        kx, ky, kz = X[k, 0] - X[i, 0], X[k, 1] - X[i, 1], X[k, 2] - X[i, 2]
+        lx, ly, lz = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1], X[l, 2] - X[i, 2]
+        # N_A = e x (x_k - x_i), N_B = (x_l - x_i) x e  (both outward)
+        pax = ey * kz - ez * ky
+        pay = ez * kx - ex * kz
+        paz = ex * ky - ey * kx
+        pbx = ly * ez - lz * ey
+        pby = lz * ex - lx * ez
+        pbz = lx * ey - ly * ex
+        le = math.sqrt(ex * ex + ey * ey + ez * ez)
+        cxx = pay * pbz - paz * pby
+        cyy = paz * pbx - pax * pbz
+        czz = pax * pby - pay * pbx
+        th = math.atan2((cxx * ex + cyy * ey + czz * ez) / le, pax * pbx + pay * pby + paz * pbz)
+        theta[e] = th
+        length[e] = le
+        q = 0.25 * le * th
+        M[i] += q
+        M[j] += q
+        total += 2.0 * q
+    return total
+
+
+@njit(cache=True)
+def add_dihedral_gradient(X, E, O, theta, length, w, sign, out):
+    """out += sign · Σ_e (w_i + w_j) ∂(l_e θ_e)/∂x  for per-vertex weights ``w`` (N,).
+
+    With ``w_i = κ M_i / A_i`` this is the length/angle part of the Jülicher bending gradient
+    ∂U_b/∂x = Σ_e κ(M_i/A_i + M_j/A_j) ∂(l θ) − Σ_i 2κ (M_i/A_i)² ∂A_i.
+    ``theta`` and ``length`` come from :func:`dihedral_pass` on the same ``X``.
+    """
+    for e in range(E.shape[0]):
+        i = E[e, 0]
+        j = E[e, 1]
+        k = O[e, 0]
+        l = O[e, 1]
+        c = sign * (w[i] + w[j])
+        ex, ey, ez = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1], X[j, 2] - X[i, 2]
+        kx, ky, kz = X[k, 0] - X[i, 0], X[k, 1] - X[i, 1], X[k, 2] - X[i, 2]
+        lx, ly, lz = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1], X[l, 2] - X[i, 2]
+        pax = ey * kz - ez * ky
+        pay = ez * kx - ex * kz
+        paz = ex * ky - ey * kx
+        pbx = ly * ez - lz * ey
+        pby = lz * ex - lx * ez
+        pbz = lx * ey - ly * ex
+        le = length[e]
+        th = theta[e]
+        na2 = pax * pax + pay * pay + paz * paz
+        nb2 = pbx * pbx + pby * pby + pbz * pbz
+        # foot parameters of k and l on the edge, as fractions of its length
+        s1 = (kx * ex + ky * ey + kz * ez) / (le * le)
+        s2 = (lx * ex + ly * ey + lz * ez) / (le * le)
+        ga = le / na2      # |∂θ/∂x_k| scale: ∂θ/∂x_k = -(l_e/|N_A|²) N_A
+        gb = le / nb2
+        # l ∂θ + θ ∂l, per vertex
+        cl = c * le
+        ct = c * th / le
+        # vertex k
+        out[k, 0] -= cl * ga * pax
+        out[k, 1] -= cl * ga * pay
+        out[k, 2] -= cl * ga * paz
+        # vertex l
+        out[l, 0] -= cl * gb * pbx
+        out[l, 1] -= cl * gb * pby
+        out[l, 2] -= cl * gb * pbz
+        # vertex i: ∂θ/∂x_i = (1 - s1) l/|N_A|² N_A + (1 - s2) l/|N_B|² N_B, ∂l/∂x_i = -e/l
+        fa = cl * ga * (1.0 - s1)
+        fb = cl * gb * (1.0 - s2)
+        out[i, 0] += fa * pax + fb * pbx - ct * ex
+        out[i, 1] += fa * pay + fb * pby - ct * ey
+        out[i, 2] += fa * paz + fb * pbz - ct * ez
+        # vertex j: ∂θ/∂x_j = s1 l/|N_A|² N_A + s2 l/|N_B|² N_B, ∂l/∂x_j = +e/l
+        fa = cl * ga * s1
+        fb = cl * gb * s2
+        out[j, 0] += fa * pax + fb * pbx + ct * ex
+        out[j, 1] += fa * pay + fb * pby + ct * ey
+        out[j, 2] += fa * paz + fb * pbz + ct * ez
+
+
+@njit(cache=True)
+def add_area_volume_gradient(X, F, w, w_scale, v_scale, out):
+    """out += w_scale · Σ_T w̄_T ∂a_T/∂x + v_scale · ∂V/∂x.
+
+    ``w`` (N,) per-vertex weights (tension Γ_i, or Γ_i − 2κH_i² when bending is on), with
+    w̄_T their face mean, so Σ_T w̄_T a_T = Σ_i w_i A_i.  ``w`` is held fixed (physics.md §3.2).
+    ∂a_T/∂x_a = ½ n̂_T × (x_c − x_b) (cyclic); ∂V/∂x_i = Σ_{T∋i} N_T / 6 with N_T the
+    unnormalised face normal (translation-invariant form).
+    Returns Σ_T w̄_T a_T.
+    """
+    total = 0.0
+    for t in range(F.shape[0]):
+        i = F[t, 0]
+        j = F[t, 1]
+        k = F[t, 2]
+        x0, y0, z0 = X[i, 0], X[i, 1], X[i, 2]
+        x1, y1, z1 = X[j, 0], X[j, 1], X[j, 2]
+        x2, y2, z2 = X[k, 0], X[k, 1], X[k, 2]
+        ax, ay, az = x1 - x0, y1 - y0, z1 - z0
+        bx, by, bz = x2 - x0, y2 - y0, z2 - z0
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        wbar = (w[i] + w[j] + w[k]) / 3.0
+        total += wbar * 0.5 * nn
+        h = w_scale * wbar * 0.5 / nn
+        ux, uy, uz = nx * h, ny * h, nz * h
+        vs = v_scale / 6.0
+        vx, vy, vz = nx * vs, ny * vs, nz * vs
+        # corner i: u x (x2 - x1)
+        dx, dy, dz = x2 - x1, y2 - y1, z2 - z1
+        out[i, 0] += uy * dz - uz * dy + vx
+        out[i, 1] += uz * dx - ux * dz + vy
+        out[i, 2] += ux * dy - uy * dx + vz
+        # corner j: u x (x0 - x2)
+        dx, dy, dz = x0 - x2, y0 - y2, z0 - z2
+        out[j, 0] += uy * dz - uz * dy + vx
+        out[j, 1] += uz * dx - ux * dz + vy
+        out[j, 2] += ux * dy - uy * dx + vz
+        # corner k: u x (x1 - x0)
+        dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+        out[k, 0] += uy * dz - uz * dy + vx
+        out[k, 1] += uz * dx - ux * dz + vy
+        out[k, 2] += ux * dy - uy * dx + vz
+    return total
+
+
+@njit(cache=True)
+def face_angle_extrema(X, F):
+    """(min, max) interior angle over all faces, in radians."""
+    amin = np.inf
+    amax = 0.0
+    for t in range(F.shape[0]):
+        for c in range(3):
+            a = F[t, c]
+            b = F[t, (c + 1) % 3]
+            d = F[t, (c + 2) % 3]
+            ux, uy, uz = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1], X[b, 2] - X[a, 2]
+            vx, vy, vz = X[d, 0] - X[a, 0], X[d, 1] - X[a, 1], X[d, 2] - X[a, 2]
+            cx = uy * vz - uz * vy
+            cy = uz * vx - ux * vz
+            cz = ux * vy - uy * vx
+            ang = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ux * vx + uy * vy + uz * vz)
+            if ang < amin:
+                amin = ang
+            if ang > amax:
+                amax = ang
+    return amin, amax
+
+
+# ------------------------------------------------------------------------------------------
+# Convenience wrappers (allocate; for tests, diagnostics and users, not the hot loop)
+# ------------------------------------------------------------------------------------------
+
+def vertex_areas(X, F) -> np.ndarray:
+    """Barycentric vertex areas A_i, shape (N,)."""
+    A = np.empty(X.shape[0])
+    nrm = np.empty((F.shape[0], 3))
+    face_pass(X, F, A, nrm, nrm, False)
+    return A
+
+
+def volume(X, F) -> float:
+    """Enclosed volume (signed tetrahedra; positive for outward orientation)."""
+    A = np.empty(X.shape[0])
+    nrm = np.empty((F.shape[0], 3))
+    return float(face_pass(X, F, A, nrm, nrm, False)[1])
+
+
+def volume_centroid(X, F) -> np.ndarray:
+    """Centroid of the enclosed solid, shape (3,)."""
+    A = np.empty(X.shape[0])
+    nrm = np.empty((F.shape[0], 3))
+    r = face_pass(X, F, A, nrm, nrm, False)
+    return np.array([r[2], r[3], r[4]])
+
+
+def total_area(X, F) -> float:
+    A = np.empty(X.shape[0])
+    nrm = np.empty((F.shape[0], 3))
+    return float(face_pass(X, F, A, nrm, nrm, False)[0])
+
+
+def julicher_curvature(X, E, O) -> np.ndarray:
+    """Jülicher integrated mean curvature per vertex M_i, shape (N,)."""
+    theta = np.empty(E.shape[0])
+    length = np.empty(E.shape[0])
+    M = np.empty(X.shape[0])
+    dihedral_pass(X, E, O, theta, length, M)
+    return M
+
+
+def volume_gradient(X, F) -> np.ndarray:
+    """∂V/∂x, shape (N, 3)."""
+    out = np.zeros_like(X)
+    add_area_volume_gradient(X, F, np.zeros(X.shape[0]), 0.0, 1.0, out)
+    return out
+
+
+def area_gradient(X, F, weights=None) -> np.ndarray:
+    """∂(Σ_i w_i A_i)/∂x with w held fixed (default w = 1: the total-area gradient), (N, 3)."""
+    w = np.ones(X.shape[0]) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
+    out = np.zeros_like(X)
+    add_area_volume_gradient(X, F, w, 1.0, 0.0, out)
+    return out

@@ -1,0 +1,286 @@
+"""Scenes: the frozen, validated parameter set of a simulation, and its presets.
+
+A :class:`Scene` states which terms a run uses; everything a term does not need is never
+computed (no bending kernel when ``kappa == 0``, a diagonal velocity solve when there is no
+membrane viscosity, no osmotic pass when ``osmotic`` is False, no flow evaluation in a
+quiescent environment).
+
+Units (physics.md §1.5, §5): length l (cell radius R = 10 l), tension Γ₀ = 1, time
+τ = 2ξl²/Γ₀ (= η_s l/Γ₀ when ξ = η_s/2l²), energy Γ₀ l².
+
+==========  =======  =================================================================
+field       default  meaning
+==========  =======  =================================================================
+geometry    sphere   ``"sphere"`` (closed icosphere) or ``"periodic_patch"`` (flat, A1)
+radius      10       sphere radius R [l]
+level       3        icosphere subdivision level (N = 10·4^level + 2; 3 → 642, 4 → 2562)
+box         (12.2, 21.1)  periodic patch periods (Lx, Ly) [l]
+patch_nx    12       vertices per row of the periodic patch (rows = 2·patch_nx)
+gamma0      1        uniform surface tension Γ₀ [Γ₀]
+gamma1      0        polarization amplitude Γ₁: Γ = Γ₀ − Γ₁ p̂·r̂ (front faces p̂)
+polarity    (1,0,0)  direction of migration p̂ (normalised)
+kappa       1        bending rigidity κ [Γ₀ l²]; U_b = 2κ Σ M_i²/A_i; 0 turns the term off
+osmotic     True     osmotic volume term U_V = −Π₀ V_ref ln(V/V_ref)
+pi0         None     Π₀ [Γ₀/l]; None → virial value 2Γ₀A/(3V_ref) of the initial mesh
+v_ref       None     V_ref [l³]; None → initial volume
+xi          0.5      friction per area ξ [Γ₀ τ / l²]
+eta_s       0        membrane shear viscosity η_s [Γ₀ τ]; 0 with zeta_s 0 → no viscosity
+zeta_s      0        membrane dilatational viscosity ζ_s [Γ₀ τ]
+flow        none     external flow: ``none``, ``uniform`` (flow_velocity), ``shear`` (u = (q z, 0, 0))
+shear_rate  0        q [1/τ]
+body_force  0        counter-flowing slab force density f [Γ₀/l] (A1 case only)
+dt          None     time step [τ]; None → dt_safety × the explicit stability estimate of the mesh
+dt_safety   0.5      fraction of the stability estimate used when dt is None
+solve_rtol  1e-10    relative residual of the viscous velocity solve
+duration    10       default simulated time of ``cellenv run`` [τ]
+==========  =======  =================================================================
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+
+GEOMETRIES = ("sphere", "periodic_patch")
+FLOWS = ("none", "uniform", "shear")
+
+
+def _finite(name, value, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False):
+    if value is None and allow_none:
+        return
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and lo is not None:
+        ok = value > lo if lo_open else value >= lo
+    if ok and hi is not None:
+        ok = value < hi if hi_open else value <= hi
+    if not ok:
+        lo_s = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
+        hi_s = "" if hi is None else f"{'<' if hi_open else '<='} {hi:g}"
+        allowed = " and ".join(s for s in (lo_s, hi_s) if s) or "any finite value"
+        extra = " or None" if allow_none else ""
+        raise ValueError(f"Scene.{name} = {value!r} is invalid: allowed is a finite number {allowed}{extra}")
+
+
+def _vector3(name, value, nonzero=False):
+    try:
+        vals = tuple(float(v) for v in value)
+    except TypeError:
+        raise ValueError(f"Scene.{name} = {value!r} is invalid: allowed is a sequence of 3 finite numbers")
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"Scene.{name} = {value!r} is invalid: allowed is a sequence of 3 finite numbers")
+    if nonzero and not any(vals):
+        raise ValueError(f"Scene.{name} = {value!r} is invalid: allowed is a non-zero 3-vector")
+    return vals
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Frozen parameter set of a simulation (see the module docstring for units and defaults).
+
+    Construction validates every field and raises ``ValueError`` naming the field, the value
+    and the allowed range.  Derive variants with :meth:`replace` (``scene.replace(gamma1=0.3)``).
+    """
+
+    name: str = "custom"
+    geometry: str = "sphere"
+    radius: float = 10.0
+    level: int = 3
+    box: tuple = (12.2, 21.1)
+    patch_nx: int = 12
+    gamma0: float = 1.0
+    gamma1: float = 0.0
+    polarity: tuple = (1.0, 0.0, 0.0)
+    kappa: float = 1.0
+    osmotic: bool = True
+    pi0: float | None = None
+    v_ref: float | None = None
+    xi: float = 0.5
+    eta_s: float = 0.0
+    zeta_s: float = 0.0
+    flow: str = "none"
+    flow_velocity: tuple = (0.0, 0.0, 0.0)
+    shear_rate: float = 0.0
+    body_force: float = 0.0
+    dt: float | None = None
+    dt_safety: float = 0.5
+    solve_rtol: float = 1e-10
+    duration: float = 10.0
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Scene.name = {self.name!r} is invalid: allowed is a non-empty string")
+        if self.geometry not in GEOMETRIES:
+            raise ValueError(f"Scene.geometry = {self.geometry!r} is invalid: allowed is one of {GEOMETRIES}")
+        _finite("radius", self.radius, 0, lo_open=True)
+        if not isinstance(self.level, int) or isinstance(self.level, bool) or not 0 <= self.level <= 6:
+            raise ValueError(f"Scene.level = {self.level!r} is invalid: allowed is an integer in [0, 6]")
+        box = _vector3("box", tuple(self.box) + (1.0,)) if len(tuple(self.box)) == 2 else None
+        if box is None or box[0] <= 0 or box[1] <= 0:
+            raise ValueError(f"Scene.box = {self.box!r} is invalid: allowed is two finite lengths > 0")
+        object.__setattr__(self, "box", box[:2])
+        if not isinstance(self.patch_nx, int) or isinstance(self.patch_nx, bool) or self.patch_nx < 3:
+            raise ValueError(f"Scene.patch_nx = {self.patch_nx!r} is invalid: allowed is an integer >= 3")
+        _finite("gamma0", self.gamma0, 0)
+        _finite("gamma1", self.gamma1, 0)
+        object.__setattr__(self, "polarity", _vector3("polarity", self.polarity, nonzero=True))
+        _finite("kappa", self.kappa, 0)
+        if not isinstance(self.osmotic, bool):
+            raise ValueError(f"Scene.osmotic = {self.osmotic!r} is invalid: allowed is True or False")
+        _finite("pi0", self.pi0, 0, lo_open=True, allow_none=True)
+        _finite("v_ref", self.v_ref, 0, lo_open=True, allow_none=True)
+        _finite("xi", self.xi, 0)
+        _finite("eta_s", self.eta_s, 0)
+        _finite("zeta_s", self.zeta_s, 0)
+        if self.flow not in FLOWS:
+            raise ValueError(f"Scene.flow = {self.flow!r} is invalid: allowed is one of {FLOWS}")
+        object.__setattr__(self, "flow_velocity", _vector3("flow_velocity", self.flow_velocity))
+        _finite("shear_rate", self.shear_rate)
+        _finite("body_force", self.body_force)
+        _finite("dt", self.dt, 0, lo_open=True, allow_none=True)
+        _finite("dt_safety", self.dt_safety, 0, 1, lo_open=True)
+        _finite("solve_rtol", self.solve_rtol, 0, 1e-3, lo_open=True)
+        _finite("duration", self.duration, 0, lo_open=True)
+        self._check_combinations()
+
+    def _check_combinations(self):
+        if self.xi == 0 and not self.has_viscosity:
+            raise ValueError("Scene.xi = 0 is invalid without membrane viscosity: the velocity is then "
+                             "undetermined. Allowed: xi > 0, or eta_s > 0 (and zeta_s > 0 on a sphere)")
+        if self.xi == 0 and self.geometry == "sphere" and (self.eta_s == 0 or self.zeta_s == 0):
+            which = "eta_s" if self.eta_s == 0 else "zeta_s"
+            raise ValueError(f"Scene.{which} = 0 is invalid with xi = 0 on a sphere: the viscous operator then has "
+                             f"zero modes beyond rigid motions. Allowed: eta_s > 0 and zeta_s > 0, or xi > 0")
+        if self.xi == 0 and self.eta_s == 0:
+            raise ValueError("Scene.eta_s = 0 is invalid with xi = 0: allowed is eta_s > 0")
+        if self.geometry == "periodic_patch":
+            for name in ("gamma0", "gamma1", "kappa"):
+                if getattr(self, name) != 0:
+                    raise ValueError(f"Scene.{name} = {getattr(self, name)!r} is invalid for geometry "
+                                     f"'periodic_patch': allowed is 0 (a flat patch has only viscosity and body force)")
+            if self.osmotic:
+                raise ValueError("Scene.osmotic = True is invalid for geometry 'periodic_patch': allowed is False")
+            if self.flow != "none" and self.xi == 0:
+                raise ValueError(f"Scene.flow = {self.flow!r} has no effect with xi = 0: allowed is 'none'")
+        elif self.body_force != 0:
+            raise ValueError(f"Scene.body_force = {self.body_force!r} is invalid for geometry 'sphere': "
+                             f"allowed is 0 (the counter-flowing slab force is the periodic-patch A1 case)")
+
+    # -- what the scene uses ------------------------------------------------------------------
+    @property
+    def has_viscosity(self) -> bool:
+        return self.eta_s > 0 or self.zeta_s > 0
+
+    @property
+    def has_tension(self) -> bool:
+        return self.gamma0 != 0 or self.gamma1 != 0
+
+    @property
+    def has_bending(self) -> bool:
+        return self.kappa > 0
+
+    @property
+    def has_flow(self) -> bool:
+        if self.flow == "uniform":
+            return any(self.flow_velocity)
+        return self.flow == "shear" and self.shear_rate != 0
+
+    @property
+    def terms(self) -> tuple[str, ...]:
+        """Names of the terms this scene computes, in evaluation order."""
+        out = []
+        if self.osmotic:
+            out.append("osmotic")
+        if self.has_tension:
+            out.append("polarized_tension" if self.gamma1 else "tension")
+        if self.has_bending:
+            out.append("bending")
+        if self.body_force:
+            out.append("body_force")
+        if self.xi > 0:
+            out.append("friction" + ("+flow" if self.has_flow else ""))
+        if self.has_viscosity:
+            out.append("viscosity")
+        return tuple(out)
+
+    def replace(self, **changes) -> "Scene":
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def with_overrides(self, assignments: list[str] | dict) -> "Scene":
+        """Apply ``NAME=VALUE`` strings (as from ``--set``), parsing values by field type."""
+        if isinstance(assignments, dict):
+            return self.replace(**assignments)
+        known = {f.name: f for f in fields(self)}
+        changes = {}
+        for item in assignments:
+            if "=" not in item:
+                raise ValueError(f"--set {item!r} is invalid: allowed form is NAME=VALUE")
+            key, raw = (s.strip() for s in item.split("=", 1))
+            if key not in known:
+                raise ValueError(f"--set {key}: unknown scene field; allowed are {', '.join(sorted(known))}")
+            changes[key] = _parse_value(key, raw, getattr(self, key))
+        return self.replace(**changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _parse_value(key, raw, current):
+    low = raw.lower()
+    if isinstance(current, bool):
+        if low in ("true", "1", "yes", "on"):
+            return True
+        if low in ("false", "0", "no", "off"):
+            return False
+        raise ValueError(f"--set {key}={raw}: allowed values are true or false")
+    if low == "none":
+        return None
+    if isinstance(current, tuple):
+        try:
+            return tuple(float(v) for v in raw.strip("()[]").split(","))
+        except ValueError:
+            raise ValueError(f"--set {key}={raw}: allowed is a comma-separated list of numbers")
+    if isinstance(current, int) and not isinstance(current, bool):
+        try:
+            return int(raw)
+        except ValueError:
+            raise ValueError(f"--set {key}={raw}: allowed is an integer")
+    if isinstance(current, str):
+        return raw
+    try:
+        return float(raw)
+    except ValueError:
+        raise ValueError(f"--set {key}={raw}: allowed is a number")
+
+
+# ----------------------------------------------------------------------------------------------
+# Presets
+# ----------------------------------------------------------------------------------------------
+
+def _presets() -> dict[str, Scene]:
+    return {
+        "migration": Scene(
+            name="migration", radius=10.0, level=3, gamma0=1.0, gamma1=0.4, kappa=1.0, xi=0.5,
+            description="Spherical cell (R = 10) migrating under polarized tension Γ = Γ₀ − Γ₁ p̂·r̂; "
+                        "closed form V = 2Γ₁R/(ξR² + 6ζ_s) along p̂ (physics.md §4b)."),
+        "poiseuille": Scene(
+            name="poiseuille", geometry="periodic_patch", box=(12.2, 21.1), patch_nx=12, gamma0=0.0,
+            kappa=0.0, osmotic=False, xi=0.0, eta_s=1.0, zeta_s=1.0, body_force=0.01, dt=0.01,
+            description="The paper's A1 planar flow: flat periodic membrane, ξ = 0, counter-flowing slab "
+                        "force f; v_max = f L_y²/(32 η_s) (physics.md §4a)."),
+        "shear": Scene(
+            name="shear", radius=10.0, level=3, gamma0=1.0, kappa=1.0, xi=0.5, flow="shear", shear_rate=0.0017,
+            description="The paper's A2 cell in simple shear u_e = (q z, 0, 0) with q small enough that the "
+                        "cell keeps its shape; angular velocity (0, q/2, 0) (physics.md §4c)."),
+    }
+
+
+PRESETS: dict[str, Scene] = _presets()
+
+
+def preset(name: str, **overrides) -> Scene:
+    """A preset scene by name (``migration``, ``poiseuille``, ``shear``), optionally modified."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown scene preset {name!r}: allowed are {', '.join(PRESETS)}")
+    return PRESETS[name].replace(**overrides) if overrides else PRESETS[name]

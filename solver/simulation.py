@@ -1,0 +1,334 @@
+"""A running simulation: a :class:`~solver.scene.Scene` (frozen) plus the mutable state.
+
+One explicit Euler step (physics.md §2.4–2.5)::
+
+    Γ_i   = tension field at the current geometry (frame-attached, then frozen)
+    F     = −∂U/∂x |_Γ  (+ body force)
+    v     = u_e + F / (ξ A_i)                    (no viscosity: diagonal)
+    (ξM + K_v) v = F + ξ M u_e                   (viscosity: sparse SPD, warm-started CG)
+    x    += dt · v
+
+The velocity of the current state is computed lazily and cached, so reading
+:attr:`Simulation.velocities` after a step costs the solve that the next step then reuses.
+After every step the new geometry is checked (face flips, degenerate faces, volume jump); a
+failure restores the last valid state and raises a :class:`~solver.errors.SolverError`.
+"""
+from __future__ import annotations
+
+import warnings
+from typing import Callable
+
+import numpy as np
+
+from . import geometry as geo
+from .errors import LinearSolveError, MeshError
+from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
+from .integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
+from .mesh import Mesh, icosphere, periodic_patch
+from .scene import Scene
+from .tension import PolarizedTension, UniformTension
+from .terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
+
+
+def build_mesh(scene: Scene) -> Mesh:
+    """The initial mesh a scene describes (icosphere or periodic patch)."""
+    if scene.geometry == "periodic_patch":
+        return periodic_patch(scene.box[0], scene.box[1], scene.patch_nx, 2 * scene.patch_nx)
+    return icosphere(scene.level, scene.radius)
+
+
+class Simulation:
+    """Time integration of one membrane.
+
+    Parameters
+    ----------
+    scene : Scene
+        Parameters and which terms are on.
+    mesh : Mesh, or a ``(vertices, faces)`` pair, optional
+        Initial surface; arrays are validated (:meth:`Mesh.from_arrays`).  Default: the
+        scene's icosphere or periodic patch.
+    tension : tension field, optional
+        Overrides the scene's (uniform or polarized) field; any object with
+        ``evaluate(X, centroid, out)`` and ``is_uniform``.
+    flow : flow object or callable ``u_e(X)``, optional
+        Overrides the scene's external flow.
+    check_stability : bool
+        Estimate the explicit stability limit at start and warn (:class:`StabilityWarning`)
+        if ``scene.dt`` exceeds it.
+    detect_blowup : bool
+        Run the per-step failure checks (cheap; on by default).
+    """
+
+    def __init__(self, scene: Scene, mesh=None, *, tension=None, flow=None,
+                 check_stability: bool = True, detect_blowup: bool = True):
+        if not isinstance(scene, Scene):
+            raise TypeError(f"scene must be a solver.Scene, got {type(scene).__name__}")
+        self.scene = scene
+        if mesh is None:
+            mesh = build_mesh(scene)
+        elif not isinstance(mesh, Mesh):
+            try:
+                vertices, faces = mesh
+            except (TypeError, ValueError):
+                raise MeshError("mesh must be a solver.Mesh or a (vertices, faces) pair")
+            mesh = Mesh.from_arrays(vertices, faces)
+        if mesh.is_periodic != (scene.geometry == "periodic_patch"):
+            raise MeshError(f"mesh is {'periodic' if mesh.is_periodic else 'closed'} but Scene.geometry "
+                            f"= {scene.geometry!r}")
+        self.mesh = mesh
+        self.topology = mesh.topology
+        self.time = 0.0
+        self.step_count = 0
+        self._x = mesh.vertices.copy()
+        n, nf = mesh.n_vertices, mesh.n_faces
+        self._A = np.empty(n)
+        self._normals = np.empty((nf, 3))
+        self._normals_prev = np.empty((nf, 3))
+        self._gamma = np.zeros(n)
+        self._forces = np.empty((n, 3))
+        self._v = None               # velocity of the current positions (cache)
+        self._v_prev = None          # velocity used by the previous step
+        self._energies = None
+        self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
+        self._length_scale = float(mesh.edge_lengths(self._x).mean())
+
+        # energy terms ------------------------------------------------------------------------
+        self.v_ref = scene.v_ref if scene.v_ref is not None else self._geom["volume"]
+        if scene.osmotic:
+            self.pi0 = scene.pi0 if scene.pi0 is not None else virial_pi0(scene.gamma0, self._geom["area"], self.v_ref)
+        else:
+            self.pi0 = 0.0
+        body = CounterflowSlabs(scene.body_force, scene.box[1]) if scene.body_force else None
+        self.force_model = ForceModel(self.topology, kappa=scene.kappa, pi0=self.pi0, v_ref=self.v_ref,
+                                      tension_on=scene.has_tension or tension is not None, body_force=body)
+        if tension is None:
+            tension = (PolarizedTension(scene.gamma0, scene.gamma1, scene.polarity) if scene.gamma1
+                       else UniformTension(scene.gamma0))
+        self.tension = tension
+        self.flow = self._make_flow(flow)
+
+        # dissipation ------------------------------------------------------------------------
+        self._viscous = None
+        if scene.has_viscosity:
+            from .dissipation import VelocitySolver, ViscousOperator
+            self._viscous = ViscousOperator(self.topology, scene.eta_s, scene.zeta_s)
+            gauge = None
+            if scene.xi == 0:
+                gauge = "planar" if mesh.is_periodic else "rigid"
+            self._velocity_solver = VelocitySolver(self._viscous, gauge=gauge, rtol=scene.solve_rtol)
+        self.last_solve_iterations = 0
+
+        passive = (getattr(self.tension, "is_uniform", False) and (self.flow.is_zero or scene.xi == 0)
+                   and body is None)
+        self.monitor = BlowupMonitor(passive=passive) if detect_blowup else None
+        self.dt_stability = None
+        if check_stability or scene.dt is None:
+            self.dt_stability = self.stability_limit()
+        if scene.dt is None:
+            if not np.isfinite(self.dt_stability):
+                raise ValueError("Scene.dt = None (automatic) is invalid for a scene whose forces do not depend "
+                                 "on the shape: allowed is an explicit dt > 0")
+            self.dt = scene.dt_safety * self.dt_stability
+        else:
+            self.dt = float(scene.dt)
+            if check_stability and self.dt > self.dt_stability:
+                warnings.warn(
+                    f"Scene.dt = {scene.dt:g} exceeds the explicit stability estimate "
+                    f"{self.dt_stability:.4g} of this mesh; expect period-2 flicker and a blow-up "
+                    f"(use dt <= {0.8 * self.dt_stability:.3g})", StabilityWarning, stacklevel=2)
+
+    # -- construction helpers ------------------------------------------------------------------
+    def _make_flow(self, flow):
+        s = self.scene
+        if flow is not None:
+            if hasattr(flow, "velocity") and hasattr(flow, "is_zero"):
+                return flow
+            return CallableFlow(flow)
+        if s.flow == "uniform":
+            return UniformFlow(s.flow_velocity)
+        if s.flow == "shear":
+            return ShearFlow(s.shear_rate)
+        return NoFlow()
+
+    def _geometry(self, x, A, normals, check_flips):
+        """Vertex areas (into ``A``), area, volume, centroid, face normals, flip count."""
+        if self.mesh.is_periodic:
+            p = self.mesh.corner_positions(x)
+            n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            dbl = np.linalg.norm(n, axis=1)
+            A[:] = 0.0
+            np.add.at(A, self.mesh.faces.reshape(-1), np.repeat(dbl / 6.0, 3))
+            normals[:] = n / dbl[:, None]
+            flipped = int((np.einsum("ij,ij->i", normals, self._normals_prev) <= 0).sum()) if check_flips else 0
+            return dict(area=float(dbl.sum() / 2), volume=float("nan"), centroid=x.mean(axis=0),
+                        n_flipped=flipped, min_face_area=float(dbl.min() / 2))
+        area, vol, cx, cy, cz, flipped, amin = geo.face_pass(x, self.mesh.faces, A, normals,
+                                                            self._normals_prev, check_flips)
+        return dict(area=area, volume=vol, centroid=np.array([cx, cy, cz]), n_flipped=flipped,
+                    min_face_area=amin)
+
+    # -- state access --------------------------------------------------------------------------
+    @property
+    def vertices(self) -> np.ndarray:
+        """Current positions (N, 3), a read-only view."""
+        v = self._x.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self.mesh.faces
+
+    @property
+    def vertex_areas(self) -> np.ndarray:
+        return self._A.copy()
+
+    @property
+    def tension_values(self) -> np.ndarray:
+        """Γ_i at the current geometry, (N,)."""
+        self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)
+        return self._gamma.copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Membrane velocity v_i (N, 3) at the current positions."""
+        return self._velocity().copy()
+
+    @property
+    def energies(self) -> Energies:
+        self._velocity()
+        return self._energies
+
+    def set_tension(self, tension) -> None:
+        """Replace the tension field (e.g. a controller's new pattern); takes effect now."""
+        self.tension = tension
+        self._v = None
+        if self.monitor is not None:
+            self.monitor.passive = False
+
+    # -- the physics ---------------------------------------------------------------------------
+    def _internal_forces(self, x, A, volume, centroid, out):
+        if self.force_model.tension_on:
+            self.tension.evaluate(x, centroid, self._gamma)
+        return self.force_model.evaluate(x, A, volume, self._gamma, out)
+
+    def _velocity(self) -> np.ndarray:
+        if self._v is not None:
+            return self._v
+        s, x, A = self.scene, self._x, self._A
+        self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
+        ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
+        if self._viscous is None:
+            v = self._forces / (s.xi * A[:, None])
+            if ue is not None:
+                v += ue
+        else:
+            rhs = self._forces.copy()
+            if ue is not None:
+                rhs += s.xi * A[:, None] * ue
+            self._viscous.assemble(self.mesh.corner_positions(x))
+            x0 = self._v_prev if self._v_prev is not None else np.zeros_like(x)
+            v, iters, res, ok = self._velocity_solver.solve(s.xi, A, rhs, x0, positions=x)
+            self.last_solve_iterations = iters
+            if not ok:
+                raise LinearSolveError(f"viscous velocity solve did not converge (relative residual "
+                                       f"{res:.3g} after {iters} iterations)", step=self.step_count,
+                                       time=self.time, diagnostics=self._short_diag())
+        self._v = v
+        return v
+
+    def _short_diag(self) -> dict:
+        g = self._geom
+        return {"volume": g["volume"], "area": g["area"], "centroid": g["centroid"].tolist(),
+                "min_face_area": g["min_face_area"], "time": self.time, "step": self.step_count}
+
+    # -- stepping ------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` explicit Euler steps of size ``scene.dt``."""
+        dt = self.dt
+        mon = self.monitor
+        for _ in range(int(n)):
+            v = self._velocity()
+            if mon is not None:
+                diag = self._short_diag()
+                mon.check_velocity(v, self._v_prev, self.step_count, self.time, diag)
+                mon.check_energy(self._energies.total, self.step_count, self.time, diag)
+            x_old = self._x.copy()
+            self._normals_prev, self._normals = self._normals, self._normals_prev
+            self._x += dt * v
+            geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
+            if mon is not None:
+                try:
+                    mon.check_geometry(geom["n_flipped"], geom["min_face_area"],
+                                       1e-8 * self._length_scale ** 2, geom["volume"], self._geom["volume"],
+                                       not self.mesh.is_periodic, self.step_count, self.time, self._short_diag())
+                except Exception:
+                    self._x[:] = x_old            # keep the last valid state
+                    self._normals_prev, self._normals = self._normals, self._normals_prev
+                    self._geometry(self._x, self._A, self._normals, check_flips=False)
+                    raise
+            self._geom = geom
+            self._v_prev = v
+            self._v = None
+            self.time += dt
+            self.step_count += 1
+
+    def run(self, t_end: float | None = None, *, steps: int | None = None,
+            observer: Callable[["Simulation"], None] | None = None, every: int = 1,
+            progress: bool = False) -> None:
+        """Step until ``time >= t_end`` (or for ``steps`` steps), calling ``observer(sim)`` every
+        ``every`` steps (and once at the start).  ``progress`` shows a tqdm bar."""
+        if (t_end is None) == (steps is None):
+            raise ValueError("give exactly one of t_end or steps")
+        if steps is None:
+            steps = int(np.ceil((t_end - self.time) / self.dt - 1e-9))
+        steps = max(int(steps), 0)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=steps, unit="step", desc=self.scene.name)
+        if observer is not None:
+            observer(self)
+        done = 0
+        while done < steps:
+            chunk = min(every if observer is not None else steps - done, steps - done)
+            self.step(chunk)
+            done += chunk
+            if observer is not None:
+                observer(self)
+            if bar is not None:
+                bar.update(chunk)
+        if bar is not None:
+            bar.close()
+
+    # -- analysis ------------------------------------------------------------------------------
+    def force_at(self, x: np.ndarray) -> np.ndarray:
+        """Internal + body forces (N, 3) at positions ``x`` with the current Γ frozen."""
+        A = np.empty(x.shape[0])
+        nrm = np.empty_like(self._normals)
+        g = self._geometry(x, A, nrm, check_flips=False)
+        out = np.empty_like(x)
+        if self.force_model.tension_on:
+            self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)
+        self.force_model.evaluate(x, A, g["volume"], self._gamma, out)
+        return out
+
+    def _mobility_solve(self, rhs, inner):
+        s = self.scene
+        if self._viscous is None:
+            z = rhs / (s.xi * self._A[:, None])
+            return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
+        self._viscous.assemble(self.mesh.corner_positions(self._x))
+        z, _, _, _ = self._velocity_solver.solve(s.xi, self._A, rhs, np.zeros_like(rhs), positions=self._x)
+        a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
+        return z, float(a_inner)
+
+    def stability_limit(self, iterations: int = 40) -> float:
+        """Explicit-Euler stability estimate 2/λ_max(A⁻¹H) of the current mesh [τ]."""
+        return explicit_stability_limit(self.force_at, self._mobility_solve, self._x.copy(),
+                                        self._length_scale, iterations=iterations)
+
+    def diagnostics(self) -> dict:
+        """Scalars describing the current state (see :func:`solver.diagnostics.compute`)."""
+        from .diagnostics import compute
+        return compute(self)

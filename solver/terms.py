@@ -1,0 +1,133 @@
+"""Energy terms and the internal force they produce (physics.md §1.2, §2.2).
+
+U = U_V + Σ_i Γ_i A_i + 2κ Σ_i M_i²/A_i, with
+
+* osmotic volume term  U_V = −Π₀ V_ref ln(V / V_ref)         (pressure Π₀ V_ref / V)
+* surface tension      Σ_i Γ_i A_i, Γ held fixed in the gradient (active stress)
+* Jülicher bending     2κ Σ_i M_i²/A_i  (a sphere gives 8πκ)
+* an external body force density b(x) per unit area (not an energy): F_i += A_i b(x_i).
+
+:class:`ForceModel` evaluates only the terms its scene switches on, with preallocated buffers,
+in at most three passes: one edge pass for curvature and one for its gradient (bending only),
+and one fused face pass for the area-weighted tension, the bending area term and the osmotic
+volume gradient.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import add_area_volume_gradient, add_dihedral_gradient, dihedral_pass
+from .topology import Topology
+
+
+def virial_pi0(gamma0: float, area: float, v_ref: float) -> float:
+    """Π₀ that makes the initial mesh an equilibrium of tension + osmosis (physics.md §4d.3).
+
+    Summing x_i·F_i = 0 at V = V_ref gives Π₀ = 2Γ₀A/(3V_ref) (= 2Γ₀/R on a sphere).
+    """
+    return 2.0 * gamma0 * area / (3.0 * v_ref)
+
+
+@dataclass
+class Energies:
+    """Energy breakdown in units of Γ₀ l²."""
+
+    osmotic: float = 0.0
+    tension: float = 0.0
+    bending: float = 0.0
+    total_mean_curvature: float = float("nan")
+
+    @property
+    def total(self) -> float:
+        return self.osmotic + self.tension + self.bending
+
+
+class CounterflowSlabs:
+    """Body force density f·s(y)·x̂ with s = sgn sin(2πy/L_y) (physics.md §4a, A1 case).
+
+    Two counter-flowing slabs of width L_y/2; the steady profile is plane Poiseuille with
+    v_max = f L_y²/(32 η_s) at y = L_y/4.  s and the vertex areas are frozen (not differentiated).
+    """
+
+    def __init__(self, f: float, ly: float):
+        self.f = float(f)
+        self.ly = float(ly)
+
+    def density(self, X: np.ndarray) -> np.ndarray:
+        s = np.sign(np.sin(2.0 * np.pi * X[:, 1] / self.ly))
+        s[np.isclose(np.mod(X[:, 1], self.ly / 2.0), 0.0, atol=1e-9 * self.ly)] = 0.0
+        b = np.zeros_like(X)
+        b[:, 0] = self.f * s
+        return b
+
+
+class ForceModel:
+    """Evaluates F = −∂U/∂x (Γ fixed) plus body forces for the terms a scene uses.
+
+    Parameters
+    ----------
+    topology : Topology of the current mesh (rebuild the model after remeshing).
+    kappa : bending rigidity (0 → no bending passes).
+    pi0, v_ref : osmotic modulus and reference volume (``pi0 = 0`` → no osmotic term).
+    tension_on : whether Γ_i enters at all.
+    body_force : object with ``density(X) -> (N, 3)`` or None.
+    """
+
+    def __init__(self, topology: Topology, *, kappa: float, pi0: float, v_ref: float,
+                 tension_on: bool, body_force=None):
+        self.topology = topology
+        self.kappa = float(kappa)
+        self.pi0 = float(pi0)
+        self.v_ref = float(v_ref)
+        self.tension_on = bool(tension_on)
+        self.body_force = body_force
+        n, e = topology.n_vertices, topology.n_edges
+        self._theta = np.empty(e)
+        self._length = np.empty(e)
+        self._M = np.empty(n)
+        self._w = np.zeros(n)
+        self._wb = np.empty(n)
+
+    @property
+    def needs_face_pass(self) -> bool:
+        return self.tension_on or self.kappa > 0 or self.pi0 > 0
+
+    def evaluate(self, X: np.ndarray, A: np.ndarray, volume: float, gamma: np.ndarray | None,
+                 out: np.ndarray) -> Energies:
+        """Write forces (N, 3) into ``out`` and return the energies.
+
+        ``A`` are the vertex areas and ``volume`` the enclosed volume of ``X`` (from the
+        geometry pass); ``gamma`` (N,) the frozen tension, ignored when tension is off.
+        """
+        t = self.topology
+        out[:] = 0.0
+        en = Energies()
+        w = self._w
+        if self.tension_on:
+            w[:] = gamma
+            en.tension = float(gamma @ A)
+        else:
+            w[:] = 0.0
+        if self.kappa > 0:
+            M = self._M
+            en.total_mean_curvature = dihedral_pass(X, t.edges, t.edge_opposite, self._theta, self._length, M)
+            h = M / A                                   # mean curvature H_i = M_i / A_i
+            en.bending = 2.0 * self.kappa * float(M @ h)
+            np.multiply(h, self.kappa, out=self._wb)
+            add_dihedral_gradient(X, t.edges, t.edge_opposite, self._theta, self._length, self._wb, -1.0, out)
+            w -= 2.0 * self.kappa * h * h               # ∂U_b/∂A_i = −2κ H_i²
+        p = 0.0
+        if self.pi0 > 0:
+            p = self.pi0 * self.v_ref / volume          # osmotic pressure Δp
+            en.osmotic = -self.pi0 * self.v_ref * np.log(volume / self.v_ref)
+        if self.needs_face_pass:
+            add_area_volume_gradient(X, t.faces, w, -1.0, p, out)
+        if self.body_force is not None:
+            out += A[:, None] * self.body_force.density(X)
+        return en
+
+    def total_mean_curvature(self, X: np.ndarray) -> float:
+        t = self.topology
+        return dihedral_pass(X, t.edges, t.edge_opposite, self._theta, self._length, self._M)

@@ -1,0 +1,287 @@
+"""Analytic validation cases: run the solver and compare with closed forms (physics.md §4).
+
+Each case is a function ``case(levels, overrides) -> CaseResult`` returning table rows
+(case, level, n_vertices, quantity, simulated, expected, rel_error, order, tolerance, passed)
+and, for plotting, the raw series.  ``overrides`` are ``--set NAME=VALUE`` strings applied to
+the case's preset scene; the closed form is always computed from the overridden scene.
+
+Cases (``CASES``):
+
+* ``sphere``      area, volume, total mean curvature, bending energy of icospheres vs 4πR², 4πR³/3,
+                  4πR, 8πκ; observed order ≈ 2 over the levels.
+* ``migration``   volume-centroid speed of a polarized sphere vs 2Γ₁R/(ξR² + 6ζ_s) (friction only
+                  by default; ``--set eta_s=1 --set zeta_s=1`` or the ``migration-viscous`` case adds
+                  viscosity); direction along p̂; order ≈ 2.
+* ``relaxation``  decay rate of a small l = 2 shape mode vs σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²).
+* ``poiseuille``  A1 planar flow, ξ = 0: v_max vs f L_y²/(32 η_s) and the RMS profile error.
+* ``shear``       A2 cell in simple shear: angular velocity vs q/2 and the exact force/torque
+                  identities; ``shear-viscous`` adds membrane viscosity.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import analytic
+from .geometry import julicher_curvature
+from .mesh import icosphere
+from .scene import Scene, preset
+from .simulation import Simulation
+from .terms import ForceModel
+
+
+@dataclass
+class CaseResult:
+    case: str
+    rows: list = field(default_factory=list)
+    series: dict = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return all(r["passed"] for r in self.rows if r["tolerance"] is not None)
+
+    def add(self, level, n_vertices, quantity, simulated, expected, tolerance=None, order=None,
+            error_kind="relative"):
+        simulated, expected = float(simulated), float(expected)
+        if error_kind == "relative":
+            err = abs(simulated - expected) / abs(expected)
+        else:
+            err = abs(simulated - expected)
+        passed = True if tolerance is None else bool(err <= tolerance)
+        self.rows.append(dict(case=self.case, level=level, n_vertices=int(n_vertices), quantity=quantity,
+                              simulated=simulated, expected=expected, rel_error=err, error_kind=error_kind,
+                              order=order, tolerance=tolerance, passed=passed))
+
+
+def _add_orders(result: CaseResult, quantity: str, h, errors, lo=1.7, hi=2.4):
+    """Attach the observed order between successive levels to the rows of ``quantity``."""
+    if len(h) < 2:
+        return
+    orders = analytic.observed_order(h, errors)
+    rows = [r for r in result.rows if r["quantity"] == quantity]
+    for r, p in zip(rows[1:], orders):
+        r["order"] = float(p)
+    # the order criterion applies to the finest pair
+    rows[-1]["order_range"] = (lo, hi)
+    ok = lo <= orders[-1] <= hi
+    rows[-1]["passed"] = rows[-1]["passed"] and bool(ok)
+    if not ok:
+        rows[-1]["note"] = f"observed order {orders[-1]:.2f} outside [{lo}, {hi}]"
+
+
+# ----------------------------------------------------------------------------------------------
+
+def case_sphere(levels=None, overrides=()):
+    """Discrete sphere quantities vs closed forms, order ≈ 2 (no time stepping)."""
+    levels = levels or [2, 3, 4, 5]
+    scene = preset("migration").with_overrides(list(overrides))
+    R, kappa = scene.radius, scene.kappa if scene.kappa > 0 else 1.0
+    res = CaseResult("sphere")
+    h, errs = [], {q: [] for q in ("area", "volume", "total_mean_curvature", "bending_energy")}
+    for L in levels:
+        m = icosphere(L, R)
+        t = m.topology
+        X = m.vertices
+        A = np.empty(m.n_vertices)
+        fm = ForceModel(t, kappa=kappa, pi0=0.0, v_ref=1.0, tension_on=False)
+        from .geometry import face_pass
+        nrm = np.empty((m.n_faces, 3))
+        area, vol, *_ = face_pass(X, m.faces, A, nrm, nrm, False)
+        en = fm.evaluate(X, A, vol, None, np.empty_like(X))
+        Mt = julicher_curvature(X, t.edges, t.edge_opposite).sum()
+        h.append(m.edge_lengths().mean())
+        final = L == levels[-1]
+        for q, sim_v, exp_v in (("area", area, analytic.sphere_area(R)),
+                                ("volume", vol, analytic.sphere_volume(R)),
+                                ("total_mean_curvature", Mt, analytic.sphere_total_mean_curvature(R)),
+                                ("bending_energy", en.bending, analytic.sphere_bending_energy(kappa))):
+            res.add(L, m.n_vertices, q, sim_v, exp_v, tolerance=2e-3 if final and L >= 4 else None)
+            errs[q].append(sim_v / exp_v - 1.0)
+    for q, e in errs.items():
+        _add_orders(res, q, h, e)
+    res.series["h"] = h
+    res.series["errors"] = errs
+    return res
+
+
+def _migration_speed(scene, t_end):
+    sim = Simulation(scene)
+    c0 = np.array(sim.diagnostics()["centroid"])
+    sim.run(t_end=t_end)
+    d = sim.diagnostics()
+    disp = np.array(d["centroid"]) - c0
+    return sim, disp / sim.time
+
+
+def case_migration(levels=None, overrides=(), viscous=False, t_end=2.0):
+    """Volume-centroid speed of a polarized sphere vs the closed form (order ≈ 2 over levels)."""
+    levels = levels or [2, 3, 4]
+    base = preset("migration")
+    if viscous:
+        base = base.replace(eta_s=1.0, zeta_s=1.0)
+    base = base.with_overrides(list(overrides))
+    if not any(o.strip().startswith("polarity") for o in overrides):
+        # a direction off every mirror plane of the icosphere, so the direction check can fail
+        base = base.replace(polarity=(0.48, 0.6, 0.64))
+    name = "migration-viscous" if viscous else "migration"
+    res = CaseResult(name)
+    expected = analytic.migration_speed(base.gamma1, base.xi, base.radius, base.zeta_s)
+    p = np.asarray(base.polarity) / np.linalg.norm(base.polarity)
+    h, errs, speeds = [], [], []
+    for L in levels:
+        scene = base.replace(level=L)
+        sim, vel = _migration_speed(scene, t_end)
+        speed = float(vel @ p)
+        angle = float(np.degrees(np.arccos(np.clip(speed / np.linalg.norm(vel), -1, 1))))
+        h.append(sim.mesh.edge_lengths().mean())
+        errs.append(speed / expected - 1.0)
+        speeds.append(speed)
+        tol = 0.01 if L >= 4 else None
+        res.add(L, sim.mesh.n_vertices, "centroid_speed", speed, expected, tolerance=tol)
+        res.add(L, sim.mesh.n_vertices, "direction_error_deg", angle, 0.0, tolerance=0.1,
+                error_kind="absolute")
+    _add_orders(res, "centroid_speed", h, errs)
+    res.series.update(h=h, errors=errs, speeds=speeds, expected=expected)
+    return res
+
+
+def case_poiseuille(levels=None, overrides=(), steps=20):
+    """A1 planar Poiseuille flow: v_max and the RMS profile error (level = lattice refinement)."""
+    levels = levels or [2]
+    base = preset("poiseuille").with_overrides(list(overrides))
+    res = CaseResult("poiseuille")
+    lx, ly = base.box
+    vmax_exp = analytic.poiseuille_vmax(base.body_force, ly, base.eta_s)
+    for L in levels:
+        nx = 3 * 2 ** L                       # level 2 -> 12 vertices per row (the A1-like lattice)
+        scene = base.replace(patch_nx=nx)
+        sim = Simulation(scene)
+        sim.step(steps)
+        x = np.asarray(sim.vertices)
+        v = sim.velocities
+        prof = analytic.poiseuille_profile(x[:, 1], base.body_force, ly, base.eta_s)
+        vmax_sim = 0.5 * (v[:, 0].max() - v[:, 0].min())
+        rms = float(np.sqrt(np.mean((v[:, 0] - prof) ** 2)))
+        res.add(L, sim.mesh.n_vertices, "v_max", vmax_sim, vmax_exp, tolerance=0.01)
+        res.add(L, sim.mesh.n_vertices, "profile_rms/v_max", rms / vmax_exp, 0.0, tolerance=0.02,
+                error_kind="absolute")
+        res.add(L, sim.mesh.n_vertices, "max|v_z|/v_max", np.abs(v[:, 2]).max() / vmax_exp, 0.0,
+                tolerance=1e-10, error_kind="absolute")
+        res.series.setdefault("profiles", []).append((x[:, 1].copy(), v[:, 0].copy()))
+    res.series["vmax_expected"] = vmax_exp
+    res.series["ly"] = ly
+    return res
+
+
+def case_shear(levels=None, overrides=(), viscous=False, t_end=20.0, samples=20):
+    """A2 cell in simple shear: Ω = (0, q/2, 0) and the exact force/torque identities."""
+    levels = levels or [3, 4]
+    base = preset("shear")
+    if viscous:
+        base = base.replace(eta_s=1.0, zeta_s=1.0)
+    base = base.with_overrides(list(overrides))
+    name = "shear-viscous" if viscous else "shear"
+    res = CaseResult(name)
+    omega_exp = analytic.shear_angular_velocity(base.shear_rate)[1]
+    for L in levels:
+        scene = base.replace(level=L)
+        sim = Simulation(scene)
+        times, omegas, f_res, t_res = [], [], [], []
+
+        def observe(s):
+            d = s.diagnostics()
+            v = s.velocities
+            x = np.asarray(s.vertices)
+            A = s.vertex_areas
+            scale_f = s.scene.xi * np.abs(A[:, None] * v).sum() if s.scene.xi else 1.0
+            scale_t = s.scene.xi * np.abs(np.cross(x, A[:, None] * v)).sum() if s.scene.xi else 1.0
+            times.append(s.time)
+            omegas.append(d["angular_velocity"][1])
+            f_res.append(np.abs(d["net_friction_force"]).max() / max(scale_f, 1e-300))
+            t_res.append(np.abs(d["net_friction_torque"]).max() / max(scale_t, 1e-300))
+
+        n_steps = int(np.ceil(t_end / sim.dt))
+        sim.run(steps=n_steps, observer=observe, every=max(1, n_steps // samples))
+        omega_mean = float(np.mean(omegas[1:]))
+        res.add(L, sim.mesh.n_vertices, "angular_velocity_y", omega_mean, omega_exp, tolerance=0.005)
+        res.add(L, sim.mesh.n_vertices, "net_force_identity", max(f_res), 0.0, tolerance=1e-10,
+                error_kind="absolute")
+        res.add(L, sim.mesh.n_vertices, "net_torque_identity", max(t_res), 0.0, tolerance=1e-10,
+                error_kind="absolute")
+        d = sim.diagnostics()
+        res.add(L, sim.mesh.n_vertices, "min_angle_deg_end", d["min_angle_deg"], 0.0, tolerance=None,
+                error_kind="absolute")
+        res.series.setdefault("runs", []).append((np.array(times), np.array(omegas)))
+    res.series["omega_expected"] = omega_exp
+    return res
+
+
+def p2_amplitude(x: np.ndarray, A: np.ndarray, centroid, axis=(0.0, 0.0, 1.0)) -> float:
+    """Area-weighted least-squares P2(cos θ) coefficient of |x − c| about ``axis``."""
+    d = x - np.asarray(centroid)
+    r = np.linalg.norm(d, axis=1)
+    cos = d @ np.asarray(axis) / r
+    basis = np.stack([np.ones_like(cos), 0.5 * (3 * cos ** 2 - 1)], axis=1) * np.sqrt(A)[:, None]
+    return float(np.linalg.lstsq(basis, r * np.sqrt(A), rcond=None)[0][1])
+
+
+def measure_relaxation_rate(scene, epsilon=2e-3):
+    """Fit the decay rate of a small P2 perturbation over t ∈ [0.4, 1.7]/σ₂ (numerics.md §4.1)."""
+    m = icosphere(scene.level, scene.radius)
+    x = m.vertices
+    cos = x[:, 2] / np.linalg.norm(x, axis=1)
+    x = x * (1 + epsilon * 0.5 * (3 * cos ** 2 - 1))[:, None]
+    sim = Simulation(scene, mesh=(x, m.faces))
+    sigma = analytic.shape_relaxation_rate(2, scene.gamma0, scene.kappa, scene.xi, scene.radius)
+    ts, amps = [], []
+
+    def observe(s):
+        ts.append(s.time)
+        amps.append(p2_amplitude(np.asarray(s.vertices), s.vertex_areas, s._geom["centroid"]))
+
+    sim.run(t_end=1.7 / sigma, observer=observe, every=max(1, int(0.05 / sigma / sim.dt)))
+    ts, amps = np.array(ts), np.array(amps)
+    sel = ts >= 0.4 / sigma
+    rate = -np.polyfit(ts[sel], np.log(np.abs(amps[sel])), 1)[0]
+    return sim, float(rate), ts, amps
+
+
+def case_relaxation(levels=None, overrides=()):
+    """Decay rate of the l = 2 shape mode vs σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²) (friction only)."""
+    levels = levels or [2, 3]
+    base = Scene(name="relaxation", gamma0=1.0, kappa=1.0, xi=0.5).with_overrides(list(overrides))
+    res = CaseResult("relaxation")
+    expected = analytic.shape_relaxation_rate(2, base.gamma0, base.kappa, base.xi, base.radius)
+    for L in levels:
+        sim, rate, ts, amps = measure_relaxation_rate(base.replace(level=L))
+        res.add(L, sim.mesh.n_vertices, "l2_decay_rate", rate, expected, tolerance=0.01 if L >= 3 else None)
+        res.series.setdefault("runs", []).append((ts, amps))
+    res.series["expected"] = expected
+    return res
+
+
+CASES = {
+    "sphere": case_sphere,
+    "migration": case_migration,
+    "migration-viscous": lambda levels=None, overrides=(): case_migration(levels, overrides, viscous=True),
+    "relaxation": case_relaxation,
+    "poiseuille": case_poiseuille,
+    "shear": case_shear,
+    "shear-viscous": lambda levels=None, overrides=(): case_shear(levels, overrides, viscous=True),
+}
+
+
+def run_cases(names=None, levels=None, overrides=()):
+    """Run the named cases (default all) and return their :class:`CaseResult` list."""
+    names = list(names or CASES)
+    unknown = [n for n in names if n not in CASES]
+    if unknown:
+        raise ValueError(f"unknown validation case(s) {unknown}: allowed are {', '.join(CASES)}")
+    out = []
+    for n in names:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out.append(CASES[n](levels, overrides))
+    return out
