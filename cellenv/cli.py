@@ -18,7 +18,8 @@ def _limit_threads():
         os.environ.setdefault(var, "1")
 
 
-def _print_table(rows, out=sys.stdout):
+def _print_table(rows, out=None):
+    out = sys.stdout if out is None else out
     head = ("case", "level", "N", "quantity", "simulated", "closed form", "error", "order", "tol", "ok")
     lines = []
     for r in rows:

@@ -33,6 +33,9 @@ dt          None     time step [τ]; None → dt_safety × the explicit stabilit
 dt_safety   0.5      fraction of the stability estimate used when dt is None
 solve_rtol  1e-10    relative residual of the viscous velocity solve
 duration    10       default simulated time of ``cellenv run`` [τ]
+mesh_motion lagrangian  ``lagrangian``: vertices move with the membrane (x += dt·v, the paper's scheme);
+                     ``ale``: normal velocity plus the tangential part of the cell's rigid translation
+                     (same shape dynamics, no front-to-rear vertex drift; see solver/mesh_motion.py)
 ==========  =======  =================================================================
 """
 from __future__ import annotations
@@ -43,6 +46,7 @@ from dataclasses import dataclass, field, fields
 
 GEOMETRIES = ("sphere", "periodic_patch")
 FLOWS = ("none", "uniform", "shear")
+MESH_MOTIONS = ("lagrangian", "ale")
 
 
 def _finite(name, value, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False):
@@ -105,6 +109,7 @@ class Scene:
     dt_safety: float = 0.5
     solve_rtol: float = 1e-10
     duration: float = 10.0
+    mesh_motion: str = "lagrangian"
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -141,6 +146,8 @@ class Scene:
         _finite("dt_safety", self.dt_safety, 0, 1, lo_open=True)
         _finite("solve_rtol", self.solve_rtol, 0, 1e-3, lo_open=True)
         _finite("duration", self.duration, 0, lo_open=True)
+        if self.mesh_motion not in MESH_MOTIONS:
+            raise ValueError(f"Scene.mesh_motion = {self.mesh_motion!r} is invalid: allowed is one of {MESH_MOTIONS}")
         self._check_combinations()
 
     def _check_combinations(self):
@@ -158,6 +165,9 @@ class Scene:
                 if getattr(self, name) != 0:
                     raise ValueError(f"Scene.{name} = {getattr(self, name)!r} is invalid for geometry "
                                      f"'periodic_patch': allowed is 0 (a flat patch has only viscosity and body force)")
+            if self.mesh_motion != "lagrangian":
+                raise ValueError(f"Scene.mesh_motion = {self.mesh_motion!r} is invalid for geometry 'periodic_patch': "
+                                 f"allowed is 'lagrangian'")
             if self.osmotic:
                 raise ValueError("Scene.osmotic = True is invalid for geometry 'periodic_patch': allowed is False")
             if self.flow != "none" and self.xi == 0:
@@ -201,6 +211,8 @@ class Scene:
             out.append("friction" + ("+flow" if self.has_flow else ""))
         if self.has_viscosity:
             out.append("viscosity")
+        if self.mesh_motion == "ale":
+            out.append("ale_mesh_motion")
         return tuple(out)
 
     def replace(self, **changes) -> "Scene":
@@ -262,8 +274,9 @@ def _presets() -> dict[str, Scene]:
     return {
         "migration": Scene(
             name="migration", radius=10.0, level=3, gamma0=1.0, gamma1=0.4, kappa=1.0, xi=0.5,
+            mesh_motion="ale", duration=250.0,
             description="Spherical cell (R = 10) migrating under polarized tension Γ = Γ₀ − Γ₁ p̂·r̂; "
-                        "closed form V = 2Γ₁R/(ξR² + 6ζ_s) along p̂ (physics.md §4b)."),
+                        "closed form V = 2Γ₁R/(ξR² + 6ζ_s) along p̂ (physics.md §4b). ALE mesh motion; 250 τ ≈ 2 diameters."),
         "poiseuille": Scene(
             name="poiseuille", geometry="periodic_patch", box=(12.2, 21.1), patch_nx=12, gamma0=0.0,
             kappa=0.0, osmotic=False, xi=0.0, eta_s=1.0, zeta_s=1.0, body_force=0.01, dt=0.01,

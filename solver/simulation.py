@@ -25,6 +25,7 @@ from .errors import LinearSolveError, MeshError
 from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from .integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
 from .mesh import Mesh, icosphere, periodic_patch
+from .mesh_motion import ale_mesh_velocity
 from .scene import Scene
 from .tension import PolarizedTension, UniformTension
 from .terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
@@ -86,6 +87,7 @@ class Simulation:
         self._normals_prev = np.empty((nf, 3))
         self._gamma = np.zeros(n)
         self._forces = np.empty((n, 3))
+        self._vertex_normals = np.empty((n, 3))
         self._v = None               # velocity of the current positions (cache)
         self._v_prev = None          # velocity used by the previous step
         self._energies = None
@@ -255,7 +257,10 @@ class Simulation:
                 mon.check_energy(self._energies.total, self.step_count, self.time, diag)
             x_old = self._x.copy()
             self._normals_prev, self._normals = self._normals, self._normals_prev
-            self._x += dt * v
+            if self.scene.mesh_motion == "ale":
+                self._x += dt * ale_mesh_velocity(self._x, self.mesh.faces, v, self._A, self._vertex_normals)
+            else:
+                self._x += dt * v
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             if mon is not None:
                 try:

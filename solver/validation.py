@@ -92,12 +92,12 @@ def case_sphere(levels=None, overrides=()):
         en = fm.evaluate(X, A, vol, None, np.empty_like(X))
         Mt = julicher_curvature(X, t.edges, t.edge_opposite).sum()
         h.append(m.edge_lengths().mean())
-        final = L == levels[-1]
+        final = L == levels[-1]          # the finest level carries the error bound
         for q, sim_v, exp_v in (("area", area, analytic.sphere_area(R)),
                                 ("volume", vol, analytic.sphere_volume(R)),
                                 ("total_mean_curvature", Mt, analytic.sphere_total_mean_curvature(R)),
                                 ("bending_energy", en.bending, analytic.sphere_bending_energy(kappa))):
-            res.add(L, m.n_vertices, q, sim_v, exp_v, tolerance=2e-3 if final and L >= 4 else None)
+            res.add(L, m.n_vertices, q, sim_v, exp_v, tolerance=1e-3 if final and L >= 5 else None)
             errs[q].append(sim_v / exp_v - 1.0)
     for q, e in errs.items():
         _add_orders(res, q, h, e)

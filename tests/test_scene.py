@@ -38,7 +38,7 @@ def test_periodic_patch_only_takes_planar_terms():
 
 def test_presets_are_valid_and_list_their_terms():
     assert set(PRESETS) >= {"migration", "poiseuille", "shear"}
-    assert preset("migration").terms == ("osmotic", "polarized_tension", "bending", "friction")
+    assert preset("migration").terms == ("osmotic", "polarized_tension", "bending", "friction", "ale_mesh_motion")
     assert preset("poiseuille").terms == ("body_force", "viscosity")
     assert "friction+flow" in preset("shear").terms
     assert "bending" not in preset("migration", kappa=0.0).terms

@@ -121,3 +121,29 @@ def test_terms_that_are_off_are_never_computed(monkeypatch):
 def test_dt_none_uses_a_safety_fraction_of_the_estimate():
     sim = Simulation(Scene(level=2, dt_safety=0.4))
     assert sim.dt == pytest.approx(0.4 * sim.dt_stability)
+
+
+@pytest.mark.parametrize("motion", ["lagrangian", "ale"])
+def test_both_mesh_motions_give_the_closed_form_speed(motion):
+    res = case_migration(levels=[3, 4], overrides=[f"mesh_motion={motion}"])
+    speed = [r for r in res.rows if r["quantity"] == "centroid_speed"]
+    assert speed[-1]["rel_error"] <= 0.01
+
+
+def test_ale_keeps_the_mesh_healthy_over_two_diameters_of_travel():
+    """Lagrangian vertices crowd the rear until the run flickers (t ≈ 13 τ at 642 vertices);
+    ALE mesh motion carries the mesh along: the same scene runs 250 τ with the mesh unchanged."""
+    scene = preset("migration", level=3)
+    lag = Simulation(scene.replace(mesh_motion="lagrangian"))
+    with pytest.raises(SolverError):
+        lag.run(t_end=60.0)
+    assert lag.time < 30.0
+    sim = Simulation(scene)                               # preset: ALE
+    d0 = sim.diagnostics()
+    sim.run(t_end=250.0)
+    d = sim.diagnostics()
+    travel = d["centroid"][0] - d0["centroid"][0]
+    assert travel > 2 * 2 * scene.radius * 0.98           # ≈ two diameters at 0.159 l/τ
+    assert abs(travel / sim.time / migration_speed(0.4, 0.5, 10.0) - 1) < 0.01
+    assert d["min_angle_deg"] > d0["min_angle_deg"] - 0.5
+    assert abs(d["volume"] / d0["volume"] - 1) < 1e-4
