@@ -40,8 +40,8 @@ def _poiseuille(res, path):
     fig, ax = plt.subplots(figsize=(5, 4))
     ly = res.series["ly"]
     vmax = res.series["vmax_expected"]
-    for (y, vx), row in zip(res.series["profiles"], [r for r in res.rows if r["quantity"] == "v_max"]):
-        ax.plot(np.mod(y, ly), vx, ".", ms=3, label=f"simulated, N = {row['n_vertices']}")
+    for y, vx, n, jit in res.series["profiles"]:
+        ax.plot(np.mod(y, ly), vx, ".", ms=3, label=f"N = {n}" + (f", jitter {jit:g}" if jit else ""))
     yy = np.linspace(0, ly, 400)
     f = vmax * 32.0 / ly ** 2            # f/η_s from v_max
     ax.plot(yy, poiseuille_profile(yy, f, ly, 1.0), "k-", lw=1, label="closed form")

@@ -113,7 +113,7 @@ class BlowupMonitor:
 
     def check_geometry(self, n_flipped, min_face_area, area_floor, volume, volume_prev, closed,
                        step, time, diag):
-        if not np.isfinite(volume) or not np.isfinite(min_face_area):
+        if not np.isfinite(min_face_area) or (closed and not np.isfinite(volume)):
             raise NonFiniteError("positions became non-finite", step=step, time=time, diagnostics=diag)
         if n_flipped:
             raise InvertedFaceError(f"{n_flipped} face normal(s) flipped in one step (tangled mesh)",

@@ -114,10 +114,10 @@ class Simulation:
         if scene.has_viscosity:
             from .dissipation import VelocitySolver, ViscousOperator
             self._viscous = ViscousOperator(self.topology, scene.eta_s, scene.zeta_s)
-            gauge = None
+            self._gauge = None
             if scene.xi == 0:
-                gauge = "planar" if mesh.is_periodic else "rigid"
-            self._velocity_solver = VelocitySolver(self._viscous, gauge=gauge, rtol=scene.solve_rtol)
+                self._gauge = "planar" if mesh.is_periodic else "rigid"
+            self._velocity_solver = VelocitySolver(self._viscous, rtol=scene.solve_rtol)
         self.last_solve_iterations = 0
 
         passive = (getattr(self.tension, "is_uniform", False) and (self.flow.is_zero or scene.xi == 0)
@@ -228,14 +228,14 @@ class Simulation:
             rhs = self._forces.copy()
             if ue is not None:
                 rhs += s.xi * A[:, None] * ue
-            self._viscous.assemble(self.mesh.corner_positions(x))
-            x0 = self._v_prev if self._v_prev is not None else np.zeros_like(x)
-            v, iters, res, ok = self._velocity_solver.solve(s.xi, A, rhs, x0, positions=x)
-            self.last_solve_iterations = iters
-            if not ok:
+            self._viscous.assemble_from_vertices(x, self.mesh.face_shifts)
+            result = self._velocity_solver.solve(rhs, A, s.xi, self._v_prev, gauge=self._gauge, positions=x)
+            v = result.v
+            self.last_solve_iterations = result.iterations
+            if not result.converged:
                 raise LinearSolveError(f"viscous velocity solve did not converge (relative residual "
-                                       f"{res:.3g} after {iters} iterations)", step=self.step_count,
-                                       time=self.time, diagnostics=self._short_diag())
+                                       f"{result.rel_residual:.3g} after {result.iterations} iterations)",
+                                       step=self.step_count, time=self.time, diagnostics=self._short_diag())
         self._v = v
         return v
 
@@ -308,14 +308,14 @@ class Simulation:
 
     # -- analysis ------------------------------------------------------------------------------
     def force_at(self, x: np.ndarray) -> np.ndarray:
-        """Internal + body forces (N, 3) at positions ``x`` with the current Γ frozen."""
+        """Internal forces (N, 3) at positions ``x`` with the current Γ frozen (no body force)."""
         A = np.empty(x.shape[0])
         nrm = np.empty_like(self._normals)
         g = self._geometry(x, A, nrm, check_flips=False)
         out = np.empty_like(x)
         if self.force_model.tension_on:
             self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)
-        self.force_model.evaluate(x, A, g["volume"], self._gamma, out)
+        self.force_model.evaluate(x, A, g["volume"], self._gamma, out, include_body_force=False)
         return out
 
     def _mobility_solve(self, rhs, inner):
@@ -323,8 +323,8 @@ class Simulation:
         if self._viscous is None:
             z = rhs / (s.xi * self._A[:, None])
             return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
-        self._viscous.assemble(self.mesh.corner_positions(self._x))
-        z, _, _, _ = self._velocity_solver.solve(s.xi, self._A, rhs, np.zeros_like(rhs), positions=self._x)
+        self._viscous.assemble_from_vertices(self._x, self.mesh.face_shifts)
+        z = self._velocity_solver.solve(rhs, self._A, s.xi, None, gauge=self._gauge, positions=self._x).v
         a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
         return z, float(a_inner)
 

@@ -57,7 +57,9 @@ class CounterflowSlabs:
 
     def density(self, X: np.ndarray) -> np.ndarray:
         s = np.sign(np.sin(2.0 * np.pi * X[:, 1] / self.ly))
-        s[np.isclose(np.mod(X[:, 1], self.ly / 2.0), 0.0, atol=1e-9 * self.ly)] = 0.0
+        # rows on a slab boundary (y = 0, L_y/2 mod L_y) carry no force, from either side
+        d = np.mod(X[:, 1], self.ly / 2.0)
+        s[np.minimum(d, self.ly / 2.0 - d) <= 1e-9 * self.ly] = 0.0
         b = np.zeros_like(X)
         b[:, 0] = self.f * s
         return b
@@ -95,11 +97,13 @@ class ForceModel:
         return self.tension_on or self.kappa > 0 or self.pi0 > 0
 
     def evaluate(self, X: np.ndarray, A: np.ndarray, volume: float, gamma: np.ndarray | None,
-                 out: np.ndarray) -> Energies:
+                 out: np.ndarray, include_body_force: bool = True) -> Energies:
         """Write forces (N, 3) into ``out`` and return the energies.
 
         ``A`` are the vertex areas and ``volume`` the enclosed volume of ``X`` (from the
         geometry pass); ``gamma`` (N,) the frozen tension, ignored when tension is off.
+        The body force is given data (its s(y) and A_i frozen), so the stability analysis
+        leaves it out (``include_body_force=False``).
         """
         t = self.topology
         out[:] = 0.0
@@ -124,7 +128,7 @@ class ForceModel:
             en.osmotic = -self.pi0 * self.v_ref * np.log(volume / self.v_ref)
         if self.needs_face_pass:
             add_area_volume_gradient(X, t.faces, w, -1.0, p, out)
-        if self.body_force is not None:
+        if self.body_force is not None and include_body_force:
             out += A[:, None] * self.body_force.density(X)
         return en
 

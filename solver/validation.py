@@ -147,8 +147,14 @@ def case_migration(levels=None, overrides=(), viscous=False, t_end=2.0):
     return res
 
 
-def case_poiseuille(levels=None, overrides=(), steps=20):
-    """A1 planar Poiseuille flow: v_max and the RMS profile error (level = lattice refinement)."""
+def case_poiseuille(levels=None, overrides=(), steps=20, jitter=0.2, seed=1):
+    """A1 planar Poiseuille flow: v_max and the RMS profile error (level = lattice refinement).
+
+    Each level runs the regular A1 lattice (where the P1 operator is nodally exact) and a lattice
+    whose vertices are jittered in-plane by ``jitter`` × spacing (mesh heterogeneity, as after
+    remeshing; the errors then come from the discretisation).
+    """
+    from .mesh import periodic_patch
     levels = levels or [2]
     base = preset("poiseuille").with_overrides(list(overrides))
     res = CaseResult("poiseuille")
@@ -157,19 +163,24 @@ def case_poiseuille(levels=None, overrides=(), steps=20):
     for L in levels:
         nx = 3 * 2 ** L                       # level 2 -> 12 vertices per row (the A1-like lattice)
         scene = base.replace(patch_nx=nx)
-        sim = Simulation(scene)
-        sim.step(steps)
-        x = np.asarray(sim.vertices)
-        v = sim.velocities
-        prof = analytic.poiseuille_profile(x[:, 1], base.body_force, ly, base.eta_s)
-        vmax_sim = 0.5 * (v[:, 0].max() - v[:, 0].min())
-        rms = float(np.sqrt(np.mean((v[:, 0] - prof) ** 2)))
-        res.add(L, sim.mesh.n_vertices, "v_max", vmax_sim, vmax_exp, tolerance=0.01)
-        res.add(L, sim.mesh.n_vertices, "profile_rms/v_max", rms / vmax_exp, 0.0, tolerance=0.02,
-                error_kind="absolute")
-        res.add(L, sim.mesh.n_vertices, "max|v_z|/v_max", np.abs(v[:, 2]).max() / vmax_exp, 0.0,
-                tolerance=1e-10, error_kind="absolute")
-        res.series.setdefault("profiles", []).append((x[:, 1].copy(), v[:, 0].copy()))
+        for jit in (0.0, jitter):
+            mesh = periodic_patch(lx, ly, nx, 2 * nx, jitter=jit, rng=np.random.default_rng(seed))
+            sim = Simulation(scene, mesh=mesh)
+            sim.step(steps)
+            x = np.asarray(sim.vertices)
+            v = sim.velocities
+            prof = analytic.poiseuille_profile(x[:, 1], base.body_force, ly, base.eta_s)
+            vmax_sim = 0.5 * (v[:, 0].max() - v[:, 0].min())
+            rms = float(np.sqrt(np.mean((v[:, 0] - prof) ** 2)))
+            tag = "" if jit == 0 else f" (jitter {jit:g})"
+            # tolerances hold from the A1 resolution (level 2: 12 x 24 vertices) up
+            tol_v, tol_rms = (0.01, 0.02) if (L >= 2 or jit == 0) else (None, None)
+            res.add(L, sim.mesh.n_vertices, "v_max" + tag, vmax_sim, vmax_exp, tolerance=tol_v)
+            res.add(L, sim.mesh.n_vertices, "profile_rms/v_max" + tag, rms / vmax_exp, 0.0, tolerance=tol_rms,
+                    error_kind="absolute")
+            res.add(L, sim.mesh.n_vertices, "max|v_z|/v_max" + tag, np.abs(v[:, 2]).max() / vmax_exp, 0.0,
+                    tolerance=1e-10, error_kind="absolute")
+            res.series.setdefault("profiles", []).append((x[:, 1].copy(), v[:, 0].copy(), sim.mesh.n_vertices, jit))
     res.series["vmax_expected"] = vmax_exp
     res.series["ly"] = ly
     return res

@@ -1,0 +1,1072 @@
+"""Membrane viscosity (P1 Boussinesq–Scriven, physics.md §2.3) and the velocity solve (§2.4).
+
+The discrete velocity equation is ``(xi*M + K) v = b`` with ``M = diag(A_i) ⊗ I3`` (lumped
+barycentric vertex areas), ``xi >= 0`` the friction coefficient and ``K`` the P1 finite-element
+Boussinesq–Scriven viscosity matrix (``3N × 3N``, vertex-major, DOF ``3*i + c``).
+
+Element matrix
+--------------
+Per triangle T (corners a, b, c; area ``a_T``; unit normal ``n``; ``P = I - n nᵀ``; P1 gradients
+``g_a = (∂a_T/∂p_a)/a_T`` with ``∂a_T/∂p_a = ½ n × (p_c - p_b)``), the rate of strain is
+``D = ½(P G + Gᵀ P)`` with ``G = Σ_a v_a g_aᵀ`` and the element dissipation is
+``R_T = a_T [eta_s D:D + (zeta_s - eta_s)/2 (tr D)²]``.  Because the ``g_a`` are tangential
+(``G P = G``, ``tr D = Σ_a v_a·g_a``), ``½ vᵀ K v = Σ_T R_T`` gives the 3×3 blocks
+
+    K_ab = a_T [ eta_s (g_a·g_b) P + eta_s g_b g_aᵀ + (zeta_s - eta_s) g_a g_bᵀ ],
+
+(the three terms come from ``(PG):(PG)``, ``(PG):(GᵀP)`` and ``(tr D)²``); ``K_ba = K_abᵀ``.
+Rigid motions give ``P G`` antisymmetric, hence ``D = 0`` exactly: they span the null space
+on a closed mesh.  On a flat mesh every normal velocity field is also in the null space.
+
+Choice of solver
+----------------
+The geometry, hence ``K`` and ``M``, changes every time step, so a sparse factorization would
+have to be redone every step (about 100 ms at 2562 vertices with scipy ``splu``) or lagged
+(used as a preconditioner for a slightly different matrix).  The velocity changes little from
+step to step, so we use conjugate gradients warm-started from the previous step's velocity,
+written entirely in numba (one call per solve, no Python per iteration) on a BSR-like block
+matrix whose per-face block slots are computed once per topology.  Two preconditioners share
+the same 3×3 diagonal blocks of ``xi M + K`` (+ gauge terms):
+
+* ``"jacobi"``: block Jacobi (inverted diagonal blocks), two fused passes per iteration;
+* ``"ssor"`` (default): symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with Eisenstat's
+  trick, so an iteration costs one backward plus one forward sweep (about one matvec).  It
+  needs half the iterations of block Jacobi and is 1.4–1.5× faster in wall time for ``xi > 0``.
+
+Measured on the 2-core Xeon dev box, single thread, icosphere radius 10, ``xi = 0.5``,
+``eta_s = zeta_s = 1``, rtol 1e-10, b = A_i × (random quadratic polynomial of x/R), 40 steps in
+which the positions are scaled radially by ``1 + 1e-4·N(0,1)`` per vertex and each solve is
+warm-started from the previous velocity (medians; ``assemble`` = :meth:`ViscousOperator.assemble`
+from ready corners; ``mesh.corner_positions`` costs another 0.04 / 0.14 / 0.6 ms, which
+:meth:`ViscousOperator.assemble_from_vertices` avoids):
+
+    =====  ========  ======================  ======================  ===========
+    N      assemble  ssor solve (iters)      jacobi solve (iters)    splu
+    =====  ========  ======================  ======================  ===========
+    642    0.08 ms   0.31 ms (12; cold 17)   0.48 ms (24; cold 35)   15 ms
+    2562   0.32 ms   2.5 ms (23; cold 33)    3.8 ms (49; cold 71)    97 ms
+    10242  1.8 ms    27 ms (48; cold 66)     37 ms (108; cold 146)   800 ms
+    =====  ========  ======================  ======================  ===========
+
+So assemble + solve at 2562 vertices is about 2.8 ms (ssor) / 4.1 ms (jacobi), above the 2 ms
+goal: this vertex-wise radial noise leaves a warm-start residual of about 1e-2·||b||, and the
+iteration count grows like ``ell_h / h`` (``ell_h = sqrt(eta_s/xi)``, hydrodynamic length) as
+block preconditioners cannot remove the ``O((ell_h/h)²)`` conditioning.  With rtol 1e-8 the
+ssor solve takes 1.9 ms (16 iterations).  A smooth perturbation instead of per-vertex noise
+saves only a few iterations.
+
+``xi = 0`` (gauge-fixed, below) is much worse conditioned: cold solves on the unperturbed
+sphere took 130 (ssor) / 177 (jacobi) iterations, about 18 ms, at 2562 vertices and 265 / 372
+iterations, about 0.2 s, at 10242.  Beware that ``K`` itself becomes nearly singular beyond the
+rigid modes when vertex stars are nearly flat (normal motion of a flat star does not stretch
+any edge to first order): radial noise comparable to the vertex sagitta ``h²/2R`` drives the
+7th eigenvalue of ``K`` down to 1e-12 of the largest (642 vertices, 1 % noise).  In the benchmark
+above run at ``xi = 0`` with 10242 vertices the velocity then grew about 10× per step and CG
+stalled after 3 steps (reported as ``converged=False``).  That is a property of the model at
+``xi = 0``, not of the solver.
+
+Gauge for ``xi = 0``
+--------------------
+``K`` is singular; the physical answer is the ``xi -> 0+`` limit, which is the solution with
+``Nᵀ M v = 0`` for a null-space basis ``N`` of ``K``.  We solve the SPD system
+``(K + alpha P_N) v = b`` with ``P_N = M N (Nᵀ M N)⁻¹ Nᵀ M`` and ``b`` projected onto the range
+of ``K``; it has the same solution as the constrained problem.  ``P_N`` is applied inside the
+CG matvec as a rank-k update (``P_N = U Uᵀ`` with ``U = M N L⁻ᵀ``, ``Nᵀ M N = L Lᵀ``) and,
+after convergence, the solution is M-projected onto the gauge exactly.
+
+* ``gauge="rigid"`` (closed surface): the 6 rigid motions (translations and ``ω × (x - c)``
+  about the area centroid ``c``, from the current vertex positions).
+* ``gauge="planar"`` (flat doubly periodic patch in the xy-plane): the x- and y-translations
+  (rank 2) plus every purely normal (z) field, whose ``P_N`` term is diagonal: ``alpha A_i``
+  on the zz entry of each diagonal block.  The result has ``v_z = 0``.  This assumes the patch
+  is flat; it is exact only then.
+
+Units: lengths L, ``eta_s, zeta_s`` in force·time/length (2D viscosities), ``xi`` in
+force·time/length³, areas L², ``b`` in force, ``v`` in L/time, ``K`` in force·time/length.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+# fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
+_FM = {"nsz", "arcp", "contract", "reassoc"}
+
+__all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
+           "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis"]
+
+
+# ------------------------------------------------------------------------------------------
+# numba kernels: assembly
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _build_slots(faces, ptr, idx):
+    """Block slot of (faces[f, a], faces[f, b]) in the CSR block pattern; diagonal slots."""
+    n_f = faces.shape[0]
+    n = ptr.shape[0] - 1
+    slots = np.empty((n_f, 3, 3), dtype=np.int64)
+    for f in range(n_f):
+        for a in range(3):
+            i = faces[f, a]
+            for b in range(3):
+                j = faces[f, b]
+                s = -1
+                for k in range(ptr[i], ptr[i + 1]):
+                    if idx[k] == j:
+                        s = k
+                        break
+                slots[f, a, b] = s
+    diag = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        s = -1
+        for k in range(ptr[i], ptr[i + 1]):
+            if idx[k] == i:
+                s = k
+                break
+        diag[i] = s
+    return slots, diag
+
+
+@njit(cache=True, inline="always", fastmath=_FM)
+def _add_diag_block(bl, o, w, eta, dz, ax, ay, az, pxx, pxy, pxz, pyy, pyz, pzz):
+    """bl[o:o+9] += K_aa = w [eta |d_a|² P + zeta_s d_a d_aᵀ]   (w = 1/a_T, dz = zeta_s - eta_s)."""
+    e = eta * (ax * ax + ay * ay + az * az)
+    c = eta + dz
+    k00 = w * (e * pxx + c * ax * ax)
+    k11 = w * (e * pyy + c * ay * ay)
+    k22 = w * (e * pzz + c * az * az)
+    k01 = w * (e * pxy + c * ax * ay)
+    k02 = w * (e * pxz + c * ax * az)
+    k12 = w * (e * pyz + c * ay * az)
+    bl[o] += k00
+    bl[o + 1] += k01
+    bl[o + 2] += k02
+    bl[o + 3] += k01
+    bl[o + 4] += k11
+    bl[o + 5] += k12
+    bl[o + 6] += k02
+    bl[o + 7] += k12
+    bl[o + 8] += k22
+
+
+@njit(cache=True, inline="always", fastmath=_FM)
+def _add_offdiag_pair(bl, o, ot, w, eta, dz, ax, ay, az, bx, by, bz, pxx, pxy, pxz, pyy, pyz, pzz):
+    """bl[o:o+9] += K_ab = w [eta (d_a·d_b) P + eta d_b d_aᵀ + dz d_a d_bᵀ]; bl[ot:ot+9] += K_abᵀ."""
+    we = w * eta * (ax * bx + ay * by + az * bz)
+    ax, ay, az = w * ax, w * ay, w * az
+    k00 = we * pxx + eta * bx * ax + dz * ax * bx
+    k01 = we * pxy + eta * bx * ay + dz * ax * by
+    k02 = we * pxz + eta * bx * az + dz * ax * bz
+    k10 = we * pxy + eta * by * ax + dz * ay * bx
+    k11 = we * pyy + eta * by * ay + dz * ay * by
+    k12 = we * pyz + eta * by * az + dz * ay * bz
+    k20 = we * pxz + eta * bz * ax + dz * az * bx
+    k21 = we * pyz + eta * bz * ay + dz * az * by
+    k22 = we * pzz + eta * bz * az + dz * az * bz
+    bl[o] += k00
+    bl[o + 1] += k01
+    bl[o + 2] += k02
+    bl[o + 3] += k10
+    bl[o + 4] += k11
+    bl[o + 5] += k12
+    bl[o + 6] += k20
+    bl[o + 7] += k21
+    bl[o + 8] += k22
+    bl[ot] += k00
+    bl[ot + 1] += k10
+    bl[ot + 2] += k20
+    bl[ot + 3] += k01
+    bl[ot + 4] += k11
+    bl[ot + 5] += k21
+    bl[ot + 6] += k02
+    bl[ot + 7] += k12
+    bl[ot + 8] += k22
+
+
+@njit(cache=True, fastmath=_FM)
+def _assemble(x, corner_idx, shifts, use_shifts, offs, bl, face_area, eta, zeta):
+    """Refill the flat block array ``bl`` (9 nnzb,) and the face areas (F,).
+
+    Corner c of face f is at ``x[corner_idx[f, c]] (+ shifts[f, c] if use_shifts)``: either
+    ``x`` = vertex positions (N, 3) with ``corner_idx`` = faces, or ``x`` = the unwrapped
+    corners reshaped to (3F, 3) with ``corner_idx = arange(3F).reshape(F, 3)``.
+    ``offs[f]`` = 9 × block slots of face f in the order (00, 11, 22, 01, 10, 12, 21, 20, 02).
+    Off-diagonal blocks are computed once per pair and written transposed to the mirror slot,
+    so the assembled matrix is exactly (bitwise) symmetric.
+    """
+    bl[:] = 0.0
+    dz = zeta - eta
+    for f in range(corner_idx.shape[0]):
+        i0, i1, i2 = corner_idx[f, 0], corner_idx[f, 1], corner_idx[f, 2]
+        x0, y0, z0 = x[i0, 0], x[i0, 1], x[i0, 2]
+        x1, y1, z1 = x[i1, 0], x[i1, 1], x[i1, 2]
+        x2, y2, z2 = x[i2, 0], x[i2, 1], x[i2, 2]
+        if use_shifts:
+            x0 += shifts[f, 0, 0]
+            y0 += shifts[f, 0, 1]
+            z0 += shifts[f, 0, 2]
+            x1 += shifts[f, 1, 0]
+            y1 += shifts[f, 1, 1]
+            z1 += shifts[f, 1, 2]
+            x2 += shifts[f, 2, 0]
+            y2 += shifts[f, 2, 1]
+            z2 += shifts[f, 2, 2]
+        ux, uy, uz = x1 - x0, y1 - y0, z1 - z0
+        vx, vy, vz = x2 - x0, y2 - y0, z2 - z0
+        cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        ln = np.sqrt(cx * cx + cy * cy + cz * cz)          # = 2 a_T
+        face_area[f] = 0.5 * ln
+        il = 1.0 / ln
+        nx, ny, nz = cx * il, cy * il, cz * il
+        # d_a = ∂a_T/∂p_a = ½ n × (p_c − p_b), (a, b, c) cyclic; Σ_a d_a = 0
+        ex, ey, ez = x2 - x1, y2 - y1, z2 - z1
+        d0x, d0y, d0z = 0.5 * (ny * ez - nz * ey), 0.5 * (nz * ex - nx * ez), 0.5 * (nx * ey - ny * ex)
+        ex, ey, ez = x0 - x2, y0 - y2, z0 - z2
+        d1x, d1y, d1z = 0.5 * (ny * ez - nz * ey), 0.5 * (nz * ex - nx * ez), 0.5 * (nx * ey - ny * ex)
+        d2x, d2y, d2z = -d0x - d1x, -d0y - d1y, -d0z - d1z
+        pxx, pxy, pxz = 1.0 - nx * nx, -nx * ny, -nx * nz
+        pyy, pyz, pzz = 1.0 - ny * ny, -ny * nz, 1.0 - nz * nz
+        w = 2.0 * il                                          # 1 / a_T (a_T g_a g_bᵀ = d_a d_bᵀ / a_T)
+        _add_diag_block(bl, offs[f, 0], w, eta, dz, d0x, d0y, d0z, pxx, pxy, pxz, pyy, pyz, pzz)
+        _add_diag_block(bl, offs[f, 1], w, eta, dz, d1x, d1y, d1z, pxx, pxy, pxz, pyy, pyz, pzz)
+        _add_diag_block(bl, offs[f, 2], w, eta, dz, d2x, d2y, d2z, pxx, pxy, pxz, pyy, pyz, pzz)
+        _add_offdiag_pair(bl, offs[f, 3], offs[f, 4], w, eta, dz, d0x, d0y, d0z, d1x, d1y, d1z,
+                          pxx, pxy, pxz, pyy, pyz, pzz)
+        _add_offdiag_pair(bl, offs[f, 5], offs[f, 6], w, eta, dz, d1x, d1y, d1z, d2x, d2y, d2z,
+                          pxx, pxy, pxz, pyy, pyz, pzz)
+        _add_offdiag_pair(bl, offs[f, 7], offs[f, 8], w, eta, dz, d2x, d2y, d2z, d0x, d0y, d0z,
+                          pxx, pxy, pxz, pyy, pyz, pzz)
+
+
+@njit(cache=True)
+def _face_areas(corners, out):
+    for f in range(corners.shape[0]):
+        ux = corners[f, 1, 0] - corners[f, 0, 0]
+        uy = corners[f, 1, 1] - corners[f, 0, 1]
+        uz = corners[f, 1, 2] - corners[f, 0, 2]
+        vx = corners[f, 2, 0] - corners[f, 0, 0]
+        vy = corners[f, 2, 1] - corners[f, 0, 1]
+        vz = corners[f, 2, 2] - corners[f, 0, 2]
+        cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        out[f] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+@njit(cache=True)
+def _scatter_vertex_areas(faces, face_area, out):
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    for f in range(faces.shape[0]):
+        a3 = face_area[f] / 3.0
+        out[faces[f, 0]] += a3
+        out[faces[f, 1]] += a3
+        out[faces[f, 2]] += a3
+
+
+# ------------------------------------------------------------------------------------------
+# numba kernels: linear algebra
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, fastmath=_FM)
+def _bsr_matvec(ptr, idx, blocks, v, out):
+    """out = K v for the block matrix; returns v·out."""
+    vkv = 0.0
+    for i in range(ptr.shape[0] - 1):
+        y0 = 0.0
+        y1 = 0.0
+        y2 = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            w0, w1, w2 = v[j, 0], v[j, 1], v[j, 2]
+            y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        out[i, 0] = y0
+        out[i, 1] = y1
+        out[i, 2] = y2
+        vkv += v[i, 0] * y0 + v[i, 1] * y1 + v[i, 2] * y2
+    return vkv
+
+
+@njit(cache=True, fastmath=_FM)
+def _lowrank_coef(U, v, c):
+    """c = Uᵀ v for U (N, 3, k)."""
+    nk = U.shape[2]
+    for m in range(nk):
+        c[m] = 0.0
+    for i in range(v.shape[0]):
+        for m in range(nk):
+            c[m] += U[i, 0, m] * v[i, 0] + U[i, 1, m] * v[i, 1] + U[i, 2, m] * v[i, 2]
+
+
+@njit(cache=True, fastmath=_FM)
+def _apply(ptr, idx, blocks, xia, zzs, U, alpha, c, v, out):
+    """out = (xi M + K + zz shift + alpha U Uᵀ) v, with c = Uᵀ v precomputed; returns v·out."""
+    nk = U.shape[2]
+    vav = 0.0
+    for i in range(ptr.shape[0] - 1):
+        w = xia[i]
+        y0 = w * v[i, 0]
+        y1 = w * v[i, 1]
+        y2 = (w + zzs[i]) * v[i, 2]
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            w0, w1, w2 = v[j, 0], v[j, 1], v[j, 2]
+            y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        for m in range(nk):
+            am = alpha * c[m]
+            y0 += am * U[i, 0, m]
+            y1 += am * U[i, 1, m]
+            y2 += am * U[i, 2, m]
+        out[i, 0] = y0
+        out[i, 1] = y1
+        out[i, 2] = y2
+        vav += v[i, 0] * y0 + v[i, 1] * y1 + v[i, 2] * y2
+    return vav
+
+
+@njit(cache=True)
+def _diag_blocks(blocks, diag, xia, zzs, U, alpha, with_lowrank, dmat, dinv, dshift):
+    """Diagonal 3×3 blocks of the system matrix and their inverses.
+
+    ``dmat[i] = K_ii + xi A_i I + zzs_i e_z e_zᵀ (+ alpha U_i U_iᵀ if with_lowrank) + dshift_i I``
+    where ``dshift_i`` is 0 unless the block is numerically singular (a flat vertex star with
+    xi = 0), in which case a tiny multiple of its trace keeps the preconditioner SPD.
+    """
+    nk = U.shape[2]
+    for i in range(diag.shape[0]):
+        s = diag[i]
+        a00 = blocks[s, 0, 0] + xia[i]
+        a11 = blocks[s, 1, 1] + xia[i]
+        a22 = blocks[s, 2, 2] + xia[i] + zzs[i]
+        a01 = blocks[s, 0, 1]
+        a02 = blocks[s, 0, 2]
+        a12 = blocks[s, 1, 2]
+        if with_lowrank:
+            for m in range(nk):
+                u0, u1, u2 = U[i, 0, m], U[i, 1, m], U[i, 2, m]
+                a00 += alpha * u0 * u0
+                a11 += alpha * u1 * u1
+                a22 += alpha * u2 * u2
+                a01 += alpha * u0 * u1
+                a02 += alpha * u0 * u2
+                a12 += alpha * u1 * u2
+        sh = 0.0
+        for attempt in range(2):
+            b00, b11, b22 = a00 + sh, a11 + sh, a22 + sh
+            c00 = b11 * b22 - a12 * a12
+            c01 = a02 * a12 - a01 * b22
+            c02 = a01 * a12 - a02 * b11
+            c11 = b00 * b22 - a02 * a02
+            c12 = a01 * a02 - b00 * a12
+            c22 = b00 * b11 - a01 * a01
+            det = b00 * c00 + a01 * c01 + a02 * c02
+            m3 = (a00 + a11 + a22) / 3.0
+            if det > 1e-12 * m3 * m3 * m3 or attempt == 1:
+                break
+            sh = 1e-6 * m3
+        dshift[i] = sh
+        dmat[i, 0, 0] = b00
+        dmat[i, 0, 1] = a01
+        dmat[i, 0, 2] = a02
+        dmat[i, 1, 0] = a01
+        dmat[i, 1, 1] = b11
+        dmat[i, 1, 2] = a12
+        dmat[i, 2, 0] = a02
+        dmat[i, 2, 1] = a12
+        dmat[i, 2, 2] = b22
+        inv = 1.0 / det
+        dinv[i, 0, 0] = c00 * inv
+        dinv[i, 0, 1] = c01 * inv
+        dinv[i, 0, 2] = c02 * inv
+        dinv[i, 1, 0] = c01 * inv
+        dinv[i, 1, 1] = c11 * inv
+        dinv[i, 1, 2] = c12 * inv
+        dinv[i, 2, 0] = c02 * inv
+        dinv[i, 2, 1] = c12 * inv
+        dinv[i, 2, 2] = c22 * inv
+
+
+@njit(cache=True, fastmath=_FM)
+def _precondition(dinv, r, z):
+    """z = Dinv r; returns (r·z, r·r)."""
+    rz = 0.0
+    rr = 0.0
+    for i in range(r.shape[0]):
+        r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
+        z0 = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
+        z1 = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
+        z2 = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rz += r0 * z0 + r1 * z1 + r2 * z2
+        rr += r0 * r0 + r1 * r1 + r2 * r2
+    return rz, rr
+
+
+@njit(cache=True, fastmath=_FM)
+def _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q):
+    """r = b - A x; returns r·r."""
+    _lowrank_coef(U, x, c)
+    _apply(ptr, idx, blocks, xia, zzs, U, alpha, c, x, q)
+    rr = 0.0
+    for i in range(b.shape[0]):
+        for d in range(3):
+            t = b[i, d] - q[i, d]
+            r[i, d] = t
+            rr += t * t
+    return rr
+
+
+@njit(cache=True, fastmath=_FM)
+def _pcg_jacobi(ptr, idx, blocks, xia, zzs, U, alpha, dinv, b, x, r, z, p, q, c, rtol, maxiter):
+    """Block-Jacobi preconditioned CG on (xi M + K + gauge) x = b, warm-started from x.
+
+    Two fused passes per iteration: (1) ``w = A z`` row by row, immediately folded into
+    ``p = z + beta p`` and ``q = A p = w + beta q`` (so no separate matvec of p), with the
+    dot ``p·q``; (2) ``x += a p``, ``r -= a q``, ``z = Dinv r`` with ``r·z``, ``r·r`` and
+    ``c = Uᵀ z``.  Stops when the *true* residual satisfies ``||b - A x|| <= rtol ||b||``
+    (the recursive residual is re-verified; CG restarts from the true residual if they
+    disagree).  Returns ``(iterations, rel_res, ok)``.
+    """
+    n = b.shape[0]
+    nk = U.shape[2]
+    bb = 0.0
+    for i in range(n):
+        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
+    bnorm = np.sqrt(bb)
+    if bnorm == 0.0:
+        x[:, :] = 0.0
+        return 0, 0.0, True
+    tol = rtol * bnorm
+    rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+    if np.sqrt(rr) <= tol:
+        return 0, np.sqrt(rr) / bnorm, True
+    rz, rr = _precondition(dinv, r, z)
+    _lowrank_coef(U, z, c)
+    beta = 0.0
+    first = True                       # first iteration: p = z, q = A z
+    it = 0
+    ok = False
+    while it < maxiter:
+        # pass 1: w = A z; p = z + beta p; q = w + beta q; pq = p·q
+        pq = 0.0
+        for i in range(n):
+            w = xia[i]
+            y0 = w * z[i, 0]
+            y1 = w * z[i, 1]
+            y2 = (w + zzs[i]) * z[i, 2]
+            for k in range(ptr[i], ptr[i + 1]):
+                j = idx[k]
+                w0, w1, w2 = z[j, 0], z[j, 1], z[j, 2]
+                y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+                y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+                y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+            for m in range(nk):
+                am = alpha * c[m]
+                y0 += am * U[i, 0, m]
+                y1 += am * U[i, 1, m]
+                y2 += am * U[i, 2, m]
+            if first:                  # explicit, so stale NaN in reused buffers cannot leak
+                p0, p1, p2 = z[i, 0], z[i, 1], z[i, 2]
+                q0, q1, q2 = y0, y1, y2
+            else:
+                p0 = z[i, 0] + beta * p[i, 0]
+                p1 = z[i, 1] + beta * p[i, 1]
+                p2 = z[i, 2] + beta * p[i, 2]
+                q0 = y0 + beta * q[i, 0]
+                q1 = y1 + beta * q[i, 1]
+                q2 = y2 + beta * q[i, 2]
+            p[i, 0] = p0
+            p[i, 1] = p1
+            p[i, 2] = p2
+            q[i, 0] = q0
+            q[i, 1] = q1
+            q[i, 2] = q2
+            pq += p0 * q0 + p1 * q1 + p2 * q2
+        if not (pq > 0.0) or not (rz > 0.0):       # breakdown, non-SPD or NaN
+            break
+        a = rz / pq
+        # pass 2: x += a p; r -= a q; z = Dinv r; c = Uᵀ z
+        rz_new = 0.0
+        rr = 0.0
+        for m in range(nk):
+            c[m] = 0.0
+        for i in range(n):
+            x[i, 0] += a * p[i, 0]
+            x[i, 1] += a * p[i, 1]
+            x[i, 2] += a * p[i, 2]
+            r0 = r[i, 0] - a * q[i, 0]
+            r1 = r[i, 1] - a * q[i, 1]
+            r2 = r[i, 2] - a * q[i, 2]
+            r[i, 0] = r0
+            r[i, 1] = r1
+            r[i, 2] = r2
+            z0 = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
+            z1 = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
+            z2 = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
+            z[i, 0] = z0
+            z[i, 1] = z1
+            z[i, 2] = z2
+            rz_new += r0 * z0 + r1 * z1 + r2 * z2
+            rr += r0 * r0 + r1 * r1 + r2 * r2
+            for m in range(nk):
+                c[m] += U[i, 0, m] * z0 + U[i, 1, m] * z1 + U[i, 2, m] * z2
+        it += 1
+        if np.sqrt(rr) <= tol:
+            rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+            if np.sqrt(rr) <= tol:
+                ok = True
+                break
+            # recursive residual drifted from the true one: restart from the true residual
+            rz, rr = _precondition(dinv, r, z)
+            _lowrank_coef(U, z, c)
+            first = True
+            continue
+        beta = rz_new / rz
+        rz = rz_new
+        first = False
+    if not ok:
+        rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+    return it, np.sqrt(rr) / bnorm, ok
+
+
+@njit(cache=True, fastmath=_FM)
+def _forward_sweep(ptr, idx, diag, blocks, dinv, r, out):
+    """out = (D + L)⁻¹ r (block forward substitution; L = strictly lower blocks)."""
+    for i in range(r.shape[0]):
+        s0, s1, s2 = r[i, 0], r[i, 1], r[i, 2]
+        for k in range(ptr[i], diag[i]):
+            j = idx[k]
+            w0, w1, w2 = out[j, 0], out[j, 1], out[j, 2]
+            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        out[i, 0] = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
+        out[i, 1] = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
+        out[i, 2] = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+
+
+@njit(cache=True, fastmath=_FM)
+def _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z):
+    """rh = (D + L)⁻¹ r, z = D rh; returns (rh·z, z·z)."""
+    _forward_sweep(ptr, idx, diag, blocks, dinv, r, rh)
+    rz = 0.0
+    zz = 0.0
+    for i in range(r.shape[0]):
+        h0, h1, h2 = rh[i, 0], rh[i, 1], rh[i, 2]
+        z0 = dmat[i, 0, 0] * h0 + dmat[i, 0, 1] * h1 + dmat[i, 0, 2] * h2
+        z1 = dmat[i, 1, 0] * h0 + dmat[i, 1, 1] * h1 + dmat[i, 1, 2] * h2
+        z2 = dmat[i, 2, 0] * h0 + dmat[i, 2, 1] * h1 + dmat[i, 2, 2] * h2
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rz += h0 * z0 + h1 * z1 + h2 * z2
+        zz += z0 * z0 + z1 * z1 + z2 * z2
+    return rz, zz
+
+
+@njit(cache=True, fastmath=_FM)
+def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b, x,
+              r, rh, z, p, t, w, q, c, rtol, maxiter):
+    """CG with the symmetric block Gauss–Seidel preconditioner ``M = (D'+L) D'⁻¹ (D'+Lᵀ)``.
+
+    ``D' = dmat`` are the diagonal blocks (``+ dshift I``, normally 0), ``L`` the strictly lower
+    blocks.  Eisenstat's trick: CG runs on ``Â = (D'+L)⁻¹ A (D'+Lᵀ)⁻¹`` with preconditioner
+    ``D'``, where ``Â p = t + (D'+L)⁻¹ (p - D' t - dshift t + alpha U Uᵀ t)``, ``t = (D'+Lᵀ)⁻¹ p``;
+    one iteration is one backward and one forward block sweep (about one matvec) and ``x`` is
+    updated with ``t`` directly.  The transformed residual ``rh = (D'+L)⁻¹ (b - A x)`` drives
+    the iteration; ``||D' rh||`` times the last measured ratio ``||r|| / ||D' rh||`` predicts the
+    true residual, which is then computed exactly: converged if ``||b - A x|| <= rtol ||b||``,
+    otherwise restart from it.  Returns ``(iterations, rel_res, ok)``.
+    """
+    n = b.shape[0]
+    nk = U.shape[2]
+    bb = 0.0
+    for i in range(n):
+        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
+    bnorm = np.sqrt(bb)
+    if bnorm == 0.0:
+        x[:, :] = 0.0
+        return 0, 0.0, True
+    tol = rtol * bnorm
+    rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+    if np.sqrt(rr) <= tol:
+        return 0, np.sqrt(rr) / bnorm, True
+    rz, zz = _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z)
+    ratio = np.sqrt(rr / zz) if zz > 0.0 else 1.0
+    beta = 0.0
+    first = True
+    it = 0
+    ok = False
+    while it < maxiter:
+        # pass 1 (backward): p = z + beta p; t = (D' + Lᵀ)⁻¹ p; c = Uᵀ t
+        for m in range(nk):
+            c[m] = 0.0
+        for i in range(n - 1, -1, -1):
+            if first:                  # explicit, so stale NaN in reused buffers cannot leak
+                p0, p1, p2 = z[i, 0], z[i, 1], z[i, 2]
+            else:
+                p0 = z[i, 0] + beta * p[i, 0]
+                p1 = z[i, 1] + beta * p[i, 1]
+                p2 = z[i, 2] + beta * p[i, 2]
+            p[i, 0] = p0
+            p[i, 1] = p1
+            p[i, 2] = p2
+            for k in range(diag[i] + 1, ptr[i + 1]):
+                j = idx[k]
+                w0, w1, w2 = t[j, 0], t[j, 1], t[j, 2]
+                p0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+                p1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+                p2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+            t0 = dinv[i, 0, 0] * p0 + dinv[i, 0, 1] * p1 + dinv[i, 0, 2] * p2
+            t1 = dinv[i, 1, 0] * p0 + dinv[i, 1, 1] * p1 + dinv[i, 1, 2] * p2
+            t2 = dinv[i, 2, 0] * p0 + dinv[i, 2, 1] * p1 + dinv[i, 2, 2] * p2
+            t[i, 0] = t0
+            t[i, 1] = t1
+            t[i, 2] = t2
+            for m in range(nk):
+                c[m] += U[i, 0, m] * t0 + U[i, 1, m] * t1 + U[i, 2, m] * t2
+        # pass 2 (forward): w = (D' + L)⁻¹ (p - D' t - dshift t + alpha U c); q = t + w = Â p
+        pq = 0.0
+        for i in range(n):
+            t0, t1, t2 = t[i, 0], t[i, 1], t[i, 2]
+            p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+            sh = dshift[i]
+            s0 = p0 - sh * t0 - (dmat[i, 0, 0] * t0 + dmat[i, 0, 1] * t1 + dmat[i, 0, 2] * t2)
+            s1 = p1 - sh * t1 - (dmat[i, 1, 0] * t0 + dmat[i, 1, 1] * t1 + dmat[i, 1, 2] * t2)
+            s2 = p2 - sh * t2 - (dmat[i, 2, 0] * t0 + dmat[i, 2, 1] * t1 + dmat[i, 2, 2] * t2)
+            for m in range(nk):
+                am = alpha * c[m]
+                s0 += am * U[i, 0, m]
+                s1 += am * U[i, 1, m]
+                s2 += am * U[i, 2, m]
+            for k in range(ptr[i], diag[i]):
+                j = idx[k]
+                w0, w1, w2 = w[j, 0], w[j, 1], w[j, 2]
+                s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+                s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+                s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+            w0 = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
+            w1 = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
+            w2 = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+            w[i, 0] = w0
+            w[i, 1] = w1
+            w[i, 2] = w2
+            q0, q1, q2 = t0 + w0, t1 + w1, t2 + w2
+            q[i, 0] = q0
+            q[i, 1] = q1
+            q[i, 2] = q2
+            pq += p0 * q0 + p1 * q1 + p2 * q2
+        if not (pq > 0.0) or not (rz > 0.0):       # breakdown, non-SPD or NaN
+            break
+        a = rz / pq
+        # pass 3: x += a t; rh -= a q; z = D' rh
+        rz_new = 0.0
+        zz = 0.0
+        for i in range(n):
+            x[i, 0] += a * t[i, 0]
+            x[i, 1] += a * t[i, 1]
+            x[i, 2] += a * t[i, 2]
+            h0 = rh[i, 0] - a * q[i, 0]
+            h1 = rh[i, 1] - a * q[i, 1]
+            h2 = rh[i, 2] - a * q[i, 2]
+            rh[i, 0] = h0
+            rh[i, 1] = h1
+            rh[i, 2] = h2
+            z0 = dmat[i, 0, 0] * h0 + dmat[i, 0, 1] * h1 + dmat[i, 0, 2] * h2
+            z1 = dmat[i, 1, 0] * h0 + dmat[i, 1, 1] * h1 + dmat[i, 1, 2] * h2
+            z2 = dmat[i, 2, 0] * h0 + dmat[i, 2, 1] * h1 + dmat[i, 2, 2] * h2
+            z[i, 0] = z0
+            z[i, 1] = z1
+            z[i, 2] = z2
+            rz_new += h0 * z0 + h1 * z1 + h2 * z2
+            zz += z0 * z0 + z1 * z1 + z2 * z2
+        it += 1
+        if not (zz == zz):             # NaN
+            break
+        if np.sqrt(zz) * ratio <= tol:
+            rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+            if np.sqrt(rr) <= tol:
+                ok = True
+                break
+            rz, zz = _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z)
+            ratio = np.sqrt(rr / zz) if zz > 0.0 else 1.0
+            first = True
+            continue
+        beta = rz_new / rz
+        rz = rz_new
+        first = False
+    if not ok:
+        rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+    return it, np.sqrt(rr) / bnorm, ok
+
+
+# ------------------------------------------------------------------------------------------
+# Python API
+# ------------------------------------------------------------------------------------------
+
+def face_areas_from_corners(corners: np.ndarray) -> np.ndarray:
+    """Triangle areas (F,) [L²] from unwrapped corner positions (F, 3, 3) [L]."""
+    c = np.ascontiguousarray(corners, dtype=np.float64)
+    out = np.empty(c.shape[0])
+    _face_areas(c, out)
+    return out
+
+
+def vertex_areas_from_corners(faces: np.ndarray, corners: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Barycentric vertex areas A_i (N,) [L²] = Σ incident face areas / 3."""
+    out = np.empty(int(n_vertices))
+    _scatter_vertex_areas(np.ascontiguousarray(faces, dtype=np.int64), face_areas_from_corners(corners), out)
+    return out
+
+
+def rigid_motion_basis(positions: np.ndarray, areas: np.ndarray) -> np.ndarray:
+    """The 6 rigid motions as columns, shape (N, 3, 6).
+
+    Columns 0..2: unit translations e_x, e_y, e_z [L/time per unit]; columns 3..5: rotations
+    ``e_k × (x_i - c)`` about the area centroid ``c = Σ A_i x_i / Σ A_i``.
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    a = np.asarray(areas, dtype=np.float64)
+    r = x - (a @ x) / a.sum()
+    n = np.zeros((x.shape[0], 3, 6))
+    n[:, 0, 0] = n[:, 1, 1] = n[:, 2, 2] = 1.0
+    # e_x × r = (0, -r_z, r_y), e_y × r = (r_z, 0, -r_x), e_z × r = (-r_y, r_x, 0)
+    n[:, 1, 3], n[:, 2, 3] = -r[:, 2], r[:, 1]
+    n[:, 0, 4], n[:, 2, 4] = r[:, 2], -r[:, 0]
+    n[:, 0, 5], n[:, 1, 5] = -r[:, 1], r[:, 0]
+    return n
+
+
+class ViscousOperator:
+    """P1 Boussinesq–Scriven viscosity matrix K (3N × 3N) in 3×3 block-sparse form.
+
+    The block pattern is the one-ring pattern ``topology.neighbor_ptr / neighbor_idx``; the 9
+    block slots of every face are computed once here, so :meth:`assemble` refills the blocks
+    in one numba pass without any search.  Periodic patches work through the unwrapped corner
+    positions (the operator only sees corners and vertex indices).
+
+    Parameters
+    ----------
+    topology : solver.topology.Topology
+    eta_s, zeta_s : float >= 0
+        Surface shear and dilatational viscosities [force·time/length].
+
+    Attributes
+    ----------
+    n_vertices : int
+    ptr, idx : (N+1,), (nnzb,) int64
+        CSR block pattern (rows: vertex i, columns: one-ring vertex j).
+    blocks : (nnzb, 3, 3) float64
+        Block ``k`` couples ``v[idx[k]]`` into row ``i`` [force·time/length] (a view of the
+        flat array the kernels fill; refilled in place by :meth:`assemble`).
+    slots : (F, 3, 3) int64
+        ``slots[f, a, b]`` = block index of (faces[f, a], faces[f, b]); ``diag_slots`` (N,).
+    face_area : (F,) float64
+        Triangle areas of the last :meth:`assemble` [L²].
+    """
+
+    def __init__(self, topology, eta_s: float, zeta_s: float):
+        eta_s, zeta_s = float(eta_s), float(zeta_s)
+        if not (np.isfinite(eta_s) and eta_s >= 0 and np.isfinite(zeta_s) and zeta_s >= 0):
+            raise ValueError(f"eta_s and zeta_s must be finite and >= 0, got {eta_s!r}, {zeta_s!r}")
+        self.eta_s, self.zeta_s = eta_s, zeta_s
+        self.topology = topology
+        self.faces = np.ascontiguousarray(topology.faces, dtype=np.int64)
+        self.n_vertices = int(topology.n_vertices)
+        self.ptr = np.ascontiguousarray(topology.neighbor_ptr, dtype=np.int64)
+        self.idx = np.ascontiguousarray(topology.neighbor_idx, dtype=np.int64)
+        rows = np.repeat(np.arange(self.n_vertices), np.diff(self.ptr))
+        if np.any((np.diff(self.idx) <= 0) & (rows[1:] == rows[:-1])):
+            raise ValueError("topology.neighbor_idx must be sorted and unique within each row")
+        self.slots, self.diag_slots = _build_slots(self.faces, self.ptr, self.idx)
+        if (self.slots < 0).any() or (self.diag_slots < 0).any():
+            raise ValueError("topology neighbour pattern does not contain every face's vertex pairs")
+        s = self.slots
+        order = [(0, 0), (1, 1), (2, 2), (0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2)]
+        self._offs = np.ascontiguousarray(np.stack([9 * s[:, a, b] for a, b in order], axis=1))
+        self._flat = np.zeros(9 * self.idx.shape[0])
+        self.blocks = self._flat.reshape(-1, 3, 3)              # a view: (nnzb, 3, 3)
+        self.face_area = np.zeros(self.faces.shape[0])
+        self._corner_ids = np.arange(3 * self.n_faces, dtype=np.int64).reshape(-1, 3)
+        self._no_shift = np.zeros((1, 3, 3))
+        self.assembled = False
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def assemble(self, corners: np.ndarray) -> None:
+        """Refill K from unwrapped corner positions ``corners`` (F, 3, 3) [L]."""
+        c = corners
+        if c.dtype != np.float64 or not c.flags.c_contiguous:
+            c = np.ascontiguousarray(c, dtype=np.float64)
+        if c.shape != (self.n_faces, 3, 3):
+            raise ValueError(f"corners must have shape ({self.n_faces}, 3, 3), got {c.shape}")
+        _assemble(c.reshape(-1, 3), self._corner_ids, self._no_shift, False, self._offs, self._flat,
+                  self.face_area, self.eta_s, self.zeta_s)
+        self.assembled = True
+
+    def assemble_from_vertices(self, positions: np.ndarray, face_shifts: np.ndarray | None = None) -> None:
+        """Same as ``assemble(mesh.corner_positions(positions))`` without the (F, 3, 3) temporary.
+
+        positions : (N, 3) [L]; face_shifts : (F, 3, 3) periodic corner offsets or None.
+        """
+        x = positions
+        if x.dtype != np.float64 or not x.flags.c_contiguous:
+            x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != (self.n_vertices, 3):
+            raise ValueError(f"positions must have shape ({self.n_vertices}, 3), got {x.shape}")
+        if face_shifts is None:
+            sh, use = self._no_shift, False
+        else:
+            sh = np.ascontiguousarray(face_shifts, dtype=np.float64)
+            if sh.shape != (self.n_faces, 3, 3):
+                raise ValueError(f"face_shifts must have shape ({self.n_faces}, 3, 3), got {sh.shape}")
+            use = True
+        _assemble(x, self.faces, sh, use, self._offs, self._flat, self.face_area, self.eta_s, self.zeta_s)
+        self.assembled = True
+
+    def vertex_areas(self, out: np.ndarray | None = None) -> np.ndarray:
+        """Barycentric vertex areas (N,) [L²] of the last :meth:`assemble`."""
+        out = np.empty(self.n_vertices) if out is None else out
+        _scatter_vertex_areas(self.faces, self.face_area, out)
+        return out
+
+    def matvec(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """K v for v (N, 3) [L/time]; returns (N, 3) [force]."""
+        v = np.ascontiguousarray(v, dtype=np.float64).reshape(self.n_vertices, 3)
+        out = np.empty((self.n_vertices, 3)) if out is None else out
+        _bsr_matvec(self.ptr, self.idx, self.blocks, v, out)
+        return out
+
+    def dissipation(self, v: np.ndarray) -> float:
+        """Viscous dissipation function ½ vᵀ K v = Σ_T R_T [force·L/time] for v (N, 3)."""
+        v = np.ascontiguousarray(v, dtype=np.float64).reshape(self.n_vertices, 3)
+        return 0.5 * _bsr_matvec(self.ptr, self.idx, self.blocks, v, np.empty((self.n_vertices, 3)))
+
+    def to_scipy(self):
+        """K as a ``scipy.sparse.bsr_matrix`` (3N × 3N, blocksize 3), a copy."""
+        import scipy.sparse as sp
+        n3 = 3 * self.n_vertices
+        return sp.bsr_matrix((self.blocks.copy(), self.idx.copy(), self.ptr.copy()), shape=(n3, n3))
+
+    def diagonal_blocks(self) -> np.ndarray:
+        """Diagonal 3×3 blocks K_ii, shape (N, 3, 3), a copy."""
+        return self.blocks[self.diag_slots]
+
+    def diagonal_mean(self) -> float:
+        """mean(diag K) over the 3N diagonal entries."""
+        d = self.blocks[self.diag_slots]
+        return float(np.trace(d, axis1=1, axis2=2).sum() / (3 * self.n_vertices))
+
+
+class SolveResult(NamedTuple):
+    """Velocity solve outcome: v (N, 3) [L/time], CG iterations, final true relative residual
+    ``||b - A v|| / ||b||`` (b after range projection when gauged), and the convergence flag."""
+    v: np.ndarray
+    iterations: int
+    rel_residual: float
+    converged: bool
+
+
+class CGConvergenceError(RuntimeError):
+    """Raised by :meth:`VelocitySolver.solve` with ``raise_on_failure=True``."""
+
+    def __init__(self, message: str, result: SolveResult):
+        super().__init__(message)
+        self.result = result
+
+
+class VelocitySolver:
+    """Solve ``(xi M + K) v = b`` by preconditioned CG in numba, warm-started.
+
+    Work buffers (residuals, search directions, preconditioner blocks, ...) are allocated once
+    (N is fixed until the topology changes; build a new solver after remeshing).
+
+    Parameters
+    ----------
+    operator : ViscousOperator
+        Must be :meth:`ViscousOperator.assemble`-d for the current geometry before ``solve``.
+    rtol : float
+        Default stopping tolerance on the true residual: ``||b - A v|| <= rtol ||b||``.
+    maxiter : int or None
+        Default iteration cap (``max(200, 3N)`` if None).
+    preconditioner : {"ssor", "jacobi"}
+        ``"jacobi"``: 3×3 block Jacobi (inverted diagonal blocks of ``xi M + K`` + gauge terms).
+        ``"ssor"`` (default): symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with the same
+        diagonal blocks, applied with Eisenstat's trick (about one matvec per iteration); it
+        halves the iteration count and was 1.5–1.7× faster in wall time (module docstring).
+    """
+
+    def __init__(self, operator: ViscousOperator, rtol: float = 1e-10, maxiter: int | None = None,
+                 preconditioner: str = "ssor"):
+        if preconditioner not in ("ssor", "jacobi"):
+            raise ValueError(f'preconditioner must be "ssor" or "jacobi", got {preconditioner!r}')
+        self.op = operator
+        self.preconditioner = preconditioner
+        n = operator.n_vertices
+        self.n_vertices = n
+        self.rtol = float(rtol)
+        self.maxiter = int(maxiter) if maxiter is not None else max(200, 3 * n)
+        self._vec = np.zeros((7, n, 3))            # r, rh, z, p, t, w, q
+        self._b = np.zeros((n, 3))
+        self._dmat = np.zeros((n, 3, 3))
+        self._dinv = np.zeros((n, 3, 3))
+        self._dshift = np.zeros(n)
+        self._xia = np.zeros(n)
+        self._zzs = np.zeros(n)
+        self._zzs0 = np.zeros(n)
+        self._u0 = np.zeros((n, 3, 0))
+        self._c = np.zeros(6)
+        self.last_alpha = 0.0
+
+    # -- gauge helpers ------------------------------------------------------------------
+    def _gauge_terms(self, gauge, areas, positions, b):
+        """Return (U (N,3,k), zz shift (N,), alpha, Q (N,3,k)); writes the projected b to _b.
+
+        ``Q = N L⁻ᵀ`` is an M-orthonormal null-space basis (``Qᵀ M Q = I``) and ``U = M Q``, so
+        ``P_N = U Uᵀ`` and the M-orthogonal projector onto the null space is ``Q Uᵀ``.
+        """
+        n = self.n_vertices
+        alpha = self.op.diagonal_mean() / float(np.mean(areas))
+        bp = self._b
+        bp[...] = b
+        if gauge == "rigid":
+            if positions is None:
+                raise ValueError('gauge="rigid" needs the current vertex positions (N, 3)')
+            x = np.asarray(positions, dtype=np.float64)
+            if x.shape != (n, 3):
+                raise ValueError(f"positions must have shape ({n}, 3), got {x.shape}")
+            basis = rigid_motion_basis(x, areas)                       # (N, 3, 6)
+            nf = basis.reshape(3 * n, 6)
+            # Euclidean projection of b onto range(K) = null(K)^⊥ (zero net force and torque)
+            coef = np.linalg.solve(nf.T @ nf, nf.T @ bp.reshape(-1))
+            bp -= (nf @ coef).reshape(n, 3)
+            zzs = self._zzs0
+        elif gauge == "planar":
+            basis = np.zeros((n, 3, 2))
+            basis[:, 0, 0] = 1.0
+            basis[:, 1, 1] = 1.0
+            bp[:, 0] -= bp[:, 0].mean()
+            bp[:, 1] -= bp[:, 1].mean()
+            bp[:, 2] = 0.0                                            # every z field is null
+            np.multiply(areas, alpha, out=self._zzs)                  # P_N of the z modes
+            zzs = self._zzs
+        else:
+            raise ValueError(f'xi = 0 needs gauge="rigid" (closed surface) or "planar" '
+                             f'(flat periodic patch), got {gauge!r}')
+        k = basis.shape[2]
+        nf = basis.reshape(3 * n, k)
+        mw = (basis * areas[:, None, None]).reshape(3 * n, k)        # M N
+        chol = np.linalg.cholesky(nf.T @ mw)                          # Nᵀ M N = L Lᵀ
+        q = np.linalg.solve(chol, nf.T).T                             # N L⁻ᵀ
+        u = np.ascontiguousarray((q * np.repeat(areas, 3)[:, None]).reshape(n, 3, k))
+        return u, zzs, alpha, q.reshape(n, 3, k)
+
+    # -- solve ---------------------------------------------------------------------------
+    def solve(self, b: np.ndarray, areas: np.ndarray, xi: float, x0: np.ndarray | None = None, *,
+              gauge: str | None = None, positions: np.ndarray | None = None,
+              rtol: float | None = None, maxiter: int | None = None,
+              out: np.ndarray | None = None, raise_on_failure: bool = False) -> SolveResult:
+        """Solve ``(xi M + K) v = b`` for the velocity.
+
+        Parameters
+        ----------
+        b : (N, 3) float64
+            Right-hand side [force], e.g. ``-∇U + xi M u_e``.
+        areas : (N,) float64
+            Barycentric vertex areas A_i [L²] (``M = diag(A_i) ⊗ I3``), e.g.
+            :meth:`ViscousOperator.vertex_areas`.
+        xi : float >= 0
+            Friction [force·time/length³].  ``xi = 0`` requires ``gauge``.
+        x0 : (N, 3) or None
+            Warm start, normally the previous step's velocity; zeros if None.
+        gauge : {"rigid", "planar"} or None
+            Used only when ``xi == 0`` (module docstring); ignored for ``xi > 0``.
+        positions : (N, 3)
+            Current vertex positions (the ones K was assembled from), needed for
+            ``gauge="rigid"`` (rotations about the area centroid).
+        rtol, maxiter : optional overrides of the defaults.
+        out : (N, 3) float64 C-contiguous, optional
+            Written in place and returned as ``v`` (may be ``x0`` itself).
+        raise_on_failure : bool
+            Raise :class:`CGConvergenceError` instead of returning ``converged=False``.
+
+        Returns
+        -------
+        SolveResult(v (N, 3) [L/time], iterations, rel_residual, converged).  With a gauge the
+        residual refers to the range-projected b, and ``v`` satisfies ``Nᵀ M v = 0`` to
+        round-off (it is M-projected after the solve; planar: ``v_z = 0`` exactly).
+        """
+        op = self.op
+        n = self.n_vertices
+        if not op.assembled:
+            raise RuntimeError("ViscousOperator.assemble(corners) must be called before solve")
+        xi = float(xi)
+        if not (np.isfinite(xi) and xi >= 0):
+            raise ValueError(f"xi must be finite and >= 0, got {xi!r}")
+        b = np.asarray(b, dtype=np.float64)
+        areas = np.asarray(areas, dtype=np.float64)
+        if b.shape != (n, 3) or areas.shape != (n,):
+            raise ValueError(f"b must be ({n}, 3) and areas ({n},), got {b.shape}, {areas.shape}")
+        rtol = self.rtol if rtol is None else float(rtol)
+        maxiter = self.maxiter if maxiter is None else int(maxiter)
+
+        if out is None:
+            x = np.zeros((n, 3)) if x0 is None else np.array(x0, dtype=np.float64, order="C", copy=True)
+            if x.shape != (n, 3):
+                raise ValueError(f"x0 must have shape ({n}, 3), got {x.shape}")
+        else:
+            x = out
+            if x.shape != (n, 3) or x.dtype != np.float64 or not x.flags.c_contiguous:
+                raise ValueError(f"out must be a C-contiguous float64 array of shape ({n}, 3)")
+            if x0 is None:
+                x[...] = 0.0
+            elif x0 is not x:
+                x[...] = x0
+
+        np.multiply(areas, xi, out=self._xia)
+        if xi > 0.0:
+            u, zzs, alpha, q = self._u0, self._zzs0, 0.0, None
+            rhs = b if b.flags.c_contiguous else np.ascontiguousarray(b)
+        else:
+            if op.eta_s <= 0.0:
+                raise ValueError("xi = 0 needs eta_s > 0 (otherwise K has a huge null space)")
+            if gauge == "rigid" and op.zeta_s <= 0.0:
+                raise ValueError('xi = 0 with zeta_s = 0 leaves uniform scaling undetermined '
+                                 '(a 7th null mode); gauge="rigid" needs zeta_s > 0')
+            u, zzs, alpha, q = self._gauge_terms(gauge, areas, positions, b)
+            rhs = self._b
+        self.last_alpha = alpha
+        c = self._c
+        r, rh, z, p, t, w, qv = self._vec
+        jac = self.preconditioner == "jacobi"
+        _diag_blocks(op.blocks, op.diag_slots, self._xia, zzs, u, alpha, jac,
+                     self._dmat, self._dinv, self._dshift)
+        if jac:
+            it, rel, ok = _pcg_jacobi(op.ptr, op.idx, op.blocks, self._xia, zzs, u, alpha, self._dinv,
+                                      rhs, x, r, z, p, qv, c, rtol, maxiter)
+        else:
+            it, rel, ok = _pcg_ssor(op.ptr, op.idx, op.diag_slots, op.blocks, self._xia, zzs, u, alpha,
+                                    self._dmat, self._dinv, self._dshift, rhs, x,
+                                    r, rh, z, p, t, w, qv, c, rtol, maxiter)
+        if q is not None:
+            # enforce the gauge Nᵀ M v = 0 exactly: v -= Q Uᵀ v   (K v is unchanged)
+            k = q.shape[2]
+            coef = u.reshape(3 * n, k).T @ x.reshape(-1)
+            x -= (q.reshape(3 * n, k) @ coef).reshape(n, 3)
+            if gauge == "planar":
+                x[:, 2] = 0.0
+        res = SolveResult(x, int(it), float(rel), bool(ok))
+        if raise_on_failure and not ok:
+            raise CGConvergenceError(
+                f"{self.preconditioner}-preconditioned CG did not reach rtol={rtol:g} in {it} "
+                f"iterations (relative residual {rel:.3e}, xi={xi:g}, gauge={gauge!r})", res)
+        return res
