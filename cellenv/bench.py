@@ -7,6 +7,7 @@ warm-up (JIT compilation excluded); compare ratios, not absolute times, across m
 from __future__ import annotations
 
 import platform
+import sys
 import time
 
 import numpy as np
@@ -32,8 +33,11 @@ def time_steps(scene, repeats: int, warmup: int = 20) -> dict:
             "solve_iterations": int(sim.last_solve_iterations)}
 
 
-def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous"), verbose=True) -> dict:
-    """Median ms per step for each variant and level, and the cost growth from N to 4N."""
+def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous"), verbose=True, stream=None) -> dict:
+    """Median ms per step for each variant and level, and the cost growth from N to 4N.
+
+    Progress lines go to ``stream`` (default stdout)."""
+    stream = sys.stdout if stream is None else stream
     out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
            "results": {}}
     base = solver.preset("migration")
@@ -47,10 +51,11 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous"), ve
             if verbose:
                 print(f"{name:9s} N = {r['n_vertices']:6d}: median {r['median_ms']:.3f} ms/step "
                       f"(min {r['min_ms']:.3f}, p90 {r['p90_ms']:.3f})"
-                      + (f", {r['solve_iterations']} CG iterations" if name == "viscous" else ""), flush=True)
+                      + (f", {r['solve_iterations']} CG iterations" if name == "viscous" else ""), file=stream, flush=True)
         for a, b in zip(rows, rows[1:]):
             b["growth_from_previous"] = b["median_ms"] / a["median_ms"]
             if verbose:
-                print(f"{name:9s} cost {a['n_vertices']} -> {b['n_vertices']}: x{b['growth_from_previous']:.2f}")
+                print(f"{name:9s} cost {a['n_vertices']} -> {b['n_vertices']}: x{b['growth_from_previous']:.2f}",
+                      file=stream)
         out["results"][name] = rows
     return out

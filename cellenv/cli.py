@@ -84,7 +84,8 @@ def cmd_run(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import bench_step
-    result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants)
+    result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants,
+                        stream=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(result, indent=2))
     return 0

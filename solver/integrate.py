@@ -89,7 +89,7 @@ class BlowupMonitor:
         if n1 == 0 or n0 == 0:
             self._flicker_run = 0
             return
-        c = float(np.einsum("ij,ij->", v, v_prev)) / (n1 * n0)
+        c = float(np.vdot(v, v_prev)) / (n1 * n0)
         # a decaying alternation is harmless; flicker that holds or grows is the instability
         if c < self.flicker_threshold and n1 >= 0.9 * n0:
             self._flicker_run += 1

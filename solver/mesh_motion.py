@@ -46,11 +46,50 @@ def vertex_normals(X, F, out):
         out[v, 2] /= nn
 
 
-def ale_mesh_velocity(X, F, v, A, normals_buffer) -> np.ndarray:
-    """Mesh velocity w (N, 3) of the ALE scheme for material velocity ``v`` and vertex areas ``A``."""
-    n = normals_buffer
+@njit(cache=True)
+def _ale_velocity(X, F, v, A, n, out):
     vertex_normals(X, F, n)
-    vn = np.einsum("ij,ij->i", v, n)
-    gram = np.einsum("i,ij,ik->jk", A, n, n)
-    U = np.linalg.solve(gram, (A * vn) @ n)
-    return vn[:, None] * n + (U - (n @ U)[:, None] * n)
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    r0 = r1 = r2 = 0.0
+    for i in range(X.shape[0]):
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
+        a = A[i]
+        g00 += a * nx * nx
+        g01 += a * nx * ny
+        g02 += a * nx * nz
+        g11 += a * ny * ny
+        g12 += a * ny * nz
+        g22 += a * nz * nz
+        r0 += a * vn * nx
+        r1 += a * vn * ny
+        r2 += a * vn * nz
+    # U = G⁻¹ r for the symmetric 3×3 Gram matrix G (cofactor inverse)
+    c00 = g11 * g22 - g12 * g12
+    c01 = g02 * g12 - g01 * g22
+    c02 = g01 * g12 - g02 * g11
+    c11 = g00 * g22 - g02 * g02
+    c12 = g01 * g02 - g00 * g12
+    c22 = g00 * g11 - g01 * g01
+    det = g00 * c00 + g01 * c01 + g02 * c02
+    ux = (c00 * r0 + c01 * r1 + c02 * r2) / det
+    uy = (c01 * r0 + c11 * r1 + c12 * r2) / det
+    uz = (c02 * r0 + c12 * r1 + c22 * r2) / det
+    for i in range(X.shape[0]):
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
+        un = ux * nx + uy * ny + uz * nz
+        out[i, 0] = vn * nx + ux - un * nx
+        out[i, 1] = vn * ny + uy - un * ny
+        out[i, 2] = vn * nz + uz - un * nz
+
+
+def ale_mesh_velocity(X, F, v, A, normals_buffer, out=None) -> np.ndarray:
+    """Mesh velocity w (N, 3) of the ALE scheme for material velocity ``v`` and vertex areas ``A``.
+
+    ``normals_buffer`` (N, 3) receives the vertex normals; ``out`` (N, 3) the result (allocated if None).
+    """
+    if out is None:
+        out = np.empty_like(v)
+    _ale_velocity(X, F, v, A, normals_buffer, out)
+    return out

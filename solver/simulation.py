@@ -88,8 +88,10 @@ class Simulation:
         self._gamma = np.zeros(n)
         self._forces = np.empty((n, 3))
         self._vertex_normals = np.empty((n, 3))
+        self._mesh_velocity = np.empty((n, 3))
         self._v = None               # velocity of the current positions (cache)
         self._v_prev = None          # velocity used by the previous step
+        self._v_prev2 = None         # and the one before (warm-start extrapolation)
         self._energies = None
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
         self._length_scale = float(mesh.edge_lengths(self._x).mean())
@@ -229,7 +231,11 @@ class Simulation:
             if ue is not None:
                 rhs += s.xi * A[:, None] * ue
             self._viscous.assemble_from_vertices(x, self.mesh.face_shifts)
-            result = self._velocity_solver.solve(rhs, A, s.xi, self._v_prev, gauge=self._gauge, positions=x)
+            x0 = self._v_prev
+            if self._v_prev2 is not None:
+                # linear extrapolation in time: the warm start misses v by O(dt²) instead of O(dt)
+                x0 = 2.0 * self._v_prev - self._v_prev2
+            result = self._velocity_solver.solve(rhs, A, s.xi, x0, gauge=self._gauge, positions=x)
             v = result.v
             self.last_solve_iterations = result.iterations
             if not result.converged:
@@ -258,7 +264,8 @@ class Simulation:
             x_old = self._x.copy()
             self._normals_prev, self._normals = self._normals, self._normals_prev
             if self.scene.mesh_motion == "ale":
-                self._x += dt * ale_mesh_velocity(self._x, self.mesh.faces, v, self._A, self._vertex_normals)
+                w = ale_mesh_velocity(self._x, self.mesh.faces, v, self._A, self._vertex_normals, self._mesh_velocity)
+                self._x += dt * w
             else:
                 self._x += dt * v
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
@@ -273,6 +280,7 @@ class Simulation:
                     self._geometry(self._x, self._A, self._normals, check_flips=False)
                     raise
             self._geom = geom
+            self._v_prev2 = self._v_prev
             self._v_prev = v
             self._v = None
             self.time += dt

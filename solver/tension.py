@@ -10,7 +10,21 @@ to decrease).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def polarized_tension(X, centroid, direction, gamma0, gamma1, out):
+    """out_i = Γ₀ − Γ₁ p̂·(x_i − c)/|x_i − c|."""
+    for i in range(X.shape[0]):
+        dx = X[i, 0] - centroid[0]
+        dy = X[i, 1] - centroid[1]
+        dz = X[i, 2] - centroid[2]
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        out[i] = gamma0 - gamma1 * (dx * direction[0] + dy * direction[1] + dz * direction[2]) / r
 
 
 class UniformTension:
@@ -48,10 +62,7 @@ class PolarizedTension:
         self.is_uniform = self.gamma1 == 0.0
 
     def evaluate(self, X: np.ndarray, centroid: np.ndarray, out: np.ndarray) -> None:
-        r = X - centroid
-        cos = (r @ self.direction) / np.sqrt(np.einsum("ij,ij->i", r, r))
-        np.multiply(cos, -self.gamma1, out=out)
-        out += self.gamma0
+        polarized_tension(X, centroid, self.direction, self.gamma0, self.gamma1, out)
 
     def max_tension(self) -> float:
         return self.gamma0 + abs(self.gamma1)

@@ -134,7 +134,7 @@ def case_migration(levels=None, overrides=(), viscous=False, t_end=2.0):
         scene = base.replace(level=L)
         sim, vel = _migration_speed(scene, t_end)
         speed = float(vel @ p)
-        angle = float(np.degrees(np.arccos(np.clip(speed / np.linalg.norm(vel), -1, 1))))
+        angle = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(vel, p)), speed)))
         h.append(sim.mesh.edge_lengths().mean())
         errs.append(speed / expected - 1.0)
         speeds.append(speed)
