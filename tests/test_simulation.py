@@ -147,3 +147,43 @@ def test_ale_keeps_the_mesh_healthy_over_two_diameters_of_travel():
     assert abs(travel / sim.time / migration_speed(0.4, 0.5, 10.0) - 1) < 0.01
     assert d["min_angle_deg"] > d0["min_angle_deg"] - 0.5
     assert abs(d["volume"] / d0["volume"] - 1) < 1e-4
+
+
+def _centroid_rate(sim, eps=1e-4):
+    """Instantaneous volume-centroid velocity d x_c/dt (central difference along v)."""
+    from solver.geometry import volume_centroid
+    x = np.array(sim.vertices)
+    v = sim.velocities
+    return (volume_centroid(x + eps * v, sim.faces) - volume_centroid(x - eps * v, sim.faces)) / (2 * eps)
+
+
+def test_zero_friction_with_viscosity_uses_the_gauge_and_gives_the_xi_to_zero_limit():
+    """ξ = 0, η_s = ζ_s = 1: V → Γ₁R/(3ζ_s) (physics.md §4b), Σ A v = 0, no rotation."""
+    p = np.array([0.48, 0.6, 0.64])
+    errs = []
+    for level in (2, 3):
+        sim = Simulation(preset("migration", level=level, xi=0.0, eta_s=1.0, zeta_s=1.0, polarity=tuple(p)))
+        errs.append(_centroid_rate(sim) @ p / migration_speed(0.4, 0.0, 10.0, zeta_s=1.0) - 1)
+        A, v = sim.vertex_areas, sim.velocities
+        assert np.abs((A[:, None] * v).sum(axis=0)).max() <= 1e-10 * np.abs(A[:, None] * v).sum()
+        assert np.abs(sim.diagnostics()["angular_velocity"]).max() <= 1e-12
+    assert abs(errs[-1]) < 0.02
+    assert 3.5 < errs[0] / errs[1] < 4.5                      # second order
+
+
+def test_viscous_membrane_co_rotates_exactly_with_a_rigid_rotation_flow():
+    """Boussinesq–Scriven viscosity exerts no torque on rigid rotation (physics.md §4d.4)."""
+    omega = np.array([0.0, 0.0, 0.02])
+    sim = Simulation(Scene(level=3, eta_s=1.0, zeta_s=1.0), flow=lambda x: np.cross(omega, x))
+    assert np.allclose(sim.diagnostics()["angular_velocity"], omega, rtol=1e-9, atol=1e-11)
+
+
+def test_viscous_speed_matches_closed_form_with_dilatational_viscosity_only_entering():
+    base = preset("migration", level=3, polarity=(0.0, 0.0, 1.0))
+    speeds = {}
+    for eta, zeta in [(1.0, 1.0), (5.0, 1.0), (1.0, 5.0)]:
+        sim = Simulation(base.replace(eta_s=eta, zeta_s=zeta))
+        speeds[(eta, zeta)] = _centroid_rate(sim)[2]
+    assert abs(speeds[(1.0, 1.0)] / speeds[(5.0, 1.0)] - 1) < 5e-3      # η_s drops out
+    for (eta, zeta), s in speeds.items():
+        assert abs(s / migration_speed(0.4, 0.5, 10.0, zeta_s=zeta) - 1) < 0.03
