@@ -1,0 +1,24 @@
+"""Gymnasium environments of cellenv (registered on ``import cellenv``).
+
+* ``cellenv/CellMigration-v0`` — :class:`CellMigrationEnv`: steer the cell to a target by its
+  surface-tension pattern (``gymnasium.make("cellenv/CellMigration-v0")`` after ``import cellenv``,
+  or ``gymnasium.make("cellenv:cellenv/CellMigration-v0")`` without it).
+"""
+from .cell_migration import CellMigrationEnv
+from .forksafe import ensure_fork_safe_numba
+from .presets import ENV_PRESETS, env_preset
+
+ENV_ID = "cellenv/CellMigration-v0"
+MAX_EPISODE_STEPS = 400            # 80 τ of simulated time at the default 0.2 τ per action
+
+__all__ = ["CellMigrationEnv", "ENV_ID", "ENV_PRESETS", "MAX_EPISODE_STEPS", "ensure_fork_safe_numba",
+           "env_preset", "register_envs"]
+
+
+def register_envs() -> None:
+    """Register the cellenv environments with gymnasium (idempotent)."""
+    import gymnasium
+
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="cellenv.envs.cell_migration:CellMigrationEnv",
+                           max_episode_steps=MAX_EPISODE_STEPS)

@@ -1,0 +1,366 @@
+"""``cellenv/CellMigration-v0``: steer a migrating cell to a target by its surface-tension pattern."""
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+import solver
+from solver.integrate import StabilityWarning
+
+from ..actions import ActionCodec, make_codec, real_harmonics
+from ..observations import ShapeDescriptor, volume_centroid
+from .presets import env_preset
+
+OBSERVATION_MODES = ("dict", "flat")
+
+# stability estimates are deterministic and cost ~0.2 s (642 vertices): compute each once per process
+_DT_CACHE: dict = {}
+
+
+def stability_estimate(scene: solver.Scene, max_tension: float) -> float:
+    """Explicit-Euler stability estimate [τ] of ``scene``'s initial sphere under uniform tension."""
+    key = (scene.replace(dt=None), float(max_tension))
+    if key not in _DT_CACHE:
+        sim = solver.Simulation(scene.replace(dt=None), tension=solver.UniformTension(max_tension),
+                                check_stability=False, detect_blowup=False)
+        _DT_CACHE[key] = float(sim.dt_stability)
+    return _DT_CACHE[key]
+
+
+class CellMigrationEnv(gym.Env):
+    r"""Steer a migrating cell to a target point by choosing its surface-tension pattern.
+
+    The cell is a closed fluid membrane (``solver``; radius R = 10 l, Γ₀ = 1, κ = 1, ξ = 0.5)
+    that migrates when its tension is polarized: Γ = Γ₀ − Γ₁ p̂·r̂ moves it along p̂ at
+    2Γ₁R/(ξR² + 6ζ_s).  Each action sets the tension pattern for ``substeps`` solver steps.
+
+    **Action** — ``Box(-1, 1, (dim,), float32)``, decoded by an action codec
+    (:mod:`cellenv.actions`) into a per-vertex tension field, re-evaluated from the current
+    geometry at every solver step (it follows the centroid):
+
+    * ``"polarity"`` (default, dim 3): a = polarity vector p; Γ = Γ₀ − ΔΓ p·r̂ (|p| clipped to 1);
+      the cell moves along p at up to 2ΔΓR/(ξR² + 6ζ_s) = 0.2 l/τ (fast preset).
+    * ``"harmonics"`` (dim L(L+2), ``codec_options={"degree": L}``, L = 2): coefficients of
+      Schmidt-normalised real spherical harmonics l = 1..L; Γ = Γ₀ + ΔΓ Σ a_lm Y_lm (rescaled).
+    * ``"patches"`` (dim K, ``codec_options={"n_patches": K}`` or ``{"directions": ...}``, K = 6
+      on ±x, ±y, ±z): amplitudes of smooth bumps on fixed directions; Γ = Γ₀ + ΔΓ Σ a_k b_k.
+
+    **Action bound** — every codec guarantees Γ₀ − ΔΓ ≤ Γ_i ≤ Γ₀ + ΔΓ on every vertex; ΔΓ =
+    ``max_delta`` (default 0.5, must be < Γ₀), so Γ ∈ [0.5, 1.5] > 0.  Entries outside [−1, 1]
+    are clipped; a wrong shape or NaN/inf raises :class:`cellenv.actions.InvalidActionError`.
+
+    **Observation** — ``Dict`` (``observation_mode="dict"``, float32):
+
+    * ``centroid`` (3,): volume centroid [l], starts near the origin;
+    * ``shape`` (K,): distances from the centroid to the surface along K fixed lab directions
+      (``n_shape_directions``, default 162 = a level-2 icosphere's vertices), divided by the
+      initial radius R (a sphere of radius R gives ones); fixed size whatever the vertex count;
+    * ``target`` (3,): target minus centroid [l].
+
+    ``observation_mode="flat"``: one ``Box((3 + K + 3,), float32)`` = ``[centroid, shape,
+    target]``, identical to ``gymnasium.spaces.flatten`` of the dict observation.
+
+    **Reward** — ``(d_prev − d)/R − action_cost · effort · Δt``: d the centroid–target distance,
+    Δt the simulated time of the step [τ], effort = mean over vertices of ((Γ_i − Γ₀)/ΔΓ)² ∈ [0, 1]
+    (|p|²/3 for the polarity codec).  Default ``action_cost`` 0.01: full-strength steering earns
+    ≈ 0.02/τ of progress and pays ≈ 0.0033/τ.
+
+    **Episode** — ``reset(seed=...)`` draws, from ``self.np_random``, a small smooth shape
+    perturbation (relative RMS ``initial_perturbation`` = 0.02, harmonics l = 2..4) and a target
+    at distance U(``target_distance``) = U(8, 12) l in a uniformly random 3D direction from the
+    initial centroid (``options={"target": xyz}`` fixes it).  ``terminated`` when the distance
+    drops below ``target_radius`` (1 l).  ``truncated`` at ``max_episode_steps`` (registered: 400
+    actions ≈ 84 τ; TimeLimit) or when the solver fails: ``info["failure"]`` (reason, message,
+    step, time, diagnostics) then describes it and the observation is the last valid state
+    (``step()`` then raises ``ResetNeeded`` until ``reset()``).  The scripted polarity controller
+    (:mod:`cellenv.baseline`) reaches the target on 20/20 seeds in 45.8 τ (219 actions, at most
+    261) on average; a zero action never moves the cell (0/20).
+
+    **Presets** (:mod:`cellenv.envs.presets`) — ``"fast"`` (642 vertices, no viscosity, dt = 0.8×
+    the stability estimate = 0.052 τ, 4 substeps; ≈ 1,200 env steps/s on one core) for RL;
+    ``"accurate"`` (2562 vertices, η_s = ζ_s = 1, dt = 0.5× the estimate = 0.0027 τ, 74
+    substeps; ≈ 5 env steps/s) for analysis.  Each action lasts ``action_period`` = 0.2 τ
+    (substeps = ceil(action_period/dt)) unless ``substeps`` is given.
+
+    Other keyword arguments: ``codec`` (name or :class:`~cellenv.actions.ActionCodec`),
+    ``codec_options`` (dict), ``max_delta`` (ΔΓ), ``scene`` (dict of ``solver.Scene`` overrides
+    applied to the preset's, or a Scene used as the base; its Γ₁ is ignored), ``level``, ``dt``
+    (explicit step, also read from ``scene``; above the stability estimate it warns with
+    ``solver.StabilityWarning`` and the episode will usually end with a failure), ``dt_safety``,
+    ``substeps``, ``action_period``, ``target_distance`` (a distance or a (low, high) range),
+    ``target_radius``, ``initial_perturbation``, ``n_shape_directions``, ``observation_mode``,
+    ``action_cost``,
+    ``diagnostics_every`` (put ``info["diagnostics"]`` every k steps; 0 = only on reset, on
+    reaching the target and on a failure: it costs ≈ 0.4 ms; the env does not see the TimeLimit
+    wrapper's truncation, use ``env.unwrapped.diagnostics()`` there), ``exact_velocities``
+    (see info), ``render_mode`` (``"rgb_array"``),
+    ``render_size`` ((height, width), default (256, 256)).
+
+    **info** (reset and every step) — ``vertices`` (N, 3) float64, ``faces`` (F, 3) int64,
+    ``tension`` (N,) Γ_i, ``velocities`` (N, 3), ``time`` [τ], ``sim_step``, ``centroid`` (3,),
+    ``target`` (3,), ``distance``, ``is_success`` (all copies); ``diagnostics`` (dict of
+    ``sim.diagnostics()``, see ``diagnostics_every``); ``failure`` only after a solver failure.
+    ``velocities`` is the membrane velocity of the last solver substep (evaluated one dt before
+    ``vertices``; free, since the substep needs it anyway); ``exact_velocities=True`` gives the
+    velocity at the returned positions instead, for one extra force evaluation per step (≈ 15 %).
+    The solver objects are ``env.unwrapped.scene`` and ``env.unwrapped.sim``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, preset: str = "fast", codec="polarity", codec_options: dict | None = None, *,
+                 scene=None, level: int | None = None, dt: float | None = None, dt_safety: float | None = None,
+                 substeps: int | None = None, action_period: float | None = None, max_delta: float = 0.5,
+                 target_distance=(8.0, 12.0), target_radius: float = 1.0, initial_perturbation: float = 0.02,
+                 n_shape_directions: int = 162, observation_mode: str = "dict", action_cost: float = 0.01,
+                 diagnostics_every: int = 0, exact_velocities: bool = False, render_mode: str | None = None,
+                 render_size=(256, 256)):
+        super().__init__()
+        cfg = env_preset(preset)
+        self.preset = preset
+
+        # scene ------------------------------------------------------------------------------
+        if isinstance(scene, solver.Scene):
+            base = scene
+        else:
+            overrides = dict(cfg["scene"])
+            if scene is not None:
+                if not isinstance(scene, dict):
+                    raise TypeError(f"scene must be a dict of Scene overrides or a solver.Scene, got "
+                                    f"{type(scene).__name__}")
+                overrides.update(scene)
+            base = solver.preset("migration", **overrides)
+        if dt is None and base.dt is not None:        # a dt given through the scene counts as the dt kwarg
+            dt = base.dt
+        if level is not None:
+            base = base.replace(level=level)
+        if base.geometry != "sphere":
+            raise ValueError(f"Scene.geometry = {base.geometry!r} is invalid for CellMigration: allowed is 'sphere'")
+        base = base.replace(gamma1=0.0, dt=None)
+
+        # action codec -----------------------------------------------------------------------
+        self.codec: ActionCodec = make_codec(codec, **({} if isinstance(codec, ActionCodec) else
+                                                       {"gamma0": base.gamma0, "max_delta": max_delta,
+                                                        **(codec_options or {})}))
+        self.action_space = self.codec.action_space
+
+        # time step --------------------------------------------------------------------------
+        self.dt_stability = stability_estimate(base, self.codec.gamma0 + self.codec.max_delta)
+        if dt is None:
+            safety = cfg["dt_safety"] if dt_safety is None else float(dt_safety)
+            if not (0 < safety <= 1):
+                raise ValueError(f"dt_safety = {dt_safety!r} is invalid: allowed is 0 < dt_safety <= 1")
+            dt = safety * self.dt_stability
+        else:
+            dt = float(dt)
+            if not (math.isfinite(dt) and dt > 0):
+                raise ValueError(f"dt = {dt!r} is invalid: allowed is a finite number > 0")
+            if dt > self.dt_stability:
+                warnings.warn(f"dt = {dt:g} exceeds the explicit stability estimate {self.dt_stability:.4g} "
+                              f"of this scene; episodes will likely end early with info['failure']",
+                              StabilityWarning, stacklevel=2)
+        self.scene: solver.Scene = base.replace(dt=dt)
+        period = cfg["action_period"] if action_period is None else float(action_period)
+        if substeps is None:
+            if not (math.isfinite(period) and period > 0):
+                raise ValueError(f"action_period = {action_period!r} is invalid: allowed is a number > 0")
+            substeps = max(1, math.ceil(period / dt - 1e-9))
+        if not isinstance(substeps, (int, np.integer)) or isinstance(substeps, bool) or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r} is invalid: allowed is an integer >= 1")
+        self.substeps = int(substeps)
+
+        # task -------------------------------------------------------------------------------
+        lo, hi = (target_distance, target_distance) if np.isscalar(target_distance) else target_distance
+        self.target_distance = (float(lo), float(hi))
+        if not (0 <= self.target_distance[0] <= self.target_distance[1] and math.isfinite(self.target_distance[1])):
+            raise ValueError(f"target_distance = {target_distance!r} is invalid: allowed is a distance >= 0 "
+                             f"or a (low, high) pair with 0 <= low <= high")
+        self.target_radius = float(target_radius)
+        if not (math.isfinite(self.target_radius) and self.target_radius > 0):
+            raise ValueError(f"target_radius = {target_radius!r} is invalid: allowed is a number > 0")
+        self.initial_perturbation = float(initial_perturbation)
+        if not (0 <= self.initial_perturbation < 0.3):
+            raise ValueError(f"initial_perturbation = {initial_perturbation!r} is invalid: allowed is 0 <= x < 0.3")
+        self.action_cost = float(action_cost)
+        if not (math.isfinite(self.action_cost) and self.action_cost >= 0):
+            raise ValueError(f"action_cost = {action_cost!r} is invalid: allowed is a number >= 0")
+        self.exact_velocities = bool(exact_velocities)
+        self.diagnostics_every = int(diagnostics_every)
+        if self.diagnostics_every < 0:
+            raise ValueError(f"diagnostics_every = {diagnostics_every!r} is invalid: allowed is an integer >= 0")
+
+        # observation ------------------------------------------------------------------------
+        self.radius = float(self.scene.radius)
+        self.shape_descriptor = ShapeDescriptor(n_shape_directions, self.radius)
+        k = self.shape_descriptor.n_directions
+        inf = np.float32(np.inf)
+        self.dict_observation_space = spaces.Dict({
+            "centroid": spaces.Box(-inf, inf, shape=(3,), dtype=np.float32),
+            "shape": spaces.Box(np.float32(0.0), inf, shape=(k,), dtype=np.float32),
+            "target": spaces.Box(-inf, inf, shape=(3,), dtype=np.float32),
+        })
+        if observation_mode not in OBSERVATION_MODES:
+            raise ValueError(f"observation_mode = {observation_mode!r} is invalid: allowed are {OBSERVATION_MODES}")
+        self.observation_mode = observation_mode
+        if observation_mode == "flat":
+            low = np.concatenate([np.full(3, -np.inf), np.zeros(k), np.full(3, -np.inf)]).astype(np.float32)
+            self.observation_space = spaces.Box(low, np.full(k + 6, np.inf, dtype=np.float32), dtype=np.float32)
+        else:
+            self.observation_space = self.dict_observation_space
+
+        # rendering --------------------------------------------------------------------------
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r} is invalid: allowed are "
+                             f"{self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+        try:
+            self.render_size = (int(render_size[0]), int(render_size[1]))
+        except (TypeError, ValueError, IndexError):
+            self.render_size = (0, 0)
+        if min(self.render_size) < 8:
+            raise ValueError(f"render_size = {render_size!r} is invalid: allowed is (height, width) with both >= 8")
+
+        self._base_mesh = solver.build_mesh(self.scene)
+        norms = np.linalg.norm(self._base_mesh.vertices, axis=1)
+        self._unit = self._base_mesh.vertices / norms[:, None]
+        self.sim: solver.Simulation | None = None
+        self._failure = None
+
+    # -- episode ------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        options = options or {}
+        # a smooth random shape perturbation (harmonics l = 2..4, unit RMS over the vertices)
+        g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
+        g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
+        X = self._base_mesh.vertices * (1.0 + self.initial_perturbation * g)[:, None]
+        mesh = self._base_mesh.with_vertices(X)
+        self.sim = solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
+                                     check_stability=False)
+        self._faces = np.asarray(self.sim.faces)
+        self.shape_descriptor.reset()
+        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
+        direction = rng.standard_normal(3)
+        direction /= np.linalg.norm(direction)
+        distance = rng.uniform(*self.target_distance)
+        if "target" in options:
+            target = np.asarray(options["target"], dtype=np.float64).reshape(3)
+            if not np.isfinite(target).all():
+                raise ValueError(f"options['target'] must be 3 finite numbers, got {options['target']!r}")
+        else:
+            target = self._centroid + distance * direction
+        self.target = target
+        self.start = self._centroid.copy()
+        self._distance = float(np.linalg.norm(self.target - self._centroid))
+        self._failure = None
+        self._steps = 0
+        self._path = [self._centroid.copy()]
+        info = self._info(diagnostics=True)
+        return self._observation(), info
+
+    def step(self, action):
+        if self.sim is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        if self._failure is not None:
+            raise gym.error.ResetNeeded("the episode was truncated by a solver failure "
+                                        f"({self._failure['reason']}); call reset()")
+        field = self.codec.decode(action)
+        sim = self.sim
+        sim.set_tension(field)
+        t0 = sim.time
+        velocities = None
+        try:
+            with np.errstate(all="ignore"):
+                if self.substeps > 1:
+                    sim.step(self.substeps - 1)
+                if not self.exact_velocities:
+                    # the velocity the last substep is about to use: computed here, reused by step(1)
+                    velocities = sim.velocities
+                sim.step(1)
+        except solver.SolverError as err:
+            self._failure = err.as_dict()
+            velocities = None
+        self._steps += 1
+        X = np.asarray(sim.vertices)
+        self._centroid = volume_centroid(X, self._faces)
+        self._path.append(self._centroid.copy())
+        distance = float(np.linalg.norm(self.target - self._centroid))
+        tension = sim.tension_values
+        effort = 0.0
+        if self.codec.max_delta > 0:
+            rel = (tension - self.codec.gamma0) / self.codec.max_delta
+            effort = float(np.mean(rel * rel))
+        reward = (self._distance - distance) / self.radius - self.action_cost * effort * (sim.time - t0)
+        self._distance = distance
+        terminated = distance < self.target_radius
+        truncated = self._failure is not None
+        want_diag = terminated or truncated or (self.diagnostics_every > 0
+                                                and self._steps % self.diagnostics_every == 0)
+        info = self._info(diagnostics=want_diag, tension=tension, velocities=velocities)
+        if self._failure is not None:
+            info["failure"] = self._failure
+        return self._observation(), float(reward), bool(terminated), bool(truncated), info
+
+    # -- observation and info ------------------------------------------------------------------
+    def _observation(self):
+        X = np.asarray(self.sim.vertices)
+        shape = self.shape_descriptor.descriptor(X, self._faces, self._centroid)
+        if self.observation_mode == "flat":
+            return np.concatenate([self._centroid, shape, self.target - self._centroid]).astype(np.float32)
+        return {"centroid": self._centroid.astype(np.float32), "shape": shape.astype(np.float32),
+                "target": (self.target - self._centroid).astype(np.float32)}
+
+    def _current_velocities(self) -> np.ndarray:
+        try:
+            with np.errstate(all="ignore"):
+                return self.sim.velocities
+        except solver.SolverError:            # e.g. a viscous solve that fails on a broken state
+            return np.full((self.sim.mesh.n_vertices, 3), np.nan)
+
+    def _info(self, diagnostics: bool, tension=None, velocities=None) -> dict:
+        sim = self.sim
+        info = {
+            "vertices": np.array(sim.vertices),
+            "faces": self._faces.copy(),
+            "tension": sim.tension_values if tension is None else tension,
+            "velocities": self._current_velocities() if velocities is None else velocities,
+            "time": float(sim.time),
+            "sim_step": int(sim.step_count),
+            "centroid": self._centroid.copy(),
+            "target": self.target.copy(),
+            "distance": self._distance,
+            "is_success": bool(self._distance < self.target_radius),
+        }
+        if diagnostics:
+            info["diagnostics"] = self.diagnostics()
+        return info
+
+    def diagnostics(self) -> dict:
+        """``sim.diagnostics()`` of the current state (≈ 0.4 ms at 642 vertices)."""
+        with np.errstate(all="ignore"):
+            return self.sim.diagnostics()
+
+    def flatten_observation(self, obs: dict) -> np.ndarray:
+        """The flat variant of a dict observation ([centroid, shape, target], float32)."""
+        return spaces.flatten(self.dict_observation_space, obs).astype(np.float32)
+
+    # -- rendering ----------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make()")
+            return None
+        if self.sim is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        from ..render import render_cell
+        return render_cell(np.asarray(self.sim.vertices), self._faces, self.sim.tension_values,
+                           tension_range=self.codec.bounds, target=self.target, start=self.start,
+                           path=np.asarray(self._path), centroid=self._centroid, radius=self.radius,
+                           size=self.render_size)
+
+    def close(self):
+        self.sim = None

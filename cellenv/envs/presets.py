@@ -1,0 +1,40 @@
+"""Speed/accuracy presets of the CellMigration env.
+
+=========  ==========  ==========  ============================================  ===============
+preset     vertices    viscosity   time step                                     substeps/action
+=========  ==========  ==========  ============================================  ===============
+fast       642 (L3)    off         0.8 × the explicit stability estimate          ceil(0.2 τ/dt)
+accurate   2562 (L4)   η_s=ζ_s=1   0.5 × the explicit stability estimate          ceil(0.2 τ/dt)
+=========  ==========  ==========  ============================================  ===============
+
+Both start from ``solver.preset("migration")`` (R = 10, Γ₀ = 1, κ = 1, ξ = 0.5, ALE mesh
+motion); the tension pattern comes from the actions, so the scene's own Γ₁ is set to 0.  The
+stability estimate is taken once per env, on the initial sphere with a uniform tension at the
+codec's upper bound Γ₀ + ΔΓ (the stiffest tension an action can produce).  0.8 is the largest
+safety factor the solver recommends (solver/integrate.py); the fast preset runs 5,000 solver
+steps (260 τ) under random actions of every codec without a failure (tests/test_env.py), while
+1.0 × the estimate fails within a few hundred steps for the harmonics and patches codecs.  Each
+action lasts ``action_period`` = 0.2 τ of simulated time by default, in both presets.
+"""
+from __future__ import annotations
+
+ENV_PRESETS: dict[str, dict] = {
+    "fast": {
+        "scene": {"level": 3, "eta_s": 0.0, "zeta_s": 0.0, "mesh_motion": "ale"},
+        "dt_safety": 0.8,
+        "action_period": 0.2,
+    },
+    "accurate": {
+        "scene": {"level": 4, "eta_s": 1.0, "zeta_s": 1.0, "mesh_motion": "ale"},
+        "dt_safety": 0.5,
+        "action_period": 0.2,
+    },
+}
+
+
+def env_preset(name: str) -> dict:
+    """A copy of the named env preset (``fast`` or ``accurate``)."""
+    if name not in ENV_PRESETS:
+        raise ValueError(f"preset = {name!r} is invalid: allowed are {', '.join(ENV_PRESETS)}")
+    p = ENV_PRESETS[name]
+    return {**p, "scene": dict(p["scene"])}

@@ -1,0 +1,194 @@
+"""Offscreen rendering of the cell coloured by surface tension: a small numba z-buffer rasteriser.
+
+No display, no OpenGL, no matplotlib figure: :func:`render_cell` returns an ``(H, W, 3) uint8``
+image (about 1–3 ms at 256×256 for 642 vertices).  The view is a fixed oblique orthographic
+camera looking at the midpoint between the start and the target; the membrane is Gouraud
+coloured by Γ through a blue (low) – white – red (high) map over ``tension_range`` and Lambert
+shaded.  Markers are drawn over it: the target (green), the start (grey) — a disc when in front
+of the membrane, a ring when hidden by it — the centroid's path (dark line) and the centroid
+(black dot).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_VIEW = np.array([1.0, -1.6, 0.9])          # camera position direction (looking toward −_VIEW)
+
+
+def _camera(view=_VIEW):
+    w = np.asarray(view, dtype=np.float64)
+    w = w / np.linalg.norm(w)                 # toward the camera
+    up = np.array([0.0, 0.0, 1.0])
+    right = np.cross(up, w)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(w, right)
+    return right, true_up, w
+
+
+def _colormap(n: int = 256) -> np.ndarray:
+    """Blue (low) – white – red (high), float64 (n, 3) in [0, 1]."""
+    s = np.linspace(-1.0, 1.0, n)[:, None]
+    blue = np.array([0.23, 0.30, 0.75])
+    red = np.array([0.71, 0.02, 0.15])
+    white = np.array([0.90, 0.90, 0.90])
+    lo = white + (blue - white) * (-s).clip(0, 1)
+    hi = white + (red - white) * s.clip(0, 1)
+    return np.where(s < 0, lo, hi)
+
+
+_LUT = _colormap()
+
+
+@njit(cache=True)
+def _rasterise(P, depth, shade, value, F, lut, img, zbuf):
+    """Fill triangles with per-vertex value (0..1 → lut) times per-face shade; z-buffer test."""
+    h, w = zbuf.shape
+    nl = lut.shape[0]
+    for f in range(F.shape[0]):
+        s = shade[f]
+        if s <= 0.0:
+            continue                          # back face
+        a = F[f, 0]
+        b = F[f, 1]
+        c = F[f, 2]
+        x0 = P[a, 0]
+        y0 = P[a, 1]
+        x1 = P[b, 0]
+        y1 = P[b, 1]
+        x2 = P[c, 0]
+        y2 = P[c, 1]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if area == 0.0:
+            continue
+        xmin = int(max(0.0, np.floor(min(x0, min(x1, x2)))))
+        xmax = int(min(w - 1.0, np.ceil(max(x0, max(x1, x2)))))
+        ymin = int(max(0.0, np.floor(min(y0, min(y1, y2)))))
+        ymax = int(min(h - 1.0, np.ceil(max(y0, max(y1, y2)))))
+        for py in range(ymin, ymax + 1):
+            for px in range(xmin, xmax + 1):
+                qx = px + 0.5
+                qy = py + 0.5
+                l0 = ((x1 - qx) * (y2 - qy) - (x2 - qx) * (y1 - qy)) / area
+                l1 = ((x2 - qx) * (y0 - qy) - (x0 - qx) * (y2 - qy)) / area
+                l2 = 1.0 - l0 - l1
+                if l0 < -1e-9 or l1 < -1e-9 or l2 < -1e-9:
+                    continue
+                z = l0 * depth[a] + l1 * depth[b] + l2 * depth[c]
+                if z <= zbuf[py, px]:
+                    continue
+                zbuf[py, px] = z
+                v = l0 * value[a] + l1 * value[b] + l2 * value[c]
+                k = int(v * (nl - 1) + 0.5)
+                if k < 0:
+                    k = 0
+                elif k > nl - 1:
+                    k = nl - 1
+                for ch in range(3):
+                    img[py, px, ch] = lut[k, ch] * s
+
+
+def _disc(img, cx, cy, r, color):
+    h, w = img.shape[:2]
+    x0, x1 = max(0, int(cx - r - 1)), min(w, int(cx + r + 2))
+    y0, y1 = max(0, int(cy - r - 1)), min(h, int(cy + r + 2))
+    if x0 >= x1 or y0 >= y1:
+        return
+    y, x = np.ogrid[y0:y1, x0:x1]
+    mask = (x + 0.5 - cx) ** 2 + (y + 0.5 - cy) ** 2 <= r * r
+    img[y0:y1, x0:x1][mask] = color
+
+
+def _ring(img, cx, cy, r, thickness, color):
+    h, w = img.shape[:2]
+    x0, x1 = max(0, int(cx - r - 1)), min(w, int(cx + r + 2))
+    y0, y1 = max(0, int(cy - r - 1)), min(h, int(cy + r + 2))
+    if x0 >= x1 or y0 >= y1:
+        return
+    y, x = np.ogrid[y0:y1, x0:x1]
+    d2 = (x + 0.5 - cx) ** 2 + (y + 0.5 - cy) ** 2
+    mask = (d2 <= r * r) & (d2 >= (r - thickness) ** 2)
+    img[y0:y1, x0:x1][mask] = color
+
+
+def _polyline(img, pts, color, width=1.0):
+    last = None
+    for p, q in zip(pts[:-1], pts[1:]):
+        n = int(max(abs(q[0] - p[0]), abs(q[1] - p[1]))) + 1
+        for t in np.linspace(0.0, 1.0, n + 1):
+            x = p[0] + t * (q[0] - p[0])
+            y = p[1] + t * (q[1] - p[1])
+            if last is not None and abs(x - last[0]) + abs(y - last[1]) < 0.5:
+                continue
+            last = (x, y)
+            _disc(img, x, y, width, color)
+
+
+def render_cell(vertices, faces, tension, *, tension_range=(0.5, 1.5), target=None, start=None, path=None,
+                centroid=None, radius=10.0, size=(256, 256), view=_VIEW, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+    """An (H, W, 3) uint8 image of the mesh coloured by ``tension``.
+
+    ``target``, ``start`` (3,) and ``path`` (T, 3) are drawn when given; ``centroid`` defaults to
+    the vertex mean.  The camera frames the cell (``radius``) together with the start and target.
+    """
+    X = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    g = np.asarray(tension, dtype=np.float64)
+    h, w = int(size[0]), int(size[1])
+    right, up, back = _camera(view)
+    c = X.mean(axis=0) if centroid is None else np.asarray(centroid, dtype=np.float64)
+    pts = [c]
+    if start is not None:
+        pts.append(np.asarray(start, dtype=np.float64))
+    if target is not None:
+        pts.append(np.asarray(target, dtype=np.float64))
+    pts = np.array(pts)
+    center = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    extent = 0.5 * float(np.max(np.ptp(pts, axis=0))) + 1.5 * radius
+    scale = 0.5 * min(h, w) / extent
+
+    def project(Y):
+        r = np.atleast_2d(Y) - center
+        return np.stack([w / 2 + scale * (r @ right), h / 2 - scale * (r @ up)], axis=1), r @ back
+
+    P, depth = project(X)
+    e1 = X[F[:, 1]] - X[F[:, 0]]
+    e2 = X[F[:, 2]] - X[F[:, 0]]
+    n = np.cross(e1, e2)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    facing = n @ back
+    light = back + 0.4 * up
+    light /= np.linalg.norm(light)
+    shade = np.where(facing > 0, 0.35 + 0.65 * np.clip(n @ light, 0.0, 1.0), 0.0)
+    lo, hi = float(tension_range[0]), float(tension_range[1])
+    value = np.clip((g - lo) / (hi - lo if hi > lo else 1.0), 0.0, 1.0)
+
+    img = np.empty((h, w, 3))
+    img[:] = background
+    # a faint vertical gradient as a floor cue
+    img *= (0.92 + 0.08 * np.linspace(1.0, 0.0, h))[:, None, None]
+    zbuf = np.full((h, w), -np.inf)
+    _rasterise(P, depth, shade, value, F, _LUT, img, zbuf)
+
+    def visible(q):
+        p, z = project(np.asarray(q, dtype=np.float64))
+        px, py = int(np.clip(p[0, 0], 0, w - 1)), int(np.clip(p[0, 1], 0, h - 1))
+        return p[0], not zbuf[py, px] > z[0]
+
+    # markers are drawn over the cell (the centroid path runs inside it): solid when in front,
+    # a ring when the membrane hides them
+    if path is not None and len(path) > 1:
+        pp, _ = project(np.asarray(path, dtype=np.float64))
+        _polyline(img, pp, (0.15, 0.15, 0.15), width=max(0.8, scale * 0.1))
+    for q, color, r in ((start, (0.45, 0.45, 0.45), max(2.0, scale * 0.4)),
+                        (target, (0.1, 0.65, 0.2), max(3.0, scale * 0.8))):
+        if q is None:
+            continue
+        p, shown = visible(q)
+        if shown:
+            _disc(img, p[0], p[1], r, color)
+        else:
+            _ring(img, p[0], p[1], r, max(1.0, 0.3 * r), color)
+    cp, _ = project(c)
+    _disc(img, cp[0, 0], cp[0, 1], max(1.5, scale * 0.25), (0.0, 0.0, 0.0))
+    return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
