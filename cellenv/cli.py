@@ -1,6 +1,7 @@
-"""The ``cellenv`` command line: ``run``, ``validate``, ``bench``, ``info``.
+"""The ``cellenv`` command line: ``run``, ``replay``, ``validate``, ``bench``, ``info``.
 
-``cellenv run SCENE --out DIR`` runs a preset and writes its trajectory to DIR;
+``cellenv run SCENE --out DIR`` runs a preset and records it to DIR/run.rrd and DIR/run.mcap;
+``cellenv replay FILE`` summarizes a recording (``--to-rerun OUT.rrd``, ``--verify``);
 ``cellenv validate [CASE ...]`` compares the solver with closed forms (exit status 1 on a miss);
 ``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices.
 """
@@ -82,6 +83,11 @@ def cmd_run(args) -> int:
     return 0 if summary.get("failure") is None else 1
 
 
+def cmd_replay(args) -> int:
+    from .replay import main as replay_main
+    return replay_main(args)
+
+
 def cmd_bench(args) -> int:
     from .bench import bench_step
     result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants,
@@ -115,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--plots", metavar="DIR", help="write PNG plots to DIR")
     v.set_defaults(func=cmd_validate)
 
-    r = sub.add_parser("run", help="run a preset scene and write its trajectory")
+    r = sub.add_parser("run", help="run a preset scene and record it (DIR/run.rrd, DIR/run.mcap)")
     r.add_argument("scene", nargs="?", default="migration", help="preset name (default: migration)")
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--steps", type=int, help="number of steps (default: 250 τ of simulated time)")
@@ -124,6 +130,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    rp = sub.add_parser("replay", help="summarize, convert or re-simulate a recording (.mcap or .rrd)")
+    rp.add_argument("file", help="a recording written by cellenv (.mcap or .rrd)")
+    rp.add_argument("--to-rerun", metavar="OUT.rrd", help="convert an MCAP recording to a rerun file")
+    rp.add_argument("--verify", action="store_true",
+                    help="re-simulate from the stored scene and actions; exit 1 if the largest deviation "
+                         "exceeds --tolerance")
+    rp.add_argument("--tolerance", type=float, default=1e-12, help="for --verify (default 1e-12)")
+    rp.add_argument("--recover", action="store_true", help="read a torn MCAP file (from a killed writer)")
+    rp.add_argument("--json", action="store_true", help="print the result as JSON")
+    rp.set_defaults(func=cmd_replay)
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)

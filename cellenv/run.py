@@ -1,15 +1,17 @@
-"""``cellenv run``: run a preset scene and write its trajectory to a directory.
+"""``cellenv run``: run a preset scene and record its trajectory into a directory.
 
-Files written to ``DIR`` (each written to a temporary name and renamed, so a file is either
-complete or absent):
+Files written to ``DIR``:
 
-* ``scene.json``        the scene parameters and the package version;
-* ``trajectory.npz``    ``time`` (T,), ``step`` (T,), ``vertices`` (T, N, 3), ``velocities`` (T, N, 3),
-                        ``tension`` (T, N), ``centroid`` (T, 3), ``faces`` (F, 3);
-* ``diagnostics.jsonl`` one JSON object of :meth:`solver.Simulation.diagnostics` per frame.
+* ``scene.json``  the scene parameters, dt and the package version (written first, then
+                  rewritten with the outcome);
+* ``run.rrd``     the rerun recording: open it with ``rerun DIR/run.rrd``;
+* ``run.mcap``    the MCAP recording: a Foxglove 3D scene plus the exact float64 state; open it
+                  in Foxglove, read it with :func:`cellenv.recording.load_trajectory`.
 
-A numerical failure stops the run; everything recorded until then is still written and the
-summary carries the failure (step, time, reason).
+Every ``every``-th step is recorded (and the last one), with the full solver diagnostics.
+A numerical failure stops the run; everything recorded until then is kept and the summary
+(and the recordings' metadata) carry the failure (step, time, reason).  The recordings are
+flushed every second while running, so even a killed run leaves readable files.
 """
 from __future__ import annotations
 
@@ -22,14 +24,16 @@ import numpy as np
 import solver
 
 
-def _atomic_write(path: Path, write):
+def _atomic_write(path: Path, text: str):
     tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
+    tmp.write_text(text)
     os.replace(tmp, path)
 
 
-def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every=10, progress=True) -> dict:
-    """Run preset ``name`` and write its trajectory into ``out_dir``; return a summary dict."""
+def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every=10, progress=True,
+              **recorder_options) -> dict:
+    """Run preset ``name``, record it into ``out_dir``; return a summary dict."""
+    from .recording import load_trajectory, record_simulation_run
     scene = solver.preset(name).with_overrides(list(overrides))
     if every < 1:
         raise ValueError(f"--every {every} is invalid: allowed is an integer >= 1")
@@ -40,39 +44,16 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
     sim = solver.Simulation(scene)
     if steps is None:
         steps = int(np.ceil((t_end if t_end is not None else scene.duration) / sim.dt - 1e-9))
-    frames = {"time": [], "step": [], "vertices": [], "velocities": [], "tension": [], "centroid": []}
-    diags = []
-
-    def record(s):
-        d = s.diagnostics()
-        frames["time"].append(s.time)
-        frames["step"].append(s.step_count)
-        frames["vertices"].append(np.array(s.vertices))
-        frames["velocities"].append(s.velocities)
-        frames["tension"].append(s.tension_values)
-        frames["centroid"].append(d["centroid"])
-        diags.append(d)
-
-    failure = None
-    try:
-        sim.run(steps=steps, observer=record, every=every, progress=progress)
-    except solver.SolverError as e:
-        failure = e.as_dict()
-    meta = {"scene": scene.to_dict(), "dt": sim.dt, "version": solver.__version__, "failure": failure}
-    _atomic_write(out / "scene.json", lambda p: p.write_text(json.dumps(meta, indent=2)))
-    arrays = {k: np.asarray(v) for k, v in frames.items()}
-    arrays["faces"] = sim.faces
-
-    def write_npz(p):
-        with open(p, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-
-    _atomic_write(out / "trajectory.npz", write_npz)
-    _atomic_write(out / "diagnostics.jsonl",
-                  lambda p: p.write_text("".join(json.dumps(d) + "\n" for d in diags)))
-    c = arrays["centroid"]
-    dist = float(np.linalg.norm(c[-1] - c[0])) if len(c) > 1 else 0.0
-    return {"scene": scene.name, "out": str(out), "frames": len(diags), "steps": sim.step_count,
+    meta = {"scene": scene.to_dict(), "dt": sim.dt, "version": solver.__version__, "steps": steps,
+            "every": every, "failure": None, "files": ["run.rrd", "run.mcap"]}
+    _atomic_write(out / "scene.json", json.dumps(meta, indent=2))
+    res = record_simulation_run(sim, out / "run", steps=steps, every=every, progress=progress,
+                                diagnostics_every=1, **recorder_options)
+    meta["failure"] = res["failure"]
+    _atomic_write(out / "scene.json", json.dumps(meta, indent=2))
+    traj = load_trajectory(out / "run.mcap")
+    dist = traj.distance_travelled()
+    return {"scene": scene.name, "out": str(out), "frames": len(traj), "steps": sim.step_count,
             "time": sim.time, "dt": sim.dt, "n_vertices": sim.mesh.n_vertices,
             "distance_travelled": dist, "mean_speed": dist / sim.time if sim.time else 0.0,
-            "files": ["scene.json", "trajectory.npz", "diagnostics.jsonl"], "failure": failure}
+            "files": ["scene.json", "run.rrd", "run.mcap"], "failure": res["failure"]}

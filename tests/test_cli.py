@@ -56,6 +56,7 @@ def test_validate_writes_plots(tmp_path, capsys):
 
 
 def test_run_writes_a_loadable_trajectory(tmp_path):
+    from cellenv.recording import load_trajectory
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "cellenv", "run", "migration", "--out", str(out),
                            "--steps", "30", "--every", "10", "--quiet", "--set", "level=2"],
@@ -63,12 +64,16 @@ def test_run_writes_a_loadable_trajectory(tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary["frames"] == 4 and summary["failure"] is None
-    data = np.load(out / "trajectory.npz")
-    assert data["vertices"].shape == (4, 162, 3) and data["faces"].shape == (320, 3)
-    assert np.all(np.diff(data["centroid"][:, 0]) > 0)            # migrating along +x
+    assert summary["files"] == ["scene.json", "run.rrd", "run.mcap"]
+    for name in ("run.mcap", "run.rrd"):
+        traj = load_trajectory(out / name)
+        assert len(traj) == 4 and traj.vertices[0].shape == (162, 3) and traj.faces[0].shape == (320, 3)
+        assert np.all(np.diff(traj.centroid[:, 0]) > 0)            # migrating along +x
+        assert traj.metadata["scene"]["gamma1"] == 0.4 and traj.metadata["version"]
+    traj = load_trajectory(out / "run.mcap")
+    assert list(traj.step) == [0, 10, 20, 30] and "min_angle_deg" in traj.diagnostics[-1]
     meta = json.loads((out / "scene.json").read_text())
     assert meta["scene"]["gamma1"] == 0.4 and meta["version"]
-    assert len((out / "diagnostics.jsonl").read_text().splitlines()) == 4
     assert not list(out.glob("*.tmp"))
 
 

@@ -1,0 +1,24 @@
+"""Trajectory recording: rerun ``.rrd`` and MCAP files, loaders, crash recovery.
+
+* :class:`Recorder` — frames in, files out, written by a background process;
+* :class:`RecordingObserver` / :func:`record_simulation_run` — for scripted solver runs;
+* :class:`RecordTrajectory` — Gymnasium wrapper, one file per episode;
+* :func:`load_trajectory` — both formats back to per-frame numpy arrays and metadata;
+* :func:`recover_mcap` / :func:`recover_rrd` — salvage files of a killed writer.
+"""
+from .errors import RecordingError, RecordingFormatError
+from .frame import Frame
+from .loaders import Trajectory, load_trajectory
+from .observer import RecordingObserver, record_simulation_run
+from .recorder import Recorder
+from .recovery import recover_mcap, recover_rrd
+
+__all__ = ["Frame", "RecordTrajectory", "Recorder", "RecordingError", "RecordingFormatError", "RecordingObserver",
+           "Trajectory", "load_trajectory", "record_simulation_run", "recover_mcap", "recover_rrd"]
+
+
+def __getattr__(name):
+    if name == "RecordTrajectory":              # imports gymnasium only when asked for
+        from .wrapper import RecordTrajectory
+        return RecordTrajectory
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,110 @@
+"""The MCAP sink: a Foxglove 3D scene plus the exact raw state, in one ``.mcap`` file.
+
+Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
+
+* ``/cell/state``    ``cellenv.RawState`` (protobuf): the frame exactly as recorded, float64;
+* ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension, velocity arrows,
+  centroid path (frame ``world``);
+* ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid);
+* ``/cell/metrics``  JSON (schema ``cellenv.Metrics``): volume, area, energy, speed, reward, ...
+
+Metadata records: ``cellenv`` (written first: format, version, scene, dt, ...) and
+``cellenv.summary`` (written on close: frames, failure).  Values are strings; JSON where
+structured.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import colormap, foxglove, rawstate
+from .frame import Frame
+
+FORMAT = "cellenv-trajectory/1"
+STATE_TOPIC, MESH_TOPIC, TF_TOPIC, METRICS_TOPIC = "/cell/state", "/cell/mesh", "/tf", "/cell/metrics"
+METRICS_SCHEMA = {"title": "cellenv.Metrics", "type": "object",
+                  "additionalProperties": {"type": ["number", "null"]}}
+
+
+def time_ns(t: float) -> int:
+    return max(int(round(float(t) * 1e9)), 0)
+
+
+def metadata_strings(metadata: dict) -> dict[str, str]:
+    return {k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in metadata.items()}
+
+
+def _finite_or_none(m: dict) -> dict:
+    return {k: (v if isinstance(v, (int, float)) and math.isfinite(v) else None) for k, v in m.items()}
+
+
+class McapSink:
+    suffix = ".mcap"
+
+    def __init__(self, path, metadata: dict, *, compression: str = "zstd", chunk_size: int = 1 << 20,
+                 max_arrows: int = 128, arrow_scale: float = 1.0, fsync: bool = False):
+        from mcap.writer import CompressionType, Writer
+        from mcap.well_known import MessageEncoding, SchemaEncoding
+        self.path = Path(path)
+        self.max_arrows, self.arrow_scale, self.fsync = int(max_arrows), float(arrow_scale), fsync
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in comp:
+            raise ValueError(f"mcap compression {compression!r} is invalid: allowed are {', '.join(comp)}")
+        self._file = open(self.path, "wb")
+        w = Writer(self._file, chunk_size=chunk_size, compression=comp[compression])
+        w.start(profile="", library=f"cellenv {metadata.get('version', '')}".strip())
+        pb = SchemaEncoding.Protobuf
+        self.state = w.register_channel(STATE_TOPIC, MessageEncoding.Protobuf,
+                                        w.register_schema(rawstate.SCHEMA_NAME, pb, rawstate.schema_data()))
+        self.mesh = w.register_channel(MESH_TOPIC, MessageEncoding.Protobuf,
+                                       w.register_schema(foxglove.SCENE_UPDATE, pb,
+                                                         foxglove.schema_data(foxglove.SCENE_UPDATE)))
+        self.tf = w.register_channel(TF_TOPIC, MessageEncoding.Protobuf,
+                                     w.register_schema(foxglove.FRAME_TRANSFORM, pb,
+                                                       foxglove.schema_data(foxglove.FRAME_TRANSFORM)))
+        self.metrics = w.register_channel(METRICS_TOPIC, MessageEncoding.JSON,
+                                          w.register_schema("cellenv.Metrics", SchemaEncoding.JSONSchema,
+                                                            json.dumps(METRICS_SCHEMA).encode()))
+        w.add_metadata("cellenv", metadata_strings({"format": FORMAT, **metadata}))
+        self.writer = w
+        self.colors = foxglove.ColorTable(colormap.RGB)
+        self._faces_u4 = None
+        self.flush()
+
+    def write(self, frame: Frame, raw: bytes, faces: np.ndarray, topology_changed: bool, preview: bool,
+              levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None) -> None:
+        """The raw state and the metrics always; the 3D scene and transform if ``preview``."""
+        w, t = self.writer, time_ns(frame.time)
+        seq = int(frame.index) & 0xFFFFFFFF
+        w.add_message(self.state, t, raw, t, seq)
+        w.add_message(self.metrics, t, json.dumps(_finite_or_none(metrics)).encode(), t, seq)
+        if topology_changed or self._faces_u4 is None:
+            self._faces_u4 = np.ascontiguousarray(faces, dtype="<u4")
+        if not preview:
+            return
+        arrows = None
+        X = frame.vertices
+        if frame.velocities is not None and self.max_arrows > 0 and len(X):
+            k = max(1, -(-len(X) // self.max_arrows))
+            arrows = (X[::k], self.arrow_scale * frame.velocities[::k])
+        colors = self.colors.encode(levels) if levels is not None else None
+        w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, colors, arrows, path), t, seq)
+        w.add_message(self.tf, t, foxglove.frame_transform(t, centroid), t, seq)
+
+    def log_event(self, frame_index: int, text: str, level: str = "WARN") -> None:
+        self.writer.add_metadata(f"cellenv.event.{frame_index}", {"level": level, "text": text})
+
+    def flush(self) -> None:
+        self.writer.flush()
+        if self.fsync:
+            import os
+            os.fsync(self._file.fileno())
+
+    def close(self, summary: dict | None = None) -> None:
+        if summary:
+            self.writer.add_metadata("cellenv.summary", metadata_strings(summary))
+        self.writer.finish()
+        self._file.close()

@@ -1,0 +1,92 @@
+"""Per-frame scalars for plots: the producer's diagnostics plus what the arrays give cheaply.
+
+Computed in the background writer, never on the simulation's thread: volume, area and
+volume centroid of the mesh (unless the producer gave them), the centroid speed between
+recorded frames, the largest vertex speed, and the reward.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .frame import Frame
+
+
+def mesh_geometry(X: np.ndarray, faces: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Enclosed volume, area and volume centroid of a closed triangle mesh (the vertex mean
+    when the enclosed volume is not positive, e.g. an open or periodic patch).
+
+    Uses the solver's compiled face loop (tens of microseconds at 2562 vertices)."""
+    from solver.geometry import face_pass
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    if not len(F):
+        return 0.0, 0.0, X.mean(axis=0) if len(X) else np.zeros(3)
+    normals = np.empty((len(F), 3))
+    area, vol, cx, cy, cz, _, _ = face_pass(X, F, np.empty(len(X)), normals, normals, False)
+    if vol > 0 and np.isfinite(vol):
+        return float(vol), float(area), np.array([cx, cy, cz])
+    return float(vol), float(area), X.mean(axis=0)
+
+
+class MetricsTracker:
+    """Turns frames into flat ``{name: float}`` dicts and keeps the centroid path."""
+
+    def __init__(self, path_limit: int = 128, closed: bool = True):
+        self.closed = closed        # False for a periodic patch: no enclosed volume, wrapped faces
+        self.prev = None            # (time, centroid) of the previous frame
+        self.path: list[np.ndarray] = []
+        self._path_stride = 1       # keep every k-th centroid; doubled whenever the path is full
+        self._count = 0
+        self.path_limit = max(int(path_limit), 4)
+
+    def update(self, frame: Frame, faces: np.ndarray, geometry: bool = True) -> tuple[dict, np.ndarray | None]:
+        """Metrics of ``frame``; ``geometry=False`` skips the mesh's volume, area and centroid (and so
+        the speed) unless the producer gave them (the returned centroid is then None)."""
+        d = frame.diagnostics or {}
+        m: dict = {"time": float(frame.time), "step": int(frame.step), "frame": int(frame.index),
+                   "n_vertices": frame.n_vertices, "n_faces": int(len(faces))}
+        centroid = frame.centroid
+        if centroid is None and "centroid" in d:
+            centroid = np.asarray(d["centroid"], dtype=float)
+        if centroid is None and not geometry:
+            pass
+        elif not self.closed:
+            if centroid is None:
+                centroid = frame.vertices.mean(axis=0) if frame.n_vertices else np.zeros(3)
+        elif centroid is None or "volume" not in d or "area" not in d:
+            vol, area, c = mesh_geometry(frame.vertices, faces)
+            m["volume"], m["area"] = vol, area
+            if centroid is None:
+                centroid = c
+        for k, v in d.items():
+            if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
+                m[k] = float(v)
+        if frame.velocities is not None and "max_speed" not in m and frame.n_vertices:
+            v = frame.velocities
+            m["max_speed"] = float(np.sqrt(np.einsum("ij,ij->i", v, v).max()))
+        if frame.reward is not None:
+            m["reward"] = float(frame.reward)
+        if centroid is None:
+            return m, None
+        centroid = np.asarray(centroid, dtype=float).reshape(3)
+        speed = math.nan
+        if self.prev is not None and frame.time > self.prev[0]:
+            speed = float(np.linalg.norm(centroid - self.prev[1]) / (frame.time - self.prev[0]))
+        m["speed"] = speed
+        m["centroid_x"], m["centroid_y"], m["centroid_z"] = (float(c) for c in centroid)
+        self.prev = (float(frame.time), centroid)
+        if self._count % self._path_stride == 0:
+            self.path.append(centroid)
+            if len(self.path) > self.path_limit:
+                self.path = self.path[::2]
+                self._path_stride *= 2
+        self._count += 1
+        return m, centroid
+
+    def path_points(self) -> np.ndarray:
+        """The centroid path so far, thinned to at most ``path_limit + 1`` points, ending at the
+        latest centroid."""
+        pts = self.path if self.prev is None or self.path[-1] is self.prev[1] else self.path + [self.prev[1]]
+        return np.array(pts)

@@ -1,0 +1,69 @@
+"""Recording scripted solver runs: an observer for :meth:`solver.Simulation.run`.
+
+>>> rec = Recorder(rrd="out/run.rrd", mcap="out/run.mcap", scene=sim.scene)   # doctest: +SKIP
+>>> sim.run(steps=1000, observer=RecordingObserver(rec), every=10)
+>>> rec.close()
+
+or in one call, failure handling included: ``record_simulation_run(sim, "out/run", steps=1000)``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .recorder import Recorder
+
+
+class RecordingObserver:
+    """``observer(sim)`` records the simulation's state.
+
+    Each frame carries the energies (free: the solver computed them for the velocity); the
+    full :meth:`solver.Simulation.diagnostics` (about two steps' worth of work at 2562
+    vertices) every ``diagnostics_every`` frames (0: never).  The writer derives volume, area,
+    centroid and speeds from the arrays in the background either way.
+    """
+
+    def __init__(self, recorder: Recorder, *, diagnostics_every: int = 0):
+        if diagnostics_every < 0:
+            raise ValueError(f"diagnostics_every {diagnostics_every} is invalid: allowed is an integer >= 0")
+        self.recorder = recorder
+        self.diagnostics_every = int(diagnostics_every)
+        self.calls = 0
+
+    def __call__(self, sim) -> None:
+        diag = None
+        if self.diagnostics_every and self.calls % self.diagnostics_every == 0:
+            diag = sim.diagnostics()
+        self.calls += 1
+        self.recorder.record_simulation(sim, diagnostics=diag)
+
+
+def record_simulation_run(sim, out, *, steps: int | None = None, t_end: float | None = None, every: int = 1,
+                          formats=("rrd", "mcap"), progress: bool = False, diagnostics_every: int = 0,
+                          metadata: dict | None = None, **recorder_options) -> dict:
+    """Run ``sim`` and record it to ``out.rrd`` / ``out.mcap`` (``out`` without suffix).
+
+    A :class:`solver.SolverError` ends the run: the frames so far and the failure are written
+    and the summary's ``failure`` tells; other exceptions propagate after the files are closed.
+    The last state is always recorded, whatever ``every``."""
+    import solver
+    out = Path(out)
+    paths = {fmt: out.with_name(out.name + "." + fmt) for fmt in formats}
+    unknown = set(paths) - {"rrd", "mcap"}
+    if unknown:
+        raise ValueError(f"formats {sorted(unknown)} are invalid: allowed are 'rrd', 'mcap'")
+    meta = {"source": {"kind": "solver", "dt": sim.dt, "every": every}, "dt": sim.dt, **(metadata or {})}
+    rec = Recorder(rrd=paths.get("rrd"), mcap=paths.get("mcap"), scene=sim.scene, metadata=meta,
+                   **recorder_options)
+    obs = RecordingObserver(rec, diagnostics_every=diagnostics_every)
+    failure = None
+    try:
+        sim.run(t_end=t_end, steps=steps, observer=obs, every=every, progress=progress)
+    except solver.SolverError as e:
+        failure = e.as_dict()
+        rec.record_simulation(sim, force=True)       # the last valid state
+    except BaseException as e:
+        rec.close(ended=f"{type(e).__name__}: {e}")
+        raise
+    result = rec.close(failure=failure, steps=sim.step_count, time=sim.time)
+    return {**result, "failure": failure, "steps": sim.step_count, "time": sim.time,
+            "paths": {k: str(v) for k, v in paths.items()}}

@@ -1,0 +1,223 @@
+"""The recorder: takes frames on the simulation's thread, writes them in the background.
+
+>>> rec = Recorder(rrd="run.rrd", mcap="run.mcap", scene=scene)        # doctest: +SKIP
+>>> rec.record(time=t, step=k, vertices=X, faces=F, tension=g, velocities=v)
+>>> rec.close()
+
+``record`` costs the encoding of the arrays into one ``cellenv.RawState`` message (a few tens
+of microseconds for 2562 vertices) and a pipe write; all else (colours, the Foxglove scene,
+rerun's logging, compression, file I/O) happens in the background writer.  Only every
+``stride``-th call is recorded.  The files are flushed every ``flush_interval`` seconds, so a
+killed process loses at most that much; with the default process backend a killed
+simulation does not even lose that (the writer sees the pipe close and finishes the files).
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from . import rawstate
+from .errors import RecordingError
+from .frame import Frame, as_faces, as_vertex_array
+from .transport import make_transport
+
+
+def base_metadata(scene=None, extra: dict | None = None) -> dict:
+    import solver
+    meta = {"version": solver.__version__,
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    if scene is not None:
+        meta["scene"] = scene.to_dict()
+    meta.update(extra or {})
+    return meta
+
+
+class Recorder:
+    """Record frames to a rerun ``.rrd`` file and/or an MCAP file.
+
+    Parameters
+    ----------
+    rrd, mcap : path or None
+        Output files (at least one).  Parent directories are created; existing files are
+        replaced.
+    scene : solver.Scene, optional
+        Stored in the metadata (needed by ``cellenv replay --verify``).
+    metadata : dict, optional
+        More JSON-able metadata (merged over version, creation time and scene).
+    stride : int
+        Record every ``stride``-th call of :meth:`record` (the first one always).
+    flush_interval : float
+        Seconds between flushes of the files (bounds what a crash loses).
+    queue_size : int
+        Frames the writer may fall behind before :meth:`record` blocks.
+    preview_every : int
+        Draw the 3D previews (Foxglove scene, rerun mesh, arrows, centroid) for every
+        ``preview_every``-th recorded frame (and whenever the topology changes); the exact
+        state and the scalar metrics are stored for every recorded frame regardless.
+    store_velocities : bool
+        Store the per-vertex velocities of every frame (default); ``False`` keeps them only on
+        preview frames, where the velocity arrows need them (about 40 % less data per frame).
+    backend : ``"process"`` (default) or ``"thread"``
+        Where the writer runs; a thread shares the GIL with the simulation.
+    viewer : bool
+        Also stream to a live rerun viewer (spawned).
+    mcap_compression : ``"zstd"``, ``"lz4"`` or ``"none"``
+    max_arrows, arrow_scale : velocity arrows drawn at most at ``max_arrows`` vertices,
+        ``arrow_scale`` × velocity long.
+    tension_range : (lo, hi), optional
+        Colormap range of the tension; default: the first frame's range.
+    transport : a transport shared between recordings (see :func:`.transport.make_transport`);
+        it is not shut down by :meth:`close`.
+    """
+
+    def __init__(self, rrd=None, mcap=None, *, scene=None, metadata: dict | None = None, stride: int = 1,
+                 flush_interval: float = 1.0, queue_size: int = 64, backend: str = "process",
+                 preview_every: int = 1, store_velocities: bool = True, viewer: bool = False, mcap_compression: str = "zstd", max_arrows: int = 128,
+                 arrow_scale: float = 1.0, tension_range=None, recording_id: str | None = None,
+                 fsync: bool = False, transport=None):
+        if rrd is None and mcap is None:
+            raise ValueError("Recorder needs at least one output: rrd=PATH and/or mcap=PATH")
+        if int(stride) < 1:
+            raise ValueError(f"stride {stride} is invalid: allowed is an integer >= 1")
+        if not flush_interval > 0:
+            raise ValueError(f"flush_interval {flush_interval} is invalid: allowed is a number of seconds > 0")
+        if int(preview_every) < 1:
+            raise ValueError(f"preview_every {preview_every} is invalid: allowed is an integer >= 1")
+        if int(queue_size) < 1:
+            raise ValueError(f"queue_size {queue_size} is invalid: allowed is an integer >= 1")
+        if mcap_compression not in ("zstd", "lz4", "none"):
+            raise ValueError(f"mcap_compression {mcap_compression!r} is invalid: allowed are zstd, lz4, none")
+        paths = {}
+        for key, p in (("rrd", rrd), ("mcap", mcap)):
+            if p is not None:
+                p = Path(p)
+                p.parent.mkdir(parents=True, exist_ok=True)
+                paths[key] = str(p.resolve())
+        self.paths = {k: Path(v) for k, v in paths.items()}
+        self.stride = int(stride)
+        self.preview_every = int(preview_every)
+        self.store_velocities = bool(store_velocities)
+        self.recording_id = recording_id or str(uuid.uuid4())
+        self.metadata = base_metadata(scene, {"recording_id": self.recording_id, "stride": self.stride,
+                                              **(metadata or {})})
+        config = {**paths, "metadata": self.metadata, "recording_id": self.recording_id,
+                  "flush_interval": float(flush_interval), "viewer": bool(viewer),
+                  "preview_every": int(preview_every),
+                  "mcap_compression": mcap_compression, "max_arrows": int(max_arrows),
+                  "arrow_scale": float(arrow_scale), "fsync": bool(fsync),
+                  "tension_range": None if tension_range is None else [float(v) for v in tension_range]}
+        self._own_transport = transport is None
+        self.transport = make_transport(backend, queue_size) if transport is None else transport
+        self.calls = 0
+        self.frames = 0
+        self._faces = None              # uint32, as stored
+        self._faces_given = None        # a copy of the last faces as given
+        self._topology_id = -1
+        self._closed = False
+        self.result = None
+        try:
+            self.transport.open(config)
+        except Exception:
+            if self._own_transport:
+                self.transport.shutdown()
+            self._closed = True
+            raise
+
+    # -- recording ---------------------------------------------------------------------------
+    def record(self, *, time: float, step: int, vertices, faces, tension=None, velocities=None,
+               centroid=None, action=None, reward=None, diagnostics: dict | None = None,
+               force: bool = False) -> bool:
+        """Record one frame (or skip it, by the stride); returns whether it was recorded.
+
+        ``force=True`` records it whatever the stride (e.g. the last frame of an episode)."""
+        if self._closed:
+            raise RecordingError("record() on a closed Recorder")
+        call = self.calls
+        self.calls += 1
+        if call % self.stride and not force:
+            return False
+        X = as_vertex_array("vertices", vertices)
+        n = X.shape[0]
+        F = np.asarray(faces)
+        if F.ndim != 2 or F.shape[1:] != (3,):
+            raise ValueError(f"faces must have shape (F, 3), got {F.shape}")
+        last = self._faces_given                      # compared in the caller's dtype: no cast
+        changed = last is None or F.shape != last.shape or F.dtype != last.dtype or not np.array_equal(F, last)
+        if changed:
+            self._faces = np.array(as_faces(F, n), copy=True)
+            self._faces_given = F.copy()
+            self._topology_id += 1
+        if velocities is not None and not self.store_velocities and not changed \
+                and self.frames % self.preview_every:
+            velocities = None                         # not a preview frame: no arrows to draw
+        frame = Frame(time=float(time), step=int(step), vertices=X, faces=self._faces,
+                      tension=None if tension is None else as_vertex_array("tension", tension, n, None),
+                      velocities=None if velocities is None else as_vertex_array("velocities", velocities, n),
+                      centroid=None if centroid is None else np.asarray(centroid, dtype=float).reshape(3),
+                      action=None if action is None else np.asarray(action, dtype=float),
+                      reward=None if reward is None else float(reward),
+                      diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id)
+        self.transport.send(rawstate.encode(frame, include_faces=changed))
+        self.frames += 1
+        return True
+
+    def record_simulation(self, sim, *, action=None, reward=None, diagnostics: dict | None = None,
+                          force: bool = False) -> bool:
+        """Record a :class:`solver.Simulation`'s current state."""
+        if not force and self.calls % self.stride:
+            self.calls += 1
+            return False
+        if diagnostics is None:
+            en = sim.energies
+            diagnostics = {"energy": en.total, "energy_osmotic": en.osmotic, "energy_tension": en.tension,
+                           "energy_bending": en.bending}
+        preview = self.frames % self.preview_every == 0
+        return self.record(time=sim.time, step=sim.step_count, vertices=sim.vertices, faces=sim.faces,
+                           tension=sim.tension_values,
+                           velocities=sim.velocities if self.store_velocities or preview else None, action=action,
+                           reward=reward, diagnostics=diagnostics, force=True)
+
+    # -- control ------------------------------------------------------------------------------
+    @property
+    def flushed_frames(self) -> int:
+        """Frames known to be on disk (as of the writer's last report)."""
+        return self.transport.flushed_frames
+
+    def flush(self, wait: bool = True) -> int:
+        """Ask the writer to flush now; with ``wait`` block until it has."""
+        if self._closed:
+            raise RecordingError("flush() on a closed Recorder")
+        return self.transport.flush(wait)
+
+    def close(self, *, failure: dict | None = None, **summary) -> dict:
+        """Finish the files (waits for the writer to drain its queue); returns
+        ``{"frames": n, "files": [...]}``.  ``failure`` (e.g. ``SolverError.as_dict()``) is
+        stored in the files' summary metadata.  Calling it twice is harmless."""
+        if self._closed:
+            return self.result or {"frames": self.frames, "files": [str(p) for p in self.paths.values()]}
+        self._closed = True
+        try:
+            if failure is not None:
+                summary["failure"] = failure
+            summary.setdefault("calls", self.calls)
+            self.result = {k: v for k, v in self.transport.close_recording(summary).items() if k != "event"}
+        finally:
+            if self._own_transport:
+                self.transport.shutdown()
+        return self.result
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc is not None and not self._closed:
+            try:
+                self.close(ended=f"{exc_type.__name__}: {exc}")
+            except Exception:
+                pass
+        else:
+            self.close()
+        return False

@@ -1,0 +1,207 @@
+"""``cellenv replay FILE [--to-rerun OUT.rrd] [--verify]``: inspect, convert and re-check recordings.
+
+* summary: frames, simulated duration, distance travelled by the centroid, mean speed;
+* ``--to-rerun OUT.rrd``: convert an MCAP recording to a rerun file (same layout as recorded);
+* ``--verify``: re-simulate from the stored scene (and, for env recordings, the stored seed
+  and actions) and report the largest deviation of the vertex positions from the stored
+  ones.  The solver is deterministic, so an MCAP recording replays to 0 on the same machine;
+  an ``.rrd`` file stores float32 positions, so expect ~1e-6 there.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import warnings
+
+import numpy as np
+
+from .recording import RecordingFormatError, load_trajectory
+from .recording.loaders import sniff
+
+
+def summarize(traj) -> dict:
+    dist = traj.distance_travelled()
+    dur = traj.duration()
+    nv = traj.n_vertices
+    return {"file": str(traj.path), "format": traj.format, "frames": len(traj),
+            "start_time": float(traj.time[0]) if len(traj) else None,
+            "end_time": float(traj.time[-1]) if len(traj) else None, "duration": dur,
+            "steps": [int(traj.step[0]), int(traj.step[-1])] if len(traj) else None,
+            "distance_travelled": dist, "mean_speed": dist / dur if dur > 0 else 0.0,
+            "n_vertices": [int(nv.min()), int(nv.max())] if len(traj) else None,
+            "topologies": int(len(np.unique(traj.topology_id))) if len(traj) else 0,
+            "scene": (traj.metadata.get("scene") or {}).get("name"), "version": traj.metadata.get("version"),
+            "source": (traj.metadata.get("source") or {}).get("kind"),
+            "failure": traj.failure, "recovered": traj.recovered,
+            "complete": bool(traj.summary) if traj.format == "mcap" else None}
+
+
+def to_rerun(src, out) -> dict:
+    """Convert an MCAP recording ``src`` into the rerun file ``out``."""
+    from mcap.reader import make_reader
+
+    from .recording.mcap_sink import STATE_TOPIC
+    from .recording.writer import FrameWriter
+    traj = load_trajectory(src)                       # validates the file, gives metadata
+    if traj.format != "mcap":
+        raise RecordingFormatError(src, "is already a rerun recording; --to-rerun converts MCAP files")
+    writer = FrameWriter({"rrd": str(out), "metadata": traj.metadata,
+                          "recording_id": traj.metadata.get("recording_id")})
+    try:
+        with open(src, "rb") as f:
+            for _, _, msg in make_reader(f).iter_messages(topics=[STATE_TOPIC]):
+                writer.write(msg.data)
+    finally:
+        result = writer.close(traj.summary)
+    return {"out": str(out), "frames": result["frames"]}
+
+
+def _initial_sim(scene, traj):
+    """The scene's own initial mesh if the first frame is it (exactly; within float32 rounding for
+    an .rrd file), else the first frame's mesh."""
+    import solver
+    sim = solver.Simulation(scene)
+    x0, f0 = traj.vertices[0], traj.faces[0]
+    atol = 0.0 if traj.format == "mcap" else 1e-6 * max(1.0, float(np.max(np.abs(x0))))
+    same = (sim.vertices.shape == x0.shape and np.array_equal(sim.faces, f0)
+            and float(np.max(np.abs(sim.vertices - x0))) <= atol)
+    if not same:
+        sim = solver.Simulation(scene, mesh=(x0.copy(), f0.copy()))
+    return sim
+
+
+def verify(path, *, tolerance: float = 1e-12, recover: bool = False) -> dict:
+    """Re-simulate a recording; returns the largest deviation and whether it is within
+    ``tolerance`` (a ``.rrd`` file is compared within float32 rounding instead)."""
+    import solver
+    traj = load_trajectory(path, recover=recover)
+    scene = traj.scene
+    if scene is None:
+        raise RecordingFormatError(path, "holds no scene in its metadata: nothing to re-simulate")
+    if len(traj) == 0:
+        raise RecordingFormatError(path, "holds no frames")
+    source = traj.metadata.get("source") or {"kind": "solver"}
+    cmp = _Comparison(path, traj)
+    failure = None
+    if source.get("kind") == "env":
+        failure = _verify_env(path, traj, source, cmp)
+    else:
+        sim = _initial_sim(scene, traj)
+        dt = traj.metadata.get("dt")
+        if dt is not None and sim.dt != dt:
+            raise RecordingFormatError(path, f"re-simulation chose dt = {sim.dt!r}, the recording used {dt!r} "
+                                             f"(different machine or solver version?)")
+        for i in range(len(traj)):
+            target = int(traj.step[i])
+            if target < sim.step_count:
+                raise RecordingFormatError(path, f"frame {i} goes back in steps ({target} < {sim.step_count})")
+            try:
+                sim.step(target - sim.step_count)
+            except solver.SolverError as e:
+                failure = e.as_dict()
+                break
+            cmp(i, np.asarray(sim.vertices))
+    worst, worst_frame, compared = cmp.worst, cmp.worst_frame, cmp.compared
+    tol = tolerance if traj.format == "mcap" else max(tolerance, 1e-6 * max(1.0, _scale(traj)))
+    return {"file": str(traj.path), "format": traj.format, "frames_compared": compared, "frames": len(traj),
+            "max_deviation": worst, "worst_frame": worst_frame, "tolerance": tol,
+            "ok": compared == len(traj) and worst <= tol, "failure": failure}
+
+
+class _Comparison:
+    """Largest |re-simulated − recorded| vertex coordinate over the frames compared."""
+
+    def __init__(self, path, traj):
+        self.path, self.traj = path, traj
+        self.worst, self.worst_frame, self.compared = 0.0, None, 0
+
+    def __call__(self, i, X):
+        ref = self.traj.vertices[i]
+        if X.shape != ref.shape:
+            raise RecordingFormatError(self.path, f"frame {i}: the re-simulated mesh has {len(X)} vertices, "
+                                                  f"the recording {len(ref)}")
+        d = float(np.max(np.abs(X - ref))) if X.size else 0.0
+        if not math.isfinite(d) or d > self.worst:
+            self.worst, self.worst_frame = d, i
+        self.compared += 1
+
+
+def _scale(traj) -> float:
+    return float(max(np.max(np.abs(x)) for x in traj.vertices))
+
+
+def _verify_env(path, traj, source, compare) -> dict | None:
+    import gymnasium as gym
+    if int(source.get("stride", 1)) != 1:
+        raise RecordingFormatError(path, f"was recorded with stride {source.get('stride')}: the skipped "
+                                         f"steps' actions are not stored, so it cannot be re-simulated")
+    env_id = source.get("env_id")
+    if not env_id:
+        raise RecordingFormatError(path, "is an env recording without an env id")
+    try:
+        import cellenv.envs  # noqa: F401  (registers cellenv's envs, when present)
+    except ImportError:
+        pass
+    env = gym.make(env_id, **(source.get("env_kwargs") or {}))
+    try:
+        _, info = env.reset(seed=source.get("seed"), options=source.get("options"))
+        compare(0, np.asarray(info["vertices"], dtype=float))
+        failure = None
+        for i in range(1, len(traj)):
+            a = traj.action[i]
+            if a is None:
+                raise RecordingFormatError(path, f"frame {i} holds no action")
+            space = env.action_space
+            if isinstance(space, gym.spaces.Discrete):
+                act = int(a.reshape(-1)[0])
+            elif isinstance(space, gym.spaces.Box):
+                act = a.reshape(space.shape).astype(space.dtype)
+            else:
+                act = gym.spaces.unflatten(space, a)
+            _, _, term, trunc, info = env.step(act)
+            compare(i, np.asarray(info["vertices"], dtype=float))
+            if info.get("failure") is not None:
+                failure = info["failure"]
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    return failure
+
+
+def main(args) -> int:
+    """Entry of ``cellenv replay`` (``args`` from argparse: file, to_rerun, verify, json, recover, tolerance)."""
+    out = {}
+    try:
+        sniff(args.file)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            traj = load_trajectory(args.file, recover=args.recover)
+        out["summary"] = summarize(traj)
+        if args.to_rerun:
+            out["to_rerun"] = to_rerun(args.file, args.to_rerun)
+        if args.verify:
+            out["verify"] = verify(args.file, tolerance=args.tolerance, recover=args.recover)
+    except (FileNotFoundError, RecordingFormatError) as e:
+        print(f"cellenv replay: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(out, indent=2, default=str))
+    else:
+        s = out["summary"]
+        print(f"{s['file']} ({s['format']}{', recovered from a torn file' if s['recovered'] else ''})")
+        print(f"  frames {s['frames']}, steps {s['steps']}, duration {s['duration']:.6g} τ, "
+              f"vertices {s['n_vertices']}, topologies {s['topologies']}")
+        print(f"  distance travelled {s['distance_travelled']:.6g}, mean speed {s['mean_speed']:.6g}")
+        if s["failure"]:
+            print(f"  solver failure: {s['failure']}")
+        if "to_rerun" in out:
+            print(f"  wrote {out['to_rerun']['out']} ({out['to_rerun']['frames']} frames)")
+        if "verify" in out:
+            v = out["verify"]
+            print(f"  verify: {v['frames_compared']}/{v['frames']} frames re-simulated, largest deviation "
+                  f"{v['max_deviation']:.3g} (tolerance {v['tolerance']:.0e}): {'ok' if v['ok'] else 'MISMATCH'}")
+    if args.verify and not out["verify"]["ok"]:
+        return 1
+    return 0
