@@ -70,6 +70,76 @@ def _shear(res, path):
     plt.close(fig)
 
 
+def _remesh_gaps(res, path):
+    """The paper's Fig. 9 layout: one panel per quantity (V, A_t, M_t, U), mean per-pass relative
+    gap vs l_d with the spread (standard deviation) as error bars, one colour per λ, correction
+    on (solid) and off (dashed)."""
+    plt = _plt()
+    from solver.validation import GAP_LABELS, GAP_QUANTITIES
+    st = res.series["stats"]
+    l_ds, lams, corrs = res.series["l_ds"], res.series["lams"], res.series["corrs"]
+    fig, axes = plt.subplots(2, 2, figsize=(9, 7), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (q, ax) in enumerate(zip(GAP_QUANTITIES, axes.ravel())):
+        for ci, lam in enumerate(lams):
+            for corr in corrs:
+                m = np.array([st[(l, lam, corr)]["mean"][k] for l in l_ds])
+                sd = np.array([st[(l, lam, corr)]["std"][k] for l in l_ds])
+                lo = np.minimum(sd, 0.999 * m)            # keep the lower bar positive on a log axis
+                shift = 1.0 + 0.04 * (ci - 1) + (0.015 if corr else -0.015)
+                ax.errorbar(np.asarray(l_ds) * shift, m, yerr=[lo, sd], fmt="o-" if corr else "s--",
+                            color=colors[ci % len(colors)], ms=4, lw=1, capsize=2,
+                            label=f"λ = {lam:g}, correction {'on' if corr else 'off'}")
+        ax.axhline(1e-5, color="k", lw=0.8, ls=":")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"Δ{GAP_LABELS[q]} / {GAP_LABELS[q]} per pass")
+        ax.minorticks_off()
+        ax.set_xticks(l_ds)
+        ax.set_xticklabels([f"{l:g}" for l in l_ds])
+    for ax in axes[1]:
+        ax.set_xlabel("l_d [l]  (R = 10 l)")
+    axes[0, 0].legend(fontsize=6, loc="best")
+    fig.suptitle(f"A2 remeshing gaps: cell in shear (q = {res.series['shear_rate']:g}/τ), "
+                 f"{res.series['passes']} passes per run; dotted: 1e-5", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _migration_long(res, path):
+    plt = _plt()
+    s = res.series
+    t = s["time"]
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5), sharex=True)
+    ax = axes[0, 0]
+    ax.plot(t, s["disp"], lw=1, label="volume centroid along p̂")
+    ax.plot(t, s["expected"] * t, "k--", lw=0.8, label="2Γ₁R/(ξR²) t")
+    ax.axhline(4 * s["radius"], color="gray", lw=0.6, ls=":")
+    ax.set_ylabel("distance [l]")
+    ax.legend(fontsize=7)
+    ax = axes[0, 1]
+    ax.plot(t, s["min_angle"], lw=1)
+    ax.axhline(20.0, color="r", lw=0.8, ls=":")
+    ax.set_ylabel("min angle [deg]")
+    ax = axes[1, 0]
+    ax.plot(t, s["edge_min"], lw=1, label="min")
+    ax.plot(t, s["edge_max"], lw=1, label="max")
+    for y in (0.5, 2.0):
+        ax.axhline(y, color="r", lw=0.8, ls=":")
+    ax.set_ylabel("edge length / l_d")
+    ax.set_xlabel("time [τ]")
+    ax.legend(fontsize=7)
+    ax = axes[1, 1]
+    ax.plot(t, s["n"], lw=1)
+    ax.set_ylabel("vertices")
+    ax.set_xlabel("time [τ]")
+    fig.suptitle("migrating cell, Lagrangian vertices with dynamic remeshing", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def write_plots(results, out_dir) -> list[str]:
     """One PNG per case into ``out_dir``; returns the paths."""
     out = Path(out_dir)
@@ -77,7 +147,11 @@ def write_plots(results, out_dir) -> list[str]:
     paths = []
     for res in results:
         path = out / f"{res.case}.png"
-        if res.case == "sphere" or res.case.startswith("migration"):
+        if res.case == "remesh-gaps":
+            _remesh_gaps(res, path)
+        elif res.case == "migration-long":
+            _migration_long(res, path)
+        elif res.case == "sphere" or res.case.startswith("migration"):
             if len(res.series.get("h", [])) < 2:
                 continue
             _convergence(res, path, "centroid speed")

@@ -36,6 +36,17 @@ duration    10       default simulated time of ``cellenv run`` [τ]
 mesh_motion lagrangian  ``lagrangian``: vertices move with the membrane (x += dt·v, the paper's scheme);
                      ``ale``: normal velocity plus the tangential part of the cell's rigid translation
                      (same shape dynamics, no front-to-rear vertex drift; see solver/mesh_motion.py)
+remesh      False    dynamic remeshing (solver/remesh.py; sphere only); False costs nothing
+l_d         None     target edge length l_d [l]; None → mean edge length of the initial mesh
+remesh_lambda 0.01   λ: tangential relaxation fraction λ_r per pass, and (unless
+                     remesh_lambda_acc is set) the flip acceptance threshold λ_acc
+remesh_lambda_acc None  λ_acc in (0, 1]; None → remesh_lambda
+remesh_correction True  gap correction: exact volume after collapses, relaxation projected
+                     against ∇V, ∇A, ∇M_t, ∇U, first-order removal of the operations' gaps
+remesh_every 0       remesh every k steps; 0 → when the accumulated non-rigid vertex
+                     displacement reaches remesh_displacement · l_d
+remesh_displacement 0.1  trigger fraction of l_d (used when remesh_every = 0)
+remesh_min_angle 20  quality floor [deg]: faces with a smaller angle are fixed regardless of λ
 ==========  =======  =================================================================
 """
 from __future__ import annotations
@@ -110,6 +121,14 @@ class Scene:
     solve_rtol: float = 1e-10
     duration: float = 10.0
     mesh_motion: str = "lagrangian"
+    remesh: bool = False
+    l_d: float | None = None
+    remesh_lambda: float = 0.01
+    remesh_lambda_acc: float | None = None
+    remesh_correction: bool = True
+    remesh_every: int = 0
+    remesh_displacement: float = 0.1
+    remesh_min_angle: float = 20.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -148,6 +167,18 @@ class Scene:
         _finite("duration", self.duration, 0, lo_open=True)
         if self.mesh_motion not in MESH_MOTIONS:
             raise ValueError(f"Scene.mesh_motion = {self.mesh_motion!r} is invalid: allowed is one of {MESH_MOTIONS}")
+        for name in ("remesh", "remesh_correction"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"Scene.{name} = {getattr(self, name)!r} is invalid: allowed is True or False")
+        _finite("l_d", self.l_d, 0, lo_open=True, allow_none=True)
+        _finite("remesh_lambda", self.remesh_lambda, 0, 1, lo_open=True)
+        _finite("remesh_lambda_acc", self.remesh_lambda_acc, 0, 1, lo_open=True, allow_none=True)
+        if (not isinstance(self.remesh_every, int) or isinstance(self.remesh_every, bool)
+                or self.remesh_every < 0):
+            raise ValueError(f"Scene.remesh_every = {self.remesh_every!r} is invalid: allowed is an integer >= 0 "
+                             f"(0: displacement trigger)")
+        _finite("remesh_displacement", self.remesh_displacement, 0, 1, lo_open=True)
+        _finite("remesh_min_angle", self.remesh_min_angle, 0, 40)
         self._check_combinations()
 
     def _check_combinations(self):
@@ -172,7 +203,12 @@ class Scene:
                 raise ValueError("Scene.osmotic = True is invalid for geometry 'periodic_patch': allowed is False")
             if self.flow != "none" and self.xi == 0:
                 raise ValueError(f"Scene.flow = {self.flow!r} has no effect with xi = 0: allowed is 'none'")
-        elif self.body_force != 0:
+        if self.remesh and self.geometry != "sphere":
+            raise ValueError(f"Scene.remesh = True is invalid for geometry {self.geometry!r}: allowed is "
+                             f"geometry 'sphere' (closed meshes only)")
+        if self.l_d is not None and self.l_d > self.radius:
+            raise ValueError(f"Scene.l_d = {self.l_d!r} is invalid: allowed is a length <= radius ({self.radius:g})")
+        if self.geometry != "periodic_patch" and self.body_force != 0:
             raise ValueError(f"Scene.body_force = {self.body_force!r} is invalid for geometry 'sphere': "
                              f"allowed is 0 (the counter-flowing slab force is the periodic-patch A1 case)")
 
@@ -213,6 +249,8 @@ class Scene:
             out.append("viscosity")
         if self.mesh_motion == "ale":
             out.append("ale_mesh_motion")
+        if self.remesh:
+            out.append("remesh")
         return tuple(out)
 
     def replace(self, **changes) -> "Scene":

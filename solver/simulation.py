@@ -12,6 +12,15 @@ The velocity of the current state is computed lazily and cached, so reading
 :attr:`Simulation.velocities` after a step costs the solve that the next step then reuses.
 After every step the new geometry is checked (face flips, degenerate faces, volume jump); a
 failure restores the last valid state and raises a :class:`~solver.errors.SolverError`.
+
+With ``Scene.remesh`` the mesh is remeshed (:mod:`solver.remesh`) after the steps where the
+trigger fires, or on demand with :meth:`Simulation.remesh`.  A pass that changes the
+connectivity rebuilds everything that depends on it: the buffers, the force model, the viscous
+operator and its CG solver (there is no factorization to refresh: the solver is rebuilt for the
+new block pattern and warm-started from the previous velocity carried to the new vertices), the
+face normals the flip detector compares against, and the blow-up monitor's history (an energy
+jump from remeshing is not a dynamics failure).  With ``Scene.dt = None`` the time step follows
+the new mesh (:class:`solver.remesh.StepSizeTracker`).  Without remeshing none of this code runs.
 """
 from __future__ import annotations
 
@@ -126,6 +135,11 @@ class Simulation:
                    and body is None)
         self.monitor = BlowupMonitor(passive=passive) if detect_blowup else None
         self.dt_stability = None
+        self.remesh_history = []         # RemeshReport of every pass
+        self._remesher = None
+        self._remesh_trigger = None
+        self._pending_report = None
+        self._dt_tracker = None
         if check_stability or scene.dt is None:
             self.dt_stability = self.stability_limit()
         if scene.dt is None:
@@ -140,6 +154,8 @@ class Simulation:
                     f"Scene.dt = {scene.dt:g} exceeds the explicit stability estimate "
                     f"{self.dt_stability:.4g} of this mesh; expect period-2 flicker and a blow-up "
                     f"(use dt <= {0.8 * self.dt_stability:.3g})", StabilityWarning, stacklevel=2)
+        if scene.remesh:
+            self._setup_remesh()
 
     # -- construction helpers ------------------------------------------------------------------
     def _make_flow(self, flow):
@@ -243,6 +259,8 @@ class Simulation:
                                        f"{result.rel_residual:.3g} after {result.iterations} iterations)",
                                        step=self.step_count, time=self.time, diagnostics=self._short_diag())
         self._v = v
+        if self._pending_report is not None:
+            self._complete_remesh_report()
         return v
 
     def _short_diag(self) -> dict:
@@ -252,10 +270,10 @@ class Simulation:
 
     # -- stepping ------------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` explicit Euler steps of size ``scene.dt``."""
-        dt = self.dt
+        """Advance ``n`` explicit Euler steps of size ``self.dt`` (remeshing when it triggers)."""
         mon = self.monitor
         for _ in range(int(n)):
+            dt = self.dt
             v = self._velocity()
             if mon is not None:
                 diag = self._short_diag()
@@ -267,6 +285,7 @@ class Simulation:
                 w = ale_mesh_velocity(self._x, self.mesh.faces, v, self._A, self._vertex_normals, self._mesh_velocity)
                 self._x += dt * w
             else:
+                w = v
                 self._x += dt * v
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             if mon is not None:
@@ -285,6 +304,8 @@ class Simulation:
             self._v = None
             self.time += dt
             self.step_count += 1
+            if self._remesh_trigger is not None and self._remesh_trigger.advance(self._x, w, self._A, dt):
+                self.remesh()
 
     def run(self, t_end: float | None = None, *, steps: int | None = None,
             observer: Callable[["Simulation"], None] | None = None, every: int = 1,
@@ -293,6 +314,8 @@ class Simulation:
         ``every`` steps (and once at the start).  ``progress`` shows a tqdm bar."""
         if (t_end is None) == (steps is None):
             raise ValueError("give exactly one of t_end or steps")
+        if steps is None and self._remesh_trigger is not None and self.scene.dt is None:
+            return self._run_until(t_end, observer, every, progress)
         if steps is None:
             steps = int(np.ceil((t_end - self.time) / self.dt - 1e-9))
         steps = max(int(steps), 0)
@@ -313,6 +336,163 @@ class Simulation:
                 bar.update(chunk)
         if bar is not None:
             bar.close()
+
+    def _run_until(self, t_end, observer, every, progress):
+        """:meth:`run` to a time when dt changes during the run (remeshing with automatic dt)."""
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=float(t_end - self.time), unit="τ", desc=self.scene.name)
+        if observer is not None:
+            observer(self)
+        while self.time < t_end - 1e-9 * self.dt:
+            left = int(np.ceil((t_end - self.time) / self.dt - 1e-9))
+            chunk = max(1, min(every, left) if observer is not None else left)
+            t0 = self.time
+            self.step(chunk)
+            if observer is not None:
+                observer(self)
+            if bar is not None:
+                bar.update(self.time - t0)
+        if bar is not None:
+            bar.close()
+
+    # -- remeshing -------------------------------------------------------------------------------
+    def _setup_remesh(self):
+        from .remesh import Remesher, RemeshParams, RemeshTrigger, StepSizeTracker
+        s = self.scene
+        if self.mesh.is_periodic:
+            raise ValueError("remeshing is implemented for closed (sphere-like) meshes only")
+        self.l_d = float(s.l_d) if s.l_d is not None else self._length_scale
+        self._remesher = Remesher(RemeshParams.from_scene(s, self.l_d), kappa=s.kappa, pi0=self.pi0,
+                                  v_ref=self.v_ref)
+        if s.remesh:                     # a manual remesh() of a scene without remeshing adds no trigger
+            self._remesh_trigger = RemeshTrigger(s.remesh_every, s.remesh_displacement, self.l_d)
+        if s.dt is None:
+            gmax = self.tension.max_tension() if hasattr(self.tension, "max_tension") else s.gamma0 + s.gamma1
+            self._dt_tracker = StepSizeTracker(s.xi, gmax if self.force_model.tension_on else 0.0, s.kappa)
+            self._dt_tracker.calibrate(self.dt_stability, self._stiffness())
+
+    def _stiffness(self) -> float:
+        from .remesh import stiffness_bound
+        t = self.topology
+        return float(stiffness_bound(self._x, t.edges, t.edge_opposite, self._A))
+
+    def _remesh_gamma(self, vertex_col):
+        """gamma_fn for the remesher: Γ_i (and ∂Γ_i/∂x_i) at a state (X, faces, fields)."""
+        if not self.force_model.tension_on:
+            return None
+        tension = self.tension
+
+        def gamma_fn(X, faces, fields, c):
+            if vertex_col is not None:
+                return np.ascontiguousarray(fields[:, vertex_col]), None
+            out = np.empty(X.shape[0])
+            if isinstance(tension, UniformTension):
+                out[:] = tension.gamma0
+                return out, None
+            tension.evaluate(X, c, out)
+            dgamma = None
+            if isinstance(tension, PolarizedTension) and tension.gamma1 != 0:
+                # Γ = Γ₀ − Γ₁ p̂·r̂: ∂Γ_i/∂x_i = −Γ₁ (p̂ − (p̂·r̂) r̂) / |r|  (centroid held fixed)
+                r = X - c
+                rn = np.sqrt(np.einsum("ij,ij->i", r, r))
+                rh = r / rn[:, None]
+                p = tension.direction
+                dgamma = -tension.gamma1 * (p[None, :] - (rh @ p)[:, None] * rh) / rn[:, None]
+            return out, dgamma
+        return gamma_fn
+
+    def remesh(self):
+        """Run one remesh pass now (whether or not ``Scene.remesh`` is set) and return its
+        :class:`~solver.remesh.RemeshReport`; the values after the pass (``after``, ``gaps``) are
+        filled in by the next force evaluation, or on reading :attr:`last_remesh`."""
+        from .tension import VertexTension
+        if self._remesher is None:
+            self._setup_remesh()
+        cols, vcol, k = [], None, 0
+        if self._v_prev is not None:
+            cols.append(self._v_prev)
+            k = 3
+        if isinstance(self.tension, VertexTension):
+            cols.append(self.tension.values[:, None])
+            vcol = k
+        fields = np.hstack(cols) if cols else None
+        res = self._remesher.run(self._x, self.faces, self.topology, self._remesh_gamma(vcol), fields,
+                                 measure=False)
+        self._install_remeshed(res, vcol)
+        self.remesh_history.append(res.report)
+        self._pending_report = res.report
+        if self._remesh_trigger is not None:
+            self._remesh_trigger.reset()
+        return res.report
+
+    @property
+    def last_remesh(self):
+        """The :class:`~solver.remesh.RemeshReport` of the latest pass (None before any)."""
+        if self._pending_report is not None:
+            self._velocity()
+        return self.remesh_history[-1] if self.remesh_history else None
+
+    def _complete_remesh_report(self):
+        rep, self._pending_report = self._pending_report, None
+        en = self._energies
+        mt = en.total_mean_curvature
+        if not np.isfinite(mt):
+            mt = self.force_model.total_mean_curvature(self._x)
+        vol, c = self._geom["volume"], self._geom["centroid"]
+        o = np.asarray(rep.origin)
+        rep.complete([vol, self._geom["area"], mt, en.total, *(vol * (c - o))])
+
+    def _install_remeshed(self, res, vertex_col):
+        from .tension import VertexTension
+        s = self.scene
+        fields = res.fields
+        if res.report.topology_changed:
+            mesh = Mesh(res.vertices.copy(), res.faces)
+            mesh.__dict__["topology"] = res.topology          # the cached_property, already built
+            self.mesh = mesh
+            self.topology = res.topology
+            self._x = res.vertices
+            n, nf = mesh.n_vertices, mesh.n_faces
+            self._A = np.empty(n)
+            self._normals = np.empty((nf, 3))
+            self._normals_prev = np.empty((nf, 3))
+            self._gamma = np.zeros(n)
+            self._forces = np.empty((n, 3))
+            self._vertex_normals = np.empty((n, 3))
+            self._mesh_velocity = np.empty((n, 3))
+            fm = self.force_model
+            self.force_model = ForceModel(self.topology, kappa=fm.kappa, pi0=fm.pi0, v_ref=fm.v_ref,
+                                          tension_on=fm.tension_on, body_force=fm.body_force)
+            if self._viscous is not None:
+                from .dissipation import VelocitySolver, ViscousOperator
+                self._viscous = ViscousOperator(self.topology, s.eta_s, s.zeta_s)
+                self._velocity_solver = VelocitySolver(self._viscous, rtol=s.solve_rtol)
+        else:
+            self._x[:] = res.vertices
+        if self._v_prev is not None:
+            self._v_prev = np.ascontiguousarray(fields[:, :3])
+        self._v_prev2 = None
+        if vertex_col is not None:
+            self.tension = VertexTension(fields[:, vertex_col].copy())
+        self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
+        self._v = None
+        self._length_scale = res.report.quality["edge_length_mean"]
+        if self.monitor is not None:
+            self.monitor.reset()
+        if self._dt_tracker is not None and res.report.topology_changed:
+            self._refresh_dt()
+
+    def _refresh_dt(self):
+        tr = self._dt_tracker
+        omega = self._stiffness()
+        if tr.needs_full(omega):
+            self.dt_stability = self.stability_limit()
+            tr.calibrate(self.dt_stability, omega)
+        else:
+            self.dt_stability = tr.estimate(omega)
+        self.dt = self.scene.dt_safety * self.dt_stability
 
     # -- analysis ------------------------------------------------------------------------------
     def force_at(self, x: np.ndarray) -> np.ndarray:

@@ -16,6 +16,18 @@ Cases (``CASES``):
 * ``poiseuille``  A1 planar flow, ξ = 0: v_max vs f L_y²/(32 η_s) and the RMS profile error.
 * ``shear``       A2 cell in simple shear: angular velocity vs q/2 and the exact force/torque
                   identities; ``shear-viscous`` adds membrane viscosity.
+
+Slow cases (``SLOW_CASES``, run only when named, e.g. ``cellenv validate remesh-gaps``; each takes
+one to three minutes on one core):
+
+* ``remesh-gaps``     the paper's A2 experiment: a cell rotating in simple shear with dynamic
+                      remeshing (Lagrangian vertices), l_d ∈ {2, 1, 0.5}, λ ∈ {0.1, 0.01, 0.001},
+                      correction on/off; mean and spread of the per-pass relative gaps in V, A_t, M_t
+                      and U.  Targets: every mean gap ≤ 1e-5 at l_d ≤ 1, λ ≤ 0.01 with correction;
+                      the correction at least halves every mean gap.
+* ``migration-long``  a migrating cell with Lagrangian vertices and remeshing over two diameters:
+                      minimum angle ≥ 20°, edges within [0.5, 2] l_d, no invariant violated, mean
+                      speed within 2 % of 2Γ₁R/(ξR² + 6ζ_s), volume drift from remeshing < 1e-4.
 """
 from __future__ import annotations
 
@@ -284,15 +296,202 @@ CASES = {
 }
 
 
+# ----------------------------------------------------------------------------------------------
+# Remeshing cases (slow)
+# ----------------------------------------------------------------------------------------------
+
+GAP_QUANTITIES = ("volume", "area", "total_mean_curvature", "energy")
+GAP_LABELS = {"volume": "V", "area": "A_t", "total_mean_curvature": "M_t", "energy": "U"}
+#: shear rate of the remesh-gaps case [1/τ].  The paper's q = 1/τ would stretch the cell by
+#: u_max = qξR⁴/(8(Γ₀R² + 6κ)) ≈ 6 l, 60 % of R (physics.md §4c.3), not "rotate keeping its
+#: shape"; q = 0.05/τ keeps u_max ≈ 0.3 l (3 % of R, reached after the l = 2 relaxation time
+#: ≈ 12 τ) while the rotation (Ω = q/2) and the l = 2 strain move the Lagrangian vertices fast
+#: enough for the displacement trigger (0.1 l_d) to fire every ≈ 0.4 l_d τ: the twelve passes per
+#: run cost 2 τ at l_d = 0.5, where the explicit step is ≈ 2e-4 τ (the `shear` preset's
+#: q = 0.0017 would need thirty times longer).
+REMESH_GAPS_SHEAR = 0.05
+
+
+def _add_bound(res, level, n, quantity, value, lo=None, hi=None):
+    """A row that passes when ``lo <= value <= hi``; ``rel_error`` is the violation (0 inside)."""
+    value = float(value)
+    viol = 0.0
+    bound = lo if lo is not None else hi
+    if lo is not None and value < lo:
+        viol = lo - value
+    if hi is not None and value > hi:
+        viol, bound = value - hi, hi
+    res.rows.append(dict(case=res.case, level=level, n_vertices=int(n), quantity=quantity, simulated=value,
+                         expected=float(bound), rel_error=viol, error_kind="absolute", order=None,
+                         tolerance=0.0, passed=viol == 0.0,
+                         note=None if viol == 0.0 else f"{quantity} = {value:.4g} outside "
+                                                        f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"))
+
+
+def prepared_sphere(radius: float, l_d: float, kappa: float = 1.0):
+    """An icosphere remeshed to edge length l_d without dynamics (deterministic)."""
+    from .mesh import icosphere_by_edge_length
+    from .remesh import remesh_to_target
+    m = icosphere_by_edge_length(radius, l_d)
+    X, F, _, _ = remesh_to_target(m.vertices, m.faces, l_d, kappa=kappa)
+    return X, F
+
+
+def _parse_values(overrides, name, default, cast=float):
+    vals = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].strip() == name]
+    if not vals:
+        return default, [o for o in overrides]
+    rest = [o for o in overrides if o.split("=", 1)[0].strip() != name]
+    out = []
+    for v in vals:
+        out.extend(cast(x) for x in v.split(",") if x.strip())
+    return tuple(out), rest
+
+
+def run_gap_experiment(scene, mesh, passes: int = 12, max_steps: int = 200000):
+    """Run ``scene`` from ``mesh`` until ``passes`` remesh passes; returns (sim, |gaps| (P, 4))."""
+    sim = Simulation(scene, mesh=mesh)
+    while len(sim.remesh_history) < passes and sim.step_count < max_steps:
+        sim.step(50)
+    sim.last_remesh                                  # completes the latest report
+    gaps = np.array([[abs(r.gaps[q]) for q in GAP_QUANTITIES] for r in sim.remesh_history[:passes]])
+    return sim, gaps
+
+
+def case_remesh_gaps(levels=None, overrides=(), passes=12):
+    """A2 remeshing gaps (the paper's Fig. 9): per-pass relative jumps of V, A_t, M_t and U.
+
+    ``--set l_d=1`` / ``remesh_lambda=0.01`` / ``remesh_correction=true`` (comma-separated
+    lists allowed) restrict the grid.  The closed form of every gap is 0.
+    """
+    overrides = list(overrides)
+    l_ds, overrides = _parse_values(overrides, "l_d", (2.0, 1.0, 0.5))
+    lams, overrides = _parse_values(overrides, "remesh_lambda", (0.1, 0.01, 0.001))
+    corrs, overrides = _parse_values(overrides, "remesh_correction", (True, False),
+                                     cast=lambda v: v.strip().lower() in ("1", "true", "yes", "on"))
+    base = preset("shear").replace(name="remesh-gaps", shear_rate=REMESH_GAPS_SHEAR, remesh=True,
+                                   mesh_motion="lagrangian").with_overrides(overrides)
+    res = CaseResult("remesh-gaps")
+    stats = {}
+    for l_d in l_ds:
+        mesh = prepared_sphere(base.radius, l_d, base.kappa)
+        for lam in lams:
+            for corr in corrs:
+                sc = base.replace(l_d=float(l_d), remesh_lambda=float(lam), remesh_correction=bool(corr))
+                sim, g = run_gap_experiment(sc, mesh, passes=passes)
+                n_ops = float(np.mean([r.n_operations for r in sim.remesh_history[:passes]]))
+                stats[(l_d, lam, corr)] = dict(mean=g.mean(axis=0), std=g.std(axis=0), max=g.max(axis=0),
+                                               n_vertices=sim.mesh.n_vertices, passes=len(g), ops=n_ops,
+                                               time=sim.time)
+                target = l_d <= 1.0 and lam <= 0.01 and corr
+                for k, q in enumerate(GAP_QUANTITIES):
+                    res.add(l_d, sim.mesh.n_vertices,
+                            f"mean |gap {GAP_LABELS[q]}| lambda={lam:g} corr={'on' if corr else 'off'}",
+                            g[:, k].mean(), 0.0, tolerance=1e-5 if target else None, error_kind="absolute")
+    if True in corrs and False in corrs:
+        for l_d in l_ds:
+            for lam in lams:
+                on, off = stats[(l_d, lam, True)], stats[(l_d, lam, False)]
+                for k, q in enumerate(GAP_QUANTITIES):
+                    ratio = on["mean"][k] / off["mean"][k] if off["mean"][k] > 0 else 0.0
+                    res.add(l_d, on["n_vertices"], f"gap ratio on/off {GAP_LABELS[q]} lambda={lam:g}",
+                            ratio, 0.0, tolerance=0.5, error_kind="absolute")
+    res.series.update(stats=stats, l_ds=list(l_ds), lams=list(lams), corrs=list(corrs), passes=passes,
+                      shear_rate=base.shear_rate)
+    return res
+
+
+def case_migration_long(levels=None, overrides=(), diameters=2.0, sample_every=20):
+    """A migrating cell with Lagrangian vertices and remeshing over ``diameters`` diameters."""
+    import dataclasses
+    from .mesh_checks import check_combinatorics, check_geometry
+    base = preset("migration").replace(name="migration-long", mesh_motion="lagrangian", remesh=True, l_d=1.0,
+                                       remesh_lambda=0.1, polarity=(0.48, 0.6, 0.64))
+    base = base.with_overrides(list(overrides))
+    l_d = float(base.l_d)
+    expected = analytic.migration_speed(base.gamma1, base.xi, base.radius, base.zeta_s)
+    t_end = 1.02 * diameters * 2.0 * base.radius / expected
+    X, F = prepared_sphere(base.radius, l_d, base.kappa)
+    sim = Simulation(base, mesh=(X, F))
+    sim._remesher.params = dataclasses.replace(sim._remesher.params, check=True)   # half-edge invariants
+    p = np.asarray(base.polarity) / np.linalg.norm(base.polarity)
+    c0 = np.array(sim._geom["centroid"])
+    rec = dict(time=[], n=[], min_angle=[], edge_min=[], edge_max=[], disp=[], dt=[])
+    invariant_failures = []
+
+    def observe(s):
+        from .remesh import mesh_quality
+        mq = mesh_quality(s._x, s.faces, s.topology)
+        rec["time"].append(s.time)
+        rec["n"].append(s.mesh.n_vertices)
+        rec["min_angle"].append(mq["min_angle_deg"])
+        rec["edge_min"].append(mq["edge_length_min"] / l_d)
+        rec["edge_max"].append(mq["edge_length_max"] / l_d)
+        rec["disp"].append(float((s._geom["centroid"] - c0) @ p))
+        rec["dt"].append(s.dt)
+        if len(s.remesh_history) and len(s.remesh_history) % 50 == 0 and not invariant_failures:
+            try:
+                check_combinatorics(s.faces, s.mesh.n_vertices)
+                check_geometry(np.asarray(s.vertices), s.faces)
+            except Exception as e:                      # pragma: no cover - reported as a row
+                invariant_failures.append(f"t = {s.time:.1f}: {e}")
+
+    try:
+        sim.run(t_end=t_end, observer=observe, every=sample_every)
+    except Exception as e:                              # a mesh or solver failure fails the case
+        invariant_failures.append(f"{type(e).__name__}: {e}")
+    try:
+        check_combinatorics(sim.faces, sim.mesh.n_vertices)
+        check_geometry(np.asarray(sim.vertices), sim.faces)
+    except Exception as e:
+        invariant_failures.append(f"end: {e}")
+    sim.last_remesh
+    hist = sim.remesh_history
+    post_min_angle = min((r.quality["min_angle_deg"] for r in hist), default=90.0)
+    post_edge_min = min((r.quality["edge_length_min"] for r in hist), default=l_d) / l_d
+    post_edge_max = max((r.quality["edge_length_max"] for r in hist), default=l_d) / l_d
+    dist = rec["disp"][-1]
+    speed = dist / sim.time
+    dv = np.array([r.gaps["volume"] for r in hist if r.gaps])
+    N = sim.mesh.n_vertices
+    res = CaseResult("migration-long")
+    _add_bound(res, l_d, N, "distance / (2 diameters)", dist / (diameters * 2.0 * base.radius), lo=1.0)
+    res.add(l_d, N, "mean_speed", speed, expected, tolerance=0.02)
+    _add_bound(res, l_d, N, "min angle over run [deg]", min(min(rec["min_angle"]), post_min_angle), lo=20.0)
+    _add_bound(res, l_d, N, "min edge / l_d over run", min(min(rec["edge_min"]), post_edge_min), lo=0.5)
+    _add_bound(res, l_d, N, "max edge / l_d over run", max(max(rec["edge_max"]), post_edge_max), hi=2.0)
+    _add_bound(res, l_d, N, "invariant violations", len(invariant_failures), hi=0.0)
+    if invariant_failures:
+        res.rows[-1]["note"] = "; ".join(invariant_failures[:3])
+    _add_bound(res, l_d, N, "|volume drift from remeshing| (sum of pass gaps)", abs(dv.sum()) if dv.size else 0.0,
+               hi=1e-4)
+    res.add(l_d, N, "remesh passes", len(hist), 0.0, tolerance=None, error_kind="absolute")
+    res.add(l_d, N, "vertex count min/max ratio", min(rec["n"]) / max(rec["n"]), 1.0, tolerance=None)
+    res.series.update({k: np.asarray(v) for k, v in rec.items()})
+    res.series.update(expected=expected, l_d=l_d, volume_gaps=dv, radius=base.radius,
+                      pass_time=np.array([r.seconds for r in hist]))
+    return res
+
+
+#: cases that take minutes; run only when named (``run_cases(None)`` and a bare
+#: ``cellenv validate`` use :data:`CASES`)
+SLOW_CASES = {
+    "remesh-gaps": case_remesh_gaps,
+    "migration-long": case_migration_long,
+}
+
+
 def run_cases(names=None, levels=None, overrides=()):
-    """Run the named cases (default all) and return their :class:`CaseResult` list."""
+    """Run the named cases (default: every case in :data:`CASES`, not the :data:`SLOW_CASES`)
+    and return their :class:`CaseResult` list."""
     names = list(names or CASES)
-    unknown = [n for n in names if n not in CASES]
+    known = {**CASES, **SLOW_CASES}
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ValueError(f"unknown validation case(s) {unknown}: allowed are {', '.join(CASES)}")
+        raise ValueError(f"unknown validation case(s) {unknown}: allowed are {', '.join(known)}")
     out = []
     for n in names:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            out.append(CASES[n](levels, overrides))
+            out.append(known[n](levels, overrides))
     return out
