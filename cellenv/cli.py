@@ -24,11 +24,14 @@ def _print_table(rows, out=None):
     head = ("case", "level", "N", "quantity", "simulated", "closed form", "error", "order", "tol", "ok")
     lines = []
     for r in rows:
-        kind = "" if r["error_kind"] == "relative" else " (abs)"
-        lines.append((r["case"], str(r["level"]), str(r["n_vertices"]), r["quantity"],
-                      f"{r['simulated']:.6g}", f"{r['expected']:.6g}", f"{r['rel_error']:.2e}{kind}",
-                      "" if r.get("order") is None else f"{r['order']:.2f}",
-                      "" if r["tolerance"] is None else f"{r['tolerance']:.0e}",
+        if r["error_kind"] == "bound":          # an inequality: show the bound, and the violation if any
+            expected, error, tol = f"{r['bound']} {r['expected']:.6g}", "" if r["passed"] else f"{r['rel_error']:.2e}", ""
+        else:
+            kind = "" if r["error_kind"] == "relative" else " (abs)"
+            expected, error = f"{r['expected']:.6g}", f"{r['rel_error']:.2e}{kind}"
+            tol = "" if r["tolerance"] is None else f"{r['tolerance']:.0e}"
+        lines.append((r["case"], str(r["level"]), str(r["n_vertices"]), r["quantity"], f"{r['simulated']:.6g}",
+                      expected, error, "" if r.get("order") is None else f"{r['order']:.2f}", tol,
                       "ok" if r["passed"] else "FAIL"))
     widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
@@ -112,8 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     v = sub.add_parser("validate", help="compare the solver with closed-form solutions")
-    v.add_argument("cases", nargs="*", help="cases to run (default: all): sphere, migration, "
-                   "migration-viscous, poiseuille, shear, shear-viscous")
+    v.add_argument("cases", nargs="*", help="cases to run (default: all fast ones): sphere, migration, "
+                   "migration-viscous, relaxation, poiseuille, shear, shear-viscous; slow, run only when "
+                   "named: remesh-gaps (~1.5 min), migration-long (~40 s)")
     v.add_argument("--level", type=int, help="run one mesh level (icosphere subdivision; lattice refinement for poiseuille)")
     v.add_argument("--levels", type=int, nargs="+", help="run several levels (observed order between them)")
     v.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")

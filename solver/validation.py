@@ -321,8 +321,9 @@ def _add_bound(res, level, n, quantity, value, lo=None, hi=None):
         viol = lo - value
     if hi is not None and value > hi:
         viol, bound = value - hi, hi
+    op = ">=" if bound == lo else "<="
     res.rows.append(dict(case=res.case, level=level, n_vertices=int(n), quantity=quantity, simulated=value,
-                         expected=float(bound), rel_error=viol, error_kind="absolute", order=None,
+                         expected=float(bound), rel_error=viol, error_kind="bound", bound=op, order=None,
                          tolerance=0.0, passed=viol == 0.0,
                          note=None if viol == 0.0 else f"{quantity} = {value:.4g} outside "
                                                         f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"))
