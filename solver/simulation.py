@@ -90,14 +90,7 @@ class Simulation:
         self.time = 0.0
         self.step_count = 0
         self._x = mesh.vertices.copy()
-        n, nf = mesh.n_vertices, mesh.n_faces
-        self._A = np.empty(n)
-        self._normals = np.empty((nf, 3))
-        self._normals_prev = np.empty((nf, 3))
-        self._gamma = np.zeros(n)
-        self._forces = np.empty((n, 3))
-        self._vertex_normals = np.empty((n, 3))
-        self._mesh_velocity = np.empty((n, 3))
+        self._allocate_buffers(mesh)
         self._v = None               # velocity of the current positions (cache)
         self._v_prev = None          # velocity used by the previous step
         self._v_prev2 = None         # and the one before (warm-start extrapolation)
@@ -158,6 +151,17 @@ class Simulation:
             self._setup_remesh()
 
     # -- construction helpers ------------------------------------------------------------------
+    def _allocate_buffers(self, mesh):
+        """Per-vertex and per-face work arrays for ``mesh`` (again after a remesh)."""
+        n, nf = mesh.n_vertices, mesh.n_faces
+        self._A = np.empty(n)
+        self._normals = np.empty((nf, 3))
+        self._normals_prev = np.empty((nf, 3))
+        self._gamma = np.zeros(n)
+        self._forces = np.empty((n, 3))
+        self._vertex_normals = np.empty((n, 3))
+        self._mesh_velocity = np.empty((n, 3))
+
     def _make_flow(self, flow):
         s = self.scene
         if flow is not None:
@@ -454,14 +458,7 @@ class Simulation:
             self.mesh = mesh
             self.topology = res.topology
             self._x = res.vertices
-            n, nf = mesh.n_vertices, mesh.n_faces
-            self._A = np.empty(n)
-            self._normals = np.empty((nf, 3))
-            self._normals_prev = np.empty((nf, 3))
-            self._gamma = np.zeros(n)
-            self._forces = np.empty((n, 3))
-            self._vertex_normals = np.empty((n, 3))
-            self._mesh_velocity = np.empty((n, 3))
+            self._allocate_buffers(mesh)
             fm = self.force_model
             self.force_model = ForceModel(self.topology, kappa=fm.kappa, pi0=fm.pi0, v_ref=fm.v_ref,
                                           tension_on=fm.tension_on, body_force=fm.body_force)
