@@ -287,6 +287,9 @@ class CellMigrationEnv(gym.Env):
             velocities = None
         self._steps += 1
         X = np.asarray(sim.vertices)
+        self._faces = np.asarray(sim.faces)          # remeshing (Scene.remesh) may have changed them
+        if velocities is not None and velocities.shape != X.shape:
+            velocities = None                        # a remesh during the last substep: recompute
         self._centroid = volume_centroid(X, self._faces)
         self._path.append(self._centroid.copy())
         distance = float(np.linalg.norm(self.target - self._centroid))
