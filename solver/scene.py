@@ -139,10 +139,13 @@ class Scene:
         _finite("radius", self.radius, 0, lo_open=True)
         if not isinstance(self.level, int) or isinstance(self.level, bool) or not 0 <= self.level <= 6:
             raise ValueError(f"Scene.level = {self.level!r} is invalid: allowed is an integer in [0, 6]")
-        box = _vector3("box", tuple(self.box) + (1.0,)) if len(tuple(self.box)) == 2 else None
-        if box is None or box[0] <= 0 or box[1] <= 0:
+        try:
+            box = tuple(float(b) for b in self.box)
+        except (TypeError, ValueError):
+            box = ()
+        if len(box) != 2 or not all(math.isfinite(b) and b > 0 for b in box):
             raise ValueError(f"Scene.box = {self.box!r} is invalid: allowed is two finite lengths > 0")
-        object.__setattr__(self, "box", box[:2])
+        object.__setattr__(self, "box", box)
         if not isinstance(self.patch_nx, int) or isinstance(self.patch_nx, bool) or self.patch_nx < 3:
             raise ValueError(f"Scene.patch_nx = {self.patch_nx!r} is invalid: allowed is an integer >= 3")
         _finite("gamma0", self.gamma0, 0)

@@ -12,6 +12,8 @@ from solver import PRESETS, Scene, preset
     ("zeta_s", math.inf), ("dt", 0.0), ("dt", -1e-3), ("pi0", 0.0), ("v_ref", -3.0),
     ("level", 9), ("level", 2.5), ("flow", "vortex"), ("geometry", "cube"), ("polarity", (0, 0, 0)),
     ("polarity", (1, math.nan, 0)), ("shear_rate", math.nan), ("solve_rtol", 0.5), ("dt_safety", 1.5),
+    ("box", 3.0), ("box", (1.0, -2.0)), ("box", (1.0, 2.0, 3.0)), ("mesh_motion", "euler"),
+    ("l_d", 0.0), ("remesh_lambda", 2.0), ("remesh_every", -1), ("remesh", "yes"),
 ])
 def test_bad_values_raise_value_error_naming_field_and_value(field, value):
     with pytest.raises(ValueError) as info:
