@@ -2,7 +2,7 @@
 
 The numerics live in the ``solver`` package; ``cellenv`` adds the command line (``cellenv run``,
 ``cellenv validate``, ``cellenv bench``), the Gymnasium environment ``cellenv/CellMigration-v0``
-(registered on import; see :mod:`cellenv.envs`) and, in later releases, the trajectory recorders.
+(registered on import; see :mod:`cellenv.envs`) and the trajectory recorders (:mod:`cellenv.recording`).
 
 Importing cellenv also selects numba's fork-safe ``workqueue`` threading layer unless the user
 chose one (see :mod:`cellenv.envs.forksafe`), so ``gymnasium.make_vec(..., vectorization_mode="async")``
