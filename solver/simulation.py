@@ -208,6 +208,21 @@ class Simulation:
         return self._A.copy()
 
     @property
+    def centroid(self) -> np.ndarray:
+        """Volume centroid (3,) of the current state (the area centroid for a periodic patch); cached."""
+        return np.array(self._geom["centroid"], dtype=np.float64)
+
+    @property
+    def volume(self) -> float:
+        """Enclosed volume of the current state (NaN for a periodic patch); cached."""
+        return float(self._geom["volume"])
+
+    @property
+    def area(self) -> float:
+        """Total membrane area of the current state; cached."""
+        return float(self._geom["area"])
+
+    @property
     def tension_values(self) -> np.ndarray:
         """Γ_i at the current geometry, (N,)."""
         self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)

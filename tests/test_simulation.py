@@ -187,3 +187,14 @@ def test_viscous_speed_matches_closed_form_with_dilatational_viscosity_only_ente
     assert abs(speeds[(1.0, 1.0)] / speeds[(5.0, 1.0)] - 1) < 5e-3      # η_s drops out
     for (eta, zeta), s in speeds.items():
         assert abs(s / migration_speed(0.4, 0.5, 10.0, zeta_s=zeta) - 1) < 0.03
+
+
+def test_cached_geometry_accessors_match_the_kernels():
+    from solver.geometry import total_area, volume, volume_centroid
+    sim = Simulation(preset("migration", level=2))
+    sim.step(10)
+    x = np.array(sim.vertices)
+    assert np.allclose(sim.centroid, volume_centroid(x, sim.faces), rtol=0, atol=1e-12)
+    assert sim.volume == pytest.approx(volume(x, sim.faces), rel=1e-14)
+    assert sim.area == pytest.approx(total_area(x, sim.faces), rel=1e-14)
+    assert sim.centroid[0] > 0                                   # it moved along +x
