@@ -91,6 +91,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .sym3 import sym3_cofactors
+
 # fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
 _FM = {"nsz", "arcp", "contract", "reassoc"}
 
@@ -358,13 +360,7 @@ def _diag_blocks(blocks, diag, xia, zzs, U, alpha, with_lowrank, dmat, dinv, dsh
         sh = 0.0
         for attempt in range(2):
             b00, b11, b22 = a00 + sh, a11 + sh, a22 + sh
-            c00 = b11 * b22 - a12 * a12
-            c01 = a02 * a12 - a01 * b22
-            c02 = a01 * a12 - a02 * b11
-            c11 = b00 * b22 - a02 * a02
-            c12 = a01 * a02 - b00 * a12
-            c22 = b00 * b11 - a01 * a01
-            det = b00 * c00 + a01 * c01 + a02 * c02
+            c00, c01, c02, c11, c12, c22, det = sym3_cofactors(b00, a01, a02, b11, a12, b22)
             m3 = (a00 + a11 + a22) / 3.0
             if det > 1e-12 * m3 * m3 * m3 or attempt == 1:
                 break

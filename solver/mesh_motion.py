@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .sym3 import sym3_cofactors
+
 
 @njit(cache=True)
 def vertex_normals(X, F, out):
@@ -65,13 +67,7 @@ def _ale_velocity(X, F, v, A, n, out):
         r1 += a * vn * ny
         r2 += a * vn * nz
     # U = G⁻¹ r for the symmetric 3×3 Gram matrix G (cofactor inverse)
-    c00 = g11 * g22 - g12 * g12
-    c01 = g02 * g12 - g01 * g22
-    c02 = g01 * g12 - g02 * g11
-    c11 = g00 * g22 - g02 * g02
-    c12 = g01 * g02 - g00 * g12
-    c22 = g00 * g11 - g01 * g01
-    det = g00 * c00 + g01 * c01 + g02 * c02
+    c00, c01, c02, c11, c12, c22, det = sym3_cofactors(g00, g01, g02, g11, g12, g22)
     ux = (c00 * r0 + c01 * r1 + c02 * r2) / det
     uy = (c01 * r0 + c11 * r1 + c12 * r2) / det
     uz = (c02 * r0 + c12 * r1 + c22 * r2) / det
