@@ -49,7 +49,8 @@ def compute(sim) -> dict:
     parts energy_osmotic / energy_tension / energy_bending, centroid (volume centroid; the area
     centroid for a periodic patch), angular_velocity, max_speed, net_friction_force and
     net_friction_torque (Σ ξA_i(v_i − u_e), Σ ξA_i x_i × (v_i − u_e); zero to round-off),
-    and the mesh-quality figures of :func:`mesh_quality`.
+    solve_iterations, dt (the current step [τ]; the whole history is ``sim.dt_history``), stepper,
+    stabilizer_iterations (semi-implicit CG), and the mesh-quality figures of :func:`mesh_quality`.
     """
     v = sim.velocities
     x = np.asarray(sim.vertices)
@@ -72,6 +73,8 @@ def compute(sim) -> dict:
         "net_friction_force": rel.sum(axis=0).tolist(),
         "net_friction_torque": np.cross(x, rel).sum(axis=0).tolist(),
         "solve_iterations": sim.last_solve_iterations,
+        "dt": float(sim.dt), "stepper": s.stepper,
+        "stabilizer_iterations": sim._stabilizer.last_iterations if sim._stabilizer is not None else 0,
     }
     out.update(mesh_quality(sim))
     return out

@@ -30,7 +30,15 @@ flow        none     external flow: ``none``, ``uniform`` (flow_velocity), ``she
 shear_rate  0        q [1/τ]
 body_force  0        counter-flowing slab force density f [Γ₀/l] (A1 case only)
 dt          None     time step [τ]; None → dt_safety × the explicit stability estimate of the mesh
+                     (semi-implicit: 10 × that); with dt_control ≠ fixed: the first and the largest step
 dt_safety   0.5      fraction of the stability estimate used when dt is None
+stepper     explicit  ``explicit`` (Euler, the paper's scheme) or ``semi-implicit`` (linearly implicit
+                     normal-mode stabilizer, stable far above the explicit limit; solver/semi_implicit.py)
+dt_control  fixed    ``fixed``; ``displacement``: dt ≤ dt_displacement · l̄ / max|w| each step;
+                     ``error``: also the embedded Euler/Heun local error ≤ dt_tolerance · l̄ per step
+                     (explicit: never above dt_safety × the stability estimate); history in sim.dt_history
+dt_displacement 0.05 largest vertex displacement per step, in mean edge lengths (dt_control ≠ fixed)
+dt_tolerance 1e-4    local position error per step, in mean edge lengths (dt_control = error)
 solve_rtol  1e-10    relative residual of the viscous velocity solve
 duration    10       default simulated time of ``cellenv run`` [τ]
 mesh_motion lagrangian  ``lagrangian``: vertices move with the membrane (x += dt·v, the paper's scheme);
@@ -58,6 +66,8 @@ from dataclasses import dataclass, field, fields
 GEOMETRIES = ("sphere", "periodic_patch")
 FLOWS = ("none", "uniform", "shear")
 MESH_MOTIONS = ("lagrangian", "ale")
+STEPPERS = ("explicit", "semi-implicit")
+DT_CONTROLS = ("fixed", "displacement", "error")
 
 
 def _finite(name, value, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False):
@@ -118,6 +128,10 @@ class Scene:
     body_force: float = 0.0
     dt: float | None = None
     dt_safety: float = 0.5
+    stepper: str = "explicit"
+    dt_control: str = "fixed"
+    dt_displacement: float = 0.05
+    dt_tolerance: float = 1e-4
     solve_rtol: float = 1e-10
     duration: float = 10.0
     mesh_motion: str = "lagrangian"
@@ -166,6 +180,12 @@ class Scene:
         _finite("body_force", self.body_force)
         _finite("dt", self.dt, 0, lo_open=True, allow_none=True)
         _finite("dt_safety", self.dt_safety, 0, 1, lo_open=True)
+        if self.stepper not in STEPPERS:
+            raise ValueError(f"Scene.stepper = {self.stepper!r} is invalid: allowed is one of {STEPPERS}")
+        if self.dt_control not in DT_CONTROLS:
+            raise ValueError(f"Scene.dt_control = {self.dt_control!r} is invalid: allowed is one of {DT_CONTROLS}")
+        _finite("dt_displacement", self.dt_displacement, 0, 1, lo_open=True)
+        _finite("dt_tolerance", self.dt_tolerance, 0, 1, lo_open=True)
         _finite("solve_rtol", self.solve_rtol, 0, 1e-3, lo_open=True)
         _finite("duration", self.duration, 0, lo_open=True)
         if self.mesh_motion not in MESH_MOTIONS:
@@ -206,6 +226,9 @@ class Scene:
                 raise ValueError("Scene.osmotic = True is invalid for geometry 'periodic_patch': allowed is False")
             if self.flow != "none" and self.xi == 0:
                 raise ValueError(f"Scene.flow = {self.flow!r} has no effect with xi = 0: allowed is 'none'")
+        if self.stepper == "semi-implicit" and self.geometry != "sphere":
+            raise ValueError(f"Scene.stepper = 'semi-implicit' is invalid for geometry {self.geometry!r}: allowed "
+                             f"is geometry 'sphere' (the flat patch has no tension or bending to stabilize)")
         if self.remesh and self.geometry != "sphere":
             raise ValueError(f"Scene.remesh = True is invalid for geometry {self.geometry!r}: allowed is "
                              f"geometry 'sphere' (closed meshes only)")
@@ -252,6 +275,10 @@ class Scene:
             out.append("viscosity")
         if self.mesh_motion == "ale":
             out.append("ale_mesh_motion")
+        if self.stepper == "semi-implicit":
+            out.append("semi_implicit")
+        if self.dt_control != "fixed":
+            out.append(f"adaptive_dt_{self.dt_control}")
         if self.remesh:
             out.append("remesh")
         return tuple(out)

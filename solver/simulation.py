@@ -39,6 +39,9 @@ from .scene import Scene
 from .tension import PolarizedTension, UniformTension
 from .terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
 
+#: With ``stepper="semi-implicit"`` and ``dt=None`` the step is this many times the explicit default.
+SEMI_IMPLICIT_DT_FACTOR = 10.0
+
 
 def build_mesh(scene: Scene) -> Mesh:
     """The initial mesh a scene describes (icosphere or periodic patch)."""
@@ -67,10 +70,13 @@ class Simulation:
         if ``scene.dt`` exceeds it.
     detect_blowup : bool
         Run the per-step failure checks (cheap; on by default).
+
+    To save a run and continue it later (bitwise identical), see :mod:`solver.checkpoint`
+    (:meth:`save_checkpoint`, :meth:`from_checkpoint`).
     """
 
     def __init__(self, scene: Scene, mesh=None, *, tension=None, flow=None,
-                 check_stability: bool = True, detect_blowup: bool = True):
+                 check_stability: bool = True, detect_blowup: bool = True, _restore: dict | None = None):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene must be a solver.Scene, got {type(scene).__name__}")
         self.scene = scene
@@ -96,11 +102,16 @@ class Simulation:
         self._v_prev2 = None         # and the one before (warm-start extrapolation)
         self._energies = None
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
-        self._length_scale = float(mesh.edge_lengths(self._x).mean())
+        self._length_scale = (float(mesh.edge_lengths(self._x).mean()) if _restore is None
+                              else _restore["length_scale"])
 
         # energy terms ------------------------------------------------------------------------
         self.v_ref = scene.v_ref if scene.v_ref is not None else self._geom["volume"]
-        if scene.osmotic:
+        if _restore is not None:                 # solver.checkpoint: the values of the original run
+            self.v_ref = _restore["v_ref"]
+        if _restore is not None and scene.osmotic:
+            self.pi0 = _restore["pi0"]
+        elif scene.osmotic:
             self.pi0 = scene.pi0 if scene.pi0 is not None else virial_pi0(scene.gamma0, self._geom["area"], self.v_ref)
         else:
             self.pi0 = 0.0
@@ -133,20 +144,36 @@ class Simulation:
         self._remesh_trigger = None
         self._pending_report = None
         self._dt_tracker = None
-        if check_stability or scene.dt is None:
+        semi = scene.stepper == "semi-implicit"
+        if _restore is not None:
+            self.dt_stability, self.dt = _restore["dt_stability"], _restore["dt"]
+        elif check_stability or scene.dt is None or (scene.dt_control != "fixed" and not semi):
             self.dt_stability = self.stability_limit()
-        if scene.dt is None:
+        if _restore is not None:
+            pass                                 # dt and its estimate are the checkpoint's
+        elif scene.dt is None:
             if not np.isfinite(self.dt_stability):
                 raise ValueError("Scene.dt = None (automatic) is invalid for a scene whose forces do not depend "
                                  "on the shape: allowed is an explicit dt > 0")
-            self.dt = scene.dt_safety * self.dt_stability
+            self.dt = (SEMI_IMPLICIT_DT_FACTOR if semi else 1.0) * scene.dt_safety * self.dt_stability
         else:
             self.dt = float(scene.dt)
-            if check_stability and self.dt > self.dt_stability:
+            # an adaptive explicit step is capped at dt_safety × the estimate: nothing to warn about
+            if check_stability and not semi and scene.dt_control == "fixed" and self.dt > self.dt_stability:
                 warnings.warn(
                     f"Scene.dt = {scene.dt:g} exceeds the explicit stability estimate "
                     f"{self.dt_stability:.4g} of this mesh; expect period-2 flicker and a blow-up "
                     f"(use dt <= {0.8 * self.dt_stability:.3g})", StabilityWarning, stacklevel=2)
+        self._stabilizer = self._make_stabilizer() if semi else None
+        self._dt_max = self.dt if _restore is None else _restore["dt_max"]   # adaptive dt stays below the first step
+        if _restore is None and scene.dt_control != "fixed" and not semi and np.isfinite(self.dt_stability):
+            self.dt = min(self.dt, scene.dt_safety * self.dt_stability)
+        self._w_prev = None                 # mesh velocity of the previous step (adaptive dt)
+        self._dt_prev = None
+        self._w_max = None
+        self._t_stop = None
+        self._dt_history = []               # (time at the start of the step, dt) of every step
+        self._restored_l_d = None if _restore is None else _restore.get("l_d")
         if scene.remesh:
             self._setup_remesh()
 
@@ -161,6 +188,12 @@ class Simulation:
         self._forces = np.empty((n, 3))
         self._vertex_normals = np.empty((n, 3))
         self._mesh_velocity = np.empty((n, 3))
+
+    def _make_stabilizer(self):
+        from .semi_implicit import NormalStabilizer
+        # the correction is itself O(dt): a 1e-8 residual leaves the migration speed unchanged to 7 digits
+        return NormalStabilizer(self.topology, self.scene.kappa, self.force_model.tension_on,
+                                rtol=max(self.scene.solve_rtol, 1e-8))
 
     def _make_flow(self, flow):
         s = self.scene
@@ -291,21 +324,26 @@ class Simulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` explicit Euler steps of size ``self.dt`` (remeshing when it triggers)."""
         mon = self.monitor
+        adaptive = self.scene.dt_control != "fixed"
         for _ in range(int(n)):
-            dt = self.dt
             v = self._velocity()
+            if adaptive:
+                self.dt = self._choose_dt(v)
+            dt = self.dt
             if mon is not None:
                 diag = self._short_diag()
                 mon.check_velocity(v, self._v_prev, self.step_count, self.time, diag)
                 mon.check_energy(self._energies.total, self.step_count, self.time, diag)
+            v_step = v if self._stabilizer is None else self._semi_implicit_velocity(v, dt)
             x_old = self._x.copy()
             self._normals_prev, self._normals = self._normals, self._normals_prev
             if self.scene.mesh_motion == "ale":
-                w = ale_mesh_velocity(self._x, self.mesh.faces, v, self._A, self._vertex_normals, self._mesh_velocity)
+                w = ale_mesh_velocity(self._x, self.mesh.faces, v_step, self._A, self._vertex_normals,
+                                      self._mesh_velocity)
                 self._x += dt * w
             else:
-                w = v
-                self._x += dt * v
+                w = v_step
+                self._x += dt * v_step
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             if mon is not None:
                 try:
@@ -321,10 +359,68 @@ class Simulation:
             self._v_prev2 = self._v_prev
             self._v_prev = v
             self._v = None
+            self._dt_history.append((self.time, dt))
+            if adaptive:
+                self._w_prev = w.copy() if w is self._mesh_velocity else w
+                self._dt_prev = dt
             self.time += dt
             self.step_count += 1
             if self._remesh_trigger is not None and self._remesh_trigger.advance(self._x, w, self._A, dt):
                 self.remesh()
+
+    def _semi_implicit_velocity(self, v, dt):
+        """Step velocity of the linearly implicit scheme (:mod:`solver.semi_implicit`)."""
+        s = self.scene
+        d = s.xi * self._A
+        if self._viscous is not None:
+            # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
+            n = self._vertex_normals
+            from .mesh_motion import vertex_normals
+            vertex_normals(self._x, self.mesh.faces, n)
+            d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
+        gamma_s = max(float(self._gamma.max()), 0.0) if self.force_model.tension_on else 0.0
+        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt)
+
+    def _choose_dt(self, v) -> float:
+        """Next step size under ``Scene.dt_control`` (numerics.md §3.3).
+
+        displacement: dt ≤ dt_displacement · l̄ / max|w|, with w the previous step's mesh velocity
+        (the current explicit velocity on the first step).  error: also the embedded Euler/Heun
+        estimate — the local error of a step h is (h²/2)|ẅ| ≈ (h²/2) max|w_n − w_{n−1}| / dt_{n−1} —
+        kept ≤ dt_tolerance · l̄ with a 0.9 safety factor and growth ≤ 2× per step.  Never above the
+        first step, and (explicit stepper) never above dt_safety × the stability estimate.
+        """
+        s = self.scene
+        ell = self._length_scale
+        cap = self._dt_max
+        if s.stepper == "explicit" and self.dt_stability is not None and np.isfinite(self.dt_stability):
+            cap = min(cap, s.dt_safety * self.dt_stability)
+        w = self._w_prev if self._w_prev is not None else v
+        wmax = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
+        dt = cap if wmax == 0 else min(cap, s.dt_displacement * ell / wmax)
+        if s.dt_control == "error" and self._dt_prev is not None:
+            dw = self._current_step_velocity(v) - self._w_prev
+            acc = float(np.sqrt(np.einsum("ij,ij->i", dw, dw).max())) / self._dt_prev
+            if acc > 0:
+                dt = min(dt, 0.9 * np.sqrt(2.0 * s.dt_tolerance * ell / acc), 2.0 * self._dt_prev)
+        if self._t_stop is not None:
+            left = self._t_stop - self.time
+            if left > 0:
+                dt = min(dt, left)
+        return float(dt)
+
+    def _current_step_velocity(self, v):
+        """Mesh velocity a step from the current state would use at the previous dt (error control)."""
+        vs = v if self._stabilizer is None else self._semi_implicit_velocity(v, self._dt_prev)
+        if self.scene.mesh_motion == "ale":
+            return ale_mesh_velocity(self._x, self.mesh.faces, vs, self._A, self._vertex_normals,
+                                     np.empty_like(vs))
+        return vs
+
+    @property
+    def dt_history(self) -> np.ndarray:
+        """(steps, 2) array of (time at the start of the step [τ], dt [τ]) of every step taken."""
+        return np.array(self._dt_history, dtype=np.float64).reshape(-1, 2)
 
     def run(self, t_end: float | None = None, *, steps: int | None = None,
             observer: Callable[["Simulation"], None] | None = None, every: int = 1,
@@ -333,7 +429,8 @@ class Simulation:
         ``every`` steps (and once at the start).  ``progress`` shows a tqdm bar."""
         if (t_end is None) == (steps is None):
             raise ValueError("give exactly one of t_end or steps")
-        if steps is None and self._remesh_trigger is not None and self.scene.dt is None:
+        if steps is None and (self.scene.dt_control != "fixed"
+                              or (self._remesh_trigger is not None and self.scene.dt is None)):
             return self._run_until(t_end, observer, every, progress)
         if steps is None:
             steps = int(np.ceil((t_end - self.time) / self.dt - 1e-9))
@@ -364,17 +461,23 @@ class Simulation:
             bar = tqdm(total=float(t_end - self.time), unit="τ", desc=self.scene.name)
         if observer is not None:
             observer(self)
-        while self.time < t_end - 1e-9 * self.dt:
-            left = int(np.ceil((t_end - self.time) / self.dt - 1e-9))
-            chunk = max(1, min(every, left) if observer is not None else left)
-            t0 = self.time
-            self.step(chunk)
-            if observer is not None:
-                observer(self)
+        adaptive = self.scene.dt_control != "fixed"
+        if adaptive:
+            self._t_stop = float(t_end)          # the controller shortens the last step to land on t_end
+        try:
+            while self.time < t_end - 1e-9 * self.dt:
+                left = int(np.ceil((t_end - self.time) / self.dt - 1e-9))
+                chunk = max(1, min(every, left) if observer is not None else (1 if adaptive else left))
+                t0 = self.time
+                self.step(chunk)
+                if observer is not None:
+                    observer(self)
+                if bar is not None:
+                    bar.update(self.time - t0)
+        finally:
+            self._t_stop = None
             if bar is not None:
-                bar.update(self.time - t0)
-        if bar is not None:
-            bar.close()
+                bar.close()
 
     # -- remeshing -------------------------------------------------------------------------------
     def _setup_remesh(self):
@@ -382,7 +485,7 @@ class Simulation:
         s = self.scene
         if self.mesh.is_periodic:
             raise ValueError("remeshing is implemented for closed (sphere-like) meshes only")
-        self.l_d = float(s.l_d) if s.l_d is not None else self._length_scale
+        self.l_d = float(s.l_d) if s.l_d is not None else (self._restored_l_d or self._length_scale)
         self._remesher = Remesher(RemeshParams.from_scene(s, self.l_d), kappa=s.kappa, pi0=self.pi0,
                                   v_ref=self.v_ref)
         if s.remesh:                     # a manual remesh() of a scene without remeshing adds no trigger
@@ -481,11 +584,14 @@ class Simulation:
                 from .dissipation import VelocitySolver, ViscousOperator
                 self._viscous = ViscousOperator(self.topology, s.eta_s, s.zeta_s)
                 self._velocity_solver = VelocitySolver(self._viscous, rtol=s.solve_rtol)
+            if self._stabilizer is not None:
+                self._stabilizer = self._make_stabilizer()
         else:
             self._x[:] = res.vertices
         if self._v_prev is not None:
             self._v_prev = np.ascontiguousarray(fields[:, :3])
         self._v_prev2 = None
+        self._w_prev = None                       # the error controller restarts on the new mesh
         if vertex_col is not None:
             self.tension = VertexTension(fields[:, vertex_col].copy())
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
@@ -504,7 +610,21 @@ class Simulation:
             tr.calibrate(self.dt_stability, omega)
         else:
             self.dt_stability = tr.estimate(omega)
-        self.dt = self.scene.dt_safety * self.dt_stability
+        factor = SEMI_IMPLICIT_DT_FACTOR if self._stabilizer is not None else 1.0
+        self.dt = factor * self.scene.dt_safety * self.dt_stability
+        self._dt_max = self.dt
+
+    # -- checkpoints -----------------------------------------------------------------------------
+    def save_checkpoint(self, path, *, rng=None) -> str:
+        """Save this run to ``path`` (.npz, no pickle); see :mod:`solver.checkpoint`."""
+        from .checkpoint import save
+        return save(self, path, rng=rng)
+
+    @classmethod
+    def from_checkpoint(cls, path, **kwargs):
+        """The run saved by :meth:`save_checkpoint`; continuing it is bitwise identical."""
+        from .checkpoint import load
+        return load(path, **kwargs)
 
     # -- analysis ------------------------------------------------------------------------------
     def force_at(self, x: np.ndarray) -> np.ndarray:

@@ -1,0 +1,328 @@
+"""Linearly implicit (semi-implicit) step: a normal-mode stabilizer that lifts the explicit dt limit.
+
+Explicit Euler is limited by the stiffest mesh-scale normal modes, dt < 2/λ_max(A⁻¹H) ∝ ξl⁴/κ
+(physics.md §6).  The semi-implicit step (physics.md §2.5, numerics.md §3.2) solves, for the
+normal velocity a_i = v_i·n_i,
+
+    (d + Δt S') a = d a_e,        S' = Πᵀ S̃ Π,    S̃_ij = S_ij (n_i·n_j),
+    S = Γ_s L + κ L D⁻¹ L,
+
+where a_e is the normal component of the ordinary (explicit) velocity, d_i the normal-normal
+diagonal of the dissipation matrix (ξA_i without viscosity, where the formula is then exactly
+``(ξD + Δt P_n S P_n) v = F``), L the cotangent Laplacian (weights ½(cot α + cot β)), D the vertex
+areas and Γ_s = max(max_i Γ_i, 0).  At a flat patch S is the exact Hessian of tension + Jülicher
+bending (numerics.md §3.1), so the step is stable whenever S' ≥ H/2 mode-wise, far above the
+explicit limit.  The tangential velocity is left as it is (an isotropic S would damp the Marangoni
+flow, numerics.md §3.2).
+
+Π removes from a the normal components of rigid translations, a_i = n_i·U, which H annihilates
+too: the stabilizer then leaves a translating cell alone, so steady migration carries no Δt bias.
+(Without the deflation the normal field of a translation is an l = 1 mode that S̃ damps by
+1/(1 + 4Γ_sΔt/(ξR²)): 5 % at 10× the explicit limit on the migration preset.)
+
+The system is SPD; it is solved by Jacobi-preconditioned CG in numba, warm-started from the
+previous step's correction.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .mesh_motion import vertex_normals
+from .sym3 import sym3_cofactors
+
+
+@njit(cache=True)
+def _edge_slots(ptr, idx, E):
+    """CSR slots of (i, j), (j, i) for every edge and of (i, i) for every vertex."""
+    n = ptr.shape[0] - 1
+    ij = np.empty(E.shape[0], np.int64)
+    ji = np.empty(E.shape[0], np.int64)
+    dg = np.empty(n, np.int64)
+    for i in range(n):
+        for s in range(ptr[i], ptr[i + 1]):
+            if idx[s] == i:
+                dg[i] = s
+    for e in range(E.shape[0]):
+        i, j = E[e, 0], E[e, 1]
+        for s in range(ptr[i], ptr[i + 1]):
+            if idx[s] == j:
+                ij[e] = s
+        for s in range(ptr[j], ptr[j + 1]):
+            if idx[s] == i:
+                ji[e] = s
+    return ij, ji, dg
+
+
+@njit(cache=True)
+def _cot_laplacian(X, E, O, ij, ji, dg, data):
+    """Cotangent Laplacian L (positive semidefinite, row sums 0) into the CSR ``data``."""
+    data[:] = 0.0
+    for e in range(E.shape[0]):
+        i, j = E[e, 0], E[e, 1]
+        w = 0.0
+        for s in range(2):
+            k = O[e, s]
+            ux, uy, uz = X[i, 0] - X[k, 0], X[i, 1] - X[k, 1], X[i, 2] - X[k, 2]
+            vx, vy, vz = X[j, 0] - X[k, 0], X[j, 1] - X[k, 1], X[j, 2] - X[k, 2]
+            cx = uy * vz - uz * vy
+            cy = uz * vx - ux * vz
+            cz = ux * vy - uy * vx
+            w += 0.5 * (ux * vx + uy * vy + uz * vz) / math.sqrt(cx * cx + cy * cy + cz * cz)
+        data[ij[e]] -= w
+        data[ji[e]] -= w
+        data[dg[i]] += w
+        data[dg[j]] += w
+
+
+@njit(cache=True)
+def _spmv3(ptr, idx, data, u, out):
+    for i in range(ptr.shape[0] - 1):
+        s0 = s1 = s2 = 0.0
+        for s in range(ptr[i], ptr[i + 1]):
+            j = idx[s]
+            w = data[s]
+            s0 += w * u[j, 0]
+            s1 += w * u[j, 1]
+            s2 += w * u[j, 2]
+        out[i, 0] = s0
+        out[i, 1] = s1
+        out[i, 2] = s2
+
+
+@njit(cache=True)
+def _normal_laplacian(ptr, idx, data, n, rho, work, out):
+    """Row sums ρ_i = n_i·(L n)_i of S̃_L, and diag(L̂) into ``out``; work: (N, 3)."""
+    _spmv3(ptr, idx, data, n, work)
+    for i in range(n.shape[0]):
+        rho[i] = n[i, 0] * work[i, 0] + n[i, 1] * work[i, 1] + n[i, 2] * work[i, 2]
+        for s in range(ptr[i], ptr[i + 1]):
+            if idx[s] == i:
+                out[i] = data[s] - rho[i]
+
+
+@njit(cache=True)
+def _stabilizer_diagonal(ptr, idx, data, n, A, lhat_diag, gamma, kappa, out):
+    """diag(S) = Γ L̂_ii + κ Σ_j L̂_ij² / A_j,  L̂_ij = L_ij (n_i·n_j) off the diagonal."""
+    for i in range(ptr.shape[0] - 1):
+        acc = 0.0
+        for s in range(ptr[i], ptr[i + 1]):
+            j = idx[s]
+            if j == i:
+                w = lhat_diag[i]
+            else:
+                w = data[s] * (n[i, 0] * n[j, 0] + n[i, 1] * n[j, 1] + n[i, 2] * n[j, 2])
+            acc += w * w / A[j]
+        out[i] = gamma * lhat_diag[i] + kappa * acc
+
+
+@njit(cache=True)
+def _deflation(n, d, G):
+    """G⁻¹ for G = Σ_i d_i n_i n_iᵀ (3×3), as its 6 symmetric entries."""
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    for i in range(n.shape[0]):
+        x, y, z = n[i, 0], n[i, 1], n[i, 2]
+        w = d[i]
+        g00 += w * x * x
+        g01 += w * x * y
+        g02 += w * x * z
+        g11 += w * y * y
+        g12 += w * y * z
+        g22 += w * z * z
+    c00, c01, c02, c11, c12, c22, det = sym3_cofactors(g00, g01, g02, g11, g12, g22)
+    G[0] = c00 / det
+    G[1] = c01 / det
+    G[2] = c02 / det
+    G[3] = c11 / det
+    G[4] = c12 / det
+    G[5] = c22 / det
+
+
+@njit(cache=True)
+def _project_out(n, weight, G, a, out):
+    """out = a − T G⁻¹ Tᵀ (weight ∘ a), T_i = n_iᵀ (removes the normal parts of translations)."""
+    r0 = r1 = r2 = 0.0
+    for i in range(n.shape[0]):
+        w = weight[i] * a[i]
+        r0 += w * n[i, 0]
+        r1 += w * n[i, 1]
+        r2 += w * n[i, 2]
+    c0 = G[0] * r0 + G[1] * r1 + G[2] * r2
+    c1 = G[1] * r0 + G[3] * r1 + G[4] * r2
+    c2 = G[2] * r0 + G[4] * r1 + G[5] * r2
+    for i in range(n.shape[0]):
+        out[i] = a[i] - (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
+
+
+@njit(cache=True)
+def _project_out_transposed(n, weight, G, y, out):
+    """out = y − weight ∘ (T G⁻¹ Tᵀ y): the transpose of :func:`_project_out`."""
+    r0 = r1 = r2 = 0.0
+    for i in range(n.shape[0]):
+        r0 += y[i] * n[i, 0]
+        r1 += y[i] * n[i, 1]
+        r2 += y[i] * n[i, 2]
+    c0 = G[0] * r0 + G[1] * r1 + G[2] * r2
+    c1 = G[1] * r0 + G[3] * r1 + G[4] * r2
+    c2 = G[2] * r0 + G[4] * r1 + G[5] * r2
+    for i in range(n.shape[0]):
+        out[i] = y[i] - weight[i] * (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
+
+
+@njit(cache=True)
+def _lhat(ptr, idx, data, n, rho, a, u, z, out):
+    """out = L̂ a = n·L(n a) − ρ∘a  (u, z: (N, 3) work arrays)."""
+    for i in range(n.shape[0]):
+        u[i, 0] = n[i, 0] * a[i]
+        u[i, 1] = n[i, 1] * a[i]
+        u[i, 2] = n[i, 2] * a[i]
+    _spmv3(ptr, idx, data, u, z)
+    for i in range(n.shape[0]):
+        out[i] = n[i, 0] * z[i, 0] + n[i, 1] * z[i, 1] + n[i, 2] * z[i, 2] - rho[i] * a[i]
+
+
+@njit(cache=True)
+def _operator(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, a, pa, t1, t2, u, z, out):
+    """out = d∘a + dt Πᵀ S Π a,  S = γ L̂ + κ L̂ D⁻¹ L̂;  pa, t1, t2 (N,) and u, z (N, 3) are work arrays."""
+    m = n.shape[0]
+    _project_out(n, d, G, a, pa)
+    _lhat(ptr, idx, data, n, rho, pa, u, z, t1)
+    if kappa > 0.0:
+        for i in range(m):
+            pa[i] = t1[i] / A[i]
+        _lhat(ptr, idx, data, n, rho, pa, u, z, t2)
+        for i in range(m):
+            t1[i] = gamma * t1[i] + kappa * t2[i]
+    else:
+        for i in range(m):
+            t1[i] *= gamma
+    _project_out_transposed(n, d, G, t1, out)
+    for i in range(m):
+        out[i] = d[i] * a[i] + dt * out[i]
+
+
+@njit(cache=True)
+def _pcg(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p, q, pa, t1, t2, u, z,
+         rtol, maxiter):
+    """Jacobi-preconditioned CG for the stabilized normal system; returns (iterations, rel. residual)."""
+    m = n.shape[0]
+    _operator(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, x, pa, t1, t2, u, z, q)
+    bn = 0.0
+    for i in range(m):
+        r[i] = b[i] - q[i]
+        bn += b[i] * b[i]
+    bn = math.sqrt(bn)
+    if bn == 0.0:
+        x[:] = 0.0
+        return 0, 0.0
+    rz = 0.0
+    rn = 0.0
+    for i in range(m):
+        zp[i] = r[i] / diag[i]
+        p[i] = zp[i]
+        rz += r[i] * zp[i]
+        rn += r[i] * r[i]
+    it = 0
+    while math.sqrt(rn) > rtol * bn and it < maxiter:
+        _operator(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, p, pa, t1, t2, u, z, q)
+        pq = 0.0
+        for i in range(m):
+            pq += p[i] * q[i]
+        alpha = rz / pq
+        rz_new = 0.0
+        rn = 0.0
+        for i in range(m):
+            x[i] += alpha * p[i]
+            r[i] -= alpha * q[i]
+            zp[i] = r[i] / diag[i]
+            rz_new += r[i] * zp[i]
+            rn += r[i] * r[i]
+        beta = rz_new / rz
+        rz = rz_new
+        for i in range(m):
+            p[i] = zp[i] + beta * p[i]
+        it += 1
+    return it, math.sqrt(rn) / bn
+
+
+class NormalStabilizer:
+    """The semi-implicit normal-velocity correction of one mesh (rebuild after a remesh).
+
+    Parameters
+    ----------
+    topology : solver.topology.Topology
+    kappa : float
+        Bending rigidity κ of the scene [Γ₀ l²].
+    tension_on : bool
+        Whether the scene has a tension term (the Γ_s L part).
+    rtol : float
+        Relative residual of the CG solve.
+    """
+
+    def __init__(self, topology, kappa: float, tension_on: bool, rtol: float = 1e-10):
+        self.topology = topology
+        self.kappa = float(kappa)
+        self.tension_on = bool(tension_on)
+        self.rtol = float(rtol)
+        t = topology
+        n = t.n_vertices
+        self._ptr = t.neighbor_ptr
+        self._idx = t.neighbor_idx
+        self._ij, self._ji, self._dg = _edge_slots(self._ptr, self._idx, t.edges)
+        self._data = np.zeros(self._idx.shape[0])
+        self._normals = np.empty((n, 3))
+        self._G = np.zeros(6)
+        self._diag = np.empty(n)
+        self._b = np.empty(n)
+        self._x = np.zeros(n)                    # this step's correction δa (warm start: extrapolated)
+        self._x_prev = None                      # the previous step's
+        self._rho = np.empty(n)
+        self._lhat_diag = np.empty(n)
+        self._work1 = [np.empty(n) for _ in range(7)]
+        self._work3 = [np.empty((n, 3)) for _ in range(2)]
+        self.last_iterations = 0
+        self.last_residual = 0.0
+        self.extrapolate = True
+
+    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float) -> np.ndarray:
+        """Semi-implicit step velocity from the explicit velocity ``v``.
+
+        x : (N, 3) positions; faces : (F, 3); A : (N,) vertex areas [l²];
+        v : (N, 3) explicit velocity [l/τ]; d : (N,) normal-normal dissipation diagonal [Γ₀ τ/l];
+        gamma_s : stabilizing tension Γ_s ≥ 0; dt : step [τ].
+        Returns a new (N, 3) array v + n δa.
+        """
+        t = self.topology
+        n = self._normals
+        vertex_normals(x, faces, n)
+        _cot_laplacian(x, t.edges, t.edge_opposite, self._ij, self._ji, self._dg, self._data)
+        _deflation(n, d, self._G)
+        gamma = gamma_s if self.tension_on else 0.0
+        r, zp, p, q, pa, t1, t2 = self._work1
+        u, z = self._work3
+        _normal_laplacian(self._ptr, self._idx, self._data, n, self._rho, u, self._lhat_diag)
+        _stabilizer_diagonal(self._ptr, self._idx, self._data, n, A, self._lhat_diag, gamma, self.kappa,
+                             self._diag)
+        self._diag *= dt
+        self._diag += d
+        # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
+        ae = np.einsum("ij,ij->i", v, n)
+        args = (self._ptr, self._idx, self._data, n, self._rho, A, d, self._G, gamma, self.kappa, dt)
+        _operator(*args, ae, pa, t1, t2, u, z, q)
+        np.subtract(d * ae, q, out=self._b)     # = −dt S' a_e
+        if self.extrapolate:
+            if self._x_prev is None:
+                self._x_prev = self._x.copy()
+            else:
+                # linear extrapolation in time of the correction (as the viscous solve's warm start)
+                last = self._x.copy()
+                self._x *= 2.0
+                self._x -= self._x_prev
+                self._x_prev = last
+        it, rel = _pcg(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, u, z, self.rtol,
+                       max(200, 2 * n.shape[0]))
+        self.last_iterations = int(it)
+        self.last_residual = float(rel)
+        return v + n * self._x[:, None]
