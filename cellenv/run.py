@@ -6,7 +6,9 @@ Files written to ``DIR``:
                   rewritten with the outcome);
 * ``run.rrd``     the rerun recording: open it with ``rerun DIR/run.rrd``;
 * ``run.mcap``    the MCAP recording: a Foxglove 3D scene plus the exact float64 state; open it
-                  in Foxglove, read it with :func:`cellenv.recording.load_trajectory`.
+                  in Foxglove, read it with :func:`cellenv.recording.load_trajectory`;
+* ``checkpoint.npz``  the final state (:mod:`solver.checkpoint`): ``cellenv run --resume
+                  DIR/checkpoint.npz --out DIR2 --t-end T`` continues the run bitwise.
 
 Every ``every``-th step is recorded (and the last one), with the full solver diagnostics.
 A numerical failure stops the run; everything recorded until then is kept and the summary
@@ -31,29 +33,48 @@ def _atomic_write(path: Path, text: str):
 
 
 def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every=10, progress=True,
-              **recorder_options) -> dict:
-    """Run preset ``name``, record it into ``out_dir``; return a summary dict."""
+              resume=None, **recorder_options) -> dict:
+    """Run preset ``name`` (or continue the checkpoint ``resume``), record it into ``out_dir``;
+    return a summary dict."""
     from .recording import load_trajectory, record_simulation_run
-    scene = solver.preset(name).with_overrides(list(overrides))
+    from solver.checkpoint import load as load_checkpoint
     if every < 1:
         raise ValueError(f"--every {every} is invalid: allowed is an integer >= 1")
     if steps is not None and steps < 0:
         raise ValueError(f"--steps {steps} is invalid: allowed is an integer >= 0")
+    if t_end is not None and not (isinstance(t_end, (int, float)) and np.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"--t-end {t_end} is invalid: allowed is a finite simulated time > 0 [τ]")
+    if resume is not None:
+        if overrides:
+            raise ValueError("--set cannot be combined with --resume: the checkpoint fixes the scene")
+        sim = load_checkpoint(resume)
+        scene = sim.scene
+    else:
+        scene = solver.preset(name).with_overrides(list(overrides))
+        sim = None
+    if t_end is not None and sim is not None and t_end <= sim.time:
+        raise ValueError(f"--t-end {t_end} is invalid: the checkpoint is already at t = {sim.time:g}; "
+                         f"allowed is a later time")
+    if sim is None:
+        sim = solver.Simulation(scene)      # may still reject the scene: before anything is written
+    if steps is None:
+        target = t_end if t_end is not None else max(scene.duration, sim.time)
+        steps = int(np.ceil((target - sim.time) / sim.dt - 1e-9))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sim = solver.Simulation(scene)
-    if steps is None:
-        steps = int(np.ceil((t_end if t_end is not None else scene.duration) / sim.dt - 1e-9))
     meta = {"scene": scene.to_dict(), "dt": sim.dt, "version": solver.__version__, "steps": steps,
-            "every": every, "failure": None, "files": ["run.rrd", "run.mcap"]}
+            "every": every, "failure": None, "files": ["run.rrd", "run.mcap", "checkpoint.npz"],
+            "resumed_from": None if resume is None else {"path": str(resume), "time": sim.time,
+                                                         "step": sim.step_count}}
     _atomic_write(out / "scene.json", json.dumps(meta, indent=2))
     res = record_simulation_run(sim, out / "run", steps=steps, every=every, progress=progress,
                                 diagnostics_every=1, **recorder_options)
     meta["failure"] = res["failure"]
+    sim.save_checkpoint(out / "checkpoint.npz")          # the last valid state, also after a failure
     _atomic_write(out / "scene.json", json.dumps(meta, indent=2))
     traj = load_trajectory(out / "run.mcap")
     dist = traj.distance_travelled()
     return {"scene": scene.name, "out": str(out), "frames": len(traj), "steps": sim.step_count,
             "time": sim.time, "dt": sim.dt, "n_vertices": sim.mesh.n_vertices,
             "distance_travelled": dist, "mean_speed": dist / sim.time if sim.time else 0.0,
-            "files": ["scene.json", "run.rrd", "run.mcap"], "failure": res["failure"]}
+            "files": ["scene.json", "run.rrd", "run.mcap", "checkpoint.npz"], "failure": res["failure"]}

@@ -303,3 +303,21 @@ def area_gradient(X, F, weights=None) -> np.ndarray:
     out = np.zeros_like(X)
     add_area_volume_gradient(X, F, w, 1.0, 0.0, out)
     return out
+
+
+@njit(cache=True)
+def most_folded_edge(normals, edge_faces):
+    """(smallest cos of the angle between the unit normals of two faces sharing an edge, that edge).
+
+    normals : (F, 3) unit face normals; edge_faces : (E, 2).  A value below −0.5 (folds sharper
+    than 120°) is the tangled-patch signature that :func:`solver.mesh_checks.check_geometry` rejects.
+    """
+    best = 2.0
+    where = -1
+    for e in range(edge_faces.shape[0]):
+        a, b = edge_faces[e, 0], edge_faces[e, 1]
+        c = normals[a, 0] * normals[b, 0] + normals[a, 1] * normals[b, 1] + normals[a, 2] * normals[b, 2]
+        if c < best:
+            best = c
+            where = e
+    return best, where

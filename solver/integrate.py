@@ -20,6 +20,10 @@ from .errors import (EnergyIncreaseError, InvertedFaceError, NonFiniteError, Osc
                      VolumeCollapseError)
 
 
+#: neighbouring face normals with a smaller cosine are a tangled patch (as in solver.mesh_checks)
+FOLD_COS = -0.5
+
+
 class StabilityWarning(UserWarning):
     """The requested dt exceeds the explicit stability estimate of the current mesh."""
 
@@ -112,12 +116,18 @@ class BlowupMonitor:
         self._last_energy = energy
 
     def check_geometry(self, n_flipped, min_face_area, area_floor, volume, volume_prev, closed,
-                       step, time, diag):
+                       step, time, diag, fold=None):
+        """``fold``: optional (cos, face a, face b) of the sharpest fold between neighbouring faces."""
         if not np.isfinite(min_face_area) or (closed and not np.isfinite(volume)):
             raise NonFiniteError("positions became non-finite", step=step, time=time, diagnostics=diag)
         if n_flipped:
             raise InvertedFaceError(f"{n_flipped} face normal(s) flipped in one step (tangled mesh)",
                                     step=step, time=time, diagnostics=diag)
+        if fold is not None and fold[0] < FOLD_COS:
+            # a fold that built up over several steps (no single-step flip): the mesh is tangling
+            raise InvertedFaceError(f"faces {fold[1]} and {fold[2]} fold onto each other (angle between their "
+                                    f"normals {np.degrees(np.arccos(max(fold[0], -1.0))):.0f} deg > 120 deg): "
+                                    f"tangled mesh", step=step, time=time, diagnostics=diag)
         if min_face_area <= area_floor:
             raise InvertedFaceError(f"a face degenerated to area {min_face_area:.3g} "
                                     f"(floor {area_floor:.3g})", step=step, time=time, diagnostics=diag)

@@ -23,8 +23,16 @@ from .topology import half_edges
 
 def check_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(vertices float64 (N,3), faces int64 (F,3))`` or raise :class:`MeshError`."""
-    v = np.asarray(vertices)
-    f = np.asarray(faces)
+    try:
+        v = np.asarray(vertices)
+    except ValueError as e:                       # ragged nested lists
+        raise MeshError(f"vertices must be an (N, 3) array of real numbers: {e}") from None
+    try:
+        f = np.asarray(faces)
+    except ValueError as e:
+        raise MeshError(f"faces must be an (F, 3) array of vertex indices: {e}") from None
+    if np.iscomplexobj(v):
+        raise MeshError(f"vertices must be real numbers, got dtype {v.dtype}")
     if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
         raise MeshError(f"vertices must have shape (N, 3) with N >= 4, got {v.shape}")
     if not np.issubdtype(v.dtype, np.number):

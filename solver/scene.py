@@ -61,6 +61,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
+
+import numpy as np
 from dataclasses import dataclass, field, fields
 
 GEOMETRIES = ("sphere", "periodic_patch")
@@ -89,7 +92,7 @@ def _finite(name, value, lo=None, hi=None, lo_open=False, hi_open=False, allow_n
 def _vector3(name, value, nonzero=False):
     try:
         vals = tuple(float(v) for v in value)
-    except TypeError:
+    except (TypeError, ValueError):
         raise ValueError(f"Scene.{name} = {value!r} is invalid: allowed is a sequence of 3 finite numbers")
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise ValueError(f"Scene.{name} = {value!r} is invalid: allowed is a sequence of 3 finite numbers")
@@ -146,6 +149,15 @@ class Scene:
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
+        # numpy scalars (np.float32(10.0), np.int64(3)) are stored as the Python numbers they equal
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, (bool, int, float, str, tuple)) or v is None or isinstance(v, np.bool_):
+                continue
+            if isinstance(v, numbers.Integral):
+                object.__setattr__(self, f.name, int(v))
+            elif isinstance(v, numbers.Real):
+                object.__setattr__(self, f.name, float(v))
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Scene.name = {self.name!r} is invalid: allowed is a non-empty string")
         if self.geometry not in GEOMETRIES:

@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 
 from . import geometry as geo
-from .errors import LinearSolveError, MeshError
+from .errors import LinearSolveError, MeshError, NonFiniteError
 from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from .integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
 from .mesh import Mesh, icosphere, periodic_patch
@@ -310,6 +310,11 @@ class Simulation:
                 raise LinearSolveError(f"viscous velocity solve did not converge (relative residual "
                                        f"{result.rel_residual:.3g} after {result.iterations} iterations)",
                                        step=self.step_count, time=self.time, diagnostics=self._short_diag())
+        if not np.isfinite(v).all():
+            bad = int(np.flatnonzero(~np.isfinite(v).all(axis=1))[0])
+            raise NonFiniteError(f"velocity of vertex {bad} is not finite (forces {self._forces[bad].tolist()}, "
+                                 f"tension {float(self._gamma[bad]) if self.force_model.tension_on else None})",
+                                 step=self.step_count, time=self.time, diagnostics=self._short_diag())
         self._v = v
         if self._pending_report is not None:
             self._complete_remesh_report()
@@ -347,9 +352,12 @@ class Simulation:
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             if mon is not None:
                 try:
+                    ef = self.topology.edge_faces
+                    c, e = geo.most_folded_edge(self._normals, ef)
                     mon.check_geometry(geom["n_flipped"], geom["min_face_area"],
                                        1e-8 * self._length_scale ** 2, geom["volume"], self._geom["volume"],
-                                       not self.mesh.is_periodic, self.step_count, self.time, self._short_diag())
+                                       not self.mesh.is_periodic, self.step_count, self.time, self._short_diag(),
+                                       fold=(c, int(ef[e, 0]), int(ef[e, 1])))
                 except Exception:
                     self._x[:] = x_old            # keep the last valid state
                     self._normals_prev, self._normals = self._normals, self._normals_prev

@@ -64,7 +64,7 @@ def test_run_writes_a_loadable_trajectory(tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary["frames"] == 4 and summary["failure"] is None
-    assert summary["files"] == ["scene.json", "run.rrd", "run.mcap"]
+    assert summary["files"] == ["scene.json", "run.rrd", "run.mcap", "checkpoint.npz"]
     for name in ("run.mcap", "run.rrd"):
         traj = load_trajectory(out / name)
         assert len(traj) == 4 and traj.vertices[0].shape == (162, 3) and traj.faces[0].shape == (320, 3)
@@ -80,3 +80,27 @@ def test_run_writes_a_loadable_trajectory(tmp_path):
 def test_info_lists_presets(capsys):
     assert cli.main(["info"]) == 0
     assert "migration" in capsys.readouterr().out
+
+
+def test_run_resumes_from_its_checkpoint_bitwise(tmp_path):
+    """`cellenv run --resume DIR/checkpoint.npz` continues exactly where the first run stopped."""
+    from cellenv.recording import load_trajectory
+    common = ["--every", "10", "--quiet"]
+    assert cli.main(["run", "migration", "--out", str(tmp_path / "a"), "--steps", "30", "--set", "level=2",
+                     *common]) == 0
+    assert cli.main(["run", "--resume", str(tmp_path / "a" / "checkpoint.npz"), "--out", str(tmp_path / "b"),
+                     "--steps", "20", *common]) == 0
+    assert cli.main(["run", "migration", "--out", str(tmp_path / "c"), "--steps", "50", "--set", "level=2",
+                     *common]) == 0
+    b, c = load_trajectory(tmp_path / "b" / "run.mcap"), load_trajectory(tmp_path / "c" / "run.mcap")
+    assert b.step[-1] == c.step[-1] == 50 and b.time[-1] == c.time[-1]
+    assert np.array_equal(b.vertices[-1], c.vertices[-1])
+    meta = json.loads((tmp_path / "b" / "scene.json").read_text())
+    assert meta["resumed_from"]["step"] == 30
+
+
+def test_run_resume_rejects_a_bad_checkpoint_and_set(tmp_path, capsys):
+    (tmp_path / "bad.npz").write_text("nope")
+    assert cli.main(["run", "--resume", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "bad.npz" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
