@@ -1,61 +1,253 @@
-"""``cellenv bench step``: wall time of one solver step, reported as medians and growth factors.
+"""``cellenv bench step``: wall time of one solver step beside a numpy/scipy reference step.
 
-Set ``OPENBLAS_NUM_THREADS=1`` (the CLI does) — on a 2-core machine thread oversubscription
-made sparse solves up to 50x slower.  Numbers are medians over ``repeats`` single steps after a
-warm-up (JIT compilation excluded); compare ratios, not absolute times, across machines.
+For each scene (``VARIANTS``: the ``migration`` preset with friction only, the same with
+Boussinesq–Scriven viscosity η_s = ζ_s = 1, and the ``shear`` preset), each stepper and each mesh
+level, a :class:`solver.Simulation` and a :class:`cellenv.reference_step.ReferenceStep` of the same
+physics start from the same state and are stepped alternately in one process (interleaved, the
+order swapped every pair, so machine noise hits both).  Reported per row: median / min / p90 ms per
+step, vertex-steps per second, the reference's median, the ratio reference ms / solver ms (of the medians,
+of the minima, and of the median thread CPU times, which a shared machine disturbs least), and
+the growth of both from N to 4N.  The solver's time is a full ``Simulation.step`` as users run it,
+blow-up checks included; the reference does no checks.
+
+Single thread (``OPENBLAS_NUM_THREADS=1``; the CLI sets it).  numpy's temporaries in the reference
+would otherwise be handed back to the OS and page-faulted in again every step (glibc returns
+blocks above 128 KiB by ``munmap``); that made the reference 1.3–3× slower and very noisy at
+2562–10242 vertices, so :func:`steady_malloc` raises glibc's mmap/trim thresholds first — the
+ratio is then the conservative one.  Numbers are medians after a warm-up (JIT excluded);
+compare ratios, not absolute times, across machines.
 """
 from __future__ import annotations
 
+import ctypes
 import platform
 import sys
 import time
+import warnings
 
 import numpy as np
 
 import solver
 
+from .reference_step import ReferenceStep
+
+#: scene name -> (preset, overrides)
 VARIANTS = {
-    "friction": dict(),                             # tension (polarized) + bending + osmotic, diagonal solve
-    "viscous": dict(eta_s=1.0, zeta_s=1.0),         # the same plus Boussinesq–Scriven viscosity
+    "friction": ("migration", dict()),                      # polarized tension + bending + osmotic, ALE, diagonal solve
+    "viscous": ("migration", dict(eta_s=1.0, zeta_s=1.0)),  # the same plus Boussinesq–Scriven viscosity
+    "shear": ("shear", dict()),                             # uniform tension + bending + osmotic, shear flow, Lagrangian
 }
 
+#: semi-implicit rows run at this multiple of the explicit stability estimate
+SEMI_IMPLICIT_DT_MULTIPLE = 8.0
 
-def time_steps(scene, repeats: int, warmup: int = 20) -> dict:
-    sim = solver.Simulation(scene)
+
+def available_steppers() -> tuple[str, ...]:
+    """The steppers this solver build offers (``Scene.stepper`` values)."""
+    from solver import scene as scene_mod
+    return tuple(getattr(scene_mod, "STEPPERS", ("explicit",)))
+
+
+def steady_malloc() -> bool:
+    """Raise glibc's mmap and trim thresholds (32 MiB / 256 MiB) so numpy temporaries stay in the heap.
+
+    Returns True when applied (glibc), False elsewhere (nothing changed)."""
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(mallopt(m_mmap_threshold, 32 * 1024 * 1024)) and bool(mallopt(m_trim_threshold, 256 * 1024 * 1024))
+
+
+def bench_scene(name: str, level: int, stepper: str = "explicit") -> solver.Scene:
+    """The scene of bench variant ``name`` at icosphere ``level`` (dt from the stability estimate later)."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown bench variant {name!r}: allowed are {', '.join(VARIANTS)}")
+    preset, over = VARIANTS[name]
+    sc = solver.preset(preset, level=int(level), **over)
+    if stepper != "explicit":
+        sc = sc.replace(stepper=stepper)
+    return sc
+
+
+def make_pair(name: str, level: int, stepper: str = "explicit"):
+    """A Simulation and a ReferenceStep of the same scene and dt, starting from the same state.
+
+    Explicit: dt = the preset's (dt_safety × the stability estimate); semi-implicit:
+    dt = :data:`SEMI_IMPLICIT_DT_MULTIPLE` × the explicit estimate."""
+    sc = bench_scene(name, level)
+    sim = solver.Simulation(sc)
+    if stepper != "explicit":
+        dt = SEMI_IMPLICIT_DT_MULTIPLE * sim.dt_stability
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sim = solver.Simulation(sc.replace(stepper=stepper, dt=dt), check_stability=False)
+    return sim, ReferenceStep.from_simulation(sim)
+
+
+def _stats(times: np.ndarray) -> dict:
+    return {"median_ms": float(np.median(times) * 1e3), "min_ms": float(times.min() * 1e3),
+            "p90_ms": float(np.quantile(times, 0.9) * 1e3)}
+
+
+def time_pair(sim, ref, repeats: int, warmup: int = 5, budget_s: float = 6.0, min_repeats: int = 10) -> dict:
+    """Alternate single steps of ``sim`` and ``ref``; stop after ``repeats`` pairs, or earlier once
+    the reference has used ``budget_s`` seconds (at least ``min_repeats`` pairs)."""
     sim.step(warmup)
-    times = np.empty(repeats)
-    for k in range(repeats):
-        t0 = time.perf_counter()
-        sim.step(1)
-        times[k] = time.perf_counter() - t0
-    return {"n_vertices": sim.mesh.n_vertices, "median_ms": float(np.median(times) * 1e3),
-            "min_ms": float(times.min() * 1e3), "p90_ms": float(np.quantile(times, 0.9) * 1e3),
-            "solve_iterations": int(sim.last_solve_iterations)}
+    ref.step(warmup)
+    ts, tr, cs, cr = [], [], [], []
+    spent = 0.0
+    for k in range(int(repeats)):
+        order = (0, 1) if k % 2 == 0 else (1, 0)
+        for which in order:
+            c0 = time.thread_time()
+            t0 = time.perf_counter()
+            if which == 0:
+                sim.step(1)
+                ts.append(time.perf_counter() - t0)
+                cs.append(time.thread_time() - c0)
+            else:
+                ref.step(1)
+                tr.append(time.perf_counter() - t0)
+                cr.append(time.thread_time() - c0)
+                spent += tr[-1]
+        if spent > budget_s and k + 1 >= min_repeats:
+            break
+    ts, tr = np.array(ts), np.array(tr)
+    n = sim.mesh.n_vertices
+    st = sim.scene.stepper if hasattr(sim.scene, "stepper") else "explicit"
+    row = {"n_vertices": int(n), **_stats(ts), "repeats": int(ts.size), "dt": float(sim.dt)}
+    row["solve_iterations"] = int(sim.last_solve_iterations)
+    stab = getattr(sim, "_stabilizer", None)
+    if stab is not None:
+        row["stabilizer_iterations"] = int(stab.last_iterations)
+    row["vertex_steps_per_s"] = float(n / (row["median_ms"] * 1e-3))
+    ref_stats = _stats(tr)
+    row.update({f"reference_{k}": v for k, v in ref_stats.items()})
+    row["reference_cg_iterations"] = int(ref.last_cg_iterations)
+    if st != "explicit":
+        row["reference_stabilizer_iterations"] = int(ref.last_semi_iterations)
+    row["ratio"] = float(ref_stats["median_ms"] / row["median_ms"])
+    # the minima, and the thread CPU times, are the least disturbed by other processes on a shared
+    # machine (a step that is preempted takes longer in wall time, and the longer step more often)
+    row["ratio_min"] = float(ref_stats["min_ms"] / row["min_ms"])
+    row["cpu_median_ms"] = float(np.median(cs) * 1e3)
+    row["reference_cpu_median_ms"] = float(np.median(cr) * 1e3)
+    row["ratio_cpu"] = float(np.median(cr) / np.median(cs))
+    # same physics: the two trajectories must still agree (a guard, not a timing)
+    row["max_position_difference"] = float(np.abs(np.asarray(sim.vertices) - ref.x).max())
+    return row
 
 
-def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous"), verbose=True, stream=None) -> dict:
-    """Median ms per step for each variant and level, and the cost growth from N to 4N.
+def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "shear"), steppers=None,
+               verbose=True, stream=None, budget_s: float = 6.0, plots=None) -> dict:
+    """Median ms per step for each scene, stepper and level, beside the numpy/scipy reference.
 
-    Progress lines go to ``stream`` (default stdout)."""
+    ``steppers`` defaults to every stepper the solver offers.  Returns
+    ``{"machine": {...}, "results": {scene: [row, ...]}}``; each row has ``stepper``, ``level``,
+    ``n_vertices``, ``median_ms``, ``min_ms``, ``p90_ms``, ``vertex_steps_per_s``,
+    ``reference_median_ms``, ``ratio`` (reference / solver), ``growth_from_previous`` and
+    ``reference_growth_from_previous`` (N → 4N, from the second level on), ``solve_iterations``.
+    Progress lines go to ``stream`` (default stdout).  ``plots``: a folder for ``bench_step.png``.
+    """
     stream = sys.stdout if stream is None else stream
-    out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
-           "results": {}}
-    base = solver.preset("migration")
     for name in scenes:
         if name not in VARIANTS:
             raise ValueError(f"unknown bench variant {name!r}: allowed are {', '.join(VARIANTS)}")
+    offered = available_steppers()
+    steppers = tuple(offered if steppers is None else steppers)
+    for st in steppers:
+        if st not in offered:
+            raise ValueError(f"unknown stepper {st!r}: allowed are {', '.join(offered)}")
+    levels = [int(L) for L in levels]
+    for L in levels:
+        if not 0 <= L <= 6:
+            raise ValueError(f"bench level {L} is invalid: allowed is an integer in [0, 6]")
+    if int(repeats) < 1:
+        raise ValueError(f"repeats = {repeats} is invalid: allowed is an integer >= 1")
+    if not (isinstance(budget_s, (int, float)) and np.isfinite(budget_s) and budget_s > 0):
+        raise ValueError(f"budget_s = {budget_s!r} is invalid: allowed is a finite number of seconds > 0")
+    tuned = steady_malloc()
+    out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+                       "numpy": np.__version__, "malloc_thresholds_raised": tuned,
+                       "semi_implicit_dt_multiple": SEMI_IMPLICIT_DT_MULTIPLE},
+           "results": {}}
+    for name in scenes:
         rows = []
-        for L in levels:
-            r = time_steps(base.replace(level=L, **VARIANTS[name]), repeats)
-            rows.append(r)
-            if verbose:
-                print(f"{name:9s} N = {r['n_vertices']:6d}: median {r['median_ms']:.3f} ms/step "
-                      f"(min {r['min_ms']:.3f}, p90 {r['p90_ms']:.3f})"
-                      + (f", {r['solve_iterations']} CG iterations" if name == "viscous" else ""), file=stream, flush=True)
-        for a, b in zip(rows, rows[1:]):
-            b["growth_from_previous"] = b["median_ms"] / a["median_ms"]
-            if verbose:
-                print(f"{name:9s} cost {a['n_vertices']} -> {b['n_vertices']}: x{b['growth_from_previous']:.2f}",
-                      file=stream)
+        for st in steppers:
+            st_rows = []
+            for L in levels:
+                sim, ref = make_pair(name, L, st)
+                r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, budget_s=budget_s)}
+                st_rows.append(r)
+                if verbose:
+                    iters = f", CG {r['solve_iterations']}/{r['reference_cg_iterations']}" if name == "viscous" else ""
+                    print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
+                          f"(min {r['min_ms']:.3f}, p90 {r['p90_ms']:.3f}), "
+                          f"{r['vertex_steps_per_s'] / 1e6:6.2f} M vertex-steps/s; "
+                          f"reference {r['reference_median_ms']:8.3f} ms, ratio x{r['ratio']:.2f} "
+                          f"(minima x{r['ratio_min']:.2f}, CPU time x{r['ratio_cpu']:.2f}){iters}",
+                          file=stream, flush=True)
+            for a, b in zip(st_rows, st_rows[1:]):
+                b["growth_from_previous"] = b["median_ms"] / a["median_ms"]
+                b["reference_growth_from_previous"] = b["reference_median_ms"] / a["reference_median_ms"]
+                if verbose:
+                    print(f"{name:8s} {st:13s} cost {a['n_vertices']} -> {b['n_vertices']}: "
+                          f"x{b['growth_from_previous']:.2f} (reference x{b['reference_growth_from_previous']:.2f})",
+                          file=stream)
+            rows.extend(st_rows)
         out["results"][name] = rows
+    if plots:
+        out["plots"] = [write_step_plot(out, plots)]
+        if verbose:
+            print(f"wrote {out['plots'][0]}", file=stream)
     return out
+
+
+def step_table(result: dict) -> str:
+    """The results as a markdown table (one row per scene, stepper and N)."""
+    lines = ["| scene | stepper | N | cellenv ms/step (median / min) | vertex-steps/s | reference ms/step (median / min) "
+             "| ratio: medians / minima / CPU-time medians | growth N→4N (cellenv / reference) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, rows in result["results"].items():
+        for r in rows:
+            g = r.get("growth_from_previous")
+            growth = "" if g is None else f"×{g:.2f} / ×{r['reference_growth_from_previous']:.2f}"
+            lines.append(f"| {name} | {r['stepper']} | {r['n_vertices']} | {r['median_ms']:.3f} / {r['min_ms']:.3f} | "
+                         f"{r['vertex_steps_per_s'] / 1e6:.2f} M | {r['reference_median_ms']:.3f} / {r['reference_min_ms']:.3f} "
+                         f"| ×{r['ratio']:.2f} / ×{r['ratio_min']:.2f} / ×{r['ratio_cpu']:.2f} | {growth} |")
+    return "\n".join(lines)
+
+
+def write_step_plot(result: dict, folder) -> str:
+    """ms per step vs N (log-log), solver solid and reference dashed; returns the PNG path."""
+    from pathlib import Path
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    k = 0
+    for name, rows in result["results"].items():
+        for st in dict.fromkeys(r["stepper"] for r in rows):
+            rr = [r for r in rows if r["stepper"] == st]
+            n = [r["n_vertices"] for r in rr]
+            c = colours[k % len(colours)]
+            k += 1
+            ax.loglog(n, [r["median_ms"] for r in rr], "o-", color=c, label=f"{name} {st} (cellenv)")
+            ax.loglog(n, [r["reference_median_ms"] for r in rr], "s--", color=c, alpha=0.6,
+                      label=f"{name} {st} (numpy ref.)")
+    ax.set_xlabel("vertices N")
+    ax.set_ylabel("ms per step (median)")
+    ax.set_title("cellenv bench step")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    path = folder / "bench_step.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return str(path)

@@ -3,7 +3,8 @@
 ``cellenv run SCENE --out DIR`` runs a preset and records it to DIR/run.rrd and DIR/run.mcap;
 ``cellenv replay FILE`` summarizes a recording (``--to-rerun OUT.rrd``, ``--verify``);
 ``cellenv validate [CASE ...]`` compares the solver with closed forms (exit status 1 on a miss);
-``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices.
+``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices beside a numpy reference;
+``cellenv bench tradeoff`` maps error against closed forms versus wall time (Pareto front, presets).
 """
 from __future__ import annotations
 
@@ -45,6 +46,7 @@ def _print_table(rows, out=None):
 
 
 def cmd_validate(args) -> int:
+    from . import extremes_rows  # noqa: F401  (adds the env and recording rows to the extremes case)
     from solver.validation import CASES, run_cases
     names = args.cases or [c for c in CASES]
     levels = args.levels or ([args.level] if args.level is not None else None)
@@ -78,7 +80,8 @@ def cmd_run(args) -> int:
     from .run import run_scene
     try:
         summary = run_scene(args.scene, args.out, steps=args.steps, t_end=args.t_end,
-                            overrides=args.set or [], every=args.every, progress=not args.quiet)
+                            overrides=args.set or [], every=args.every, progress=not args.quiet,
+                            resume=args.resume)
     except ValueError as e:
         print(f"cellenv run: {e}", file=sys.stderr)
         return 2
@@ -92,9 +95,24 @@ def cmd_replay(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_step
-    result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants,
-                        stream=sys.stderr if args.json else sys.stdout)
+    stream = sys.stderr if args.json else sys.stdout
+    try:
+        if args.bench == "step":
+            from .bench import bench_step, step_table
+            result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants,
+                                steppers=args.steppers, stream=stream, budget_s=args.budget, plots=args.plots)
+            if not args.json:
+                print(step_table(result))
+        else:
+            from .bench_tradeoff import bench_tradeoff, print_report
+            result = bench_tradeoff(quick=args.quick, seeds=args.seeds, levels=args.levels, cases=args.cases,
+                                    steppers=args.steppers, max_point_s=args.max_point_s, plots=args.plots,
+                                    stream=stream)
+            if not args.json:
+                print_report(result)
+    except ValueError as e:
+        print(f"cellenv bench {args.bench}: {e}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(result, indent=2))
     return 0
@@ -133,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--every", type=int, default=10, help="record every N steps (default 10)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its DIR/checkpoint.npz "
+                   "(bitwise identical to not stopping); the scene comes from the checkpoint")
     r.set_defaults(func=cmd_run)
 
     rp = sub.add_parser("replay", help="summarize, convert or re-simulate a recording (.mcap or .rrd)")
@@ -148,13 +168,31 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)
-    bs = bsub.add_parser("step", help="median ms per step at 642 / 2562 / 10242 vertices")
-    bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5])
-    bs.add_argument("--repeats", type=int, default=200)
-    bs.add_argument("--variants", nargs="+", default=["friction", "viscous"],
-                    help="friction (tension+bending+osmotic, diagonal solve) and/or viscous")
-    bs.add_argument("--json", action="store_true")
+    bs = bsub.add_parser("step", help="ms per step at 642 / 2562 / 10242 vertices beside a numpy/scipy "
+                                      "reference step of the same physics")
+    bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5], help="icosphere levels (default 3 4 5)")
+    bs.add_argument("--repeats", type=int, default=200, help="interleaved step pairs per row (default 200)")
+    bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "shear"],
+                    help="friction (migration preset: polarized tension + bending + osmotic, diagonal solve), "
+                         "viscous (the same + eta_s = zeta_s = 1), shear (shear preset)")
+    bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
+    bs.add_argument("--budget", type=float, default=6.0,
+                    help="stop a row once the reference has used this many seconds (at least 10 pairs; default 6)")
+    bs.add_argument("--plots", metavar="DIR", help="write DIR/bench_step.png")
+    bs.add_argument("--json", action="store_true", help="print the result as JSON (progress to stderr)")
     bs.set_defaults(func=cmd_bench)
+    bt = bsub.add_parser("tradeoff", help="error against closed forms vs wall time per simulated τ: "
+                                          "Pareto front and recommended presets")
+    bt.add_argument("--quick", action="store_true", help="levels 2-3 and a short grid (< 1 min)")
+    bt.add_argument("--seeds", type=int, default=3, help="random mesh rotations + jitter per point (default 3)")
+    bt.add_argument("--levels", type=int, nargs="+", help="icosphere levels (default 2 3 4 5; quick: 2 3)")
+    bt.add_argument("--cases", nargs="+", default=["migration", "relaxation"], help="migration and/or relaxation")
+    bt.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
+    bt.add_argument("--max-point-s", type=float,
+                    help="skip points predicted to take longer per seed (default 20; quick: 2)")
+    bt.add_argument("--plots", metavar="DIR", help="write DIR/bench_tradeoff.png")
+    bt.add_argument("--json", action="store_true", help="print the result as JSON (progress to stderr)")
+    bt.set_defaults(func=cmd_bench)
 
     i = sub.add_parser("info", help="version and presets")
     i.set_defaults(func=cmd_info)
