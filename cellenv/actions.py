@@ -35,6 +35,7 @@ shape or a non-finite entry raises :class:`InvalidActionError` (a ``ValueError``
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 from gymnasium import spaces
@@ -46,7 +47,16 @@ CODECS = ("polarity", "harmonics", "patches")
 
 
 class InvalidActionError(ValueError):
-    """An action has the wrong shape or contains NaN/inf."""
+    """An action has the wrong shape, is not made of real numbers (strings, complex) or contains NaN/inf."""
+
+
+def _real_option(name: str, value, allowed: str, ok) -> float:
+    """A codec option that must be a real number (not a bool or string) with ``ok(value)``."""
+    real = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    if not (real and ok(float(value))):
+        shown = repr(value.item()) if isinstance(value, np.generic) else repr(value)
+        raise ValueError(f"{name} = {shown} is invalid: allowed is {allowed}")
+    return float(value)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -196,13 +206,9 @@ class ActionCodec:
     name = "codec"
 
     def __init__(self, dim: int, gamma0: float = 1.0, max_delta: float = 0.5):
-        gamma0 = float(gamma0)
-        max_delta = float(max_delta)
-        if not (math.isfinite(gamma0) and gamma0 > 0):
-            raise ValueError(f"gamma0 = {gamma0!r} is invalid: allowed is a finite number > 0")
-        if not (math.isfinite(max_delta) and 0 <= max_delta < gamma0):
-            raise ValueError(f"max_delta = {max_delta!r} is invalid: allowed is 0 <= max_delta < gamma0 "
-                             f"({gamma0:g}) so that the tension stays positive")
+        gamma0 = _real_option("gamma0", gamma0, "a finite number > 0", lambda x: math.isfinite(x) and x > 0)
+        max_delta = _real_option("max_delta", max_delta, f"0 <= max_delta < gamma0 ({gamma0:g}) so that the "
+                                 f"tension stays positive", lambda x: math.isfinite(x) and 0 <= x < gamma0)
         self.dim = int(dim)
         self.gamma0 = gamma0
         self.max_delta = max_delta
@@ -214,7 +220,18 @@ class ActionCodec:
 
     def validate(self, action) -> np.ndarray:
         """The action as a float64 (dim,) array clipped to [−1, 1]; raises InvalidActionError."""
+        kind = action.dtype.kind if isinstance(action, np.ndarray) else None
+        if kind is None:
+            try:
+                kind = np.asarray(action).dtype.kind
+            except (TypeError, ValueError):          # e.g. a ragged list
+                kind = "O"
+        if kind == "c":
+            raise InvalidActionError(f"{self.name} action must be real numbers, got complex entries: {action!r} "
+                                     f"(allowed is a real array of shape ({self.dim},))")
         try:
+            if kind not in "biufO":                   # strings, bytes, dates: not numbers
+                raise TypeError(f"dtype kind {kind!r}")
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise InvalidActionError(f"{self.name} action must be a numeric array of shape ({self.dim},), "
@@ -334,21 +351,27 @@ class PatchesCodec(ActionCodec):
                  gamma0: float = 1.0, max_delta: float = 0.5):
         from .observations import fixed_directions
         if directions is None:
-            k = 6 if n_patches is None else int(n_patches)
-            if k < 1:
+            integer = isinstance(n_patches, numbers.Integral) and not isinstance(n_patches, (bool, np.bool_))
+            if n_patches is not None and not (integer and n_patches >= 1):
                 raise ValueError(f"n_patches = {n_patches!r} is invalid: allowed is an integer >= 1")
+            k = 6 if n_patches is None else int(n_patches)
             d = _axis_directions() if k == 6 else fixed_directions(k)
         else:
-            d = np.asarray(directions, dtype=np.float64)
+            try:
+                raw = np.asarray(directions)
+                if raw.dtype.kind not in "iuf":
+                    raise TypeError(f"dtype {raw.dtype}")
+                d = raw.astype(np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"directions = {directions!r} is invalid: allowed is a finite real (K, 3) array "
+                                 f"of unit vectors ({exc})") from exc
             if d.ndim != 2 or d.shape[1] != 3 or d.shape[0] < 1 or not np.isfinite(d).all():
                 raise ValueError(f"directions must be a finite (K, 3) array, got shape {d.shape}")
             nrm = np.linalg.norm(d, axis=1)
             if np.any(nrm == 0):
                 raise ValueError("directions must be non-zero vectors")
             d = d / nrm[:, None]
-        width = float(width)
-        if not (math.isfinite(width) and width > 0):
-            raise ValueError(f"width = {width!r} is invalid: allowed is a finite number > 0")
+        width = _real_option("width", width, "a finite number > 0", lambda x: math.isfinite(x) and x > 0)
         self.directions = np.ascontiguousarray(d)
         self.width = width
         # peak of the sum of all bumps over the sphere (sampled finely), so |f| <= 1 for |a_k| <= 1
@@ -379,7 +402,13 @@ def make_codec(codec="polarity", **kwargs) -> ActionCodec:
     table = {"polarity": PolarityCodec, "harmonics": HarmonicsCodec, "patches": PatchesCodec}
     if codec not in table:
         raise ValueError(f"codec = {codec!r} is invalid: allowed are {', '.join(CODECS)} or an ActionCodec")
+    import inspect
+    allowed = list(inspect.signature(table[codec]).parameters)
+    unknown = [k for k in kwargs if k not in allowed]
+    if unknown:
+        raise ValueError(f"invalid options for the {codec} codec: {', '.join(map(repr, unknown))}; "
+                         f"allowed are {', '.join(allowed)}")
     try:
         return table[codec](**kwargs)
     except TypeError as exc:
-        raise ValueError(f"invalid options for the {codec} codec: {exc}") from exc
+        raise ValueError(f"invalid options for the {codec} codec: {exc}; allowed are {', '.join(allowed)}") from exc

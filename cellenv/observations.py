@@ -14,6 +14,8 @@ a few tens of µs.
 """
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 from numba import njit
 
@@ -24,9 +26,9 @@ def fixed_directions(k: int) -> np.ndarray:
     K = 10·4^l + 2 (12, 42, 162, 642, 2562, ...) gives the vertices of a level-l icosphere;
     any other K gives a Fibonacci (golden-spiral) lattice.
     """
-    k = int(k)
-    if k < 1:
+    if not (isinstance(k, numbers.Integral) and not isinstance(k, (bool, np.bool_)) and k >= 1):
         raise ValueError(f"number of directions = {k!r} is invalid: allowed is an integer >= 1")
+    k = int(k)
     for level in range(0, 7):
         if 10 * 4 ** level + 2 == k:
             from solver import icosphere

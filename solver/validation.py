@@ -28,6 +28,10 @@ one to three minutes on one core):
 * ``migration-long``  a migrating cell with Lagrangian vertices and remeshing over two diameters:
                       minimum angle ≥ 20°, edges within [0.5, 2] l_d, no invariant violated, mean
                       speed within 2 % of 2Γ₁R/(ξR² + 6ζ_s), volume drift from remeshing < 1e-4.
+* ``extremes``        the extremes matrix (:mod:`solver.extremes`, ~10 s): μ = 0, ξ = 0, κ = 0, Γ₁ > Γ₀,
+                      ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
+                      semi-implicit steps, env truncation, recordings of failing runs; ``--set
+                      rows=NAME,NAME`` selects rows.
 """
 from __future__ import annotations
 
@@ -100,7 +104,7 @@ def case_sphere(levels=None, overrides=()):
         fm = ForceModel(t, kappa=kappa, pi0=0.0, v_ref=1.0, tension_on=False)
         from .geometry import face_pass
         nrm = np.empty((m.n_faces, 3))
-        area, vol, *_ = face_pass(X, m.faces, A, nrm, nrm, False)
+        area, vol, *_ = face_pass(X, m.faces, A, nrm, nrm, False, np.empty(len(nrm)), np.empty_like(X))
         en = fm.evaluate(X, A, vol, None, np.empty_like(X))
         Mt = julicher_curvature(X, t.edges, t.edge_opposite).sum()
         h.append(m.edge_lengths().mean())
@@ -474,11 +478,18 @@ def case_migration_long(levels=None, overrides=(), diameters=2.0, sample_every=2
     return res
 
 
+def case_extremes(levels=None, overrides=()):
+    """The extremes matrix (physics.md §6): see :mod:`solver.extremes`."""
+    from .extremes import case_extremes as run
+    return run(levels, overrides)
+
+
 #: cases that take minutes; run only when named (``run_cases(None)`` and a bare
 #: ``cellenv validate`` use :data:`CASES`)
 SLOW_CASES = {
     "remesh-gaps": case_remesh_gaps,
     "migration-long": case_migration_long,
+    "extremes": case_extremes,
 }
 
 

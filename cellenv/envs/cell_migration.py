@@ -1,8 +1,11 @@
 """``cellenv/CellMigration-v0``: steer a migrating cell to a target by its surface-tension pattern."""
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 import warnings
+from collections.abc import Mapping
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +19,8 @@ from ..observations import ShapeDescriptor, volume_centroid
 from .presets import env_preset
 
 OBSERVATION_MODES = ("dict", "flat")
+#: the keys ``reset(options=...)`` understands
+RESET_OPTIONS = ("target",)
 
 # stability estimates are deterministic and cost ~0.2 s (642 vertices): compute each once per process
 _DT_CACHE: dict = {}
@@ -29,6 +34,77 @@ def stability_estimate(scene: solver.Scene, max_tension: float) -> float:
                                 check_stability=False, detect_blowup=False)
         _DT_CACHE[key] = float(sim.dt_stability)
     return _DT_CACHE[key]
+
+
+def _show(value) -> str:
+    """``repr`` of a keyword value as the user would write it (numpy scalars as Python numbers)."""
+    return repr(value.item()) if isinstance(value, np.generic) else repr(value)
+
+
+def _is_real(value) -> bool:
+    """A real number (Python or numpy int/float), not a bool, str or complex."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def _real_kwarg(name: str, value, allowed: str, ok) -> float:
+    """``value`` as a float if it is a real number with ``ok(float(value))``, else a ValueError
+    ``"<name> = <value> is invalid: allowed is <allowed>"``."""
+    if not (_is_real(value) and ok(float(value))):
+        raise ValueError(f"{name} = {_show(value)} is invalid: allowed is {allowed}")
+    return float(value)
+
+
+def _int_kwarg(name: str, value, low: int) -> int:
+    """``value`` as an int if it is an integer >= ``low`` (bools and floats such as 2.5 or NaN are
+    rejected, never truncated)."""
+    if not (_is_int(value) and value >= low):
+        raise ValueError(f"{name} = {_show(value)} is invalid: allowed is an integer >= {low}")
+    return int(value)
+
+
+def _target_distance(value) -> tuple[float, float]:
+    """``target_distance`` (a distance or a (low, high) pair) as (low, high) [l]."""
+    allowed = "a distance >= 0 or a (low, high) pair with 0 <= low <= high (finite numbers)"
+    if _is_real(value):
+        pair = (value, value)
+    elif isinstance(value, (tuple, list, np.ndarray)) and len(value) == 2 and all(_is_real(v) for v in value):
+        pair = tuple(value)
+    else:
+        raise ValueError(f"target_distance = {_show(value)} is invalid: allowed is {allowed}")
+    lo, hi = float(pair[0]), float(pair[1])
+    if not (0 <= lo <= hi and math.isfinite(hi)):
+        raise ValueError(f"target_distance = {_show(value)} is invalid: allowed is {allowed}")
+    return lo, hi
+
+
+def _scene_overrides(scene: dict) -> dict:
+    """``scene`` (a dict of Scene overrides) checked against the Scene fields."""
+    fields = [f.name for f in dataclasses.fields(solver.Scene)]
+    unknown = [k for k in scene if k not in fields]
+    if unknown:
+        raise ValueError(f"scene = {scene!r} is invalid: {', '.join(map(repr, unknown))} "
+                         f"{'is not a Scene field' if len(unknown) == 1 else 'are not Scene fields'}; "
+                         f"allowed are the solver.Scene fields {', '.join(fields)}")
+    return scene
+
+
+def _reset_target(value) -> np.ndarray:
+    """``options["target"]`` as a finite (3,) float64 point [l]."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = None
+    ok = raw is not None and raw.dtype.kind in "iuf" and raw.shape == (3,)
+    target = raw.astype(np.float64) if ok else None
+    if not ok or not np.isfinite(target).all():
+        shape = "" if raw is None else f" (shape {raw.shape}, dtype {raw.dtype})"
+        raise ValueError(f"options['target'] must be 3 finite numbers (an (x, y, z) point [l], shape (3,)), "
+                         f"got {value!r}{shape}")
+    return target
 
 
 class CellMigrationEnv(gym.Env):
@@ -98,7 +174,11 @@ class CellMigrationEnv(gym.Env):
     reaching the target and on a failure: it costs ≈ 0.4 ms; the env does not see the TimeLimit
     wrapper's truncation, use ``env.unwrapped.diagnostics()`` there), ``exact_velocities``
     (see info), ``render_mode`` (``"rgb_array"``),
-    ``render_size`` ((height, width), default (256, 256)).
+    ``render_size`` ((height, width), default (256, 256)).  Every keyword is checked up front: a
+    bad one raises ``ValueError`` naming it, its value and what is allowed (numbers must be real
+    numbers, not strings; integers must be integers, 2.5 or NaN is never truncated; flags must be
+    bools; ``scene`` keys must be ``solver.Scene`` fields).  ``reset(options=...)`` takes only
+    ``"target"`` (an (x, y, z) point).
 
     **info** (reset and every step) — ``vertices`` (N, 3) float64, ``faces`` (F, 3) int64,
     ``tension`` (N,) Γ_i, ``velocities`` (N, 3), ``time`` [τ], ``sim_step``, ``centroid`` (3,),
@@ -132,7 +212,7 @@ class CellMigrationEnv(gym.Env):
                 if not isinstance(scene, dict):
                     raise TypeError(f"scene must be a dict of Scene overrides or a solver.Scene, got "
                                     f"{type(scene).__name__}")
-                overrides.update(scene)
+                overrides.update(_scene_overrides(scene))
             base = solver.preset("migration", **overrides)
         if dt is None and base.dt is not None:        # a dt given through the scene counts as the dt kwarg
             dt = base.dt
@@ -143,6 +223,11 @@ class CellMigrationEnv(gym.Env):
         base = base.replace(gamma1=0.0, dt=None)
 
         # action codec -----------------------------------------------------------------------
+        if codec_options is not None and not (isinstance(codec_options, Mapping)
+                                              and all(isinstance(k, str) for k in codec_options)):
+            raise ValueError(f"codec_options = {codec_options!r} is invalid: allowed is None or a dict of "
+                             f"keyword options of the codec (e.g. {{'degree': 2}} for harmonics, "
+                             f"{{'n_patches': 6}} for patches)")
         self.codec: ActionCodec = make_codec(codec, **({} if isinstance(codec, ActionCodec) else
                                                        {"gamma0": base.gamma0, "max_delta": max_delta,
                                                         **(codec_options or {})}))
@@ -151,51 +236,39 @@ class CellMigrationEnv(gym.Env):
         # time step --------------------------------------------------------------------------
         self.dt_stability = stability_estimate(base, self.codec.gamma0 + self.codec.max_delta)
         if dt is None:
-            safety = cfg["dt_safety"] if dt_safety is None else float(dt_safety)
-            if not (0 < safety <= 1):
-                raise ValueError(f"dt_safety = {dt_safety!r} is invalid: allowed is 0 < dt_safety <= 1")
+            safety = cfg["dt_safety"] if dt_safety is None else \
+                _real_kwarg("dt_safety", dt_safety, "0 < dt_safety <= 1", lambda x: 0 < x <= 1)
             dt = safety * self.dt_stability
         else:
-            dt = float(dt)
-            if not (math.isfinite(dt) and dt > 0):
-                raise ValueError(f"dt = {dt!r} is invalid: allowed is a finite number > 0")
+            dt = _real_kwarg("dt", dt, "a finite number > 0 [τ]", lambda x: math.isfinite(x) and x > 0)
             if dt > self.dt_stability:
                 warnings.warn(f"dt = {dt:g} exceeds the explicit stability estimate {self.dt_stability:.4g} "
                               f"of this scene; episodes will likely end early with info['failure']",
                               StabilityWarning, stacklevel=2)
         self.scene: solver.Scene = base.replace(dt=dt)
-        period = cfg["action_period"] if action_period is None else float(action_period)
+        period = cfg["action_period"] if action_period is None else \
+            _real_kwarg("action_period", action_period, "a number > 0 [τ]", lambda x: math.isfinite(x) and x > 0)
         if substeps is None:
-            if not (math.isfinite(period) and period > 0):
-                raise ValueError(f"action_period = {action_period!r} is invalid: allowed is a number > 0")
             substeps = max(1, math.ceil(period / dt - 1e-9))
-        if not isinstance(substeps, (int, np.integer)) or isinstance(substeps, bool) or substeps < 1:
-            raise ValueError(f"substeps = {substeps!r} is invalid: allowed is an integer >= 1")
-        self.substeps = int(substeps)
+        self.substeps = _int_kwarg("substeps", substeps, 1)
 
         # task -------------------------------------------------------------------------------
-        lo, hi = (target_distance, target_distance) if np.isscalar(target_distance) else target_distance
-        self.target_distance = (float(lo), float(hi))
-        if not (0 <= self.target_distance[0] <= self.target_distance[1] and math.isfinite(self.target_distance[1])):
-            raise ValueError(f"target_distance = {target_distance!r} is invalid: allowed is a distance >= 0 "
-                             f"or a (low, high) pair with 0 <= low <= high")
-        self.target_radius = float(target_radius)
-        if not (math.isfinite(self.target_radius) and self.target_radius > 0):
-            raise ValueError(f"target_radius = {target_radius!r} is invalid: allowed is a number > 0")
-        self.initial_perturbation = float(initial_perturbation)
-        if not (0 <= self.initial_perturbation < 0.3):
-            raise ValueError(f"initial_perturbation = {initial_perturbation!r} is invalid: allowed is 0 <= x < 0.3")
-        self.action_cost = float(action_cost)
-        if not (math.isfinite(self.action_cost) and self.action_cost >= 0):
-            raise ValueError(f"action_cost = {action_cost!r} is invalid: allowed is a number >= 0")
+        self.target_distance = _target_distance(target_distance)
+        self.target_radius = _real_kwarg("target_radius", target_radius, "a number > 0 [l]",
+                                         lambda x: math.isfinite(x) and x > 0)
+        self.initial_perturbation = _real_kwarg("initial_perturbation", initial_perturbation,
+                                                "0 <= x < 0.3 (relative RMS)", lambda x: 0 <= x < 0.3)
+        self.action_cost = _real_kwarg("action_cost", action_cost, "a number >= 0",
+                                       lambda x: math.isfinite(x) and x >= 0)
+        if not isinstance(exact_velocities, (bool, np.bool_)):
+            raise ValueError(f"exact_velocities = {_show(exact_velocities)} is invalid: allowed is True or False")
         self.exact_velocities = bool(exact_velocities)
-        self.diagnostics_every = int(diagnostics_every)
-        if self.diagnostics_every < 0:
-            raise ValueError(f"diagnostics_every = {diagnostics_every!r} is invalid: allowed is an integer >= 0")
+        self.diagnostics_every = _int_kwarg("diagnostics_every", diagnostics_every, 0)
 
         # observation ------------------------------------------------------------------------
         self.radius = float(self.scene.radius)
-        self.shape_descriptor = ShapeDescriptor(n_shape_directions, self.radius)
+        self.shape_descriptor = ShapeDescriptor(_int_kwarg("n_shape_directions", n_shape_directions, 1),
+                                                self.radius)
         k = self.shape_descriptor.n_directions
         inf = np.float32(np.inf)
         self.dict_observation_space = spaces.Dict({
@@ -217,12 +290,11 @@ class CellMigrationEnv(gym.Env):
             raise ValueError(f"render_mode = {render_mode!r} is invalid: allowed are "
                              f"{self.metadata['render_modes']} or None")
         self.render_mode = render_mode
-        try:
-            self.render_size = (int(render_size[0]), int(render_size[1]))
-        except (TypeError, ValueError, IndexError):
-            self.render_size = (0, 0)
-        if min(self.render_size) < 8:
-            raise ValueError(f"render_size = {render_size!r} is invalid: allowed is (height, width) with both >= 8")
+        if not (isinstance(render_size, (tuple, list)) and len(render_size) == 2
+                and all(_is_int(v) and v >= 8 for v in render_size)):
+            raise ValueError(f"render_size = {render_size!r} is invalid: allowed is (height, width) with both "
+                             f"integers >= 8 [pixels]")
+        self.render_size = (int(render_size[0]), int(render_size[1]))
 
         self._base_mesh = solver.build_mesh(self.scene)
         norms = np.linalg.norm(self._base_mesh.vertices, axis=1)
@@ -232,9 +304,20 @@ class CellMigrationEnv(gym.Env):
 
     # -- episode ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``options={"target": (x, y, z)}`` fixes the target [l] (the only option)."""
+        if options is None:
+            options = {}
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options = {options!r} is invalid: allowed is None or a dict with the keys "
+                             f"{', '.join(map(repr, RESET_OPTIONS))}")
+        unknown = [k for k in options if k not in RESET_OPTIONS]
+        if unknown:
+            raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+                             f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
+                             f"{', '.join(map(repr, RESET_OPTIONS))} (options['target']: an (x, y, z) point [l])")
+        fixed_target = _reset_target(options["target"]) if "target" in options else None
         super().reset(seed=seed)
         rng = self.np_random
-        options = options or {}
         # a smooth random shape perturbation (harmonics l = 2..4, unit RMS over the vertices)
         g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
         g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
@@ -248,12 +331,7 @@ class CellMigrationEnv(gym.Env):
         direction = rng.standard_normal(3)
         direction /= np.linalg.norm(direction)
         distance = rng.uniform(*self.target_distance)
-        if "target" in options:
-            target = np.asarray(options["target"], dtype=np.float64).reshape(3)
-            if not np.isfinite(target).all():
-                raise ValueError(f"options['target'] must be 3 finite numbers, got {options['target']!r}")
-        else:
-            target = self._centroid + distance * direction
+        target = self._centroid + distance * direction if fixed_target is None else fixed_target
         self.target = target
         self.start = self._centroid.copy()
         self._distance = float(np.linalg.norm(self.target - self._centroid))

@@ -5,16 +5,19 @@
 * :class:`RecordTrajectory` — Gymnasium wrapper, one file per episode;
 * :func:`load_trajectory` — both formats back to per-frame numpy arrays and metadata;
 * :func:`recover_mcap` / :func:`recover_rrd` — salvage files of a killed writer.
+
+A frame holding NaN or inf is refused (:class:`NonFiniteFrameError`, naming the field and the
+frame): nothing non-finite is ever written, and the files written so far stay readable.
 """
-from .errors import RecordingError, RecordingFormatError
+from .errors import NonFiniteFrameError, RecordingError, RecordingFormatError
 from .frame import Frame
 from .loaders import Trajectory, load_trajectory
 from .observer import RecordingObserver, record_simulation_run
 from .recorder import Recorder
 from .recovery import recover_mcap, recover_rrd
 
-__all__ = ["Frame", "RecordTrajectory", "Recorder", "RecordingError", "RecordingFormatError", "RecordingObserver",
-           "Trajectory", "load_trajectory", "record_simulation_run", "recover_mcap", "recover_rrd"]
+__all__ = ["Frame", "NonFiniteFrameError", "RecordTrajectory", "Recorder", "RecordingError", "RecordingFormatError",
+           "RecordingObserver", "Trajectory", "load_trajectory", "record_simulation_run", "recover_mcap", "recover_rrd"]
 
 
 def __getattr__(name):

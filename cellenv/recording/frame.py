@@ -1,6 +1,7 @@
 """One recorded frame: the state a recorder receives and a loader gives back."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,3 +54,59 @@ def as_faces(value, n_vertices: int) -> np.ndarray:
     if f.size and (f.min() < 0 or f.max() >= n_vertices):
         raise ValueError(f"faces index vertices outside 0..{n_vertices - 1}")
     return np.ascontiguousarray(f, dtype="<u4")
+
+
+def non_finite(name: str, value) -> tuple[str, str] | None:
+    """``(field, detail)`` of the first NaN/inf in ``value`` (an array, a number, or a dict/list of
+    them, e.g. diagnostics), or None when everything numeric in it is finite.  Strings, bools,
+    None and integers pass; ``name`` is the field's name, nested keys are appended
+    (``diagnostics['centroid']``).  About 3 µs per (N, 3) array at N = 2562 and a few µs for
+    ``sim.diagnostics()``."""
+    hit = _first_non_finite(value)
+    if hit is None:
+        return None
+    path, detail = hit
+    return name + "".join(f"[{k!r}]" for k in reversed(path)), detail
+
+
+_SCALARS = (float, int, np.floating, np.integer)
+
+
+def _first_non_finite(value):
+    """(reversed key path, detail) of the first NaN/inf in ``value``, or None."""
+    if value is None or isinstance(value, (str, bool, int, np.integer, np.bool_)):
+        return None
+    if isinstance(value, (float, np.floating)):
+        return None if math.isfinite(value) else ([], repr(float(value)))
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, (list, tuple)):
+        if all(isinstance(v, _SCALARS) for v in value):
+            bad = [i for i, v in enumerate(value) if not math.isfinite(v)]
+            if not bad:
+                return None
+            return [], (f"{len(bad)} of {len(value)} entries are not finite (first at index {bad[0]}: "
+                        f"{float(value[bad[0]])!r})")
+        items = enumerate(value)
+    else:
+        a = np.asarray(value)
+        if a.dtype.kind not in "fc":
+            return None
+        finite = np.isfinite(a)
+        if finite.all():
+            return None
+        if not a.ndim:
+            return [], repr(a.item())
+        bad = np.flatnonzero(~finite.reshape(-1))
+        where = tuple(int(i) for i in np.unravel_index(int(bad[0]), a.shape))
+        return [], (f"{bad.size} of {a.size} entries are not finite (first at index "
+                    f"{where[0] if len(where) == 1 else where}: {a[where].item()!r})")
+    for k, v in items:
+        t = type(v)
+        if t is int or t is str or t is bool or v is None or ((t is float or t is np.float64) and math.isfinite(v)):
+            continue                                  # the common diagnostics entries, inline
+        hit = _first_non_finite(v)
+        if hit is not None:
+            hit[0].append(k)
+            return hit
+    return None

@@ -24,7 +24,8 @@ def mesh_geometry(X: np.ndarray, faces: np.ndarray) -> tuple[float, float, np.nd
     if not len(F):
         return 0.0, 0.0, X.mean(axis=0) if len(X) else np.zeros(3)
     normals = np.empty((len(F), 3))
-    area, vol, cx, cy, cz, _, _ = face_pass(X, F, np.empty(len(X)), normals, normals, False)
+    area, vol, cx, cy, cz, _, _ = face_pass(X, F, np.empty(len(X)), normals, normals, False,
+                                            np.empty(len(normals)), np.empty((len(X), 3)))
     if vol > 0 and np.isfinite(vol):
         return float(vol), float(area), np.array([cx, cy, cz])
     return float(vol), float(area), X.mean(axis=0)

@@ -8,8 +8,10 @@ or in one call, failure handling included: ``record_simulation_run(sim, "out/run
 """
 from __future__ import annotations
 
+import numbers
 from pathlib import Path
 
+from .errors import NonFiniteFrameError
 from .recorder import Recorder
 
 
@@ -23,8 +25,9 @@ class RecordingObserver:
     """
 
     def __init__(self, recorder: Recorder, *, diagnostics_every: int = 0):
-        if diagnostics_every < 0:
-            raise ValueError(f"diagnostics_every {diagnostics_every} is invalid: allowed is an integer >= 0")
+        if not (isinstance(diagnostics_every, numbers.Integral) and not isinstance(diagnostics_every, bool)
+                and diagnostics_every >= 0):
+            raise ValueError(f"diagnostics_every {diagnostics_every!r} is invalid: allowed is an integer >= 0")
         self.recorder = recorder
         self.diagnostics_every = int(diagnostics_every)
         self.calls = 0
@@ -44,7 +47,10 @@ def record_simulation_run(sim, out, *, steps: int | None = None, t_end: float | 
 
     A :class:`solver.SolverError` ends the run: the frames so far and the failure are written
     and the summary's ``failure`` tells; other exceptions propagate after the files are closed.
-    The last state is always recorded, whatever ``every``."""
+    A frame the recorder refuses because it holds NaN/inf (:class:`~.errors.NonFiniteFrameError`,
+    e.g. a user tension field turning NaN) ends the run the same way, with a ``"non_finite"``
+    failure naming the field: the files hold only the finite frames before it.  The last state
+    is recorded whatever ``every`` (unless it cannot be: then the failure is the last word)."""
     import solver
     out = Path(out)
     paths = {fmt: out.with_name(out.name + "." + fmt) for fmt in formats}
@@ -58,9 +64,13 @@ def record_simulation_run(sim, out, *, steps: int | None = None, t_end: float | 
     failure = None
     try:
         sim.run(t_end=t_end, steps=steps, observer=obs, every=every, progress=progress)
-    except solver.SolverError as e:
-        failure = e.as_dict()
-        rec.record_simulation(sim, force=True)       # the last valid state
+    except (solver.SolverError, NonFiniteFrameError) as e:
+        failure = e.as_dict() if isinstance(e, solver.SolverError) else e.as_failure()
+        if not isinstance(e, NonFiniteFrameError):   # a refused frame is the last state: not again
+            try:
+                rec.record_simulation(sim, force=True)   # the last valid state
+            except (solver.SolverError, NonFiniteFrameError) as last:
+                failure["last_state"] = f"not recorded: {last}"
     except BaseException as e:
         rec.close(ended=f"{type(e).__name__}: {e}")
         raise

@@ -14,15 +14,50 @@ simulation does not even lose that (the writer sees the pipe close and finishes 
 from __future__ import annotations
 
 import datetime as _dt
+import math
+import numbers
 import uuid
 from pathlib import Path
 
 import numpy as np
 
 from . import rawstate
-from .errors import RecordingError
-from .frame import Frame, as_faces, as_vertex_array
+from .errors import NonFiniteFrameError, RecordingError
+from .frame import Frame, as_faces, as_vertex_array, non_finite
 from .transport import make_transport
+
+#: diagnostics that are undefined (NaN) for a periodic patch; recorded as None (null) there
+PERIODIC_UNDEFINED = ("volume", "total_mean_curvature")
+
+
+def positive_int(name: str, value) -> int:
+    """``value`` if it is an integer >= 1 (Python or numpy; bools, floats such as 1.5, NaN,
+    strings and None are refused with a ValueError naming ``name``)."""
+    if not (isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)) and value >= 1):
+        raise ValueError(f"{name} {value!r} is invalid: allowed is an integer >= 1")
+    return int(value)
+
+
+def output_paths(rrd, mcap) -> dict:
+    """``{"rrd": resolved path, "mcap": ...}`` of the outputs given, their parent folders created.
+
+    Refuses one path for both outputs and a parent that is not a folder (a ValueError naming
+    the output and its path)."""
+    paths = {k: Path(p).resolve() for k, p in (("rrd", rrd), ("mcap", mcap)) if p is not None}
+    if len(paths) == 2 and paths["rrd"] == paths["mcap"]:
+        raise ValueError(f"rrd = mcap = {str(paths['rrd'])!r} is invalid: allowed are two different files "
+                         f"(two writers cannot share one)")
+    for key, p in paths.items():
+        blocker = next((a for a in p.parents if a.exists() and not a.is_dir()), None)
+        if blocker is not None:
+            raise ValueError(f"{key} = {str(p)!r} is invalid: {str(blocker)!r} is a file, not a folder; "
+                             f"allowed is a path whose parent folders exist or can be created")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"{key} = {str(p)!r} is invalid: its folder {str(p.parent)!r} cannot be created "
+                             f"({e.strerror or e})") from e
+    return {k: str(v) for k, v in paths.items()}
 
 
 def base_metadata(scene=None, extra: dict | None = None) -> dict:
@@ -80,25 +115,19 @@ class Recorder:
                  fsync: bool = False, transport=None):
         if rrd is None and mcap is None:
             raise ValueError("Recorder needs at least one output: rrd=PATH and/or mcap=PATH")
-        if int(stride) < 1:
-            raise ValueError(f"stride {stride} is invalid: allowed is an integer >= 1")
-        if not flush_interval > 0:
-            raise ValueError(f"flush_interval {flush_interval} is invalid: allowed is a number of seconds > 0")
-        if int(preview_every) < 1:
-            raise ValueError(f"preview_every {preview_every} is invalid: allowed is an integer >= 1")
-        if int(queue_size) < 1:
-            raise ValueError(f"queue_size {queue_size} is invalid: allowed is an integer >= 1")
+        stride = positive_int("stride", stride)
+        real = isinstance(flush_interval, numbers.Real) and not isinstance(flush_interval, (bool, np.bool_))
+        if not (real and math.isfinite(flush_interval) and flush_interval > 0):
+            raise ValueError(f"flush_interval {flush_interval!r} is invalid: allowed is a finite number of "
+                             f"seconds > 0")
+        preview_every = positive_int("preview_every", preview_every)
+        queue_size = positive_int("queue_size", queue_size)
         if mcap_compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"mcap_compression {mcap_compression!r} is invalid: allowed are zstd, lz4, none")
-        paths = {}
-        for key, p in (("rrd", rrd), ("mcap", mcap)):
-            if p is not None:
-                p = Path(p)
-                p.parent.mkdir(parents=True, exist_ok=True)
-                paths[key] = str(p.resolve())
+        paths = output_paths(rrd, mcap)
         self.paths = {k: Path(v) for k, v in paths.items()}
-        self.stride = int(stride)
-        self.preview_every = int(preview_every)
+        self.stride = stride
+        self.preview_every = preview_every
         self.store_velocities = bool(store_velocities)
         self.recording_id = recording_id or str(uuid.uuid4())
         self.metadata = base_metadata(scene, {"recording_id": self.recording_id, "stride": self.stride,
@@ -132,7 +161,11 @@ class Recorder:
                force: bool = False) -> bool:
         """Record one frame (or skip it, by the stride); returns whether it was recorded.
 
-        ``force=True`` records it whatever the stride (e.g. the last frame of an episode)."""
+        ``force=True`` records it whatever the stride (e.g. the last frame of an episode).  A
+        frame holding NaN or inf (time, vertices, tension, velocities, centroid, action, reward
+        or any number in ``diagnostics``; None marks an undefined diagnostic) raises
+        :class:`~.errors.NonFiniteFrameError` naming the field and the frame: nothing of it is
+        written and the recording stays readable and usable."""
         if self._closed:
             raise RecordingError("record() on a closed Recorder")
         call = self.calls
@@ -144,6 +177,18 @@ class Recorder:
         F = np.asarray(faces)
         if F.ndim != 2 or F.shape[1:] != (3,):
             raise ValueError(f"faces must have shape (F, 3), got {F.shape}")
+        tension = None if tension is None else as_vertex_array("tension", tension, n, None)
+        velocities = None if velocities is None else as_vertex_array("velocities", velocities, n)
+        centroid = None if centroid is None else np.asarray(centroid, dtype=float).reshape(3)
+        action = None if action is None else np.asarray(action, dtype=float)
+        reward = None if reward is None else float(reward)
+        time, step = float(time), int(step)
+        for name, value in (("time", time), ("vertices", X), ("tension", tension), ("velocities", velocities),
+                            ("centroid", centroid), ("action", action), ("reward", reward),
+                            ("diagnostics", diagnostics)):
+            hit = non_finite(name, value)
+            if hit is not None:                        # refused before any state of the recorder changes
+                raise NonFiniteFrameError(hit[0], step, time, hit[1])
         last = self._faces_given                      # compared in the caller's dtype: no cast
         changed = last is None or F.shape != last.shape or F.dtype != last.dtype or not np.array_equal(F, last)
         if changed:
@@ -153,12 +198,8 @@ class Recorder:
         if velocities is not None and not self.store_velocities and not changed \
                 and self.frames % self.preview_every:
             velocities = None                         # not a preview frame: no arrows to draw
-        frame = Frame(time=float(time), step=int(step), vertices=X, faces=self._faces,
-                      tension=None if tension is None else as_vertex_array("tension", tension, n, None),
-                      velocities=None if velocities is None else as_vertex_array("velocities", velocities, n),
-                      centroid=None if centroid is None else np.asarray(centroid, dtype=float).reshape(3),
-                      action=None if action is None else np.asarray(action, dtype=float),
-                      reward=None if reward is None else float(reward),
+        frame = Frame(time=time, step=step, vertices=X, faces=self._faces, tension=tension, velocities=velocities,
+                      centroid=centroid, action=action, reward=reward,
                       diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id)
         self.transport.send(rawstate.encode(frame, include_faces=changed))
         self.frames += 1
@@ -166,7 +207,12 @@ class Recorder:
 
     def record_simulation(self, sim, *, action=None, reward=None, diagnostics: dict | None = None,
                           force: bool = False) -> bool:
-        """Record a :class:`solver.Simulation`'s current state."""
+        """Record a :class:`solver.Simulation`'s current state.
+
+        Computing the state's velocities may raise the solver's ``SolverError`` (e.g.
+        ``NonFiniteError``), a non-finite tension raises :class:`~.errors.NonFiniteFrameError`;
+        either way nothing is written.  For a periodic patch the undefined (NaN) ``volume`` and
+        ``total_mean_curvature`` of ``sim.diagnostics()`` are recorded as None."""
         if not force and self.calls % self.stride:
             self.calls += 1
             return False
@@ -174,6 +220,9 @@ class Recorder:
             en = sim.energies
             diagnostics = {"energy": en.total, "energy_osmotic": en.osmotic, "energy_tension": en.tension,
                            "energy_bending": en.bending}
+        elif sim.mesh.is_periodic and any(k in diagnostics for k in PERIODIC_UNDEFINED):
+            diagnostics = {k: (None if k in PERIODIC_UNDEFINED and isinstance(v, float) and math.isnan(v) else v)
+                           for k, v in diagnostics.items()}
         preview = self.frames % self.preview_every == 0
         return self.record(time=sim.time, step=sim.step_count, vertices=sim.vertices, faces=sim.faces,
                            tension=sim.tension_values,

@@ -23,7 +23,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from .recorder import Recorder
+from .errors import NonFiniteFrameError
+from .recorder import Recorder, positive_int
 from .transport import make_transport
 
 _instances = itertools.count()
@@ -55,8 +56,7 @@ class RecordTrajectory(gym.Wrapper):
     def __init__(self, env: gym.Env, directory, *, name_prefix: str = "cellenv", instance: str | None = None,
                  stride: int = 1, formats=("rrd", "mcap"), episode_trigger=None, **recorder_options):
         super().__init__(env)
-        if int(stride) < 1:
-            raise ValueError(f"stride {stride} is invalid: allowed is an integer >= 1")
+        stride = positive_int("stride", stride)
         bad = set(formats) - {"rrd", "mcap"}
         if bad or not formats:
             raise ValueError(f"formats {sorted(bad) or list(formats)} are invalid: allowed are 'rrd', 'mcap'")
@@ -65,7 +65,7 @@ class RecordTrajectory(gym.Wrapper):
         n = next(_instances)
         self.instance = instance if instance is not None else (f"{os.getpid()}" + (f"-{n}" if n else ""))
         self.name_prefix = name_prefix
-        self.stride = int(stride)
+        self.stride = stride
         self.formats = tuple(formats)
         self.episode_trigger = episode_trigger
         self.recorder_options = recorder_options
@@ -82,14 +82,23 @@ class RecordTrajectory(gym.Wrapper):
         return {fmt: self.directory / f"{stem}.{fmt}" for fmt in self.formats}
 
     def _record(self, info: dict, action=None, reward=None, force=False) -> None:
+        """Record one frame; a frame holding NaN/inf ends this episode's recording like a solver
+        failure: the files keep the finite frames before it and store the failure."""
         missing = [k for k in REQUIRED_INFO if k not in info]
         if missing:
             raise KeyError(f"RecordTrajectory: the env's info lacks {', '.join(missing)} "
                            f"(needed: {', '.join(REQUIRED_INFO)})")
-        self.recorder.record(time=info["time"], step=info["sim_step"], vertices=info["vertices"],
-                             faces=info["faces"], tension=info.get("tension"), velocities=info.get("velocities"),
-                             centroid=info.get("centroid"), action=None if action is None else self._flat(action),
-                             reward=reward, diagnostics=info.get("diagnostics"), force=force)
+        try:
+            self.recorder.record(time=info["time"], step=info["sim_step"], vertices=info["vertices"],
+                                 faces=info["faces"], tension=info.get("tension"),
+                                 velocities=info.get("velocities"), centroid=info.get("centroid"),
+                                 action=None if action is None else self._flat(action), reward=reward,
+                                 diagnostics=info.get("diagnostics"), force=force)
+        except NonFiniteFrameError as e:
+            refused = e.as_failure()
+            if self._failure is None:
+                self._failure = refused
+            self._finish(ended="non-finite frame", refused_frame=refused["message"])
 
     def _flat(self, action):
         try:
