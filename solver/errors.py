@@ -30,9 +30,11 @@ class SolverError(RuntimeError):
 
     reason = "solver_failure"
 
-    def __init__(self, message: str, *, step: int, time: float, diagnostics: dict | None = None):
+    def __init__(self, message: str, *, step: int, time: float, diagnostics=None):
         self.step = int(step)
         self.time = float(time)
+        if callable(diagnostics):              # built only when a failure is raised (hot loop)
+            diagnostics = diagnostics()
         self.diagnostics = dict(diagnostics or {})
         super().__init__(f"{message} (step {self.step}, t = {self.time:.6g})")
 

@@ -5,7 +5,9 @@ Formulas: physics.md §2.1–2.2 and numerics.md §6.  Inputs are plain arrays:
 ``(i, j)`` and ``O`` (E, 2) their opposite vertices ``(k, l)`` from :class:`solver.topology.Topology`.
 
 Kernels are scalar loops (numba heap-allocates small temporary arrays, which costs ~30x) and
-write into caller-provided buffers so nothing is allocated per step.  Gradients are accumulated
+write into caller-provided buffers so nothing is allocated per step.  The two gradient kernels
+let LLVM fuse multiply-adds (``fastmath={"contract"}``: last-bit differences, 15–20 % faster);
+no kernel assumes finite inputs, so NaN still propagates to the checks.  Gradients are accumulated
 with a sign chosen by the caller (forces are minus gradients).
 """
 from __future__ import annotations
@@ -17,7 +19,7 @@ from numba import njit
 
 
 @njit(cache=True)
-def face_pass(X, F, A, normals, prev_normals, check_flips):
+def face_pass(X, F, A, normals, prev_normals, check_flips, dbl, vsum):
     """Vertex areas, total area, enclosed volume, volume centroid and face unit normals.
 
     Parameters
@@ -25,6 +27,8 @@ def face_pass(X, F, A, normals, prev_normals, check_flips):
     A : (N,) out          barycentric vertex areas (sum of incident face areas / 3)
     normals : (F, 3) out  unit face normals
     prev_normals : (F, 3) normals of the previous state (read only when ``check_flips``)
+    dbl : (F,) out        twice the face areas |N_T| (reused by :func:`add_area_volume_gradient_cached`)
+    vsum : (N, 3) out     Σ_{T∋i} N_T, the area-weighted vertex normal before normalisation (ALE)
 
     Returns
     -------
@@ -33,6 +37,9 @@ def face_pass(X, F, A, normals, prev_normals, check_flips):
     """
     for i in range(A.shape[0]):
         A[i] = 0.0
+        vsum[i, 0] = 0.0
+        vsum[i, 1] = 0.0
+        vsum[i, 2] = 0.0
     area = 0.0
     vol6 = 0.0
     cx = 0.0
@@ -64,6 +71,11 @@ def face_pass(X, F, A, normals, prev_normals, check_flips):
         normals[t, 0] = ux
         normals[t, 1] = uy
         normals[t, 2] = uz
+        dbl[t] = nn
+        for v in (i, j, k):
+            vsum[v, 0] += nx
+            vsum[v, 1] += ny
+            vsum[v, 2] += nz
         a3 = a / 3.0
         A[i] += a3
         A[j] += a3
@@ -78,6 +90,32 @@ def face_pass(X, F, A, normals, prev_normals, check_flips):
     vol = vol6 / 6.0
     s = 1.0 / (4.0 * vol6) if vol6 != 0.0 else 0.0
     return area, vol, cx * s, cy * s, cz * s, n_flipped, min_area
+
+
+#: (−1)^n/(2n+1), n = 11 … 0: the Taylor coefficients of atan(t)/t in u = t² (see :func:`exterior_angle`)
+_ATAN_SERIES = tuple((-1.0) ** n / (2 * n + 1) for n in range(11, -1, -1))
+_A11, _A10, _A9, _A8, _A7, _A6, _A5, _A4, _A3, _A2, _A1, _A0 = _ATAN_SERIES
+
+
+@njit(cache=True, inline="always")
+def exterior_angle(s, c):
+    """atan2(s, c), faster for the small angles of a smooth mesh.
+
+    For c > 0 and |s| ≤ 0.2c, atan(t) (t = s/c) is summed as its Taylor series to t²³: the first
+    dropped term is below t·0.2²⁴/25 ≈ 7e-19·t, under the rounding of a double.  math.atan2
+    (≈ 12 ns, two thirds of the dihedral pass) is used otherwise.
+    """
+    if c > 0.0 and abs(s) <= 0.2 * c:
+        t = s / c
+        u = t * t
+        # Estrin's scheme (a short dependency chain) for Σ_{n≤11} a_n uⁿ
+        u2 = u * u
+        u4 = u2 * u2
+        r0 = (_A0 + _A1 * u) + (_A2 + _A3 * u) * u2
+        r1 = (_A4 + _A5 * u) + (_A6 + _A7 * u) * u2
+        r2 = (_A8 + _A9 * u) + (_A10 + _A11 * u) * u2
+        return t * ((r0 + r1 * u4) + r2 * (u4 * u4))
+    return math.atan2(s, c)
 
 
 @njit(cache=True)
@@ -107,10 +145,8 @@ def dihedral_pass(X, E, O, theta, length, M):
         pby = lz * ex - lx * ez
         pbz = lx * ey - ly * ex
         le = math.sqrt(ex * ex + ey * ey + ez * ez)
-        cxx = pay * pbz - paz * pby
-        cyy = paz * pbx - pax * pbz
-        czz = pax * pby - pay * pbx
-        th = math.atan2((cxx * ex + cyy * ey + czz * ez) / le, pax * pbx + pay * pby + paz * pbz)
+        # θ = atan2((N_A × N_B)·ê, N_A·N_B), and (N_A × N_B)·e = −l²(N_A·(x_l − x_i)) (N_A ⊥ e)
+        th = exterior_angle(-le * (pax * lx + pay * ly + paz * lz), pax * pbx + pay * pby + paz * pbz)
         theta[e] = th
         length[e] = le
         q = 0.25 * le * th
@@ -120,7 +156,7 @@ def dihedral_pass(X, E, O, theta, length, M):
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"})
 def add_dihedral_gradient(X, E, O, theta, length, w, sign, out):
     """out += sign · Σ_e (w_i + w_j) ∂(l_e θ_e)/∂x  for per-vertex weights ``w`` (N,).
 
@@ -145,16 +181,18 @@ def add_dihedral_gradient(X, E, O, theta, length, w, sign, out):
         pbz = lx * ey - ly * ex
         le = length[e]
         th = theta[e]
+        inv_le = 1.0 / le
         na2 = pax * pax + pay * pay + paz * paz
         nb2 = pbx * pbx + pby * pby + pbz * pbz
         # foot parameters of k and l on the edge, as fractions of its length
-        s1 = (kx * ex + ky * ey + kz * ez) / (le * le)
-        s2 = (lx * ex + ly * ey + lz * ez) / (le * le)
+        inv_le2 = inv_le * inv_le
+        s1 = (kx * ex + ky * ey + kz * ez) * inv_le2
+        s2 = (lx * ex + ly * ey + lz * ez) * inv_le2
         ga = le / na2      # |∂θ/∂x_k| scale: ∂θ/∂x_k = -(l_e/|N_A|²) N_A
         gb = le / nb2
         # l ∂θ + θ ∂l, per vertex
         cl = c * le
-        ct = c * th / le
+        ct = c * th * inv_le
         # vertex k
         out[k, 0] -= cl * ga * pax
         out[k, 1] -= cl * ga * pay
@@ -177,7 +215,7 @@ def add_dihedral_gradient(X, E, O, theta, length, w, sign, out):
         out[j, 2] += fa * paz + fb * pbz + ct * ez
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"})
 def add_area_volume_gradient(X, F, w, w_scale, v_scale, out):
     """out += w_scale · Σ_T w̄_T ∂a_T/∂x + v_scale · ∂V/∂x.
 
@@ -225,6 +263,41 @@ def add_area_volume_gradient(X, F, w, w_scale, v_scale, out):
     return total
 
 
+@njit(cache=True, fastmath={"contract"})
+def add_area_volume_gradient_cached(X, F, normals, dbl, w, w_scale, v_scale, out):
+    """:func:`add_area_volume_gradient` from the unit normals and |N_T| of :func:`face_pass` at the
+    same ``X`` (no cross product, square root or division per face).  Returns Σ_T w̄_T a_T."""
+    total = 0.0
+    vs = v_scale / 6.0
+    for t in range(F.shape[0]):
+        i = F[t, 0]
+        j = F[t, 1]
+        k = F[t, 2]
+        x0, y0, z0 = X[i, 0], X[i, 1], X[i, 2]
+        x1, y1, z1 = X[j, 0], X[j, 1], X[j, 2]
+        x2, y2, z2 = X[k, 0], X[k, 1], X[k, 2]
+        nn = dbl[t]
+        wbar = (w[i] + w[j] + w[k]) / 3.0
+        total += wbar * 0.5 * nn
+        h = w_scale * wbar * 0.5
+        ux, uy, uz = normals[t, 0] * h, normals[t, 1] * h, normals[t, 2] * h
+        g = vs * nn
+        vx, vy, vz = normals[t, 0] * g, normals[t, 1] * g, normals[t, 2] * g
+        dx, dy, dz = x2 - x1, y2 - y1, z2 - z1
+        out[i, 0] += uy * dz - uz * dy + vx
+        out[i, 1] += uz * dx - ux * dz + vy
+        out[i, 2] += ux * dy - uy * dx + vz
+        dx, dy, dz = x0 - x2, y0 - y2, z0 - z2
+        out[j, 0] += uy * dz - uz * dy + vx
+        out[j, 1] += uz * dx - ux * dz + vy
+        out[j, 2] += ux * dy - uy * dx + vz
+        dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+        out[k, 0] += uy * dz - uz * dy + vx
+        out[k, 1] += uz * dx - ux * dz + vy
+        out[k, 2] += ux * dy - uy * dx + vz
+    return total
+
+
 @njit(cache=True)
 def face_angle_extrema(X, F):
     """(min, max) interior angle over all faces, in radians."""
@@ -256,7 +329,7 @@ def vertex_areas(X, F) -> np.ndarray:
     """Barycentric vertex areas A_i, shape (N,)."""
     A = np.empty(X.shape[0])
     nrm = np.empty((F.shape[0], 3))
-    face_pass(X, F, A, nrm, nrm, False)
+    face_pass(X, F, A, nrm, nrm, False, np.empty(F.shape[0]), np.empty((X.shape[0], 3)))
     return A
 
 
@@ -264,21 +337,21 @@ def volume(X, F) -> float:
     """Enclosed volume (signed tetrahedra; positive for outward orientation)."""
     A = np.empty(X.shape[0])
     nrm = np.empty((F.shape[0], 3))
-    return float(face_pass(X, F, A, nrm, nrm, False)[1])
+    return float(face_pass(X, F, A, nrm, nrm, False, np.empty(F.shape[0]), np.empty((X.shape[0], 3)))[1])
 
 
 def volume_centroid(X, F) -> np.ndarray:
     """Centroid of the enclosed solid, shape (3,)."""
     A = np.empty(X.shape[0])
     nrm = np.empty((F.shape[0], 3))
-    r = face_pass(X, F, A, nrm, nrm, False)
+    r = face_pass(X, F, A, nrm, nrm, False, np.empty(F.shape[0]), np.empty((X.shape[0], 3)))
     return np.array([r[2], r[3], r[4]])
 
 
 def total_area(X, F) -> float:
     A = np.empty(X.shape[0])
     nrm = np.empty((F.shape[0], 3))
-    return float(face_pass(X, F, A, nrm, nrm, False)[0])
+    return float(face_pass(X, F, A, nrm, nrm, False, np.empty(F.shape[0]), np.empty((X.shape[0], 3)))[0])
 
 
 def julicher_curvature(X, E, O) -> np.ndarray:
@@ -321,3 +394,31 @@ def most_folded_edge(normals, edge_faces):
             best = c
             where = e
     return best, where
+
+
+@njit(cache=True)
+def bending_weights(M, A, kappa, gamma, tension_on, w, wb):
+    """Per-vertex weights of the force passes and the bending energy, in one pass.
+
+    H_i = M_i/A_i; ``wb`` (N,) out: κH_i (weights of the dihedral gradient); ``w`` (N,) out:
+    Γ_i − 2κH_i² (weights of the area gradient, ∂U/∂A_i; Γ_i only when ``tension_on``).
+    Returns U_b = 2κ Σ_i M_i H_i.
+    """
+    ub = 0.0
+    for i in range(M.shape[0]):
+        h = M[i] / A[i]
+        ub += M[i] * h
+        wb[i] = kappa * h
+        g = gamma[i] if tension_on else 0.0
+        w[i] = g - 2.0 * kappa * h * h
+    return 2.0 * kappa * ub
+
+
+@njit(cache=True)
+def friction_velocity(F, A, xi, out):
+    """out = F_i / (ξ A_i), (N, 3): the velocity without membrane viscosity or external flow."""
+    for i in range(F.shape[0]):
+        c = 1.0 / (xi * A[i])
+        out[i, 0] = F[i, 0] * c
+        out[i, 1] = F[i, 1] * c
+        out[i, 2] = F[i, 2] * c

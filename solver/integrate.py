@@ -14,7 +14,10 @@ flips, volume jumps, energy increase under passive dynamics and period-2 flicker
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from .errors import (EnergyIncreaseError, InvertedFaceError, NonFiniteError, OscillationError,
                      VolumeCollapseError)
@@ -60,6 +63,18 @@ def explicit_stability_limit(force_at, mobility_solve, x: np.ndarray, length_sca
     return float("inf") if lam <= 0 else 2.0 / lam
 
 
+@njit(cache=True)
+def _norms_and_dot(a, b):
+    """(|a|, |b|, a·b) of two (N, 3) arrays in one pass."""
+    aa = bb = ab = 0.0
+    for i in range(a.shape[0]):
+        for k in range(3):
+            aa += a[i, k] * a[i, k]
+            bb += b[i, k] * b[i, k]
+            ab += a[i, k] * b[i, k]
+    return math.sqrt(aa), math.sqrt(bb), ab
+
+
 class BlowupMonitor:
     """Per-step checks that stop a run cleanly when the numerics fail.
 
@@ -88,12 +103,11 @@ class BlowupMonitor:
             raise NonFiniteError(f"velocity of vertex {bad} is not finite", step=step, time=time, diagnostics=diag)
         if v_prev is None:
             return
-        n1 = np.linalg.norm(v)
-        n0 = np.linalg.norm(v_prev)
+        n1, n0, dot = _norms_and_dot(v, v_prev)
         if n1 == 0 or n0 == 0:
             self._flicker_run = 0
             return
-        c = float(np.vdot(v, v_prev)) / (n1 * n0)
+        c = dot / (n1 * n0)
         # a decaying alternation is harmless; flicker that holds or grows is the instability
         if c < self.flicker_threshold and n1 >= 0.9 * n0:
             self._flicker_run += 1

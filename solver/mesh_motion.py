@@ -49,11 +49,25 @@ def vertex_normals(X, F, out):
 
 
 @njit(cache=True)
+def _normalise_rows(vsum, out):
+    for v in range(vsum.shape[0]):
+        nn = math.sqrt(vsum[v, 0] ** 2 + vsum[v, 1] ** 2 + vsum[v, 2] ** 2)
+        out[v, 0] = vsum[v, 0] / nn
+        out[v, 1] = vsum[v, 1] / nn
+        out[v, 2] = vsum[v, 2] / nn
+
+
+@njit(cache=True)
 def _ale_velocity(X, F, v, A, n, out):
     vertex_normals(X, F, n)
+    _ale_fit(v, A, n, out)
+
+
+@njit(cache=True)
+def _ale_fit(v, A, n, out):
     g00 = g01 = g02 = g11 = g12 = g22 = 0.0
     r0 = r1 = r2 = 0.0
-    for i in range(X.shape[0]):
+    for i in range(v.shape[0]):
         nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
         vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
         a = A[i]
@@ -71,7 +85,7 @@ def _ale_velocity(X, F, v, A, n, out):
     ux = (c00 * r0 + c01 * r1 + c02 * r2) / det
     uy = (c01 * r0 + c11 * r1 + c12 * r2) / det
     uz = (c02 * r0 + c12 * r1 + c22 * r2) / det
-    for i in range(X.shape[0]):
+    for i in range(v.shape[0]):
         nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
         vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
         un = ux * nx + uy * ny + uz * nz
@@ -80,12 +94,18 @@ def _ale_velocity(X, F, v, A, n, out):
         out[i, 2] = vn * nz + uz - un * nz
 
 
-def ale_mesh_velocity(X, F, v, A, normals_buffer, out=None) -> np.ndarray:
+def ale_mesh_velocity(X, F, v, A, normals_buffer, out=None, normal_sums=None) -> np.ndarray:
     """Mesh velocity w (N, 3) of the ALE scheme for material velocity ``v`` and vertex areas ``A``.
 
     ``normals_buffer`` (N, 3) receives the vertex normals; ``out`` (N, 3) the result (allocated if None).
+    ``normal_sums`` (N, 3): Σ_{T∋i} N_T of ``X`` (the ``vsum`` of :func:`solver.geometry.face_pass`),
+    which saves the pass over the faces.
     """
     if out is None:
         out = np.empty_like(v)
-    _ale_velocity(X, F, v, A, normals_buffer, out)
+    if normal_sums is None:
+        _ale_velocity(X, F, v, A, normals_buffer, out)
+    else:
+        _normalise_rows(normal_sums, normals_buffer)
+        _ale_fit(v, A, normals_buffer, out)
     return out

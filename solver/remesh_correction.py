@@ -44,6 +44,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .geometry import exterior_angle
+
 
 # fastmath without nnan/ninf (NaN checks survive): FMA contraction and reassociation only
 _FM = {"nsz", "arcp", "contract", "reassoc"}
@@ -83,10 +85,8 @@ def _edge_pass(X, E, O, ox, oy, oz, theta, length, M, A):
         pby = lz * ex - lx * ez
         pbz = lx * ey - ly * ex
         le = math.sqrt(ex * ex + ey * ey + ez * ez)
-        cxx = pay * pbz - paz * pby
-        cyy = paz * pbx - pax * pbz
-        czz = pax * pby - pay * pbx
-        th = math.atan2((cxx * ex + cyy * ey + czz * ez) / le, pax * pbx + pay * pby + paz * pbz)
+        # as solver.geometry.dihedral_pass: (N_A × N_B)·e = −l²(N_A·(x_l − x_i))
+        th = exterior_angle(-le * (pax * lx + pay * ly + paz * lz), pax * pbx + pay * pby + paz * pbz)
         theta[e] = th
         length[e] = le
         q = 0.25 * le * th

@@ -188,6 +188,8 @@ class Simulation:
         self._forces = np.empty((n, 3))
         self._vertex_normals = np.empty((n, 3))
         self._mesh_velocity = np.empty((n, 3))
+        self._dbl = np.empty(nf)                 # |N_T| of the current geometry (face_pass)
+        self._vsum = np.empty((n, 3))            # Σ_{T∋i} N_T of the current geometry (ALE normals)
 
     def _make_stabilizer(self):
         from .semi_implicit import NormalStabilizer
@@ -207,12 +209,15 @@ class Simulation:
             return ShearFlow(s.shear_rate)
         return NoFlow()
 
-    def _geometry(self, x, A, normals, check_flips):
-        """Vertex areas (into ``A``), area, volume, centroid, face normals, flip count."""
+    def _geometry(self, x, A, normals, check_flips, dbl=None, vsum=None):
+        """Vertex areas (into ``A``), area, volume, centroid, face normals, flip count; |N_T| and the
+        vertex normal sums into ``dbl``/``vsum`` (default: the simulation's buffers)."""
+        dbl = self._dbl if dbl is None else dbl
+        vsum = self._vsum if vsum is None else vsum
         if self.mesh.is_periodic:
             p = self.mesh.corner_positions(x)
             n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-            dbl = np.linalg.norm(n, axis=1)
+            dbl[:] = np.linalg.norm(n, axis=1)
             A[:] = 0.0
             np.add.at(A, self.mesh.faces.reshape(-1), np.repeat(dbl / 6.0, 3))
             normals[:] = n / dbl[:, None]
@@ -220,7 +225,7 @@ class Simulation:
             return dict(area=float(dbl.sum() / 2), volume=float("nan"), centroid=x.mean(axis=0),
                         n_flipped=flipped, min_face_area=float(dbl.min() / 2))
         area, vol, cx, cy, cz, flipped, amin = geo.face_pass(x, self.mesh.faces, A, normals,
-                                                            self._normals_prev, check_flips)
+                                                            self._normals_prev, check_flips, dbl, vsum)
         return dict(area=area, volume=vol, centroid=np.array([cx, cy, cz]), n_flipped=flipped,
                     min_face_area=amin)
 
@@ -282,6 +287,8 @@ class Simulation:
     def _internal_forces(self, x, A, volume, centroid, out):
         if self.force_model.tension_on:
             self.tension.evaluate(x, centroid, self._gamma)
+        if x is self._x and not self.mesh.is_periodic:      # the current state: its face pass is cached
+            return self.force_model.evaluate(x, A, volume, self._gamma, out, normals=self._normals, dbl=self._dbl)
         return self.force_model.evaluate(x, A, volume, self._gamma, out)
 
     def _velocity(self) -> np.ndarray:
@@ -291,7 +298,8 @@ class Simulation:
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
         if self._viscous is None:
-            v = self._forces / (s.xi * A[:, None])
+            v = np.empty_like(self._forces)
+            geo.friction_velocity(self._forces, A, s.xi, v)     # v = F / (ξA_i)
             if ue is not None:
                 v += ue
         else:
@@ -336,7 +344,7 @@ class Simulation:
                 self.dt = self._choose_dt(v)
             dt = self.dt
             if mon is not None:
-                diag = self._short_diag()
+                diag = self._short_diag            # called only if a check fails
                 mon.check_velocity(v, self._v_prev, self.step_count, self.time, diag)
                 mon.check_energy(self._energies.total, self.step_count, self.time, diag)
             v_step = v if self._stabilizer is None else self._semi_implicit_velocity(v, dt)
@@ -344,7 +352,7 @@ class Simulation:
             self._normals_prev, self._normals = self._normals, self._normals_prev
             if self.scene.mesh_motion == "ale":
                 w = ale_mesh_velocity(self._x, self.mesh.faces, v_step, self._A, self._vertex_normals,
-                                      self._mesh_velocity)
+                                      self._mesh_velocity, normal_sums=self._vsum)
                 self._x += dt * w
             else:
                 w = v_step
@@ -356,7 +364,7 @@ class Simulation:
                     c, e = geo.most_folded_edge(self._normals, ef)
                     mon.check_geometry(geom["n_flipped"], geom["min_face_area"],
                                        1e-8 * self._length_scale ** 2, geom["volume"], self._geom["volume"],
-                                       not self.mesh.is_periodic, self.step_count, self.time, self._short_diag(),
+                                       not self.mesh.is_periodic, self.step_count, self.time, self._short_diag,
                                        fold=(c, int(ef[e, 0]), int(ef[e, 1])))
                 except Exception:
                     self._x[:] = x_old            # keep the last valid state
@@ -639,7 +647,7 @@ class Simulation:
         """Internal forces (N, 3) at positions ``x`` with the current Γ frozen (no body force)."""
         A = np.empty(x.shape[0])
         nrm = np.empty_like(self._normals)
-        g = self._geometry(x, A, nrm, check_flips=False)
+        g = self._geometry(x, A, nrm, check_flips=False, dbl=np.empty(nrm.shape[0]), vsum=np.empty_like(x))
         out = np.empty_like(x)
         if self.force_model.tension_on:
             self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)

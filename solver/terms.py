@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import add_area_volume_gradient, add_dihedral_gradient, dihedral_pass
+from .geometry import (add_area_volume_gradient, add_area_volume_gradient_cached, add_dihedral_gradient,
+                       bending_weights, dihedral_pass)
 from .topology import Topology
 
 
@@ -97,11 +98,13 @@ class ForceModel:
         return self.tension_on or self.kappa > 0 or self.pi0 > 0
 
     def evaluate(self, X: np.ndarray, A: np.ndarray, volume: float, gamma: np.ndarray | None,
-                 out: np.ndarray, include_body_force: bool = True) -> Energies:
+                 out: np.ndarray, include_body_force: bool = True, normals=None, dbl=None) -> Energies:
         """Write forces (N, 3) into ``out`` and return the energies.
 
         ``A`` are the vertex areas and ``volume`` the enclosed volume of ``X`` (from the
         geometry pass); ``gamma`` (N,) the frozen tension, ignored when tension is off.
+        ``normals`` (F, 3) and ``dbl`` (F,), the unit face normals and |N_T| of the same pass,
+        save the area/volume gradient its cross products when given.
         The body force is given data (its s(y) and A_i frozen), so the stability analysis
         leaves it out (``include_body_force=False``).
         """
@@ -117,17 +120,18 @@ class ForceModel:
         if self.kappa > 0:
             M = self._M
             en.total_mean_curvature = dihedral_pass(X, t.edges, t.edge_opposite, self._theta, self._length, M)
-            h = M / A                                   # mean curvature H_i = M_i / A_i
-            en.bending = 2.0 * self.kappa * float(M @ h)
-            np.multiply(h, self.kappa, out=self._wb)
+            # H_i = M_i/A_i; dihedral weights κH_i; ∂U/∂A_i = Γ_i − 2κH_i²
+            en.bending = bending_weights(M, A, self.kappa, w, self.tension_on, w, self._wb)
             add_dihedral_gradient(X, t.edges, t.edge_opposite, self._theta, self._length, self._wb, -1.0, out)
-            w -= 2.0 * self.kappa * h * h               # ∂U_b/∂A_i = −2κ H_i²
         p = 0.0
         if self.pi0 > 0:
             p = self.pi0 * self.v_ref / volume          # osmotic pressure Δp
             en.osmotic = -self.pi0 * self.v_ref * np.log(volume / self.v_ref)
         if self.needs_face_pass:
-            add_area_volume_gradient(X, t.faces, w, -1.0, p, out)
+            if dbl is not None:
+                add_area_volume_gradient_cached(X, t.faces, normals, dbl, w, -1.0, p, out)
+            else:
+                add_area_volume_gradient(X, t.faces, w, -1.0, p, out)
         if self.body_force is not None and include_body_force:
             out += A[:, None] * self.body_force.density(X)
         return en

@@ -302,14 +302,16 @@ def test_lagrangian_migration_stays_healthy_with_remeshing(sphere_l1):
 
 @pytest.mark.parametrize("shear_rate", [0.01, 0.05])
 def test_vertex_count_is_stable_over_1e4_steps_of_shear(shear_rate):
-    """A sphere remeshed at fixed l_d (the initial mean edge) keeps its vertex count within ±10 %
-    over 10⁴ steps (~300 τ) of Lagrangian motion in shear (a few seconds: no slow marker)."""
+    """A sphere remeshed at fixed l_d (the initial mean edge) keeps its vertex density (vertices per
+    area: what a target edge length fixes) within ±10 % over 10⁴ steps (~300 τ) of Lagrangian motion
+    in shear (a few seconds: no slow marker).  At q = 0.05 the cell stretches (area +4 %) and the count
+    follows it (measured: density 0.96–1.06, count 0.98–1.11)."""
     sim = Simulation(preset("shear", level=3, shear_rate=shear_rate, remesh=True))
-    counts = []
-    sim.run(steps=10_000, observer=lambda s: counts.append(s.mesh.n_vertices), every=100)
+    rows = []
+    sim.run(steps=10_000, observer=lambda s: rows.append((s.mesh.n_vertices, s.area)), every=100)
     assert sim.step_count == 10_000 and len(sim.remesh_history) > 40
-    n0 = counts[0]
-    assert 0.9 * n0 <= min(counts) and max(counts) <= 1.1 * n0
+    density = np.array([n / a for n, a in rows]) / (rows[0][0] / rows[0][1])
+    assert 0.9 <= density.min() and density.max() <= 1.1
     _valid(sim.vertices, sim.faces)
 
 
