@@ -215,6 +215,16 @@ def add_dihedral_gradient(X, E, O, theta, length, w, sign, out):
         out[j, 2] += fa * paz + fb * pbz + ct * ez
 
 
+@njit(cache=True, inline="always")
+def _scatter_face_gradient(X, i, j, k, ux, uy, uz, vx, vy, vz, out):
+    """out[a] += u × (x_c − x_b) + v for the corners (a, b, c) = (i, j, k) cyclically."""
+    for a, b, c in ((i, j, k), (j, k, i), (k, i, j)):
+        dx, dy, dz = X[c, 0] - X[b, 0], X[c, 1] - X[b, 1], X[c, 2] - X[b, 2]
+        out[a, 0] += uy * dz - uz * dy + vx
+        out[a, 1] += uz * dx - ux * dz + vy
+        out[a, 2] += ux * dy - uy * dx + vz
+
+
 @njit(cache=True, fastmath={"contract"})
 def add_area_volume_gradient(X, F, w, w_scale, v_scale, out):
     """out += w_scale · Σ_T w̄_T ∂a_T/∂x + v_scale · ∂V/∂x.
@@ -245,21 +255,7 @@ def add_area_volume_gradient(X, F, w, w_scale, v_scale, out):
         ux, uy, uz = nx * h, ny * h, nz * h
         vs = v_scale / 6.0
         vx, vy, vz = nx * vs, ny * vs, nz * vs
-        # corner i: u x (x2 - x1)
-        dx, dy, dz = x2 - x1, y2 - y1, z2 - z1
-        out[i, 0] += uy * dz - uz * dy + vx
-        out[i, 1] += uz * dx - ux * dz + vy
-        out[i, 2] += ux * dy - uy * dx + vz
-        # corner j: u x (x0 - x2)
-        dx, dy, dz = x0 - x2, y0 - y2, z0 - z2
-        out[j, 0] += uy * dz - uz * dy + vx
-        out[j, 1] += uz * dx - ux * dz + vy
-        out[j, 2] += ux * dy - uy * dx + vz
-        # corner k: u x (x1 - x0)
-        dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
-        out[k, 0] += uy * dz - uz * dy + vx
-        out[k, 1] += uz * dx - ux * dz + vy
-        out[k, 2] += ux * dy - uy * dx + vz
+        _scatter_face_gradient(X, i, j, k, ux, uy, uz, vx, vy, vz, out)
     return total
 
 
@@ -273,9 +269,6 @@ def add_area_volume_gradient_cached(X, F, normals, dbl, w, w_scale, v_scale, out
         i = F[t, 0]
         j = F[t, 1]
         k = F[t, 2]
-        x0, y0, z0 = X[i, 0], X[i, 1], X[i, 2]
-        x1, y1, z1 = X[j, 0], X[j, 1], X[j, 2]
-        x2, y2, z2 = X[k, 0], X[k, 1], X[k, 2]
         nn = dbl[t]
         wbar = (w[i] + w[j] + w[k]) / 3.0
         total += wbar * 0.5 * nn
@@ -283,18 +276,7 @@ def add_area_volume_gradient_cached(X, F, normals, dbl, w, w_scale, v_scale, out
         ux, uy, uz = normals[t, 0] * h, normals[t, 1] * h, normals[t, 2] * h
         g = vs * nn
         vx, vy, vz = normals[t, 0] * g, normals[t, 1] * g, normals[t, 2] * g
-        dx, dy, dz = x2 - x1, y2 - y1, z2 - z1
-        out[i, 0] += uy * dz - uz * dy + vx
-        out[i, 1] += uz * dx - ux * dz + vy
-        out[i, 2] += ux * dy - uy * dx + vz
-        dx, dy, dz = x0 - x2, y0 - y2, z0 - z2
-        out[j, 0] += uy * dz - uz * dy + vx
-        out[j, 1] += uz * dx - ux * dz + vy
-        out[j, 2] += ux * dy - uy * dx + vz
-        dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
-        out[k, 0] += uy * dz - uz * dy + vx
-        out[k, 1] += uz * dx - ux * dz + vy
-        out[k, 2] += ux * dy - uy * dx + vz
+        _scatter_face_gradient(X, i, j, k, ux, uy, uz, vx, vy, vz, out)
     return total
 
 
@@ -422,3 +404,17 @@ def friction_velocity(F, A, xi, out):
         out[i, 0] = F[i, 0] * c
         out[i, 1] = F[i, 1] * c
         out[i, 2] = F[i, 2] * c
+
+
+@njit(cache=True, inline="always")
+def cot_weight(X, i, j, k, l):
+    """½(cot α + cot β) of edge ij, α and β the angles at the opposite vertices k and l."""
+    w = 0.0
+    for m in (k, l):
+        ux, uy, uz = X[i, 0] - X[m, 0], X[i, 1] - X[m, 1], X[i, 2] - X[m, 2]
+        vx, vy, vz = X[j, 0] - X[m, 0], X[j, 1] - X[m, 1], X[j, 2] - X[m, 2]
+        cx = uy * vz - uz * vy
+        cy = uz * vx - ux * vz
+        cz = ux * vy - uy * vx
+        w += 0.5 * (ux * vx + uy * vy + uz * vz) / math.sqrt(cx * cx + cy * cy + cz * cz)
+    return w

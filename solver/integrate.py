@@ -114,7 +114,8 @@ class BlowupMonitor:
             if self._flicker_run >= self.flicker_steps:
                 raise OscillationError(
                     f"period-2 flicker: consecutive velocities anti-parallel (cos = {c:.2f}) for "
-                    f"{self._flicker_run} steps while |v| does not decay; dt is above the stability limit",
+                    f"{self._flicker_run} steps while |v| does not decay; dt is above the stability limit of the "
+                    f"current mesh (too large a dt, or a mesh that has degraded: smaller faces are stiffer)",
                     step=step, time=time, diagnostics=diag)
         else:
             self._flicker_run = 0

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field, asdict
 import numpy as np
 from numba import njit
 
+from .geometry import cot_weight
 from .halfedge import HalfEdgeMesh
 from .remesh_correction import (N_CONSTRAINTS, ConstraintModel, correct_step, fold_and_angles, resample_fields,
                                 solve_constraints)
@@ -480,15 +481,7 @@ def stiffness_bound(X, E, O, A):
     for e in range(E.shape[0]):
         i = E[e, 0]
         j = E[e, 1]
-        w = 0.0
-        for s in range(2):
-            k = O[e, s]
-            ux, uy, uz = X[i, 0] - X[k, 0], X[i, 1] - X[k, 1], X[i, 2] - X[k, 2]
-            vx, vy, vz = X[j, 0] - X[k, 0], X[j, 1] - X[k, 1], X[j, 2] - X[k, 2]
-            cx = uy * vz - uz * vy
-            cy = uz * vx - ux * vz
-            cz = ux * vy - uy * vx
-            w += 0.5 * (ux * vx + uy * vy + uz * vz) / math.sqrt(cx * cx + cy * cy + cz * cz)
+        w = cot_weight(X, i, j, O[e, 0], O[e, 1])
         S[i] += w
         S[j] += w
         T[i] += abs(w)

@@ -30,6 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .geometry import cot_weight
 from .mesh_motion import vertex_normals
 from .sym3 import sym3_cofactors
 
@@ -62,15 +63,7 @@ def _cot_laplacian(X, E, O, ij, ji, dg, data):
     data[:] = 0.0
     for e in range(E.shape[0]):
         i, j = E[e, 0], E[e, 1]
-        w = 0.0
-        for s in range(2):
-            k = O[e, s]
-            ux, uy, uz = X[i, 0] - X[k, 0], X[i, 1] - X[k, 1], X[i, 2] - X[k, 2]
-            vx, vy, vz = X[j, 0] - X[k, 0], X[j, 1] - X[k, 1], X[j, 2] - X[k, 2]
-            cx = uy * vz - uz * vy
-            cy = uz * vx - ux * vz
-            cz = ux * vy - uy * vx
-            w += 0.5 * (ux * vx + uy * vy + uz * vz) / math.sqrt(cx * cx + cy * cy + cz * cz)
+        w = cot_weight(X, i, j, O[e, 0], O[e, 1])
         data[ij[e]] -= w
         data[ji[e]] -= w
         data[dg[i]] += w

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from solver import Scene, Simulation, VertexTension, preset
+from solver import Simulation, VertexTension, preset
 from solver.checkpoint import CheckpointError, load, save
 
 
