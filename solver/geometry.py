@@ -5,9 +5,9 @@ Formulas: physics.md §2.1–2.2 and numerics.md §6.  Inputs are plain arrays:
 ``(i, j)`` and ``O`` (E, 2) their opposite vertices ``(k, l)`` from :class:`solver.topology.Topology`.
 
 Kernels are scalar loops (numba heap-allocates small temporary arrays, which costs ~30x) and
-write into caller-provided buffers so nothing is allocated per step.  The two gradient kernels
-let LLVM fuse multiply-adds (``fastmath={"contract"}``: last-bit differences, 15–20 % faster);
-no kernel assumes finite inputs, so NaN still propagates to the checks.  Gradients are accumulated
+write into caller-provided buffers so nothing is allocated per step.  The face, dihedral and
+gradient kernels let LLVM fuse multiply-adds (``fastmath={"contract"}``: last-bit differences,
+10–20 % faster); no kernel assumes finite inputs, so NaN still propagates to the checks.  Gradients are accumulated
 with a sign chosen by the caller (forces are minus gradients).
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"})
 def face_pass(X, F, A, normals, prev_normals, check_flips, dbl, vsum):
     """Vertex areas, total area, enclosed volume, volume centroid and face unit normals.
 
@@ -118,7 +118,7 @@ def exterior_angle(s, c):
     return math.atan2(s, c)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"})
 def dihedral_pass(X, E, O, theta, length, M):
     """Signed exterior dihedral angles, edge lengths and Jülicher mean curvature.
 
@@ -418,3 +418,19 @@ def cot_weight(X, i, j, k, l):
         cz = ux * vy - uy * vx
         w += 0.5 * (ux * vx + uy * vy + uz * vz) / math.sqrt(cx * cx + cy * cy + cz * cz)
     return w
+
+
+@njit(cache=True)
+def start_forces(gamma, A, tension_on, w, out):
+    """Zero ``out`` (N, 3), set the area weights ``w`` = Γ (or 0); return Σ_i Γ_i A_i (or 0)."""
+    total = 0.0
+    for i in range(out.shape[0]):
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+        out[i, 2] = 0.0
+        if tension_on:
+            w[i] = gamma[i]
+            total += gamma[i] * A[i]
+        else:
+            w[i] = 0.0
+    return total

@@ -42,33 +42,33 @@ def vertex_normals(X, F, out):
             out[v, 1] += ny
             out[v, 2] += nz
     for v in range(X.shape[0]):
-        nn = math.sqrt(out[v, 0] ** 2 + out[v, 1] ** 2 + out[v, 2] ** 2)
+        nn = math.sqrt(out[v, 0] * out[v, 0] + out[v, 1] * out[v, 1] + out[v, 2] * out[v, 2])
         out[v, 0] /= nn
         out[v, 1] /= nn
         out[v, 2] /= nn
 
 
 @njit(cache=True)
-def _normalise_rows(vsum, out):
-    for v in range(vsum.shape[0]):
-        nn = math.sqrt(vsum[v, 0] ** 2 + vsum[v, 1] ** 2 + vsum[v, 2] ** 2)
-        out[v, 0] = vsum[v, 0] / nn
-        out[v, 1] = vsum[v, 1] / nn
-        out[v, 2] = vsum[v, 2] / nn
-
-
-@njit(cache=True)
 def _ale_velocity(X, F, v, A, n, out):
     vertex_normals(X, F, n)
-    _ale_fit(v, A, n, out)
+    _ale_fit(v, A, n, n, False, out)
 
 
 @njit(cache=True)
-def _ale_fit(v, A, n, out):
+def _ale_fit(v, A, src, n, normalise, out):
+    """The rigid-drift fit and w; n = src, or src normalised row by row into n (``normalise``)."""
     g00 = g01 = g02 = g11 = g12 = g22 = 0.0
     r0 = r1 = r2 = 0.0
     for i in range(v.shape[0]):
-        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        nx, ny, nz = src[i, 0], src[i, 1], src[i, 2]
+        if normalise:
+            inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
+            nx *= inv
+            ny *= inv
+            nz *= inv
+            n[i, 0] = nx
+            n[i, 1] = ny
+            n[i, 2] = nz
         vn = v[i, 0] * nx + v[i, 1] * ny + v[i, 2] * nz
         a = A[i]
         g00 += a * nx * nx
@@ -106,6 +106,5 @@ def ale_mesh_velocity(X, F, v, A, normals_buffer, out=None, normal_sums=None) ->
     if normal_sums is None:
         _ale_velocity(X, F, v, A, normals_buffer, out)
     else:
-        _normalise_rows(normal_sums, normals_buffer)
-        _ale_fit(v, A, normals_buffer, out)
+        _ale_fit(v, A, normal_sums, normals_buffer, True, out)
     return out

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import (add_area_volume_gradient, add_area_volume_gradient_cached, add_dihedral_gradient,
-                       bending_weights, dihedral_pass)
+                       bending_weights, dihedral_pass, start_forces)
 from .topology import Topology
 
 
@@ -109,14 +109,10 @@ class ForceModel:
         leaves it out (``include_body_force=False``).
         """
         t = self.topology
-        out[:] = 0.0
         en = Energies()
         w = self._w
-        if self.tension_on:
-            w[:] = gamma
-            en.tension = float(gamma @ A)
-        else:
-            w[:] = 0.0
+        g = gamma if self.tension_on else w
+        en.tension = start_forces(g, A, self.tension_on, w, out)      # out = 0, w = Γ
         if self.kappa > 0:
             M = self._M
             en.total_mean_curvature = dihedral_pass(X, t.edges, t.edge_opposite, self._theta, self._length, M)
