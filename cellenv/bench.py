@@ -48,6 +48,16 @@ def available_steppers() -> tuple[str, ...]:
     return tuple(getattr(scene_mod, "STEPPERS", ("explicit",)))
 
 
+def resolve_steppers(steppers) -> tuple[str, ...]:
+    """``steppers`` (None: all offered) checked against :func:`available_steppers`."""
+    offered = available_steppers()
+    steppers = tuple(offered if steppers is None else steppers)
+    for st in steppers:
+        if st not in offered:
+            raise ValueError(f"unknown stepper {st!r}: allowed are {', '.join(offered)}")
+    return steppers
+
+
 def steady_malloc() -> bool:
     """Raise glibc's mmap and trim thresholds (32 MiB / 256 MiB) so numpy temporaries stay in the heap.
 
@@ -156,11 +166,7 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "sh
     for name in scenes:
         if name not in VARIANTS:
             raise ValueError(f"unknown bench variant {name!r}: allowed are {', '.join(VARIANTS)}")
-    offered = available_steppers()
-    steppers = tuple(offered if steppers is None else steppers)
-    for st in steppers:
-        if st not in offered:
-            raise ValueError(f"unknown stepper {st!r}: allowed are {', '.join(offered)}")
+    steppers = resolve_steppers(steppers)
     levels = [int(L) for L in levels]
     for L in levels:
         if not 0 <= L <= 6:

@@ -38,6 +38,7 @@ import solver
 from solver import analytic
 from solver.mesh import icosphere
 from solver.validation import p2_amplitude
+from .bench import resolve_steppers
 
 CASES = ("migration", "relaxation")
 THRESHOLDS = (("fast", 0.05), ("balanced", 0.01), ("accurate", 0.002))
@@ -169,11 +170,6 @@ def _stepper_kw(stepper):
     return {} if stepper == "explicit" else {"stepper": stepper}
 
 
-def available_steppers():
-    from solver import scene as scene_mod
-    return tuple(getattr(scene_mod, "STEPPERS", ("explicit",)))
-
-
 def pareto_front(points, err="max_abs_error", cost="wall_per_tau"):
     """Indices of the points not dominated in (``err``, ``cost``), sorted by cost.
 
@@ -227,11 +223,7 @@ def bench_tradeoff(quick: bool = False, seeds: int = 3, levels=None, explicit=No
         for f in grid[name]:
             if not (isinstance(f, (int, float)) and math.isfinite(f) and f > 0):
                 raise ValueError(f"trade-off {name} dt factor {f!r} is invalid: allowed is a finite number > 0")
-    offered = available_steppers()
-    steppers = tuple(offered if steppers is None else steppers)
-    for st in steppers:
-        if st not in offered:
-            raise ValueError(f"unknown stepper {st!r}: allowed are {', '.join(offered)}")
+    steppers = resolve_steppers(steppers)
     t_start = time.perf_counter()
     result = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
               "settings": {"quick": bool(quick), "seeds": seeds, "levels": list(grid["levels"]),

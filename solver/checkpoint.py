@@ -110,6 +110,9 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)            # mkstemp's 0600 → the permissions of any new file
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -8,6 +8,12 @@ One explicit Euler step (physics.md §2.4–2.5)::
     (ξM + K_v) v = F + ξ M u_e                   (viscosity: sparse SPD, warm-started CG)
     x    += dt · v
 
+With ``Scene.stepper = "semi-implicit"`` the normal component of v is replaced by the solution of
+the linearly implicit system of :mod:`solver.semi_implicit` before the move; with
+``Scene.dt_control`` ≠ ``"fixed"`` dt is chosen before every step (:meth:`Simulation._choose_dt`)
+and recorded in :attr:`Simulation.dt_history`.  :meth:`Simulation.save_checkpoint` /
+:meth:`Simulation.from_checkpoint` save and resume a run bitwise (:mod:`solver.checkpoint`).
+
 The velocity of the current state is computed lazily and cached, so reading
 :attr:`Simulation.velocities` after a step costs the solve that the next step then reuses.
 After every step the new geometry is checked (face flips, degenerate faces, volume jump); a
@@ -335,7 +341,9 @@ class Simulation:
 
     # -- stepping ------------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` explicit Euler steps of size ``self.dt`` (remeshing when it triggers)."""
+        """Advance ``n`` steps of ``Scene.stepper`` (explicit Euler, or semi-implicit: the normal
+        velocity corrected by :mod:`solver.semi_implicit`), each of size ``self.dt`` (chosen per step
+        under ``Scene.dt_control``), remeshing when the trigger fires."""
         mon = self.monitor
         adaptive = self.scene.dt_control != "fixed"
         for _ in range(int(n)):

@@ -96,3 +96,12 @@ def test_unsavable_state_is_refused_and_nothing_is_written(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         save(Simulation(preset("migration", level=2)), tmp_path / "no" / "such" / "c")
     assert os.listdir(tmp_path) == []
+
+
+def test_checkpoint_gets_ordinary_file_permissions(tmp_path):
+    umask = os.umask(0o022)
+    try:
+        path = save(Simulation(preset("migration", level=2)), tmp_path / "c")
+    finally:
+        os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o644
