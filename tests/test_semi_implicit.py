@@ -181,3 +181,22 @@ def test_bad_stepper_fields_are_named():
         Scene(dt_displacement=float("nan"))
     with pytest.raises(ValueError, match="semi-implicit"):
         preset("poiseuille", stepper="semi-implicit")
+
+
+def test_semi_implicit_with_remeshing_rebuilds_the_stabilizer():
+    """Lagrangian vertices + remeshing at 5× the explicit limit: the stabilizer follows every new mesh
+    (it is rebuilt with the topology) and the run stays healthy at the closed-form speed."""
+    base = preset("migration", level=3, mesh_motion="lagrangian", remesh=True, l_d=1.5, remesh_lambda=0.1,
+                  polarity=(0, 0, 1))
+    limit = Simulation(base).dt_stability
+    sim = Simulation(base.replace(stepper="semi-implicit", dt=5 * limit), check_stability=False)
+    sim.run(t_end=2.0)
+    c0, t0 = sim.centroid[2], sim.time
+    sim.run(t_end=30.0)
+    changed = [r for r in sim.remesh_history if r.topology_changed]
+    assert len(changed) >= 3
+    assert sim._stabilizer.topology is sim.topology
+    # Lagrangian vertices remeshed at l_d = 1.5 are 2 % slow with either stepper (explicit at 0.5×: −2.01 %,
+    # semi-implicit at 5×: −2.12 %): a spatial error, not the stepper's
+    assert abs((sim.centroid[2] - c0) / (sim.time - t0) / migration_speed(0.4, 0.5, 10.0) - 1) < 0.03
+    assert sim.diagnostics()["min_angle_deg"] > 20
