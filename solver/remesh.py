@@ -58,6 +58,7 @@ from .halfedge import HalfEdgeMesh
 from .remesh_correction import (N_CONSTRAINTS, ConstraintModel, correct_step, fold_and_angles, resample_fields,
                                 solve_constraints)
 from .remesh_ops import N_STATS, STAT_NAMES, collapse_sweep, count_long_edges, flip_sweep, split_sweep
+from .sym3 import sym3_cofactors
 
 CORRECTIONS = ("full", "project", "off")
 GAP_NAMES = ("volume", "area", "total_mean_curvature", "energy")
@@ -583,14 +584,8 @@ def nonrigid_max_speed(X, W, A):
         ixy -= a * rx * ry
         ixz -= a * rx * rz
         iyz -= a * ry * rz
-    # Ω = I⁻¹ L (symmetric 3x3, Cramer's rule)
-    c00 = iyy * izz - iyz * iyz
-    c01 = ixz * iyz - ixy * izz
-    c02 = ixy * iyz - ixz * iyy
-    c11 = ixx * izz - ixz * ixz
-    c12 = ixy * ixz - ixx * iyz
-    c22 = ixx * iyy - ixy * ixy
-    det = ixx * c00 + ixy * c01 + ixz * c02
+    # Ω = I⁻¹ L (symmetric 3x3, cofactor inverse)
+    c00, c01, c02, c11, c12, c22, det = sym3_cofactors(ixx, ixy, ixz, iyy, iyz, izz)
     ox = oy = oz = 0.0
     if det != 0.0:
         ox = (c00 * lx + c01 * ly + c02 * lz) / det
