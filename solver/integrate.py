@@ -98,9 +98,8 @@ class BlowupMonitor:
         self._last_energy = None
 
     def check_velocity(self, v, v_prev, step, time, diag):
-        if not np.isfinite(v).all():
-            bad = int(np.flatnonzero(~np.isfinite(v).all(axis=1))[0])
-            raise NonFiniteError(f"velocity of vertex {bad} is not finite", step=step, time=time, diagnostics=diag)
+        """Period-2 flicker of consecutive velocities.  ``v`` is finite: the simulation raises
+        NonFiniteError where a velocity is computed, for every consumer, not only here."""
         if v_prev is None:
             return
         n1, n0, dot = _norms_and_dot(v, v_prev)

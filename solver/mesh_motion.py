@@ -41,11 +41,17 @@ def vertex_normals(X, F, out):
             out[v, 0] += nx
             out[v, 1] += ny
             out[v, 2] += nz
-    for v in range(X.shape[0]):
-        nn = math.sqrt(out[v, 0] * out[v, 0] + out[v, 1] * out[v, 1] + out[v, 2] * out[v, 2])
-        out[v, 0] /= nn
-        out[v, 1] /= nn
-        out[v, 2] /= nn
+    normalise_sums(out, out)
+
+
+@njit(cache=True)
+def normalise_sums(vsum, out):
+    """Unit vertex normals (N, 3) into ``out`` from their sums Σ_{T∋i} N_T (may be the same array)."""
+    for v in range(vsum.shape[0]):
+        nn = math.sqrt(vsum[v, 0] * vsum[v, 0] + vsum[v, 1] * vsum[v, 1] + vsum[v, 2] * vsum[v, 2])
+        out[v, 0] = vsum[v, 0] / nn
+        out[v, 1] = vsum[v, 1] / nn
+        out[v, 2] = vsum[v, 2] / nn
 
 
 @njit(cache=True)

@@ -279,17 +279,21 @@ class NormalStabilizer:
         self.last_residual = 0.0
         self.extrapolate = True
 
-    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float) -> np.ndarray:
+    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None) -> np.ndarray:
         """Semi-implicit step velocity from the explicit velocity ``v``.
 
         x : (N, 3) positions; faces : (F, 3); A : (N,) vertex areas [l²];
         v : (N, 3) explicit velocity [l/τ]; d : (N,) normal-normal dissipation diagonal [Γ₀ τ/l];
-        gamma_s : stabilizing tension Γ_s ≥ 0; dt : step [τ].
+        gamma_s : stabilizing tension Γ_s ≥ 0; dt : step [τ];
+        normals : (N, 3) unit vertex normals of ``x`` if the caller has them (else computed here).
         Returns a new (N, 3) array v + n δa.
         """
         t = self.topology
-        n = self._normals
-        vertex_normals(x, faces, n)
+        if normals is None:
+            n = self._normals
+            vertex_normals(x, faces, n)
+        else:
+            n = normals
         _cot_laplacian(x, t.edges, t.edge_opposite, self._ij, self._ji, self._dg, self._data)
         _deflation(n, d, self._G)
         gamma = gamma_s if self.tension_on else 0.0

@@ -40,7 +40,7 @@ from .errors import LinearSolveError, MeshError, NonFiniteError
 from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from .integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
 from .mesh import Mesh, icosphere, periodic_patch
-from .mesh_motion import ale_mesh_velocity
+from .mesh_motion import ale_mesh_velocity, normalise_sums
 from .scene import Scene
 from .tension import PolarizedTension, UniformTension
 from .terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
@@ -395,15 +395,14 @@ class Simulation:
     def _semi_implicit_velocity(self, v, dt):
         """Step velocity of the linearly implicit scheme (:mod:`solver.semi_implicit`)."""
         s = self.scene
+        n = self._vertex_normals
+        normalise_sums(self._vsum, n)             # the current face pass's vertex normal sums
         d = s.xi * self._A
         if self._viscous is not None:
             # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
-            n = self._vertex_normals
-            from .mesh_motion import vertex_normals
-            vertex_normals(self._x, self.mesh.faces, n)
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
         gamma_s = max(float(self._gamma.max()), 0.0) if self.force_model.tension_on else 0.0
-        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt)
+        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n)
 
     def _choose_dt(self, v) -> float:
         """Next step size under ``Scene.dt_control`` (numerics.md §3.3).
@@ -438,7 +437,7 @@ class Simulation:
         vs = v if self._stabilizer is None else self._semi_implicit_velocity(v, self._dt_prev)
         if self.scene.mesh_motion == "ale":
             return ale_mesh_velocity(self._x, self.mesh.faces, vs, self._A, self._vertex_normals,
-                                     np.empty_like(vs))
+                                     np.empty_like(vs), normal_sums=self._vsum)
         return vs
 
     @property
