@@ -28,7 +28,6 @@ from .tension import PolarizedTension, UniformTension, VertexTension
 
 FORMAT = "cellenv-checkpoint"
 VERSION = 1
-_OPTIONAL_ARRAYS = ("v_prev", "v_prev2", "w_prev", "stab_x", "stab_x_prev")
 
 
 class CheckpointError(ValueError):

@@ -379,11 +379,11 @@ def most_folded_edge(normals, edge_faces):
 
 
 @njit(cache=True)
-def bending_weights(M, A, kappa, gamma, tension_on, w, wb):
-    """Per-vertex weights of the force passes and the bending energy, in one pass.
+def bending_weights(M, A, kappa, w, wb):
+    """Per-vertex bending weights and the bending energy, in one pass.
 
-    H_i = M_i/A_i; ``wb`` (N,) out: κH_i (weights of the dihedral gradient); ``w`` (N,) out:
-    Γ_i − 2κH_i² (weights of the area gradient, ∂U/∂A_i; Γ_i only when ``tension_on``).
+    H_i = M_i/A_i; ``wb`` (N,) out: κH_i (weights of the dihedral gradient); ``w`` (N,) in/out:
+    the area-gradient weights (Γ_i, or 0), from which ∂U_b/∂A_i = −2κH_i² is subtracted.
     Returns U_b = 2κ Σ_i M_i H_i.
     """
     ub = 0.0
@@ -391,8 +391,7 @@ def bending_weights(M, A, kappa, gamma, tension_on, w, wb):
         h = M[i] / A[i]
         ub += M[i] * h
         wb[i] = kappa * h
-        g = gamma[i] if tension_on else 0.0
-        w[i] = g - 2.0 * kappa * h * h
+        w[i] -= 2.0 * kappa * h * h
     return 2.0 * kappa * ub
 
 

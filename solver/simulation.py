@@ -155,14 +155,12 @@ class Simulation:
             self.dt_stability, self.dt = _restore["dt_stability"], _restore["dt"]
         elif check_stability or scene.dt is None or (scene.dt_control != "fixed" and not semi):
             self.dt_stability = self.stability_limit()
-        if _restore is not None:
-            pass                                 # dt and its estimate are the checkpoint's
-        elif scene.dt is None:
+        if _restore is None and scene.dt is None:
             if not np.isfinite(self.dt_stability):
                 raise ValueError("Scene.dt = None (automatic) is invalid for a scene whose forces do not depend "
                                  "on the shape: allowed is an explicit dt > 0")
             self.dt = (SEMI_IMPLICIT_DT_FACTOR if semi else 1.0) * scene.dt_safety * self.dt_stability
-        else:
+        elif _restore is None:                   # (restored: dt and its estimate are the checkpoint's)
             self.dt = float(scene.dt)
             # an adaptive explicit step is capped at dt_safety × the estimate: nothing to warn about
             if check_stability and not semi and scene.dt_control == "fixed" and self.dt > self.dt_stability:

@@ -117,7 +117,7 @@ class ForceModel:
             M = self._M
             en.total_mean_curvature = dihedral_pass(X, t.edges, t.edge_opposite, self._theta, self._length, M)
             # H_i = M_i/A_i; dihedral weights κH_i; ∂U/∂A_i = Γ_i − 2κH_i²
-            en.bending = bending_weights(M, A, self.kappa, w, self.tension_on, w, self._wb)
+            en.bending = bending_weights(M, A, self.kappa, w, self._wb)
             add_dihedral_gradient(X, t.edges, t.edge_opposite, self._theta, self._length, self._wb, -1.0, out)
         p = 0.0
         if self.pi0 > 0:
