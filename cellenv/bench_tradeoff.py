@@ -1,4 +1,4 @@
-"""``cellenv bench tradeoff``: error against a closed form versus wall time (numerics.md §4.2).
+"""``cellenv bench tradeoff``: error against a closed form versus wall time (docs/theory/numerics.md §4.2).
 
 Grid: icosphere level × time step × stepper.  Explicit steps are fractions of the explicit
 stability estimate Δt_s of the seed's mesh (:meth:`solver.Simulation.stability_limit`),
@@ -7,10 +7,10 @@ semi-implicit steps multiples of it; every step is capped at 0.1/σ₂ (σ₂ th
 
 * ``migration``  volume-centroid speed of the ``migration`` preset (friction, polarized tension,
   ALE mesh motion as in the preset) along p̂, measured over a window after a short transient,
-  against 2Γ₁R/(ξR² + 6ζ_s) (:func:`solver.analytic.migration_speed`);
+  against 2Γ₁R/(ξR² + 6ζ_s) (:func:`solver.validation.analytic.migration_speed`);
 * ``relaxation`` decay rate of a small P2 shape mode (ε = 2e-3) fitted over t ∈ [0.4, 1.7]/σ₂
-  as :func:`solver.validation.measure_relaxation_rate` does, against
-  σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²) (:func:`solver.analytic.shape_relaxation_rate`).
+  as :func:`solver.validation.cases.measure_relaxation_rate` does, against
+  σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²) (:func:`solver.validation.analytic.shape_relaxation_rate`).
 
 Seeds: each is a random rotation of the icosphere relative to the polarity (or the P2 axis) plus a
 tangential jitter of 0.05 mean edge lengths per vertex (back-projected onto the sphere), so errors
@@ -35,9 +35,9 @@ import warnings
 import numpy as np
 
 import solver
-from solver import analytic
-from solver.mesh import icosphere
-from solver.validation import p2_amplitude
+from solver.validation import analytic
+from solver.mesh.mesh import icosphere
+from solver.validation.cases import p2_amplitude
 from .bench import resolve_steppers
 
 CASES = ("migration", "relaxation")

@@ -47,7 +47,7 @@ def _print_table(rows, out=None):
 
 def cmd_validate(args) -> int:
     from . import extremes_rows  # noqa: F401  (adds the env and recording rows to the extremes case)
-    from solver.validation import CASES, run_cases
+    from solver.validation.registry import CASES, run_cases
     names = args.cases or [c for c in CASES]
     levels = args.levels or ([args.level] if args.level is not None else None)
     try:

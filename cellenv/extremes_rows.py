@@ -1,7 +1,7 @@
-"""The env and recording rows of the extremes matrix (:mod:`solver.extremes`, physics.md §6).
+"""The env and recording rows of the extremes matrix (:mod:`solver.validation.extremes`, docs/theory/model.md §6).
 
 ``solver`` never imports gymnasium, rerun, mcap or cellenv, so the rows that exercise the env
-and the recorder live here and join the matrix through :func:`solver.extremes.register_row`
+and the recorder live here and join the matrix through :func:`solver.validation.extremes.register_row`
 when this module is imported (``cellenv validate`` imports it before running any case):
 
 =====================  ===========  ================================================================
@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from solver import extremes
-from solver.extremes import INSTABILITY_REASONS, SOLVER_REASONS, register_row, state_defects
+from solver.validation import extremes
+from solver.validation.extremes import INSTABILITY_REASONS, SOLVER_REASONS, register_row, state_defects
 
-#: the rows this module adds to :data:`solver.extremes.ROWS`
+#: the rows this module adds to :data:`solver.validation.extremes.ROWS`
 ROW_NAMES = ("env-absurd-dt", "env-dt-1", "recording-dt-2x", "recording-nan-tension")
 
 

@@ -1,7 +1,7 @@
 """A plain numpy/scipy re-implementation of one solver step: the yardstick of ``cellenv bench step``.
 
-Same physics and the same discrete energy as :class:`solver.Simulation` (physics.md §1.2, §2;
-numerics.md §6), written independently as vectorised numpy over faces and edges (no numba, no
+Same physics and the same discrete energy as :class:`solver.Simulation` (docs/theory/model.md §1.2, §2;
+docs/theory/numerics.md §6), written independently as vectorised numpy over faces and edges (no numba, no
 Python loop over vertices), so the ratio "reference ms / solver ms" measures what numba buys:
 
 * forces F = −∂U/∂x with Γ frozen, U = −Π₀V_ref ln(V/V_ref) + Σ_i Γ_i A_i + 2κ Σ_i M_i²/A_i
@@ -13,12 +13,12 @@ Python loop over vertices), so the ratio "reference ms / solver ms" measures wha
   ``scipy.sparse.linalg.cg`` with a Jacobi preconditioner, warm-started like the solver
   (2v^{n−1} − v^{n−2});
 * with ``Scene.stepper = "semi-implicit"`` the normal velocity a = v·n is corrected by the linearly
-  implicit step of :mod:`solver.semi_implicit`, (d + Δt Πᵀ S Π) a = d a_e with S = Γ_s L̂ + κ L̂ D⁻¹L̂
+  implicit step of :mod:`solver.stepping.semi_implicit`, (d + Δt Πᵀ S Π) a = d a_e with S = Γ_s L̂ + κ L̂ D⁻¹L̂
   (L̂ the normal-projected cotangent Laplacian L_ij n_i·n_j less its row sums, applied through
   scipy.sparse products; Π the deflation of rigid translations), solved by ``scipy.sparse.linalg.cg`` with a Jacobi
   preconditioner, warm-started from the extrapolated previous correction, as the solver does;
 * mesh motion as in the scene: Lagrangian x += dt·v, or ALE x += dt·w with
-  w = v_n n + (I − nnᵀ)U (the rigid-drift fit of :mod:`solver.mesh_motion`).
+  w = v_n n + (I − nnᵀ)U (the rigid-drift fit of :mod:`solver.stepping.mesh_motion`).
 
 What it reuses from ``solver``: nothing per step (the formulas follow solver/terms.py,
 solver/geometry.py, solver/tension.py, solver/dissipation.py, solver/semi_implicit.py and

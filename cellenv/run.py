@@ -37,7 +37,7 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
     """Run preset ``name`` (or continue the checkpoint ``resume``), record it into ``out_dir``;
     return a summary dict."""
     from .recording import load_trajectory, record_simulation_run
-    from solver.checkpoint import load as load_checkpoint
+    from solver import Simulation
     if every < 1:
         raise ValueError(f"--every {every} is invalid: allowed is an integer >= 1")
     if steps is not None and steps < 0:
@@ -47,7 +47,7 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
     if resume is not None:
         if overrides:
             raise ValueError("--set cannot be combined with --resume: the checkpoint fixes the scene")
-        sim = load_checkpoint(resume)
+        sim = Simulation.from_checkpoint(resume)
         scene = sim.scene
     else:
         scene = solver.preset(name).with_overrides(list(overrides))

@@ -35,7 +35,7 @@ def _convergence(res, path, ylabel):
 
 
 def _poiseuille(res, path):
-    from solver.analytic import poiseuille_profile
+    from solver.validation.analytic import poiseuille_profile
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 4))
     ly = res.series["ly"]
@@ -75,7 +75,7 @@ def _remesh_gaps(res, path):
     gap vs l_d with the spread (standard deviation) as error bars, one colour per λ, correction
     on (solid) and off (dashed)."""
     plt = _plt()
-    from solver.validation import GAP_LABELS, GAP_QUANTITIES
+    from solver.validation.cases import GAP_LABELS, GAP_QUANTITIES
     st = res.series["stats"]
     l_ds, lams, corrs = res.series["l_ds"], res.series["lams"], res.series["corrs"]
     fig, axes = plt.subplots(2, 2, figsize=(9, 7), sharex=True)

@@ -28,7 +28,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 import solver  # noqa: E402
-from solver.remesh import RemeshParams, Remesher  # noqa: E402
+from solver.remesh.remesher import RemeshParams, Remesher  # noqa: E402
 
 
 def _shear(X, amount, phase, l_d):

@@ -10,7 +10,7 @@ duration [τ], distance travelled by the volume centroid [l], mean speed [l/τ])
   path's own principal components: e₁ is the main direction of travel);
 * the centroid speed |Δc|/Δt between consecutive frames against time, with the net mean speed
   and, when the recorded scene is a polarized sphere (Γ₁ > 0, no external flow), the closed form
-  2Γ₁R/(ξR² + 6ζ_s) (``solver.analytic.migration_speed``).
+  2Γ₁R/(ξR² + 6ζ_s) (``solver.validation.analytic.migration_speed``).
 
 A missing file, or one that is not a cellenv recording, exits with status 2 and a message
 naming the file.
@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 
 from cellenv.recording import RecordingFormatError, load_trajectory  # noqa: E402
 from cellenv.replay import summarize  # noqa: E402
-from solver.analytic import migration_speed  # noqa: E402
+from solver.validation.analytic import migration_speed  # noqa: E402
 
 
 def closed_form_speed(metadata: dict) -> tuple[float | None, str]:

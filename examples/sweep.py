@@ -8,7 +8,7 @@
 Each grid point is one short run of the ``migration`` preset (R = 10, Γ₀ = 1, κ = 1, ξ = 0.5,
 ALE mesh motion) with Γ = Γ₀ − Γ₁ p̂·r̂ and dilatational viscosity ζ_s, for ``--t-end`` τ.  The
 task, :func:`run_point`, measures the volume-centroid speed along p̂ [l/τ] and its relative
-error against 2Γ₁R/(ξR² + 6ζ_s) (``solver.analytic.migration_speed``), and the angle [deg]
+error against 2Γ₁R/(ξR² + 6ζ_s) (``solver.validation.analytic.migration_speed``), and the angle [deg]
 between the displacement and p̂ (p̂ is off every mirror plane of the icosphere, so that angle
 can be non-zero).
 
@@ -66,7 +66,7 @@ def run_point(gamma1: float, zeta_s: float, t_end: float, level: int = 3) -> dic
     """
     _limit_threads()
     import solver
-    from solver.analytic import migration_speed
+    from solver.validation.analytic import migration_speed
     scene = make_scene(gamma1, zeta_s, level)
     sim = solver.Simulation(scene)
     d0 = sim.diagnostics()
@@ -143,7 +143,7 @@ def plot(rows, gammas, zetas, path: Path) -> None:
     fig.colorbar(im, ax=a0)
     gg = np.linspace(0, max(gammas) * 1.05, 50)
     r0 = rows[0]
-    from solver.analytic import migration_speed
+    from solver.validation.analytic import migration_speed
     for k, z in enumerate(zetas):
         sp = [next(r["speed"] for r in rows if r["gamma1"] == g and r["zeta_s"] == z) for g in gammas]
         a1.plot(gammas, sp, "o", color=f"C{k}", label=f"ζ_s = {z:g}")

@@ -8,7 +8,7 @@ A1  planar Poiseuille flow: a flat doubly periodic membrane (ξ = 0, η_s = ζ_s
     counter-flowing slab force f; the velocity profile v_x(y) against the closed form
     f/(2η_s)·y(L_y/2 − y) (v_max = f L_y²/(32η_s)), on the regular lattice (where the P1 operator
     is nodally exact) and on a lattice jittered in-plane by 0.2 × the spacing.  Tolerances are
-    those of ``cellenv validate poiseuille`` (``solver.validation.case_poiseuille``, which this runs).
+    those of ``cellenv validate poiseuille`` (``solver.validation.cases.case_poiseuille``, which this runs).
 A2  a cell rotating in simple shear (q = 0.05/τ, Lagrangian vertices) with dynamic remeshing: the
     relative jumps ΔV, ΔA_t, ΔM_t, ΔU of every remesh pass, against the target edge length l_d, for
     several relaxation fractions λ, gap correction on and off (the paper's Fig. 9; the machinery
@@ -36,11 +36,11 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 import solver  # noqa: E402
-from solver import analytic  # noqa: E402
-from solver.validation import (GAP_LABELS, GAP_QUANTITIES, REMESH_GAPS_SHEAR, CaseResult,  # noqa: E402
+from solver.validation import analytic  # noqa: E402
+from solver.validation.cases import (GAP_LABELS, GAP_QUANTITIES, REMESH_GAPS_SHEAR, CaseResult,  # noqa: E402
                                case_poiseuille, prepared_sphere, run_gap_experiment)
 
-#: A2 targets (as in ``solver.validation.case_remesh_gaps``)
+#: A2 targets (as in ``solver.validation.cases.case_remesh_gaps``)
 GAP_TARGET = 1e-5            # every mean |gap| at l_d <= 1, λ <= 0.01, correction on
 RATIO_TARGET = 0.5           # mean |gap| with correction / without, every quantity
 QUICK = {"levels": [2], "l_d": [2.0, 1.0], "lambdas": [0.1, 0.01, 0.001], "passes": 12}

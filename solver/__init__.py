@@ -10,14 +10,14 @@ Quick start::
     sim.run(t_end=5.0)
     sim.vertices, sim.faces, sim.velocities, sim.diagnostics()
 """
-from .errors import (EnergyIncreaseError, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
+from solver.errors import (EnergyIncreaseError, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
                      OscillationError, SolverError, VolumeCollapseError)
-from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
-from .integrate import StabilityWarning
-from .mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
-from .scene import PRESETS, Scene, preset
-from .simulation import Simulation, build_mesh
-from .tension import PolarizedTension, UniformTension, VertexTension
+from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
+from solver.stepping.integrate import StabilityWarning
+from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
+from solver.scene import PRESETS, Scene, preset
+from solver.simulation import Simulation, build_mesh
+from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 
 __version__ = "0.1.0"
 

@@ -1,5 +1,8 @@
 """Checkpoint and resume: a :class:`~solver.simulation.Simulation` to one ``.npz`` file and back.
 
+This module takes a simulation's state and gives back the pieces to rebuild one; it never imports
+:mod:`solver.simulation` (:meth:`Simulation.from_checkpoint` assembles them).
+
 What is saved is everything the future of the run depends on, so a resumed run is bitwise
 identical to an uninterrupted one: the scene, the current mesh (positions and faces), time, step
 count, dt and its stability estimate and cap, the reference volume and Π₀, the velocity history
@@ -22,9 +25,9 @@ import tempfile
 
 import numpy as np
 
-from .flows import CallableFlow
-from .scene import Scene
-from .tension import PolarizedTension, UniformTension, VertexTension
+from solver.physics.flows import CallableFlow
+from solver.scene import Scene
+from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 
 FORMAT = "cellenv-checkpoint"
 VERSION = 1
@@ -120,7 +123,12 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     return path
 
 
-def _read(path):
+def read(path):
+    """The ``(meta, arrays)`` of the checkpoint at ``path``: its JSON header and its numpy arrays.
+
+    Raises :class:`CheckpointError` naming the file if it is missing, not an ``.npz``, or not a
+    cellenv checkpoint of a supported version.
+    """
     path = os.fspath(path)
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -141,19 +149,20 @@ def _read(path):
     return meta, arrays
 
 
-def load(path, *, detect_blowup: bool = True, return_rng: bool = False):
-    """Rebuild the saved :class:`~solver.simulation.Simulation`; with ``return_rng`` also the saved
-    numpy ``Generator`` (None if none was saved) as ``(sim, rng)``."""
-    from .simulation import Simulation
-    meta, arrays = _read(path)
+def constructor_arguments(meta, arrays) -> dict:
+    """Keyword arguments of ``Simulation(...)`` that rebuild the saved run's scene, mesh and tension."""
     scene = Scene(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["scene"].items()})
     tension = _make_tension(meta["tension"], arrays)
     restore = {k: meta[k] for k in ("length_scale", "v_ref", "pi0", "dt_stability", "dt", "dt_max", "l_d")}
     override = meta["tension_on"] and not scene.has_tension      # a tension passed to Simulation(...)
-    sim = Simulation(scene, mesh=(np.array(arrays["vertices"]), np.array(arrays["faces"])),
-                     tension=tension if override else None, check_stability=False,
-                     detect_blowup=detect_blowup, _restore=restore)
-    sim.tension = tension
+    return dict(scene=scene, mesh=(np.array(arrays["vertices"]), np.array(arrays["faces"])),
+                tension=tension if override else None, check_stability=False, _restore=restore)
+
+
+def restore_state(sim, meta, arrays) -> None:
+    """Put the saved time, step history, warm starts and controller memories into ``sim``, a
+    simulation built from :func:`constructor_arguments`."""
+    sim.tension = _make_tension(meta["tension"], arrays)
     sim.time, sim.step_count = meta["time"], meta["step_count"]
     sim._dt_prev = meta["dt_prev"]
     sim._v_prev = _optional(arrays, "v_prev")
@@ -175,14 +184,15 @@ def load(path, *, detect_blowup: bool = True, return_rng: bool = False):
     if meta["dt_tracker"] is not None and sim._dt_tracker is not None:
         for k, v in meta["dt_tracker"].items():
             setattr(sim._dt_tracker, k, v)
-    if return_rng:
-        rng = None
-        if meta["rng"] is not None:
-            bitgen = getattr(np.random, meta["rng_kind"])()
-            bitgen.state = meta["rng"]
-            rng = np.random.Generator(bitgen)
-        return sim, rng
-    return sim
+
+
+def saved_rng(meta) -> np.random.Generator | None:
+    """The numpy ``Generator`` saved with the checkpoint (None if none was saved)."""
+    if meta["rng"] is None:
+        return None
+    bitgen = getattr(np.random, meta["rng_kind"])()
+    bitgen.state = meta["rng"]
+    return np.random.Generator(bitgen)
 
 
 def _optional(arrays, key):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import geometry as geo
+from solver.mesh import geometry as geo
 
 
 def angular_velocity(x: np.ndarray, v: np.ndarray, A: np.ndarray) -> np.ndarray:

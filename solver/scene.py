@@ -5,7 +5,7 @@ computed (no bending kernel when ``kappa == 0``, a diagonal velocity solve when 
 membrane viscosity, no osmotic pass when ``osmotic`` is False, no flow evaluation in a
 quiescent environment).
 
-Units (physics.md §1.5, §5): length l (cell radius R = 10 l), tension Γ₀ = 1, time
+Units (docs/theory/model.md §1.5, §5): length l (cell radius R = 10 l), tension Γ₀ = 1, time
 τ = 2ξl²/Γ₀ (= η_s l/Γ₀ when ξ = η_s/2l²), energy Γ₀ l².
 
 ==========  =======  =================================================================
@@ -356,16 +356,16 @@ def _presets() -> dict[str, Scene]:
             name="migration", radius=10.0, level=3, gamma0=1.0, gamma1=0.4, kappa=1.0, xi=0.5,
             mesh_motion="ale", duration=250.0,
             description="Spherical cell (R = 10) migrating under polarized tension Γ = Γ₀ − Γ₁ p̂·r̂; "
-                        "closed form V = 2Γ₁R/(ξR² + 6ζ_s) along p̂ (physics.md §4b). ALE mesh motion; 250 τ ≈ 2 diameters."),
+                        "closed form V = 2Γ₁R/(ξR² + 6ζ_s) along p̂ (docs/theory/model.md §4b). ALE mesh motion; 250 τ ≈ 2 diameters."),
         "poiseuille": Scene(
             name="poiseuille", geometry="periodic_patch", box=(12.2, 21.1), patch_nx=12, gamma0=0.0,
             kappa=0.0, osmotic=False, xi=0.0, eta_s=1.0, zeta_s=1.0, body_force=0.01, dt=0.01,
             description="The paper's A1 planar flow: flat periodic membrane, ξ = 0, counter-flowing slab "
-                        "force f; v_max = f L_y²/(32 η_s) (physics.md §4a)."),
+                        "force f; v_max = f L_y²/(32 η_s) (docs/theory/model.md §4a)."),
         "shear": Scene(
             name="shear", radius=10.0, level=3, gamma0=1.0, kappa=1.0, xi=0.5, flow="shear", shear_rate=0.0017,
             description="The paper's A2 cell in simple shear u_e = (q z, 0, 0) with q small enough that the "
-                        "cell keeps its shape; angular velocity (0, q/2, 0) (physics.md §4c)."),
+                        "cell keeps its shape; angular velocity (0, q/2, 0) (docs/theory/model.md §4c)."),
     }
 
 

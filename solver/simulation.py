@@ -1,6 +1,6 @@
 """A running simulation: a :class:`~solver.scene.Scene` (frozen) plus the mutable state.
 
-One explicit Euler step (physics.md §2.4–2.5)::
+One explicit Euler step (docs/theory/model.md §2.4–2.5)::
 
     Γ_i   = tension field at the current geometry (frame-attached, then frozen)
     F     = −∂U/∂x |_Γ  (+ body force)
@@ -9,7 +9,7 @@ One explicit Euler step (physics.md §2.4–2.5)::
     x    += dt · v
 
 With ``Scene.stepper = "semi-implicit"`` the normal component of v is replaced by the solution of
-the linearly implicit system of :mod:`solver.semi_implicit` before the move; with
+the linearly implicit system of :mod:`solver.stepping.semi_implicit` before the move; with
 ``Scene.dt_control`` ≠ ``"fixed"`` dt is chosen before every step (:meth:`Simulation._choose_dt`)
 and recorded in :attr:`Simulation.dt_history`.  :meth:`Simulation.save_checkpoint` /
 :meth:`Simulation.from_checkpoint` save and resume a run bitwise (:mod:`solver.checkpoint`).
@@ -19,14 +19,14 @@ The velocity of the current state is computed lazily and cached, so reading
 After every step the new geometry is checked (face flips, degenerate faces, volume jump); a
 failure restores the last valid state and raises a :class:`~solver.errors.SolverError`.
 
-With ``Scene.remesh`` the mesh is remeshed (:mod:`solver.remesh`) after the steps where the
+With ``Scene.remesh`` the mesh is remeshed (:mod:`solver.remesh.remesher`) after the steps where the
 trigger fires, or on demand with :meth:`Simulation.remesh`.  A pass that changes the
 connectivity rebuilds everything that depends on it: the buffers, the force model, the viscous
 operator and its CG solver (there is no factorization to refresh: the solver is rebuilt for the
 new block pattern and warm-started from the previous velocity carried to the new vertices), the
 face normals the flip detector compares against, and the blow-up monitor's history (an energy
 jump from remeshing is not a dynamics failure).  With ``Scene.dt = None`` the time step follows
-the new mesh (:class:`solver.remesh.StepSizeTracker`).  Without remeshing none of this code runs.
+the new mesh (:class:`solver.remesh.remesher.StepSizeTracker`).  Without remeshing none of this code runs.
 """
 from __future__ import annotations
 
@@ -35,15 +35,16 @@ from typing import Callable
 
 import numpy as np
 
-from . import geometry as geo
-from .errors import LinearSolveError, MeshError, NonFiniteError
-from .flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
-from .integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
-from .mesh import Mesh, icosphere, periodic_patch
-from .mesh_motion import ale_mesh_velocity, normalise_sums
-from .scene import Scene
-from .tension import PolarizedTension, UniformTension
-from .terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
+from solver import checkpoint
+from solver.mesh import geometry as geo
+from solver.errors import LinearSolveError, MeshError, NonFiniteError
+from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
+from solver.stepping.integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
+from solver.mesh.mesh import Mesh, icosphere, periodic_patch
+from solver.stepping.mesh_motion import ale_mesh_velocity, normalise_sums
+from solver.scene import Scene
+from solver.physics.tension import PolarizedTension, UniformTension
+from solver.physics.terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
 
 #: With ``stepper="semi-implicit"`` and ``dt=None`` the step is this many times the explicit default.
 SEMI_IMPLICIT_DT_FACTOR = 10.0
@@ -133,7 +134,7 @@ class Simulation:
         # dissipation ------------------------------------------------------------------------
         self._viscous = None
         if scene.has_viscosity:
-            from .dissipation import VelocitySolver, ViscousOperator
+            from solver.physics.dissipation import VelocitySolver, ViscousOperator
             self._viscous = ViscousOperator(self.topology, scene.eta_s, scene.zeta_s)
             self._gauge = None
             if scene.xi == 0:
@@ -196,7 +197,7 @@ class Simulation:
         self._vsum = np.empty((n, 3))            # Σ_{T∋i} N_T of the current geometry (ALE normals)
 
     def _make_stabilizer(self):
-        from .semi_implicit import NormalStabilizer
+        from solver.stepping.semi_implicit import NormalStabilizer
         # the correction is itself O(dt): a 1e-8 residual leaves the migration speed unchanged to 7 digits
         return NormalStabilizer(self.topology, self.scene.kappa, self.force_model.tension_on,
                                 rtol=max(self.scene.solve_rtol, 1e-8))
@@ -340,7 +341,7 @@ class Simulation:
     # -- stepping ------------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps of ``Scene.stepper`` (explicit Euler, or semi-implicit: the normal
-        velocity corrected by :mod:`solver.semi_implicit`), each of size ``self.dt`` (chosen per step
+        velocity corrected by :mod:`solver.stepping.semi_implicit`), each of size ``self.dt`` (chosen per step
         under ``Scene.dt_control``), remeshing when the trigger fires."""
         mon = self.monitor
         adaptive = self.scene.dt_control != "fixed"
@@ -391,7 +392,7 @@ class Simulation:
                 self.remesh()
 
     def _semi_implicit_velocity(self, v, dt):
-        """Step velocity of the linearly implicit scheme (:mod:`solver.semi_implicit`)."""
+        """Step velocity of the linearly implicit scheme (:mod:`solver.stepping.semi_implicit`)."""
         s = self.scene
         n = self._vertex_normals
         normalise_sums(self._vsum, n)             # the current face pass's vertex normal sums
@@ -403,7 +404,7 @@ class Simulation:
         return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n)
 
     def _choose_dt(self, v) -> float:
-        """Next step size under ``Scene.dt_control`` (numerics.md §3.3).
+        """Next step size under ``Scene.dt_control`` (docs/theory/numerics.md §3.3).
 
         displacement: dt ≤ dt_displacement · l̄ / max|w|, with w the previous step's mesh velocity
         (the current explicit velocity on the first step).  error: also the embedded Euler/Heun
@@ -502,7 +503,7 @@ class Simulation:
 
     # -- remeshing -------------------------------------------------------------------------------
     def _setup_remesh(self):
-        from .remesh import Remesher, RemeshParams, RemeshTrigger, StepSizeTracker
+        from solver.remesh.remesher import Remesher, RemeshParams, RemeshTrigger, StepSizeTracker
         s = self.scene
         if self.mesh.is_periodic:
             raise ValueError("remeshing is implemented for closed (sphere-like) meshes only")
@@ -517,7 +518,7 @@ class Simulation:
             self._dt_tracker.calibrate(self.dt_stability, self._stiffness())
 
     def _stiffness(self) -> float:
-        from .remesh import stiffness_bound
+        from solver.remesh.remesher import stiffness_bound
         t = self.topology
         return float(stiffness_bound(self._x, t.edges, t.edge_opposite, self._A))
 
@@ -548,9 +549,9 @@ class Simulation:
 
     def remesh(self):
         """Run one remesh pass now (whether or not ``Scene.remesh`` is set) and return its
-        :class:`~solver.remesh.RemeshReport`; the values after the pass (``after``, ``gaps``) are
+        :class:`~solver.remesh.remesher.RemeshReport`; the values after the pass (``after``, ``gaps``) are
         filled in by the next force evaluation, or on reading :attr:`last_remesh`."""
-        from .tension import VertexTension
+        from solver.physics.tension import VertexTension
         if self._remesher is None:
             self._setup_remesh()
         cols, vcol, k = [], None, 0
@@ -572,7 +573,7 @@ class Simulation:
 
     @property
     def last_remesh(self):
-        """The :class:`~solver.remesh.RemeshReport` of the latest pass (None before any)."""
+        """The :class:`~solver.remesh.remesher.RemeshReport` of the latest pass (None before any)."""
         if self._pending_report is not None:
             self._velocity()
         return self.remesh_history[-1] if self.remesh_history else None
@@ -588,7 +589,7 @@ class Simulation:
         rep.complete([vol, self._geom["area"], mt, en.total, *(vol * (c - o))])
 
     def _install_remeshed(self, res, vertex_col):
-        from .tension import VertexTension
+        from solver.physics.tension import VertexTension
         s = self.scene
         fields = res.fields
         if res.report.topology_changed:
@@ -602,7 +603,7 @@ class Simulation:
             self.force_model = ForceModel(self.topology, kappa=fm.kappa, pi0=fm.pi0, v_ref=fm.v_ref,
                                           tension_on=fm.tension_on, body_force=fm.body_force)
             if self._viscous is not None:
-                from .dissipation import VelocitySolver, ViscousOperator
+                from solver.physics.dissipation import VelocitySolver, ViscousOperator
                 self._viscous = ViscousOperator(self.topology, s.eta_s, s.zeta_s)
                 self._velocity_solver = VelocitySolver(self._viscous, rtol=s.solve_rtol)
             if self._stabilizer is not None:
@@ -638,14 +639,19 @@ class Simulation:
     # -- checkpoints -----------------------------------------------------------------------------
     def save_checkpoint(self, path, *, rng=None) -> str:
         """Save this run to ``path`` (.npz, no pickle); see :mod:`solver.checkpoint`."""
-        from .checkpoint import save
-        return save(self, path, rng=rng)
+        return checkpoint.save(self, path, rng=rng)
 
     @classmethod
-    def from_checkpoint(cls, path, **kwargs):
-        """The run saved by :meth:`save_checkpoint`; continuing it is bitwise identical."""
-        from .checkpoint import load
-        return load(path, **kwargs)
+    def from_checkpoint(cls, path, *, detect_blowup: bool = True, return_rng: bool = False):
+        """The run saved by :meth:`save_checkpoint`; continuing it is bitwise identical.
+
+        With ``return_rng`` also the saved numpy ``Generator`` (None if none was saved), as
+        ``(sim, rng)``.  Raises :class:`solver.checkpoint.CheckpointError` for an unreadable file.
+        """
+        meta, arrays = checkpoint.read(path)
+        sim = cls(**checkpoint.constructor_arguments(meta, arrays), detect_blowup=detect_blowup)
+        checkpoint.restore_state(sim, meta, arrays)
+        return (sim, checkpoint.saved_rng(meta)) if return_rng else sim
 
     # -- analysis ------------------------------------------------------------------------------
     def force_at(self, x: np.ndarray) -> np.ndarray:
@@ -676,5 +682,5 @@ class Simulation:
 
     def diagnostics(self) -> dict:
         """Scalars describing the current state (see :func:`solver.diagnostics.compute`)."""
-        from .diagnostics import compute
+        from solver.diagnostics import compute
         return compute(self)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from solver import Simulation, VertexTension, preset
-from solver.checkpoint import CheckpointError, load, save
+from solver.checkpoint import CheckpointError, save
 
 
 def _resume_matches(scene, tmp_path, before=30, after=60, setup=None, **kw):
@@ -58,7 +58,7 @@ def test_rng_state_round_trips(tmp_path):
     rng.standard_normal(17)
     path = save(sim, tmp_path / "c.npz", rng=rng)
     expected = rng.standard_normal(5)
-    _, rng2 = load(path, return_rng=True)
+    _, rng2 = Simulation.from_checkpoint(path, return_rng=True)
     assert np.array_equal(rng2.standard_normal(5), expected)
 
 
@@ -71,13 +71,13 @@ def test_checkpoint_holds_no_pickle(tmp_path):
 
 def test_bad_checkpoints_are_named(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
-        load(tmp_path / "missing.npz")
+        Simulation.from_checkpoint(tmp_path / "missing.npz")
     (tmp_path / "text.npz").write_text("not a zip")
     with pytest.raises(CheckpointError, match="text.npz"):
-        load(tmp_path / "text.npz")
+        Simulation.from_checkpoint(tmp_path / "text.npz")
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
     with pytest.raises(CheckpointError, match="not a cellenv checkpoint"):
-        load(tmp_path / "foreign.npz")
+        Simulation.from_checkpoint(tmp_path / "foreign.npz")
     path = save(Simulation(preset("migration", level=2)), tmp_path / "v")
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
@@ -86,7 +86,7 @@ def test_bad_checkpoints_are_named(tmp_path):
     arrays["meta"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "v99.npz", **arrays)
     with pytest.raises(CheckpointError, match="version 99"):
-        load(tmp_path / "v99.npz")
+        Simulation.from_checkpoint(tmp_path / "v99.npz")
 
 
 def test_unsavable_state_is_refused_and_nothing_is_written(tmp_path):

@@ -29,10 +29,11 @@ def test_validate_set_recomputes_the_closed_form(capsys):
 
 
 def test_validate_exits_1_when_a_case_misses(monkeypatch, capsys):
-    from solver import validation
+    from solver.validation import registry as validation
+    from solver.validation.result import CaseResult
 
     def failing(levels=None, overrides=()):
-        r = validation.CaseResult("sphere")
+        r = CaseResult("sphere")
         r.add(2, 162, "area", 1.0, 2.0, tolerance=1e-3)
         return r
 

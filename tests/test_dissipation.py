@@ -6,9 +6,9 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from solver.dissipation import (CGConvergenceError, ViscousOperator, VelocitySolver,
+from solver.physics.dissipation import (CGConvergenceError, ViscousOperator, VelocitySolver,
                                 rigid_motion_basis, vertex_areas_from_corners)
-from solver.mesh import icosphere, periodic_patch
+from solver.mesh.mesh import icosphere, periodic_patch
 
 
 # ------------------------------------------------------------------------------------------

@@ -318,7 +318,7 @@ def test_same_step_autoreset_reports_final_info():
 
 
 def test_async_workers_survive_numba_openmp_and_fork():
-    """libraries.md §2: a parallel numba kernel in the parent, then fork-based workers that run one."""
+    """docs/theory/numerics.md §7: a parallel numba kernel in the parent, then fork-based workers that run one."""
     r = _run_python("""
         import numba, numpy as np
         import cellenv, gymnasium as gym

@@ -120,7 +120,7 @@ def test_paper_appendix_quick(tmp_path):
     doc = json.loads((out / "appendix.json").read_text())
     assert doc["passed"] is True
 
-    # A1: v_max and the profile RMS meet the closed form to solver.validation's tolerances
+    # A1: v_max and the profile RMS meet the closed form to solver.validation.cases's tolerances
     # (1 % and 2 % of v_max), on the regular lattice and on the jittered one
     rows = {r["quantity"]: r for r in doc["A1"]["rows"]}
     for tag in ("", " (jitter 0.2)"):

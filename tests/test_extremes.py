@@ -1,9 +1,9 @@
-"""Numerically extreme regimes (physics.md §6, issue #6): the extremes matrix of solver.extremes.
+"""Numerically extreme regimes (docs/theory/model.md §6, issue #6): the extremes matrix of solver.validation.extremes.
 
 Each row runs and meets its closed form or invariant, or stops with a named SolverError (truncated
 in the env) whose kept state is finite and untangled, or is rejected with a ValueError naming the
 parameter.  The matrix runs once per module (about 10 s); each row is its own test.  Rows listed in
-``solver.extremes.KNOWN_GAPS`` fail today and are xfail(strict=True), so fixing one flips its test.
+``solver.validation.extremes.KNOWN_GAPS`` fail today and are xfail(strict=True), so fixing one flips its test.
 The env and recording rows live in ``cellenv.extremes_rows`` (imported here, as ``cellenv validate``
 does), since ``solver`` never imports cellenv.
 """
@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from cellenv import cli, extremes_rows
-from solver import Simulation, extremes, icosphere, preset
+from solver import Simulation, icosphere, preset
+from solver.validation import extremes
 
 CELLENV_ROWS = {"env-absurd-dt", "env-dt-1", "recording-dt-2x", "recording-nan-tension"}
 
@@ -131,7 +132,7 @@ def test_cellenv_validate_extremes_rejects_levels_and_other_overrides(capsys):
 
 
 def test_extremes_is_not_in_the_default_validate_set():
-    from solver import validation
+    from solver.validation import registry as validation
     assert "extremes" in validation.SLOW_CASES and "extremes" not in validation.CASES
 
 
@@ -142,11 +143,11 @@ def test_markdown_report_and_module_entry_point(capsys):
 
 
 def test_importing_the_matrix_imports_no_env_or_recording_library():
-    code = ("import sys, solver.extremes, solver.validation; "
+    code = ("import sys, solver.validation.extremes, solver.validation.cases; "
             "print(sorted(m for m in ('gymnasium', 'rerun', 'mcap', 'cellenv') if m in sys.modules)); "
-            "print(sorted(n for n, r in solver.extremes.ROWS.items() if r.needs != 'solver')); "
+            "print(sorted(n for n, r in solver.validation.extremes.ROWS.items() if r.needs != 'solver')); "
             "import cellenv.extremes_rows; "
-            "print(sorted(n for n, r in solver.extremes.ROWS.items() if r.needs == 'cellenv'))")
+            "print(sorted(n for n, r in solver.validation.extremes.ROWS.items() if r.needs == 'cellenv'))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split("\n")[:3] == ["[]", "[]", str(sorted(CELLENV_ROWS))]
@@ -157,12 +158,12 @@ def test_the_env_and_recording_rows_come_from_cellenv():
     for name in CELLENV_ROWS:
         row = extremes.ROWS[name]
         assert row.needs == "cellenv" and row.fn.__module__ == "cellenv.extremes_rows", name
-    assert {n for n, r in extremes.ROWS.items() if r.fn.__module__ != "solver.extremes"} == CELLENV_ROWS
+    assert {n for n, r in extremes.ROWS.items() if r.fn.__module__ != "solver.validation.extremes"} == CELLENV_ROWS
     assert list(extremes.ROWS)[-4:] == list(extremes_rows.ROW_NAMES)      # after the solver rows, as before
 
 
 def test_a_cellenv_row_asked_of_the_bare_solver_matrix_names_where_it_lives():
-    code = "import solver.extremes as e; e.run_extremes(['env-dt-1'])"
+    code = "import solver.validation.extremes as e; e.run_extremes(['env-dt-1'])"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode != 0
     assert "unknown extremes row(s) ['env-dt-1']" in r.stderr and "cellenv.extremes_rows" in r.stderr

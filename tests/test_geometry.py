@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from solver import icosphere, periodic_patch
-from solver import geometry as geo
-from solver.analytic import observed_order
-from solver.terms import ForceModel, virial_pi0
+from solver.mesh import geometry as geo
+from solver.validation.analytic import observed_order
+from solver.physics.terms import ForceModel, virial_pi0
 
 
 def _jittered_sphere(level=2, radius=10.0, seed=0):
@@ -59,7 +59,7 @@ def test_internal_forces_have_no_net_force_or_torque(term):
 
 
 def test_virial_identities():
-    """Σ x·∂V = 3V, Σ x·∂A = 2A, Σ x·∂U_b = 0 (homogeneity, physics.md §2.2.4)."""
+    """Σ x·∂V = 3V, Σ x·∂A = 2A, Σ x·∂U_b = 0 (homogeneity, docs/theory/model.md §2.2.4)."""
     m, x, _ = _jittered_sphere(seed=2)
     V = geo.volume(x, m.faces)
     A = geo.total_area(x, m.faces)
@@ -83,7 +83,7 @@ def test_virial_pi0_makes_the_initial_sphere_an_equilibrium_of_breathing():
 
 
 def test_frozen_linear_tension_on_a_flat_mesh_gives_the_marangoni_force_exactly():
-    """On any flat triangulation, F_i = A_i ∇Γ for linear Γ held fixed (physics.md §2.2.2).
+    """On any flat triangulation, F_i = A_i ∇Γ for linear Γ held fixed (docs/theory/model.md §2.2.2).
 
     Tested on the interior of a jittered periodic lattice treated as an open flat sheet: the
     tension force kernel on interior vertices only sees their full one-ring.
@@ -101,7 +101,7 @@ def test_frozen_linear_tension_on_a_flat_mesh_gives_the_marangoni_force_exactly(
     A = np.zeros(x.shape[0])
     n = np.cross(p[inside, 1] - p[inside, 0], p[inside, 2] - p[inside, 0])
     np.add.at(A, faces.reshape(-1), np.repeat(np.linalg.norm(n, axis=1) / 6, 3))
-    from solver.geometry import add_area_volume_gradient
+    from solver.mesh.geometry import add_area_volume_gradient
     add_area_volume_gradient(x, faces, gamma, -1.0, 0.0, F)
     # interior vertices: all six incident faces kept
     counts = np.bincount(faces.reshape(-1), minlength=x.shape[0])

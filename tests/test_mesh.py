@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from solver import Mesh, MeshError, icosphere, icosphere_by_edge_length, periodic_patch
-from solver.geometry import volume
+from solver.mesh.geometry import volume
 
 
 @pytest.mark.parametrize("level", [0, 1, 2, 3, 4])

@@ -60,7 +60,7 @@ def test_readme_command_is_valid(command):
     import sys
     words = shlex.split(command)
     if words[0] == "cellenv":
-        from solver.validation import CASES, SLOW_CASES
+        from solver.validation.registry import CASES, SLOW_CASES
         try:
             args = cli.build_parser().parse_args(words[1:])
         except SystemExit:

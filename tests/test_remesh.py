@@ -4,12 +4,12 @@ import pytest
 
 import solver
 from solver import Scene, Simulation, preset
-from solver.halfedge import HalfEdgeMesh
-from solver.mesh_checks import check_combinatorics, check_geometry
-from solver.remesh import (RemeshParams, Remesher, RemeshTrigger, StepSizeTracker, nonrigid_max_speed,
+from solver.mesh.halfedge import HalfEdgeMesh
+from solver.mesh.checks import check_combinatorics, check_geometry
+from solver.remesh.remesher import (RemeshParams, Remesher, RemeshTrigger, StepSizeTracker, nonrigid_max_speed,
                            remesh_to_target)
-from solver.remesh_ops import collapse_edge, flip_edge, split_edge
-from solver.topology import build_topology
+from solver.remesh.ops import collapse_edge, flip_edge, split_edge
+from solver.mesh.topology import build_topology
 
 GAPS = ("volume", "area", "total_mean_curvature", "energy")
 
@@ -61,7 +61,7 @@ def test_halfedge_round_trip_matches_build_topology():
 def test_single_operations_keep_invariants_and_exact_chord_split():
     m = solver.icosphere(2, 1.0)
     he = HalfEdgeMesh(m.vertices, m.faces, fields=np.arange(m.n_vertices, dtype=float)[:, None])
-    V0 = solver.geometry.volume(m.vertices, m.faces)
+    V0 = solver.mesh.geometry.volume(m.vertices, m.faces)
     e = 5
     a, b = he.hv[2 * e], he.hv[2 * e + 1]
     mnew = split_edge(he, e)
@@ -70,7 +70,7 @@ def test_single_operations_keep_invariants_and_exact_chord_split():
     he.compact()
     faces, topo = he.dense_arrays()
     X = he.vertices()
-    assert abs(solver.geometry.volume(X, faces) - V0) < 1e-14 * V0     # chord midpoint: no volume change
+    assert abs(solver.mesh.geometry.volume(X, faces) - V0) < 1e-14 * V0     # chord midpoint: no volume change
     assert flip_edge(he, 3) and he.invariant_violation() is None
     assert collapse_edge(he, 7) >= 0 and he.invariant_violation() is None
     he.compact()
@@ -87,11 +87,11 @@ def test_flip_changes_volume_by_the_tetrahedron():
     c, d = he.hv[he.hn[he.hn[h0]]], he.hv[he.hn[he.hn[h1]]]
     X = m.vertices
     tet = np.dot(X[b] - X[a], np.cross(X[c] - X[a], X[d] - X[a])) / 6.0
-    V0 = solver.geometry.volume(X, m.faces)
+    V0 = solver.mesh.geometry.volume(X, m.faces)
     assert flip_edge(he, e)
     he.compact()
     faces, _ = he.dense_arrays()
-    assert abs(abs(solver.geometry.volume(X, faces) - V0) - abs(tet)) < 1e-12
+    assert abs(abs(solver.mesh.geometry.volume(X, faces) - V0) - abs(tet)) < 1e-12
 
 
 # -- passes ----------------------------------------------------------------------------------------
@@ -102,7 +102,7 @@ def test_prepared_mesh_is_within_the_band(sphere_l1):
     e = X[topo.edges[:, 1]] - X[topo.edges[:, 0]]
     lengths = np.linalg.norm(e, axis=1)
     assert 0.6 <= lengths.min() and lengths.max() <= 4 / 3 + 1e-9
-    from solver.remesh import mesh_quality
+    from solver.remesh.remesher import mesh_quality
     assert mesh_quality(X, F, topo)["min_angle_deg"] > 30.0
 
 
@@ -193,7 +193,7 @@ def test_fields_and_labels_follow_the_rules(sphere_l1):
 def test_trigger_ignores_rigid_motion():
     m = solver.icosphere(3, 10.0)
     X = m.vertices
-    A = solver.geometry.vertex_areas(X, m.faces)
+    A = solver.mesh.geometry.vertex_areas(X, m.faces)
     omega, U = np.array([0.01, -0.03, 0.02]), np.array([0.5, 0.1, -0.2])
     W = U + np.cross(omega, X)
     assert nonrigid_max_speed(X, W, A) < 1e-12
@@ -255,7 +255,7 @@ def test_simulation_after_remesh_matches_a_fresh_one():
     fresh = Simulation(scene.replace(remesh=False), mesh=(np.array(sim.vertices), sim.faces),
                        check_stability=False)
     fresh.pi0, fresh.v_ref = sim.pi0, sim.v_ref
-    fresh.force_model = solver.terms.ForceModel(fresh.topology, kappa=scene.kappa, pi0=sim.pi0,
+    fresh.force_model = solver.physics.terms.ForceModel(fresh.topology, kappa=scene.kappa, pi0=sim.pi0,
                                                 v_ref=sim.v_ref, tension_on=True)
     fresh._v = None
     assert np.allclose(v, fresh.velocities, rtol=0, atol=1e-8 * np.abs(v).max())
@@ -329,7 +329,8 @@ def test_remesh_validation_cases_run_small(tmp_path):
     """The slow cases' machinery on a small grid (the full cases: ``cellenv validate remesh-gaps``
     and ``migration-long``, one to two minutes each)."""
     from cellenv.validation_plots import write_plots
-    from solver.validation import CASES, SLOW_CASES, case_migration_long, case_remesh_gaps
+    from solver.validation.cases import case_migration_long, case_remesh_gaps
+    from solver.validation.registry import CASES, SLOW_CASES
     assert {"remesh-gaps", "migration-long"} <= set(SLOW_CASES) and not set(SLOW_CASES) & set(CASES)
     gaps = case_remesh_gaps(overrides=["l_d=2", "remesh_lambda=0.01"], passes=4)
     assert {r["quantity"] for r in gaps.rows} >= {"mean |gap U| lambda=0.01 corr=on", "gap ratio on/off V lambda=0.01"}

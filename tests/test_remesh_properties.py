@@ -10,10 +10,10 @@ from hypothesis import strategies as st
 
 import solver
 from solver.errors import MeshError
-from solver.halfedge import HalfEdgeMesh
-from solver.mesh_checks import check_combinatorics, check_geometry
-from solver.remesh import RemeshParams, Remesher
-from solver.remesh_ops import collapse_edge, flip_edge, split_edge
+from solver.mesh.halfedge import HalfEdgeMesh
+from solver.mesh.checks import check_combinatorics, check_geometry
+from solver.remesh.remesher import RemeshParams, Remesher
+from solver.remesh.ops import collapse_edge, flip_edge, split_edge
 
 _SPHERE = solver.icosphere(2, 10.0)          # 162 vertices, mean edge ≈ 3
 _L = float(_SPHERE.edge_lengths().mean())
@@ -37,7 +37,7 @@ def _perturbed(seed, smooth, noise, radial):
 
 def _outward(X, F):
     """Every face normal points away from the volume centroid (no inverted face on a star-shaped cell)."""
-    c = solver.geometry.volume_centroid(X, F)
+    c = solver.mesh.geometry.volume_centroid(X, F)
     p = X[F]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     return bool((np.einsum("ij,ij->i", n, p.mean(axis=1) - c) > 0).all())
@@ -61,7 +61,7 @@ def test_random_perturbations_keep_a_valid_mesh(seed, smooth, noise, radial, rat
     params = RemeshParams(l_d=ratio * _L, lam_relax=lam, lam_acc=lam, correction=correction,
                           min_angle_deg=floor, check=True)          # half-edge invariants every pass
     rm = Remesher(params, kappa=1.0)
-    topo = solver.topology.build_topology(F, X.shape[0])
+    topo = solver.mesh.topology.build_topology(F, X.shape[0])
     for _ in range(3):
         res = rm.run(X, F, topo, fields=fields, labels=labels)
         n_old = X.shape[0]

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from solver import Scene, Simulation, preset
-from solver.analytic import migration_speed, shape_relaxation_rate
-from solver.validation import measure_relaxation_rate
+from solver.validation.analytic import migration_speed, shape_relaxation_rate
+from solver.validation.cases import measure_relaxation_rate
 
 SIGMA2 = shape_relaxation_rate(2, 1.0, 1.0, 0.5, 10.0)
 

@@ -4,8 +4,8 @@ import pytest
 
 import solver
 from solver import Scene, Simulation, SolverError, StabilityWarning, preset
-from solver.analytic import migration_speed
-from solver.validation import case_migration, case_relaxation, case_shear
+from solver.validation.analytic import migration_speed
+from solver.validation.cases import case_migration, case_relaxation, case_shear
 
 
 def test_migration_speed_converges_to_closed_form_at_second_order():
@@ -72,7 +72,7 @@ def test_rigid_rotation_flow_gives_that_angular_velocity():
 def test_stability_estimate_separates_stable_from_unstable_steps():
     scene = Scene(level=3, gamma0=1.0, kappa=1.0, xi=0.5)
     est = Simulation(scene).dt_stability
-    # friction-only icosphere, R = 10: about 2ξ/(Γω + κω²) with ω ≈ 7.5/l² (numerics.md §3.1)
+    # friction-only icosphere, R = 10: about 2ξ/(Γω + κω²) with ω ≈ 7.5/l² (docs/theory/numerics.md §3.1)
     assert 0.06 < est < 0.08
     sim = Simulation(scene.replace(dt=0.9 * est))
     sim.step(400)                                       # no error raised
@@ -106,13 +106,13 @@ def test_non_finite_tension_is_reported_with_step_and_time():
 
 
 def test_terms_that_are_off_are_never_computed(monkeypatch):
-    import solver.terms
+    import solver.physics.terms
 
     def boom(*a, **k):
         raise AssertionError("bending kernel called with kappa = 0")
 
-    monkeypatch.setattr(solver.terms, "dihedral_pass", boom)
-    monkeypatch.setattr(solver.terms, "add_dihedral_gradient", boom)
+    monkeypatch.setattr(solver.physics.terms, "dihedral_pass", boom)
+    monkeypatch.setattr(solver.physics.terms, "add_dihedral_gradient", boom)
     sim = Simulation(preset("migration", level=2, kappa=0.0))
     sim.step(5)
     assert sim._viscous is None                         # diagonal solve, no viscous operator built
@@ -151,14 +151,14 @@ def test_ale_keeps_the_mesh_healthy_over_two_diameters_of_travel():
 
 def _centroid_rate(sim, eps=1e-4):
     """Instantaneous volume-centroid velocity d x_c/dt (central difference along v)."""
-    from solver.geometry import volume_centroid
+    from solver.mesh.geometry import volume_centroid
     x = np.array(sim.vertices)
     v = sim.velocities
     return (volume_centroid(x + eps * v, sim.faces) - volume_centroid(x - eps * v, sim.faces)) / (2 * eps)
 
 
 def test_zero_friction_with_viscosity_uses_the_gauge_and_gives_the_xi_to_zero_limit():
-    """ξ = 0, η_s = ζ_s = 1: V → Γ₁R/(3ζ_s) (physics.md §4b), Σ A v = 0, no rotation."""
+    """ξ = 0, η_s = ζ_s = 1: V → Γ₁R/(3ζ_s) (docs/theory/model.md §4b), Σ A v = 0, no rotation."""
     p = np.array([0.48, 0.6, 0.64])
     errs = []
     for level in (2, 3):
@@ -172,7 +172,7 @@ def test_zero_friction_with_viscosity_uses_the_gauge_and_gives_the_xi_to_zero_li
 
 
 def test_viscous_membrane_co_rotates_exactly_with_a_rigid_rotation_flow():
-    """Boussinesq–Scriven viscosity exerts no torque on rigid rotation (physics.md §4d.4)."""
+    """Boussinesq–Scriven viscosity exerts no torque on rigid rotation (docs/theory/model.md §4d.4)."""
     omega = np.array([0.0, 0.0, 0.02])
     sim = Simulation(Scene(level=3, eta_s=1.0, zeta_s=1.0), flow=lambda x: np.cross(omega, x))
     assert np.allclose(sim.diagnostics()["angular_velocity"], omega, rtol=1e-9, atol=1e-11)
@@ -190,7 +190,7 @@ def test_viscous_speed_matches_closed_form_with_dilatational_viscosity_only_ente
 
 
 def test_cached_geometry_accessors_match_the_kernels():
-    from solver.geometry import total_area, volume, volume_centroid
+    from solver.mesh.geometry import total_area, volume, volume_centroid
     sim = Simulation(preset("migration", level=2))
     sim.step(10)
     x = np.array(sim.vertices)

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 import solver
-from solver.integrate import StabilityWarning
+from solver.stepping.integrate import StabilityWarning
 
 from ..actions import ActionCodec, make_codec, real_harmonics
 from ..observations import ShapeDescriptor, volume_centroid

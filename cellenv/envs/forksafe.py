@@ -1,4 +1,4 @@
-"""Make fork-based ``AsyncVectorEnv`` workers safe next to numba (libraries.md §2).
+"""Make fork-based ``AsyncVectorEnv`` workers safe next to numba (docs/theory/numerics.md §7).
 
 If a numba ``parallel=True`` kernel has run in a process under numba's default OpenMP layer
 (GNU libgomp), a child created by ``fork()`` that runs a parallel kernel dies with
@@ -14,7 +14,7 @@ numba's fork-safe ``workqueue`` threading layer, unless
   alternative: ``vector_kwargs={"context": "forkserver"}``).
 
 On 2 cores the layers do not differ in speed for this project (``parallel=True`` did not pay,
-architecture.md §5), so the change costs nothing.
+docs/architecture.md §5), so the change costs nothing.
 """
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ def mesh_geometry(X: np.ndarray, faces: np.ndarray) -> tuple[float, float, np.nd
     when the enclosed volume is not positive, e.g. an open or periodic patch).
 
     Uses the solver's compiled face loop (tens of microseconds at 2562 vertices)."""
-    from solver.geometry import face_pass
+    from solver.mesh.geometry import face_pass
     X = np.ascontiguousarray(X, dtype=np.float64)
     F = np.ascontiguousarray(faces, dtype=np.int64)
     if not len(F):

@@ -1,8 +1,8 @@
 """Numba kernels for the discrete geometry of a closed triangle mesh and its exact gradients.
 
-Formulas: physics.md §2.1–2.2 and numerics.md §6.  Inputs are plain arrays:
+Formulas: docs/theory/model.md §2.1–2.2 and docs/theory/numerics.md §6.  Inputs are plain arrays:
 ``X`` (N, 3) float64 positions, ``F`` (F, 3) int64 faces (CCW from outside), ``E`` (E, 2) edges
-``(i, j)`` and ``O`` (E, 2) their opposite vertices ``(k, l)`` from :class:`solver.topology.Topology`.
+``(i, j)`` and ``O`` (E, 2) their opposite vertices ``(k, l)`` from :class:`solver.mesh.topology.Topology`.
 
 Kernels are scalar loops (numba heap-allocates small temporary arrays, which costs ~30x) and
 write into caller-provided buffers so nothing is allocated per step.  The face, dihedral and
@@ -230,7 +230,7 @@ def add_area_volume_gradient(X, F, w, w_scale, v_scale, out):
     """out += w_scale · Σ_T w̄_T ∂a_T/∂x + v_scale · ∂V/∂x.
 
     ``w`` (N,) per-vertex weights (tension Γ_i, or Γ_i − 2κH_i² when bending is on), with
-    w̄_T their face mean, so Σ_T w̄_T a_T = Σ_i w_i A_i.  ``w`` is held fixed (physics.md §3.2).
+    w̄_T their face mean, so Σ_T w̄_T a_T = Σ_i w_i A_i.  ``w`` is held fixed (docs/theory/model.md §3.2).
     ∂a_T/∂x_a = ½ n̂_T × (x_c − x_b) (cyclic); ∂V/∂x_i = Σ_{T∋i} N_T / 6 with N_T the
     unnormalised face normal (translation-invariant form).
     Returns Σ_T w̄_T a_T.
@@ -365,7 +365,7 @@ def most_folded_edge(normals, edge_faces):
     """(smallest cos of the angle between the unit normals of two faces sharing an edge, that edge).
 
     normals : (F, 3) unit face normals; edge_faces : (E, 2).  A value below −0.5 (folds sharper
-    than 120°) is the tangled-patch signature that :func:`solver.mesh_checks.check_geometry` rejects.
+    than 120°) is the tangled-patch signature that :func:`solver.mesh.checks.check_geometry` rejects.
     """
     best = 2.0
     where = -1

@@ -1,6 +1,6 @@
 """Explicit time stepping support: the stability estimate and blow-up detection.
 
-Stability (physics.md §6, numerics.md §3.1): explicit Euler on (ξM + K_v) v = −∇U needs
+Stability (docs/theory/model.md §6, docs/theory/numerics.md §3.1): explicit Euler on (ξM + K_v) v = −∇U needs
 dt < 2/λ_max(A⁻¹H), A = ξM + K_v, H the Hessian of U.  :func:`explicit_stability_limit`
 estimates λ_max for the *current* mesh by power iteration on A⁻¹H with Hessian-vector products
 taken as central differences of the exact forces (Γ frozen), so it covers every term of the
@@ -8,7 +8,7 @@ scene (tension, bending, osmotic, viscosity) and tracks mesh degradation.  The R
 approaches λ_max from below, so the returned limit is an estimate, not a guarantee: run at a
 safety factor ≤ 0.8 (the default ``dt`` of the presets is about half the limit).
 
-Blow-up detection (numerics.md §3.4): :class:`BlowupMonitor` turns non-finite values, face
+Blow-up detection (docs/theory/numerics.md §3.4): :class:`BlowupMonitor` turns non-finite values, face
 flips, volume jumps, energy increase under passive dynamics and period-2 flicker into named
 :class:`~solver.errors.SolverError` subclasses.
 """
@@ -19,11 +19,11 @@ import math
 import numpy as np
 from numba import njit
 
-from .errors import (EnergyIncreaseError, InvertedFaceError, NonFiniteError, OscillationError,
+from solver.errors import (EnergyIncreaseError, InvertedFaceError, NonFiniteError, OscillationError,
                      VolumeCollapseError)
 
 
-#: neighbouring face normals with a smaller cosine are a tangled patch (as in solver.mesh_checks)
+#: neighbouring face normals with a smaller cosine are a tangled patch (as in solver.mesh.checks)
 FOLD_COS = -0.5
 
 

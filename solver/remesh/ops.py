@@ -1,11 +1,11 @@
-"""Local remeshing operations on :mod:`solver.halfedge` arrays: split, collapse, flip sweeps.
+"""Local remeshing operations on :mod:`solver.mesh.halfedge` arrays: split, collapse, flip sweeps.
 
 Each sweep is one numba call that (1) scans the live edges for candidates, (2) orders them
 deterministically (splits longest first, collapses shortest first, flips by priority; ties by
 edge id), and (3) applies every candidate that passes its checks and whose neighbourhood is
 not *locked* by an earlier operation of the same sweep (an independent set: each operation
 sees the state the sweep started from, so the outcome does not depend on a race between
-neighbouring candidates and a run is reproducible).  numerics.md §1.3 lists the rules; here is
+neighbouring candidates and a run is reproducible).  docs/theory/numerics.md §1.3 lists the rules; here is
 what each sweep checks.
 
 Split (edge longer than ``hi = 4/3 l_d``): always valid topologically; the new vertex is the
@@ -976,7 +976,7 @@ def _try_collapse(hv, hn, hf, vh, val, fh, X, fields, cnt, mark, e):
 
 
 def split_edge(he, e: int) -> int:
-    """Split live edge ``e`` of a :class:`~solver.halfedge.HalfEdgeMesh` at its midpoint; returns
+    """Split live edge ``e`` of a :class:`~solver.mesh.halfedge.HalfEdgeMesh` at its midpoint; returns
     the new vertex (-1 if the edge is dead)."""
     if e < 0 or e >= he.cnt[2] or he.hv[2 * e] < 0:
         return -1

@@ -1,6 +1,6 @@
 """Combinatorial structure derived from a face list: edges, their opposite vertices, adjacency.
 
-All arrays are plain numpy so the numba kernels in :mod:`solver.geometry` can take them directly.
+All arrays are plain numpy so the numba kernels in :mod:`solver.mesh.geometry` can take them directly.
 The topology depends only on ``faces``; it is rebuilt after remeshing and reused between steps.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ class Topology:
     edge_opposite : (E, 2) int64
         For edge ``(i, j)``: ``k``, the third vertex of the face that contains the directed
         half-edge ``i -> j``, and ``l``, the third vertex of the face containing ``j -> i``.
-        This is the quad ``(i, j, k, l)`` used by the dihedral angle (physics.md §2.1).
+        This is the quad ``(i, j, k, l)`` used by the dihedral angle (docs/theory/model.md §2.1).
     edge_faces : (E, 2) int64
         The two faces: the one with ``i -> j`` first, the one with ``j -> i`` second.
     edge_face_corner : (E, 2) int64
@@ -78,7 +78,7 @@ def half_edges(faces: np.ndarray):
 def build_topology(faces: np.ndarray, n_vertices: int) -> Topology:
     """Build the edge tables of a closed oriented mesh.
 
-    Assumes the mesh has already passed :func:`solver.mesh_checks.check_combinatorics`
+    Assumes the mesh has already passed :func:`solver.mesh.checks.check_combinatorics`
     (every undirected edge is shared by exactly two faces with opposite orientations).
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)

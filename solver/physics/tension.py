@@ -1,6 +1,6 @@
 """Surface-tension fields Γ_i, evaluated per vertex from the current geometry every step.
 
-Tension is an active stress attached to the cell frame (physics.md §3.3): a pattern is defined
+Tension is an active stress attached to the cell frame (docs/theory/model.md §3.3): a pattern is defined
 relative to the current volume centroid, so vertices created by remeshing get their tension from
 the formula and nothing needs remapping.  Forces are computed with Γ held fixed (§3.2).
 
@@ -46,7 +46,7 @@ class PolarizedTension:
     """Γ_i = Γ₀ − Γ₁ p̂·r̂_i, with r̂_i the unit vector from the volume centroid to vertex i.
 
     The front (low tension) faces ``direction`` p̂, so the cell migrates along +p̂ at speed
-    2Γ₁R/(ξR² + 6ζ_s) (physics.md §4b).  Bounded by Γ₀ ± Γ₁ on any shape.
+    2Γ₁R/(ξR² + 6ζ_s) (docs/theory/model.md §4b).  Bounded by Γ₀ ± Γ₁ on any shape.
     """
 
     is_uniform = False

@@ -1,74 +1,22 @@
-"""Analytic validation cases: run the solver and compare with closed forms (physics.md §4).
+"""The closed-form validation cases (docs/theory/model.md §4): run the solver and compare.
 
 Each case is a function ``case(levels, overrides) -> CaseResult`` returning table rows
 (case, level, n_vertices, quantity, simulated, expected, rel_error, order, tolerance, passed)
 and, for plotting, the raw series.  ``overrides`` are ``--set NAME=VALUE`` strings applied to
 the case's preset scene; the closed form is always computed from the overridden scene.
-
-Cases (``CASES``):
-
-* ``sphere``      area, volume, total mean curvature, bending energy of icospheres vs 4πR², 4πR³/3,
-                  4πR, 8πκ; observed order ≈ 2 over the levels.
-* ``migration``   volume-centroid speed of a polarized sphere vs 2Γ₁R/(ξR² + 6ζ_s) (friction only
-                  by default; ``--set eta_s=1 --set zeta_s=1`` or the ``migration-viscous`` case adds
-                  viscosity); direction along p̂; order ≈ 2.
-* ``relaxation``  decay rate of a small l = 2 shape mode vs σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²).
-* ``poiseuille``  A1 planar flow, ξ = 0: v_max vs f L_y²/(32 η_s) and the RMS profile error.
-* ``shear``       A2 cell in simple shear: angular velocity vs q/2 and the exact force/torque
-                  identities; ``shear-viscous`` adds membrane viscosity.
-
-Slow cases (``SLOW_CASES``, run only when named, e.g. ``cellenv validate remesh-gaps``; each takes
-one to three minutes on one core):
-
-* ``remesh-gaps``     the paper's A2 experiment: a cell rotating in simple shear with dynamic
-                      remeshing (Lagrangian vertices), l_d ∈ {2, 1, 0.5}, λ ∈ {0.1, 0.01, 0.001},
-                      correction on/off; mean and spread of the per-pass relative gaps in V, A_t, M_t
-                      and U.  Targets: every mean gap ≤ 1e-5 at l_d ≤ 1, λ ≤ 0.01 with correction;
-                      the correction at least halves every mean gap.
-* ``migration-long``  a migrating cell with Lagrangian vertices and remeshing over two diameters:
-                      minimum angle ≥ 20°, edges within [0.5, 2] l_d, no invariant violated, mean
-                      speed within 2 % of 2Γ₁R/(ξR² + 6ζ_s), volume drift from remeshing < 1e-4.
-* ``extremes``        the extremes matrix (:mod:`solver.extremes`, ~10 s): μ = 0, ξ = 0, κ = 0, Γ₁ > Γ₀,
-                      ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
-                      semi-implicit steps, env truncation, recordings of failing runs; ``--set
-                      rows=NAME,NAME`` selects rows.
+The registry of named cases is :mod:`solver.validation.registry`.
 """
 from __future__ import annotations
 
-import warnings
-from dataclasses import dataclass, field
-
 import numpy as np
 
-from . import analytic
-from .geometry import julicher_curvature
-from .mesh import icosphere
-from .scene import Scene, preset
-from .simulation import Simulation
-from .terms import ForceModel
-
-
-@dataclass
-class CaseResult:
-    case: str
-    rows: list = field(default_factory=list)
-    series: dict = field(default_factory=dict)
-
-    @property
-    def passed(self) -> bool:
-        return all(r["passed"] for r in self.rows if r["tolerance"] is not None)
-
-    def add(self, level, n_vertices, quantity, simulated, expected, tolerance=None, order=None,
-            error_kind="relative"):
-        simulated, expected = float(simulated), float(expected)
-        if error_kind == "relative":
-            err = abs(simulated - expected) / abs(expected)
-        else:
-            err = abs(simulated - expected)
-        passed = True if tolerance is None else bool(err <= tolerance)
-        self.rows.append(dict(case=self.case, level=level, n_vertices=int(n_vertices), quantity=quantity,
-                              simulated=simulated, expected=expected, rel_error=err, error_kind=error_kind,
-                              order=order, tolerance=tolerance, passed=passed))
+from solver.validation import analytic
+from solver.mesh.geometry import julicher_curvature
+from solver.mesh.mesh import icosphere
+from solver.scene import Scene, preset
+from solver.simulation import Simulation
+from solver.physics.terms import ForceModel
+from solver.validation.result import CaseResult
 
 
 def _add_orders(result: CaseResult, quantity: str, h, errors, lo=1.7, hi=2.4):
@@ -102,7 +50,7 @@ def case_sphere(levels=None, overrides=()):
         X = m.vertices
         A = np.empty(m.n_vertices)
         fm = ForceModel(t, kappa=kappa, pi0=0.0, v_ref=1.0, tension_on=False)
-        from .geometry import face_pass
+        from solver.mesh.geometry import face_pass
         nrm = np.empty((m.n_faces, 3))
         area, vol, *_ = face_pass(X, m.faces, A, nrm, nrm, False, np.empty(len(nrm)), np.empty_like(X))
         en = fm.evaluate(X, A, vol, None, np.empty_like(X))
@@ -170,7 +118,7 @@ def case_poiseuille(levels=None, overrides=(), steps=20, jitter=0.2, seed=1):
     whose vertices are jittered in-plane by ``jitter`` × spacing (mesh heterogeneity, as after
     remeshing; the errors then come from the discretisation).
     """
-    from .mesh import periodic_patch
+    from solver.mesh.mesh import periodic_patch
     levels = levels or [2]
     base = preset("poiseuille").with_overrides(list(overrides))
     res = CaseResult("poiseuille")
@@ -255,7 +203,7 @@ def p2_amplitude(x: np.ndarray, A: np.ndarray, centroid, axis=(0.0, 0.0, 1.0)) -
 
 
 def measure_relaxation_rate(scene, epsilon=2e-3):
-    """Fit the decay rate of a small P2 perturbation over t ∈ [0.4, 1.7]/σ₂ (numerics.md §4.1)."""
+    """Fit the decay rate of a small P2 perturbation over t ∈ [0.4, 1.7]/σ₂ (docs/theory/numerics.md §4.1)."""
     m = icosphere(scene.level, scene.radius)
     x = m.vertices
     cos = x[:, 2] / np.linalg.norm(x, axis=1)
@@ -289,15 +237,6 @@ def case_relaxation(levels=None, overrides=()):
     return res
 
 
-CASES = {
-    "sphere": case_sphere,
-    "migration": case_migration,
-    "migration-viscous": lambda levels=None, overrides=(): case_migration(levels, overrides, viscous=True),
-    "relaxation": case_relaxation,
-    "poiseuille": case_poiseuille,
-    "shear": case_shear,
-    "shear-viscous": lambda levels=None, overrides=(): case_shear(levels, overrides, viscous=True),
-}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -307,7 +246,7 @@ CASES = {
 GAP_QUANTITIES = ("volume", "area", "total_mean_curvature", "energy")
 GAP_LABELS = {"volume": "V", "area": "A_t", "total_mean_curvature": "M_t", "energy": "U"}
 #: shear rate of the remesh-gaps case [1/τ].  The paper's q = 1/τ would stretch the cell by
-#: u_max = qξR⁴/(8(Γ₀R² + 6κ)) ≈ 6 l, 60 % of R (physics.md §4c.3), not "rotate keeping its
+#: u_max = qξR⁴/(8(Γ₀R² + 6κ)) ≈ 6 l, 60 % of R (docs/theory/model.md §4c.3), not "rotate keeping its
 #: shape"; q = 0.05/τ keeps u_max ≈ 0.3 l (3 % of R, reached after the l = 2 relaxation time
 #: ≈ 12 τ) while the rotation (Ω = q/2) and the l = 2 strain move the Lagrangian vertices fast
 #: enough for the displacement trigger (0.1 l_d) to fire every ≈ 0.4 l_d τ: the twelve passes per
@@ -335,8 +274,8 @@ def _add_bound(res, level, n, quantity, value, lo=None, hi=None):
 
 def prepared_sphere(radius: float, l_d: float, kappa: float = 1.0):
     """An icosphere remeshed to edge length l_d without dynamics (deterministic)."""
-    from .mesh import icosphere_by_edge_length
-    from .remesh import remesh_to_target
+    from solver.mesh.mesh import icosphere_by_edge_length
+    from solver.remesh.remesher import remesh_to_target
     m = icosphere_by_edge_length(radius, l_d)
     X, F, _, _ = remesh_to_target(m.vertices, m.faces, l_d, kappa=kappa)
     return X, F
@@ -409,7 +348,7 @@ def case_remesh_gaps(levels=None, overrides=(), passes=12):
 def case_migration_long(levels=None, overrides=(), diameters=2.0, sample_every=20):
     """A migrating cell with Lagrangian vertices and remeshing over ``diameters`` diameters."""
     import dataclasses
-    from .mesh_checks import check_combinatorics, check_geometry
+    from solver.mesh.checks import check_combinatorics, check_geometry
     base = preset("migration").replace(name="migration-long", mesh_motion="lagrangian", remesh=True, l_d=1.0,
                                        remesh_lambda=0.1, polarity=(0.48, 0.6, 0.64))
     base = base.with_overrides(list(overrides))
@@ -425,7 +364,7 @@ def case_migration_long(levels=None, overrides=(), diameters=2.0, sample_every=2
     invariant_failures = []
 
     def observe(s):
-        from .remesh import mesh_quality
+        from solver.remesh.remesher import mesh_quality
         mq = mesh_quality(s._x, s.faces, s.topology)
         rec["time"].append(s.time)
         rec["n"].append(s.mesh.n_vertices)
@@ -476,34 +415,3 @@ def case_migration_long(levels=None, overrides=(), diameters=2.0, sample_every=2
     res.series.update(expected=expected, l_d=l_d, volume_gaps=dv, radius=base.radius,
                       pass_time=np.array([r.seconds for r in hist]))
     return res
-
-
-def case_extremes(levels=None, overrides=()):
-    """The extremes matrix (physics.md §6): see :mod:`solver.extremes`."""
-    from .extremes import case_extremes as run
-    return run(levels, overrides)
-
-
-#: cases that take minutes; run only when named (``run_cases(None)`` and a bare
-#: ``cellenv validate`` use :data:`CASES`)
-SLOW_CASES = {
-    "remesh-gaps": case_remesh_gaps,
-    "migration-long": case_migration_long,
-    "extremes": case_extremes,
-}
-
-
-def run_cases(names=None, levels=None, overrides=()):
-    """Run the named cases (default: every case in :data:`CASES`, not the :data:`SLOW_CASES`)
-    and return their :class:`CaseResult` list."""
-    names = list(names or CASES)
-    known = {**CASES, **SLOW_CASES}
-    unknown = [n for n in names if n not in known]
-    if unknown:
-        raise ValueError(f"unknown validation case(s) {unknown}: allowed are {', '.join(known)}")
-    out = []
-    for n in names:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out.append(known[n](levels, overrides))
-    return out

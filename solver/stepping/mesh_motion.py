@@ -1,7 +1,7 @@
 """How vertices move: Lagrangian (with the membrane) or ALE (normal motion + rigid drift).
 
 The shape of the membrane changes only through the normal velocity v_n = v·n; the tangential
-velocity is membrane flow, which turnover lets proceed without changing the shape (physics.md
+velocity is membrane flow, which turnover lets proceed without changing the shape (docs/theory/model.md
 §1.1).  Tension is attached to the cell frame and no material field is carried by the vertices
 (§2.6), so the vertices need not follow the material.  Lagrangian vertices (the paper's scheme,
 x += dt·v) drift from the front to the rear of a migrating cell at the cell-frame surface speed
@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .sym3 import sym3_cofactors
+from solver.mesh.sym3 import sym3_cofactors
 
 
 @njit(cache=True)
@@ -104,7 +104,7 @@ def ale_mesh_velocity(X, F, v, A, normals_buffer, out=None, normal_sums=None) ->
     """Mesh velocity w (N, 3) of the ALE scheme for material velocity ``v`` and vertex areas ``A``.
 
     ``normals_buffer`` (N, 3) receives the vertex normals; ``out`` (N, 3) the result (allocated if None).
-    ``normal_sums`` (N, 3): Σ_{T∋i} N_T of ``X`` (the ``vsum`` of :func:`solver.geometry.face_pass`),
+    ``normal_sums`` (N, 3): Σ_{T∋i} N_T of ``X`` (the ``vsum`` of :func:`solver.mesh.geometry.face_pass`),
     which saves the pass over the faces.
     """
     if out is None:

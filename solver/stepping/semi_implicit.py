@@ -1,7 +1,7 @@
 """Linearly implicit (semi-implicit) step: a normal-mode stabilizer that lifts the explicit dt limit.
 
 Explicit Euler is limited by the stiffest mesh-scale normal modes, dt < 2/λ_max(A⁻¹H) ∝ ξl⁴/κ
-(physics.md §6).  The semi-implicit step (physics.md §2.5, numerics.md §3.2) solves, for the
+(docs/theory/model.md §6).  The semi-implicit step (docs/theory/model.md §2.5, docs/theory/numerics.md §3.2) solves, for the
 normal velocity a_i = v_i·n_i,
 
     (d + Δt S') a = d a_e,        S' = Πᵀ S̃ Π,    S̃_ij = S_ij (n_i·n_j),
@@ -11,9 +11,9 @@ where a_e is the normal component of the ordinary (explicit) velocity, d_i the n
 diagonal of the dissipation matrix (ξA_i without viscosity, where the formula is then exactly
 ``(ξD + Δt P_n S P_n) v = F``), L the cotangent Laplacian (weights ½(cot α + cot β)), D the vertex
 areas and Γ_s = max(max_i Γ_i, 0).  At a flat patch S is the exact Hessian of tension + Jülicher
-bending (numerics.md §3.1), so the step is stable whenever S' ≥ H/2 mode-wise, far above the
+bending (docs/theory/numerics.md §3.1), so the step is stable whenever S' ≥ H/2 mode-wise, far above the
 explicit limit.  The tangential velocity is left as it is (an isotropic S would damp the Marangoni
-flow, numerics.md §3.2).
+flow, docs/theory/numerics.md §3.2).
 
 Π removes from a the normal components of rigid translations, a_i = n_i·U, which H annihilates
 too: the stabilizer then leaves a translating cell alone, so steady migration carries no Δt bias.
@@ -30,9 +30,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .geometry import cot_weight
-from .mesh_motion import vertex_normals
-from .sym3 import sym3_cofactors
+from solver.mesh.geometry import cot_weight
+from solver.stepping.mesh_motion import vertex_normals
+from solver.mesh.sym3 import sym3_cofactors
 
 
 @njit(cache=True)
@@ -245,7 +245,7 @@ class NormalStabilizer:
 
     Parameters
     ----------
-    topology : solver.topology.Topology
+    topology : solver.mesh.topology.Topology
     kappa : float
         Bending rigidity κ of the scene [Γ₀ l²].
     tension_on : bool

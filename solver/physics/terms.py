@@ -1,4 +1,4 @@
-"""Energy terms and the internal force they produce (physics.md §1.2, §2.2).
+"""Energy terms and the internal force they produce (docs/theory/model.md §1.2, §2.2).
 
 U = U_V + Σ_i Γ_i A_i + 2κ Σ_i M_i²/A_i, with
 
@@ -18,13 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import (add_area_volume_gradient, add_area_volume_gradient_cached, add_dihedral_gradient,
+from solver.mesh.geometry import (add_area_volume_gradient, add_area_volume_gradient_cached, add_dihedral_gradient,
                        bending_weights, dihedral_pass, start_forces)
-from .topology import Topology
+from solver.mesh.topology import Topology
 
 
 def virial_pi0(gamma0: float, area: float, v_ref: float) -> float:
-    """Π₀ that makes the initial mesh an equilibrium of tension + osmosis (physics.md §4d.3).
+    """Π₀ that makes the initial mesh an equilibrium of tension + osmosis (docs/theory/model.md §4d.3).
 
     Summing x_i·F_i = 0 at V = V_ref gives Π₀ = 2Γ₀A/(3V_ref) (= 2Γ₀/R on a sphere).
     """
@@ -46,7 +46,7 @@ class Energies:
 
 
 class CounterflowSlabs:
-    """Body force density f·s(y)·x̂ with s = sgn sin(2πy/L_y) (physics.md §4a, A1 case).
+    """Body force density f·s(y)·x̂ with s = sgn sin(2πy/L_y) (docs/theory/model.md §4a, A1 case).
 
     Two counter-flowing slabs of width L_y/2; the steady profile is plane Poiseuille with
     v_max = f L_y²/(32 η_s) at y = L_y/4.  s and the vertex areas are frozen (not differentiated).

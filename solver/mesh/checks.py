@@ -1,7 +1,7 @@
 """Validity checks for user-supplied meshes.
 
 Every check raises :class:`solver.errors.MeshError` naming the offending face, edge or vertex,
-so a user can find the defect.  The checks are (numerics.md §1.3, issue #2):
+so a user can find the defect.  The checks are (docs/theory/numerics.md §1.3, issue #2):
 
 * arrays: shapes (N, 3) / (F, 3), finite coordinates, integer indices in range, no face
   repeating a vertex, no unused vertex;
@@ -17,8 +17,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .errors import MeshError
-from .topology import half_edges
+from solver.errors import MeshError
+from solver.mesh.topology import half_edges
 
 
 def check_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Closed-form solutions the solver is validated against (physics.md §4)."""
+"""Closed-form solutions the solver is validated against (docs/theory/model.md §4)."""
 from __future__ import annotations
 
 import numpy as np
@@ -23,7 +23,7 @@ def sphere_bending_energy(kappa: float) -> float:
 
 
 def migration_speed(gamma1: float, xi: float, radius: float, zeta_s: float = 0.0) -> float:
-    """Speed of a sphere under Γ = Γ₀ − Γ₁ p̂·r̂ (physics.md §4b): 2Γ₁R/(ξR² + 6ζ_s).
+    """Speed of a sphere under Γ = Γ₀ − Γ₁ p̂·r̂ (docs/theory/model.md §4b): 2Γ₁R/(ξR² + 6ζ_s).
 
     Independent of Γ₀, κ and the shear viscosity η_s.  ξ = 0 gives the limit Γ₁R/(3ζ_s).
     """
@@ -34,7 +34,7 @@ def migration_speed(gamma1: float, xi: float, radius: float, zeta_s: float = 0.0
 
 
 def poiseuille_profile(y: np.ndarray, f: float, ly: float, eta_s: float) -> np.ndarray:
-    """Counter-flowing slab Poiseuille profile v_x(y) (physics.md §4a), zero-mean gauge.
+    """Counter-flowing slab Poiseuille profile v_x(y) (docs/theory/model.md §4a), zero-mean gauge.
 
     v = f/(2η_s)·y(L_y/2 − y) on [0, L_y/2] and its negative mirror on [L_y/2, L_y];
     y is wrapped into [0, L_y).
@@ -53,7 +53,7 @@ def poiseuille_vmax(f: float, ly: float, eta_s: float) -> float:
 
 
 def shape_relaxation_rate(l: int, gamma0: float, kappa: float, xi: float, radius: float) -> float:
-    """Decay rate of an l-th shape mode of a sphere with friction only (numerics.md §4.1, S1).
+    """Decay rate of an l-th shape mode of a sphere with friction only (docs/theory/numerics.md §4.1, S1).
 
     σ_l = (l − 1)(l + 2)[Γ₀ + κ l(l + 1)/R²]/(ξR²), with the Laplace pressure Δp = 2Γ₀/R.
     """
@@ -61,7 +61,7 @@ def shape_relaxation_rate(l: int, gamma0: float, kappa: float, xi: float, radius
 
 
 def shear_angular_velocity(rate: float) -> np.ndarray:
-    """Angular velocity of a sphere in u_e = (q z, 0, 0): (0, q/2, 0) (physics.md §4c.1)."""
+    """Angular velocity of a sphere in u_e = (q z, 0, 0): (0, q/2, 0) (docs/theory/model.md §4c.1)."""
     return np.array([0.0, rate / 2.0, 0.0])
 
 

@@ -1,4 +1,4 @@
-"""Dynamic remeshing of a closed membrane mesh with gap correction (numerics.md §1, physics.md §2.6).
+"""Dynamic remeshing of a closed membrane mesh with gap correction (docs/theory/numerics.md §1, docs/theory/model.md §2.6).
 
 One *pass* (:meth:`Remesher.run`) does, in this order:
 
@@ -13,12 +13,12 @@ One *pass* (:meth:`Remesher.run`) does, in this order:
 4. **relaxation + correction**: a tangential relaxation step of fraction λ_r, projected so that
    the first-order changes it causes in V, A_t, M_t, U and the volume centroid vanish, plus the
    first-order Gauss–Newton step that removes the changes the operations left, and an exact
-   volume step (:mod:`solver.remesh_correction`).
+   volume step (:mod:`solver.remesh.correction`).
 
-Operations are local half-edge edits (:mod:`solver.halfedge`, :mod:`solver.remesh_ops`) on
+Operations are local half-edge edits (:mod:`solver.mesh.halfedge`, :mod:`solver.remesh.ops`) on
 independent sets (each operation locks its neighbourhood for the rest of its sweep) in a
 deterministic order; after a pass that changed the connectivity the mesh is compacted (stable
-renumbering) and the dense face list and :class:`~solver.topology.Topology` are rebuilt in
+renumbering) and the dense face list and :class:`~solver.mesh.topology.Topology` are rebuilt in
 O(F) without sorting.  Nothing is random: the same input gives the same output.
 
 Parameters (:class:`RemeshParams`): target length ``l_d``; λ in two roles, the relaxation
@@ -36,7 +36,7 @@ vertex moves by more than ``max_step`` l_d in the relaxation.
 
 Per-vertex data: intensive ``fields`` (N, k) are interpolated (split: mean of the ends;
 collapse: area-weighted mean; relaxation: first-order re-sampling ``f += d·∇f`` limited to the
-one-ring range, so no new extrema); integer ``labels`` follow numerics.md §1.3 (split: the
+one-ring range, so no new extrema); integer ``labels`` follow docs/theory/numerics.md §1.3 (split: the
 smaller label of the ends; a collapse never joins two labels).  Frame-attached tension needs no
 transfer: it is re-evaluated from the geometry.
 
@@ -53,12 +53,12 @@ from dataclasses import dataclass, field, asdict
 import numpy as np
 from numba import njit
 
-from .geometry import cot_weight
-from .halfedge import HalfEdgeMesh
-from .remesh_correction import (N_CONSTRAINTS, ConstraintModel, correct_step, fold_and_angles, resample_fields,
+from solver.mesh.geometry import cot_weight
+from solver.mesh.halfedge import HalfEdgeMesh
+from solver.remesh.correction import (N_CONSTRAINTS, ConstraintModel, correct_step, fold_and_angles, resample_fields,
                                 solve_constraints)
-from .remesh_ops import N_STATS, STAT_NAMES, collapse_sweep, count_long_edges, flip_sweep, split_sweep
-from .sym3 import sym3_cofactors
+from solver.remesh.ops import N_STATS, STAT_NAMES, collapse_sweep, count_long_edges, flip_sweep, split_sweep
+from solver.mesh.sym3 import sym3_cofactors
 
 CORRECTIONS = ("full", "project", "off")
 GAP_NAMES = ("volume", "area", "total_mean_curvature", "energy")
@@ -116,7 +116,7 @@ class RemeshParams:
 class RemeshReport:
     """What one pass did.
 
-    ``counts``: operations (:data:`solver.remesh_ops.STAT_NAMES`); ``gaps``: relative changes
+    ``counts``: operations (:data:`solver.remesh.ops.STAT_NAMES`); ``gaps``: relative changes
     (after − before)/|before| of V, A_t, M_t, U; ``centroid_shift``: how far the pass moved the
     volume centroid [length]; ``quality``: the mesh after the pass (:func:`mesh_quality`);
     ``relax_scale``: the fraction of the relaxation step applied (1 unless capped or folding);
@@ -447,7 +447,7 @@ def remesh_to_target(X, faces, l_d: float, *, max_passes: int = 60, lam_relax: f
     Runs until ``quiet_passes`` consecutive passes change no connectivity (or ``max_passes``).
     Returns ``(X, faces, topology, reports)``.
     """
-    from .topology import build_topology
+    from solver.mesh.topology import build_topology
     params = RemeshParams(l_d=l_d, lam_relax=lam_relax, lam_acc=1.0, correction=correction,
                           min_angle_deg=min_angle_deg)
     rm = Remesher(params, kappa=kappa, pi0=pi0, v_ref=v_ref)
@@ -470,7 +470,7 @@ def remesh_to_target(X, faces, l_d: float, *, max_passes: int = 60, lam_relax: f
 
 @njit(cache=True)
 def stiffness_bound(X, E, O, A):
-    """Gershgorin bound ω_G = max_i (|Σ_j w_ij| + Σ_j |w_ij|) / A_i of D⁻¹L_cot (numerics.md §3.1).
+    """Gershgorin bound ω_G = max_i (|Σ_j w_ij| + Σ_j |w_ij|) / A_i of D⁻¹L_cot (docs/theory/numerics.md §3.1).
 
     w_ij = ½(cot α + cot β) over the two angles opposite edge ij; A_i the vertex areas.  It
     overestimates λ_max(D⁻¹L_cot) by a roughly constant factor (1.4–1.5 on icospheres), is never
@@ -499,7 +499,7 @@ class StepSizeTracker:
     """Cheap explicit-stability estimate after remeshing, calibrated on a full estimate.
 
     The full estimate (power iteration, ~80 force evaluations) gives dt_full on a mesh whose
-    Gershgorin bound is ω₀.  Modelling dt_crit = 2ξ/(Γ c ω + κ c² ω²) (numerics.md §3.1, ω the
+    Gershgorin bound is ω₀.  Modelling dt_crit = 2ξ/(Γ c ω + κ c² ω²) (docs/theory/numerics.md §3.1, ω the
     stiffest D⁻¹L_cot mode ≈ c ω_G) fixes c at the calibration; later meshes get
     dt(ω_G) from the same formula.  A new full estimate is taken when ω_G has moved by more than
     ``refresh`` (factor) from the calibration or after ``max_age`` cheap estimates.

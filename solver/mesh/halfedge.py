@@ -1,4 +1,4 @@
-"""A mutable half-edge mesh in flat numpy arrays, for remeshing (numerics.md §2.3).
+"""A mutable half-edge mesh in flat numpy arrays, for remeshing (docs/theory/numerics.md §2.3).
 
 Layout (all ``int64``; ``cap_*`` are capacities, dead entries hold ``-1``):
 
@@ -15,7 +15,7 @@ Layout (all ``int64``; ``cap_*`` are capacities, dead entries hold ``-1``):
 Operations append new elements at the high-water marks and leave holes where they delete;
 :meth:`HalfEdgeMesh.compact` renumbers everything densely (stable: surviving elements keep
 their relative order, new ones follow) so that a run is reproducible, and :meth:`dense_arrays`
-produces the face list and the :class:`~solver.topology.Topology` tables the force kernels
+produces the face list and the :class:`~solver.mesh.topology.Topology` tables the force kernels
 stream over, without any sort (O(F)).
 
 The fan of vertex ``v`` is walked with ``h = vh[v]; ...; h = hn[hn[h]] ^ 1`` until ``h`` is
@@ -26,8 +26,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .errors import MeshError
-from .topology import Topology
+from solver.errors import MeshError
+from solver.mesh.topology import Topology
 
 # invariant-check error codes (see :func:`check_invariants`)
 _MESSAGES = {

@@ -1,4 +1,4 @@
-"""Membrane viscosity (P1 Boussinesq–Scriven, physics.md §2.3) and the velocity solve (§2.4).
+"""Membrane viscosity (P1 Boussinesq–Scriven, docs/theory/model.md §2.3) and the velocity solve (§2.4).
 
 The discrete velocity equation is ``(xi*M + K) v = b`` with ``M = diag(A_i) ⊗ I3`` (lumped
 barycentric vertex areas), ``xi >= 0`` the friction coefficient and ``K`` the P1 finite-element
@@ -91,7 +91,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .sym3 import sym3_cofactors
+from solver.mesh.sym3 import sym3_cofactors
 
 # fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
 _FM = {"nsz", "arcp", "contract", "reassoc"}
@@ -750,7 +750,7 @@ class ViscousOperator:
 
     Parameters
     ----------
-    topology : solver.topology.Topology
+    topology : solver.mesh.topology.Topology
     eta_s, zeta_s : float >= 0
         Surface shear and dilatational viscosities [force·time/length].
 

@@ -3,7 +3,7 @@
 Conventions: vertices ``(N, 3) float64``; faces ``(F, 3) int64`` counter-clockwise seen from
 outside, so face normals point outward and the signed volume is positive.
 
-A doubly periodic flat patch (the planar-flow case, physics.md §4a) is stored with per-face
+A doubly periodic flat patch (the planar-flow case, docs/theory/model.md §4a) is stored with per-face
 corner shifts: the unwrapped position of corner ``c`` of face ``f`` is
 ``vertices[faces[f, c]] + face_shifts[f, c]``, where each shift is a combination of the lattice
 vectors ``(Lx, 0, 0)`` and ``(0, Ly, 0)``.  Its Euler characteristic is 0 (a torus).
@@ -15,9 +15,9 @@ from functools import cached_property
 
 import numpy as np
 
-from .errors import MeshError
-from .mesh_checks import check_arrays, check_combinatorics, check_geometry
-from .topology import Topology, build_topology
+from solver.errors import MeshError
+from solver.mesh.checks import check_arrays, check_combinatorics, check_geometry
+from solver.mesh.topology import Topology, build_topology
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""The extremes matrix (physics.md §6, issue #6): numerically extreme regimes, each run cheaply.
+"""The extremes matrix (docs/theory/model.md §6, issue #6): numerically extreme regimes, each run cheaply.
 
 Every row either **runs** and meets its closed form or invariant, or **stops** with a named
 :class:`~solver.errors.SolverError` (``truncated`` in the env) whose state is still finite and
@@ -32,7 +32,7 @@ the reason given there.
 
 Run: ``cellenv validate extremes`` (every row, the cellenv ones included; table; ``--json``;
 ``--set rows=mu0,dt-2x`` selects rows), ``python -m cellenv.extremes_rows [--json] [ROW ...]``
-(the same as a markdown table) or ``python -m solver.extremes [--json] [ROW ...]`` (the solver
+(the same as a markdown table) or ``python -m solver.validation.extremes [--json] [ROW ...]`` (the solver
 rows only).  The whole matrix takes about 10 s on one core.
 """
 from __future__ import annotations
@@ -45,9 +45,10 @@ from typing import Callable
 
 import numpy as np
 
-from . import analytic
-from .errors import MeshError, SolverError
-from .mesh_checks import check_combinatorics, check_geometry
+from solver.validation import analytic
+from solver.validation.result import CaseResult
+from solver.errors import MeshError, SolverError
+from solver.mesh.checks import check_combinatorics, check_geometry
 
 #: rows that fail today, with the reason (the tests mark them xfail(strict=True))
 KNOWN_GAPS: dict[str, str] = {}
@@ -182,7 +183,7 @@ def register_row(name: str, regime: str, expected: str, needs: str = "solver"):
 # ----------------------------------------------------------------------------------------------
 
 def state_defects(vertices, faces, *, euler: int = 2, face_shifts=None) -> list[str]:
-    """What is wrong with a state (non-finite coordinates, any :mod:`solver.mesh_checks` failure);
+    """What is wrong with a state (non-finite coordinates, any :mod:`solver.mesh.checks` failure);
     an empty list for a finite, closed, oriented, untangled mesh."""
     X = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces)
@@ -213,7 +214,7 @@ def _polarity(scene) -> np.ndarray:
 
 def _migrate(res: RowResult, scene, t_end=None, steps=None, tol=0.01, min_angle=50.0, expected=None):
     """Run a migrating cell and check the centroid speed along p̂ against the closed form."""
-    from .simulation import Simulation
+    from solver.simulation import Simulation
     sim = Simulation(scene)
     res.level, res.n_vertices = scene.level, sim.mesh.n_vertices
     c0 = sim.centroid.copy()
@@ -272,7 +273,7 @@ def _expect_stop(res: RowResult, sim, run: Callable[[], None], reasons=INSTABILI
 # ----------------------------------------------------------------------------------------------
 
 def _migration(**changes):
-    from .scene import preset
+    from solver.scene import preset
     return preset("migration", polarity=(0.0, 0.0, 1.0), **changes)
 
 
@@ -284,9 +285,9 @@ def row_mu0(res):
 
 @register_row("mu0-lagrangian", "μ = 0 with Lagrangian vertices and no remeshing", "named error")
 def row_mu0_lagrangian(res):
-    """Tangential vertex drift is undamped at μ = 0 (physics.md §6); without remeshing the mesh
+    """Tangential vertex drift is undamped at μ = 0 (docs/theory/model.md §6); without remeshing the mesh
     degrades until the fixed dt exceeds its stability limit."""
-    from .simulation import Simulation
+    from solver.simulation import Simulation
     res.run = "migration preset, level 3, mesh_motion = lagrangian, up to 50 τ"
     sim = Simulation(_migration(mesh_motion="lagrangian"))
     _expect_stop(res, sim, lambda: sim.run(t_end=50.0))
@@ -305,8 +306,8 @@ def row_xi0_viscous(res):
 
 @register_row("xi0-poiseuille", "ξ = 0 with viscosity: the A1 planar periodic patch", "closed form")
 def row_xi0_poiseuille(res):
-    from .scene import preset
-    from .simulation import Simulation
+    from solver.scene import preset
+    from solver.simulation import Simulation
     scene = preset("poiseuille")
     res.run = "poiseuille preset (12 × 24 regular lattice, η_s = 1, f = 0.01), 20 steps"
     sim = Simulation(scene)
@@ -323,7 +324,7 @@ def row_xi0_poiseuille(res):
 @register_row("xi0-inviscid-rejected", "μ = ξ = 0 (ill-posed: the velocity is undetermined)", "rejected")
 def row_xi0_inviscid(res):
     res.run = "Scene(xi=0, eta_s=0, zeta_s=0), and ξ = 0 with η_s = 0 < ζ_s"
-    from .scene import Scene
+    from solver.scene import Scene
     msgs = []
     for kw, name in (({"xi": 0.0}, "xi"), ({"xi": 0.0, "zeta_s": 1.0}, "eta_s")):
         try:
@@ -359,7 +360,7 @@ def row_gamma1_12(res):
 @register_row("gamma1-1.2-kappa0", "Γ₁ = 1.2Γ₀ with κ = 0: negative tension, nothing regularizes it",
               "named error")
 def row_gamma1_12_kappa0(res):
-    from .simulation import Simulation
+    from solver.simulation import Simulation
     res.run = "migration preset, Γ₁ = 1.2, κ = 0, level 3, up to 50 τ"
     sim = Simulation(_migration(gamma1=1.2, kappa=0.0))
     _expect_stop(res, sim, lambda: sim.run(t_end=50.0))
@@ -377,7 +378,7 @@ def row_zeta_1000(res):
 
 @register_row("level5-10242", "a 10242-vertex mesh (level 5)", "closed form")
 def row_level5(res):
-    from .simulation import Simulation
+    from solver.simulation import Simulation
     res.run = "migration preset, level 5, 20 steps"
     scene = _migration(level=5)
     sim = Simulation(scene)
@@ -394,7 +395,7 @@ def row_level5(res):
 
 
 def _explicit_limit(scene) -> float:
-    from .simulation import Simulation
+    from solver.simulation import Simulation
     return Simulation(scene).dt_stability
 
 
@@ -408,8 +409,8 @@ def row_dt_half(res):
 
 @register_row("dt-2x", "explicit dt = 2 × the stability estimate", "named error")
 def row_dt_double(res):
-    from .integrate import StabilityWarning
-    from .simulation import Simulation
+    from solver.stepping.integrate import StabilityWarning
+    from solver.simulation import Simulation
     scene = _migration()
     limit = _explicit_limit(scene)
     res.run = f"migration preset, level 3, dt = 2 × {limit:.4g}, up to 50 τ"
@@ -421,8 +422,8 @@ def row_dt_double(res):
 
 
 def _shear_row(res, rate):
-    from .scene import preset
-    from .simulation import Simulation
+    from solver.scene import preset
+    from solver.simulation import Simulation
     scene = preset("shear", shear_rate=rate)
     ca = rate * scene.xi * scene.radius ** 2 / scene.gamma0
     res.run = f"shear preset, q = {rate:g} (q ξR²/Γ₀ = {ca:g}, u_max ≈ {analytic.shear_deformation(rate, scene.xi, scene.radius, scene.gamma0, scene.kappa):.2g} l), up to 100 τ"
@@ -525,7 +526,6 @@ def case_extremes(levels=None, overrides=()):
 
     ``overrides``: only ``rows=NAME[,NAME...]`` (select rows); mesh levels are fixed per row.
     """
-    from .validation import CaseResult
     if levels:
         raise ValueError("the extremes case fixes the mesh level of each row: --level/--levels are not "
                          "allowed (select rows with --set rows=NAME,NAME)")
@@ -557,10 +557,10 @@ def markdown_table(results) -> str:
 
 
 def main(argv=None) -> int:
-    """``python -m solver.extremes [--json] [ROW ...]``: the markdown table; exit 1 if a row fails."""
+    """``python -m solver.validation.extremes [--json] [ROW ...]``: the markdown table; exit 1 if a row fails."""
     import argparse
     import json
-    p = argparse.ArgumentParser(prog="python -m solver.extremes", description="run the extremes matrix")
+    p = argparse.ArgumentParser(prog="python -m solver.validation.extremes", description="run the extremes matrix")
     p.add_argument("rows", nargs="*", help=f"rows to run (default: all): {', '.join(ROWS)}")
     p.add_argument("--json", action="store_true", help="one JSON object per row")
     args = p.parse_args(argv)

@@ -1,4 +1,4 @@
-"""Tangential relaxation and the gap correction of a remesh pass (numerics.md §1.2, §1.3).
+"""Tangential relaxation and the gap correction of a remesh pass (docs/theory/numerics.md §1.2, §1.3).
 
 Four global scalars are watched for artificial jumps (the "gaps" of the paper's A2 case): the
 enclosed volume V, the area A_t, the Jülicher total mean curvature M_t = Σ_e l_e θ_e / 2 and the
@@ -44,7 +44,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .geometry import exterior_angle
+from solver.mesh.geometry import exterior_angle
 
 
 # fastmath without nnan/ninf (NaN checks survive): FMA contraction and reassociation only
@@ -85,7 +85,7 @@ def _edge_pass(X, E, O, ox, oy, oz, theta, length, M, A):
         pby = lz * ex - lx * ez
         pbz = lx * ey - ly * ex
         le = math.sqrt(ex * ex + ey * ey + ez * ez)
-        # as solver.geometry.dihedral_pass: (N_A × N_B)·e = −l²(N_A·(x_l − x_i))
+        # as solver.mesh.geometry.dihedral_pass: (N_A × N_B)·e = −l²(N_A·(x_l − x_i))
         th = exterior_angle(-le * (pax * lx + pay * ly + paz * lz), pax * pbx + pay * pby + paz * pbz)
         theta[e] = th
         length[e] = le
@@ -212,7 +212,7 @@ def _face_pass(X, F, A, lam, wU, p_osm, ox, oy, oz, with_grad, d, VN, G):
 def _edge_gradients(X, E, O, theta, length, wU, G):
     """G[:, 2] += ∂M_t = Σ_e ½ ∂(l_e θ_e);  G[:, 3] += Σ_e (wU_i + wU_j) ∂(l_e θ_e)  (one pass).
 
-    Same formulas as :func:`solver.geometry.add_dihedral_gradient`, two weights at once.
+    Same formulas as :func:`solver.mesh.geometry.add_dihedral_gradient`, two weights at once.
     """
     for e in range(E.shape[0]):
         i = E[e, 0]
@@ -291,7 +291,7 @@ class ConstraintModel:
 
     Parameters
     ----------
-    faces, edges, edge_opposite : the dense mesh tables (:class:`solver.topology.Topology`).
+    faces, edges, edge_opposite : the dense mesh tables (:class:`solver.mesh.topology.Topology`).
     kappa, pi0, v_ref : the scene's energy parameters (``pi0 = 0``: no osmotic term).
     """
 
@@ -536,7 +536,7 @@ def correct_step(G, d, gap, cutoff=1e-13):
 
 def relaxation_step(X, F, lam, d=None, VN=None):
     """Tangential relaxation step ``λ (I − n nᵀ)(c − x)`` (module docstring), (N, 3)."""
-    from .topology import build_topology
+    from solver.mesh.topology import build_topology
     n = X.shape[0]
     d = np.empty((n, 3)) if d is None else d
     VN = np.empty((n, 3)) if VN is None else VN

@@ -1,0 +1,71 @@
+"""The named validation cases that ``cellenv validate`` runs.
+
+Cases (``CASES``):
+
+* ``sphere``      area, volume, total mean curvature, bending energy of icospheres vs 4πR², 4πR³/3,
+                  4πR, 8πκ; observed order ≈ 2 over the levels.
+* ``migration``   volume-centroid speed of a polarized sphere vs 2Γ₁R/(ξR² + 6ζ_s) (friction only
+                  by default; ``--set eta_s=1 --set zeta_s=1`` or the ``migration-viscous`` case adds
+                  viscosity); direction along p̂; order ≈ 2.
+* ``relaxation``  decay rate of a small l = 2 shape mode vs σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²).
+* ``poiseuille``  A1 planar flow, ξ = 0: v_max vs f L_y²/(32 η_s) and the RMS profile error.
+* ``shear``       A2 cell in simple shear: angular velocity vs q/2 and the exact force/torque
+                  identities; ``shear-viscous`` adds membrane viscosity.
+
+Slow cases (``SLOW_CASES``, run only when named, e.g. ``cellenv validate remesh-gaps``; each takes
+one to three minutes on one core):
+
+* ``remesh-gaps``     the paper's A2 experiment: a cell rotating in simple shear with dynamic
+                      remeshing (Lagrangian vertices), l_d ∈ {2, 1, 0.5}, λ ∈ {0.1, 0.01, 0.001},
+                      correction on/off; mean and spread of the per-pass relative gaps in V, A_t, M_t
+                      and U.  Targets: every mean gap ≤ 1e-5 at l_d ≤ 1, λ ≤ 0.01 with correction;
+                      the correction at least halves every mean gap.
+* ``migration-long``  a migrating cell with Lagrangian vertices and remeshing over two diameters:
+                      minimum angle ≥ 20°, edges within [0.5, 2] l_d, no invariant violated, mean
+                      speed within 2 % of 2Γ₁R/(ξR² + 6ζ_s), volume drift from remeshing < 1e-4.
+* ``extremes``        the extremes matrix (:mod:`solver.validation.extremes`, ~10 s): μ = 0, ξ = 0, κ = 0, Γ₁ > Γ₀,
+                      ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
+                      semi-implicit steps, env truncation, recordings of failing runs; ``--set
+                      rows=NAME,NAME`` selects rows.
+"""
+from __future__ import annotations
+
+import warnings
+
+from solver.validation.cases import (case_migration, case_migration_long, case_poiseuille, case_relaxation,
+                                     case_remesh_gaps, case_shear, case_sphere)
+from solver.validation.extremes import case_extremes
+
+CASES = {
+    "sphere": case_sphere,
+    "migration": case_migration,
+    "migration-viscous": lambda levels=None, overrides=(): case_migration(levels, overrides, viscous=True),
+    "relaxation": case_relaxation,
+    "poiseuille": case_poiseuille,
+    "shear": case_shear,
+    "shear-viscous": lambda levels=None, overrides=(): case_shear(levels, overrides, viscous=True),
+}
+
+#: cases that take minutes; run only when named (``run_cases(None)`` and a bare
+#: ``cellenv validate`` use :data:`CASES`)
+SLOW_CASES = {
+    "remesh-gaps": case_remesh_gaps,
+    "migration-long": case_migration_long,
+    "extremes": case_extremes,
+}
+
+
+def run_cases(names=None, levels=None, overrides=()):
+    """Run the named cases (default: every case in :data:`CASES`, not the :data:`SLOW_CASES`)
+    and return their :class:`CaseResult` list."""
+    names = list(names or CASES)
+    known = {**CASES, **SLOW_CASES}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"unknown validation case(s) {unknown}: allowed are {', '.join(known)}")
+    out = []
+    for n in names:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out.append(known[n](levels, overrides))
+    return out
