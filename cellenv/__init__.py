@@ -10,8 +10,8 @@ works with the default ``fork`` start method.
 """
 from solver import __version__
 
-from .envs import ensure_fork_safe_numba as _ensure_fork_safe_numba
-from .envs import register_envs as _register_envs
+from cellenv.envs import ensure_fork_safe_numba as _ensure_fork_safe_numba
+from cellenv.envs import register_envs as _register_envs
 
 _ensure_fork_safe_numba()
 _register_envs()

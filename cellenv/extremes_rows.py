@@ -133,7 +133,7 @@ def _recording_row(res, scene, tension=None, reasons=INSTABILITY_REASONS, steps=
     named and stored, every frame of both files loads back and is finite, the last mesh clean."""
     from solver import Simulation
 
-    from .recording import load_trajectory, record_simulation_run
+    from cellenv.recording import load_trajectory, record_simulation_run
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = Simulation(scene, tension=tension)

@@ -3,7 +3,7 @@
     python examples/readme_figure.py                      # writes docs/cell-migration.png
     python examples/readme_figure.py --out fig.png --seed 3
 
-Three snapshots (start, halfway, arrival) rendered offscreen by cellenv.render (membrane
+Three snapshots (start, halfway, arrival) rendered offscreen by cellenv.envs.render (membrane
 coloured by surface tension Γ: blue low at the front, red high at the rear; grey disc: start,
 green: target, dark line: the centroid's path) and the distance to the target against time.
 """
@@ -19,7 +19,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import cellenv  # noqa: E402,F401
-from cellenv.baseline import PolarityController  # noqa: E402
+from cellenv.envs.baseline import PolarityController  # noqa: E402
 
 
 def run_episode(seed: int, size: int = 320):

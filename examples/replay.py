@@ -30,7 +30,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from cellenv.recording import RecordingFormatError, load_trajectory  # noqa: E402
-from cellenv.replay import summarize  # noqa: E402
+from cellenv.cli.replay import summarize  # noqa: E402
 from solver.validation.analytic import migration_speed  # noqa: E402
 
 

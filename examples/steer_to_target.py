@@ -25,7 +25,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import cellenv  # noqa: E402,F401  (registers cellenv/CellMigration-v0)
-from cellenv.baseline import PolarityController, ZeroController, evaluate_controller  # noqa: E402
+from cellenv.envs.baseline import PolarityController, ZeroController, evaluate_controller  # noqa: E402
 
 
 def one_episode(seed: int, frames: str | None, every: int, record: str | None = None,

@@ -27,7 +27,7 @@ Output in ``--out`` (default ``runs/ppo``):
 * ``learning_curve.json`` — the training episodes (timesteps, return, length, success);
 * ``evaluation.json`` — success rate and mean time-to-target [τ] of the trained policy
   (deterministic), a uniformly random policy and the scripted
-  :class:`cellenv.baseline.PolarityController`, on held-out seeds (default 10000..10019);
+  :class:`cellenv.envs.baseline.PolarityController`, on held-out seeds (default 10000..10019);
   training episodes come from the RNG streams seeded with ``seed .. seed + n_envs − 1``.
 """
 from __future__ import annotations
@@ -49,7 +49,7 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 import cellenv  # noqa: E402,F401  (registers cellenv/CellMigration-v0; selects a fork-safe numba layer)
-from cellenv.baseline import PolarityController, evaluate_controller  # noqa: E402
+from cellenv.envs.baseline import PolarityController, evaluate_controller  # noqa: E402
 from cellenv.envs import ENV_ID  # noqa: E402
 
 DEFAULT_TIMESTEPS = 300_000
@@ -72,7 +72,7 @@ class PolicyObservation(gym.ObservationWrapper):
     zeros).  The target in polar form carries the same information as ``t`` but keeps the
     direction at full scale close to the target, where ``t`` itself shrinks to ~0 (a policy fed
     ``t`` slows down there and can stall a few l short).  The last 3 entries point along t, so
-    :class:`cellenv.baseline.PolarityController` works on this observation unchanged.
+    :class:`cellenv.envs.baseline.PolarityController` works on this observation unchanged.
     """
 
     def __init__(self, env: gym.Env):

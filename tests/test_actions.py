@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import solver
-from cellenv.actions import (HarmonicsCodec, InvalidActionError, PatchesCodec, PolarityCodec, make_codec,
+from cellenv.envs.actions import (HarmonicsCodec, InvalidActionError, PatchesCodec, PolarityCodec, make_codec,
                              real_harmonic_index, real_harmonics)
-from cellenv.observations import fixed_directions, volume_centroid
+from cellenv.envs.observations import fixed_directions, volume_centroid
 
 CODECS = [("polarity", {}), ("harmonics", {}), ("harmonics", {"degree": 4}), ("patches", {}),
           ("patches", {"n_patches": 12, "width": 8.0})]

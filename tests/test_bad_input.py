@@ -482,7 +482,7 @@ def test_unknown_kwarg_through_gymnasium_make_names_it():
 ], ids=["nan", "inf", "-inf", "shape (2,)", "shape (2, 3)", "None", "str", "str array", "numeric str array",
         "complex array", "complex list", "complex objects", "ragged"])
 def test_bad_actions_raise_invalid_action_error_and_leave_the_episode_usable(env, action, needle):
-    from cellenv.actions import InvalidActionError
+    from cellenv.envs.actions import InvalidActionError
     t0, steps = env.sim.time, env.sim.step_count
     with pytest.raises(InvalidActionError, match=needle):
         env.step(action)
@@ -494,7 +494,7 @@ def test_bad_actions_raise_invalid_action_error_and_leave_the_episode_usable(env
 @pytest.mark.filterwarnings("error")          # no ComplexWarning: the action is never cast
 @pytest.mark.parametrize("codec", ["polarity", "harmonics", "patches"])
 def test_complex_actions_are_rejected_by_every_codec(codec):
-    from cellenv.actions import InvalidActionError, make_codec
+    from cellenv.envs.actions import InvalidActionError, make_codec
     c = make_codec(codec)
     with pytest.raises(InvalidActionError, match=rf"{codec} action must be real numbers, got complex entries"):
         c.decode(np.full(c.dim, 0.1 + 0.5j))

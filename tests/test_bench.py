@@ -13,9 +13,9 @@ import pytest
 
 import solver
 from cellenv import cli
-from cellenv.bench import VARIANTS, available_steppers, bench_step
-from cellenv.bench_tradeoff import CASES, THRESHOLDS, bench_tradeoff, pareto_front, presets_from, seeded_sphere
-from cellenv.reference_step import ReferenceStep, edge_tables
+from cellenv.bench.step import VARIANTS, available_steppers, bench_step
+from cellenv.bench.tradeoff import CASES, THRESHOLDS, bench_tradeoff, pareto_front, presets_from, seeded_sphere
+from cellenv.bench.reference_step import ReferenceStep, edge_tables
 
 SEMI = "semi-implicit" in available_steppers()
 

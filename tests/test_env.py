@@ -11,8 +11,8 @@ from gymnasium.utils.env_checker import check_env
 
 import cellenv
 import solver
-from cellenv.actions import InvalidActionError
-from cellenv.baseline import PolarityController, ZeroController, evaluate_controller
+from cellenv.envs.actions import InvalidActionError
+from cellenv.envs.baseline import PolarityController, ZeroController, evaluate_controller
 from cellenv.envs import ENV_ID, MAX_EPISODE_STEPS, CellMigrationEnv
 
 INF_BOUNDS = "ignore:.*Box observation space.*infinity"

@@ -80,7 +80,7 @@ def test_train_ppo_smoke(tp, tmp_path):
 
 def test_policy_observation_is_the_flat_observation_in_radius_units_and_polar_target(tp):
     """[centroid/R, shape − 1, |t|/R, t̂] from the env's own info, at reset and after steps."""
-    from cellenv.baseline import PolarityController
+    from cellenv.envs.baseline import PolarityController
 
     env = tp.make_env()
     raw = env.unwrapped

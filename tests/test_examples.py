@@ -225,7 +225,7 @@ def test_sweep_rejects_bad_input_naming_it(args, words, capsys):
 # ------------------------------------------------------------------------------------------------
 
 def test_steer_to_target_reaches_it_and_records(tmp_path):
-    from cellenv.replay import verify
+    from cellenv.cli.replay import verify
     text = ok(run_example("steer_to_target.py", "--record", tmp_path / "steer", cwd=tmp_path))
     m = re.search(r"reached the target after (\d+) actions, t = ([\d.]+) τ", text)
     assert m, text

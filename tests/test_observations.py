@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import solver
-from cellenv.observations import ShapeDescriptor, fixed_directions, volume_centroid
+from cellenv.envs.observations import ShapeDescriptor, fixed_directions, volume_centroid
 
 
 @pytest.mark.parametrize("k", [12, 42, 162, 100, 7])

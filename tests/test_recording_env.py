@@ -6,7 +6,7 @@ import pytest
 
 import solver
 from cellenv.recording import RecordTrajectory, load_trajectory
-from cellenv.replay import verify
+from cellenv.cli.replay import verify
 
 
 class StandIn(gym.Env):

@@ -328,7 +328,7 @@ def test_manual_remesh_of_a_scene_without_remeshing():
 def test_remesh_validation_cases_run_small(tmp_path):
     """The slow cases' machinery on a small grid (the full cases: ``cellenv validate remesh-gaps``
     and ``migration-long``, one to two minutes each)."""
-    from cellenv.validation_plots import write_plots
+    from cellenv.cli.validation_plots import write_plots
     from solver.validation.cases import case_migration_long, case_remesh_gaps
     from solver.validation.registry import CASES, SLOW_CASES
     assert {"remesh-gaps", "migration-long"} <= set(SLOW_CASES) and not set(SLOW_CASES) & set(CASES)

@@ -4,9 +4,9 @@
   surface-tension pattern (``gymnasium.make("cellenv/CellMigration-v0")`` after ``import cellenv``,
   or ``gymnasium.make("cellenv:cellenv/CellMigration-v0")`` without it).
 """
-from .cell_migration import CellMigrationEnv
-from .forksafe import ensure_fork_safe_numba
-from .presets import ENV_PRESETS, env_preset
+from cellenv.envs.cell_migration import CellMigrationEnv
+from cellenv.envs.forksafe import ensure_fork_safe_numba
+from cellenv.envs.presets import ENV_PRESETS, env_preset
 
 ENV_ID = "cellenv/CellMigration-v0"
 MAX_EPISODE_STEPS = 400            # 80 τ of simulated time at the default 0.2 τ per action

@@ -14,9 +14,9 @@ from gymnasium import spaces
 import solver
 from solver.stepping.integrate import StabilityWarning
 
-from ..actions import ActionCodec, make_codec, real_harmonics
-from ..observations import ShapeDescriptor, volume_centroid
-from .presets import env_preset
+from cellenv.envs.actions import ActionCodec, make_codec, real_harmonics
+from cellenv.envs.observations import ShapeDescriptor, volume_centroid
+from cellenv.envs.presets import env_preset
 
 OBSERVATION_MODES = ("dict", "flat")
 #: the keys ``reset(options=...)`` understands
@@ -115,7 +115,7 @@ class CellMigrationEnv(gym.Env):
     2Γ₁R/(ξR² + 6ζ_s).  Each action sets the tension pattern for ``substeps`` solver steps.
 
     **Action** — ``Box(-1, 1, (dim,), float32)``, decoded by an action codec
-    (:mod:`cellenv.actions`) into a per-vertex tension field, re-evaluated from the current
+    (:mod:`cellenv.envs.actions`) into a per-vertex tension field, re-evaluated from the current
     geometry at every solver step (it follows the centroid):
 
     * ``"polarity"`` (default, dim 3): a = polarity vector p; Γ = Γ₀ − ΔΓ p·r̂ (|p| clipped to 1);
@@ -127,7 +127,7 @@ class CellMigrationEnv(gym.Env):
 
     **Action bound** — every codec guarantees Γ₀ − ΔΓ ≤ Γ_i ≤ Γ₀ + ΔΓ on every vertex; ΔΓ =
     ``max_delta`` (default 0.5, must be < Γ₀), so Γ ∈ [0.5, 1.5] > 0.  Entries outside [−1, 1]
-    are clipped; a wrong shape or NaN/inf raises :class:`cellenv.actions.InvalidActionError`.
+    are clipped; a wrong shape or NaN/inf raises :class:`cellenv.envs.actions.InvalidActionError`.
 
     **Observation** — ``Dict`` (``observation_mode="dict"``, float32):
 
@@ -153,7 +153,7 @@ class CellMigrationEnv(gym.Env):
     actions ≈ 84 τ; TimeLimit) or when the solver fails: ``info["failure"]`` (reason, message,
     step, time, diagnostics) then describes it and the observation is the last valid state
     (``step()`` then raises ``ResetNeeded`` until ``reset()``).  The scripted polarity controller
-    (:mod:`cellenv.baseline`) reaches the target on 20/20 seeds in 45.8 τ (219 actions, at most
+    (:mod:`cellenv.envs.baseline`) reaches the target on 20/20 seeds in 45.8 τ (219 actions, at most
     261) on average; a zero action never moves the cell (0/20).
 
     **Presets** (:mod:`cellenv.envs.presets`) — ``"fast"`` (642 vertices, no viscosity, dt = 0.8×
@@ -162,7 +162,7 @@ class CellMigrationEnv(gym.Env):
     substeps; ≈ 5 env steps/s) for analysis.  Each action lasts ``action_period`` = 0.2 τ
     (substeps = ceil(action_period/dt)) unless ``substeps`` is given.
 
-    Other keyword arguments: ``codec`` (name or :class:`~cellenv.actions.ActionCodec`),
+    Other keyword arguments: ``codec`` (name or :class:`~cellenv.envs.actions.ActionCodec`),
     ``codec_options`` (dict), ``max_delta`` (ΔΓ), ``scene`` (dict of ``solver.Scene`` overrides
     applied to the preset's, or a Scene used as the base; its Γ₁ is ignored), ``level``, ``dt``
     (explicit step, also read from ``scene``; above the stability estimate it warns with
@@ -437,7 +437,7 @@ class CellMigrationEnv(gym.Env):
             return None
         if self.sim is None:
             raise gym.error.ResetNeeded("call reset() before render()")
-        from ..render import render_cell
+        from cellenv.envs.render import render_cell
         return render_cell(np.asarray(self.sim.vertices), self._faces, self.sim.tension_values,
                            tension_range=self.codec.bounds, target=self.target, start=self.start,
                            path=np.asarray(self._path), centroid=self._centroid, radius=self.radius,

@@ -16,8 +16,8 @@ import warnings
 
 import numpy as np
 
-from .recording import RecordingFormatError, load_trajectory
-from .recording.loaders import sniff
+from cellenv.recording import RecordingFormatError, load_trajectory
+from cellenv.recording.loaders import sniff
 
 
 def summarize(traj) -> dict:
@@ -41,8 +41,8 @@ def to_rerun(src, out) -> dict:
     """Convert an MCAP recording ``src`` into the rerun file ``out``."""
     from mcap.reader import make_reader
 
-    from .recording.mcap_sink import STATE_TOPIC
-    from .recording.writer import FrameWriter
+    from cellenv.recording.mcap_sink import STATE_TOPIC
+    from cellenv.recording.writer import FrameWriter
     traj = load_trajectory(src)                       # validates the file, gives metadata
     if traj.format != "mcap":
         raise RecordingFormatError(src, "is already a rerun recording; --to-rerun converts MCAP files")

@@ -5,7 +5,7 @@ unit vector from the centroid to the target, clipped to norm 1), which drives th
 the target at up to 0.2 l/τ.  :func:`evaluate_controller` runs any controller over a list of
 seeds and reports the success rate and the mean time-to-target::
 
-    from cellenv.baseline import PolarityController, evaluate_controller
+    from cellenv.envs.baseline import PolarityController, evaluate_controller
     result = evaluate_controller(PolarityController(), seeds=range(20))
     print(result["success_rate"], result["mean_time_to_target"])
 """

@@ -46,7 +46,7 @@ def _print_table(rows, out=None):
 
 
 def cmd_validate(args) -> int:
-    from . import extremes_rows  # noqa: F401  (adds the env and recording rows to the extremes case)
+    from cellenv import extremes_rows  # noqa: F401  (adds the env and recording rows to the extremes case)
     from solver.validation.registry import CASES, run_cases
     names = args.cases or [c for c in CASES]
     levels = args.levels or ([args.level] if args.level is not None else None)
@@ -64,7 +64,7 @@ def cmd_validate(args) -> int:
     else:
         _print_table(rows)
     if args.plots:
-        from .validation_plots import write_plots
+        from cellenv.cli.validation_plots import write_plots
         paths = write_plots(results, args.plots)
         if not args.json:
             for p in paths:
@@ -77,7 +77,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .run import run_scene
+    from cellenv.cli.run import run_scene
     try:
         summary = run_scene(args.scene, args.out, steps=args.steps, t_end=args.t_end,
                             overrides=args.set or [], every=args.every, progress=not args.quiet,
@@ -90,7 +90,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from .replay import main as replay_main
+    from cellenv.cli.replay import main as replay_main
     return replay_main(args)
 
 
@@ -98,13 +98,13 @@ def cmd_bench(args) -> int:
     stream = sys.stderr if args.json else sys.stdout
     try:
         if args.bench == "step":
-            from .bench import bench_step, step_table
+            from cellenv.bench.step import bench_step, step_table
             result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants,
                                 steppers=args.steppers, stream=stream, budget_s=args.budget, plots=args.plots)
             if not args.json:
                 print(step_table(result))
         else:
-            from .bench_tradeoff import bench_tradeoff, print_report
+            from cellenv.bench.tradeoff import bench_tradeoff, print_report
             result = bench_tradeoff(quick=args.quick, seeds=args.seeds, levels=args.levels, cases=args.cases,
                                     steppers=args.steppers, max_point_s=args.max_point_s, plots=args.plots,
                                     stream=stream)

@@ -2,7 +2,7 @@
 
 For each scene (``VARIANTS``: the ``migration`` preset with friction only, the same with
 Boussinesq–Scriven viscosity η_s = ζ_s = 1, and the ``shear`` preset), each stepper and each mesh
-level, a :class:`solver.Simulation` and a :class:`cellenv.reference_step.ReferenceStep` of the same
+level, a :class:`solver.Simulation` and a :class:`cellenv.bench.reference_step.ReferenceStep` of the same
 physics start from the same state and are stepped alternately in one process (interleaved, the
 order swapped every pair, so machine noise hits both).  Reported per row: median / min / p90 ms per
 step, vertex-steps per second, the reference's median, the ratio reference ms / solver ms (of the medians,
@@ -29,7 +29,7 @@ import numpy as np
 
 import solver
 
-from .reference_step import ReferenceStep
+from cellenv.bench.reference_step import ReferenceStep
 
 #: scene name -> (preset, overrides)
 VARIANTS = {

@@ -38,7 +38,7 @@ import solver
 from solver.validation import analytic
 from solver.mesh.mesh import icosphere
 from solver.validation.cases import p2_amplitude
-from .bench import resolve_steppers
+from cellenv.bench.step import resolve_steppers
 
 CASES = ("migration", "relaxation")
 THRESHOLDS = (("fast", 0.05), ("balanced", 0.01), ("accurate", 0.002))

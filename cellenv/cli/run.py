@@ -36,7 +36,7 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
               resume=None, **recorder_options) -> dict:
     """Run preset ``name`` (or continue the checkpoint ``resume``), record it into ``out_dir``;
     return a summary dict."""
-    from .recording import load_trajectory, record_simulation_run
+    from cellenv.recording import load_trajectory, record_simulation_run
     from solver import Simulation
     if every < 1:
         raise ValueError(f"--every {every} is invalid: allowed is an integer >= 1")

@@ -349,7 +349,7 @@ class PatchesCodec(ActionCodec):
 
     def __init__(self, directions=None, n_patches: int | None = None, width: float = 4.0,
                  gamma0: float = 1.0, max_delta: float = 0.5):
-        from .observations import fixed_directions
+        from cellenv.envs.observations import fixed_directions
         if directions is None:
             integer = isinstance(n_patches, numbers.Integral) and not isinstance(n_patches, (bool, np.bool_))
             if n_patches is not None and not (integer and n_patches >= 1):
