@@ -6,7 +6,7 @@ membrane viscosity, no osmotic pass when ``osmotic`` is False, no flow evaluatio
 quiescent environment).
 
 Units (docs/theory/model.md §1.5, §5): length l (cell radius R = 10 l), tension Γ₀ = 1, time
-τ = 2ξl²/Γ₀ (= η_s l/Γ₀ when ξ = η_s/2l²), energy Γ₀ l².
+τ = 2ξl²/Γ₀ (= η_s/Γ₀, the paper's μl/Γ₀ with η_s = μl), energy Γ₀ l².
 
 ==========  =======  =================================================================
 field       default  meaning

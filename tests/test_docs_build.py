@@ -65,7 +65,7 @@ def test_api_reference_documents_the_public_names(built):
         assert name in solver.__all__, name
         assert f'id="solver.{name}"' in api, f"solver.{name} is not in the API reference"
     env_api = (built / "api/cellenv.html").read_text(encoding="utf-8")
-    for anchor in ("cellenv.envs.cell_migration.CellMigrationEnv", "cellenv.actions.make_codec",
+    for anchor in ("cellenv.envs.cell_migration.CellMigrationEnv", "cellenv.envs.actions.make_codec",
                    "cellenv.recording.Recorder", "cellenv.recording.RecordTrajectory",
                    "cellenv.recording.load_trajectory"):
         assert f'id="{anchor}"' in env_api, anchor

@@ -66,7 +66,8 @@ def shear_angular_velocity(rate: float) -> np.ndarray:
 
 
 def shear_deformation(rate: float, xi: float, radius: float, gamma0: float, kappa: float) -> float:
-    """Peak l = 2 deformation u_max = qξR⁴/(8(Γ₀R² + 6κ)) of a sphere in simple shear (§4c.3)."""
+    """Peak relative l = 2 deformation u_max/R = qξR⁴/(8(Γ₀R² + 6κ)) of a sphere in simple shear
+    (dimensionless; docs/theory/model.md §4c.3)."""
     return rate * xi * radius ** 4 / (8.0 * (gamma0 * radius ** 2 + 6.0 * kappa))
 
 

@@ -246,9 +246,9 @@ def case_relaxation(levels=None, overrides=()):
 GAP_QUANTITIES = ("volume", "area", "total_mean_curvature", "energy")
 GAP_LABELS = {"volume": "V", "area": "A_t", "total_mean_curvature": "M_t", "energy": "U"}
 #: shear rate of the remesh-gaps case [1/τ].  The paper's q = 1/τ would stretch the cell by
-#: u_max = qξR⁴/(8(Γ₀R² + 6κ)) ≈ 6 l, 60 % of R (docs/theory/model.md §4c.3), not "rotate keeping its
-#: shape"; q = 0.05/τ keeps u_max ≈ 0.3 l (3 % of R, reached after the l = 2 relaxation time
-#: ≈ 12 τ) while the rotation (Ω = q/2) and the l = 2 strain move the Lagrangian vertices fast
+#: u_max/R = qξR⁴/(8(Γ₀R² + 6κ)) ≈ 5.9 (docs/theory/model.md §4c.3), not "rotate keeping its
+#: shape"; at q = 0.05/τ the steady deformation is u_max/R ≈ 0.29 (≈ 3 l), approached only over the
+#: l = 2 relaxation time ≈ 12 τ, while the rotation (Ω = q/2) and the l = 2 strain move the Lagrangian vertices fast
 #: enough for the displacement trigger (0.1 l_d) to fire every ≈ 0.4 l_d τ: the twelve passes per
 #: run cost 2 τ at l_d = 0.5, where the explicit step is ≈ 2e-4 τ (the `shear` preset's
 #: q = 0.0017 would need thirty times longer).

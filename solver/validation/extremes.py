@@ -426,7 +426,7 @@ def _shear_row(res, rate):
     from solver.simulation import Simulation
     scene = preset("shear", shear_rate=rate)
     ca = rate * scene.xi * scene.radius ** 2 / scene.gamma0
-    res.run = f"shear preset, q = {rate:g} (q ξR²/Γ₀ = {ca:g}, u_max ≈ {analytic.shear_deformation(rate, scene.xi, scene.radius, scene.gamma0, scene.kappa):.2g} l), up to 100 τ"
+    res.run = f"shear preset, q = {rate:g} (q ξR²/Γ₀ = {ca:g}, u_max/R ≈ {analytic.shear_deformation(rate, scene.xi, scene.radius, scene.gamma0, scene.kappa):.2g}), up to 100 τ"
     sim = Simulation(scene)
     _expect_stop(res, sim, lambda: sim.run(t_end=100.0), reasons=SHEAR_REASONS)
 
