@@ -317,19 +317,86 @@ def test_same_step_autoreset_reports_final_info():
     venv.close()
 
 
-def test_async_workers_survive_numba_openmp_and_fork():
-    """docs/theory/numerics.md §7: a parallel numba kernel in the parent, then fork-based workers that run one."""
+_PARALLEL_KERNEL = """
+    import numba, numpy as np
+
+    @numba.njit(parallel=True)
+    def kernel(n):
+        s = 0.0
+        for i in numba.prange(n):
+            s += np.sqrt(i)
+        return s
+"""
+
+
+def _with_parallel_kernel(code: str) -> str:
+    return textwrap.dedent(_PARALLEL_KERNEL) + textwrap.dedent(code)
+
+
+def test_import_leaves_numba_threading_configuration_alone():
+    """issue #12: importing cellenv must not change the process's numba threading layer."""
     r = _run_python("""
-        import numba, numpy as np
+        import os, numba
+        before = (str(numba.config.THREADING_LAYER), os.environ.get("NUMBA_THREADING_LAYER"))
         import cellenv, gymnasium as gym
+        env = gym.make("cellenv/CellMigration-v0")
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        after = (str(numba.config.THREADING_LAYER), os.environ.get("NUMBA_THREADING_LAYER"))
+        print(before == after, after)
+    """)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.split()[0] == "True", r.stdout
 
-        @numba.njit(parallel=True)
-        def kernel(n):
-            s = 0.0
-            for i in numba.prange(n):
-                s += np.sqrt(i)
-            return s
 
+def test_users_threaded_parallel_numba_code_runs_after_import():
+    """Two Python threads launching parallel kernels at once: fine under OpenMP/TBB, but numba's
+    workqueue layer (which cellenv used to force) aborts the process with "Concurrent access"."""
+    r = _run_python(_with_parallel_kernel("""
+        import threading
+        import cellenv
+        kernel(1000)
+        layer = numba.threading_layer()
+        if layer == "workqueue":
+            print("SKIP", layer); raise SystemExit(0)
+        def work():
+            for _ in range(200):
+                kernel(20000)
+        threads = [threading.Thread(target=work) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        print("OK", layer)
+    """))
+    if "SKIP" in r.stdout:
+        pytest.skip("neither OpenMP nor TBB is available to numba here")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("OK")
+
+
+def test_async_workers_survive_a_parallel_kernel_in_the_parent():
+    """docs/theory/numerics.md §7: the parent ran a parallel kernel (OpenMP when available), then
+    fork-based workers run cellenv (serial kernels only): no thread pool in the child, no abort."""
+    r = _run_python(_with_parallel_kernel("""
+        import cellenv, gymnasium as gym
+        kernel(100000)
+        venv = gym.make_vec("cellenv/CellMigration-v0", num_envs=2, vectorization_mode="async")
+        venv.reset(seed=0)
+        for _ in range(5):
+            venv.step(venv.action_space.sample())
+        venv.close()
+        print("OK", numba.threading_layer())
+    """))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("OK")
+
+
+def test_opt_in_makes_user_parallel_kernels_in_fork_workers_safe():
+    """A user's wrapper running parallel kernels in fork-based workers needs the explicit opt-in."""
+    r = _run_python(_with_parallel_kernel("""
+        import cellenv, gymnasium as gym
+        print("opt-in", cellenv.envs.ensure_fork_safe_numba())
         kernel(100000)
 
         class ParallelKernel(gym.Wrapper):
@@ -344,8 +411,9 @@ def test_async_workers_survive_numba_openmp_and_fork():
             venv.step(venv.action_space.sample())
         venv.close()
         print("OK", numba.threading_layer())
-    """)
+    """))
     assert r.returncode == 0, r.stdout + r.stderr
+    assert "opt-in selected" in r.stdout
     assert "OK workqueue" in r.stdout
 
 
@@ -360,7 +428,7 @@ def test_a_users_threading_layer_choice_is_respected():
 
 @pytest.mark.slow
 def test_without_the_fix_fork_workers_die():
-    """Control for the test above: the opt-out reproduces the pitfall where GNU OpenMP is present."""
+    """Control for the opt-in test: without it the pitfall reproduces where GNU OpenMP is present."""
     r = _run_python("""
         import numba, numpy as np
         import cellenv, gymnasium as gym
@@ -385,7 +453,7 @@ def test_without_the_fix_fork_workers_die():
                 venv.step(venv.action_space.sample())
         except EOFError:
             print("DIED")
-    """, CELLENV_KEEP_NUMBA_THREADING="1")
+    """)
     if "SKIP" in r.stdout:
         pytest.skip("numba's OpenMP layer is not available here")
     assert "DIED" in r.stdout

@@ -1,20 +1,19 @@
-"""Make fork-based ``AsyncVectorEnv`` workers safe next to numba (docs/theory/numerics.md §7).
+"""Fork safety of vector envs next to numba, without touching the process's numba configuration.
 
-If a numba ``parallel=True`` kernel has run in a process under numba's default OpenMP layer
-(GNU libgomp), a child created by ``fork()`` that runs a parallel kernel dies with
-``Terminating: fork() called from a process already using GNU OpenMP, this is unsafe.`` and the
-parent of an ``AsyncVectorEnv`` sees ``EOFError``.  Linux defaults to ``fork`` for
-``gymnasium.make_vec(..., vectorization_mode="async")``, so importing :mod:`cellenv` selects
-numba's fork-safe ``workqueue`` threading layer, unless
+cellenv's own kernels are serial (no ``parallel=True``; on 2 cores it did not pay,
+docs/theory/numerics.md §7), so a fork-based ``AsyncVectorEnv`` worker that only runs cellenv never
+starts a thread pool and is safe under any numba threading layer, even after the parent ran a
+parallel kernel under GNU OpenMP.  ``import cellenv`` therefore changes nothing in numba: a user's
+own threaded parallel code keeps numba's default layer (``workqueue``, which numba falls back to
+without OpenMP/TBB, aborts with "Concurrent access" when two Python threads launch kernels).
 
-* the user chose a layer (``NUMBA_THREADING_LAYER`` set, or ``numba.config.THREADING_LAYER``
-  changed from ``"default"``), or
-* ``CELLENV_KEEP_NUMBA_THREADING=1`` is set (opt out), or
-* numba's thread pool has already started (too late to change; a warning explains the
-  alternative: ``vector_kwargs={"context": "forkserver"}``).
+Only when *the user's* code runs parallel numba kernels inside fork-based workers (a wrapper, a
+callback) after the parent used the OpenMP layer does the child die with ``Terminating: fork()
+called from a process already using GNU OpenMP``.  For that case, opt in explicitly:
 
-On 2 cores the layers do not differ in speed for this project (``parallel=True`` did not pay,
-docs/architecture.md §5), so the change costs nothing.
+* :func:`ensure_fork_safe_numba` before numba's first parallel kernel (selects ``workqueue`` for
+  this process and its children), or
+* ``gymnasium.make_vec(..., vector_kwargs={"context": "forkserver"})`` (no global change at all).
 """
 from __future__ import annotations
 
@@ -25,9 +24,12 @@ FORK_SAFE_LAYER = "workqueue"
 
 
 def ensure_fork_safe_numba() -> str:
-    """Select a fork-safe numba threading layer if that is still possible; return what was done.
+    """Opt in: select numba's fork-safe ``workqueue`` threading layer for this process, if still possible.
 
-    Returns one of ``"selected"``, ``"user-choice"``, ``"opted-out"``, ``"already-running"``.
+    Not called by ``import cellenv``.  Returns one of ``"selected"``, ``"user-choice"`` (a layer was
+    already chosen through ``NUMBA_THREADING_LAYER`` or ``numba.config``), ``"opted-out"``
+    (``CELLENV_KEEP_NUMBA_THREADING=1``) or ``"already-running"`` (numba's thread pool has started:
+    too late; a warning names the alternative if it runs OpenMP).
     """
     if os.environ.get("CELLENV_KEEP_NUMBA_THREADING", "") not in ("", "0"):
         return "opted-out"
@@ -44,11 +46,11 @@ def ensure_fork_safe_numba() -> str:
         except ValueError:
             layer = "unknown"
         if layer == "omp":
-            warnings.warn("numba's OpenMP thread pool was started before cellenv was imported; fork-based "
-                          "AsyncVectorEnv workers that run parallel numba kernels may die. Import cellenv "
-                          "first, set NUMBA_THREADING_LAYER=workqueue, or pass "
+            warnings.warn("numba's OpenMP thread pool has already started; fork-based AsyncVectorEnv workers "
+                          "that run parallel numba kernels may die. Call ensure_fork_safe_numba() before the "
+                          "first parallel kernel, set NUMBA_THREADING_LAYER=workqueue, or pass "
                           "vector_kwargs={'context': 'forkserver'} to gymnasium.make_vec.", RuntimeWarning,
-                          stacklevel=3)
+                          stacklevel=2)
         return "already-running"
     # the environment variable also reaches spawned workers and survives numba's config reloads
     os.environ["NUMBA_THREADING_LAYER"] = FORK_SAFE_LAYER
