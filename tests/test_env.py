@@ -535,7 +535,8 @@ def test_fast_preset_defaults():
 def test_accurate_preset_migrates_at_the_viscous_closed_form_speed():
     env = CellMigrationEnv(preset="accurate", initial_perturbation=0.0, target_distance=1e3)
     s = env.scene
-    assert s.level == 4 and s.eta_s == 1.0 and s.zeta_s == 1.0 and s.dt == pytest.approx(0.5 * env.dt_stability)
+    assert s.level == 4 and s.eta_s == 1.0 and s.zeta_s == 1.0 and s.stepper == "semi-implicit"
+    assert s.dt == pytest.approx(0.2) and env.substeps == 1 and s.dt > 30 * env.dt_stability
     obs, info = env.reset(seed=0)
     assert info["vertices"].shape == (2562, 3) and obs["shape"].shape == (162,)
     up = np.array([0.0, 0.0, 1.0], np.float32)
@@ -545,7 +546,24 @@ def test_accurate_preset_migrates_at_the_viscous_closed_form_speed():
         *_, trunc, info = env.step(up)
         assert not trunc
     v = (info["centroid"][2] - mid["centroid"][2]) / (info["time"] - mid["time"])
-    assert v == pytest.approx(2 * 0.5 * s.radius / (s.xi * s.radius ** 2 + 6 * s.zeta_s), rel=0.02)   # 0.179
+    assert v == pytest.approx(2 * 0.5 * s.radius / (s.xi * s.radius ** 2 + 6 * s.zeta_s), rel=0.003)  # −0.18 %
+
+
+def test_accurate_preset_is_stable_under_random_actions():
+    env = CellMigrationEnv(preset="accurate", codec="harmonics", target_distance=1e3)
+    env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for i in range(60):                                              # 12 τ, a new pattern every 1 τ
+        if i % 5 == 0:
+            a = rng.uniform(-1, 1, env.action_space.shape)
+        *_, trunc, info = env.step(a)
+        assert not trunc, info.get("failure")
+    assert env.diagnostics()["min_angle_deg"] > 40
+
+
+def test_accurate_preset_falls_back_to_explicit_steps_when_asked():
+    env = CellMigrationEnv(preset="accurate", scene={"stepper": "explicit"})
+    assert env.scene.dt == pytest.approx(0.5 * env.dt_stability) and env.substeps > 30
 
 
 # -- rendering --------------------------------------------------------------------------------------

@@ -158,8 +158,9 @@ class CellMigrationEnv(gym.Env):
 
     **Presets** (:mod:`cellenv.envs.presets`) — ``"fast"`` (642 vertices, no viscosity, dt = 0.8×
     the stability estimate = 0.052 τ, 4 substeps; ≈ 1,200 env steps/s on one core) for RL;
-    ``"accurate"`` (2562 vertices, η_s = ζ_s = 1, dt = 0.5× the estimate = 0.0027 τ, 74
-    substeps; ≈ 5 env steps/s) for analysis.  Each action lasts ``action_period`` = 0.2 τ
+    ``"accurate"`` (2562 vertices, η_s = ζ_s = 1, the semi-implicit stepper at dt = 0.2 τ ≈ 37× the
+    explicit estimate, 1 substep; ≈ 100 env steps/s, migration speed −0.18 % from the closed form as
+    with explicit steps; shape relaxation damped by ≈ −σΔt, −1.7 % for l = 2) for analysis.  Each action lasts ``action_period`` = 0.2 τ
     (substeps = ceil(action_period/dt)) unless ``substeps`` is given.
 
     Other keyword arguments: ``codec`` (name or :class:`~cellenv.envs.actions.ActionCodec`),
@@ -235,19 +236,24 @@ class CellMigrationEnv(gym.Env):
 
         # time step --------------------------------------------------------------------------
         self.dt_stability = stability_estimate(base, self.codec.gamma0 + self.codec.max_delta)
+        period = cfg["action_period"] if action_period is None else \
+            _real_kwarg("action_period", action_period, "a number > 0 [τ]", lambda x: math.isfinite(x) and x > 0)
+        semi = base.stepper == "semi-implicit"
         if dt is None:
-            safety = cfg["dt_safety"] if dt_safety is None else \
-                _real_kwarg("dt_safety", dt_safety, "0 < dt_safety <= 1", lambda x: 0 < x <= 1)
-            dt = safety * self.dt_stability
+            if semi and dt_safety is None and cfg.get("semi_steps_per_action"):
+                # the semi-implicit stepper is stable far above the explicit limit (docs/theory/numerics.md §3.2)
+                dt = period / cfg["semi_steps_per_action"]
+            else:
+                safety = cfg["dt_safety"] if dt_safety is None else \
+                    _real_kwarg("dt_safety", dt_safety, "0 < dt_safety <= 1", lambda x: 0 < x <= 1)
+                dt = safety * self.dt_stability
         else:
             dt = _real_kwarg("dt", dt, "a finite number > 0 [τ]", lambda x: math.isfinite(x) and x > 0)
-            if dt > self.dt_stability:
+            if dt > self.dt_stability and not semi:
                 warnings.warn(f"dt = {dt:g} exceeds the explicit stability estimate {self.dt_stability:.4g} "
                               f"of this scene; episodes will likely end early with info['failure']",
                               StabilityWarning, stacklevel=2)
         self.scene: solver.Scene = base.replace(dt=dt)
-        period = cfg["action_period"] if action_period is None else \
-            _real_kwarg("action_period", action_period, "a number > 0 [τ]", lambda x: math.isfinite(x) and x > 0)
         if substeps is None:
             substeps = max(1, math.ceil(period / dt - 1e-9))
         self.substeps = _int_kwarg("substeps", substeps, 1)

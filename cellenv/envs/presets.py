@@ -3,8 +3,8 @@
 =========  ==========  ==========  ============================================  ===============
 preset     vertices    viscosity   time step                                     substeps/action
 =========  ==========  ==========  ============================================  ===============
-fast       642 (L3)    off         0.8 × the explicit stability estimate          ceil(0.2 τ/dt)
-accurate   2562 (L4)   η_s=ζ_s=1   0.5 × the explicit stability estimate          ceil(0.2 τ/dt)
+fast       642 (L3)    off         explicit, 0.8 × the stability estimate         ceil(0.2 τ/dt)
+accurate   2562 (L4)   η_s=ζ_s=1   semi-implicit, dt = 0.2 τ (≈ 37 × the estimate) 1
 =========  ==========  ==========  ============================================  ===============
 
 Both start from ``solver.preset("migration")`` (R = 10, Γ₀ = 1, κ = 1, ξ = 0.5, ALE mesh
@@ -15,6 +15,12 @@ safety factor the solver recommends (solver/integrate.py); the fast preset runs 
 steps (260 τ) under random actions of every codec without a failure (tests/test_env.py), while
 1.0 × the estimate fails within a few hundred steps for the harmonics and patches codecs.  Each
 action lasts ``action_period`` = 0.2 τ of simulated time by default, in both presets.
+
+``accurate`` uses the semi-implicit stepper (solver/stepping/semi_implicit.py) with
+``semi_steps_per_action`` steps per action (dt = action_period / that; ``dt_safety`` or a
+``stepper="explicit"`` scene override falls back to 0.5 × the estimate).  It leaves migration
+unbiased: the speed error stays the spatial −0.18 % of 2562 vertices (tests/test_env.py), at
+≈ 20× the env steps/s of 74 explicit substeps; shape relaxation is damped by ≈ −σΔt.
 """
 from __future__ import annotations
 
@@ -25,8 +31,9 @@ ENV_PRESETS: dict[str, dict] = {
         "action_period": 0.2,
     },
     "accurate": {
-        "scene": {"level": 4, "eta_s": 1.0, "zeta_s": 1.0, "mesh_motion": "ale"},
+        "scene": {"level": 4, "eta_s": 1.0, "zeta_s": 1.0, "mesh_motion": "ale", "stepper": "semi-implicit"},
         "dt_safety": 0.5,
+        "semi_steps_per_action": 1,
         "action_period": 0.2,
     },
 }
