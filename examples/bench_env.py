@@ -8,7 +8,11 @@ Measures, on one core each:
 * a single env (``gymnasium.make``, all wrappers, full ``info``): steps/s, a new random action each step;
 * ``SyncVectorEnv`` of 2 (``gymnasium.make_vec(..., vectorization_mode="sync")``): env steps/s
   counted over both envs;
-* optionally (``--async``) ``AsyncVectorEnv`` of 2 (one process per env: uses both cores).
+* optionally (``--async``) ``AsyncVectorEnv`` of 2 (one process per env: uses both cores);
+* Gymnasium's MuJoCo ``Ant-v5`` and ``HalfCheetah-v5`` (``pip install -e ".[bench]"``), single env,
+  random actions, timed in the same process and interleaved round by round with the cellenv env,
+  so that machine load hits both alike (``--no-mujoco`` skips them; they are skipped with a note if
+  mujoco is not installed).
 
 The ideal env rate is solver rate / substeps; the difference is the env's overhead (observation,
 info, reward).  Each figure is the best of ``--rounds`` timed rounds (a shared machine only ever
@@ -76,6 +80,31 @@ def bench_vector(venv, actions) -> float:
     return venv.num_envs * len(batches) / (time.perf_counter() - t0)
 
 
+MUJOCO_ENVS = ("Ant-v5", "HalfCheetah-v5")
+
+
+def make_mujoco(env_id: str):
+    """A Gymnasium MuJoCo env, or None (with the reason) if mujoco is not installed."""
+    try:
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return gym.make(env_id), None
+    except Exception as err:                 # gymnasium raises DependencyNotInstalled without mujoco
+        return None, f"{type(err).__name__}: {err}"
+
+
+def bench_plain(env, actions) -> float:
+    """Env steps/s of any Gymnasium env under the given actions (reset on episode end, counted)."""
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return len(actions) / (time.perf_counter() - t0)
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="fast", choices=sorted(cellenv.envs.ENV_PRESETS))
@@ -83,6 +112,7 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=None, help="env steps per timed round (default 500 fast, 10 accurate)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--async", dest="run_async", action="store_true", help="also time AsyncVectorEnv of 2")
+    p.add_argument("--no-mujoco", action="store_true", help="skip the MuJoCo Ant-v5 / HalfCheetah-v5 comparison")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     a = p.parse_args(argv)
     steps = a.steps or (500 if a.preset == "fast" else 10)
@@ -96,7 +126,30 @@ def main(argv=None) -> dict:
            "dt": u.scene.dt, "substeps": u.substeps}
     res["solver_steps_per_s"], res["solver_median"] = _rounds(lambda: bench_solver(env, steps * u.substeps), a.rounds)
     res["ideal_env_steps_per_s"] = res["solver_steps_per_s"] / u.substeps
-    res["env_steps_per_s"], res["env_median"] = _rounds(lambda: bench_single(env, actions), a.rounds)
+    mujoco = {}
+    if not a.no_mujoco:
+        for env_id in MUJOCO_ENVS:
+            menv, why = make_mujoco(env_id)
+            if menv is None:
+                res.setdefault("mujoco_skipped", {})[env_id] = why
+                continue
+            menv.action_space.seed(0)
+            m_steps = max(steps, 2000)
+            mujoco[env_id] = (menv, [menv.action_space.sample() for _ in range(m_steps)])
+            bench_plain(menv, mujoco[env_id][1][:200])                         # warm-up
+    # interleaved rounds: cellenv, then each MuJoCo env, so that load changes hit all of them
+    rates = {"cellenv": []} | {k: [] for k in mujoco}
+    for _ in range(a.rounds):
+        rates["cellenv"].append(bench_single(env, actions))
+        for env_id, (menv, macts) in mujoco.items():
+            rates[env_id].append(bench_plain(menv, macts))
+    res["env_steps_per_s"], res["env_median"] = max(rates["cellenv"]), float(np.median(rates["cellenv"]))
+    for env_id in mujoco:
+        res[f"{env_id}_steps_per_s"] = max(rates[env_id])
+        res[f"{env_id}_median"] = float(np.median(rates[env_id]))
+        # per round, so both numbers come from the same stretch of machine time
+        res[f"ratio_to_{env_id}"] = float(np.median(np.array(rates["cellenv"]) / np.array(rates[env_id])))
+        mujoco[env_id][0].close()
     env.close()
 
     venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", **kw)
@@ -124,6 +177,13 @@ def main(argv=None) -> dict:
         if a.run_async:
             print(f"  AsyncVectorEnv(2)   {res['async2_env_steps_per_s']:8.0f} env steps/s  "
                   f"(median {res['async2_median']:.0f})")
+        for env_id in MUJOCO_ENVS:
+            if f"{env_id}_steps_per_s" in res:
+                print(f"  MuJoCo {env_id:14s} {res[f'{env_id}_steps_per_s']:6.0f} env steps/s  (median "
+                      f"{res[f'{env_id}_median']:.0f}); cellenv / it = {res[f'ratio_to_{env_id}']:.2f} "
+                      f"(median of per-round ratios)")
+            elif env_id in res.get("mujoco_skipped", {}):
+                print(f"  MuJoCo {env_id}: skipped ({res['mujoco_skipped'][env_id]})")
     return res
 
 

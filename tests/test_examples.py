@@ -285,6 +285,13 @@ def test_bench_env_reports_rates(tmp_path):
         assert _positive(res[k])
     assert res["ideal_env_steps_per_s"] == pytest.approx(res["solver_steps_per_s"] / 4)
     assert res["env_overhead_fraction"] == pytest.approx(1 - res["env_steps_per_s"] / res["ideal_env_steps_per_s"])
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        assert set(res["mujoco_skipped"]) == {"Ant-v5", "HalfCheetah-v5"}
+    else:
+        for env_id in ("Ant-v5", "HalfCheetah-v5"):
+            assert _positive(res[f"{env_id}_steps_per_s"]) and _positive(res[f"ratio_to_{env_id}"])
 
 
 def test_bench_recording_reports_sizes_and_overheads(tmp_path):
