@@ -327,3 +327,78 @@ def test_non_convergence_is_reported_and_bad_input_rejected():
         VelocitySolver(op0).solve(b, areas, 0.0, gauge="rigid", positions=x)
     with pytest.raises(ValueError):
         ViscousOperator(m.topology, -1.0, 1.0)
+
+
+# ------------------------------------------------------------------------------------------
+# vertex ordering (reverse Cuthill–McKee inside the operator)
+# ------------------------------------------------------------------------------------------
+
+def test_auto_ordering_picks_rcm_only_for_large_meshes():
+    from solver.physics.dissipation import RCM_MIN_VERTICES
+    small, large = icosphere(3, 10.0), icosphere(5, 10.0)
+    assert small.n_vertices < RCM_MIN_VERTICES <= large.n_vertices
+    assert ViscousOperator(small.topology, 1.0, 1.0).ordering == "natural"
+    op = ViscousOperator(large.topology, 1.0, 1.0)
+    assert op.ordering == "rcm" and np.array_equal(np.sort(op.perm), np.arange(large.n_vertices))
+    # RCM narrows the bandwidth of the block pattern
+    rows = np.repeat(np.arange(op.n_vertices), np.diff(op.ptr))
+    natural = large.topology
+    rows0 = np.repeat(np.arange(op.n_vertices), np.diff(natural.neighbor_ptr))
+    assert np.abs(op.idx - rows).max() < 0.2 * np.abs(natural.neighbor_idx - rows0).max()
+    with pytest.raises(ValueError, match="ordering"):
+        ViscousOperator(small.topology, 1.0, 1.0, ordering="metis")
+
+
+@pytest.mark.parametrize("xi,gauge", [(0.5, None), (0.0, "rigid")])
+def test_rcm_ordering_gives_the_same_operator_and_velocities_within_the_solve_tolerance(xi, gauge):
+    m, x = jittered_sphere(3, radius=10.0, seed=21, radial=0.005, tangential=0.05)
+    nat = ViscousOperator(m.topology, 1.0, 1.0, ordering="natural")
+    rcm = ViscousOperator(m.topology, 1.0, 1.0, ordering="rcm")
+    for op in (nat, rcm):
+        op.assemble_from_vertices(x)
+    K = nat.to_scipy().tocsr()
+    scale = abs(K).max()
+    assert abs(rcm.to_scipy().tocsr() - K).max() <= 1e-13 * scale          # same matrix, entries summed in another order
+    np.testing.assert_allclose(rcm.diagonal_blocks(), nat.diagonal_blocks(), rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(rcm.face_area, nat.face_area, rtol=1e-14)
+    areas = nat.vertex_areas()
+    np.testing.assert_allclose(rcm.vertex_areas(), areas, rtol=1e-14)
+    rng = np.random.default_rng(22)
+    v = rng.standard_normal((m.n_vertices, 3))
+    np.testing.assert_allclose(rcm.matvec(v), nat.matvec(v), rtol=0, atol=1e-12 * np.abs(nat.matvec(v)).max())
+    assert rcm.dissipation(v) == pytest.approx(nat.dissipation(v), rel=1e-12)
+    b = areas[:, None] * rng.standard_normal((m.n_vertices, 3))
+    rtol = 1e-10
+    kw = dict(gauge=gauge, positions=x) if gauge else {}
+    r_nat = VelocitySolver(nat, rtol=rtol).solve(b, areas, xi, **kw)
+    x0 = r_nat.v + 1e-3 * rng.standard_normal(b.shape)
+    out = np.empty_like(b)
+    r_rcm = VelocitySolver(rcm, rtol=rtol).solve(b, areas, xi, x0=x0, out=out, **kw)
+    assert r_nat.converged and r_rcm.converged and r_rcm.v is out
+    # both meet the tolerance in the natural-order system, and differ by less than it allows
+    A = xi * mass(areas) + K
+    if gauge:
+        basis = rigid_motion_basis(x, areas).reshape(3 * m.n_vertices, 6)
+        bb = b.ravel() - basis @ np.linalg.lstsq(basis, b.ravel(), rcond=None)[0]
+        for r in (r_nat, r_rcm):                        # the gauge N^T M v = 0 holds in both
+            assert np.abs(basis.T @ (np.repeat(areas, 3) * r.v.ravel())).max() <= 1e-9 * np.abs(r.v).max()
+    else:
+        bb = b.ravel()
+    for r in (r_nat, r_rcm):
+        assert np.linalg.norm(A @ r.v.ravel() - bb) <= 1.01 * rtol * np.linalg.norm(bb)
+    assert np.linalg.norm(A @ (r_rcm.v - r_nat.v).ravel()) <= 2.02 * rtol * np.linalg.norm(bb)
+
+
+def test_rcm_ordering_on_a_periodic_patch():
+    rng = np.random.default_rng(23)
+    p = periodic_patch(12.2, 21.1, 12, 24, jitter=0.2, rng=rng)
+    nat = ViscousOperator(p.topology, 1.0, 1.0, ordering="natural")
+    rcm = ViscousOperator(p.topology, 1.0, 1.0, ordering="rcm")
+    for op in (nat, rcm):
+        op.assemble_from_vertices(p.vertices, p.face_shifts)
+    assert abs(rcm.to_scipy().tocsr() - nat.to_scipy().tocsr()).max() <= 1e-13 * abs(nat.to_scipy()).max()
+    areas = nat.vertex_areas()
+    b = rng.standard_normal((p.n_vertices, 3))
+    v_nat = VelocitySolver(nat).solve(b, areas, 0.3).v
+    v_rcm = VelocitySolver(rcm).solve(b, areas, 0.3).v
+    assert np.linalg.norm(v_rcm - v_nat) <= 1e-9 * np.linalg.norm(v_nat)

@@ -96,6 +96,13 @@ from solver.mesh.sym3 import sym3_cofactors
 # fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
 _FM = {"nsz", "arcp", "contract", "reassoc"}
 
+#: vertex orderings of the block matrix (ViscousOperator(ordering=...)); "auto" picks by size
+ORDERINGS = ("auto", "natural", "rcm")
+#: "auto" reorders by reverse Cuthill–McKee from this many vertices on: the 10242-vertex matrix
+#: (5 MB of blocks) no longer fits the cache in icosphere order; RCM halved the assembly and cut the
+#: step ×1.35 there, while at 2562 the gain was within noise (module docstring)
+RCM_MIN_VERTICES = 5000
+
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
            "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis"]
 
@@ -130,6 +137,17 @@ def _build_slots(faces, ptr, idx):
                 break
         diag[i] = s
     return slots, diag
+
+
+def _permuted_pattern(ptr, idx, inv):
+    """The CSR block pattern (ptr, idx) with vertex i renamed inv[i], columns sorted in each row."""
+    n = ptr.shape[0] - 1
+    rows = inv[np.repeat(np.arange(n), np.diff(ptr))]
+    cols = inv[idx]
+    order = np.lexsort((cols, rows))
+    new_ptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(new_ptr, rows + 1, 1)
+    return np.cumsum(new_ptr), np.ascontiguousarray(cols[order], dtype=np.int64)
 
 
 @njit(cache=True, inline="always", fastmath=_FM)
@@ -768,20 +786,44 @@ class ViscousOperator:
         Triangle areas of the last :meth:`assemble` [L²].
     """
 
-    def __init__(self, topology, eta_s: float, zeta_s: float):
+    def __init__(self, topology, eta_s: float, zeta_s: float, ordering: str = "auto"):
         eta_s, zeta_s = float(eta_s), float(zeta_s)
         if not (np.isfinite(eta_s) and eta_s >= 0 and np.isfinite(zeta_s) and zeta_s >= 0):
             raise ValueError(f"eta_s and zeta_s must be finite and >= 0, got {eta_s!r}, {zeta_s!r}")
+        if ordering not in ORDERINGS:
+            raise ValueError(f"ordering = {ordering!r} is invalid: allowed are {', '.join(map(repr, ORDERINGS))}")
         self.eta_s, self.zeta_s = eta_s, zeta_s
         self.topology = topology
-        self.faces = np.ascontiguousarray(topology.faces, dtype=np.int64)
+        faces = np.ascontiguousarray(topology.faces, dtype=np.int64)
         self.n_vertices = int(topology.n_vertices)
-        self.ptr = np.ascontiguousarray(topology.neighbor_ptr, dtype=np.int64)
-        self.idx = np.ascontiguousarray(topology.neighbor_idx, dtype=np.int64)
-        rows = np.repeat(np.arange(self.n_vertices), np.diff(self.ptr))
-        if np.any((np.diff(self.idx) <= 0) & (rows[1:] == rows[:-1])):
+        ptr = np.ascontiguousarray(topology.neighbor_ptr, dtype=np.int64)
+        idx = np.ascontiguousarray(topology.neighbor_idx, dtype=np.int64)
+        rows = np.repeat(np.arange(self.n_vertices), np.diff(ptr))
+        if np.any((np.diff(idx) <= 0) & (rows[1:] == rows[:-1])):
             raise ValueError("topology.neighbor_idx must be sorted and unique within each row")
-        self.slots, self.diag_slots = _build_slots(self.faces, self.ptr, self.idx)
+        if ordering == "auto":
+            ordering = "rcm" if self.n_vertices >= RCM_MIN_VERTICES else "natural"
+        self.ordering = ordering
+        self.perm = self._inv = None
+        self._face_order = None
+        if ordering == "rcm":
+            # internal vertex k is topology vertex perm[k]; faces sorted by their first internal vertex
+            from scipy.sparse import csr_matrix
+            from scipy.sparse.csgraph import reverse_cuthill_mckee
+            graph = csr_matrix((np.ones(idx.shape[0]), idx, ptr), shape=(self.n_vertices,) * 2)
+            self.perm = np.ascontiguousarray(reverse_cuthill_mckee(graph, symmetric_mode=True), dtype=np.int64)
+            self._inv = np.empty_like(self.perm)
+            self._inv[self.perm] = np.arange(self.n_vertices)
+            internal = self._inv[faces]
+            self._face_order = np.argsort(internal.min(axis=1), kind="stable")
+            faces = np.ascontiguousarray(faces[self._face_order])
+            ptr, idx = _permuted_pattern(ptr, idx, self._inv)
+            internal = np.ascontiguousarray(self._inv[faces])
+        else:
+            internal = faces
+        self.faces = faces                                     # topology vertex ids, internal face order
+        self.ptr, self.idx = ptr, idx                          # internal vertex order
+        self.slots, self.diag_slots = _build_slots(internal, self.ptr, self.idx)
         if (self.slots < 0).any() or (self.diag_slots < 0).any():
             raise ValueError("topology neighbour pattern does not contain every face's vertex pairs")
         s = self.slots
@@ -789,10 +831,27 @@ class ViscousOperator:
         self._offs = np.ascontiguousarray(np.stack([9 * s[:, a, b] for a, b in order], axis=1))
         self._flat = np.zeros(9 * self.idx.shape[0])
         self.blocks = self._flat.reshape(-1, 3, 3)              # a view: (nnzb, 3, 3)
-        self.face_area = np.zeros(self.faces.shape[0])
+        self._face_area = np.zeros(self.faces.shape[0])
         self._corner_ids = np.arange(3 * self.n_faces, dtype=np.int64).reshape(-1, 3)
         self._no_shift = np.zeros((1, 3, 3))
         self.assembled = False
+
+    @property
+    def face_area(self) -> np.ndarray:
+        """Triangle areas (F,) [L²] of the last assemble, in ``topology.faces`` order."""
+        if self._face_order is None:
+            return self._face_area
+        out = np.empty_like(self._face_area)
+        out[self._face_order] = self._face_area
+        return out
+
+    def to_internal(self, a: np.ndarray) -> np.ndarray:
+        """A per-vertex array (N, ...) in the internal vertex order (itself when not reordered)."""
+        return a if self.perm is None else a[self.perm]
+
+    def from_internal(self, a: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_internal`."""
+        return a if self._inv is None else a[self._inv]
 
     @property
     def n_faces(self) -> int:
@@ -805,8 +864,10 @@ class ViscousOperator:
             c = np.ascontiguousarray(c, dtype=np.float64)
         if c.shape != (self.n_faces, 3, 3):
             raise ValueError(f"corners must have shape ({self.n_faces}, 3, 3), got {c.shape}")
+        if self._face_order is not None:
+            c = np.ascontiguousarray(c[self._face_order])
         _assemble(c.reshape(-1, 3), self._corner_ids, self._no_shift, False, self._offs, self._flat,
-                  self.face_area, self.eta_s, self.zeta_s)
+                  self._face_area, self.eta_s, self.zeta_s)
         self.assembled = True
 
     def assemble_from_vertices(self, positions: np.ndarray, face_shifts: np.ndarray | None = None) -> None:
@@ -825,37 +886,46 @@ class ViscousOperator:
             sh = np.ascontiguousarray(face_shifts, dtype=np.float64)
             if sh.shape != (self.n_faces, 3, 3):
                 raise ValueError(f"face_shifts must have shape ({self.n_faces}, 3, 3), got {sh.shape}")
+            if self._face_order is not None:
+                sh = np.ascontiguousarray(sh[self._face_order])
             use = True
-        _assemble(x, self.faces, sh, use, self._offs, self._flat, self.face_area, self.eta_s, self.zeta_s)
+        _assemble(x, self.faces, sh, use, self._offs, self._flat, self._face_area, self.eta_s, self.zeta_s)
         self.assembled = True
 
     def vertex_areas(self, out: np.ndarray | None = None) -> np.ndarray:
         """Barycentric vertex areas (N,) [L²] of the last :meth:`assemble`."""
         out = np.empty(self.n_vertices) if out is None else out
-        _scatter_vertex_areas(self.faces, self.face_area, out)
+        _scatter_vertex_areas(self.faces, self._face_area, out)
         return out
 
     def matvec(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """K v for v (N, 3) [L/time]; returns (N, 3) [force]."""
-        v = np.ascontiguousarray(v, dtype=np.float64).reshape(self.n_vertices, 3)
-        out = np.empty((self.n_vertices, 3)) if out is None else out
-        _bsr_matvec(self.ptr, self.idx, self.blocks, v, out)
+        v = np.ascontiguousarray(self.to_internal(np.asarray(v, dtype=np.float64).reshape(self.n_vertices, 3)))
+        y = np.empty((self.n_vertices, 3))
+        _bsr_matvec(self.ptr, self.idx, self.blocks, v, y)
+        if out is None:
+            return self.from_internal(y)
+        out[...] = self.from_internal(y)
         return out
 
     def dissipation(self, v: np.ndarray) -> float:
         """Viscous dissipation function ½ vᵀ K v = Σ_T R_T [force·L/time] for v (N, 3)."""
-        v = np.ascontiguousarray(v, dtype=np.float64).reshape(self.n_vertices, 3)
+        v = np.ascontiguousarray(self.to_internal(np.asarray(v, dtype=np.float64).reshape(self.n_vertices, 3)))
         return 0.5 * _bsr_matvec(self.ptr, self.idx, self.blocks, v, np.empty((self.n_vertices, 3)))
 
     def to_scipy(self):
-        """K as a ``scipy.sparse.bsr_matrix`` (3N × 3N, blocksize 3), a copy."""
+        """K as a ``scipy.sparse.bsr_matrix`` (3N × 3N, blocksize 3, topology vertex order), a copy."""
         import scipy.sparse as sp
         n3 = 3 * self.n_vertices
-        return sp.bsr_matrix((self.blocks.copy(), self.idx.copy(), self.ptr.copy()), shape=(n3, n3))
+        k = sp.bsr_matrix((self.blocks.copy(), self.idx.copy(), self.ptr.copy()), shape=(n3, n3))
+        if self._inv is None:
+            return k
+        dof = (3 * self._inv[:, None] + np.arange(3)).reshape(-1)    # internal DOF of each topology DOF
+        return sp.bsr_matrix(k.tocsr()[dof][:, dof], blocksize=(3, 3))
 
     def diagonal_blocks(self) -> np.ndarray:
-        """Diagonal 3×3 blocks K_ii, shape (N, 3, 3), a copy."""
-        return self.blocks[self.diag_slots]
+        """Diagonal 3×3 blocks K_ii, shape (N, 3, 3) in topology vertex order, a copy."""
+        return self.blocks[self.from_internal(self.diag_slots)]
 
     def diagonal_mean(self) -> float:
         """mean(diag K) over the 3N diagonal entries."""
@@ -1015,6 +1085,19 @@ class VelocitySolver:
         rtol = self.rtol if rtol is None else float(rtol)
         maxiter = self.maxiter if maxiter is None else int(maxiter)
 
+        user_out = None
+        if op.perm is not None:
+            # solve in the operator's internal (cache-friendly) vertex order, hand back topology order
+            if x0 is not None and np.shape(x0) != (n, 3):
+                raise ValueError(f"x0 must have shape ({n}, 3), got {np.shape(x0)}")
+            if out is not None and (out.shape != (n, 3) or out.dtype != np.float64 or not out.flags.c_contiguous):
+                raise ValueError(f"out must be a C-contiguous float64 array of shape ({n}, 3)")
+            perm = op.perm
+            b, areas = b[perm], areas[perm]
+            positions = None if positions is None else np.asarray(positions, dtype=np.float64)[perm]
+            x0 = None if x0 is None else np.asarray(x0, dtype=np.float64)[perm]
+            user_out, out = out, None
+
         if out is None:
             x = np.zeros((n, 3)) if x0 is None else np.array(x0, dtype=np.float64, order="C", copy=True)
             if x.shape != (n, 3):
@@ -1060,6 +1143,11 @@ class VelocitySolver:
             x -= (q.reshape(3 * n, k) @ coef).reshape(n, 3)
             if gauge == "planar":
                 x[:, 2] = 0.0
+        if op.perm is not None:
+            x = op.from_internal(x)
+            if user_out is not None:
+                user_out[...] = x
+                x = user_out
         res = SolveResult(x, int(it), float(rel), bool(ok))
         if raise_on_failure and not ok:
             raise CGConvergenceError(
