@@ -17,6 +17,7 @@ from solver.stepping.integrate import StabilityWarning
 from cellenv.envs.actions import ActionCodec, make_codec, real_harmonics
 from cellenv.envs.observations import ShapeDescriptor, volume_centroid
 from cellenv.envs.presets import env_preset
+from cellenv.warmup import announce_if_cold
 
 OBSERVATION_MODES = ("dict", "flat")
 #: the keys ``reset(options=...)`` understands
@@ -235,6 +236,7 @@ class CellMigrationEnv(gym.Env):
         self.action_space = self.codec.action_space
 
         # time step --------------------------------------------------------------------------
+        announce_if_cold()                            # one line on stderr if numba is about to compile
         self.dt_stability = stability_estimate(base, self.codec.gamma0 + self.codec.max_delta)
         period = cfg["action_period"] if action_period is None else \
             _real_kwarg("action_period", action_period, "a number > 0 [τ]", lambda x: math.isfinite(x) and x > 0)
