@@ -21,7 +21,11 @@ too: the stabilizer then leaves a translating cell alone, so steady migration ca
 1/(1 + 4Γ_sΔt/(ξR²)): 5 % at 10× the explicit limit on the migration preset.)
 
 The system is SPD; it is solved by Jacobi-preconditioned CG in numba, warm-started from the
-previous step's correction.
+previous step's correction.  The CG runs on the scalar matrix L̂_ij = L_ij (n_i·n_j) (off the
+diagonal; L̂_ii = L_ii − n_i·(L n)_i), formed once per step, with the deflation's 3-vector carried
+from the search-direction update, so an iteration costs two scalar sparse products and four
+vector passes (the field form n·L(n a), three components per product, remains as :func:`_operator`
+for reference and tests); it is 2–3× cheaper per iteration at the same iterates up to round-off.
 """
 from __future__ import annotations
 
@@ -240,6 +244,152 @@ def _pcg(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p
     return it, math.sqrt(rn) / bn
 
 
+@njit(cache=True)
+def _normal_laplacian_scalar(ptr, idx, data, n, lh):
+    """Entries of the scalar L̂ in the CSR pattern of L: L̂_ij = L_ij (n_i·n_j), L̂_ii = L_ii − ρ_i with
+    ρ_i = n_i·(L n)_i (so L̂ a = n·L(n a) − ρ∘a, the field form :func:`_lhat` applies)."""
+    for i in range(ptr.shape[0] - 1):
+        rho = 0.0
+        dg = -1
+        for s in range(ptr[i], ptr[i + 1]):
+            j = idx[s]
+            w = data[s] * (n[i, 0] * n[j, 0] + n[i, 1] * n[j, 1] + n[i, 2] * n[j, 2])
+            rho += w
+            if j == i:
+                dg = s
+            else:
+                lh[s] = w
+        lh[dg] = data[dg] - rho
+
+
+@njit(cache=True)
+def _scalar_diagonal(ptr, idx, lh, A, gamma, kappa, d, dt, out):
+    """Jacobi diagonal d_i + dt (Γ L̂_ii + κ Σ_j L̂_ij² / A_j) of the stabilized system."""
+    for i in range(ptr.shape[0] - 1):
+        acc = 0.0
+        lii = 0.0
+        for s in range(ptr[i], ptr[i + 1]):
+            j = idx[s]
+            w = lh[s]
+            if j == i:
+                lii = w
+            acc += w * w / A[j]
+        out[i] = d[i] + dt * (gamma * lii + kappa * acc)
+
+
+@njit(cache=True, inline="always")
+def _translation_coefficients(n, G, r0, r1, r2):
+    """G⁻¹ (r0, r1, r2) for G⁻¹ stored as its 6 symmetric entries."""
+    return (G[0] * r0 + G[1] * r1 + G[2] * r2, G[1] * r0 + G[3] * r1 + G[4] * r2,
+            G[2] * r0 + G[4] * r1 + G[5] * r2)
+
+
+@njit(cache=True)
+def _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, a, c0, c1, c2, pa, t1, w, out):
+    """out = d∘a + dt Πᵀ S Π a with the scalar L̂ (same operator as :func:`_operator`); returns a·out.
+
+    (c0, c1, c2) = G⁻¹ Tᵀ(d∘a) must be given (the callers get it for free from a previous pass);
+    pa, t1, w are (N,) work arrays."""
+    m = n.shape[0]
+    for i in range(m):
+        pa[i] = a[i] - (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
+    for i in range(m):
+        acc = 0.0
+        for s in range(ptr[i], ptr[i + 1]):
+            acc += lh[s] * pa[idx[s]]
+        t1[i] = acc
+        w[i] = acc / A[i]
+    r0 = r1 = r2 = 0.0
+    for i in range(m):
+        y = gamma * t1[i]
+        if kappa > 0.0:
+            acc = 0.0
+            for s in range(ptr[i], ptr[i + 1]):
+                acc += lh[s] * w[idx[s]]
+            y += kappa * acc
+        t1[i] = y
+        r0 += y * n[i, 0]
+        r1 += y * n[i, 1]
+        r2 += y * n[i, 2]
+    e0, e1, e2 = _translation_coefficients(n, G, r0, r1, r2)
+    aq = 0.0
+    for i in range(m):
+        q = d[i] * a[i] + dt * (t1[i] - d[i] * (n[i, 0] * e0 + n[i, 1] * e1 + n[i, 2] * e2))
+        out[i] = q
+        aq += a[i] * q
+    return aq
+
+
+@njit(cache=True)
+def _deflation_rhs(n, d, G, a):
+    """G⁻¹ Tᵀ(d∘a) as three numbers."""
+    r0 = r1 = r2 = 0.0
+    for i in range(n.shape[0]):
+        w = d[i] * a[i]
+        r0 += w * n[i, 0]
+        r1 += w * n[i, 1]
+        r2 += w * n[i, 2]
+    return _translation_coefficients(n, G, r0, r1, r2)
+
+
+@njit(cache=True)
+def _pcg_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p, q, pa, t1, w, rtol, maxiter):
+    """Jacobi-preconditioned CG for the stabilized normal system on the scalar L̂ (the system of
+    :func:`_pcg`, about a third of its memory traffic per iteration); returns (iterations, rel. residual)."""
+    m = n.shape[0]
+    c0, c1, c2 = _deflation_rhs(n, d, G, x)
+    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, x, c0, c1, c2, pa, t1, w, q)
+    bn = 0.0
+    rz = 0.0
+    rn = 0.0
+    r0 = r1 = r2 = 0.0
+    for i in range(m):
+        bn += b[i] * b[i]
+        ri = b[i] - q[i]
+        r[i] = ri
+        z = ri / diag[i]
+        zp[i] = z
+        p[i] = z
+        rz += ri * z
+        rn += ri * ri
+        u = d[i] * z
+        r0 += u * n[i, 0]
+        r1 += u * n[i, 1]
+        r2 += u * n[i, 2]
+    bn = math.sqrt(bn)
+    if bn == 0.0:
+        x[:] = 0.0
+        return 0, 0.0
+    c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
+    it = 0
+    while math.sqrt(rn) > rtol * bn and it < maxiter:
+        pq = _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, p, c0, c1, c2, pa, t1, w, q)
+        alpha = rz / pq
+        rz_new = 0.0
+        rn = 0.0
+        for i in range(m):
+            x[i] += alpha * p[i]
+            ri = r[i] - alpha * q[i]
+            r[i] = ri
+            z = ri / diag[i]
+            zp[i] = z
+            rz_new += ri * z
+            rn += ri * ri
+        beta = rz_new / rz
+        rz = rz_new
+        r0 = r1 = r2 = 0.0
+        for i in range(m):
+            pi = zp[i] + beta * p[i]
+            p[i] = pi
+            u = d[i] * pi
+            r0 += u * n[i, 0]
+            r1 += u * n[i, 1]
+            r2 += u * n[i, 2]
+        c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
+        it += 1
+    return it, math.sqrt(rn) / bn
+
+
 class NormalStabilizer:
     """The semi-implicit normal-velocity correction of one mesh (rebuild after a remesh).
 
@@ -264,7 +414,8 @@ class NormalStabilizer:
         self._ptr = t.neighbor_ptr
         self._idx = t.neighbor_idx
         self._ij, self._ji, self._dg = _edge_slots(self._ptr, self._idx, t.edges)
-        self._data = np.zeros(self._idx.shape[0])
+        self._data = np.zeros(self._idx.shape[0])            # cotangent Laplacian L (CSR values)
+        self._lh = np.zeros(self._idx.shape[0])              # the scalar normal Laplacian L̂ (same pattern)
         self._normals = np.empty((n, 3))
         self._G = np.zeros(6)
         self._diag = np.empty(n)
@@ -298,16 +449,14 @@ class NormalStabilizer:
         _deflation(n, d, self._G)
         gamma = gamma_s if self.tension_on else 0.0
         r, zp, p, q, pa, t1, t2 = self._work1
-        u, z = self._work3
-        _normal_laplacian(self._ptr, self._idx, self._data, n, self._rho, u, self._lhat_diag)
-        _stabilizer_diagonal(self._ptr, self._idx, self._data, n, A, self._lhat_diag, gamma, self.kappa,
-                             self._diag)
-        self._diag *= dt
-        self._diag += d
+        lh = self._lh
+        _normal_laplacian_scalar(self._ptr, self._idx, self._data, n, lh)
+        _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
         ae = np.einsum("ij,ij->i", v, n)
-        args = (self._ptr, self._idx, self._data, n, self._rho, A, d, self._G, gamma, self.kappa, dt)
-        _operator(*args, ae, pa, t1, t2, u, z, q)
+        args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
+        c0, c1, c2 = _deflation_rhs(n, d, self._G, ae)
+        _apply_scalar(*args, ae, c0, c1, c2, pa, t1, t2, q)
         np.subtract(d * ae, q, out=self._b)     # = −dt S' a_e
         if self.extrapolate:
             if self._x_prev is None:
@@ -318,8 +467,8 @@ class NormalStabilizer:
                 self._x *= 2.0
                 self._x -= self._x_prev
                 self._x_prev = last
-        it, rel = _pcg(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, u, z, self.rtol,
-                       max(200, 2 * n.shape[0]))
+        it, rel = _pcg_scalar(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, self.rtol,
+                              max(200, 2 * n.shape[0]))
         self.last_iterations = int(it)
         self.last_residual = float(rel)
         return v + n * self._x[:, None]
