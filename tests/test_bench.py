@@ -206,3 +206,21 @@ def test_seeded_sphere_is_a_jittered_rotation():
     x2, _ = seeded_sphere(2, 10.0, seed=1)
     assert np.array_equal(x, x2)
     solver.Mesh.from_arrays(x, f)           # still a valid closed, outward-oriented surface
+
+
+def test_bench_step_viscous_rows_name_their_ordering_and_the_large_level_path(monkeypatch):
+    import cellenv.bench.step as bs
+    out = bench_step(levels=(2,), repeats=3, scenes=("viscous", "viscous-natural"), steppers=("explicit",),
+                     verbose=False)
+    assert out["results"]["viscous-natural"][0]["viscous_ordering"] == "natural"
+    assert out["results"]["viscous"][0]["viscous_ordering"] in ("natural", "rcm")        # the solver's "auto"
+    # from LARGE_LEVEL on the viscous dt comes from the friction-only estimate, which is the smaller limit
+    monkeypatch.setattr(bs, "LARGE_LEVEL", 2)
+    sim, ref = bs.make_pair("viscous", 2)
+    friction = solver.Simulation(bs.bench_scene("friction", 2))
+    assert sim.dt_stability == pytest.approx(friction.dt_stability, rel=1e-12)
+    assert sim.dt == pytest.approx(sim.scene.dt_safety * friction.dt_stability, rel=1e-12)
+    assert solver.Simulation(bs.bench_scene("viscous", 2)).dt_stability >= 0.999 * friction.dt_stability
+    sim.step(5)
+    ref.step(5)
+    assert np.abs(np.asarray(sim.vertices) - ref.x).max() < 1e-8 * 10.0

@@ -35,8 +35,16 @@ from cellenv.bench.reference_step import ReferenceStep
 VARIANTS = {
     "friction": ("migration", dict()),                      # polarized tension + bending + osmotic, ALE, diagonal solve
     "viscous": ("migration", dict(eta_s=1.0, zeta_s=1.0)),  # the same plus Boussinesq–Scriven viscosity
+    "viscous-natural": ("migration", dict(eta_s=1.0, zeta_s=1.0)),   # the same, icosphere vertex order (no RCM)
     "shear": ("shear", dict()),                             # uniform tension + bending + osmotic, shear flow, Lagrangian
 }
+#: bench variant -> ViscousOperator ordering forced on the simulation (others: the solver's "auto")
+VISCOUS_ORDERING = {"viscous-natural": "natural"}
+
+#: rows at this level and above (40962 vertices) use ``large_budget_s`` and at least
+#: ``LARGE_MIN_REPEATS`` pairs, and take dt from the friction-only estimate (see :func:`make_pair`)
+LARGE_LEVEL = 6
+LARGE_MIN_REPEATS = 3
 
 #: semi-implicit rows run at this multiple of the explicit stability estimate
 SEMI_IMPLICIT_DT_MULTIPLE = 8.0
@@ -82,18 +90,36 @@ def bench_scene(name: str, level: int, stepper: str = "explicit") -> solver.Scen
     return sc
 
 
+def _force_viscous_ordering(sim, ordering: str) -> None:
+    """Rebuild ``sim``'s viscous operator and solver with the given vertex ordering (a benchmark
+    control: the side-by-side row of the solver before the reverse Cuthill–McKee ordering)."""
+    from solver.physics.dissipation import VelocitySolver, ViscousOperator
+    sim._viscous = ViscousOperator(sim.topology, sim.scene.eta_s, sim.scene.zeta_s, ordering=ordering)
+    sim._velocity_solver = VelocitySolver(sim._viscous, rtol=sim.scene.solve_rtol)
+    sim._v = None
+
+
 def make_pair(name: str, level: int, stepper: str = "explicit"):
     """A Simulation and a ReferenceStep of the same scene and dt, starting from the same state.
 
     Explicit: dt = the preset's (dt_safety × the stability estimate); semi-implicit:
-    dt = :data:`SEMI_IMPLICIT_DT_MULTIPLE` × the explicit estimate."""
+    dt = :data:`SEMI_IMPLICIT_DT_MULTIPLE` × the explicit estimate.  From :data:`LARGE_LEVEL` on,
+    the estimate is the friction-only scene's (viscosity only adds dissipation, so that limit is
+    the smaller one), which saves the power iteration through viscous solves (≈ 45 s at 40962)."""
     sc = bench_scene(name, level)
-    sim = solver.Simulation(sc)
+    if int(level) >= LARGE_LEVEL and sc.has_viscosity:
+        est = solver.Simulation(sc.replace(eta_s=0.0, zeta_s=0.0)).dt_stability
+        sim = solver.Simulation(sc.replace(dt=sc.dt_safety * est), check_stability=False)
+        sim.dt_stability = est
+    else:
+        sim = solver.Simulation(sc)
     if stepper != "explicit":
         dt = SEMI_IMPLICIT_DT_MULTIPLE * sim.dt_stability
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sim = solver.Simulation(sc.replace(stepper=stepper, dt=dt), check_stability=False)
+    if name in VISCOUS_ORDERING:
+        _force_viscous_ordering(sim, VISCOUS_ORDERING[name])
     return sim, ReferenceStep.from_simulation(sim)
 
 
@@ -151,8 +177,9 @@ def time_pair(sim, ref, repeats: int, warmup: int = 5, budget_s: float = 6.0, mi
     return row
 
 
-def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "shear"), steppers=None,
-               verbose=True, stream=None, budget_s: float = 6.0, plots=None) -> dict:
+def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", "viscous-natural", "shear"),
+               steppers=None, verbose=True, stream=None, budget_s: float = 6.0, plots=None,
+               large_budget_s: float = 3.0) -> dict:
     """Median ms per step for each scene, stepper and level, beside the numpy/scipy reference.
 
     ``steppers`` defaults to every stepper the solver offers.  Returns
@@ -161,6 +188,8 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "sh
     ``reference_median_ms``, ``ratio`` (reference / solver), ``growth_from_previous`` and
     ``reference_growth_from_previous`` (N → 4N, from the second level on), ``solve_iterations``.
     Progress lines go to ``stream`` (default stdout).  ``plots``: a folder for ``bench_step.png``.
+    Rows from :data:`LARGE_LEVEL` (40962 vertices) on stop after ``large_budget_s`` of reference
+    time (at least :data:`LARGE_MIN_REPEATS` pairs, one warm-up step), so the level stays short.
     """
     stream = sys.stdout if stream is None else stream
     for name in scenes:
@@ -173,8 +202,9 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "sh
             raise ValueError(f"bench level {L} is invalid: allowed is an integer in [0, 6]")
     if int(repeats) < 1:
         raise ValueError(f"repeats = {repeats} is invalid: allowed is an integer >= 1")
-    if not (isinstance(budget_s, (int, float)) and np.isfinite(budget_s) and budget_s > 0):
-        raise ValueError(f"budget_s = {budget_s!r} is invalid: allowed is a finite number of seconds > 0")
+    for label, val in (("budget_s", budget_s), ("large_budget_s", large_budget_s)):
+        if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
+            raise ValueError(f"{label} = {val!r} is invalid: allowed is a finite number of seconds > 0")
     tuned = steady_malloc()
     out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
                        "numpy": np.__version__, "malloc_thresholds_raised": tuned,
@@ -186,10 +216,15 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "sh
             st_rows = []
             for L in levels:
                 sim, ref = make_pair(name, L, st)
-                r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, budget_s=budget_s)}
+                kw = dict(budget_s=budget_s) if L < LARGE_LEVEL else \
+                    dict(budget_s=large_budget_s, min_repeats=LARGE_MIN_REPEATS, warmup=1)
+                r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, **kw)}
+                if sim._viscous is not None:
+                    r["viscous_ordering"] = sim._viscous.ordering
                 st_rows.append(r)
                 if verbose:
-                    iters = f", CG {r['solve_iterations']}/{r['reference_cg_iterations']}" if name == "viscous" else ""
+                    iters = (f", CG {r['solve_iterations']}/{r['reference_cg_iterations']} ({r['viscous_ordering']})"
+                             if "viscous_ordering" in r else "")
                     print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
                           f"(min {r['min_ms']:.3f}, p90 {r['p90_ms']:.3f}), "
                           f"{r['vertex_steps_per_s'] / 1e6:6.2f} M vertex-steps/s; "

@@ -3,7 +3,7 @@
 ``cellenv run SCENE --out DIR`` runs a preset and records it to DIR/run.rrd and DIR/run.mcap;
 ``cellenv replay FILE`` summarizes a recording (``--to-rerun OUT.rrd``, ``--verify``);
 ``cellenv validate [CASE ...]`` compares the solver with closed forms (exit status 1 on a miss);
-``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices beside a numpy reference;
+``cellenv bench step`` times one solver step at 642 / 2562 / 10242 / 40962 vertices beside a numpy reference;
 ``cellenv bench tradeoff`` maps error against closed forms versus wall time (Pareto front, presets).
 """
 from __future__ import annotations
@@ -100,7 +100,8 @@ def cmd_bench(args) -> int:
         if args.bench == "step":
             from cellenv.bench.step import bench_step, step_table
             result = bench_step(levels=args.levels, repeats=args.repeats, scenes=args.variants,
-                                steppers=args.steppers, stream=stream, budget_s=args.budget, plots=args.plots)
+                                steppers=args.steppers, stream=stream, budget_s=args.budget, plots=args.plots,
+                                large_budget_s=args.large_budget)
             if not args.json:
                 print(step_table(result))
         else:
@@ -168,16 +169,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)
-    bs = bsub.add_parser("step", help="ms per step at 642 / 2562 / 10242 vertices beside a numpy/scipy "
+    bs = bsub.add_parser("step", help="ms per step at 642 / 2562 / 10242 / 40962 vertices beside a numpy/scipy "
                                       "reference step of the same physics")
-    bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5], help="icosphere levels (default 3 4 5)")
+    bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5, 6],
+                    help="icosphere levels (default 3 4 5 6: 642 to 40962 vertices)")
     bs.add_argument("--repeats", type=int, default=200, help="interleaved step pairs per row (default 200)")
-    bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "shear"],
+    bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "viscous-natural", "shear"],
                     help="friction (migration preset: polarized tension + bending + osmotic, diagonal solve), "
-                         "viscous (the same + eta_s = zeta_s = 1), shear (shear preset)")
+                         "viscous (the same + eta_s = zeta_s = 1), viscous-natural (viscous without the "
+                         "reverse Cuthill-McKee vertex order: the solver before it, side by side), shear (shear preset)")
     bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
     bs.add_argument("--budget", type=float, default=6.0,
                     help="stop a row once the reference has used this many seconds (at least 10 pairs; default 6)")
+    bs.add_argument("--large-budget", type=float, default=3.0,
+                    help="the same for 40962-vertex rows (at least 3 pairs; default 3)")
     bs.add_argument("--plots", metavar="DIR", help="write DIR/bench_step.png")
     bs.add_argument("--json", action="store_true", help="print the result as JSON (progress to stderr)")
     bs.set_defaults(func=cmd_bench)
