@@ -91,9 +91,10 @@ def test_rrd_has_a_blueprint_and_the_documented_entities(recorded):
     from rerun.chunk import RrdReader
     _, rrd, _ = recorded
     reader = RrdReader(str(rrd))
-    assert len(reader.blueprints()) == 1
+    assert len(reader.blueprints()) == 2           # at the start (a killed run has a layout) and at close
     entities = {c.entity_path for c in reader.stream().collect().stream()}
-    assert {"/world/cell", "/world/cell/velocity", "/world/centroid", "/world/path", "/metrics/volume",
+    assert {"/world/cell", "/world/cell/velocity", "/world/centroid", "/world/path", "/world/cell_frame",
+            "/metrics/volume", "/metrics/volume_change", "/cellenv/legend",
             "/metrics/area", "/metrics/energy", "/metrics/speed", "/metrics/reward", "/action",
             "/cellenv/metadata"} <= entities
 
@@ -140,7 +141,8 @@ def test_mcap_summary_and_foxglove_scene(recorded):
                 su = SceneUpdate.FromString(msg.data)
                 assert su == SceneUpdate.FromString(dyn.SerializeToString())
                 ent = {e.id: e for e in su.entities}
-                assert set(ent) == {"membrane", "velocity", "path"} if k else {"membrane", "velocity"}
+                assert set(ent) == ({"membrane", "velocity", "path", "centroid"} if k
+                                    else {"membrane", "velocity", "centroid"})
                 tri = ent["membrane"].triangles[0]
                 pts = np.array([(p.x, p.y, p.z) for p in tri.points])
                 assert np.array_equal(pts, f["vertices"])

@@ -3,8 +3,9 @@
 No display, no OpenGL, no matplotlib figure: :func:`render_cell` returns an ``(H, W, 3) uint8``
 image (about 1–3 ms at 256×256 for 642 vertices).  The view is a fixed oblique orthographic
 camera looking at the midpoint between the start and the target; the membrane is Gouraud
-coloured by Γ through a blue (low) – white – red (high) map over ``tension_range`` and Lambert
-shaded.  Markers are drawn over it: the target (green), the start (grey) — a disc when in front
+coloured by Γ through matplotlib's diverging ``RdBu_r`` (blue low, white at the middle of
+``tension_range``, red high: the same table as the recordings, :mod:`cellenv.recording.colormap`)
+and Lambert shaded.  Markers are drawn over it: the target (green), the start (grey) — a disc when in front
 of the membrane, a ring when hidden by it — the centroid's path (dark line) and the centroid
 (black dot).
 """
@@ -26,18 +27,12 @@ def _camera(view=_VIEW):
     return right, true_up, w
 
 
-def _colormap(n: int = 256) -> np.ndarray:
-    """Blue (low) – white – red (high), float64 (n, 3) in [0, 1]."""
-    s = np.linspace(-1.0, 1.0, n)[:, None]
-    blue = np.array([0.23, 0.30, 0.75])
-    red = np.array([0.71, 0.02, 0.15])
-    white = np.array([0.90, 0.90, 0.90])
-    lo = white + (blue - white) * (-s).clip(0, 1)
-    hi = white + (red - white) * s.clip(0, 1)
-    return np.where(s < 0, lo, hi)
+def _lut() -> np.ndarray:
+    from cellenv.recording.colormap import TENSION_MAP, table
+    return np.ascontiguousarray(table(TENSION_MAP))
 
 
-_LUT = _colormap()
+_LUT = _lut()
 
 
 @njit(cache=True)
@@ -111,17 +106,24 @@ def _ring(img, cx, cy, r, thickness, color):
     img[y0:y1, x0:x1][mask] = color
 
 
-def _polyline(img, pts, color, width=1.0):
-    last = None
-    for p, q in zip(pts[:-1], pts[1:]):
-        n = int(max(abs(q[0] - p[0]), abs(q[1] - p[1]))) + 1
-        for t in np.linspace(0.0, 1.0, n + 1):
-            x = p[0] + t * (q[0] - p[0])
-            y = p[1] + t * (q[1] - p[1])
-            if last is not None and abs(x - last[0]) + abs(y - last[1]) < 0.5:
-                continue
-            last = (x, y)
-            _disc(img, x, y, width, color)
+@njit(cache=True)
+def _polyline(img, pts, color, width):
+    """Stamp discs of radius ``width`` [px] every half pixel along the polyline ``pts`` (k, 2)."""
+    h, w = img.shape[0], img.shape[1]
+    r2 = width * width
+    ir = int(width) + 1
+    for s in range(pts.shape[0] - 1):
+        x0, y0 = pts[s, 0], pts[s, 1]
+        dx, dy = pts[s + 1, 0] - x0, pts[s + 1, 1] - y0
+        n = int(2.0 * max(abs(dx), abs(dy))) + 1
+        for k in range(n + 1):
+            cx = x0 + dx * k / n
+            cy = y0 + dy * k / n
+            for py in range(max(0, int(cy) - ir), min(h, int(cy) + ir + 1)):
+                for px in range(max(0, int(cx) - ir), min(w, int(cx) + ir + 1)):
+                    if (px + 0.5 - cx) ** 2 + (py + 0.5 - cy) ** 2 <= r2:
+                        for ch in range(3):
+                            img[py, px, ch] = color[ch]
 
 
 def render_cell(vertices, faces, tension, *, tension_range=(0.5, 1.5), target=None, start=None, path=None,
@@ -179,7 +181,7 @@ def render_cell(vertices, faces, tension, *, tension_range=(0.5, 1.5), target=No
     # a ring when the membrane hides them
     if path is not None and len(path) > 1:
         pp, _ = project(np.asarray(path, dtype=np.float64))
-        _polyline(img, pp, (0.15, 0.15, 0.15), width=max(0.8, scale * 0.1))
+        _polyline(img, np.ascontiguousarray(pp), np.array([0.15, 0.15, 0.15]), max(0.8, scale * 0.1))
     for q, color, r in ((start, (0.45, 0.45, 0.45), max(2.0, scale * 0.4)),
                         (target, (0.1, 0.65, 0.2), max(3.0, scale * 0.8))):
         if q is None:

@@ -1,53 +1,94 @@
-"""Tension → colour: a 256-level viridis-like colormap with a range fixed per recording.
+"""Per-vertex values → colours: matplotlib's colormap tables over a range fixed per recording.
 
-The range is fixed (from the configuration or the first frame) so that colours compare
-across frames; values outside it saturate.
+The same tables colour the rerun mesh, the Foxglove mesh and the env's ``render()`` image:
+
+* tension Γ: the diverging ``RdBu_r`` (blue low, white at Γ₀, red high) over a range centred on
+  Γ₀ — the codec's bounds for an RL episode, Γ₀ ± Γ₁ of the scene for a scripted run (widened to
+  the first frame's largest |Γ − Γ₀| when a custom tension field exceeds it);
+* the regulator concentration (when a frame carries one): the sequential ``viridis`` over
+  [0, the first frame's largest value].
+
+The range never follows the data after the first frame, so colours compare across frames;
+values outside it saturate at the end colours.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-# a few anchor colours of matplotlib's "viridis", interpolated linearly
-_ANCHORS = np.array([[0.267, 0.005, 0.329], [0.283, 0.141, 0.458], [0.254, 0.265, 0.530],
-                     [0.207, 0.372, 0.553], [0.164, 0.471, 0.558], [0.128, 0.567, 0.551],
-                     [0.135, 0.659, 0.518], [0.267, 0.749, 0.441], [0.478, 0.821, 0.318],
-                     [0.741, 0.873, 0.150], [0.993, 0.906, 0.144]])
 LEVELS = 256
+TENSION_MAP = "RdBu_r"
+REGULATOR_MAP = "viridis"
+COLOR_BY = ("tension", "regulator")
 
 
-def _table() -> np.ndarray:
-    s = np.linspace(0.0, 1.0, LEVELS)
-    k = np.linspace(0.0, 1.0, len(_ANCHORS))
-    return np.stack([np.interp(s, k, _ANCHORS[:, c]) for c in range(3)], axis=1)
+@functools.lru_cache(maxsize=None)
+def table(name: str) -> np.ndarray:
+    """matplotlib colormap ``name`` sampled at 256 levels: (256, 3) float64 in [0, 1] (read-only)."""
+    from matplotlib import colormaps
+    rgb = np.ascontiguousarray(colormaps[name].resampled(LEVELS)(np.arange(LEVELS))[:, :3], dtype=np.float64)
+    rgb.setflags(write=False)
+    return rgb
 
 
-RGB = _table()                                                  # (256, 3) float in [0, 1]
-RGBA32 = (np.round(RGB * 255).astype(np.uint32) @ np.array([1 << 24, 1 << 16, 1 << 8], np.uint32)
-          + np.uint32(255)).astype(np.uint32)                  # 0xRRGGBBAA for rerun
+@functools.lru_cache(maxsize=None)
+def rgba32(name: str) -> np.ndarray:
+    """The table of ``name`` packed as 0xRRGGBBAA uint32 (rerun's colour format), (256,)."""
+    c = np.round(table(name) * 255).astype(np.uint32)
+    out = (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | np.uint32(255)
+    out.setflags(write=False)
+    return out
 
 
-class TensionColors:
-    """Maps tension values to colormap levels 0..255 over ``[lo, hi]``."""
+def checked_range(name: str, value_range) -> tuple[float, float]:
+    """``value_range`` as finite floats (lo, hi) with lo < hi, or a ValueError naming ``name``."""
+    try:
+        lo, hi = (float(v) for v in value_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value_range!r} is invalid: allowed is (lo, hi), two finite numbers "
+                         f"with lo < hi") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ValueError(f"{name} = {value_range!r} is invalid: allowed is (lo, hi), two finite numbers "
+                         f"with lo < hi")
+    return lo, hi
 
-    def __init__(self, value_range: tuple[float, float] | None = None):
-        self.range = None if value_range is None else self._checked(*value_range)
 
-    @staticmethod
-    def _checked(lo, hi):
-        lo, hi = float(lo), float(hi)
-        if not (np.isfinite(lo) and np.isfinite(hi)):
-            lo, hi = 0.0, 1.0
-        if hi <= lo:
-            pad = max(abs(lo), 1.0) * 0.05
-            lo, hi = lo - pad, hi + pad
-        return lo, hi
+def scene_tension_range(scene: dict | None, first_tension: np.ndarray | None) -> tuple[float, float]:
+    """A range centred on the scene's Γ₀: Γ₀ ± max(Γ₁, the first frame's largest |Γ − Γ₀|,
+    0.05 |Γ₀|) (without a scene: centred on the first frame's mean)."""
+    scene = scene or {}
+    g = None if first_tension is None else np.asarray(first_tension, dtype=float)
+    g = None if g is None or not g.size or not np.isfinite(g).all() else g
+    g0 = scene.get("gamma0")
+    g0 = float(g0) if isinstance(g0, (int, float)) and np.isfinite(g0) else (float(g.mean()) if g is not None else 1.0)
+    half = abs(float(scene.get("gamma1") or 0.0))
+    if g is not None:
+        half = max(half, float(np.abs(g - g0).max()))
+    half = max(half, 0.05 * abs(g0), 1e-12)
+    return g0 - half, g0 + half
 
-    def levels(self, tension: np.ndarray) -> np.ndarray:
-        if self.range is None:
-            finite = tension[np.isfinite(tension)]
-            self.range = self._checked(finite.min(), finite.max()) if finite.size else (0.0, 1.0)
+
+def first_frame_range(values: np.ndarray | None) -> tuple[float, float]:
+    """[0, max] of a non-negative field's first frame (for the regulator); (0, 1) when it is all 0."""
+    v = None if values is None else np.asarray(values, dtype=float)
+    hi = float(v[np.isfinite(v)].max()) if v is not None and np.isfinite(v).any() else 0.0
+    return (0.0, hi) if hi > 0 else (0.0, 1.0)
+
+
+class ColorScale:
+    """Maps values to colormap levels 0..255 over a fixed ``[lo, hi]`` of colormap ``cmap``."""
+
+    def __init__(self, value_range: tuple[float, float], cmap: str = TENSION_MAP):
+        self.range = checked_range("value_range", value_range)
+        self.cmap = cmap
+        self.rgb = table(cmap)
+        self.rgba32 = rgba32(cmap)
+
+    def levels(self, values: np.ndarray) -> np.ndarray:
+        """(N,) intp levels; NaN maps to level 0, values outside the range to the end levels."""
         lo, hi = self.range
-        s = (tension - lo) * ((LEVELS - 1) / (hi - lo))
+        s = (np.asarray(values, dtype=float) - lo) * ((LEVELS - 1) / (hi - lo)) + 0.5
         np.clip(s, 0, LEVELS - 1, out=s)
         s[~np.isfinite(s)] = 0
         return s.astype(np.intp)

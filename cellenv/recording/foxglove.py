@@ -5,8 +5,10 @@ are laid out directly with numpy (:mod:`.protowire`) because the object API cost
 milliseconds per 2562-vertex mesh.  Tests decode the bytes with the generated classes.
 
 Scene layout written per frame (all in frame ``world``): entity ``membrane`` (a triangle list
-coloured by tension), entity ``velocity`` (a line list of velocity arrows at a subset of
-vertices) and entity ``path`` (the centroid's path as a line strip); a transform
+coloured by tension, the colour map of :mod:`.colormap`), entity ``velocity`` (one
+``ArrowPrimitive`` with a head per sampled vertex, lengths as in :mod:`.arrows`), entity ``path``
+(the centroid's path as a line strip), entity ``centroid`` (a small sphere) and, when the
+recording knows one, entity ``target`` (a green sphere of the target's radius); a transform
 ``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.
 """
 from __future__ import annotations
@@ -101,18 +103,70 @@ def line_primitive(kind: int, P: np.ndarray, color, thickness: float) -> bytes:
                      _points(5, P), pw.field_len(6, _color(*color))])
 
 
+def _pose(position, quaternion=None) -> bytes:
+    """``Pose`` at ``position`` with orientation (x, y, z, w) (identity when None)."""
+    q = pw.field_double(4, 1.0) if quaternion is None else b"".join(
+        pw.field_double(i + 1, float(c)) for i, c in enumerate(quaternion) if c)
+    return pw.field_len(1, pw.vector3(*(float(c) for c in position))) + pw.field_len(2, q)
+
+
+def rotation_from_x(d: np.ndarray) -> np.ndarray:
+    """(k, 4) quaternions (x, y, z, w) turning +x onto the unit vectors ``d`` (k, 3)."""
+    q = np.zeros((len(d), 4))
+    q[:, 1], q[:, 2] = -d[:, 2], d[:, 1]                  # x̂ × d
+    q[:, 3] = 1.0 + d[:, 0]                               # 1 + x̂·d
+    anti = q[:, 3] < 1e-9                                 # d = −x̂: half a turn about z
+    q[anti] = (0.0, 0.0, 1.0, 0.0)
+    return q / np.linalg.norm(q, axis=1)[:, None]
+
+
+def arrow_primitives(origins: np.ndarray, vectors: np.ndarray, width: float, color) -> bytes:
+    """``repeated ArrowPrimitive arrows = 7`` of one entity: shaft 75 % and head 25 % of the length,
+    shaft ``width`` [l] thick, head twice that; zero-length vectors are left out."""
+    length = np.linalg.norm(vectors, axis=1)
+    keep = length > 0
+    o, v, L = origins[keep], vectors[keep], length[keep]
+    q = rotation_from_x(v / L[:, None])
+    col = pw.field_len(6, _color(*color))
+    out = []
+    for i in range(len(o)):
+        body = b"".join([pw.field_len(1, _pose(o[i], q[i])), pw.field_double(2, 0.75 * L[i]),
+                         pw.field_double(3, width), pw.field_double(4, 0.25 * L[i]),
+                         pw.field_double(5, 2.0 * width), col])
+        out.append(pw.field_len(7, body))
+    return b"".join(out)
+
+
+def sphere_primitive(center, diameter: float, color) -> bytes:
+    """``SpherePrimitive`` (field 9 of an entity) at ``center``, ``diameter`` [l] across."""
+    body = pw.field_len(1, _pose(center)) + pw.field_len(2, pw.vector3(diameter, diameter, diameter)) \
+        + pw.field_len(3, _color(*color))
+    return pw.field_len(9, body)
+
+
+def _entity_raw(entity_id: str, ts: bytes, primitives: bytes) -> bytes:
+    body = (pw.field_len(1, ts) + pw.field_string(2, "world") + pw.field_string(3, entity_id)
+            + pw.field_varint(5, 1))
+    return pw.field_len(2, body + primitives)
+
+
 def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_colors: bytes | None,
-                 arrows: tuple[np.ndarray, np.ndarray] | None, path: np.ndarray | None) -> bytes:
-    """One ``SceneUpdate`` with the membrane, its velocity arrows and the centroid path."""
+                 arrows: tuple[np.ndarray, np.ndarray] | None, path: np.ndarray | None, *,
+                 centroid=None, target=None, target_radius: float = 1.0, radius: float = 1.0) -> bytes:
+    """One ``SceneUpdate``: the membrane, its velocity arrows, the centroid path, the centroid and the
+    target; ``radius`` (R [l]) sizes the arrows' shafts and the centroid's sphere."""
     ts = _timestamp(log_time_ns)
     out = [_entity("membrane", ts, 12, triangle_list(X, faces_u4, vertex_colors))]
     if arrows is not None and len(arrows[0]):
-        o, v = arrows
-        seg = np.empty((2 * len(o), 3))
-        seg[0::2], seg[1::2] = o, o + v
-        out.append(_entity("velocity", ts, 11, line_primitive(2, seg, (1.0, 0.55, 0.1), 1.5)))
+        prims = arrow_primitives(arrows[0], arrows[1], 0.024 * radius, (1.0, 0.67, 0.12))
+        if prims:
+            out.append(_entity_raw("velocity", ts, prims))
     if path is not None and len(path) >= 2:
-        out.append(_entity("path", ts, 11, line_primitive(0, path, (0.9, 0.1, 0.1), 3.0)))
+        out.append(_entity("path", ts, 11, line_primitive(0, path, (1.0, 0.9, 0.0), 3.0)))
+    if centroid is not None:
+        out.append(_entity_raw("centroid", ts, sphere_primitive(centroid, 0.16 * radius, (1.0, 0.9, 0.0))))
+    if target is not None:
+        out.append(_entity_raw("target", ts, sphere_primitive(target, 2.0 * target_radius, (0.16, 0.78, 0.27, 0.8))))
     return b"".join(out)
 
 

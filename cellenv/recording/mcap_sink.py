@@ -3,12 +3,13 @@
 Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
 
 * ``/cell/state``    ``cellenv.RawState`` (protobuf): the frame exactly as recorded, float64;
-* ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension, velocity arrows,
-  centroid path (frame ``world``);
+* ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension, velocity arrows
+  (``ArrowPrimitive``), centroid path and centroid, the target (frame ``world``);
 * ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid);
 * ``/cell/metrics``  JSON (schema ``cellenv.Metrics``): volume, area, energy, speed, reward, ...
 
-Metadata records: ``cellenv`` (written first: format, version, scene, dt, ...) and
+Metadata records: ``cellenv`` (written first: format, version, scene, dt, ...),
+``cellenv.legend`` (at the first coloured frame: colour map, range, arrow scale) and
 ``cellenv.summary`` (written on close: frames, failure).  Values are strings; JSON where
 structured.
 """
@@ -45,11 +46,14 @@ class McapSink:
     suffix = ".mcap"
 
     def __init__(self, path, metadata: dict, *, compression: str = "zstd", chunk_size: int = 1 << 20,
-                 max_arrows: int = 128, arrow_scale: float = 1.0, fsync: bool = False):
+                 target=None, target_radius: float | None = None, fsync: bool = False):
         from mcap.writer import CompressionType, Writer
         from mcap.well_known import MessageEncoding, SchemaEncoding
         self.path = Path(path)
-        self.max_arrows, self.arrow_scale, self.fsync = int(max_arrows), float(arrow_scale), fsync
+        self.fsync = fsync
+        self.target = None if target is None else np.asarray(target, dtype=float).reshape(3)
+        self.target_radius = float(target_radius) if target_radius else 1.0
+        self.radius = 1.0                   # R [l], from the legend
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in comp:
             raise ValueError(f"mcap compression {compression!r} is invalid: allowed are {', '.join(comp)}")
@@ -70,12 +74,20 @@ class McapSink:
                                                             json.dumps(METRICS_SCHEMA).encode()))
         w.add_metadata("cellenv", metadata_strings({"format": FORMAT, **metadata}))
         self.writer = w
-        self.colors = foxglove.ColorTable(colormap.RGB)
+        self.colors = None                  # a foxglove.ColorTable, from the legend
         self._faces_u4 = None
         self.flush()
 
+    def write_legend(self, legend: dict) -> None:
+        """Fixes the colour table and R; stored as the ``cellenv.legend`` metadata record."""
+        self.colors = foxglove.ColorTable(colormap.table(legend["colormap"]))
+        if legend["arrow_fraction"]:
+            self.radius = legend["arrow_max_length"] / legend["arrow_fraction"]
+        self.writer.add_metadata("cellenv.legend", metadata_strings(legend))
+
     def write(self, frame: Frame, raw: bytes, faces: np.ndarray, topology_changed: bool, preview: bool,
-              levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None) -> None:
+              levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None,
+              arrows=None, colors=None) -> None:
         """The raw state and the metrics always; the 3D scene and transform if ``preview``."""
         w, t = self.writer, time_ns(frame.time)
         seq = int(frame.index) & 0xFFFFFFFF
@@ -85,13 +97,11 @@ class McapSink:
             self._faces_u4 = np.ascontiguousarray(faces, dtype="<u4")
         if not preview:
             return
-        arrows = None
         X = frame.vertices
-        if frame.velocities is not None and self.max_arrows > 0 and len(X):
-            k = max(1, -(-len(X) // self.max_arrows))
-            arrows = (X[::k], self.arrow_scale * frame.velocities[::k])
-        colors = self.colors.encode(levels) if levels is not None else None
-        w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, colors, arrows, path), t, seq)
+        vc = self.colors.encode(levels) if levels is not None and self.colors is not None else None
+        w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, vc, arrows, path, centroid=centroid,
+                                                          target=self.target, target_radius=self.target_radius,
+                                                          radius=self.radius), t, seq)
         w.add_message(self.tf, t, foxglove.frame_transform(t, centroid), t, seq)
 
     def log_event(self, frame_index: int, text: str, level: str = "WARN") -> None:

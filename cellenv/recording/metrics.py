@@ -2,7 +2,17 @@
 
 Computed in the background writer, never on the simulation's thread: volume, area and
 volume centroid of the mesh (unless the producer gave them), the centroid speed between
-recorded frames, the largest vertex speed, and the reward.
+recorded frames, the largest vertex speed, the reward, and the quantities the plots show:
+
+* ``volume_change``, ``area_change``, ``energy_change`` [%]: 100 (V/V₀ − 1), 100 (A/A₀ − 1),
+  100 (E − E₀)/|E₀| relative to the first frame that has them;
+* ``tension_polarity`` [Γ units]: |P|, P = 3 Σ_i A_i (Γ̄ − Γ_i) r̂_i / Σ_i A_i (A_i the vertex
+  area, r̂_i the unit vector from the centroid, Γ̄ the area-weighted mean); P = Γ₁ p̂ for
+  Γ = Γ₀ − Γ₁ p̂·r̂ on a sphere, so it reads as the polarity amplitude and points to the
+  low-tension front;
+* ``regulator_polarity`` [1]: |Σ_i c_i A_i r̂_i| / Σ_i c_i A_i of the regulator c (when present);
+* ``distance_to_target`` [l]: when the recording knows a target;
+* ``return``: the cumulative reward so far (when frames carry rewards).
 """
 from __future__ import annotations
 
@@ -31,10 +41,43 @@ def mesh_geometry(X: np.ndarray, faces: np.ndarray) -> tuple[float, float, np.nd
     return float(vol), float(area), X.mean(axis=0)
 
 
+def vertex_areas(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N,) barycentric vertex areas (a third of each adjacent face's area)."""
+    F = np.asarray(faces, dtype=np.int64)
+    a = np.linalg.norm(np.cross(X[F[:, 1]] - X[F[:, 0]], X[F[:, 2]] - X[F[:, 0]]), axis=1) / 6.0
+    n = len(X)
+    return np.bincount(F[:, 0], a, n) + np.bincount(F[:, 1], a, n) + np.bincount(F[:, 2], a, n)
+
+
+def polarities(X, faces, centroid, tension=None, regulator=None) -> dict:
+    """``tension_polarity`` and ``regulator_polarity`` (see the module docstring) of one frame."""
+    out = {}
+    if tension is None and regulator is None:
+        return out
+    w = vertex_areas(X, faces)
+    r = X - centroid
+    r /= np.maximum(np.linalg.norm(r, axis=1), 1e-300)[:, None]
+    total = w.sum()
+    if tension is not None and total > 0:
+        g_mean = float(w @ tension) / total
+        out["tension_polarity"] = float(np.linalg.norm(3.0 * ((w * (g_mean - tension)) @ r) / total))
+    if regulator is not None:
+        cw = w * regulator
+        s = cw.sum()
+        if s > 0:
+            out["regulator_polarity"] = float(np.linalg.norm(cw @ r) / s)
+    return out
+
+
 class MetricsTracker:
     """Turns frames into flat ``{name: float}`` dicts and keeps the centroid path."""
 
-    def __init__(self, path_limit: int = 128, closed: bool = True):
+    RELATIVE = (("volume", "volume_change", "V"), ("area", "area_change", "A"), ("energy", "energy_change", "E"))
+
+    def __init__(self, path_limit: int = 128, closed: bool = True, target=None):
+        self.target = None if target is None else np.asarray(target, dtype=float).reshape(3)
+        self.reference: dict[str, float] = {}     # V₀, A₀, E₀: the first values seen
+        self.total_reward = 0.0
         self.closed = closed        # False for a periodic patch: no enclosed volume, wrapped faces
         self.prev = None            # (time, centroid) of the previous frame
         self.path: list[np.ndarray] = []
@@ -69,9 +112,22 @@ class MetricsTracker:
             m["max_speed"] = float(np.sqrt(np.einsum("ij,ij->i", v, v).max()))
         if frame.reward is not None:
             m["reward"] = float(frame.reward)
+            self.total_reward += float(frame.reward)
+            m["return"] = self.total_reward
+        for name, change, _ in self.RELATIVE:
+            v = m.get(name)
+            if v is None or not math.isfinite(v):
+                continue
+            ref = self.reference.setdefault(name, v)
+            if ref != 0:
+                m[change] = 100.0 * (v - ref) / abs(ref)
         if centroid is None:
             return m, None
         centroid = np.asarray(centroid, dtype=float).reshape(3)
+        if self.closed and len(faces):
+            m.update(polarities(frame.vertices, faces, centroid, frame.tension, getattr(frame, "regulator", None)))
+        if self.target is not None:
+            m["distance_to_target"] = float(np.linalg.norm(self.target - centroid))
         speed = math.nan
         if self.prev is not None and frame.time > self.prev[0]:
             speed = float(np.linalg.norm(centroid - self.prev[1]) / (frame.time - self.prev[0]))

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from . import rawstate
+from .arrows import DEFAULT_FRACTION
+from .colormap import COLOR_BY, checked_range
 from .errors import NonFiniteFrameError, RecordingError
 from .frame import Frame, as_faces, as_vertex_array, non_finite
 from .transport import make_transport
@@ -100,10 +102,15 @@ class Recorder:
     viewer : bool
         Also stream to a live rerun viewer (spawned).
     mcap_compression : ``"zstd"``, ``"lz4"`` or ``"none"``
-    max_arrows, arrow_scale : velocity arrows drawn at most at ``max_arrows`` vertices,
-        ``arrow_scale`` × velocity long.
+    max_arrows, arrow_fraction : velocity arrows drawn at most at ``max_arrows`` vertices; the
+        fastest so far is ``arrow_fraction`` · R long (R from the first frame, see :mod:`.arrows`).
     tension_range : (lo, hi), optional
-        Colormap range of the tension; default: the first frame's range.
+        Fixed colour range of the tension (RdBu_r); default: centred on the scene's Γ₀,
+        Γ₀ ± Γ₁ (see :func:`.colormap.scene_tension_range`).  :class:`RecordTrajectory` passes
+        the env's codec bounds.
+    color_by : ``"tension"`` (default) or ``"regulator"`` (viridis, when frames carry one).
+    target, target_radius : an (x, y, z) point [l] and its radius [l], drawn in both viewers and
+        plotted as ``distance_to_target``.
     transport : a transport shared between recordings (see :func:`.transport.make_transport`);
         it is not shut down by :meth:`close`.
     """
@@ -111,7 +118,8 @@ class Recorder:
     def __init__(self, rrd=None, mcap=None, *, scene=None, metadata: dict | None = None, stride: int = 1,
                  flush_interval: float = 1.0, queue_size: int = 64, backend: str = "process",
                  preview_every: int = 1, store_velocities: bool = True, viewer: bool = False, mcap_compression: str = "zstd", max_arrows: int = 128,
-                 arrow_scale: float = 1.0, tension_range=None, recording_id: str | None = None,
+                 arrow_fraction: float = DEFAULT_FRACTION, tension_range=None, color_by: str = "tension",
+                 target=None, target_radius: float | None = None, recording_id: str | None = None,
                  fsync: bool = False, transport=None):
         if rrd is None and mcap is None:
             raise ValueError("Recorder needs at least one output: rrd=PATH and/or mcap=PATH")
@@ -124,6 +132,22 @@ class Recorder:
         queue_size = positive_int("queue_size", queue_size)
         if mcap_compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"mcap_compression {mcap_compression!r} is invalid: allowed are zstd, lz4, none")
+        if tension_range is not None:
+            tension_range = checked_range("tension_range", tension_range)
+        if color_by not in COLOR_BY:
+            raise ValueError(f"color_by {color_by!r} is invalid: allowed are {', '.join(COLOR_BY)}")
+        if not (isinstance(arrow_fraction, numbers.Real) and math.isfinite(arrow_fraction) and arrow_fraction > 0):
+            raise ValueError(f"arrow_fraction {arrow_fraction!r} is invalid: allowed is a number > 0 (the longest "
+                             f"arrow as a fraction of the cell radius R)")
+        if target is not None:
+            t = np.asarray(target, dtype=float) if np.size(target) == 3 else None
+            if t is None or not np.isfinite(t).all():
+                raise ValueError(f"target {target!r} is invalid: allowed is an (x, y, z) point [l] of 3 finite "
+                                 f"numbers, or None")
+            target = [float(v) for v in t.ravel()]
+        if target_radius is not None and not (isinstance(target_radius, numbers.Real)
+                                              and math.isfinite(target_radius) and target_radius > 0):
+            raise ValueError(f"target_radius {target_radius!r} is invalid: allowed is a number > 0 [l], or None")
         paths = output_paths(rrd, mcap)
         self.paths = {k: Path(v) for k, v in paths.items()}
         self.stride = stride
@@ -136,8 +160,9 @@ class Recorder:
                   "flush_interval": float(flush_interval), "viewer": bool(viewer),
                   "preview_every": int(preview_every),
                   "mcap_compression": mcap_compression, "max_arrows": int(max_arrows),
-                  "arrow_scale": float(arrow_scale), "fsync": bool(fsync),
-                  "tension_range": None if tension_range is None else [float(v) for v in tension_range]}
+                  "arrow_fraction": float(arrow_fraction), "fsync": bool(fsync), "color_by": color_by,
+                  "target": target, "target_radius": None if target_radius is None else float(target_radius),
+                  "tension_range": None if tension_range is None else list(tension_range)}
         self._own_transport = transport is None
         self.transport = make_transport(backend, queue_size) if transport is None else transport
         self.calls = 0

@@ -2,44 +2,116 @@
 
 Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time shows as 1 s):
 
-* ``world/cell``           ``Mesh3D``: vertex positions and tension colours every frame; the
-  triangle indices whenever the topology changes (temporal, never static: static data
-  would hide later topologies); the tension itself as the extra component ``tension``;
-* ``world/cell/velocity``  ``Arrows3D`` at up to ``max_arrows`` vertices;
-* ``world/centroid``       ``Points3D``, and ``world/path`` the centroid's path (``LineStrips3D``);
-* ``metrics/<name>``       ``Scalars``: volume, area, energy, speed, max_speed, reward (sent in
-  columns at each flush);  ``action``  one series per action component;
-* ``cellenv/metadata``     a static ``TextDocument`` holding the metadata JSON (scene, version).
+* ``world/cell``           ``Mesh3D``: vertex positions and colours (tension on ``RdBu_r`` over a
+  range fixed per recording, see :mod:`.colormap`) every preview frame; the triangle indices
+  whenever the topology changes (temporal, never static: static data would hide later
+  topologies); the tension (and the regulator, when frames carry one) as extra components;
+* ``world/cell/velocity``  ``Arrows3D`` at up to ``max_arrows`` vertices, the fastest so far
+  ``arrow_fraction`` · R long (:mod:`.arrows`);
+* ``world/cell_frame``     ``Transform3D`` to the centroid: the 3D view's origin, so the camera
+  follows the cell while the path and target stay in the world frame;
+* ``world/centroid``       ``Points3D``; ``world/path`` the centroid's path (``LineStrips3D``);
+* ``world/target``         ``Ellipsoids3D`` (static): the target and its radius, when known;
+* ``metrics/<name>``       ``Scalars``: volume, area, energy, speed, max_speed, reward, and what the
+  plots show (volume_change, area_change, energy_change [%], tension_polarity,
+  regulator_polarity, distance_to_target, return = the cumulative reward); ``action`` one series
+  per action component;
+* ``cellenv/metadata``     a static ``TextDocument`` holding the metadata JSON (scene, version);
+  ``cellenv/legend`` the colour map, its range and the arrow scale.
+
+Everything per frame is buffered and sent as columns (``send_columns``: one chunk per entity and
+send), when the buffer holds ``chunk_bytes`` (8 MiB) or ``send_interval`` seconds (30 s; 1 s with a
+live viewer) after the last send (at a flush), and at close: few, large chunks.  A writer killed
+outright loses at most that much of the ``.rrd``; the MCAP file is flushed every second.  The blueprint is sent again at close with y ranges
+that include 0 (relative changes at least ±``MIN_PERCENT`` %), so a quantity that is constant
+up to round-off reads as a flat line instead of autoscaled noise.
 """
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
-from . import colormap
 from .frame import Frame
 
-METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward")
+METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward", "return", "volume_change", "area_change",
+           "energy_change", "tension_polarity", "regulator_polarity", "distance_to_target")
 METADATA_ENTITY = "cellenv/metadata"
+LEGEND_ENTITY = "cellenv/legend"
+CELL_FRAME = "world/cell_frame"
+MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
+# (view name, entities, y unit); a plot is left out when none of its entities was logged
+PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
+         ("area ΔA/A₀ [%]", ("metrics/area_change",), "percent"),
+         ("energy ΔE/|E₀| [%]", ("metrics/energy_change",), "percent"),
+         ("speed [l/τ]: centroid, fastest vertex", ("metrics/speed", "metrics/max_speed"), "positive"),
+         ("control: tension polarity |P| [Γ], regulator polarity, action, return",
+          ("metrics/tension_polarity", "metrics/regulator_polarity", "action", "metrics/return"), "signed"),
+         ("distance to the target [l]", ("metrics/distance_to_target",), "positive"))
 
 
-def default_blueprint():
+def eye_direction(towards=None) -> np.ndarray:
+    """Unit vector from the centroid to the camera: oblique from above, from the side of
+    ``towards`` (the target direction) so that the cell and what lies ahead both show."""
+    up = np.array([0.0, 0.0, 1.0])
+    if towards is None or not np.linalg.norm(towards) > 0:
+        e = np.array([0.4, -1.0, 0.5])
+    else:
+        d = np.asarray(towards, dtype=float) / np.linalg.norm(towards)
+        side = np.cross(d, up) if abs(d[2]) < 0.95 else np.cross(d, [1.0, 0.0, 0.0])
+        side /= np.linalg.norm(side)
+        e = side - 0.35 * d + 0.45 * np.cross(side, d)
+    return e / np.linalg.norm(e)
+
+
+def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
+              eye=None):
+    """The layout: the 3D view following the cell, and the plots on separate axes.
+
+    ``ranges`` maps a plot's name to its y range; ``logged`` (entity names) drops empty plots;
+    ``radius`` (R [l]) places the camera 3.5 R from the centroid along ``eye`` (a direction,
+    default :func:`eye_direction`); ``duration`` [τ] sets the
+    playback speed so that the run plays in about 20 s on the ``sim_time`` timeline."""
     import rerun.blueprint as rrb
+    whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                  end=rrb.TimeRangeBoundary.infinite()))
+    plots = []
+    for name, entities, _ in PLOTS:
+        if logged is not None and not any(e in logged for e in entities):
+            continue
+        rng = (ranges or {}).get(name)
+        axis = rrb.ScalarAxis(range=rng, zoom_lock=False) if rng is not None else None
+        plots.append(rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities], axis_y=axis,
+                                        axis_x=whole))
+    e = (3.5 * radius * (eye_direction() if eye is None else np.asarray(eye, dtype=float))).tolist()
+    eye = rrb.EyeControls3D(position=e, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])
+    speed = max(float(duration) / 20.0, 1.0) if duration else 10.0
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="world", name="cell"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name="shape", contents=["metrics/volume", "metrics/area"]),
-                rrb.TimeSeriesView(name="energy", contents=["metrics/energy"]),
-                rrb.TimeSeriesView(name="motion", contents=["metrics/speed", "metrics/max_speed"]),
-                rrb.TimeSeriesView(name="control", contents=["metrics/reward", "action"]),
-            ),
+            rrb.Spatial3DView(origin=CELL_FRAME, contents=["/world/**"], name="cell (camera follows the centroid)",
+                              eye_controls=eye),
+            rrb.Vertical(*plots),
             column_shares=[3, 2],
         ),
-        collapse_panels=False,
+        rrb.TimePanel(timeline="sim_time", playback_speed=speed),
+        collapse_panels=True,
     )
+
+
+def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
+    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %."""
+    v = values[np.isfinite(values)]
+    if not v.size:
+        return None
+    lo, hi = min(float(v.min()), 0.0), max(float(v.max()), 0.0)
+    if kind == "percent":
+        lo, hi = min(lo, -MIN_PERCENT), max(hi, MIN_PERCENT)
+    if hi <= lo:
+        hi = lo + 1.0
+    pad = 0.05 * (hi - lo)
+    return (lo - pad if lo < 0 else lo), hi + pad
 
 
 class RerunSink:
@@ -48,18 +120,31 @@ class RerunSink:
     suffix = ".rrd"
 
     def __init__(self, path, metadata: dict, *, recording_id: str | None = None, viewer: bool = False,
-                 max_arrows: int = 128, arrow_scale: float = 1.0, path_every: int = 10, batch: int = 32):
+                 target=None, target_radius: float | None = None, path_every: int = 10,
+                 chunk_bytes: int = 8 << 20, send_interval: float = 30.0):
         import rerun as rr
         self.rr = rr
         self.path = Path(path)
-        self.max_arrows = int(max_arrows)
-        self.arrow_scale = float(arrow_scale)
         self.path_every = max(int(path_every), 1)
-        self.batch = max(int(batch), 1)
+        self.chunk_bytes = int(chunk_bytes)
+        self.send_interval = float(send_interval)
         self._previews = 0
         self._new_batch()
+        self._scalars: dict[str, tuple[list, list, list, list]] = {}
+        self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
+        self._last_send = time.monotonic()
+        self._t_first = self._t_last = None
+        scene_radius = (metadata.get("scene") or {}).get("radius")
+        self._radius = float(scene_radius) if isinstance(scene_radius, (int, float)) and scene_radius > 0 else None
+        self._eye = None
+        if target is not None:
+            start = (metadata.get("source") or {}).get("start")
+            self._eye = eye_direction(np.asarray(target, dtype=float) - np.asarray(start if start is not None
+                                                                                    else np.zeros(3)))
+        if viewer:
+            self.send_interval = 1.0         # a live viewer sees every flush
         rec = rr.RecordingStream("cellenv", recording_id=recording_id)
-        bp = default_blueprint()
+        bp = blueprint(radius=self._radius or 10.0, eye=self._eye)
         if viewer:
             rec.spawn(connect=False)
             rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(), default_blueprint=bp)
@@ -68,18 +153,30 @@ class RerunSink:
         self.rec = rec
         rec.log(METADATA_ENTITY, rr.TextDocument(json.dumps(metadata, default=str), media_type="text/plain"),
                 static=True)
-        self._columns: dict[str, tuple[list, list, list, list]] = {}
-        # constant styling, static (only components that are never logged over time)
-        rec.log("world/cell/velocity", rr.Arrows3D.from_fields(colors=[255, 140, 26]), static=True)
-        rec.log("world/centroid", rr.Points3D.from_fields(radii=0.15, colors=[230, 30, 30]), static=True)
-        rec.log("world/path", rr.LineStrips3D.from_fields(colors=[230, 30, 30]), static=True)
+        if target is not None:
+            r = float(target_radius) if target_radius else 1.0
+            rec.log("world/target", rr.Ellipsoids3D(centers=[target], half_sizes=[[r, r, r]], colors=[40, 200, 70],
+                                                    fill_mode="solid", labels=["target"], show_labels=True),
+                    static=True)
+
+    def write_legend(self, legend: dict) -> None:
+        """The colour map, its fixed range and the arrow scale (static, once)."""
+        lo, hi = legend["range"]
+        text = (f"colour: {legend['field']} on matplotlib's {legend['colormap']} over [{lo:.4g}, {hi:.4g}] "
+                f"(end colours saturate)\nvelocity arrows: the fastest so far is {legend['arrow_fraction']:g} R "
+                f"= {legend['arrow_max_length']:.3g} l long\n" + json.dumps(legend))
+        self._radius = legend["arrow_max_length"] / legend["arrow_fraction"] if legend["arrow_fraction"] else None
+        self.rec.log(LEGEND_ENTITY, self.rr.TextDocument(text, media_type="text/plain"), static=True)
 
     # -- per frame --------------------------------------------------------------------------
     def write(self, frame: Frame, faces: np.ndarray, topology_changed: bool, preview: bool,
-              levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None) -> None:
-        """Buffer one frame; buffered frames go out as columns (``send_columns``, much cheaper
-        than one ``log`` per entity and frame) every ``batch`` frames and at each flush.
-        Scalars always; the mesh, arrows and centroid only if ``preview``."""
+              levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None,
+              arrows, colors=None) -> None:
+        """Buffer one frame: scalars always; the mesh, arrows, centroid and path if ``preview``.
+        ``levels`` index the writer's colour table ``colors`` (rgba32, (256,))."""
+        if self._t_first is None:
+            self._t_first = float(frame.time)
+        self._t_last = float(frame.time)
         for name in METRICS:
             v = metrics.get(name)
             if v is not None and np.isfinite(v):
@@ -88,88 +185,116 @@ class RerunSink:
             a = np.asarray(frame.action, dtype=float).ravel()
             if a.size:
                 self._push("action", frame, a)
-        if not preview:
-            return
-        X = frame.vertices
-        if topology_changed:                 # rare: logged at once, at its own time
-            self._set_time(frame)
-            self.rec.log("world/cell", self.rr.Mesh3D.from_fields(triangle_indices=faces))
-        b = self._batch
-        b["frame"].append(frame.index)
-        b["step"].append(frame.step)
-        b["time"].append(float(frame.time))
-        b["X"].append(X)
-        b["colors"].append(colormap.RGBA32[levels] if levels is not None else None)
-        b["tension"].append(frame.tension)
-        if frame.velocities is not None and self.max_arrows > 0 and len(X):
-            k = max(1, -(-len(X) // self.max_arrows))
-            b["arrows"].append((X[::k], self.arrow_scale * frame.velocities[::k]))
-        else:
-            b["arrows"].append(None)
-        b["centroid"].append(centroid)
-        self._previews += 1
-        if (self._previews - 1) % self.path_every == 0 and path is not None and len(path) >= 2:
-            self._set_time(frame)
-            self.rec.log("world/path", self.rr.LineStrips3D([path]))
-        if len(b["frame"]) >= self.batch:
-            self._send_frames()
+        if preview:
+            self._buffer_preview(frame, faces, topology_changed, levels, centroid, path, arrows, colors)
+        if self._bytes >= self.chunk_bytes:
+            self._send()
 
-    def _set_time(self, frame):
-        self.rec.set_time("frame", sequence=frame.index)
-        self.rec.set_time("step", sequence=frame.step)
-        self.rec.set_time("sim_time", duration=float(frame.time))
+    def _buffer_preview(self, frame, faces, topology_changed, levels, centroid, path, arrows, colors):
+        b = self._batch
+        X = frame.vertices
+        row = (frame.index, frame.step, float(frame.time))
+        b["mesh"].append((row, X.astype(np.float32),
+                          colors[levels] if levels is not None and colors is not None else None))
+        if topology_changed:
+            b["faces"].append((row, np.asarray(faces, dtype=np.uint32)))
+        if frame.tension is not None:
+            b["tension"].append((row, frame.tension.astype(np.float32)))
+        reg = getattr(frame, "regulator", None)
+        if reg is not None:
+            b["regulator"].append((row, np.asarray(reg, dtype=np.float32)))
+        if arrows is not None:
+            b["arrows"].append((row, arrows[0].astype(np.float32), arrows[1].astype(np.float32)))
+        if centroid is not None:
+            b["centroid"].append((row, np.asarray(centroid, dtype=np.float32)))
+            if self._previews % self.path_every == 0 and path is not None and len(path) >= 2:
+                b["path"].append((row, np.asarray(path, dtype=np.float32)))
+        self._previews += 1
+        self._bytes += 20 * len(X)
 
     def _new_batch(self):
-        self._batch = {k: [] for k in ("frame", "step", "time", "X", "colors", "tension", "arrows", "centroid")}
+        self._batch = {k: [] for k in ("mesh", "faces", "tension", "regulator", "arrows", "centroid", "path")}
+        self._bytes = 0
 
     def _indexes(self, rows):
-        rr, b = self.rr, self._batch
-        return [rr.TimeColumn("frame", sequence=[b["frame"][i] for i in rows]),
-                rr.TimeColumn("step", sequence=[b["step"][i] for i in rows]),
-                rr.TimeColumn("sim_time", duration=[b["time"][i] for i in rows])]
+        rr = self.rr
+        return [rr.TimeColumn("frame", sequence=[r[0] for r in rows]),
+                rr.TimeColumn("step", sequence=[r[1] for r in rows]),
+                rr.TimeColumn("sim_time", duration=[r[2] for r in rows])]
 
     def _send_frames(self):
         rr, b, rec = self.rr, self._batch, self.rec
-        n = len(b["frame"])
-        if not n:
-            return
-        everything = list(range(n))
-        lengths = [len(x) for x in b["X"]]
-        X = np.concatenate(b["X"]).astype(np.float32)
-        if all(c is not None for c in b["colors"]):
-            cols = rr.Mesh3D.columns(vertex_positions=X, vertex_colors=np.concatenate(b["colors"]))
-        else:
-            cols = rr.Mesh3D.columns(vertex_positions=X)
-        rr.send_columns("world/cell", indexes=self._indexes(everything), columns=cols.partition(lengths),
-                        recording=rec)
-        rows = [i for i in everything if b["tension"][i] is not None]
-        if rows:
-            import pyarrow as pa
-            t = pa.array(np.concatenate([b["tension"][i] for i in rows]).astype(np.float32))
-            offsets = pa.array(np.concatenate([[0], np.cumsum([lengths[i] for i in rows])]).astype(np.int32))
-            col = rr.AnyBatchValue.column("tension", pa.ListArray.from_arrays(offsets, t))
-            rr.send_columns("world/cell", indexes=self._indexes(rows), columns=[col], recording=rec)
-        rows = [i for i in everything if b["arrows"][i] is not None]
-        if rows:
-            o = np.concatenate([b["arrows"][i][0] for i in rows]).astype(np.float32)
-            v = np.concatenate([b["arrows"][i][1] for i in rows]).astype(np.float32)
-            rr.send_columns("world/cell/velocity", indexes=self._indexes(rows),
-                            columns=rr.Arrows3D.columns(origins=o, vectors=v).partition(
-                                [len(b["arrows"][i][0]) for i in rows]), recording=rec)
-        rr.send_columns("world/centroid", indexes=self._indexes(everything),
-                        columns=rr.Points3D.columns(positions=np.array(b["centroid"])), recording=rec)
+        R = self._radius or 1.0
+        mesh = b["mesh"]
+        extra = {name: b[name] for name in ("tension", "regulator") if b[name]}
+        if mesh:
+            rows = [m[0] for m in mesh]
+            lengths = [len(m[1]) for m in mesh]
+            X = np.concatenate([m[1] for m in mesh])
+            if all(m[2] is not None for m in mesh):
+                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_colors=np.concatenate([m[2] for m in mesh]))
+            else:
+                cols = rr.Mesh3D.columns(vertex_positions=X)
+            cols = list(cols.partition(lengths))
+            for name in [n for n, items in extra.items() if [r for r, _ in items] == rows]:
+                cols.append(self._list_column(name, extra.pop(name)))     # same rows: the same chunk
+            rr.send_columns("world/cell", indexes=self._indexes(rows), columns=cols, recording=rec)
+        for name, items in extra.items():
+            rr.send_columns("world/cell", indexes=self._indexes([r for r, _ in items]),
+                            columns=[self._list_column(name, items)], recording=rec)
+        if b["faces"]:
+            F = b["faces"]
+            cols = rr.Mesh3D.columns(triangle_indices=np.concatenate([f[1] for f in F]))
+            rr.send_columns("world/cell", indexes=self._indexes([f[0] for f in F]),
+                            columns=cols.partition([len(f[1]) for f in F]), recording=rec)
+        if b["arrows"]:
+            A = b["arrows"]
+            n = [len(a[1]) for a in A]
+            total = sum(n)
+            cols = rr.Arrows3D.columns(origins=np.concatenate([a[1] for a in A]),
+                                       vectors=np.concatenate([a[2] for a in A]),
+                                       radii=np.full(total, 0.012 * R, np.float32),
+                                       colors=np.tile(np.array([255, 170, 30, 255], np.uint8), (total, 1)))
+            rr.send_columns("world/cell/velocity", indexes=self._indexes([a[0] for a in A]),
+                            columns=cols.partition(n), recording=rec)
+        if b["centroid"]:
+            C = b["centroid"]
+            pos = np.array([c[1] for c in C])
+            idx = self._indexes([c[0] for c in C])
+            rr.send_columns("world/centroid", indexes=idx,
+                            columns=rr.Points3D.columns(positions=pos, radii=np.full(len(C), 0.08 * R, np.float32),
+                                                        colors=np.tile(np.array([255, 230, 0, 255], np.uint8),
+                                                                       (len(C), 1)),
+                                                        labels=["centroid"] * len(C), show_labels=[True] * len(C)),
+                            recording=rec)
+            rr.send_columns(CELL_FRAME, indexes=idx, columns=rr.Transform3D.columns(translation=pos), recording=rec)
+        if b["path"]:
+            P = b["path"]
+            cols = rr.LineStrips3D.columns(strips=[p[1] for p in P], radii=np.full(len(P), 0.02 * R, np.float32),
+                                           colors=np.tile(np.array([255, 230, 0, 255], np.uint8), (len(P), 1)))
+            rr.send_columns("world/path", indexes=self._indexes([p[0] for p in P]),
+                            columns=cols.partition([1] * len(P)), recording=rec)
         self._new_batch()
 
+    def _list_column(self, name, items):
+        """A per-vertex extra component ``name`` (float32 lists) from ``[(row, values), ...]``."""
+        import pyarrow as pa
+        t = pa.array(np.concatenate([v for _, v in items]))
+        offsets = pa.array(np.concatenate([[0], np.cumsum([len(v) for _, v in items])]).astype(np.int32))
+        return self.rr.AnyBatchValue.column(name, pa.ListArray.from_arrays(offsets, t))
+
     def _push(self, entity, frame, value):
-        cols = self._columns.setdefault(entity, ([], [], [], []))
+        cols = self._scalars.setdefault(entity, ([], [], [], []))
         cols[0].append(frame.index)
         cols[1].append(frame.step)
         cols[2].append(float(frame.time))
         cols[3].append(value)
+        self._series.setdefault(entity, []).append(value)
+        self._bytes += 24 + 8 * np.size(value)
 
-    def _send_columns(self):
+    def _send_scalars(self):
         rr = self.rr
-        for entity, (idx, steps, times, values) in self._columns.items():
+        for entity, (idx, steps, times, values) in self._scalars.items():
             if not idx:
                 continue
             indexes = [rr.TimeColumn("frame", sequence=idx), rr.TimeColumn("step", sequence=steps),
@@ -182,16 +307,35 @@ class RerunSink:
             for c in (idx, steps, times, values):
                 c.clear()
 
-    def log_event(self, frame_index: int, text: str, level: str = "WARN") -> None:
+    def _send(self):
         self._send_frames()
+        self._send_scalars()
+        self._last_send = time.monotonic()
+
+    def plot_ranges(self) -> dict:
+        """{plot name: (lo, hi)} for the plots that have data."""
+        out = {}
+        for name, entities, kind in PLOTS:
+            vals = [np.ravel(np.asarray(self._series[e], dtype=float)) for e in entities if self._series.get(e)]
+            if vals:
+                rng = y_range(np.concatenate(vals), kind)
+                if rng is not None:
+                    out[name] = rng
+        return out
+
+    def log_event(self, frame_index: int, text: str, level: str = "WARN") -> None:
         self.rec.set_time("frame", sequence=frame_index)
         self.rec.log("events", self.rr.TextLog(text, level=level))
 
     def flush(self) -> None:
-        self._send_frames()
-        self._send_columns()
+        if self._bytes and time.monotonic() - self._last_send >= self.send_interval:
+            self._send()
         self.rec.flush()
 
     def close(self) -> None:
-        self.flush()
+        self._send()
+        duration = None if self._t_first is None else self._t_last - self._t_first
+        self.rec.send_blueprint(blueprint(self.plot_ranges(), logged=set(self._series), radius=self._radius or 10.0,
+                                          duration=duration, eye=self._eye), make_active=True, make_default=True)
+        self.rec.flush()
         self.rec.disconnect()

@@ -12,6 +12,9 @@ It reads the env's ``info`` (``vertices``, ``faces``, ``tension``, ``velocities`
 ``sim_step``, ``centroid``, ``diagnostics``, ``failure``) on reset and on every step, plus
 the action and reward; ``env.unwrapped.scene`` goes into the metadata with the env id, its
 keyword arguments and the reset seed, which is what ``cellenv replay --verify`` needs.
+Unless given, the colour range is the env's tension bounds (``env.unwrapped.codec.bounds``,
+what any action can reach) and the target (``env.unwrapped.target``, ``target_radius``) is
+drawn in both viewers.
 """
 from __future__ import annotations
 
@@ -111,7 +114,9 @@ class RecordTrajectory(gym.Wrapper):
 
     def _recording_metadata(self, seed, options) -> dict:
         spec = getattr(self.env, "spec", None)
+        start = getattr(self.env.unwrapped, "start", None)
         return {"source": {"kind": "env", "env_id": getattr(spec, "id", None),
+                           "start": None if start is None else [float(v) for v in np.ravel(start)],
                            "env_kwargs": _jsonable(dict(getattr(spec, "kwargs", {}) or {})),
                            "seed": seed, "options": _jsonable(options), "episode": self.episode,
                            "stride": self.stride, "instance": self.instance}}
@@ -134,7 +139,15 @@ class RecordTrajectory(gym.Wrapper):
                                                  self.recorder_options.get("queue_size", 64))
             paths = self.episode_paths(self.episode)
             opts = {k: v for k, v in self.recorder_options.items() if k not in ("backend", "queue_size")}
-            scene = getattr(self.env.unwrapped, "scene", None)
+            base = self.env.unwrapped
+            scene = getattr(base, "scene", None)
+            bounds = getattr(getattr(base, "codec", None), "bounds", None)
+            if bounds is not None:
+                opts.setdefault("tension_range", tuple(bounds))
+            if getattr(base, "target", None) is not None:
+                opts.setdefault("target", np.asarray(base.target, dtype=float))
+                if getattr(base, "target_radius", None) is not None:
+                    opts.setdefault("target_radius", float(base.target_radius))
             self.recorder = Recorder(rrd=paths.get("rrd"), mcap=paths.get("mcap"), scene=scene,
                                      metadata=self._recording_metadata(seed, options), stride=self.stride,
                                      transport=self._transport, **opts)

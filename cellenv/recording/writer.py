@@ -9,7 +9,8 @@ from __future__ import annotations
 import time
 
 from . import rawstate
-from .colormap import TensionColors
+from . import colormap
+from .arrows import DEFAULT_FRACTION, ArrowScale
 from .errors import RecordingError
 from .metrics import MetricsTracker
 
@@ -22,7 +23,8 @@ class FrameWriter:
         meta = config.get("metadata", {})
         self.sinks = []
         self.rerun = self.mcap = None
-        common = {"max_arrows": config.get("max_arrows", 128), "arrow_scale": config.get("arrow_scale", 1.0)}
+        target = config.get("target")
+        common = {"target": target, "target_radius": config.get("target_radius")}
         try:
             if config.get("mcap"):
                 from .mcap_sink import McapSink
@@ -37,9 +39,11 @@ class FrameWriter:
         except Exception:
             self._abort()
             raise
-        self.colors = TensionColors(config.get("tension_range"))
+        self.color_by = config.get("color_by", "tension")
+        self.colors = None                     # a ColorScale, fixed by the first frame
+        self.arrows = ArrowScale(config.get("max_arrows", 128), config.get("arrow_fraction", DEFAULT_FRACTION))
         closed = (meta.get("scene") or {}).get("geometry", "sphere") != "periodic_patch"
-        self.tracker = MetricsTracker(config.get("path_limit", 128), closed=closed)
+        self.tracker = MetricsTracker(config.get("path_limit", 128), closed=closed, target=target)
         self.faces = None
         self.topology_id = None
         self.frames = 0
@@ -57,15 +61,45 @@ class FrameWriter:
         elif self.faces is None:
             raise RecordingError("the first frame of a recording must carry its faces")
         preview = changed or frame.index % self.preview_every == 0
-        levels = self.colors.levels(frame.tension) if frame.tension is not None and preview else None
+        values = self._color_values(frame)
+        if self.colors is None and values is not None:
+            self._fix_colors(frame, values)
+        levels = self.colors.levels(values) if values is not None and preview else None
         metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
         path = self.tracker.path_points() if preview else None
+        arrows = self.arrows.arrows(frame.vertices, frame.velocities) if preview else None
         if self.mcap is not None:
-            self.mcap.write(frame, raw, self.faces, changed, preview, levels, metrics, centroid, path)
+            self.mcap.write(frame, raw, self.faces, changed, preview, levels, metrics, centroid, path, arrows)
         if self.rerun is not None:
-            self.rerun.write(frame, self.faces, changed, preview, levels, metrics, centroid, path)
+            self.rerun.write(frame, self.faces, changed, preview, levels, metrics, centroid, path, arrows,
+                             None if self.colors is None else self.colors.rgba32)
         self.frames += 1
         self.last_index = frame.index
+
+    def _color_values(self, frame):
+        if self.color_by == "regulator":
+            reg = getattr(frame, "regulator", None)
+            if reg is not None:
+                return reg
+        return frame.tension
+
+    def _fix_colors(self, frame, values) -> None:
+        """The colour map and its range, fixed for the whole recording by the first coloured frame."""
+        if values is frame.tension:
+            given = self.config.get("tension_range")
+            scene = (self.config.get("metadata") or {}).get("scene")
+            rng = tuple(given) if given is not None else colormap.scene_tension_range(scene, values)
+            self.colors = colormap.ColorScale(rng, colormap.TENSION_MAP)
+            field = "tension"
+        else:
+            self.colors = colormap.ColorScale(colormap.first_frame_range(values), colormap.REGULATOR_MAP)
+            field = "regulator"
+        legend = {"field": field, "colormap": self.colors.cmap, "range": list(self.colors.range),
+                  "arrow_fraction": self.arrows.fraction, "arrow_max_length": None}
+        self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
+        legend["arrow_max_length"] = self.arrows.max_length
+        for s in self.sinks:
+            s.write_legend(legend)
 
     def flush_due(self) -> bool:
         return self.frames > self.flushed_frames and time.monotonic() - self.last_flush >= self.flush_interval
