@@ -1,11 +1,13 @@
 """Record the main job and one RL episode, and screenshot both in rerun's web viewer.
 
     python examples/recording_screenshots.py [--out runs/screenshots] [--docs docs]
-        [--t-end 250] [--max-steps 400] [--screenshot-tool rrd-screenshot] [--wait 40]
+        [--t-end 250] [--max-steps 120] [--screenshot-tool rrd-screenshot] [--wait 40]
 
 1. the main job, ``cellenv run migration`` (to ``OUT/demo/run.rrd``, ``run.mcap``);
 2. one episode of ``cellenv/CellMigration-v0`` (seed 0) steered by the scripted polarity
-   controller and recorded by ``RecordTrajectory`` (to ``OUT/rl/``);
+   controller and recorded by ``RecordTrajectory`` (to ``OUT/rl/``), cut at ``--max-steps``
+   actions (default 120 = 24 τ, about half the way: the viewer opens on the last frame, and at the
+   end of a full episode the target lies inside the cell);
 3. with an ``rrd-screenshot`` tool (``FILE.rrd OUT_PREFIX SECONDS``: opens a recording in rerun's
    web viewer in headless Chromium and saves a PNG), both recordings as a user sees them:
    ``DOCS/recording-main.png`` and ``DOCS/recording-rl.png``.  Without the tool the screenshots
@@ -71,7 +73,7 @@ def main(argv=None):
     p.add_argument("--docs", default="docs", help="the PNGs go here (default docs)")
     p.add_argument("--t-end", type=float, default=None, help="main job's simulated time [τ] (default: the "
                    "preset's 250)")
-    p.add_argument("--max-steps", type=int, default=400, help="RL episode's action limit (default 400)")
+    p.add_argument("--max-steps", type=int, default=120, help="RL episode's action limit (default 120)")
     p.add_argument("--screenshot-tool", default="rrd-screenshot", help="the rrd-screenshot command (default: "
                    "rrd-screenshot on PATH); 'none' skips the screenshots")
     p.add_argument("--wait", type=float, default=40.0, help="seconds the viewer plays before the screenshot")

@@ -25,7 +25,8 @@ EXAMPLES = REPO / "examples"
 #: examples tested elsewhere (train_ppo.py has its own test, owned with it)
 TESTED_ELSEWHERE = {"train_ppo.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
-           "bench_step.py", "bench_env.py", "bench_recording.py", "bench_remesh.py", "readme_figure.py"}
+           "bench_step.py", "bench_env.py", "bench_recording.py", "bench_remesh.py", "readme_figure.py",
+           "recording_screenshots.py"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -311,6 +312,18 @@ def test_bench_remesh_reports_pass_costs(tmp_path):
         assert _positive(r[k])
     assert r["ops_per_dynamic_pass"] > 0                        # the sheared mesh does get remeshed
     assert r["idle_in_force_evals"] == pytest.approx(r["idle_pass_ms"] / r["force_ms"])
+
+
+def test_recording_screenshots_records_both_and_reports_the_view(tmp_path):
+    # the screenshot step needs Chromium: left out here ("none"), the recordings and the report are not
+    text = ok(run_example("recording_screenshots.py", "--out", tmp_path / "rec", "--docs", tmp_path / "docs",
+                          "--t-end", 2, "--max-steps", 6, "--screenshot-tool", "none", cwd=tmp_path))
+    lines = {l.split(":")[0]: l for l in text.splitlines()}
+    assert "colour tension on RdBu_r over [0.6, 1.4]" in lines["main"]
+    assert "colour tension on RdBu_r over [0.5, 1.5]" in lines["rl"] and "target shown" in lines["rl"]
+    for name in ("main", "rl"):
+        assert "longest arrow 0.300 R (limit 0.3 R)" in lines[name] and "['world/cell_frame']" in lines[name]
+    assert "screenshots skipped" in text and not (tmp_path / "docs").exists()
 
 
 def test_readme_figure_is_rendered_from_a_real_episode(tmp_path):

@@ -2,6 +2,7 @@
 
 ``cellenv run SCENE --out DIR`` runs a preset and records it to DIR/run.rrd and DIR/run.mcap;
 ``cellenv replay FILE`` summarizes a recording (``--to-rerun OUT.rrd``, ``--verify``);
+``cellenv export FILE --paraview DIR`` writes a recording as a ParaView series (DIR/run.pvd + .vtu);
 ``cellenv validate [CASE ...]`` compares the solver with closed forms (exit status 1 on a miss);
 ``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices beside a numpy reference;
 ``cellenv bench tradeoff`` maps error against closed forms versus wall time (Pareto front, presets).
@@ -81,7 +82,7 @@ def cmd_run(args) -> int:
     try:
         summary = run_scene(args.scene, args.out, steps=args.steps, t_end=args.t_end,
                             overrides=args.set or [], every=args.every, progress=not args.quiet,
-                            resume=args.resume)
+                            resume=args.resume, paraview=args.paraview)
     except ValueError as e:
         print(f"cellenv run: {e}", file=sys.stderr)
         return 2
@@ -92,6 +93,18 @@ def cmd_run(args) -> int:
 def cmd_replay(args) -> int:
     from cellenv.cli.replay import main as replay_main
     return replay_main(args)
+
+
+def cmd_export(args) -> int:
+    from cellenv.export import export_paraview
+    from cellenv.recording import RecordingFormatError
+    try:
+        pvd = export_paraview(args.file, args.paraview, every=args.every)
+    except (ValueError, FileNotFoundError, RecordingFormatError) as e:
+        print(f"cellenv export: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {pvd}")
+    return 0
 
 
 def cmd_bench(args) -> int:
@@ -153,7 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its DIR/checkpoint.npz "
                    "(bitwise identical to not stopping); the scene comes from the checkpoint")
+    r.add_argument("--paraview", action="store_true", help="also write DIR/paraview/run.pvd (+ one .vtu per "
+                   "recorded frame: tension, velocity, regulator) for ParaView")
     r.set_defaults(func=cmd_run)
+
+    ex = sub.add_parser("export", help="write a recording as a ParaView series (.pvd + .vtu)")
+    ex.add_argument("file", help="a recording written by cellenv (.mcap: with velocities; .rrd: float32, none)")
+    ex.add_argument("--paraview", required=True, metavar="DIR", help="output folder: DIR/run.pvd, DIR/run_*.vtu")
+    ex.add_argument("--every", type=int, default=1, help="export every N-th frame (and the last; default 1)")
+    ex.set_defaults(func=cmd_export)
 
     rp = sub.add_parser("replay", help="summarize, convert or re-simulate a recording (.mcap or .rrd)")
     rp.add_argument("file", help="a recording written by cellenv (.mcap or .rrd)")

@@ -7,6 +7,8 @@ Files written to ``DIR``:
 * ``run.rrd``     the rerun recording: open it with ``rerun DIR/run.rrd``;
 * ``run.mcap``    the MCAP recording: a Foxglove 3D scene plus the exact float64 state; open it
                   in Foxglove, read it with :func:`cellenv.recording.load_trajectory`;
+* ``paraview/run.pvd``  with ``--paraview``: the recorded frames as a ParaView series
+                  (:mod:`cellenv.export.paraview`);
 * ``checkpoint.npz``  the final state (:mod:`solver.checkpoint`): ``cellenv run --resume
                   DIR/checkpoint.npz --out DIR2 --t-end T`` continues the run bitwise.
 
@@ -33,7 +35,7 @@ def _atomic_write(path: Path, text: str):
 
 
 def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every=10, progress=True,
-              resume=None, **recorder_options) -> dict:
+              resume=None, paraview: bool = False, **recorder_options) -> dict:
     """Run preset ``name`` (or continue the checkpoint ``resume``), record it into ``out_dir``;
     return a summary dict."""
     from cellenv.recording import load_trajectory, record_simulation_run
@@ -73,8 +75,12 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
     sim.save_checkpoint(out / "checkpoint.npz")          # the last valid state, also after a failure
     _atomic_write(out / "scene.json", json.dumps(meta, indent=2))
     traj = load_trajectory(out / "run.mcap")
+    files = ["scene.json", "run.rrd", "run.mcap", "checkpoint.npz"]
+    if paraview:
+        from cellenv.export import export_paraview
+        files.append(str(export_paraview(traj, out / "paraview").relative_to(out)))
     dist = traj.distance_travelled()
     return {"scene": scene.name, "out": str(out), "frames": len(traj), "steps": sim.step_count,
             "time": sim.time, "dt": sim.dt, "n_vertices": sim.mesh.n_vertices,
             "distance_travelled": dist, "mean_speed": dist / sim.time if sim.time else 0.0,
-            "files": ["scene.json", "run.rrd", "run.mcap", "checkpoint.npz"], "failure": res["failure"]}
+            "files": files, "failure": res["failure"]}

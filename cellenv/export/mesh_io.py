@@ -23,7 +23,7 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"mesh file {str(p)!r} does not exist (or is not a file)")
     try:
         m = meshio.read(p)
-    except Exception as e:          # meshio raises many kinds (ReadError, KeyError, ValueError, ...)
+    except (Exception, SystemExit) as e:   # meshio raises many kinds, and exits on some unreadable files
         raise ValueError(f"mesh file {str(p)!r} cannot be read by meshio: {type(e).__name__}: {e}") from None
     kinds = sorted({c.type for c in m.cells})
     if kinds != ["triangle"]:

@@ -3,7 +3,8 @@
 :func:`view_summary` reports the colour map and range (``cellenv/legend``), the share of the last
 frame's vertices drawn in an end colour of the map, whether a target entity exists, the
 longest velocity arrow over the recording as a fraction of R, the 3D view's origin in the
-active blueprint, and the chunk count against its lower bound (:func:`chunk_counts`).  The
+active blueprint, the colour levels in use on the last frame (lowest, highest, how many
+distinct), and the chunk count against its lower bound (:func:`chunk_counts`).  The
 tests and ``examples/recording_screenshots.py`` use it; nothing here changes a file.
 """
 from __future__ import annotations
@@ -95,7 +96,7 @@ def view_summary(path) -> dict:
     chunks, bound = chunk_counts(path)
     out = {"frames": len(frames), "target": target, "chunks": chunks, "chunk_lower_bound": bound,
            "view_origin": blueprint_view_origins(path).get("3D"), "field": None, "colormap": None,
-           "range": (float("nan"), float("nan")), "end_colour_fraction": float("nan"),
+           "range": (float("nan"), float("nan")), "end_colour_fraction": float("nan"), "colour_levels": None,
            "arrow_fraction": float("nan"), "longest_arrow_over_R": float("nan")}
     if legend is not None:
         out.update(field=legend["field"], colormap=legend["colormap"], range=tuple(legend["range"]),
@@ -106,4 +107,9 @@ def view_summary(path) -> dict:
             table = colormap.rgba32(legend["colormap"])
             c = last_colors[1].astype(np.uint32)
             out["end_colour_fraction"] = float(np.isin(c, [table[0], table[-1]]).mean())
+            lookup = {int(v): k for k, v in enumerate(table)}
+            lv = np.array([lookup.get(int(v), -1) for v in c])
+            used = lv[lv >= 0]
+            out["colour_levels"] = ((int(used.min()), int(used.max()), int(np.unique(used).size)) if used.size
+                                    else (-1, -1, 0))
     return out
