@@ -8,7 +8,8 @@ Scene layout written per frame (all in frame ``world``): entity ``membrane`` (a 
 coloured by tension, the colour map of :mod:`.colormap`), entity ``velocity`` (one
 ``ArrowPrimitive`` with a head per sampled vertex, lengths as in :mod:`.arrows`), entity ``path``
 (the centroid's path as a line strip), entity ``centroid`` (a small sphere) and, when the
-recording knows one, entity ``target`` (a green sphere of the target's radius); a transform
+recording knows one, entity ``target`` (a green sphere of the target's radius, and a pin standing
+1.5 R above it with a ball on top: the target mostly lies inside the membrane); a transform
 ``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.
 """
 from __future__ import annotations
@@ -166,7 +167,11 @@ def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_c
     if centroid is not None:
         out.append(_entity_raw("centroid", ts, sphere_primitive(centroid, 0.16 * radius, (1.0, 0.9, 0.0))))
     if target is not None:
-        out.append(_entity_raw("target", ts, sphere_primitive(target, 2.0 * target_radius, (0.16, 0.78, 0.27, 0.8))))
+        green = (0.16, 0.78, 0.27, 1.0)
+        top = np.asarray(target, dtype=float) + [0.0, 0.0, 1.5 * radius]
+        pin = pw.field_len(11, line_primitive(0, np.array([target, top], dtype=float), green, 2.0))
+        out.append(_entity_raw("target", ts, sphere_primitive(target, 2.0 * target_radius, green)
+                               + sphere_primitive(top, 0.12 * radius, green) + pin))
     return b"".join(out)
 
 

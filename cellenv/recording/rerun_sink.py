@@ -11,7 +11,9 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
 * ``world/cell_frame``     ``Transform3D`` to the centroid: the 3D view's origin, so the camera
   follows the cell while the path and target stay in the world frame;
 * ``world/centroid``       ``Points3D``; ``world/path`` the centroid's path (``LineStrips3D``);
-* ``world/target``         ``Ellipsoids3D`` (static): the target and its radius, when known;
+* ``world/target``         ``Ellipsoids3D`` (static): the target and its radius, when known, with a
+  pin (``world/target/pin``, ``world/target/head``) standing 1.5 R above it, visible when the
+  target lies inside the membrane (as it mostly does: targets are 8–12 l away, R = 10);
 * ``metrics/<name>``       ``Scalars``: volume, area, energy, speed, max_speed, reward, and what the
   plots show (volume_change, area_change, energy_change [%], tension_polarity,
   regulator_polarity, distance_to_target, return = the cumulative reward); ``action`` one series
@@ -156,8 +158,15 @@ class RerunSink:
         if target is not None:
             r = float(target_radius) if target_radius else 1.0
             rec.log("world/target", rr.Ellipsoids3D(centers=[target], half_sizes=[[r, r, r]], colors=[40, 200, 70],
-                                                    fill_mode="solid", labels=["target"], show_labels=True),
+                                                    fill_mode="solid"), static=True)
+            # the target usually lies within a radius of the centroid, inside the membrane: a pin
+            # standing 1.5 R above it shows where it is from outside
+            R = self._radius or 10.0
+            top = np.asarray(target, dtype=float) + [0.0, 0.0, 1.5 * R]
+            rec.log("world/target/pin", rr.LineStrips3D([[target, top]], radii=0.015 * R, colors=[40, 200, 70]),
                     static=True)
+            rec.log("world/target/head", rr.Points3D([top], radii=0.06 * R, colors=[40, 200, 70], labels=["target"],
+                                                     show_labels=True), static=True)
 
     def write_legend(self, legend: dict) -> None:
         """The colour map, its fixed range and the arrow scale (static, once)."""
@@ -335,7 +344,8 @@ class RerunSink:
     def close(self) -> None:
         self._send()
         duration = None if self._t_first is None else self._t_last - self._t_first
-        self.rec.send_blueprint(blueprint(self.plot_ranges(), logged=set(self._series), radius=self._radius or 10.0,
+        plotted = {e for e, v in self._series.items() if len(v) >= 2}       # a single point is no plot
+        self.rec.send_blueprint(blueprint(self.plot_ranges(), logged=plotted, radius=self._radius or 10.0,
                                           duration=duration, eye=self._eye), make_active=True, make_default=True)
         self.rec.flush()
         self.rec.disconnect()
