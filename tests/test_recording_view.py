@@ -247,3 +247,34 @@ def test_cli_run_paraview_and_export(tmp_path):
     assert main(["export", str(tmp_path / "d" / "run.rrd"), "--paraview", str(tmp_path / "x")]) == 0
     assert (tmp_path / "x" / "run.pvd").exists()
     assert main(["export", str(tmp_path / "missing.mcap"), "--paraview", str(tmp_path / "y")]) == 2
+
+
+# -- the regulator (a per-vertex field frames may carry: Frame.regulator) ------------------------------
+def test_regulator_colours_and_polarity_when_frames_carry_one(tmp_path, monkeypatch):
+    """Frames carrying ``regulator`` c = 1 + ε p̂·r̂ (attached as the writer decodes them) are coloured
+    by it on viridis over [0, first max] and plotted as |Σ c A r̂| / Σ c A = ε/3."""
+    from cellenv.recording import Recorder, writer
+    eps = 0.3
+    decode = writer.rawstate.decode
+
+    def with_regulator(raw):
+        f = decode(raw)
+        r = f.vertices - f.vertices.mean(axis=0)
+        f.regulator = 1.0 + eps * r[:, 0] / np.linalg.norm(r, axis=1)
+        return f
+
+    monkeypatch.setattr(writer.rawstate, "decode", with_regulator)
+    sim = solver.Simulation(solver.preset("migration", level=2))
+    with Recorder(rrd=tmp_path / "r.rrd", mcap=tmp_path / "r.mcap", scene=sim.scene, backend="thread",
+                  color_by="regulator") as rec:
+        for _ in range(3):
+            rec.record_simulation(sim)
+            sim.step(2)
+    s = view_summary(tmp_path / "r.rrd")
+    assert s["field"] == "regulator" and s["colormap"] == "viridis"
+    assert s["range"] == pytest.approx((0.0, 1.0 + eps), rel=1e-12)
+    import json
+    from mcap.reader import make_reader
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        first = json.loads(next(m for _, _, m in make_reader(fh).iter_messages(topics=["/cell/metrics"])).data)
+    assert first["regulator_polarity"] == pytest.approx(eps / 3, abs=1e-12)

@@ -121,21 +121,43 @@ def rotation_from_x(d: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1)[:, None]
 
 
+def _arrow_dtype():
+    """One ``repeated ArrowPrimitive arrows = 7`` item with every field present: fixed layout."""
+    d = lambda *names: [x for n in names for x in ((f"t{n}", "u1"), (n, "<f8"))]   # noqa: E731
+    return np.dtype([("t", "u1"), ("n0", "u1"), ("n1", "u1"),                         # tag 7, length 143
+                     ("tpose", "u1"), ("npose", "u1"),                                # pose (67 bytes)
+                     ("tpos", "u1"), ("npos", "u1"), *d("px", "py", "pz"),            # position (27)
+                     ("tq", "u1"), ("nq", "u1"), *d("qx", "qy", "qz", "qw"),          # orientation (36)
+                     *d("shaft_length", "shaft_diameter", "head_length", "head_diameter"),
+                     ("tc", "u1"), ("nc", "u1"), *d("r", "g", "b", "a")])             # color (36)
+
+
+_ARROW = _arrow_dtype()
+_ARROW_TAGS = {"t": (7 << 3) | 2, "n0": 0x8F, "n1": 0x01, "tpose": 0x0A, "npose": 67, "tpos": 0x0A, "npos": 27,
+               "tpx": 0x09, "tpy": 0x11, "tpz": 0x19, "tq": 0x12, "nq": 36, "tqx": 0x09, "tqy": 0x11, "tqz": 0x19,
+               "tqw": 0x21, "tshaft_length": 0x11, "tshaft_diameter": 0x19, "thead_length": 0x21,
+               "thead_diameter": 0x29, "tc": 0x32, "nc": 36, "tr": 0x09, "tg": 0x11, "tb": 0x19, "ta": 0x21}
+assert _ARROW.itemsize == 146
+
+
 def arrow_primitives(origins: np.ndarray, vectors: np.ndarray, width: float, color) -> bytes:
     """``repeated ArrowPrimitive arrows = 7`` of one entity: shaft 75 % and head 25 % of the length,
-    shaft ``width`` [l] thick, head twice that; zero-length vectors are left out."""
+    shaft ``width`` [l] thick, head twice that; zero-length vectors are left out.  Laid out with
+    numpy in one go (a Python loop over fields cost milliseconds per frame)."""
     length = np.linalg.norm(vectors, axis=1)
     keep = length > 0
     o, v, L = origins[keep], vectors[keep], length[keep]
     q = rotation_from_x(v / L[:, None])
-    col = pw.field_len(6, _color(*color))
-    out = []
-    for i in range(len(o)):
-        body = b"".join([pw.field_len(1, _pose(o[i], q[i])), pw.field_double(2, 0.75 * L[i]),
-                         pw.field_double(3, width), pw.field_double(4, 0.25 * L[i]),
-                         pw.field_double(5, 2.0 * width), col])
-        out.append(pw.field_len(7, body))
-    return b"".join(out)
+    a = np.empty(len(o), _ARROW)
+    for k, t in _ARROW_TAGS.items():
+        a[k] = t
+    a["px"], a["py"], a["pz"] = o[:, 0], o[:, 1], o[:, 2]
+    a["qx"], a["qy"], a["qz"], a["qw"] = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    a["shaft_length"], a["head_length"] = 0.75 * L, 0.25 * L
+    a["shaft_diameter"], a["head_diameter"] = width, 2.0 * width
+    r, g, b, alpha = (tuple(color) + (1.0,))[:4]
+    a["r"], a["g"], a["b"], a["a"] = r, g, b, alpha
+    return a.tobytes()
 
 
 def sphere_primitive(center, diameter: float, color) -> bytes:

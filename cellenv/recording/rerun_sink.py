@@ -272,7 +272,7 @@ class RerunSink:
             idx = self._indexes([c[0] for c in C])
             rr.send_columns("world/centroid", indexes=idx,
                             columns=rr.Points3D.columns(positions=pos, radii=np.full(len(C), 0.08 * R, np.float32),
-                                                        colors=np.tile(np.array([255, 230, 0, 255], np.uint8),
+                                                        colors=np.tile(np.array([200, 0, 200, 255], np.uint8),
                                                                        (len(C), 1)),
                                                         labels=["centroid"] * len(C), show_labels=[True] * len(C)),
                             recording=rec)
@@ -280,7 +280,7 @@ class RerunSink:
         if b["path"]:
             P = b["path"]
             cols = rr.LineStrips3D.columns(strips=[p[1] for p in P], radii=np.full(len(P), 0.02 * R, np.float32),
-                                           colors=np.tile(np.array([255, 230, 0, 255], np.uint8), (len(P), 1)))
+                                           colors=np.tile(np.array([200, 0, 200, 255], np.uint8), (len(P), 1)))
             rr.send_columns("world/path", indexes=self._indexes([p[0] for p in P]),
                             columns=cols.partition([1] * len(P)), recording=rec)
         self._new_batch()
