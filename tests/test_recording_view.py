@@ -70,6 +70,15 @@ def test_rl_target_arrows_camera_and_chunks(rl_episode):
     assert s["frames"] == 41
 
 
+def test_mcap_to_rerun_keeps_the_view(rl_episode, tmp_path):
+    from cellenv.cli.replay import to_rerun
+    rrd, mcap, facts = rl_episode
+    to_rerun(mcap, tmp_path / "c.rrd")
+    a, b = view_summary(rrd), view_summary(tmp_path / "c.rrd")
+    for k in ("range", "target", "colormap", "frames", "view_origin", "arrow_fraction"):
+        assert a[k] == b[k], k
+
+
 def test_scripted_run_range_centred_on_gamma0_and_plots(scripted_run):
     rrd, _, _ = scripted_run
     s = view_summary(rrd)

@@ -154,8 +154,11 @@ class Recorder:
         self.preview_every = preview_every
         self.store_velocities = bool(store_velocities)
         self.recording_id = recording_id or str(uuid.uuid4())
+        view = {"tension_range": None if tension_range is None else list(tension_range), "color_by": color_by,
+                "target": target, "target_radius": None if target_radius is None else float(target_radius),
+                "arrow_fraction": float(arrow_fraction)}
         self.metadata = base_metadata(scene, {"recording_id": self.recording_id, "stride": self.stride,
-                                              **(metadata or {})})
+                                              "view": view, **(metadata or {})})
         config = {**paths, "metadata": self.metadata, "recording_id": self.recording_id,
                   "flush_interval": float(flush_interval), "viewer": bool(viewer),
                   "preview_every": int(preview_every),

@@ -22,16 +22,16 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
   ``cellenv/legend`` the colour map, its range and the arrow scale.
 
 Everything per frame is buffered and sent as columns (``send_columns``: one chunk per entity and
-send), when the buffer holds ``chunk_bytes`` (8 MiB) or ``send_interval`` seconds (30 s; 1 s with a
-live viewer) after the last send (at a flush), and at close: few, large chunks.  A writer killed
-outright loses at most that much of the ``.rrd``; the MCAP file is flushed every second.  The blueprint is sent again at close with y ranges
+send) at each flush (every second: what a flush reported is on disk, even if the process is then
+killed) and when the buffer holds ``chunk_bytes``.  At close the file is compacted (``rerun rrd
+optimize``, to a temporary file that then replaces it): a finished recording holds few, large
+chunks, about one per entity (:func:`.view_check.chunk_counts`).  The blueprint is sent again at close with y ranges
 that include 0 (relative changes at least ±``MIN_PERCENT`` %), so a quantity that is constant
 up to round-off reads as a flat line instead of autoscaled noise.
 """
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +116,27 @@ def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
     return (lo - pad if lo < 0 else lo), hi + pad
 
 
+def compact_rrd(path) -> bool:
+    """Merge the chunks of a finished ``.rrd`` (``rerun rrd optimize``, chunks up to 8 MiB); the
+    file is replaced only when that succeeded, so a failure leaves the original (valid) file."""
+    import os
+    import subprocess
+    import sys
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.compact.rrd")
+    cmd = [sys.executable, "-m", "rerun_cli", "rrd", "optimize", "--max-size", "8MiB", "--max-rows", "1000000",
+           "--max-rows-if-unsorted", "1000000", str(path), "-o", str(tmp)]
+    try:
+        ok = subprocess.run(cmd, capture_output=True, timeout=300).returncode == 0 and tmp.is_file()
+    except (OSError, subprocess.SubprocessError):
+        ok = False
+    if ok:
+        os.replace(tmp, path)
+    else:
+        tmp.unlink(missing_ok=True)
+    return ok
+
+
 class RerunSink:
     """Writes frames to ``path`` (a ``.rrd`` file); ``viewer=True`` also spawns a live viewer."""
 
@@ -123,18 +144,17 @@ class RerunSink:
 
     def __init__(self, path, metadata: dict, *, recording_id: str | None = None, viewer: bool = False,
                  target=None, target_radius: float | None = None, path_every: int = 10,
-                 chunk_bytes: int = 8 << 20, send_interval: float = 30.0):
+                 chunk_bytes: int = 8 << 20, compact: bool = True):
         import rerun as rr
         self.rr = rr
         self.path = Path(path)
         self.path_every = max(int(path_every), 1)
         self.chunk_bytes = int(chunk_bytes)
-        self.send_interval = float(send_interval)
+        self.compact = bool(compact)
         self._previews = 0
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
-        self._last_send = time.monotonic()
         self._t_first = self._t_last = None
         scene_radius = (metadata.get("scene") or {}).get("radius")
         self._radius = float(scene_radius) if isinstance(scene_radius, (int, float)) and scene_radius > 0 else None
@@ -143,8 +163,6 @@ class RerunSink:
             start = (metadata.get("source") or {}).get("start")
             self._eye = eye_direction(np.asarray(target, dtype=float) - np.asarray(start if start is not None
                                                                                     else np.zeros(3)))
-        if viewer:
-            self.send_interval = 1.0         # a live viewer sees every flush
         rec = rr.RecordingStream("cellenv", recording_id=recording_id)
         bp = blueprint(radius=self._radius or 10.0, eye=self._eye)
         if viewer:
@@ -319,7 +337,6 @@ class RerunSink:
     def _send(self):
         self._send_frames()
         self._send_scalars()
-        self._last_send = time.monotonic()
 
     def plot_ranges(self) -> dict:
         """{plot name: (lo, hi)} for the plots that have data."""
@@ -337,8 +354,7 @@ class RerunSink:
         self.rec.log("events", self.rr.TextLog(text, level=level))
 
     def flush(self) -> None:
-        if self._bytes and time.monotonic() - self._last_send >= self.send_interval:
-            self._send()
+        self._send()
         self.rec.flush()
 
     def close(self) -> None:
@@ -349,3 +365,5 @@ class RerunSink:
                                           duration=duration, eye=self._eye), make_active=True, make_default=True)
         self.rec.flush()
         self.rec.disconnect()
+        if self.compact:
+            compact_rrd(self.path)

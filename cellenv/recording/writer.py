@@ -19,10 +19,14 @@ class FrameWriter:
     """Owns the sinks of one recording (one ``.rrd`` and/or one ``.mcap`` file)."""
 
     def __init__(self, config: dict):
-        self.config = config
         meta = config.get("metadata", {})
         self.sinks = []
         self.rerun = self.mcap = None
+        # view settings: the config's, else those stored in the metadata (``cellenv replay --to-rerun``)
+        view = meta.get("view") or {}
+        config = {**{k: v for k, v in view.items() if v is not None}, **{k: v for k, v in config.items()
+                                                                        if v is not None}}
+        self.config = config
         target = config.get("target")
         common = {"target": target, "target_radius": config.get("target_radius")}
         try:
