@@ -287,3 +287,21 @@ def test_regulator_colours_and_polarity_when_frames_carry_one(tmp_path, monkeypa
     with open(tmp_path / "r.mcap", "rb") as fh:
         first = json.loads(next(m for _, _, m in make_reader(fh).iter_messages(topics=["/cell/metrics"])).data)
     assert first["regulator_polarity"] == pytest.approx(eps / 3, abs=1e-12)
+
+
+def test_vtk_reads_the_series_files(scripted_run, tmp_path):
+    """VTK's own XML reader (the one ParaView uses for .vtu) reads the frames: triangles (cell type 5)
+    and the per-vertex arrays.  Skipped where the vtk package is not installed (it is no dependency)."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+    from cellenv.export import export_paraview
+    tr = load_trajectory(scripted_run[1])
+    pvd = export_paraview(tr, tmp_path / "pv", every=10)
+    last = ET.parse(pvd).getroot().find("Collection").findall("DataSet")[-1]
+    r = vtk.vtkXMLUnstructuredGridReader()
+    r.SetFileName(str(pvd.parent / last.get("file")))
+    r.Update()
+    grid = r.GetOutput()
+    assert grid.GetNumberOfCells() == len(tr.faces[-1]) and {grid.GetCellType(i) for i in range(3)} == {5}
+    assert np.array_equal(vtk_to_numpy(grid.GetPoints().GetData()), tr.vertices[-1])
+    assert np.array_equal(vtk_to_numpy(grid.GetPointData().GetArray("velocity")), tr.velocities[-1])
