@@ -39,6 +39,7 @@ from solver import checkpoint
 from solver.mesh import geometry as geo
 from solver.errors import LinearSolveError, MeshError, NonFiniteError
 from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
+from solver.stepping.dt_history import DEFAULT_LIMIT, DtHistory
 from solver.stepping.integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
 from solver.mesh.mesh import Mesh, icosphere, periodic_patch
 from solver.stepping.mesh_motion import ale_mesh_velocity, normalise_sums
@@ -77,13 +78,17 @@ class Simulation:
         if ``scene.dt`` exceeds it.
     detect_blowup : bool
         Run the per-step failure checks (cheap; on by default).
+    dt_history_limit : int or None
+        How many of the latest (time, dt) pairs :attr:`dt_history` keeps (default 10,000; None:
+        all); :attr:`dt_summary` covers every step whatever the limit.
 
     To save a run and continue it later (bitwise identical), see :mod:`solver.checkpoint`
     (:meth:`save_checkpoint`, :meth:`from_checkpoint`).
     """
 
     def __init__(self, scene: Scene, mesh=None, *, tension=None, flow=None,
-                 check_stability: bool = True, detect_blowup: bool = True, _restore: dict | None = None):
+                 check_stability: bool = True, detect_blowup: bool = True,
+                 dt_history_limit: int | None = DEFAULT_LIMIT, _restore: dict | None = None):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene must be a solver.Scene, got {type(scene).__name__}")
         self.scene = scene
@@ -111,6 +116,14 @@ class Simulation:
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
         self._length_scale = (float(mesh.edge_lengths(self._x).mean()) if _restore is None
                               else _restore["length_scale"])
+
+        if not (np.isfinite(self._length_scale) and self._length_scale > 0 and self._geom["area"] > 0
+                and np.isfinite(self._geom["area"])
+                and (mesh.is_periodic or (np.isfinite(self._geom["volume"]) and self._geom["volume"] > 0))):
+            raise MeshError(f"the initial mesh has mean edge {self._length_scale:.3g}, area {self._geom['area']:.3g}"
+                            f" and volume {self._geom['volume']:.3g}: allowed is a mesh whose sizes are "
+                            f"positive and representable in float64 (Scene.radius = {scene.radius:g}, "
+                            f"Scene.box = {scene.box}: use lengths of order 1e-50 to 1e50)")
 
         # energy terms ------------------------------------------------------------------------
         self.v_ref = scene.v_ref if scene.v_ref is not None else self._geom["volume"]
@@ -177,7 +190,7 @@ class Simulation:
         self._dt_prev = None
         self._w_max = None
         self._t_stop = None
-        self._dt_history = []               # (time at the start of the step, dt) of every step
+        self._dt_history = DtHistory(dt_history_limit)   # (time at the start of the step, dt)
         self._restored_l_d = None if _restore is None else _restore.get("l_d")
         if scene.remesh:
             self._setup_remesh()
@@ -382,7 +395,7 @@ class Simulation:
             self._v_prev2 = self._v_prev
             self._v_prev = v
             self._v = None
-            self._dt_history.append((self.time, dt))
+            self._dt_history.append(self.time, dt)
             if adaptive:
                 self._w_prev = w.copy() if w is self._mesh_velocity else w
                 self._dt_prev = dt
@@ -441,8 +454,14 @@ class Simulation:
 
     @property
     def dt_history(self) -> np.ndarray:
-        """(steps, 2) array of (time at the start of the step [τ], dt [τ]) of every step taken."""
-        return np.array(self._dt_history, dtype=np.float64).reshape(-1, 2)
+        """(k, 2) array of (time at the start of the step [τ], dt [τ]) of the latest
+        k ≤ ``dt_history_limit`` steps (every step with ``dt_history_limit=None``)."""
+        return self._dt_history.array()
+
+    @property
+    def dt_summary(self) -> dict:
+        """``count``, ``min``, ``max``, ``mean`` [τ] of every step size taken, and ``kept``."""
+        return self._dt_history.summary()
 
     def run(self, t_end: float | None = None, *, steps: int | None = None,
             observer: Callable[["Simulation"], None] | None = None, every: int = 1,
@@ -649,8 +668,8 @@ class Simulation:
         ``(sim, rng)``.  Raises :class:`solver.checkpoint.CheckpointError` for an unreadable file.
         """
         meta, arrays = checkpoint.read(path)
-        sim = cls(**checkpoint.constructor_arguments(meta, arrays), detect_blowup=detect_blowup)
-        checkpoint.restore_state(sim, meta, arrays)
+        sim = cls(**checkpoint.constructor_arguments(meta, arrays, path), detect_blowup=detect_blowup)
+        checkpoint.restore_state(sim, meta, arrays, path)
         return (sim, checkpoint.saved_rng(meta)) if return_rng else sim
 
     # -- analysis ------------------------------------------------------------------------------
