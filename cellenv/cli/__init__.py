@@ -1,10 +1,11 @@
-"""The ``cellenv`` command line: ``run``, ``replay``, ``validate``, ``bench``, ``info``.
+"""The cellenv command line: run, replay, validate, bench, info.
 
-``cellenv run SCENE --out DIR`` runs a preset and records it to DIR/run.rrd and DIR/run.mcap;
-``cellenv replay FILE`` summarizes a recording (``--to-rerun OUT.rrd``, ``--verify``);
-``cellenv validate [CASE ...]`` compares the solver with closed forms (exit status 1 on a miss);
-``cellenv bench step`` times one solver step at 642 / 2562 / 10242 vertices beside a numpy reference;
-``cellenv bench tradeoff`` maps error against closed forms versus wall time (Pareto front, presets).
+  cellenv run SCENE --out DIR    run a preset and record it to DIR/run.rrd and DIR/run.mcap
+  cellenv replay FILE            summarize a recording (--to-rerun OUT.rrd, --verify, --recover)
+  cellenv validate [CASE ...]    compare the solver with closed forms (exit status 1 on a miss)
+  cellenv bench step             time one solver step at 642 / 2562 / 10242 vertices beside a numpy reference
+  cellenv bench tradeoff         error against closed forms versus wall time (Pareto front, presets)
+  cellenv info                   version, scene presets, Gymnasium envs and their presets
 """
 from __future__ import annotations
 
@@ -20,9 +21,11 @@ def _limit_threads():
         os.environ.setdefault(var, "1")
 
 
-def _print_table(rows, out=None):
-    out = sys.stdout if out is None else out
-    head = ("case", "level", "N", "quantity", "simulated", "closed form", "error", "order", "tol", "ok")
+_HEAD = ("case", "level", "N", "quantity", "simulated", "closed form", "error", "order", "tol", "ok")
+_WIDTHS = (17, 5, 6, 30, 12, 16, 16, 5, 5, 4)          # streamed rows: fixed columns
+
+
+def _row_cells(rows):
     lines = []
     for r in rows:
         if r["error_kind"] == "bound":          # an inequality: show the bound, and the violation if any
@@ -34,35 +37,58 @@ def _print_table(rows, out=None):
         lines.append((r["case"], str(r["level"]), str(r["n_vertices"]), r["quantity"], f"{r['simulated']:.6g}",
                       expected, error, "" if r.get("order") is None else f"{r['order']:.2f}", tol,
                       "ok" if r["passed"] else "FAIL"))
-    widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
+    return lines
+
+
+def _print_table(rows, out=None, header=True, widths=None):
+    out = sys.stdout if out is None else out
+    lines = _row_cells(rows)
+    if widths is None:
+        widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(_HEAD)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    print(fmt.format(*head), file=out)
-    print("  ".join("-" * w for w in widths), file=out)
+    if header:
+        print(fmt.format(*_HEAD).rstrip(), file=out)
+        print("  ".join("-" * w for w in widths), file=out)
     for l in lines:
-        print(fmt.format(*l), file=out)
+        print(fmt.format(*l).rstrip(), file=out)
     for r in rows:
         if r.get("note"):
             print(f"note: {r['case']} level {r['level']} {r['quantity']}: {r['note']}", file=out)
+    out.flush()
 
 
 def cmd_validate(args) -> int:
     from cellenv import extremes_rows  # noqa: F401  (adds the env and recording rows to the extremes case)
-    from solver.validation.registry import CASES, run_cases
+    from solver.validation.registry import CASES, SLOW_CASES, run_cases
     names = args.cases or [c for c in CASES]
     levels = args.levels or ([args.level] if args.level is not None else None)
+    if args.plots:
+        try:
+            from cellenv.cli.run import check_out_dir
+            check_out_dir(args.plots, overwrite=True)
+        except ValueError as e:
+            print(f"cellenv validate: {str(e).replace('--out', '--plots')}", file=sys.stderr)
+            return 2
+    unknown = [n for n in names if n not in CASES and n not in SLOW_CASES]
+    if unknown:                                 # before the first case runs
+        print(f"cellenv validate: unknown validation case(s) {unknown}: allowed are "
+              f"{', '.join([*CASES, *SLOW_CASES])}", file=sys.stderr)
+        return 2
+    results = []
     try:
-        results = run_cases(names, levels, args.set or [])
+        for i, name in enumerate(names):        # each case's rows as soon as it finishes
+            res = run_cases([name], levels, args.set or [])[0]
+            results.append(res)
+            if args.json:
+                for r in res.rows:
+                    r = dict(r)
+                    r.pop("order_range", None)
+                    print(json.dumps(r), flush=True)
+            else:
+                _print_table(res.rows, header=(i == 0), widths=_WIDTHS)
     except ValueError as e:
         print(f"cellenv validate: {e}", file=sys.stderr)
         return 2
-    rows = [r for res in results for r in res.rows]
-    if args.json:
-        for r in rows:
-            r = dict(r)
-            r.pop("order_range", None)
-            print(json.dumps(r))
-    else:
-        _print_table(rows)
     if args.plots:
         from cellenv.cli.validation_plots import write_plots
         paths = write_plots(results, args.plots)
@@ -77,15 +103,25 @@ def cmd_validate(args) -> int:
 
 
 def cmd_run(args) -> int:
+    import signal
+
     from cellenv.cli.run import run_scene
     try:
         summary = run_scene(args.scene, args.out, steps=args.steps, t_end=args.t_end,
                             overrides=args.set or [], every=args.every, progress=not args.quiet,
-                            resume=args.resume)
+                            resume=args.resume, overwrite=args.overwrite,
+                            checkpoint_every=args.checkpoint_every)
     except ValueError as e:
         print(f"cellenv run: {e}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))
+    if summary["status"] == "interrupted":
+        print(f"cellenv run: interrupted by {summary['signal']}; resume with cellenv run --resume "
+              f"{os.path.join(summary['out'], 'checkpoint.npz')} --out NEW_DIR", file=sys.stderr)
+        return 128 + int(getattr(signal, summary["signal"]))
+    if summary["status"] == "failed" and summary["out"].endswith("failed-run"):
+        print(f"cellenv run: the run failed; the previous run in {os.path.dirname(summary['out'])} is kept, "
+              f"the failed one is in {summary['out']}", file=sys.stderr)
     return 0 if summary.get("failure") is None else 1
 
 
@@ -122,20 +158,53 @@ def cmd_info(args) -> int:
     import solver
     from solver.scene import PRESETS
     print(f"cellenv {solver.__version__}")
+    print("scene presets (cellenv run SCENE, solver.preset(NAME)):")
     for name, sc in PRESETS.items():
         print(f"  {name:12s} terms: {', '.join(sc.terms)}")
         print(f"  {'':12s} {sc.description}")
+    from cellenv.envs import ENV_ID, ENV_PRESETS
+    print("Gymnasium envs (import cellenv; gymnasium.make(ID, preset=NAME)):")
+    print(f"  {ENV_ID}")
+    for name, p in ENV_PRESETS.items():
+        sc = solver.preset("migration", **p["scene"])
+        n = 10 * 4 ** sc.level + 2
+        visc = f"eta_s = {sc.eta_s:g}, zeta_s = {sc.zeta_s:g}" if sc.eta_s or sc.zeta_s else "no viscosity"
+        print(f"    preset {name:9s} {n} vertices, {visc}, dt = {p['dt_safety']:g} x the stability estimate, "
+              f"{p['action_period']:g} τ per action")
     return 0
 
 
+def _version() -> str:
+    import solver
+    return f"cellenv {solver.__version__}"
+
+
+def _case_help() -> str:
+    from solver.validation import registry
+    fast = ", ".join(registry.CASES)
+    slow = ", ".join(registry.SLOW_CASES)
+    return (f"cases to run (default: every fast one): {fast}; slow, run only when named: {slow} "
+            f"(remesh-gaps ~1.5 min, migration-long ~40 s, extremes ~10 s)")
+
+
+def _preset_help() -> str:
+    from solver.scene import PRESETS
+    return "preset name (default: migration): " + ", ".join(PRESETS)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    # the command line has no user code to point at: the warning alone, without a source line
+    print(f"cellenv: {category.__name__}: {message}", file=sys.stderr if file is None else file)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cellenv", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="cellenv", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", required=True)
 
     v = sub.add_parser("validate", help="compare the solver with closed-form solutions")
-    v.add_argument("cases", nargs="*", help="cases to run (default: all fast ones): sphere, migration, "
-                   "migration-viscous, relaxation, poiseuille, shear, shear-viscous; slow, run only when "
-                   "named: remesh-gaps (~1.5 min), migration-long (~40 s)")
+    v.add_argument("cases", nargs="*", help=_case_help())
     v.add_argument("--level", type=int, help="run one mesh level (icosphere subdivision; lattice refinement for poiseuille)")
     v.add_argument("--levels", type=int, nargs="+", help="run several levels (observed order between them)")
     v.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
@@ -144,10 +213,16 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_validate)
 
     r = sub.add_parser("run", help="run a preset scene and record it (DIR/run.rrd, DIR/run.mcap)")
-    r.add_argument("scene", nargs="?", default="migration", help="preset name (default: migration)")
-    r.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    r.add_argument("scene", nargs="?", default="migration", help=_preset_help())
+    r.add_argument("--out", required=True, metavar="DIR", help="output directory (new, or --overwrite)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in DIR (only if the new run does not fail: a failed one "
+                        "is kept in DIR/failed-run)")
+    r.add_argument("--checkpoint-every", type=int, default=20, metavar="K",
+                   help="write DIR/checkpoint.npz every K recorded frames (default 20; 0: only at the end); "
+                        "also on SIGINT/SIGTERM")
     r.add_argument("--steps", type=int, help="number of steps (default: 250 τ of simulated time)")
-    r.add_argument("--t-end", type=float, help="simulated time to reach")
+    r.add_argument("--t-end", type=float, help="simulated time to reach (not with --steps)")
     r.add_argument("--every", type=int, default=10, help="record every N steps (default 10)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -162,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="re-simulate from the stored scene and actions; exit 1 if the largest deviation "
                          "exceeds --tolerance")
     rp.add_argument("--tolerance", type=float, default=1e-12, help="for --verify (default 1e-12)")
-    rp.add_argument("--recover", action="store_true", help="read a torn MCAP file (from a killed writer)")
+    rp.add_argument("--recover", action="store_true",
+                    help="read a torn file (from a killed writer): the frames before the tear")
     rp.add_argument("--json", action="store_true", help="print the result as JSON")
     rp.set_defaults(func=cmd_replay)
 
@@ -200,9 +276,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    import warnings
     _limit_threads()
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    shown = warnings.showwarning
+    warnings.showwarning = _show_warning
+    try:
+        return args.func(args)
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -37,12 +39,26 @@ def summarize(traj) -> dict:
             "complete": bool(traj.summary) if traj.format == "mcap" else None}
 
 
+def _same_file(a, b) -> bool:
+    a, b = Path(a), Path(b)
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
 def to_rerun(src, out) -> dict:
-    """Convert an MCAP recording ``src`` into the rerun file ``out``."""
+    """Convert an MCAP recording ``src`` into the rerun file ``out`` (never onto ``src``)."""
     from mcap.reader import make_reader
 
     from cellenv.recording.mcap_sink import STATE_TOPIC
     from cellenv.recording.writer import FrameWriter
+    if str(out).strip() == "":
+        raise ValueError("--to-rerun '' is invalid: allowed is the path of a new .rrd file")
+    if _same_file(src, out):
+        raise ValueError(f"--to-rerun {out} is the input recording itself: allowed is another file "
+                         f"(the source is never written)")
+    if Path(out).is_dir():
+        raise ValueError(f"--to-rerun {out} is a directory: allowed is the path of an .rrd file")
     traj = load_trajectory(src)                       # validates the file, gives metadata
     if traj.format != "mcap":
         raise RecordingFormatError(src, "is already a rerun recording; --to-rerun converts MCAP files")
@@ -57,10 +73,27 @@ def to_rerun(src, out) -> dict:
     return {"out": str(out), "frames": result["frames"]}
 
 
-def _initial_sim(scene, traj):
+def _initial_sim(scene, traj, resume=None):
     """The scene's own initial mesh if the first frame is it (exactly; within float32 rounding for
-    an .rrd file), else the first frame's mesh."""
+    an .rrd file), else the first frame's mesh.  A resumed run (``resume``: the state ``cellenv run
+    --resume`` recorded) restarts from its first frame with the resumed run's dt, reference volume,
+    Π₀ and length scale, and its time and step count."""
     import solver
+    if resume is not None:
+        from solver.schema import SchemaError, check
+        try:
+            check(resume, _RESUME, "metadata.resume")
+        except SchemaError as e:
+            raise RecordingFormatError(traj.path, str(e)) from None
+        x0, f0 = traj.vertices[0], traj.faces[0]
+        r = dict(resume)
+        r["v_ref"] = math.nan if r["v_ref"] is None else r["v_ref"]
+        sim = solver.Simulation(scene, mesh=(x0.copy(), f0.copy()), check_stability=False, _restore=r)
+        sim.time, sim.step_count = r["time"], r["step"]
+        if int(traj.step[0]) != sim.step_count:
+            raise RecordingFormatError(traj.path, f"frame 0 is step {int(traj.step[0])}, the resume state "
+                                                  f"step {sim.step_count}")
+        return sim
     sim = solver.Simulation(scene)
     x0, f0 = traj.vertices[0], traj.faces[0]
     atol = 0.0 if traj.format == "mcap" else 1e-6 * max(1.0, float(np.max(np.abs(x0))))
@@ -71,10 +104,23 @@ def _initial_sim(scene, traj):
     return sim
 
 
+def _resume_schema():
+    from solver import schema as s
+    pos = s.Num(gt=0)
+    return s.Obj({"time": s.Num(ge=0), "step": s.Int(ge=0), "dt": pos, "dt_max": pos,
+                  "dt_stability": s.Num(gt=0, finite=False, nullable=True), "length_scale": pos,
+                  "v_ref": s.Num(gt=0, nullable=True), "pi0": s.Num(ge=0), "l_d": s.Num(gt=0, nullable=True)})
+
+
+_RESUME = _resume_schema()
+
+
 def verify(path, *, tolerance: float = 1e-12, recover: bool = False) -> dict:
     """Re-simulate a recording; returns the largest deviation and whether it is within
     ``tolerance`` (a ``.rrd`` file is compared within float32 rounding instead)."""
     import solver
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"tolerance = {tolerance!r} is invalid: allowed is a finite number >= 0")
     traj = load_trajectory(path, recover=recover)
     scene = traj.scene
     if scene is None:
@@ -87,7 +133,7 @@ def verify(path, *, tolerance: float = 1e-12, recover: bool = False) -> dict:
     if source.get("kind") == "env":
         failure = _verify_env(path, traj, source, cmp)
     else:
-        sim = _initial_sim(scene, traj)
+        sim = _initial_sim(scene, traj, traj.metadata.get("resume"))
         dt = traj.metadata.get("dt")
         if dt is not None and sim.dt != dt:
             raise RecordingFormatError(path, f"re-simulation chose dt = {sim.dt!r}, the recording used {dt!r} "
@@ -131,6 +177,16 @@ def _scale(traj) -> float:
     return float(max(np.max(np.abs(x)) for x in traj.vertices))
 
 
+def cellenv_env_ids() -> set:
+    """The ids of the Gymnasium environments cellenv registers (the only ones --verify makes)."""
+    import gymnasium as gym
+
+    from cellenv.envs import register_envs
+    register_envs()
+    return {k for k, spec in gym.registry.items()
+            if isinstance(spec.entry_point, str) and spec.entry_point.startswith("cellenv.")}
+
+
 def _verify_env(path, traj, source, compare) -> dict | None:
     import gymnasium as gym
     if int(source.get("stride", 1)) != 1:
@@ -139,11 +195,18 @@ def _verify_env(path, traj, source, compare) -> dict | None:
     env_id = source.get("env_id")
     if not env_id:
         raise RecordingFormatError(path, "is an env recording without an env id")
+    allowed = cellenv_env_ids()
+    if env_id not in allowed:
+        # gym.make("module:Env") imports the module: a recording never chooses what gets imported
+        raise RecordingFormatError(path, f"source.env_id = {env_id!r} is not an environment cellenv registered; "
+                                         f"allowed for --verify: {', '.join(sorted(allowed))}")
+    kwargs = source.get("env_kwargs") or {}
+    if not isinstance(kwargs, dict):
+        raise RecordingFormatError(path, f"source.env_kwargs is a {type(kwargs).__name__}: allowed is an object")
     try:
-        import cellenv.envs  # noqa: F401  (registers cellenv's envs, when present)
-    except ImportError:
-        pass
-    env = gym.make(env_id, **(source.get("env_kwargs") or {}))
+        env = gym.make(env_id, **kwargs)
+    except (TypeError, ValueError) as e:
+        raise RecordingFormatError(path, f"source.env_kwargs are not valid for {env_id}: {e}") from None
     try:
         _, info = env.reset(seed=source.get("seed"), options=source.get("options"))
         compare(0, np.asarray(info["vertices"], dtype=float))
@@ -173,6 +236,10 @@ def _verify_env(path, traj, source, compare) -> dict | None:
 def main(args) -> int:
     """Entry of ``cellenv replay`` (``args`` from argparse: file, to_rerun, verify, json, recover, tolerance)."""
     out = {}
+    if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
+        print(f"cellenv replay: --tolerance {args.tolerance} is invalid: allowed is a finite number >= 0",
+              file=sys.stderr)
+        return 2
     try:
         sniff(args.file)
         with warnings.catch_warnings():
@@ -183,8 +250,11 @@ def main(args) -> int:
             out["to_rerun"] = to_rerun(args.file, args.to_rerun)
         if args.verify:
             out["verify"] = verify(args.file, tolerance=args.tolerance, recover=args.recover)
-    except (FileNotFoundError, RecordingFormatError) as e:
+    except (FileNotFoundError, RecordingFormatError, ValueError) as e:
         print(f"cellenv replay: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"cellenv replay: {getattr(e, 'filename', None) or args.file}: {e.strerror or e}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(out, indent=2, default=str))

@@ -42,7 +42,7 @@ class RecordingObserver:
 
 def record_simulation_run(sim, out, *, steps: int | None = None, t_end: float | None = None, every: int = 1,
                           formats=("rrd", "mcap"), progress: bool = False, diagnostics_every: int = 0,
-                          metadata: dict | None = None, **recorder_options) -> dict:
+                          metadata: dict | None = None, on_frame=None, **recorder_options) -> dict:
     """Run ``sim`` and record it to ``out.rrd`` / ``out.mcap`` (``out`` without suffix).
 
     A :class:`solver.SolverError` ends the run: the frames so far and the failure are written
@@ -50,7 +50,8 @@ def record_simulation_run(sim, out, *, steps: int | None = None, t_end: float | 
     A frame the recorder refuses because it holds NaN/inf (:class:`~.errors.NonFiniteFrameError`,
     e.g. a user tension field turning NaN) ends the run the same way, with a ``"non_finite"``
     failure naming the field: the files hold only the finite frames before it.  The last state
-    is recorded whatever ``every`` (unless it cannot be: then the failure is the last word)."""
+    is recorded whatever ``every`` (unless it cannot be: then the failure is the last word).
+    ``on_frame(sim)``, if given, is called after each recorded frame (e.g. to checkpoint)."""
     import solver
     out = Path(out)
     paths = {fmt: out.with_name(out.name + "." + fmt) for fmt in formats}
@@ -61,6 +62,12 @@ def record_simulation_run(sim, out, *, steps: int | None = None, t_end: float | 
     rec = Recorder(rrd=paths.get("rrd"), mcap=paths.get("mcap"), scene=sim.scene, metadata=meta,
                    **recorder_options)
     obs = RecordingObserver(rec, diagnostics_every=diagnostics_every)
+    if on_frame is not None:
+        record = obs
+
+        def obs(sim):
+            record(sim)
+            on_frame(sim)
     failure = None
     try:
         sim.run(t_end=t_end, steps=steps, observer=obs, every=every, progress=progress)
