@@ -64,8 +64,8 @@ def cmd_validate(args) -> int:
     levels = args.levels or ([args.level] if args.level is not None else None)
     if args.plots:
         try:
-            from cellenv.cli.run import check_out_dir
-            check_out_dir(args.plots, overwrite=True)
+            from cellenv.cli.run import _make_dir, check_out_dir
+            _make_dir(check_out_dir(args.plots, overwrite=True))
         except ValueError as e:
             print(f"cellenv validate: {str(e).replace('--out', '--plots')}", file=sys.stderr)
             return 2
@@ -192,9 +192,9 @@ def _preset_help() -> str:
     return "preset name (default: migration): " + ", ".join(PRESETS)
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None):
-    # the command line has no user code to point at: the warning alone, without a source line
-    print(f"cellenv: {category.__name__}: {message}", file=sys.stderr if file is None else file)
+def _format_warning(message, category, filename, lineno, line=None):
+    # the command line has no user code to point at: the warning alone, not a line inside cellenv
+    return f"cellenv: {category.__name__}: {message}\n"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -279,12 +279,12 @@ def main(argv=None) -> int:
     import warnings
     _limit_threads()
     args = build_parser().parse_args(argv)
-    shown = warnings.showwarning
-    warnings.showwarning = _show_warning
+    formatter = warnings.formatwarning
+    warnings.formatwarning = _format_warning
     try:
         return args.func(args)
     finally:
-        warnings.showwarning = shown
+        warnings.formatwarning = formatter
 
 
 if __name__ == "__main__":
