@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import warnings
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +20,7 @@ import numpy as np
 
 from . import rawstate
 from .errors import RecordingFormatError
+from .metadata import check_metadata, parse_value
 from .metrics import mesh_geometry
 from .protowire import WireError
 
@@ -60,8 +63,16 @@ class Trajectory:
 
         import solver
         kinds = {f.name: f.default for f in dataclasses.fields(solver.Scene)}
+        if not isinstance(d, dict):
+            raise RecordingFormatError(self.path, f"metadata.scene is a {type(d).__name__}: allowed is an object")
+        unknown = sorted(set(d) - set(kinds))
+        if unknown:
+            raise RecordingFormatError(self.path, f"metadata.scene.{unknown[0]} is not a Scene field")
         d = {k: (tuple(v) if isinstance(v, list) and isinstance(kinds.get(k), tuple) else v) for k, v in d.items()}
-        return solver.Scene(**d)
+        try:
+            return solver.Scene(**d)
+        except (TypeError, ValueError) as e:
+            raise RecordingFormatError(self.path, f"metadata.scene is not a valid scene: {e}") from None
 
     @property
     def failure(self):
@@ -134,14 +145,15 @@ def _mcap_records(p: Path, recover: bool):
     torn = False
     with open(p, "rb") as f:
         try:
-            reader = make_reader(f)
+            _verify_mcap_crcs(f)
+            reader = make_reader(f, validate_crcs=True)
             s = reader.get_summary()
             if s is None:
                 raise McapError("no summary section")
             schemas.update(s.schemas)
             channels.update(s.channels)
             for m in reader.iter_metadata():
-                _take_metadata(m.name, m.metadata, meta, summary)
+                _take_metadata(p, m.name, m.metadata, meta, summary)
             state_ids = _state_channels(p, channels, schemas)
             wanted = [channels[c].topic for c in state_ids] + [METRICS_TOPIC]
             for _, ch, msg in reader.iter_messages(topics=wanted, log_time_order=False):
@@ -162,13 +174,13 @@ def _mcap_records(p: Path, recover: bool):
     meta, summary, states, metrics = {}, {}, [], {}
     with open(p, "rb") as f:
         try:
-            for rec in StreamReader(f, skip_magic=False).records:
+            for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     channels[rec.id] = rec
                 elif isinstance(rec, Metadata):
-                    _take_metadata(rec.name, rec.metadata, meta, summary)
+                    _take_metadata(p, rec.name, rec.metadata, meta, summary)
                 elif isinstance(rec, Message):
                     ch = channels.get(rec.channel_id)
                     if ch is None:
@@ -178,12 +190,53 @@ def _mcap_records(p: Path, recover: bool):
                         states.append(rec.data)
                     elif ch.topic == METRICS_TOPIC:
                         _take_metrics(rec.data, metrics)
+        except RecordingFormatError:
+            raise
         except Exception:
-            pass                                     # the tear: keep what came before it
+            pass                                     # the tear (or a bad CRC): keep what came before it
     if not states and not channels:
         raise RecordingFormatError(p, "holds no readable MCAP records")
     _state_channels(p, channels, schemas)
     return meta, summary, states, metrics, torn
+
+
+class McapCrcError(ValueError):
+    """A CRC stored in an MCAP file does not match its bytes."""
+
+
+def _crc32(f, start: int, end: int) -> int:
+    f.seek(start)
+    crc, left = 0, end - start
+    while left > 0:
+        block = f.read(min(left, 1 << 20))
+        if not block:
+            break
+        crc = zlib.crc32(block, crc)
+        left -= len(block)
+    return crc
+
+
+def _verify_mcap_crcs(f) -> None:
+    """Check the data-section CRC (DataEnd) and the summary CRC (Footer) where the writer stored
+    them (0: not computed); the chunk CRCs are checked by the reader (``validate_crcs``)."""
+    size = f.seek(0, 2)
+    tail = 1 + 8 + 8 + 8 + 4 + len(MCAP_MAGIC)
+    if size < len(MCAP_MAGIC) + tail:
+        raise McapCrcError("too short for an MCAP file with a footer")
+    f.seek(size - tail)
+    op, _, summary_start, _, summary_crc = struct.unpack("<BQQQI", f.read(tail - len(MCAP_MAGIC)))
+    if op != 0x02 or f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        raise McapCrcError("no MCAP footer at the end of the file")
+    if summary_start > size - tail or (summary_start and summary_start < len(MCAP_MAGIC) + 13):
+        raise McapCrcError(f"the footer's summary start {summary_start} lies outside the file")
+    if summary_crc and _crc32(f, summary_start, size - len(MCAP_MAGIC) - 4) != summary_crc:
+        raise McapCrcError("the summary section fails its CRC")
+    if summary_start:
+        f.seek(summary_start - 13)
+        op, length, data_crc = struct.unpack("<BQI", f.read(13))
+        if op == 0x0F and length == 4 and data_crc and _crc32(f, 0, summary_start - 13) != data_crc:
+            raise McapCrcError("the data section fails its CRC")
+    f.seek(0)
 
 
 def _state_channels(p, channels, schemas) -> set[int]:
@@ -197,7 +250,7 @@ def _state_channels(p, channels, schemas) -> set[int]:
     return ids
 
 
-def _take_metadata(name, values, meta, summary):
+def _take_metadata(p, name, values, meta, summary):
     if name == "cellenv":
         target = meta
     elif name == "cellenv.summary":
@@ -205,28 +258,66 @@ def _take_metadata(name, values, meta, summary):
     else:
         return
     for k, v in values.items():
-        try:
-            target[k] = json.loads(v)
-        except (json.JSONDecodeError, TypeError):
-            target[k] = v
+        target[k] = parse_value(p, name, k, v)
 
 
 def _take_metrics(data, metrics):
     try:
         m = json.loads(bytes(data))
         metrics[int(m["frame"])] = m
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, RecursionError, OverflowError):
         pass
+
+
+def _finite(p, i, name, a):
+    if a is not None and not np.isfinite(a).all():
+        raise RecordingFormatError(p, f"frame {i}: {name} holds NaN or inf (a recording holds finite values "
+                                      f"only: the file is corrupt or was not written by cellenv)")
+
+
+def _check_frame(p, i, fr):
+    """Finite values and consistent shapes in one decoded raw-state frame."""
+    for name in ("vertices", "tension", "velocities", "action"):
+        _finite(p, i, name, getattr(fr, name))
+    if not math.isfinite(fr.time):
+        raise RecordingFormatError(p, f"frame {i}: time = {fr.time} is not finite")
+    if fr.reward is not None and not math.isfinite(fr.reward):
+        raise RecordingFormatError(p, f"frame {i}: reward = {fr.reward} is not finite")
+    if fr.centroid is not None:
+        if fr.centroid.shape != (3,):
+            raise RecordingFormatError(p, f"frame {i}: centroid has {fr.centroid.size} values: allowed are 3")
+        _finite(p, i, "centroid", fr.centroid)
+    try:
+        from solver.schema import AnyJSON, SchemaError, check
+        check(fr.diagnostics, AnyJSON(max_items=100_000), f"frame {i}: diagnostics")
+    except SchemaError as e:
+        raise RecordingFormatError(p, str(e)) from None
+
+
+def _diagnostic_centroid(p, i, value):
+    try:
+        c = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        c = None
+    if c is None or c.shape != (3,) or not np.isfinite(c).all():
+        raise RecordingFormatError(p, f"frame {i}: diagnostics centroid = {value!r:.60} is invalid: allowed are "
+                                      f"3 finite numbers")
+    return c
 
 
 def _load_mcap(p: Path, recover: bool) -> Trajectory:
     meta, summary, states, metrics, torn = _mcap_records(p, recover)
+    check_metadata(p, meta, summary)
     frames = []
     for i, raw in enumerate(states):
         try:
-            frames.append(rawstate.decode(raw))
-        except WireError as e:
-            raise RecordingFormatError(p, f"raw-state message {i} is malformed: {e}") from None
+            fr = rawstate.decode(raw)
+        except (WireError, RecursionError, ValueError, OverflowError) as e:
+            raise RecordingFormatError(p, f"raw-state message {i} is malformed: {type(e).__name__}: {e}") from None
+        _check_frame(p, i, fr)
+        frames.append(fr)
+    if len({fr.index for fr in frames}) != len(frames):
+        raise RecordingFormatError(p, "two raw-state messages carry the same frame index")
     frames.sort(key=lambda fr: fr.index)
     faces, out_faces, centroids = None, [], []
     for fr in frames:
@@ -240,10 +331,10 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         if fr.centroid is not None:
             c = fr.centroid
         elif fr.diagnostics.get("centroid") is not None:
-            c = np.asarray(fr.diagnostics["centroid"], dtype=float)
+            c = _diagnostic_centroid(p, fr.index, fr.diagnostics["centroid"])
         elif fr.index in metrics and metrics[fr.index].get("centroid_x") is not None:
             m = metrics[fr.index]
-            c = np.array([m["centroid_x"], m["centroid_y"], m["centroid_z"]], dtype=float)
+            c = _diagnostic_centroid(p, fr.index, [m.get("centroid_x"), m.get("centroid_y"), m.get("centroid_z")])
         else:
             c = mesh_geometry(fr.vertices, faces)[2]
         centroids.append(c)

@@ -54,7 +54,8 @@ class McapSink:
         if compression not in comp:
             raise ValueError(f"mcap compression {compression!r} is invalid: allowed are {', '.join(comp)}")
         self._file = open(self.path, "wb")
-        w = Writer(self._file, chunk_size=chunk_size, compression=comp[compression])
+        w = Writer(self._file, chunk_size=chunk_size, compression=comp[compression],
+                   enable_data_crcs=True)            # the metadata records lie outside the CRC'd chunks
         w.start(profile="", library=f"cellenv {metadata.get('version', '')}".strip())
         pb = SchemaEncoding.Protobuf
         self.state = w.register_channel(STATE_TOPIC, MessageEncoding.Protobuf,

@@ -36,10 +36,10 @@ def recover_mcap(src, dst=None) -> dict:
     tmp = dst.with_name(dst.name + ".tmp")
     n, complete, schemas, channels = 0, False, {}, {}
     with open(src, "rb") as fi, open(tmp, "wb") as fo:
-        w = Writer(fo)
+        w = Writer(fo, enable_data_crcs=True)
         w.start(profile="", library="cellenv recover_mcap")
         try:
-            for rec in StreamReader(fi, skip_magic=False).records:
+            for rec in StreamReader(fi, skip_magic=False, validate_crcs=True).records:
                 if isinstance(rec, Schema):
                     if rec.id not in schemas:
                         schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
