@@ -85,7 +85,7 @@ def test_verify_re_simulates_an_env_recording(tmp_path):
     for _ in range(6):
         env.step(env.action_space.sample())
     env.close()
-    res = verify(tmp_path / "cellenv-v-ep00000.mcap")
+    res = verify(tmp_path / "cellenv-v-ep00000.mcap", env_ids={"cellenv-test/StandIn-v0"})   # trusted here
     assert res["ok"] and res["frames_compared"] == 7 and res["max_deviation"] <= 1e-12
 
 

@@ -115,9 +115,13 @@ def _resume_schema():
 _RESUME = _resume_schema()
 
 
-def verify(path, *, tolerance: float = 1e-12, recover: bool = False) -> dict:
+def verify(path, *, tolerance: float = 1e-12, recover: bool = False, env_ids=()) -> dict:
     """Re-simulate a recording; returns the largest deviation and whether it is within
-    ``tolerance`` (a ``.rrd`` file is compared within float32 rounding instead)."""
+    ``tolerance`` (a ``.rrd`` file is compared within float32 rounding instead).
+
+    An env recording is re-simulated only if its ``source.env_id`` is one cellenv registered, or
+    one of ``env_ids`` (ids the caller trusts): ``gymnasium.make`` imports whatever module an id
+    names, and a recording must never choose what gets imported."""
     import solver
     if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance >= 0):
         raise ValueError(f"tolerance = {tolerance!r} is invalid: allowed is a finite number >= 0")
@@ -131,7 +135,7 @@ def verify(path, *, tolerance: float = 1e-12, recover: bool = False) -> dict:
     cmp = _Comparison(path, traj)
     failure = None
     if source.get("kind") == "env":
-        failure = _verify_env(path, traj, source, cmp)
+        failure = _verify_env(path, traj, source, cmp, set(env_ids))
     else:
         sim = _initial_sim(scene, traj, traj.metadata.get("resume"))
         dt = traj.metadata.get("dt")
@@ -187,7 +191,7 @@ def cellenv_env_ids() -> set:
             if isinstance(spec.entry_point, str) and spec.entry_point.startswith("cellenv.")}
 
 
-def _verify_env(path, traj, source, compare) -> dict | None:
+def _verify_env(path, traj, source, compare, trusted=frozenset()) -> dict | None:
     import gymnasium as gym
     if int(source.get("stride", 1)) != 1:
         raise RecordingFormatError(path, f"was recorded with stride {source.get('stride')}: the skipped "
@@ -195,7 +199,7 @@ def _verify_env(path, traj, source, compare) -> dict | None:
     env_id = source.get("env_id")
     if not env_id:
         raise RecordingFormatError(path, "is an env recording without an env id")
-    allowed = cellenv_env_ids()
+    allowed = cellenv_env_ids() | set(trusted)
     if env_id not in allowed:
         # gym.make("module:Env") imports the module: a recording never chooses what gets imported
         raise RecordingFormatError(path, f"source.env_id = {env_id!r} is not an environment cellenv registered; "

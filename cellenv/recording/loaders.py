@@ -121,9 +121,12 @@ def load_trajectory(path, *, recover: bool = False) -> Trajectory:
 
     A torn MCAP file (writer killed before it finished) raises :class:`RecordingFormatError`
     unless ``recover=True``, which reads every complete chunk (see :func:`.recovery.recover_mcap`
-    to rewrite such a file).  A torn ``.rrd`` file loads as is."""
+    to rewrite such a file).  An ``.rrd`` file is parsed in a child process (rerun's reader
+    aborts on some corrupt files; :mod:`.rrd_reader`); one without its footer (writer killed
+    between messages) loads as is, one torn mid-message needs ``recover=True``, which reads the
+    complete messages before the tear."""
     kind = sniff(path)
-    return _load_mcap(Path(path), recover) if kind == "mcap" else _load_rrd(Path(path))
+    return _load_mcap(Path(path), recover) if kind == "mcap" else _load_rrd(Path(path), recover)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -353,108 +356,73 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
 # rerun .rrd
 # ------------------------------------------------------------------------------------------------
 
-def _list_rows(col, width: int | None):
-    """A pyarrow list column as a list of numpy arrays (None for null rows)."""
-    offsets = col.offsets.to_numpy()
-    child = col.values
-    if width:
-        child = child.flatten()
-    vals = child.to_numpy(zero_copy_only=False)
-    w = width or 1
-    valid = col.is_valid().to_numpy(zero_copy_only=False)
-    out = []
-    for i in range(len(col)):
-        if not valid[i]:
-            out.append(None)
-            continue
-        a = vals[offsets[i] * w:offsets[i + 1] * w]
-        out.append(a.reshape(-1, width) if width else a)
-    return out
-
-
-def _load_rrd(p: Path) -> Trajectory:
-    try:
-        from rerun.chunk import RrdReader
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            store = RrdReader(str(p)).stream().collect()
-            chunks = list(store.stream())
-        legacy = any("legacy" in str(w.message).lower() or "footer" in str(w.message).lower() for w in caught)
-    except Exception as e:
-        raise RecordingFormatError(p, f"is not a readable rerun recording ({type(e).__name__}: {e})") from None
-    rows: dict[int, dict] = {}
-    meta: dict = {}
-    for ch in chunks:
-        rb = ch.to_record_batch()
-        names = rb.schema.names
-        ent = ch.entity_path
-        if ent == "/cellenv/metadata" and "TextDocument:text" in names:
-            for v in rb.column("TextDocument:text").to_pylist():
-                if v:
-                    try:
-                        meta = json.loads(v[0])
-                    except json.JSONDecodeError:
-                        raise RecordingFormatError(p, "its metadata document is not JSON") from None
-            continue
-        if ch.is_static or "frame" not in names:
-            continue
-        frames = rb.column("frame").to_numpy(zero_copy_only=False)
-        steps = rb.column("step").to_numpy(zero_copy_only=False) if "step" in names else None
-        times = (rb.column("sim_time").cast("int64").to_numpy(zero_copy_only=False)
-                 if "sim_time" in names else None)
-
-        def put(key, values):
-            for i, v in enumerate(values):
-                if v is None:
-                    continue
-                r = rows.setdefault(int(frames[i]), {})
-                r[key] = v
-                if steps is not None:
-                    r["step"] = int(steps[i])
-                if times is not None:
-                    r["time"] = times[i] * 1e-9
-        if ent == "/world/cell":
-            if "Mesh3D:vertex_positions" in names:
-                put("vertices", _list_rows(rb.column("Mesh3D:vertex_positions"), 3))
-            if "Mesh3D:triangle_indices" in names:
-                put("faces", _list_rows(rb.column("Mesh3D:triangle_indices"), 3))
-            if "tension" in names:
-                put("tension", _list_rows(rb.column("tension"), None))
-        elif ent == "/world/centroid" and "Points3D:positions" in names:
-            put("centroid", _list_rows(rb.column("Points3D:positions"), 3))
-        elif ent.startswith("/metrics/") and "Scalars:scalars" in names:
-            put(ent[len("/metrics/"):], _list_rows(rb.column("Scalars:scalars"), None))
-        elif ent == "/action" and "Scalars:scalars" in names:
-            put("action", _list_rows(rb.column("Scalars:scalars"), None))
+def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
+    from .integrity import faces_checksum, frame_checksum
+    from .rrd_reader import read_rrd
+    meta_text, rows, legacy, salvaged_at = read_rrd(p, recover=recover)
+    meta = {}
+    if meta_text is not None:
+        meta = parse_value(p, "metadata", "document", meta_text)
+        if not isinstance(meta, dict):
+            raise RecordingFormatError(p, f"its metadata document is a {type(meta).__name__}, not a JSON object")
+        check_metadata(p, meta)
     if not meta and not rows:
         raise RecordingFormatError(p, "is a rerun recording but not a cellenv one (no cellenv/metadata, no world/cell)")
     order = sorted(k for k, r in rows.items() if "vertices" in r)
     if not order:
         raise RecordingFormatError(p, "holds no mesh frames (world/cell)")
-    faces, topo, tid = None, [], -1
+    faces, topo, tid, kept = None, [], -1, []
     out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag")}
     for k in order:
         r = rows[k]
         if "faces" in r:
-            faces = r["faces"].astype(np.int64)
+            f = r["faces"]
+            if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "ui":
+                raise RecordingFormatError(p, f"frame {k}: its triangle indices are not an (F, 3) integer array")
+            if "faces_checksum" in r and float(r["faces_checksum"].reshape(-1)[0]) != faces_checksum(f):
+                raise RecordingFormatError(p, f"frame {k}: its triangle indices fail their checksum (corrupt file)")
+            faces = f.astype(np.int64)
             tid += 1
         if faces is None:
+            if salvaged_at is not None:
+                continue                       # a torn file: frames whose triangles were cut away
             raise RecordingFormatError(p, f"frame {k} has no triangle indices and no earlier frame gave any")
-        X = r["vertices"].astype(np.float64)
+        X32 = r["vertices"]
+        if X32.ndim != 2 or X32.shape[1] != 3 or X32.dtype != np.float32:
+            raise RecordingFormatError(p, f"frame {k}: its vertex positions are not an (N, 3) float32 array")
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(X32)):
+            raise RecordingFormatError(p, f"frame {k}: faces index beyond its {len(X32)} vertices")
+        t32 = r.get("tension")
+        c32 = r["centroid"][0] if "centroid" in r and len(r["centroid"]) else None
+        scalars = {n[2:]: float(v.reshape(-1)[0]) for n, v in r.items() if n.startswith("m:") and v.size}
+        action = r.get("action")
+        if "checksum" in r:
+            stored = float(r["checksum"].reshape(-1)[0])
+            if c32 is None or stored != frame_checksum(k, r.get("step", -1), X32, t32, c32, scalars, action):
+                raise RecordingFormatError(p, f"frame {k} fails its checksum: the file is corrupt")
+        if t32 is not None and t32.shape != (len(X32),):
+            raise RecordingFormatError(p, f"frame {k}: {t32.size} tension values for {len(X32)} vertices")
+        X = X32.astype(np.float64)
+        for name, a in (("vertices", X), ("tension", t32), ("centroid", c32), ("action", action)):
+            if a is not None and not np.isfinite(a).all():
+                raise RecordingFormatError(p, f"frame {k}: {name} holds NaN or inf (the file is corrupt)")
+        kept.append(k)
         out["vertices"].append(X)
         out["faces"].append(faces)
         topo.append(tid)
-        out["tension"].append(None if "tension" not in r else r["tension"].astype(np.float64))
-        out["centroid"].append(r["centroid"][0].astype(np.float64) if "centroid" in r else mesh_geometry(X, faces)[2])
-        out["action"].append(None if "action" not in r else r["action"].astype(np.float64))
-        out["reward"].append(float(r["reward"][0]) if "reward" in r else math.nan)
-        out["time"].append(r.get("time", math.nan))
+        out["tension"].append(None if t32 is None else t32.astype(np.float64))
+        out["centroid"].append(c32.astype(np.float64) if c32 is not None else mesh_geometry(X, faces)[2])
+        out["action"].append(None if action is None else action.astype(np.float64))
+        out["reward"].append(scalars.get("reward", math.nan))
+        out["time"].append(r["time_ns"] * 1e-9 if "time_ns" in r else math.nan)
         out["step"].append(r.get("step", -1))
-        out["diag"].append({name: float(r[name][0]) for name in ("volume", "area", "energy", "speed", "max_speed")
-                            if name in r})
-    return Trajectory(path=p, format="rrd", metadata=meta, recovered=legacy,
+        out["diag"].append({name: scalars[name] for name in ("volume", "area", "energy", "speed", "max_speed")
+                            if name in scalars})
+    if not kept:
+        raise RecordingFormatError(p, "holds no complete mesh frame before the tear")
+    return Trajectory(path=p, format="rrd", metadata=meta, recovered=legacy or salvaged_at is not None,
                       time=np.array(out["time"], dtype=float), step=np.array(out["step"], dtype=np.int64),
                       vertices=out["vertices"], faces=out["faces"], tension=out["tension"],
-                      velocities=[None] * len(order), centroid=np.array(out["centroid"]).reshape(-1, 3),
+                      velocities=[None] * len(out["vertices"]), centroid=np.array(out["centroid"]).reshape(-1, 3),
                       action=out["action"], reward=np.array(out["reward"], dtype=float), diagnostics=out["diag"],
-                      topology_id=np.array(topo), frame_index=np.array(order, dtype=np.int64))
+                      topology_id=np.array(topo), frame_index=np.array(kept, dtype=np.int64))

@@ -2,9 +2,9 @@
 
 A killed MCAP writer leaves its last chunk half written and no summary, so ordinary readers
 refuse the file; :func:`recover_mcap` copies every complete record up to the tear into a new,
-valid file.  A killed rerun writer leaves an ``.rrd`` without its footer: rerun still reads it
-(``load_trajectory`` does), and :func:`recover_rrd` rewrites it with a footer so that
-``rerun rrd verify`` passes again.
+valid file.  A killed rerun writer leaves an ``.rrd`` without its footer, or torn mid-message:
+:func:`recover_rrd` rewrites the complete messages with a footer so that ``rerun rrd verify``
+passes again (``load_trajectory(path, recover=True)`` reads the same frames).
 """
 from __future__ import annotations
 
@@ -71,34 +71,24 @@ def recover_mcap(src, dst=None) -> dict:
 
 
 def recover_rrd(src, dst=None) -> dict:
-    """Rewrite a (possibly footer-less) ``.rrd`` file with a footer (default
-    ``NAME.recovered.rrd``); returns ``{"path", "chunks"}``.  The blueprint is not carried
-    over (the viewer then lays the views out itself)."""
-    from rerun.chunk import RrdReader
+    """Rewrite a footer-less or torn ``.rrd`` file with a footer (default ``NAME.recovered.rrd``);
+    a file torn mid-message keeps the complete messages before the tear.  Returns ``{"path",
+    "chunks", "salvaged_at"}`` (the byte offset of the tear, or None).  The blueprint is not
+    carried over (the viewer then lays the views out itself).  rerun's reader runs in a child
+    process (:mod:`.rrd_reader`): a file that makes it crash raises :class:`RecordingFormatError`."""
+    from .rrd_reader import read_rrd
 
     src = Path(src)
     if sniff(src) != "rrd":
         raise RecordingFormatError(src, "is not a rerun .rrd file")
     dst = _default_dst(src, ".rrd") if dst is None else Path(dst)
-    if dst.resolve() == src.resolve():
+    if dst.resolve() == src.resolve() or (dst.exists() and os.path.samefile(dst, src)):
         raise ValueError(f"{dst}: recover_rrd writes a new file; give a destination other than the source")
-    import warnings
+    tmp = dst.with_name(dst.name + ".tmp")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            reader = RrdReader(str(src))
-            store = reader.stream().collect()
-            recs = reader.recordings()
-    except Exception as e:
-        raise RecordingFormatError(src, f"is not a readable rerun recording ({type(e).__name__}: {e})") from None
-    app, rid = "cellenv", None
-    if recs:
-        entry = recs[0]
-        app = getattr(entry, "application_id", None) or app
-        rid = getattr(entry, "recording_id", None)
-    if rid is None:
-        import uuid
-        rid = str(uuid.uuid4())
-    chunks = sum(1 for _ in store.stream())
-    store.write_rrd(str(dst), application_id=str(app), recording_id=str(rid))
-    return {"path": str(dst), "chunks": chunks}
+        res = read_rrd(src, recover=True, rewrite=tmp)
+        os.replace(tmp, dst)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return {"path": str(dst), **res}

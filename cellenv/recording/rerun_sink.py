@@ -20,6 +20,7 @@ import numpy as np
 
 from . import colormap
 from .frame import Frame
+from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum
 
 METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward")
 METADATA_ENTITY = "cellenv/metadata"
@@ -80,10 +81,12 @@ class RerunSink:
         """Buffer one frame; buffered frames go out as columns (``send_columns``, much cheaper
         than one ``log`` per entity and frame) every ``batch`` frames and at each flush.
         Scalars always; the mesh, arrows and centroid only if ``preview``."""
+        scalars, a = {}, None
         for name in METRICS:
             v = metrics.get(name)
             if v is not None and np.isfinite(v):
                 self._push(f"metrics/{name}", frame, v)
+                scalars[name] = float(v)
         if frame.action is not None:
             a = np.asarray(frame.action, dtype=float).ravel()
             if a.size:
@@ -93,7 +96,8 @@ class RerunSink:
         X = frame.vertices
         if topology_changed:                 # rare: logged at once, at its own time
             self._set_time(frame)
-            self.rec.log("world/cell", self.rr.Mesh3D.from_fields(triangle_indices=faces))
+            self.rec.log("world/cell", self.rr.Mesh3D.from_fields(triangle_indices=faces),
+                         self.rr.AnyValues(**{FACES_CHECKSUM: float(faces_checksum(faces))}))
         b = self._batch
         b["frame"].append(frame.index)
         b["step"].append(frame.step)
@@ -107,6 +111,7 @@ class RerunSink:
         else:
             b["arrows"].append(None)
         b["centroid"].append(centroid)
+        b[CHECKSUM].append(float(frame_checksum(frame.index, frame.step, X, frame.tension, centroid, scalars, a)))
         self._previews += 1
         if (self._previews - 1) % self.path_every == 0 and path is not None and len(path) >= 2:
             self._set_time(frame)
@@ -120,7 +125,8 @@ class RerunSink:
         self.rec.set_time("sim_time", duration=float(frame.time))
 
     def _new_batch(self):
-        self._batch = {k: [] for k in ("frame", "step", "time", "X", "colors", "tension", "arrows", "centroid")}
+        self._batch = {k: [] for k in ("frame", "step", "time", "X", "colors", "tension", "arrows", "centroid",
+                                       CHECKSUM)}
 
     def _indexes(self, rows):
         rr, b = self.rr, self._batch
@@ -158,6 +164,9 @@ class RerunSink:
                                 [len(b["arrows"][i][0]) for i in rows]), recording=rec)
         rr.send_columns("world/centroid", indexes=self._indexes(everything),
                         columns=rr.Points3D.columns(positions=np.array(b["centroid"])), recording=rec)
+        rr.send_columns("world/cell", indexes=self._indexes(everything),
+                        columns=[rr.AnyBatchValue.column(CHECKSUM, np.array(b[CHECKSUM], dtype=np.float64))],
+                        recording=rec)
         self._new_batch()
 
     def _push(self, entity, frame, value):

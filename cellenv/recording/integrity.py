@@ -1,0 +1,36 @@
+"""Per-frame checksums of what a ``.rrd`` file stores, so that a corrupt frame cannot load silently.
+
+rerun's file format has no checksums of its own: a flipped bit in a vertex position decodes to
+another valid float.  The rerun sink therefore logs, with every mesh frame, the CRC-32 of the exact
+bytes the loader will return for it (frame index and step, float32 positions, tension and centroid,
+the frame's scalar metrics and action), and with every new triangle list the CRC-32 of its indices;
+the loader recomputes both and refuses a frame that does not match.
+"""
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+
+CHECKSUM = "checksum"
+FACES_CHECKSUM = "faces_checksum"
+
+
+def frame_checksum(index: int, step: int, vertices, tension, centroid, scalars: dict, action) -> int:
+    """CRC-32 of one frame as stored: ``vertices`` (N, 3) and ``tension`` (N,) or None and ``centroid``
+    (3,) as float32, ``scalars`` {name: float64}, ``action`` float64 values or None."""
+    crc = zlib.crc32(np.array([index, step], dtype="<i8").tobytes())
+    crc = zlib.crc32(np.ascontiguousarray(vertices, dtype="<f4").tobytes(), crc)
+    if tension is not None:
+        crc = zlib.crc32(b"T" + np.ascontiguousarray(tension, dtype="<f4").tobytes(), crc)
+    crc = zlib.crc32(b"C" + np.ascontiguousarray(centroid, dtype="<f4").tobytes(), crc)
+    for name in sorted(scalars):
+        crc = zlib.crc32(name.encode() + np.array([scalars[name]], dtype="<f8").tobytes(), crc)
+    if action is not None and np.size(action):
+        crc = zlib.crc32(b"A" + np.ascontiguousarray(action, dtype="<f8").ravel().tobytes(), crc)
+    return crc
+
+
+def faces_checksum(faces) -> int:
+    """CRC-32 of a triangle list as stored (uint32 indices)."""
+    return zlib.crc32(np.ascontiguousarray(faces, dtype="<u4").tobytes())
