@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import tempfile
@@ -256,10 +257,8 @@ def read(path):
         raise CheckpointError(f"{path!r} is not a checkpoint: a cellenv checkpoint is an .npz (zip) file, "
                               f"this one starts with {head!r}")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, RuntimeError,
-            NotImplementedError, MemoryError, UnicodeDecodeError, OverflowError) as e:
+        arrays = _read_npz(path)
+    except Exception as e:                 # noqa: BLE001 - any failure to parse a file is the file's fault
         raise CheckpointError(f"{path!r} is not a readable checkpoint (truncated or corrupt .npz: "
                               f"{type(e).__name__}: {e})") from None
     raw = arrays.pop("meta", None)
@@ -294,6 +293,28 @@ def read(path):
             warnings.warn(f"{path}: written by cellenv {meta['package_version']}, this is {__version__}; "
                           f"the continuation may differ in the last bits", CheckpointVersionWarning, stacklevel=3)
     return meta, arrays
+
+
+#: largest array a checkpoint member may hold [bytes] (a 10242-vertex run needs ~1 MB an array)
+MAX_MEMBER_BYTES = 1 << 30
+
+
+def _read_npz(path) -> dict:
+    """The arrays of an ``.npz`` file, each member read whole first so that zip's CRC-32 is checked
+    before numpy parses a byte of it (``np.load`` parses the header of a member before its CRC)."""
+    arrays = {}
+    with zipfile.ZipFile(path) as zf:
+        infos = zf.infolist()
+        if len(infos) > 256:
+            raise ValueError(f"{len(infos)} members (a checkpoint has fewer than 64)")
+        for info in infos:
+            if info.file_size > MAX_MEMBER_BYTES:
+                raise ValueError(f"member {info.filename} claims {info.file_size} bytes")
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            if name in arrays:
+                raise ValueError(f"member {info.filename} appears twice")
+            arrays[name] = np.lib.format.read_array(io.BytesIO(zf.read(info)), allow_pickle=False)
+    return arrays
 
 
 def _check_arrays(meta, arrays):

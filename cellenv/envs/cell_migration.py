@@ -21,6 +21,8 @@ from cellenv.envs.presets import env_preset
 OBSERVATION_MODES = ("dict", "flat")
 #: the keys ``reset(options=...)`` understands
 RESET_OPTIONS = ("target",)
+#: largest |coordinate| of a reset target [l] (the cell is 10 l across; float32 holds 1e6 to 0.06 l)
+MAX_TARGET_COORD = 1e6
 
 # stability estimates are deterministic and cost ~0.2 s (642 vertices): compute each once per process
 _DT_CACHE: dict = {}
@@ -104,6 +106,9 @@ def _reset_target(value) -> np.ndarray:
         shape = "" if raw is None else f" (shape {raw.shape}, dtype {raw.dtype})"
         raise ValueError(f"options['target'] must be 3 finite numbers (an (x, y, z) point [l], shape (3,)), "
                          f"got {value!r}{shape}")
+    if np.abs(target).max() > MAX_TARGET_COORD:      # the float32 observation must stay finite and exact-ish
+        raise ValueError(f"options['target'] = {target.tolist()} is invalid: allowed are coordinates within "
+                         f"±{MAX_TARGET_COORD:g} l")
     return target
 
 

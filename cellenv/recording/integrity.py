@@ -16,10 +16,16 @@ CHECKSUM = "checksum"
 FACES_CHECKSUM = "faces_checksum"
 
 
-def frame_checksum(index: int, step: int, vertices, tension, centroid, scalars: dict, action) -> int:
-    """CRC-32 of one frame as stored: ``vertices`` (N, 3) and ``tension`` (N,) or None and ``centroid``
-    (3,) as float32, ``scalars`` {name: float64}, ``action`` float64 values or None."""
-    crc = zlib.crc32(np.array([index, step], dtype="<i8").tobytes())
+def time_ns(t: float) -> int:
+    """Simulated time as rerun stores a ``duration`` given in seconds [ns]."""
+    return round(1e9 * float(t))
+
+
+def frame_checksum(index: int, step: int, t_ns: int, vertices, tension, centroid, scalars: dict, action) -> int:
+    """CRC-32 of one frame as stored: frame index, step and time [ns] as int64, ``vertices`` (N, 3),
+    ``tension`` (N,) or None and ``centroid`` (3,) as float32, ``scalars`` {name: float64}, ``action``
+    float64 values or None."""
+    crc = zlib.crc32(np.array([index, step, t_ns], dtype="<i8").tobytes())
     crc = zlib.crc32(np.ascontiguousarray(vertices, dtype="<f4").tobytes(), crc)
     if tension is not None:
         crc = zlib.crc32(b"T" + np.ascontiguousarray(tension, dtype="<f4").tobytes(), crc)
@@ -29,6 +35,11 @@ def frame_checksum(index: int, step: int, vertices, tension, centroid, scalars: 
     if action is not None and np.size(action):
         crc = zlib.crc32(b"A" + np.ascontiguousarray(action, dtype="<f8").ravel().tobytes(), crc)
     return crc
+
+
+def text_checksum(text: str) -> int:
+    """CRC-32 of a text document (UTF-8)."""
+    return zlib.crc32(text.encode("utf-8"))
 
 
 def faces_checksum(faces) -> int:

@@ -357,11 +357,13 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
 # ------------------------------------------------------------------------------------------------
 
 def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
-    from .integrity import faces_checksum, frame_checksum
+    from .integrity import faces_checksum, frame_checksum, text_checksum
     from .rrd_reader import read_rrd
-    meta_text, rows, legacy, salvaged_at = read_rrd(p, recover=recover)
+    (meta_text, meta_sum), rows, legacy, salvaged_at = read_rrd(p, recover=recover)
     meta = {}
     if meta_text is not None:
+        if meta_sum is not None and float(meta_sum) != text_checksum(meta_text):
+            raise RecordingFormatError(p, "its metadata document fails its checksum: the file is corrupt")
         meta = parse_value(p, "metadata", "document", meta_text)
         if not isinstance(meta, dict):
             raise RecordingFormatError(p, f"its metadata document is a {type(meta).__name__}, not a JSON object")
@@ -398,7 +400,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         action = r.get("action")
         if "checksum" in r:
             stored = float(r["checksum"].reshape(-1)[0])
-            if c32 is None or stored != frame_checksum(k, r.get("step", -1), X32, t32, c32, scalars, action):
+            if c32 is None or stored != frame_checksum(k, r.get("step", -1), r.get("time_ns", -1), X32, t32, c32,
+                                                       scalars, action):
                 raise RecordingFormatError(p, f"frame {k} fails its checksum: the file is corrupt")
         if t32 is not None and t32.shape != (len(X32),):
             raise RecordingFormatError(p, f"frame {k}: {t32.size} tension values for {len(X32)} vertices")

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import colormap
 from .frame import Frame
-from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum
+from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum, text_checksum, time_ns
 
 METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward")
 METADATA_ENTITY = "cellenv/metadata"
@@ -67,8 +67,9 @@ class RerunSink:
         else:
             rec.save(str(self.path), default_blueprint=bp)
         self.rec = rec
-        rec.log(METADATA_ENTITY, rr.TextDocument(json.dumps(metadata, default=str), media_type="text/plain"),
-                static=True)
+        text = json.dumps(metadata, default=str)
+        rec.log(METADATA_ENTITY, rr.TextDocument(text, media_type="text/plain"),
+                rr.AnyValues(**{CHECKSUM: float(text_checksum(text))}), static=True)
         self._columns: dict[str, tuple[list, list, list, list]] = {}
         # constant styling, static (only components that are never logged over time)
         rec.log("world/cell/velocity", rr.Arrows3D.from_fields(colors=[255, 140, 26]), static=True)
@@ -111,7 +112,8 @@ class RerunSink:
         else:
             b["arrows"].append(None)
         b["centroid"].append(centroid)
-        b[CHECKSUM].append(float(frame_checksum(frame.index, frame.step, X, frame.tension, centroid, scalars, a)))
+        b[CHECKSUM].append(float(frame_checksum(frame.index, frame.step, time_ns(frame.time), X, frame.tension,
+                                                centroid, scalars, a)))
         self._previews += 1
         if (self._previews - 1) % self.path_every == 0 and path is not None and len(path) >= 2:
             self._set_time(frame)

@@ -68,7 +68,8 @@ def _list_rows(col, width):
 
 
 def _rows(path: str):
-    """(metadata text or None, {frame: {name: array, "step", "time_ns"}}, legacy) of an .rrd file."""
+    """(metadata text or None, its checksum or None, {frame: {name: array, "step", "time_ns"}}, legacy)
+    of an .rrd file."""
     from rerun.chunk import RrdReader
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -76,15 +77,17 @@ def _rows(path: str):
         chunks = list(store.stream())
     legacy = any("legacy" in str(w.message).lower() or "footer" in str(w.message).lower() for w in caught)
     rows: dict[int, dict] = {}
-    meta_text = None
+    meta_text = meta_checksum = None
     for ch in chunks:
         rb = ch.to_record_batch()
         names = rb.schema.names
         ent = ch.entity_path
         if ent == "/cellenv/metadata" and "TextDocument:text" in names:
-            for v in rb.column("TextDocument:text").to_pylist():
+            texts = rb.column("TextDocument:text").to_pylist()
+            sums = rb.column("checksum").to_pylist() if "checksum" in names else [None] * len(texts)
+            for v, c in zip(texts, sums):
                 if v:
-                    meta_text = v[0]
+                    meta_text, meta_checksum = v[0], (c[0] if c else None)
             continue
         if ch.is_static or "frame" not in names:
             continue
@@ -115,7 +118,7 @@ def _rows(path: str):
             put("m:" + ent[len("/metrics/"):], _list_rows(rb.column("Scalars:scalars"), None))
         elif ent == "/action" and "Scalars:scalars" in names:
             put("action", _list_rows(rb.column("Scalars:scalars"), None))
-    return meta_text, rows, legacy
+    return meta_text, meta_checksum, rows, legacy
 
 
 def _rewrite(path: str, dst: str) -> dict:
@@ -199,20 +202,21 @@ def _child(path: str, out: str, recover: bool, rewrite: str | None = None) -> No
             _dump(out, {"rewrite": res, "salvaged_at": cut}, {})
             return
         try:
-            meta_text, rows, legacy = _rows(path)
+            meta_text, meta_checksum, rows, legacy = _rows(path)
         except Exception:
             if not recover:
                 raise
             with tempfile.TemporaryDirectory() as d:
                 part, cut = _salvaged(path, d)
-                meta_text, rows, legacy = _rows(part)
+                meta_text, meta_checksum, rows, legacy = _rows(part)
         arrays, index = {}, {}
         for k, r in rows.items():
             index[str(k)] = {n: v for n, v in r.items() if n in ("step", "time_ns")}
             for n, v in r.items():
                 if n not in ("step", "time_ns"):
                     arrays[f"{k}|{n}"] = v
-        head = {"meta_text": meta_text, "legacy": legacy, "rows": index, "salvaged_at": cut}
+        head = {"meta_text": meta_text, "meta_checksum": meta_checksum, "legacy": legacy, "rows": index,
+                "salvaged_at": cut}
         _dump(out, head, arrays)
     except BaseException as e:           # noqa: BLE001 - reported to the parent, which raises
         with open(out + ".error", "w") as f:
@@ -294,8 +298,8 @@ def _serve() -> None:
 
 
 def read_rrd(path, *, recover: bool = False, timeout: float = 120.0, rewrite=None):
-    """``(metadata text or None, rows, legacy, salvaged_at)`` of the ``.rrd`` file ``path``, read in a
-    child process.  ``rows`` maps frame index → {name: array, "step": int, "time_ns": int}.
+    """``((metadata text or None, its checksum or None), rows, legacy, salvaged_at)`` of the ``.rrd``
+    file ``path``, read in a child process.  ``rows`` maps frame index → {name: array, "step": int, "time_ns": int}.
     With ``rewrite`` (a path), the child writes the recording there with a footer instead, and
     the result is ``{"chunks": n, "salvaged_at": offset or None}``."""
     global _SERVER
@@ -328,7 +332,7 @@ def read_rrd(path, *, recover: bool = False, timeout: float = 120.0, rewrite=Non
         for key, a in arrays.items():
             k, _, name = key.partition("|")
             rows.setdefault(int(k), {})[name] = a
-    return head["meta_text"], rows, head["legacy"], head["salvaged_at"]
+    return (head["meta_text"], head["meta_checksum"]), rows, head["legacy"], head["salvaged_at"]
 
 
 if __name__ == "__main__":
