@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--json", action="store_true", help="print the result as JSON (progress to stderr)")
     bt.set_defaults(func=cmd_bench)
 
-    i = sub.add_parser("info", help="version and presets")
+    i = sub.add_parser("info", help="version, scene presets, Gymnasium envs and their presets")
     i.set_defaults(func=cmd_info)
     return p
 
