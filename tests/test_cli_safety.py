@@ -238,3 +238,17 @@ def test_verify_never_imports_what_a_recording_names(tmp_path, capsys):
 def test_verify_accepts_cellenvs_own_env(tmp_path, capsys):
     path = _env_recording(tmp_path, "cellenv/CellMigration-v0")
     assert cli.main(["replay", str(path), "--verify"]) == 0
+
+
+@pytest.mark.parametrize("target", [[1e300, 0.0, 0.0], [0.0, -2e6, 0.0]])
+def test_a_reset_target_beyond_float32_reach_is_refused(target):
+    import gymnasium as gym
+
+    import cellenv  # noqa: F401
+    env = gym.make("cellenv/CellMigration-v0")
+    with pytest.raises(ValueError, match=r"options\['target'\].*within ±1e\+06 l"):
+        env.reset(seed=0, options={"target": target})
+    obs, _ = env.reset(seed=0, options={"target": [1e6, 0.0, 0.0]})     # the bound itself is fine
+    _, reward, *_ = env.step(np.zeros(3, dtype=np.float32))
+    assert np.isfinite(obs["target"]).all() and np.isfinite(reward)
+    env.close()
