@@ -248,6 +248,8 @@ def test_a_reset_target_beyond_float32_reach_is_refused(target):
     env = gym.make("cellenv/CellMigration-v0")
     with pytest.raises(ValueError, match=r"options\['target'\].*within ±1e\+06 l"):
         env.reset(seed=0, options={"target": target})
+    env.close()
+    env = gym.make("cellenv/CellMigration-v0")
     obs, _ = env.reset(seed=0, options={"target": [1e6, 0.0, 0.0]})     # the bound itself is fine
     _, reward, *_ = env.step(np.zeros(3, dtype=np.float32))
     assert np.isfinite(obs["target"]).all() and np.isfinite(reward)

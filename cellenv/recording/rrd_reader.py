@@ -159,6 +159,8 @@ def _dump(path: str, head: dict, arrays: dict) -> None:
     for key, a in arrays.items():
         a = np.ascontiguousarray(a)
         a = a.astype(a.dtype.newbyteorder("<")) if a.dtype.byteorder == ">" else a
+        if a.dtype.str not in _DTYPES:
+            raise ValueError(f"{key} has dtype {a.dtype}, which no cellenv recording stores")
         table.append({"key": key, "dtype": a.dtype.str, "shape": list(a.shape), "offset": offset})
         blobs.append(a.tobytes())
         offset += a.nbytes
@@ -325,7 +327,10 @@ def read_rrd(path, *, recover: bool = False, timeout: float = 120.0, rewrite=Non
                     else f"exit status {reply.get('code')}")
             raise RecordingFormatError(p, f"is corrupt: rerun's reader crashed on it ({what}; read in a child "
                                           f"process, so only that process died)")
-        head, arrays = _undump(out)
+        try:
+            head, arrays = _undump(out)
+        except (ValueError, KeyError, TypeError, struct.error, json.JSONDecodeError) as e:
+            raise RecordingFormatError(p, f"is not a readable cellenv recording ({e})") from None
         if rewrite is not None:
             return {**head["rewrite"], "salvaged_at": head["salvaged_at"]}
         rows = {int(k): dict(v) for k, v in head["rows"].items()}
