@@ -103,7 +103,7 @@ HEADER = sch.Obj({
     "halfedge": sch.Obj({"dirty": sch.Bool(), "stamp": sch.Int(ge=0), "passes": sch.Int(ge=0)},
                         nullable=True),
     "topology_saved": sch.Bool(),
-})
+}, extra=sch.AnyJSON(max_items=100_000))   # state a newer field adds: plain JSON (give it a node above)
 _V2_KEYS = ("package_version", "fingerprint", "arrays", "dt_summary", "halfedge", "topology_saved")
 
 
