@@ -119,7 +119,7 @@ def cmd_run(args) -> int:
         print(f"cellenv run: interrupted by {summary['signal']}; resume with cellenv run --resume "
               f"{os.path.join(summary['out'], 'checkpoint.npz')} --out NEW_DIR", file=sys.stderr)
         return 128 + int(getattr(signal, summary["signal"]))
-    if summary["status"] == "failed" and summary["out"].endswith("failed-run"):
+    if summary["status"] == "failed" and summary["out"].endswith("-run"):
         print(f"cellenv run: the run failed; the previous run in {os.path.dirname(summary['out'])} is kept, "
               f"the failed one is in {summary['out']}", file=sys.stderr)
     return 0 if summary.get("failure") is None else 1
@@ -216,8 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scene", nargs="?", default="migration", help=_preset_help())
     r.add_argument("--out", required=True, metavar="DIR", help="output directory (new, or --overwrite)")
     r.add_argument("--overwrite", action="store_true",
-                   help="replace the run already in DIR (only if the new run does not fail: a failed one "
-                        "is kept in DIR/failed-run)")
+                   help="replace the run already in DIR (only once the new run finished: a failed or "
+                        "interrupted one is kept in DIR/failed-run or DIR/interrupted-run)")
     r.add_argument("--checkpoint-every", type=int, default=20, metavar="K",
                    help="write DIR/checkpoint.npz every K recorded frames (default 20; 0: only at the end); "
                         "also on SIGINT/SIGTERM")

@@ -17,7 +17,8 @@ Files written to ``DIR``:
 
 An existing run in ``DIR`` is never replaced silently: ``overwrite=True`` (``--overwrite``) is
 needed, and then the new run is written into ``DIR/.partial/`` and moves into ``DIR`` only when
-it did not fail; a failed one stays in ``DIR/failed-run/`` and the old run is left as it was.
+it finished; a failed or interrupted one stays in ``DIR/failed-run/`` or ``DIR/interrupted-run/``
+and the old run is left as it was.
 The recordings are flushed every second while running, so even a killed run leaves readable
 files and (from the last checkpoint) a resumable state.
 """
@@ -212,8 +213,8 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
     write_meta()
     final = out
     if replacing:
-        if status == "failed":
-            final = out / "failed-run"
+        if status in ("failed", "interrupted"):        # only a finished run replaces the previous one
+            final = out / f"{status}-run"
             if final.exists():
                 shutil.rmtree(final)
             os.replace(work, final)

@@ -14,6 +14,7 @@ message, up to the end-of-stream message).
 """
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import signal
@@ -243,8 +244,11 @@ class _Server:
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                      start_new_session=True)
 
+        self.owner = os.getpid()
+
     def alive(self) -> bool:
-        return self.proc.poll() is None
+        # a forked copy of the caller must not share the parent's pipes: it starts its own server
+        return self.owner == os.getpid() and self.proc.poll() is None
 
     def request(self, path: str, out: str, recover: bool, timeout: float, rewrite=None) -> dict:
         import select
@@ -259,9 +263,26 @@ class _Server:
         return json.loads(line)
 
     def close(self):
-        if self.alive():
-            self.proc.kill()
-        self.proc.wait()
+        if self.owner == os.getpid():
+            if self.proc.poll() is None:
+                self.proc.kill()
+            self.proc.wait()
+            for pipe in (self.proc.stdin, self.proc.stdout):
+                try:
+                    pipe.close()
+                except OSError:
+                    pass
+
+    def shutdown(self):
+        """End the server at exit: EOF on its stdin, then a kill if it does not go within 2 s."""
+        if self.owner != os.getpid():
+            return
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=2.0)
+        except Exception:               # noqa: BLE001 - interpreter shutdown: never raise here
+            pass
+        self.close()
 
 
 _SERVER = None
@@ -310,6 +331,7 @@ def read_rrd(path, *, recover: bool = False, timeout: float = 120.0, rewrite=Non
         out = os.path.join(d, "rows.npz")
         if _SERVER is None or not _SERVER.alive():
             _SERVER = _Server()
+            atexit.register(_SERVER.shutdown)
         reply = _SERVER.request(str(p.resolve()), out, bool(recover), float(timeout),
                                 None if rewrite is None else str(Path(rewrite).resolve()))
         if reply["status"] == "timeout":
