@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import warnings
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +20,7 @@ import numpy as np
 
 from . import rawstate
 from .errors import RecordingFormatError
+from .metadata import check_metadata, parse_value
 from .metrics import mesh_geometry
 from .protowire import WireError
 
@@ -60,8 +63,16 @@ class Trajectory:
 
         import solver
         kinds = {f.name: f.default for f in dataclasses.fields(solver.Scene)}
+        if not isinstance(d, dict):
+            raise RecordingFormatError(self.path, f"metadata.scene is a {type(d).__name__}: allowed is an object")
+        unknown = sorted(set(d) - set(kinds))
+        if unknown:
+            raise RecordingFormatError(self.path, f"metadata.scene.{unknown[0]} is not a Scene field")
         d = {k: (tuple(v) if isinstance(v, list) and isinstance(kinds.get(k), tuple) else v) for k, v in d.items()}
-        return solver.Scene(**d)
+        try:
+            return solver.Scene(**d)
+        except (TypeError, ValueError) as e:
+            raise RecordingFormatError(self.path, f"metadata.scene is not a valid scene: {e}") from None
 
     @property
     def failure(self):
@@ -110,9 +121,12 @@ def load_trajectory(path, *, recover: bool = False) -> Trajectory:
 
     A torn MCAP file (writer killed before it finished) raises :class:`RecordingFormatError`
     unless ``recover=True``, which reads every complete chunk (see :func:`.recovery.recover_mcap`
-    to rewrite such a file).  A torn ``.rrd`` file loads as is."""
+    to rewrite such a file).  An ``.rrd`` file is parsed in a child process (rerun's reader
+    aborts on some corrupt files; :mod:`.rrd_reader`); one without its footer (writer killed
+    between messages) loads as is, one torn mid-message needs ``recover=True``, which reads the
+    complete messages before the tear."""
     kind = sniff(path)
-    return _load_mcap(Path(path), recover) if kind == "mcap" else _load_rrd(Path(path))
+    return _load_mcap(Path(path), recover) if kind == "mcap" else _load_rrd(Path(path), recover)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -134,14 +148,15 @@ def _mcap_records(p: Path, recover: bool):
     torn = False
     with open(p, "rb") as f:
         try:
-            reader = make_reader(f)
+            _verify_mcap_crcs(f)
+            reader = make_reader(f, validate_crcs=True)
             s = reader.get_summary()
             if s is None:
                 raise McapError("no summary section")
             schemas.update(s.schemas)
             channels.update(s.channels)
             for m in reader.iter_metadata():
-                _take_metadata(m.name, m.metadata, meta, summary)
+                _take_metadata(p, m.name, m.metadata, meta, summary)
             state_ids = _state_channels(p, channels, schemas)
             wanted = [channels[c].topic for c in state_ids] + [METRICS_TOPIC]
             for _, ch, msg in reader.iter_messages(topics=wanted, log_time_order=False):
@@ -162,13 +177,13 @@ def _mcap_records(p: Path, recover: bool):
     meta, summary, states, metrics = {}, {}, [], {}
     with open(p, "rb") as f:
         try:
-            for rec in StreamReader(f, skip_magic=False).records:
+            for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     channels[rec.id] = rec
                 elif isinstance(rec, Metadata):
-                    _take_metadata(rec.name, rec.metadata, meta, summary)
+                    _take_metadata(p, rec.name, rec.metadata, meta, summary)
                 elif isinstance(rec, Message):
                     ch = channels.get(rec.channel_id)
                     if ch is None:
@@ -178,12 +193,53 @@ def _mcap_records(p: Path, recover: bool):
                         states.append(rec.data)
                     elif ch.topic == METRICS_TOPIC:
                         _take_metrics(rec.data, metrics)
+        except RecordingFormatError:
+            raise
         except Exception:
-            pass                                     # the tear: keep what came before it
+            pass                                     # the tear (or a bad CRC): keep what came before it
     if not states and not channels:
         raise RecordingFormatError(p, "holds no readable MCAP records")
     _state_channels(p, channels, schemas)
     return meta, summary, states, metrics, torn
+
+
+class McapCrcError(ValueError):
+    """A CRC stored in an MCAP file does not match its bytes."""
+
+
+def _crc32(f, start: int, end: int) -> int:
+    f.seek(start)
+    crc, left = 0, end - start
+    while left > 0:
+        block = f.read(min(left, 1 << 20))
+        if not block:
+            break
+        crc = zlib.crc32(block, crc)
+        left -= len(block)
+    return crc
+
+
+def _verify_mcap_crcs(f) -> None:
+    """Check the data-section CRC (DataEnd) and the summary CRC (Footer) where the writer stored
+    them (0: not computed); the chunk CRCs are checked by the reader (``validate_crcs``)."""
+    size = f.seek(0, 2)
+    tail = 1 + 8 + 8 + 8 + 4 + len(MCAP_MAGIC)
+    if size < len(MCAP_MAGIC) + tail:
+        raise McapCrcError("too short for an MCAP file with a footer")
+    f.seek(size - tail)
+    op, _, summary_start, _, summary_crc = struct.unpack("<BQQQI", f.read(tail - len(MCAP_MAGIC)))
+    if op != 0x02 or f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        raise McapCrcError("no MCAP footer at the end of the file")
+    if summary_start > size - tail or (summary_start and summary_start < len(MCAP_MAGIC) + 13):
+        raise McapCrcError(f"the footer's summary start {summary_start} lies outside the file")
+    if summary_crc and _crc32(f, summary_start, size - len(MCAP_MAGIC) - 4) != summary_crc:
+        raise McapCrcError("the summary section fails its CRC")
+    if summary_start:
+        f.seek(summary_start - 13)
+        op, length, data_crc = struct.unpack("<BQI", f.read(13))
+        if op == 0x0F and length == 4 and data_crc and _crc32(f, 0, summary_start - 13) != data_crc:
+            raise McapCrcError("the data section fails its CRC")
+    f.seek(0)
 
 
 def _state_channels(p, channels, schemas) -> set[int]:
@@ -197,7 +253,7 @@ def _state_channels(p, channels, schemas) -> set[int]:
     return ids
 
 
-def _take_metadata(name, values, meta, summary):
+def _take_metadata(p, name, values, meta, summary):
     if name == "cellenv":
         target = meta
     elif name == "cellenv.summary":
@@ -205,28 +261,66 @@ def _take_metadata(name, values, meta, summary):
     else:
         return
     for k, v in values.items():
-        try:
-            target[k] = json.loads(v)
-        except (json.JSONDecodeError, TypeError):
-            target[k] = v
+        target[k] = parse_value(p, name, k, v)
 
 
 def _take_metrics(data, metrics):
     try:
         m = json.loads(bytes(data))
         metrics[int(m["frame"])] = m
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, RecursionError, OverflowError):
         pass
+
+
+def _finite(p, i, name, a):
+    if a is not None and not np.isfinite(a).all():
+        raise RecordingFormatError(p, f"frame {i}: {name} holds NaN or inf (a recording holds finite values "
+                                      f"only: the file is corrupt or was not written by cellenv)")
+
+
+def _check_frame(p, i, fr):
+    """Finite values and consistent shapes in one decoded raw-state frame."""
+    for name in ("vertices", "tension", "velocities", "action"):
+        _finite(p, i, name, getattr(fr, name))
+    if not math.isfinite(fr.time):
+        raise RecordingFormatError(p, f"frame {i}: time = {fr.time} is not finite")
+    if fr.reward is not None and not math.isfinite(fr.reward):
+        raise RecordingFormatError(p, f"frame {i}: reward = {fr.reward} is not finite")
+    if fr.centroid is not None:
+        if fr.centroid.shape != (3,):
+            raise RecordingFormatError(p, f"frame {i}: centroid has {fr.centroid.size} values: allowed are 3")
+        _finite(p, i, "centroid", fr.centroid)
+    try:
+        from solver.schema import AnyJSON, SchemaError, check
+        check(fr.diagnostics, AnyJSON(max_items=100_000), f"frame {i}: diagnostics")
+    except SchemaError as e:
+        raise RecordingFormatError(p, str(e)) from None
+
+
+def _diagnostic_centroid(p, i, value):
+    try:
+        c = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        c = None
+    if c is None or c.shape != (3,) or not np.isfinite(c).all():
+        raise RecordingFormatError(p, f"frame {i}: diagnostics centroid = {value!r:.60} is invalid: allowed are "
+                                      f"3 finite numbers")
+    return c
 
 
 def _load_mcap(p: Path, recover: bool) -> Trajectory:
     meta, summary, states, metrics, torn = _mcap_records(p, recover)
+    check_metadata(p, meta, summary)
     frames = []
     for i, raw in enumerate(states):
         try:
-            frames.append(rawstate.decode(raw))
-        except WireError as e:
-            raise RecordingFormatError(p, f"raw-state message {i} is malformed: {e}") from None
+            fr = rawstate.decode(raw)
+        except (WireError, RecursionError, ValueError, OverflowError) as e:
+            raise RecordingFormatError(p, f"raw-state message {i} is malformed: {type(e).__name__}: {e}") from None
+        _check_frame(p, i, fr)
+        frames.append(fr)
+    if len({fr.index for fr in frames}) != len(frames):
+        raise RecordingFormatError(p, "two raw-state messages carry the same frame index")
     frames.sort(key=lambda fr: fr.index)
     faces, out_faces, centroids = None, [], []
     for fr in frames:
@@ -240,10 +334,10 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         if fr.centroid is not None:
             c = fr.centroid
         elif fr.diagnostics.get("centroid") is not None:
-            c = np.asarray(fr.diagnostics["centroid"], dtype=float)
+            c = _diagnostic_centroid(p, fr.index, fr.diagnostics["centroid"])
         elif fr.index in metrics and metrics[fr.index].get("centroid_x") is not None:
             m = metrics[fr.index]
-            c = np.array([m["centroid_x"], m["centroid_y"], m["centroid_z"]], dtype=float)
+            c = _diagnostic_centroid(p, fr.index, [m.get("centroid_x"), m.get("centroid_y"), m.get("centroid_z")])
         else:
             c = mesh_geometry(fr.vertices, faces)[2]
         centroids.append(c)
@@ -262,108 +356,76 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
 # rerun .rrd
 # ------------------------------------------------------------------------------------------------
 
-def _list_rows(col, width: int | None):
-    """A pyarrow list column as a list of numpy arrays (None for null rows)."""
-    offsets = col.offsets.to_numpy()
-    child = col.values
-    if width:
-        child = child.flatten()
-    vals = child.to_numpy(zero_copy_only=False)
-    w = width or 1
-    valid = col.is_valid().to_numpy(zero_copy_only=False)
-    out = []
-    for i in range(len(col)):
-        if not valid[i]:
-            out.append(None)
-            continue
-        a = vals[offsets[i] * w:offsets[i + 1] * w]
-        out.append(a.reshape(-1, width) if width else a)
-    return out
-
-
-def _load_rrd(p: Path) -> Trajectory:
-    try:
-        from rerun.chunk import RrdReader
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            store = RrdReader(str(p)).stream().collect()
-            chunks = list(store.stream())
-        legacy = any("legacy" in str(w.message).lower() or "footer" in str(w.message).lower() for w in caught)
-    except Exception as e:
-        raise RecordingFormatError(p, f"is not a readable rerun recording ({type(e).__name__}: {e})") from None
-    rows: dict[int, dict] = {}
-    meta: dict = {}
-    for ch in chunks:
-        rb = ch.to_record_batch()
-        names = rb.schema.names
-        ent = ch.entity_path
-        if ent == "/cellenv/metadata" and "TextDocument:text" in names:
-            for v in rb.column("TextDocument:text").to_pylist():
-                if v:
-                    try:
-                        meta = json.loads(v[0])
-                    except json.JSONDecodeError:
-                        raise RecordingFormatError(p, "its metadata document is not JSON") from None
-            continue
-        if ch.is_static or "frame" not in names:
-            continue
-        frames = rb.column("frame").to_numpy(zero_copy_only=False)
-        steps = rb.column("step").to_numpy(zero_copy_only=False) if "step" in names else None
-        times = (rb.column("sim_time").cast("int64").to_numpy(zero_copy_only=False)
-                 if "sim_time" in names else None)
-
-        def put(key, values):
-            for i, v in enumerate(values):
-                if v is None:
-                    continue
-                r = rows.setdefault(int(frames[i]), {})
-                r[key] = v
-                if steps is not None:
-                    r["step"] = int(steps[i])
-                if times is not None:
-                    r["time"] = times[i] * 1e-9
-        if ent == "/world/cell":
-            if "Mesh3D:vertex_positions" in names:
-                put("vertices", _list_rows(rb.column("Mesh3D:vertex_positions"), 3))
-            if "Mesh3D:triangle_indices" in names:
-                put("faces", _list_rows(rb.column("Mesh3D:triangle_indices"), 3))
-            if "tension" in names:
-                put("tension", _list_rows(rb.column("tension"), None))
-        elif ent == "/world/centroid" and "Points3D:positions" in names:
-            put("centroid", _list_rows(rb.column("Points3D:positions"), 3))
-        elif ent.startswith("/metrics/") and "Scalars:scalars" in names:
-            put(ent[len("/metrics/"):], _list_rows(rb.column("Scalars:scalars"), None))
-        elif ent == "/action" and "Scalars:scalars" in names:
-            put("action", _list_rows(rb.column("Scalars:scalars"), None))
+def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
+    from .integrity import faces_checksum, frame_checksum, text_checksum
+    from .rrd_reader import read_rrd
+    (meta_text, meta_sum), rows, legacy, salvaged_at = read_rrd(p, recover=recover)
+    meta = {}
+    if meta_text is not None:
+        if meta_sum is not None and float(meta_sum) != text_checksum(meta_text):
+            raise RecordingFormatError(p, "its metadata document fails its checksum: the file is corrupt")
+        meta = parse_value(p, "metadata", "document", meta_text)
+        if not isinstance(meta, dict):
+            raise RecordingFormatError(p, f"its metadata document is a {type(meta).__name__}, not a JSON object")
+        check_metadata(p, meta)
     if not meta and not rows:
         raise RecordingFormatError(p, "is a rerun recording but not a cellenv one (no cellenv/metadata, no world/cell)")
     order = sorted(k for k, r in rows.items() if "vertices" in r)
     if not order:
         raise RecordingFormatError(p, "holds no mesh frames (world/cell)")
-    faces, topo, tid = None, [], -1
+    faces, topo, tid, kept = None, [], -1, []
     out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag")}
     for k in order:
         r = rows[k]
         if "faces" in r:
-            faces = r["faces"].astype(np.int64)
+            f = r["faces"]
+            if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "ui":
+                raise RecordingFormatError(p, f"frame {k}: its triangle indices are not an (F, 3) integer array")
+            if "faces_checksum" in r and float(r["faces_checksum"].reshape(-1)[0]) != faces_checksum(f):
+                raise RecordingFormatError(p, f"frame {k}: its triangle indices fail their checksum (corrupt file)")
+            faces = f.astype(np.int64)
             tid += 1
         if faces is None:
+            if salvaged_at is not None:
+                continue                       # a torn file: frames whose triangles were cut away
             raise RecordingFormatError(p, f"frame {k} has no triangle indices and no earlier frame gave any")
-        X = r["vertices"].astype(np.float64)
+        X32 = r["vertices"]
+        if X32.ndim != 2 or X32.shape[1] != 3 or X32.dtype != np.float32:
+            raise RecordingFormatError(p, f"frame {k}: its vertex positions are not an (N, 3) float32 array")
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(X32)):
+            raise RecordingFormatError(p, f"frame {k}: faces index beyond its {len(X32)} vertices")
+        t32 = r.get("tension")
+        c32 = r["centroid"][0] if "centroid" in r and len(r["centroid"]) else None
+        scalars = {n[2:]: float(v.reshape(-1)[0]) for n, v in r.items() if n.startswith("m:") and v.size}
+        action = r.get("action")
+        if "checksum" in r:
+            stored = float(r["checksum"].reshape(-1)[0])
+            if c32 is None or stored != frame_checksum(k, r.get("step", -1), r.get("time_ns", -1), X32, t32, c32,
+                                                       scalars, action):
+                raise RecordingFormatError(p, f"frame {k} fails its checksum: the file is corrupt")
+        if t32 is not None and t32.shape != (len(X32),):
+            raise RecordingFormatError(p, f"frame {k}: {t32.size} tension values for {len(X32)} vertices")
+        X = X32.astype(np.float64)
+        for name, a in (("vertices", X), ("tension", t32), ("centroid", c32), ("action", action)):
+            if a is not None and not np.isfinite(a).all():
+                raise RecordingFormatError(p, f"frame {k}: {name} holds NaN or inf (the file is corrupt)")
+        kept.append(k)
         out["vertices"].append(X)
         out["faces"].append(faces)
         topo.append(tid)
-        out["tension"].append(None if "tension" not in r else r["tension"].astype(np.float64))
-        out["centroid"].append(r["centroid"][0].astype(np.float64) if "centroid" in r else mesh_geometry(X, faces)[2])
-        out["action"].append(None if "action" not in r else r["action"].astype(np.float64))
-        out["reward"].append(float(r["reward"][0]) if "reward" in r else math.nan)
-        out["time"].append(r.get("time", math.nan))
+        out["tension"].append(None if t32 is None else t32.astype(np.float64))
+        out["centroid"].append(c32.astype(np.float64) if c32 is not None else mesh_geometry(X, faces)[2])
+        out["action"].append(None if action is None else action.astype(np.float64))
+        out["reward"].append(scalars.get("reward", math.nan))
+        out["time"].append(r["time_ns"] * 1e-9 if "time_ns" in r else math.nan)
         out["step"].append(r.get("step", -1))
-        out["diag"].append({name: float(r[name][0]) for name in ("volume", "area", "energy", "speed", "max_speed")
-                            if name in r})
-    return Trajectory(path=p, format="rrd", metadata=meta, recovered=legacy,
+        out["diag"].append({name: scalars[name] for name in ("volume", "area", "energy", "speed", "max_speed")
+                            if name in scalars})
+    if not kept:
+        raise RecordingFormatError(p, "holds no complete mesh frame before the tear")
+    return Trajectory(path=p, format="rrd", metadata=meta, recovered=legacy or salvaged_at is not None,
                       time=np.array(out["time"], dtype=float), step=np.array(out["step"], dtype=np.int64),
                       vertices=out["vertices"], faces=out["faces"], tension=out["tension"],
-                      velocities=[None] * len(order), centroid=np.array(out["centroid"]).reshape(-1, 3),
+                      velocities=[None] * len(out["vertices"]), centroid=np.array(out["centroid"]).reshape(-1, 3),
                       action=out["action"], reward=np.array(out["reward"], dtype=float), diagnostics=out["diag"],
-                      topology_id=np.array(topo), frame_index=np.array(order, dtype=np.int64))
+                      topology_id=np.array(topo), frame_index=np.array(kept, dtype=np.int64))

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .frame import Frame
+from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum, text_checksum, time_ns
 
 METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward", "return", "volume_change", "area_change",
            "energy_change", "tension_polarity", "regulator_polarity", "distance_to_target")
@@ -171,8 +172,9 @@ class RerunSink:
         else:
             rec.save(str(self.path), default_blueprint=bp)
         self.rec = rec
-        rec.log(METADATA_ENTITY, rr.TextDocument(json.dumps(metadata, default=str), media_type="text/plain"),
-                static=True)
+        text = json.dumps(metadata, default=str)
+        rec.log(METADATA_ENTITY, rr.TextDocument(text, media_type="text/plain"),
+                rr.AnyValues(**{CHECKSUM: float(text_checksum(text))}), static=True)
         if target is not None:
             r = float(target_radius) if target_radius else 1.0
             rec.log("world/target", rr.Ellipsoids3D(centers=[target], half_sizes=[[r, r, r]], colors=[40, 200, 70],
@@ -204,16 +206,21 @@ class RerunSink:
         if self._t_first is None:
             self._t_first = float(frame.time)
         self._t_last = float(frame.time)
+        scalars, a = {}, None
         for name in METRICS:
             v = metrics.get(name)
             if v is not None and np.isfinite(v):
                 self._push(f"metrics/{name}", frame, v)
+                scalars[name] = float(v)
         if frame.action is not None:
             a = np.asarray(frame.action, dtype=float).ravel()
             if a.size:
                 self._push("action", frame, a)
         if preview:
             self._buffer_preview(frame, faces, topology_changed, levels, centroid, path, arrows, colors)
+            # what the loader will read back of this frame, so that corruption cannot load silently
+            self._batch[CHECKSUM].append(((frame.index, frame.step, float(frame.time)), float(frame_checksum(
+                frame.index, frame.step, time_ns(frame.time), frame.vertices, frame.tension, centroid, scalars, a))))
         if self._bytes >= self.chunk_bytes:
             self._send()
 
@@ -224,7 +231,7 @@ class RerunSink:
         b["mesh"].append((row, X.astype(np.float32),
                           colors[levels] if levels is not None and colors is not None else None))
         if topology_changed:
-            b["faces"].append((row, np.asarray(faces, dtype=np.uint32)))
+            b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
         if frame.tension is not None:
             b["tension"].append((row, frame.tension.astype(np.float32)))
         reg = getattr(frame, "regulator", None)
@@ -240,7 +247,8 @@ class RerunSink:
         self._bytes += 20 * len(X)
 
     def _new_batch(self):
-        self._batch = {k: [] for k in ("mesh", "faces", "tension", "regulator", "arrows", "centroid", "path")}
+        self._batch = {k: [] for k in ("mesh", "faces", "tension", "regulator", "arrows", "centroid", "path",
+                                       CHECKSUM)}
         self._bytes = 0
 
     def _indexes(self, rows):
@@ -263,6 +271,8 @@ class RerunSink:
             else:
                 cols = rr.Mesh3D.columns(vertex_positions=X)
             cols = list(cols.partition(lengths))
+            if [r for r, _ in b[CHECKSUM]] == rows:
+                cols.append(rr.AnyBatchValue.column(CHECKSUM, np.array([c for _, c in b[CHECKSUM]], np.float64)))
             for name in [n for n, items in extra.items() if [r for r, _ in items] == rows]:
                 cols.append(self._list_column(name, extra.pop(name)))     # same rows: the same chunk
             rr.send_columns("world/cell", indexes=self._indexes(rows), columns=cols, recording=rec)
@@ -273,7 +283,9 @@ class RerunSink:
             F = b["faces"]
             cols = rr.Mesh3D.columns(triangle_indices=np.concatenate([f[1] for f in F]))
             rr.send_columns("world/cell", indexes=self._indexes([f[0] for f in F]),
-                            columns=cols.partition([len(f[1]) for f in F]), recording=rec)
+                            columns=[*cols.partition([len(f[1]) for f in F]),
+                                     rr.AnyBatchValue.column(FACES_CHECKSUM, np.array([f[2] for f in F], np.float64))],
+                            recording=rec)
         if b["arrows"]:
             A = b["arrows"]
             n = [len(a[1]) for a in A]
