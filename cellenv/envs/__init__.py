@@ -3,6 +3,8 @@
 * ``cellenv/CellMigration-v0`` — :class:`CellMigrationEnv`: steer the cell to a target by its
   surface-tension pattern (``gymnasium.make("cellenv/CellMigration-v0")`` after ``import cellenv``,
   or ``gymnasium.make("cellenv:cellenv/CellMigration-v0")`` without it).
+* ``cellenv/FlowNavigation-v0`` — :class:`cellenv.envs.flow_navigation.FlowNavigationEnv`: the same
+  task while an unobserved external flow pushes the cell.
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -22,3 +24,7 @@ def register_envs() -> None:
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="cellenv.envs.cell_migration:CellMigrationEnv",
                            max_episode_steps=MAX_EPISODE_STEPS)
+    from cellenv.envs import flow_navigation as fn
+    if fn.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=fn.ENV_ID, entry_point="cellenv.envs.flow_navigation:FlowNavigationEnv",
+                           max_episode_steps=fn.MAX_EPISODE_STEPS, reward_threshold=fn.REWARD_THRESHOLD)

@@ -63,3 +63,23 @@ class CallableFlow:
         if not np.isfinite(u).all():
             raise ValueError("flow callable returned non-finite velocities")
         return u
+
+
+class LinearFlow:
+    """u_e(x) = U₀ + G (x − x₀): a uniform drift plus a constant velocity gradient.
+
+    ``u`` (3,) [l/τ], ``gradient`` G (3, 3) [1/τ] (G = q f̂ ĝᵀ with f̂ ⟂ ĝ is a simple shear of
+    rate q), ``origin`` x₀ (3,) [l].  ``UniformFlow`` is G = 0; ``ShearFlow(q)`` is G = q e_x e_zᵀ.
+    """
+
+    def __init__(self, u, gradient=None, origin=(0.0, 0.0, 0.0)):
+        self.u = np.asarray(u, dtype=np.float64).reshape(3)
+        self.gradient = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=np.float64).reshape(3, 3)
+        self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        for name, value in (("u", self.u), ("gradient", self.gradient), ("origin", self.origin)):
+            if not np.isfinite(value).all():
+                raise ValueError(f"LinearFlow {name} = {value.tolist()} is invalid: allowed are finite numbers")
+        self.is_zero = bool(np.all(self.u == 0) and np.all(self.gradient == 0))
+
+    def velocity(self, X: np.ndarray) -> np.ndarray:
+        return self.u + (X - self.origin) @ self.gradient.T
