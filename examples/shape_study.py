@@ -50,13 +50,15 @@ def gyration_aspect(X: np.ndarray) -> float:
     return float(np.sqrt(w[-1] / max(w[0], 1e-300)))
 
 
-def run_case(pattern: str, amplitude: float, mesh: str, t_end: float, every: float, steady_tol: float) -> dict:
+def run_case(pattern: str, amplitude: float, mesh: str, t_end: float, every: float, steady_tol: float,
+             max_delta: float = 0.5) -> dict:
     import gymnasium as gym
 
     import cellenv  # noqa: F401
 
     env = gym.make("cellenv/CellMigration-v0", codec="harmonics", codec_options={"degree": DEGREE},
-                   initial_perturbation=0.0, scene=dict(MESHES[mesh]), max_episode_steps=10**9)
+                   initial_perturbation=0.0, scene=dict(MESHES[mesh]), max_delta=max_delta,
+                   max_episode_steps=10**9)
     obs, info = env.reset(seed=0)
     action = pattern_action(pattern, amplitude)
     period = env.unwrapped.substeps * env.unwrapped.scene.dt
@@ -81,7 +83,7 @@ def run_case(pattern: str, amplitude: float, mesh: str, t_end: float, every: flo
     env.close()
     last = [row for row in rows if row["t"] >= rows[-1]["t"] - 10.0]
     change = abs(last[-1]["aspect"] - last[0]["aspect"]) / last[-1]["aspect"]
-    return {"pattern": pattern, "amplitude": amplitude, "mesh": mesh, "failure": failure,
+    return {"pattern": pattern, "amplitude": amplitude, "max_delta": max_delta, "mesh": mesh, "failure": failure,
             "t_final": rows[-1]["t"], "aspect_final": rows[-1]["aspect"], "rmax_rmin_final": rows[-1]["rmax_rmin"],
             "n_vertices_final": rows[-1]["n_vertices"], "aspect_change_last_10tau": change,
             "steady": failure is None and change < steady_tol, "wall_s": time.perf_counter() - t0, "rows": rows}
@@ -95,15 +97,16 @@ def main(argv=None) -> int:
     p.add_argument("--t-end", type=float, default=80.0)
     p.add_argument("--every", type=float, default=2.0)
     p.add_argument("--steady-tol", type=float, default=0.01)
+    p.add_argument("--max-delta", type=float, default=0.5, help="ΔΓ of the codec [Γ₀], < 1")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     results = []
     for mesh in a.meshes.split(","):
         for pattern in a.patterns.split(","):
             for amp in (float(x) for x in a.amplitudes.split(",")):
-                res = run_case(pattern, amp, mesh, a.t_end, a.every, a.steady_tol)
+                res = run_case(pattern, amp, mesh, a.t_end, a.every, a.steady_tol, a.max_delta)
                 results.append(res)
-                print(f"{mesh:7s} {pattern:6s} a={amp:<5g} t={res['t_final']:6.1f} aspect={res['aspect_final']:.3f} "
+                print(f"{mesh:7s} {pattern:6s} a={amp:<5g} dG={a.max_delta:<4g} t={res['t_final']:6.1f} aspect={res['aspect_final']:.3f} "
                       f"rmax/rmin={res['rmax_rmin_final']:.3f} N={res['n_vertices_final']:5d} "
                       f"d(aspect)/10τ={res['aspect_change_last_10tau']:.3%} steady={res['steady']} "
                       f"failure={res['failure']} ({res['wall_s']:.0f} s)", flush=True)

@@ -162,11 +162,14 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="10000:10020", help="A:B (seeds A..B-1)")
     p.add_argument("--preset", default="fast")
     p.add_argument("--shear-fraction", type=float, default=0.0)
+    p.add_argument("--flow-fraction", default="0.5:0.8", help="LOW:HIGH drift speed range [v_max]")
     p.add_argument("--controllers", default="random,aim,compensating")
     p.add_argument("--json", default=None, help="write the results here")
     a = p.parse_args(argv)
     lo, hi = (int(x) for x in a.seeds.split(":"))
-    env = gym.make("cellenv/FlowNavigation-v0", preset=a.preset, shear_fraction=a.shear_fraction)
+    flow_fraction = tuple(float(x) for x in a.flow_fraction.split(":"))
+    env = gym.make("cellenv/FlowNavigation-v0", preset=a.preset, shear_fraction=a.shear_fraction,
+                   flow_fraction=flow_fraction)
     vmax = env.unwrapped.top_speed
     make = {"random": lambda: RandomController(3), "aim": AimController,
             "compensating": lambda: DriftCompensatingController(vmax)}

@@ -1,0 +1,187 @@
+"""Train Stable-Baselines3 PPO on cellenv/FlowNavigation-v0 (reach a target against an unseen flow).
+
+    python examples/train_ppo_flow.py                                   # recommended budget → runs/ppo-flow/
+    python examples/train_ppo_flow.py --timesteps 2048 --eval-seeds 2 --out runs/ppo-flow-smoke
+
+Set-up: the ``fast`` preset, the ``polarity`` codec, the flat observation rescaled by
+:class:`FlowPolicyObservation` to ``[centroid/R, last_action, shape − 1, |t|/R, t̂, velocity/v_max]``
+(t = target − centroid, v_max = the top migration speed 0.2 l/τ): velocity − last_action (in
+v_max units) is the drift the policy has to infer; the env's own reward (progress/R − action cost,
++1 on success), 1000-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch thread,
+``n_envs`` in-process envs (DummyVecEnv).
+
+Recommended budget (the default, NOT measured in this repository yet): ``--timesteps 500000
+--n-envs 2 --seed 0`` — about 9–10 min at the ≈ 900 timesteps/s the CellMigration-v0 script
+reached on the 2-core development machine.  Output in ``--out``: ``policy.zip``,
+``learning_curve.json`` / ``.png`` (training episodes), ``evaluation.json`` (PPO, random, aim
+and drift-compensating controllers on held-out seeds, default 10000..10019).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+import cellenv  # noqa: E402,F401
+from cellenv.envs.flow_baseline import (AimController, DriftCompensatingController, RandomController,  # noqa: E402
+                                        evaluate)
+from cellenv.envs.flow_navigation import ENV_ID  # noqa: E402
+
+DEFAULT_TIMESTEPS = 500_000
+ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
+PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
+              "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
+POLICY_KWARGS = {"net_arch": [64, 64], "log_std_init": -0.5}
+
+
+class FlowPolicyObservation(gym.ObservationWrapper):
+    """Flat ``[centroid, last_action, shape, target, velocity]`` → ``[centroid/R, last_action, shape − 1,
+    |t|/R, t̂, velocity/v_max]`` (every entry O(1))."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        base = env.unwrapped
+        if getattr(base, "observation_mode", None) != "flat":
+            raise ValueError(f"observation_mode = {getattr(base, 'observation_mode', None)!r} is invalid for "
+                             f"FlowPolicyObservation: allowed is 'flat'")
+        self.radius, self.vmax, self.na = float(base.radius), float(base.top_speed), int(base.codec.dim)
+        n = env.observation_space.shape[0] + 1
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+
+    def observation(self, obs):
+        obs = np.asarray(obs, dtype=np.float64)
+        na = self.na
+        centroid, action = obs[:3], obs[3:3 + na]
+        shape, t, v = obs[3 + na:-6], obs[-6:-3], obs[-3:]
+        d = float(np.linalg.norm(t))
+        direction = t / d if d > 0 else np.zeros(3)
+        return np.concatenate([centroid / self.radius, action, shape - 1.0, [d / self.radius], direction,
+                               v / self.vmax]).astype(np.float32)
+
+
+def make_env(**overrides) -> gym.Env:
+    return FlowPolicyObservation(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides}))
+
+
+class PolicyController:
+    """A trained SB3 model acting on dict observations (flattened and rescaled like :func:`make_env`)."""
+
+    def __init__(self, model, env):
+        self.model, self.wrapper = model, FlowPolicyObservation(gym.make(ENV_ID, **ENV_KWARGS))
+        self.base = env.unwrapped
+
+    def __call__(self, obs) -> np.ndarray:
+        flat = self.wrapper.observation(self.base.flatten_observation(obs))
+        action, _ = self.model.predict(flat, deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+
+def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout):
+    """Train PPO; returns ``(model, episodes, stats)``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    class Curve(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.episodes = []
+
+        def _on_step(self) -> bool:
+            for info, done in zip(self.locals["infos"], self.locals["dones"]):
+                if done and "episode" in info:
+                    self.episodes.append({"timesteps": int(self.num_timesteps), "return": float(info["episode"]["r"]),
+                                          "length": int(info["episode"]["l"]),
+                                          "success": bool(info.get("is_success", False))})
+            return True
+
+    torch.set_num_threads(1)
+    venv = make_vec_env(make_env, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": ("is_success",)})
+    kwargs = dict(PPO_KWARGS)
+    kwargs["n_steps"] = min(kwargs["n_steps"], max(64, timesteps // n_envs))
+    kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
+    model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
+    cb = Curve()
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=cb)
+    wall = time.perf_counter() - t0
+    venv.close()
+    stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "timesteps_per_s": model.num_timesteps / wall,
+             "episodes": len(cb.episodes)}
+    if stream is not None:
+        print(f"trained {stats['timesteps']} timesteps in {wall:.0f} s ({stats['timesteps_per_s']:.0f}/s)", file=stream)
+    return model, cb.episodes, stats
+
+
+def plot_learning_curve(episodes, path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if episodes:
+        x = [e["timesteps"] for e in episodes]
+        ax.plot(x, [e["return"] for e in episodes], ".", alpha=0.4, label="episode return")
+        k = max(1, len(episodes) // 20)
+        succ = np.convolve([e["success"] for e in episodes], np.ones(k) / k, mode="same")
+        ax.plot(x, succ, "-", label=f"success (running mean of {k})")
+    ax.set_xlabel("timesteps")
+    ax.set_title("PPO on FlowNavigation-v0")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--timesteps", type=int, default=DEFAULT_TIMESTEPS)
+    p.add_argument("--n-envs", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
+    p.add_argument("--out", default="runs/ppo-flow")
+    a = p.parse_args(argv)
+    for flag, value, low in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
+                             ("--eval-seeds", a.eval_seeds, 1), ("--seed", a.seed, 0)):
+        if value < low:
+            p.error(f"{flag} = {value} is invalid: allowed is an integer >= {low}")
+    if a.seed + a.n_envs > 10_000:
+        p.error(f"--seed = {a.seed} is invalid: training seeds must stay below the held-out seeds 10000..")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed)
+    model.save(out / "policy.zip")
+    (out / "learning_curve.json").write_text(json.dumps(episodes))
+    plot_learning_curve(episodes, out / "learning_curve.png")
+    seeds = list(range(10_000, 10_000 + a.eval_seeds))
+    env = gym.make(ENV_ID, preset="fast", codec="polarity")
+    vmax = env.unwrapped.top_speed
+    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "ppo_kwargs": PPO_KWARGS, "training": stats,
+              "eval_seeds": seeds}
+    for name, ctrl in (("ppo", PolicyController(model, env)), ("random", RandomController(3)),
+                       ("aim", AimController()), ("compensating", DriftCompensatingController(vmax))):
+        r = evaluate(ctrl, seeds, env=env)
+        report[name] = r
+        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
+        print(f"{name:13s} success {r['n_success']}/{r['n']}  mean time to success {ttt}  "
+              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}")
+    env.close()
+    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {out}/policy.zip, learning_curve.png, evaluation.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
