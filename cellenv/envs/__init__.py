@@ -5,6 +5,8 @@
   or ``gymnasium.make("cellenv:cellenv/CellMigration-v0")`` without it).
 * ``cellenv/FlowNavigation-v0`` — :class:`cellenv.envs.flow_navigation.FlowNavigationEnv`: the same
   task while an unobserved external flow pushes the cell.
+* ``cellenv/ShapeControl-v0`` — :class:`cellenv.envs.shape_control.ShapeControlEnv`: hold a target
+  l = 2 shape near the origin (remeshing on).
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -28,3 +30,7 @@ def register_envs() -> None:
     if fn.ENV_ID not in gymnasium.registry:
         gymnasium.register(id=fn.ENV_ID, entry_point="cellenv.envs.flow_navigation:FlowNavigationEnv",
                            max_episode_steps=fn.MAX_EPISODE_STEPS, reward_threshold=fn.REWARD_THRESHOLD)
+    from cellenv.envs import shape_control as sc
+    if sc.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=sc.ENV_ID, entry_point="cellenv.envs.shape_control:ShapeControlEnv",
+                           max_episode_steps=sc.MAX_EPISODE_STEPS, reward_threshold=sc.REWARD_THRESHOLD)

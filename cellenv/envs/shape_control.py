@@ -1,0 +1,168 @@
+"""``cellenv/ShapeControl-v0``: hold a target l = 2 shape with the tension pattern, near the origin."""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+from gymnasium import spaces
+
+from cellenv.envs.actions import real_harmonics
+from cellenv.envs.cell_migration import CellMigrationEnv, _int_kwarg, _real_kwarg, _show, _target_distance
+
+ENV_ID = "cellenv/ShapeControl-v0"
+MAX_EPISODE_STEPS = 400            # 80 τ at 0.2 τ per action
+#: a hold earns the 1.0 bonus plus ≈ the shaping progress s/0.1 ≥ 0.6; no hold stays below ≈ 1
+REWARD_THRESHOLD = 1.5
+SHAPE_RESET_OPTIONS = ("axis", "amplitude")
+#: remeshing scene of the study (docs/shape-control.md): Lagrangian vertices + dynamic remeshing
+REMESH_SCENE = {"mesh_motion": "lagrangian", "remesh": True, "remesh_lambda": 0.1}
+
+
+def quadrupole_basis(directions: np.ndarray) -> np.ndarray:
+    """Least-squares map (9, K): radii on K unit ``directions`` → coefficients of 1, Y_1m, Y_2m."""
+    A = np.hstack([np.ones((len(directions), 1)), real_harmonics(directions, 2)])
+    return np.linalg.pinv(A)
+
+
+def quadrupole(radii: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """The l = 2 shape coefficients q (5,) of the radii: r(d) ≈ r₀ (1 + Σ q_m Y_2m(d) + l = 1 terms)."""
+    c = basis @ np.asarray(radii, dtype=np.float64)
+    return c[4:9] / c[0]
+
+
+def axisymmetric_target(axis: np.ndarray, amplitude: float) -> np.ndarray:
+    """q (5,) of r = r₀(1 + s P₂(n̂·d)): q_m = s Y_2m(n̂) (addition theorem of Schmidt harmonics).
+
+    s > 0: prolate along n̂, r_max/r_min ≈ (1 + s)/(1 − s/2); s < 0: oblate, ≈ (1 + |s|/2)/(1 − |s|).
+    """
+    n = np.asarray(axis, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    return float(amplitude) * real_harmonics(n[None, :], 2)[0, 3:8]
+
+
+class ShapeControlEnv(CellMigrationEnv):
+    r"""Deform the cell into a target l = 2 shape and hold it there, near the origin.
+
+    The scene is CellMigration-v0's with Lagrangian vertices and dynamic remeshing (the vertex count
+    changes; the observation does not), ``dt_safety`` 0.5, and the ``harmonics`` codec of degree 3
+    (15 coefficients, ΔΓ = 0.5).  At ``reset`` a target is drawn from the set a constant pattern
+    holds (docs/shape-control.md): an axisymmetric shape r ∝ 1 + s P₂(n̂·d) along a random axis
+    n̂, prolate (s > 0) or oblate (s < 0), |s| ~ U(``amplitude``) = U(0.06, 0.16).
+
+    **Observation** — CellMigration-v0's ``centroid``, ``shape`` (radii on fixed directions / R)
+    and ``target`` (origin − centroid: the way home), plus ``shape_l2`` (5,): the l = 2
+    coefficients q of the radii (least squares, relative to the mean radius) and ``target_shape``
+    (5,): the target's q*.  ``observation_mode="flat"``: ``spaces.flatten`` of the dict (sorted keys).
+
+    **Reward** — (e_prev − e)/0.1 with e = |q − q*| (shaping), + 0.01 per action inside the
+    tolerance near the origin, + ``success_bonus`` (1) on success.  **Success** (``terminated``,
+    ``info["is_success"]``) — e < ``tolerance`` (0.03) and |centroid| < ``origin_radius`` (2 l)
+    for ``hold_steps`` (25) consecutive actions.  ``truncated`` at 400 actions (80 τ) or on a
+    solver failure (``info["failure"]``).  ``reset(options=...)``: ``axis`` (3,) and
+    ``amplitude`` (s) fix the target.  **info** adds ``shape_error``, ``hold`` and ``target_shape``.
+    """
+
+    def __init__(self, preset: str = "fast", codec="harmonics", codec_options: dict | None = None, *,
+                 scene=None, dt_safety: float | None = 0.5, amplitude=(0.06, 0.16), tolerance: float = 0.03,
+                 hold_steps: int = 25, origin_radius: float = 2.0, success_bonus: float = 1.0,
+                 observation_mode: str = "dict", **kwargs):
+        if codec_options is None and codec == "harmonics":
+            codec_options = {"degree": 3}
+        if scene is None or isinstance(scene, dict):
+            scene = {**REMESH_SCENE, **(scene or {})}
+        for bad in ("target_distance", "target_radius"):
+            if bad in kwargs:
+                raise ValueError(f"{bad} = {_show(kwargs[bad])} is invalid for ShapeControl: the goal is a shape, "
+                                 f"allowed is to leave it out")
+        super().__init__(preset, codec, codec_options, scene=scene, dt_safety=dt_safety,
+                         observation_mode=observation_mode, target_distance=0.0, target_radius=1e-12,
+                         **kwargs)
+        self.amplitude = _target_distance(amplitude) if not isinstance(amplitude, str) else None
+        if self.amplitude is None or not (0 < self.amplitude[0] and self.amplitude[1] <= 0.3):
+            raise ValueError(f"amplitude = {_show(amplitude)} is invalid: allowed is a number or a (low, high) "
+                             f"pair with 0 < low <= high <= 0.3 (|s| of r ∝ 1 + s P2)")
+        self.tolerance = _real_kwarg("tolerance", tolerance, "a number > 0", lambda x: math.isfinite(x) and x > 0)
+        self.hold_steps = _int_kwarg("hold_steps", hold_steps, 1)
+        self.origin_radius = _real_kwarg("origin_radius", origin_radius, "a number > 0 [l]",
+                                         lambda x: math.isfinite(x) and x > 0)
+        self.success_bonus = _real_kwarg("success_bonus", success_bonus, "a finite number >= 0",
+                                         lambda x: math.isfinite(x) and x >= 0)
+        self._basis = quadrupole_basis(self.shape_descriptor.directions)
+        inf = np.float32(np.inf)
+        self.dict_observation_space = spaces.Dict({
+            **self.dict_observation_space.spaces,
+            "shape_l2": spaces.Box(-inf, inf, shape=(5,), dtype=np.float32),
+            "target_shape": spaces.Box(-inf, inf, shape=(5,), dtype=np.float32),
+        })
+        self.observation_space = (spaces.flatten_space(self.dict_observation_space) if self.observation_mode == "flat"
+                                  else self.dict_observation_space)
+
+    # -- episode ------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``options``: ``axis`` (3,) and ``amplitude`` s fix the target shape."""
+        options = {} if options is None else options
+        if not isinstance(options, Mapping) or any(k not in SHAPE_RESET_OPTIONS for k in options):
+            bad = options if not isinstance(options, Mapping) else [k for k in options if k not in SHAPE_RESET_OPTIONS]
+            raise ValueError(f"reset options {bad!r} are invalid: allowed keys are "
+                             f"{', '.join(map(repr, SHAPE_RESET_OPTIONS))}")
+        axis = options.get("axis")
+        if axis is not None:
+            raw = np.asarray(axis, dtype=object)
+            ok = raw.shape == (3,) and all(isinstance(v, (int, float, np.number)) for v in raw)
+            axis = np.asarray(axis, dtype=np.float64) if ok else None
+            if axis is None or not np.isfinite(axis).all() or np.linalg.norm(axis) == 0:
+                raise ValueError(f"options['axis'] = {options['axis']!r} is invalid: allowed is a non-zero, "
+                                 f"finite (3,) vector")
+        s_fixed = options.get("amplitude")
+        if s_fixed is not None:
+            s_fixed = _real_kwarg("options['amplitude']", s_fixed, "0 < |s| <= 0.3",
+                                  lambda x: 0 < abs(x) <= 0.3)
+        obs, info = super().reset(seed=seed, options={"target": np.zeros(3)})
+        rng = self.np_random
+        n = rng.standard_normal(3)
+        n /= np.linalg.norm(n)
+        s = rng.uniform(*self.amplitude) * (1.0 if rng.uniform() < 0.5 else -1.0)
+        self.target_axis = n if axis is None else axis / np.linalg.norm(axis)
+        self.target_amplitude = s if s_fixed is None else s_fixed
+        self.target_shape = axisymmetric_target(self.target_axis, self.target_amplitude)
+        self._hold = 0
+        self._error = self._shape_error(obs)
+        return self._shape_observation(obs), self._shape_info(info)
+
+    def step(self, action):
+        obs, _, _, truncated, info = super().step(action)
+        error = self._shape_error(obs)
+        near = float(np.linalg.norm(info["centroid"])) < self.origin_radius
+        inside = error < self.tolerance and near
+        self._hold = self._hold + 1 if inside else 0
+        terminated = self._hold >= self.hold_steps and not truncated
+        reward = (self._error - error) / 0.1 + (0.01 if inside else 0.0) + (self.success_bonus if terminated else 0.0)
+        self._error = error
+        return self._shape_observation(obs), float(reward), bool(terminated), bool(truncated), self._shape_info(info)
+
+    # -- observation and info ------------------------------------------------------------------
+    def _radii(self, obs) -> np.ndarray:
+        return np.asarray(obs["shape"] if isinstance(obs, dict) else obs[3:-3], dtype=np.float64)
+
+    def _shape_error(self, obs) -> float:
+        self._q = quadrupole(self._radii(obs), self._basis)
+        return float(np.linalg.norm(self._q - self.target_shape))
+
+    def _shape_observation(self, obs):
+        extra = {"shape_l2": self._q.astype(np.float32), "target_shape": self.target_shape.astype(np.float32)}
+        if self.observation_mode == "flat":
+            obs = {"centroid": obs[:3], "shape": obs[3:-3], "target": obs[-3:]}
+            return spaces.flatten(self.dict_observation_space, {**obs, **extra}).astype(np.float32)
+        return {**obs, **extra}
+
+    def _shape_info(self, info: dict) -> dict:
+        info["shape_error"] = self._error
+        info["hold"] = self._hold
+        info["target_shape"] = self.target_shape.copy()
+        info["is_success"] = self._hold >= self.hold_steps
+        info["distance"] = float(np.linalg.norm(info["centroid"]))    # from the origin
+        return info
+
+    def flatten_observation(self, obs: dict) -> np.ndarray:
+        return spaces.flatten(self.dict_observation_space, obs).astype(np.float32)
