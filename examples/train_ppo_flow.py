@@ -86,8 +86,8 @@ class PolicyController:
         return np.asarray(action, dtype=np.float32)
 
 
-def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout):
-    """Train PPO; returns ``(model, episodes, stats)``."""
+def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None):
+    """Train PPO on ``env_fn()`` (default :func:`make_env`); returns ``(model, episodes, stats)``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -107,8 +107,8 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout):
             return True
 
     torch.set_num_threads(1)
-    venv = make_vec_env(make_env, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": ("is_success",)})
-    kwargs = dict(PPO_KWARGS)
+    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": ("is_success",)})
+    kwargs = dict(PPO_KWARGS if ppo_kwargs is None else ppo_kwargs)
     kwargs["n_steps"] = min(kwargs["n_steps"], max(64, timesteps // n_envs))
     kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
     model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
@@ -124,7 +124,7 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout):
     return model, cb.episodes, stats
 
 
-def plot_learning_curve(episodes, path: Path) -> Path:
+def plot_learning_curve(episodes, path: Path, title: str = "PPO on FlowNavigation-v0") -> Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -137,7 +137,7 @@ def plot_learning_curve(episodes, path: Path) -> Path:
         succ = np.convolve([e["success"] for e in episodes], np.ones(k) / k, mode="same")
         ax.plot(x, succ, "-", label=f"success (running mean of {k})")
     ax.set_xlabel("timesteps")
-    ax.set_title("PPO on FlowNavigation-v0")
+    ax.set_title(title)
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=100)

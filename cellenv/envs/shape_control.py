@@ -45,7 +45,9 @@ class ShapeControlEnv(CellMigrationEnv):
     r"""Deform the cell into a target l = 2 shape and hold it there, near the origin.
 
     The scene is CellMigration-v0's with Lagrangian vertices and dynamic remeshing (the vertex count
-    changes; the observation does not), ``dt_safety`` 0.5, and the ``harmonics`` codec of degree 3
+    changes; the observation does not), ``dt_safety`` 0.5 of the stability estimate *of the current
+    mesh* (the solver refreshes it after each remesh, so an action, ``substeps`` solver steps, lasts
+    ≈ 0.2 τ and a little less on a stiffer mesh; an explicit ``dt`` stays fixed), and the ``harmonics`` codec of degree 3
     (15 coefficients, ΔΓ = 0.5).  At ``reset`` a target is drawn from the set a constant pattern
     holds (docs/shape-control.md): an axisymmetric shape r ∝ 1 + s P₂(n̂·d) along a random axis
     n̂, prolate (s > 0) or oblate (s < 0), |s| ~ U(``amplitude``) = U(0.06, 0.16).
@@ -78,6 +80,10 @@ class ShapeControlEnv(CellMigrationEnv):
         super().__init__(preset, codec, codec_options, scene=scene, dt_safety=dt_safety,
                          observation_mode=observation_mode, target_distance=0.0, target_radius=1e-12,
                          **kwargs)
+        if kwargs.get("dt") is None and (not isinstance(scene, dict) or scene.get("dt") is None):
+            # let the step follow the remeshed mesh (a fixed dt from the initial sphere can end up above
+            # the stability limit of a remeshed mesh: docs/shape-control.md, finding 4)
+            self.scene = self.scene.replace(dt=None, dt_safety=self.scene.dt / self.dt_stability)
         self.amplitude = _target_distance(amplitude) if not isinstance(amplitude, str) else None
         if self.amplitude is None or not (0 < self.amplitude[0] and self.amplitude[1] <= 0.3):
             raise ValueError(f"amplitude = {_show(amplitude)} is invalid: allowed is a number or a (low, high) "

@@ -1,0 +1,125 @@
+"""Train Stable-Baselines3 PPO on cellenv/ShapeControl-v0 (hold a target l = 2 shape near the origin).
+
+    python examples/train_ppo_shape.py                                   # recommended budget → runs/ppo-shape/
+    python examples/train_ppo_shape.py --timesteps 2048 --eval-seeds 2 --out runs/ppo-shape-smoke
+
+Set-up: the ``fast`` preset with remeshing (the env's default), the ``harmonics`` codec of degree 3
+(15 coefficients), the flat observation rescaled by :class:`ShapePolicyObservation` to
+``[centroid/R, shape − 1, q, (origin − centroid)/R, q*, (q* − q)/0.1]`` (q, q*: the observed and
+target l = 2 coefficients), the env's own reward, 400-action episodes.  PPO as in
+``train_ppo_flow.py`` (MlpPolicy 64-64, CPU, one torch thread, DummyVecEnv), γ = 0.99.
+
+Recommended budget (the default, NOT run in this repository yet): ``--timesteps 300000 --n-envs 2``
+— remeshing makes the env slower than CellMigration-v0 (≈ 100–250 steps/s on one core measured by
+the baseline runs), so plan ≈ 25–30 min on 2 cores.  Output in ``--out``: ``policy.zip``,
+``learning_curve.json`` / ``.png``, ``evaluation.json`` (PPO, random, P and PI controllers on
+held-out seeds 10000..).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+import cellenv  # noqa: E402,F401
+from cellenv.envs.flow_baseline import summarize  # noqa: E402
+from cellenv.envs.shape_baseline import RandomController, ShapeController, run_episode  # noqa: E402
+from cellenv.envs.shape_control import ENV_ID  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from train_ppo_flow import plot_learning_curve, train  # noqa: E402
+
+DEFAULT_TIMESTEPS = 300_000
+ENV_KWARGS = {"preset": "fast", "observation_mode": "flat"}
+PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
+              "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
+
+
+class ShapePolicyObservation(gym.ObservationWrapper):
+    """Flat ``[centroid, shape, q, t, q*]`` → ``[centroid/R, shape − 1, q, t/R, q*, (q* − q)/0.1]``."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        base = env.unwrapped
+        if getattr(base, "observation_mode", None) != "flat":
+            raise ValueError(f"observation_mode = {getattr(base, 'observation_mode', None)!r} is invalid for "
+                             f"ShapePolicyObservation: allowed is 'flat'")
+        self.radius = float(base.radius)
+        n = env.observation_space.shape[0] + 5
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+
+    def observation(self, obs):
+        obs = np.asarray(obs, dtype=np.float64)
+        centroid, shape, q, t, qt = obs[:3], obs[3:-13], obs[-13:-8], obs[-8:-5], obs[-5:]
+        return np.concatenate([centroid / self.radius, shape - 1.0, q, t / self.radius, qt, (qt - q) / 0.1]
+                              ).astype(np.float32)
+
+
+def make_env(**overrides) -> gym.Env:
+    return ShapePolicyObservation(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides}))
+
+
+class PolicyController:
+    """A trained model acting on dict observations (flattened and rescaled like :func:`make_env`)."""
+
+    def __init__(self, model, env):
+        self.model, self.base = model, env.unwrapped
+        self.wrapper = ShapePolicyObservation(gym.make(ENV_ID, **ENV_KWARGS))
+
+    def reset(self, seed=None) -> None:
+        pass
+
+    def __call__(self, obs) -> np.ndarray:
+        action, _ = self.model.predict(self.wrapper.observation(self.base.flatten_observation(obs)),
+                                       deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--timesteps", type=int, default=DEFAULT_TIMESTEPS)
+    p.add_argument("--n-envs", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
+    p.add_argument("--out", default="runs/ppo-shape")
+    a = p.parse_args(argv)
+    for flag, value, low in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
+                             ("--eval-seeds", a.eval_seeds, 1), ("--seed", a.seed, 0)):
+        if value < low:
+            p.error(f"{flag} = {value} is invalid: allowed is an integer >= {low}")
+    if a.seed + a.n_envs > 10_000:
+        p.error(f"--seed = {a.seed} is invalid: training seeds must stay below the held-out seeds 10000..")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_env, ppo_kwargs=PPO_KWARGS)
+    model.save(out / "policy.zip")
+    (out / "learning_curve.json").write_text(json.dumps(episodes))
+    plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on ShapeControl-v0")
+    seeds = list(range(10_000, 10_000 + a.eval_seeds))
+    env = gym.make(ENV_ID)
+    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "ppo_kwargs": PPO_KWARGS, "training": stats,
+              "eval_seeds": seeds}
+    for name, ctrl in (("ppo", PolicyController(model, env)), ("random", RandomController(15)),
+                       ("p", ShapeController(ki=0.0)), ("pi", ShapeController())):
+        r = summarize([run_episode(env, ctrl, s) for s in seeds])
+        report[name] = r
+        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
+        print(f"{name:7s} success {r['n_success']}/{r['n']}  mean time to success {ttt}  "
+              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}")
+    env.close()
+    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {out}/policy.zip, learning_curve.png, evaluation.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
