@@ -109,7 +109,8 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
     torch.set_num_threads(1)
     venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": ("is_success",)})
     kwargs = dict(PPO_KWARGS if ppo_kwargs is None else ppo_kwargs)
-    kwargs["n_steps"] = min(kwargs["n_steps"], max(64, timesteps // n_envs))
+    # small budgets: the largest power of two ≤ timesteps / n_envs (≥ 64), so that batches divide the rollout
+    kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))
     kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
     model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
     cb = Curve()

@@ -273,3 +273,19 @@ def test_drift_compensation_beats_aiming_in_a_strong_cross_flow():
     assert t_aim == pytest.approx(_pursuit_time([0, 6, 0], u, 0.2), rel=0.1)
     assert t_aim > 1.3 * t_comp
     env.close()
+
+
+def test_accurate_preset_advects_and_migrates_at_the_viscous_closed_form():
+    """η_s = ζ_s = 1: a rigid drift costs no viscous dissipation, so the cell still moves at U₀, and a
+    full polarity adds 2ΔΓR/(ξR² + 6ζ_s) = 10/56 l/τ on top."""
+    env = _make(preset="accurate", initial_perturbation=0.0)
+    u = np.array([0.1, 0.0, -0.05])
+    env.reset(seed=0, options={"flow": u})
+    for _ in range(2):
+        obs, *_ = env.step(np.zeros(3, dtype=np.float32))
+    np.testing.assert_allclose(obs["velocity"], u, atol=1e-6)
+    for _ in range(2):
+        obs, *_ = env.step(np.array([0, 1, 0], dtype=np.float32))
+    assert env.unwrapped.top_speed == pytest.approx(10 / 56)
+    np.testing.assert_allclose(obs["velocity"], u + [0, 10 / 56, 0], atol=0.003)
+    env.close()
