@@ -5,7 +5,8 @@
 Each case holds one constant action of the ``harmonics`` codec (degree 3) on the ``fast`` preset
 of CellMigration-v0 (642 vertices, ΔΓ = 0.5 Γ₀, no viscosity) from an exact sphere
 (``initial_perturbation=0``), with either the env's default ALE mesh motion without remeshing
-(``--mesh ale``) or Lagrangian vertices with dynamic remeshing (``--mesh remesh``), and records
+(``--meshes ale``) or Lagrangian vertices with dynamic remeshing (``--meshes remesh``; ``remesh-follow``:
+the same with the time step following the remeshed mesh, ShapeControl-v0's scene), and records
 every ``--every`` τ the shape: r_max/r_min of the 162 descriptor radii, the gyration-tensor aspect
 sqrt(λ₁/λ₃), the centroid drift, the vertex count and the area, until ``--t-end`` or a solver failure.
 A case is *steady* when the aspect changed by less than ``--steady-tol`` (relative) over the last
@@ -29,6 +30,8 @@ DEGREE = 3
 MESHES = {
     "ale": {"mesh_motion": "ale"},
     "remesh": {"mesh_motion": "lagrangian", "remesh": True, "remesh_lambda": 0.1},
+    # the same, with the time step following the remeshed mesh (ShapeControl-v0's scene)
+    "remesh-follow": None,
 }
 
 
@@ -56,12 +59,15 @@ def run_case(pattern: str, amplitude: float, mesh: str, t_end: float, every: flo
 
     import cellenv  # noqa: F401
 
-    env = gym.make("cellenv/CellMigration-v0", codec="harmonics", codec_options={"degree": DEGREE},
-                   initial_perturbation=0.0, scene=dict(MESHES[mesh]), max_delta=max_delta,
-                   max_episode_steps=10**9)
+    if MESHES[mesh] is None:
+        env = gym.make("cellenv/ShapeControl-v0", codec_options={"degree": DEGREE}, initial_perturbation=0.0,
+                       max_delta=max_delta, dt_safety=0.8, max_episode_steps=10**9)
+    else:
+        env = gym.make("cellenv/CellMigration-v0", codec="harmonics", codec_options={"degree": DEGREE},
+                       initial_perturbation=0.0, scene=dict(MESHES[mesh]), max_delta=max_delta,
+                       max_episode_steps=10**9)
     obs, info = env.reset(seed=0)
     action = pattern_action(pattern, amplitude)
-    period = env.unwrapped.substeps * env.unwrapped.scene.dt
     rows, failure, t0 = [], None, time.perf_counter()
     next_t = 0.0
     while True:
