@@ -174,3 +174,25 @@ def test_bad_reset_options_name_the_key(options, needle):
     env = ShapeControlEnv()
     with pytest.raises(ValueError, match=needle):
         env.reset(seed=0, options=options)
+
+
+def test_recordings_follow_the_changing_vertex_count(tmp_path):
+    from cellenv.recording import RecordTrajectory, load_trajectory
+
+    env = RecordTrajectory(gym.make(ENV_ID, max_episode_steps=40), tmp_path, formats=("mcap",), instance="shape")
+    env.reset(seed=0)
+    a = np.zeros(15, dtype=np.float32)
+    a[Y20] = -1.0
+    counts = []
+    while True:
+        obs, r, term, trunc, info = env.step(a)
+        counts.append(len(info["vertices"]))
+        if term or trunc:
+            break
+    env.close()
+    traj = load_trajectory(next(tmp_path.glob("*.mcap")))
+    assert len(traj) == 41                                     # the reset state + 40 actions
+    assert [len(v) for v in traj.vertices[1:]] == counts
+    assert len(set(counts)) > 1 and len(set(traj.topology_id.tolist())) > 1
+    for v, f in zip(traj.vertices, traj.faces):
+        assert f.max() == len(v) - 1
