@@ -19,7 +19,7 @@ Y20 = real_harmonic_index(3).index((2, 0))
 
 def test_registered_with_threshold_and_time_limit():
     spec = gym.spec(ENV_ID)
-    assert spec.reward_threshold == 1.5 and spec.max_episode_steps == 400
+    assert spec.reward_threshold == 1.2 and spec.max_episode_steps == 400
     env = gym.make(ENV_ID)
     assert env.action_space.shape == (15,)                       # harmonics, degree 3
     assert env.unwrapped.scene.remesh and env.unwrapped.scene.mesh_motion == "lagrangian"

@@ -15,7 +15,7 @@ ENV_ID = "cellenv/FlowNavigation-v0"
 #: the keys ``reset(options=...)`` understands
 FLOW_RESET_OPTIONS = ("target", "flow", "shear_rate")
 MAX_EPISODE_STEPS = 1000           # 200 τ at 0.2 τ per action
-#: a successful episode returns ≥ bonus + progress − action cost ≈ 1.3; a failed one ≤ 0.7 (see the docstring)
+#: successful baseline episodes returned ≥ 1.27 (bonus + progress − action cost); a failed one ≤ (8 − 1)/10
 REWARD_THRESHOLD = 1.0
 
 

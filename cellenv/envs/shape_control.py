@@ -12,8 +12,8 @@ from cellenv.envs.cell_migration import CellMigrationEnv, _int_kwarg, _real_kwar
 
 ENV_ID = "cellenv/ShapeControl-v0"
 MAX_EPISODE_STEPS = 400            # 80 τ at 0.2 τ per action
-#: a hold earns the 1.0 bonus plus ≈ the shaping progress s/0.1 ≥ 0.6; no hold stays below ≈ 1
-REWARD_THRESHOLD = 1.5
+#: successful baseline episodes returned ≥ 1.52 (bonus 1 + shaping), failed ones ≤ 0.92 (README table)
+REWARD_THRESHOLD = 1.2
 SHAPE_RESET_OPTIONS = ("axis", "amplitude")
 #: remeshing scene of the study (docs/shape-control.md): Lagrangian vertices + dynamic remeshing
 REMESH_SCENE = {"mesh_motion": "lagrangian", "remesh": True, "remesh_lambda": 0.1}
