@@ -112,7 +112,8 @@ def main(argv=None) -> int:
             for amp in (float(x) for x in a.amplitudes.split(",")):
                 res = run_case(pattern, amp, mesh, a.t_end, a.every, a.steady_tol, a.max_delta)
                 results.append(res)
-                print(f"{mesh:7s} {pattern:6s} a={amp:<5g} dG={a.max_delta:<4g} t={res['t_final']:6.1f} aspect={res['aspect_final']:.3f} "
+                print(f"{mesh:7s} {pattern:6s} a={amp:<5g} dG={a.max_delta:<4g} t={res['t_final']:6.1f} "
+                      f"aspect={res['aspect_final']:.3f} "
                       f"rmax/rmin={res['rmax_rmin_final']:.3f} N={res['n_vertices_final']:5d} "
                       f"d(aspect)/10τ={res['aspect_change_last_10tau']:.3%} steady={res['steady']} "
                       f"failure={res['failure']} ({res['wall_s']:.0f} s)", flush=True)

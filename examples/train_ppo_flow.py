@@ -107,7 +107,8 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
             return True
 
     torch.set_num_threads(1)
-    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": ("is_success",)})
+    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed,
+                        monitor_kwargs={"info_keywords": ("is_success",)})
     kwargs = dict(PPO_KWARGS if ppo_kwargs is None else ppo_kwargs)
     # small budgets: the largest power of two ≤ timesteps / n_envs (≥ 64), so that batches divide the rollout
     kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))

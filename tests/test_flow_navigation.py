@@ -1,12 +1,13 @@
 """cellenv/FlowNavigation-v0: the flow advects the cell, is hidden from the observation, and the API holds."""
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import cellenv  # noqa: F401
+import cellenv  # noqa: F401  (registers the envs)
 from cellenv.envs.flow_baseline import AimController, DriftCompensatingController, compensating_polarity
 from cellenv.envs.flow_navigation import ENV_ID, FlowNavigationEnv
 from solver.physics.flows import LinearFlow
@@ -38,8 +39,8 @@ def test_sb3_check_env():
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
     for mode in ("dict", "flat"):
         env = FlowNavigationEnv(observation_mode=mode)
-        with __import__("warnings").catch_warnings():
-            __import__("warnings").simplefilter("error")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
             sb3.check_env(env, warn=True)
         env.close()
 

@@ -47,8 +47,8 @@ class ShapeControlEnv(CellMigrationEnv):
     The scene is CellMigration-v0's with Lagrangian vertices and dynamic remeshing (the vertex count
     changes; the observation does not), ``dt_safety`` 0.5 of the stability estimate *of the current
     mesh* (the solver refreshes it after each remesh, so an action, ``substeps`` solver steps, lasts
-    ≈ 0.2 τ and a little less on a stiffer mesh; an explicit ``dt`` stays fixed), and the ``harmonics`` codec of degree 3
-    (15 coefficients, ΔΓ = 0.5).  At ``reset`` a target is drawn from the set a constant pattern
+    ≈ 0.2 τ and a little less on a stiffer mesh; an explicit ``dt`` stays fixed), and the
+    ``harmonics`` codec of degree 3 (15 coefficients, ΔΓ = 0.5).  At ``reset`` a target is drawn from the set a constant pattern
     holds (docs/shape-control.md): an axisymmetric shape r ∝ 1 + s P₂(n̂·d) along a random axis
     n̂, prolate (s > 0) or oblate (s < 0), |s| ~ U(``amplitude``) = U(0.06, 0.16).
 
