@@ -290,3 +290,11 @@ def test_accurate_preset_advects_and_migrates_at_the_viscous_closed_form():
     assert env.unwrapped.top_speed == pytest.approx(10 / 56)
     np.testing.assert_allclose(obs["velocity"], u + [0, 10 / 56, 0], atol=0.003)
     env.close()
+
+
+def test_reset_info_velocities_include_the_flow():
+    env = _make(initial_perturbation=0.0)
+    _, info = env.reset(seed=0, options={"flow": [0.0, 0.1, 0.0]})
+    np.testing.assert_allclose(info["velocities"], np.broadcast_to([0.0, 0.1, 0.0], info["vertices"].shape),
+                               atol=1e-9)
+    env.close()

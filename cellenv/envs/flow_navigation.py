@@ -116,7 +116,7 @@ class FlowNavigationEnv(CellMigrationEnv):
             fixed_rate = _real_kwarg("options['shear_rate']", options["shear_rate"], "a finite number >= 0 [1/τ]",
                                      lambda x: math.isfinite(x) and x >= 0)
         rest = {k: v for k, v in options.items() if k == "target"}
-        _, info = super().reset(seed=seed, options=rest)
+        obs, info = super().reset(seed=seed, options=rest)
         rng = self.np_random
         direction = rng.standard_normal(3)
         direction /= np.linalg.norm(direction)
@@ -134,11 +134,14 @@ class FlowNavigationEnv(CellMigrationEnv):
         self.shear_rate = float(rate)
         self.sim.flow = self.flow
         self.sim.set_tension(self.sim.tension)            # drop the velocity cached without the flow
-        info["velocities"] = self._current_velocities()
+        with np.errstate(all="ignore"):
+            info["velocities"] = np.array(self.sim.velocities)
+        if "diagnostics" in info:
+            info["diagnostics"] = self.diagnostics()
         self._last_action = np.zeros(self.codec.dim)
         self._velocity = np.zeros(3)
         self._prev_centroid, self._prev_time = info["centroid"], info["time"]
-        return self._flow_observation(self._observation()), self._flow_info(info)
+        return self._flow_observation(obs), self._flow_info(info)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = super().step(action)   # validates the action
