@@ -196,3 +196,26 @@ def test_recordings_follow_the_changing_vertex_count(tmp_path):
     assert len(set(counts)) > 1 and len(set(traj.topology_id.tolist())) > 1
     for v, f in zip(traj.vertices, traj.faces):
         assert f.max() == len(v) - 1
+
+
+def test_actions_keep_their_duration_while_the_step_follows_the_mesh():
+    """substeps = ceil(0.2 τ / dt) before every action: an action lasts 0.2 τ up to one step, except
+    where a remesh pass changes dt inside it."""
+    env = gym.make(ENV_ID)
+    base = env.unwrapped
+    obs, info = env.reset(seed=0)
+    assert base.scene.dt is None and base.action_duration == 0.2
+    a = np.zeros(15, dtype=np.float32)
+    a[Y20] = -1.0
+    durations, dts = [], []
+    for _ in range(60):
+        t0, dt0 = info["time"], base.sim.dt
+        obs, r, term, trunc, info = env.step(a)
+        durations.append(info["time"] - t0)
+        dts.append((dt0, base.sim.dt))
+    assert len({round(d[0], 12) for d in dts}) > 1                      # the step did change with the mesh
+    steady = [d for d, (before, after) in zip(durations, dts) if before == after]
+    assert len(steady) >= 40
+    assert all(0.2 - 1e-9 <= d < 0.2 + max(max(x) for x in dts) for d in steady)
+    assert all(0.7 * 0.2 < d < 1.3 * 0.2 for d in durations)
+    env.close()

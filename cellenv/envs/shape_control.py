@@ -9,6 +9,7 @@ from gymnasium import spaces
 
 from cellenv.envs.actions import real_harmonics
 from cellenv.envs.cell_migration import CellMigrationEnv, _int_kwarg, _real_kwarg, _show, _target_distance
+from cellenv.envs.presets import env_preset
 
 ENV_ID = "cellenv/ShapeControl-v0"
 MAX_EPISODE_STEPS = 400            # 80 τ at 0.2 τ per action
@@ -46,8 +47,9 @@ class ShapeControlEnv(CellMigrationEnv):
 
     The scene is CellMigration-v0's with Lagrangian vertices and dynamic remeshing (the vertex count
     changes; the observation does not), ``dt_safety`` 0.5 of the stability estimate *of the current
-    mesh* (the solver refreshes it after each remesh, so an action, ``substeps`` solver steps, lasts
-    ≈ 0.2 τ and a little less on a stiffer mesh; an explicit ``dt`` stays fixed), and the
+    mesh* (the solver refreshes it after each remesh; ``substeps`` is re-chosen before every action so
+    that an action still lasts ≈ ``action_duration`` = 0.2 τ; an explicit ``dt`` or ``substeps``
+    stays fixed), and the
     ``harmonics`` codec of degree 3 (15 coefficients, ΔΓ = 0.5).  At ``reset`` a target is drawn from the set a constant pattern
     holds (docs/shape-control.md): an axisymmetric shape r ∝ 1 + s P₂(n̂·d) along a random axis
     n̂, prolate (s > 0) or oblate (s < 0), |s| ~ U(``amplitude``) = U(0.06, 0.16).
@@ -80,9 +82,14 @@ class ShapeControlEnv(CellMigrationEnv):
         super().__init__(preset, codec, codec_options, scene=scene, dt_safety=dt_safety,
                          observation_mode=observation_mode, target_distance=0.0, target_radius=1e-12,
                          **kwargs)
+        #: simulated time per action [τ] that the substep count keeps when the step follows the mesh
+        self.action_duration = None
         if kwargs.get("dt") is None and (not isinstance(scene, dict) or scene.get("dt") is None):
             # let the step follow the remeshed mesh (a fixed dt from the initial sphere can end up above
             # the stability limit of a remeshed mesh: docs/shape-control.md, finding 4)
+            if kwargs.get("substeps") is None:
+                period = kwargs.get("action_period")
+                self.action_duration = float(env_preset(preset)["action_period"] if period is None else period)
             self.scene = self.scene.replace(dt=None, dt_safety=self.scene.dt / self.dt_stability)
         self.amplitude = _target_distance(amplitude) if not isinstance(amplitude, str) else None
         if self.amplitude is None or not (0 < self.amplitude[0] and self.amplitude[1] <= 0.3):
@@ -137,6 +144,9 @@ class ShapeControlEnv(CellMigrationEnv):
         return self._shape_observation(obs), self._shape_info(info)
 
     def step(self, action):
+        if self.action_duration is not None and self.sim is not None:
+            # keep each action ≈ action_duration long while the remeshed mesh changes the step
+            self.substeps = max(1, math.ceil(self.action_duration / self.sim.dt - 1e-9))
         obs, _, _, truncated, info = super().step(action)
         error = self._shape_error(obs)
         near = float(np.linalg.norm(info["centroid"])) < self.origin_radius
