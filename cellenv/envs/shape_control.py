@@ -68,7 +68,7 @@ class ShapeControlEnv(CellMigrationEnv):
     """
 
     def __init__(self, preset: str = "fast", codec="harmonics", codec_options: dict | None = None, *,
-                 scene=None, dt_safety: float | None = 0.5, amplitude=(0.06, 0.16), tolerance: float = 0.03,
+                 scene=None, dt_safety: float | None = None, amplitude=(0.06, 0.16), tolerance: float = 0.03,
                  hold_steps: int = 25, origin_radius: float = 2.0, success_bonus: float = 1.0,
                  observation_mode: str = "dict", **kwargs):
         if codec_options is None and codec == "harmonics":
@@ -79,12 +79,15 @@ class ShapeControlEnv(CellMigrationEnv):
             if bad in kwargs:
                 raise ValueError(f"{bad} = {_show(kwargs[bad])} is invalid for ShapeControl: the goal is a shape, "
                                  f"allowed is to leave it out")
+        if dt_safety is None and preset == "fast":
+            dt_safety = 0.5          # remeshing makes smaller edges: more margin than the fast preset's 0.8
         super().__init__(preset, codec, codec_options, scene=scene, dt_safety=dt_safety,
                          observation_mode=observation_mode, target_distance=0.0, target_radius=1e-12,
                          **kwargs)
         #: simulated time per action [τ] that the substep count keeps when the step follows the mesh
         self.action_duration = None
-        if kwargs.get("dt") is None and (not isinstance(scene, dict) or scene.get("dt") is None):
+        explicit = self.scene.stepper == "explicit"
+        if explicit and kwargs.get("dt") is None and (not isinstance(scene, dict) or scene.get("dt") is None):
             # let the step follow the remeshed mesh (a fixed dt from the initial sphere can end up above
             # the stability limit of a remeshed mesh: docs/shape-control.md, finding 4)
             if kwargs.get("substeps") is None:
