@@ -3,6 +3,10 @@
 * ``cellenv/CellMigration-v0`` — :class:`CellMigrationEnv`: steer the cell to a target by its
   surface-tension pattern (``gymnasium.make("cellenv/CellMigration-v0")`` after ``import cellenv``,
   or ``gymnasium.make("cellenv:cellenv/CellMigration-v0")`` without it).
+* ``cellenv/FlowNavigation-v0`` — :class:`cellenv.envs.flow_navigation.FlowNavigationEnv`: the same
+  task while an unobserved external flow pushes the cell.
+* ``cellenv/ShapeControl-v0`` — :class:`cellenv.envs.shape_control.ShapeControlEnv`: hold a target
+  l = 2 shape near the origin (remeshing on).
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -22,3 +26,11 @@ def register_envs() -> None:
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="cellenv.envs.cell_migration:CellMigrationEnv",
                            max_episode_steps=MAX_EPISODE_STEPS)
+    from cellenv.envs import flow_navigation as fn
+    if fn.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=fn.ENV_ID, entry_point="cellenv.envs.flow_navigation:FlowNavigationEnv",
+                           max_episode_steps=fn.MAX_EPISODE_STEPS, reward_threshold=fn.REWARD_THRESHOLD)
+    from cellenv.envs import shape_control as sc
+    if sc.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=sc.ENV_ID, entry_point="cellenv.envs.shape_control:ShapeControlEnv",
+                           max_episode_steps=sc.MAX_EPISODE_STEPS, reward_threshold=sc.REWARD_THRESHOLD)
