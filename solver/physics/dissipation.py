@@ -102,6 +102,10 @@ ORDERINGS = ("auto", "natural", "rcm")
 #: (5 MB of blocks) no longer fits the cache in icosphere order; RCM halved the assembly and cut the
 #: step ×1.35 there, while at 2562 the gain was within noise (module docstring)
 RCM_MIN_VERTICES = 5000
+#: VelocitySolver preconditioners ("auto" picks "mg" or "ssor")
+PRECONDITIONERS = ("auto", "mg", "ssor", "jacobi")
+#: "auto" uses the icosphere multigrid from this many vertices on (README, Performance)
+MG_MIN_VERTICES = 5000
 
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
            "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis"]
@@ -964,7 +968,11 @@ class VelocitySolver:
         Default stopping tolerance on the true residual: ``||b - A v|| <= rtol ||b||``.
     maxiter : int or None
         Default iteration cap (``max(200, 3N)`` if None).
-    preconditioner : {"ssor", "jacobi"}
+    preconditioner : {"auto", "mg", "ssor", "jacobi"}
+        ``"mg"``: CG preconditioned by a geometric multigrid V-cycle on the icosphere subdivision
+        hierarchy (:mod:`solver.physics.multigrid`; Galerkin coarse operators rebuilt every solve);
+        only for icosphere topologies.  ``"auto"`` (default): ``"mg"`` from ``MG_MIN_VERTICES`` on
+        when the hierarchy is there, else ``"ssor"``.
         ``"jacobi"``: 3×3 block Jacobi (inverted diagonal blocks of ``xi M + K`` + gauge terms).
         ``"ssor"`` (default): symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with the same
         diagonal blocks, applied with Eisenstat's trick (about one matvec per iteration); it
@@ -972,12 +980,26 @@ class VelocitySolver:
     """
 
     def __init__(self, operator: ViscousOperator, rtol: float = 1e-10, maxiter: int | None = None,
-                 preconditioner: str = "ssor"):
-        if preconditioner not in ("ssor", "jacobi"):
-            raise ValueError(f'preconditioner must be "ssor" or "jacobi", got {preconditioner!r}')
+                 preconditioner: str = "auto"):
+        if preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"preconditioner must be one of {', '.join(map(repr, PRECONDITIONERS))}, "
+                             f"got {preconditioner!r}")
         self.op = operator
-        self.preconditioner = preconditioner
         n = operator.n_vertices
+        self._mg = None
+        if preconditioner in ("auto", "mg"):
+            from solver.physics.multigrid import MultigridPreconditioner, icosphere_hierarchy
+            hier = icosphere_hierarchy(operator.topology) if (
+                preconditioner == "mg" or n >= MG_MIN_VERTICES) else None
+            if hier is not None:
+                self._mg = MultigridPreconditioner(operator, hier)
+                preconditioner = "mg"
+            elif preconditioner == "mg":
+                raise ValueError('preconditioner="mg" needs an icosphere topology (its subdivision '
+                                 'hierarchy); this one has none (remeshed or periodic?)')
+            else:
+                preconditioner = "ssor"
+        self.preconditioner = preconditioner
         self.n_vertices = n
         self.rtol = float(rtol)
         self.maxiter = int(maxiter) if maxiter is not None else max(200, 3 * n)
@@ -1035,6 +1057,22 @@ class VelocitySolver:
         q = np.linalg.solve(chol, nf.T).T                             # N L⁻ᵀ
         u = np.ascontiguousarray((q * np.repeat(areas, 3)[:, None]).reshape(n, 3, k))
         return u, zzs, alpha, q.reshape(n, 3, k)
+
+    def _solve_single_level(self, rhs, x, zzs, u, alpha, rtol, maxiter):
+        op = self.op
+        c = self._c
+        r, rh, z, p, t, w, qv = self._vec
+        jac = self.preconditioner == "jacobi"
+        _diag_blocks(op.blocks, op.diag_slots, self._xia, zzs, u, alpha, jac,
+                     self._dmat, self._dinv, self._dshift)
+        if jac:
+            it, rel, ok = _pcg_jacobi(op.ptr, op.idx, op.blocks, self._xia, zzs, u, alpha, self._dinv,
+                                      rhs, x, r, z, p, qv, c, rtol, maxiter)
+        else:
+            it, rel, ok = _pcg_ssor(op.ptr, op.idx, op.diag_slots, op.blocks, self._xia, zzs, u, alpha,
+                                    self._dmat, self._dinv, self._dshift, rhs, x,
+                                    r, rh, z, p, t, w, qv, c, rtol, maxiter)
+        return it, rel, ok
 
     # -- solve ---------------------------------------------------------------------------
     def solve(self, b: np.ndarray, areas: np.ndarray, xi: float, x0: np.ndarray | None = None, *,
@@ -1124,18 +1162,16 @@ class VelocitySolver:
             u, zzs, alpha, q = self._gauge_terms(gauge, areas, positions, b)
             rhs = self._b
         self.last_alpha = alpha
-        c = self._c
-        r, rh, z, p, t, w, qv = self._vec
-        jac = self.preconditioner == "jacobi"
-        _diag_blocks(op.blocks, op.diag_slots, self._xia, zzs, u, alpha, jac,
-                     self._dmat, self._dinv, self._dshift)
-        if jac:
-            it, rel, ok = _pcg_jacobi(op.ptr, op.idx, op.blocks, self._xia, zzs, u, alpha, self._dinv,
-                                      rhs, x, r, z, p, qv, c, rtol, maxiter)
+        if self._mg is not None:
+            if xi > 0.0 or gauge != "rigid":
+                pxia = self._xia
+            else:
+                # V-cycle on K + delta M (sparse, SPD): equal to K + alpha P_N off the rigid modes
+                r2 = float(areas.sum()) / (4.0 * np.pi)
+                pxia = areas * (op.eta_s / r2)
+            it, rel, ok = self._mg.solve(rhs, x, self._xia, zzs, u, alpha, pxia, rtol, maxiter)
         else:
-            it, rel, ok = _pcg_ssor(op.ptr, op.idx, op.diag_slots, op.blocks, self._xia, zzs, u, alpha,
-                                    self._dmat, self._dinv, self._dshift, rhs, x,
-                                    r, rh, z, p, t, w, qv, c, rtol, maxiter)
+            it, rel, ok = self._solve_single_level(rhs, x, zzs, u, alpha, rtol, maxiter)
         if q is not None:
             # enforce the gauge Nᵀ M v = 0 exactly: v -= Q Uᵀ v   (K v is unchanged)
             k = q.shape[2]

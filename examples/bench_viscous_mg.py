@@ -1,0 +1,68 @@
+"""Viscous solve: icosphere multigrid ("mg") against block SSOR ("ssor"), interleaved in one process.
+
+python examples/bench_viscous_mg.py [--levels 4 5 6] [--steps 20] [--xi 0.5]
+
+Per level: radius 10, eta_s = zeta_s = 1, b = A_i × (a quadratic polynomial of x/R), the positions
+scaled radially by 1 + 1e-4·N(0,1) per vertex every step, each solve warm-started from
+2 v^{n-1} − v^{n-2} of its own previous solves; the two solvers see the same geometry and rhs each
+step, in alternating order.  Prints median thread CPU ms (assemble + solve) and CG iterations,
+and the largest velocity difference relative to max |v|.
+"""
+import argparse
+import time
+
+import numpy as np
+
+from solver.mesh.mesh import icosphere
+from solver.physics.dissipation import VelocitySolver, ViscousOperator
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--levels", type=int, nargs="+", default=[4, 5, 6])
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--xi", type=float, default=0.5)
+    a = ap.parse_args()
+    for lev in a.levels:
+        mesh = icosphere(lev, 10.0)
+        rng = np.random.default_rng(lev)
+        op = ViscousOperator(mesh.topology, 1.0, 1.0)
+        solvers = {k: VelocitySolver(op, preconditioner=k) for k in ("ssor", "mg")}
+        hist = {k: [None, None] for k in solvers}
+        times = {k: [] for k in solvers}
+        iters = {k: [] for k in solvers}
+        x0 = mesh.vertices.copy()
+        coef = rng.normal(size=(3, 10))
+        dv = 0.0
+        gauge = None if a.xi > 0 else "rigid"
+        for step in range(a.steps + 2):
+            x = x0 * (1.0 + 1e-4 * rng.normal(size=(x0.shape[0], 1)))
+            u = x / 10.0
+            mono = np.stack([np.ones(len(u)), u[:, 0], u[:, 1], u[:, 2], u[:, 0] ** 2, u[:, 1] ** 2,
+                             u[:, 2] ** 2, u[:, 0] * u[:, 1], u[:, 1] * u[:, 2], u[:, 0] * u[:, 2]], 1)
+            order = list(solvers) if step % 2 == 0 else list(solvers)[::-1]
+            res = {}
+            for k in order:
+                t0 = time.thread_time()
+                op.assemble_from_vertices(x)
+                A = op.vertex_areas()
+                b = A[:, None] * (mono @ coef.T)
+                h = hist[k]
+                w = None if h[0] is None else (h[0] if h[1] is None else 2 * h[0] - h[1])
+                r = solvers[k].solve(b, A, a.xi, w, gauge=gauge, positions=x)
+                t1 = time.thread_time()
+                assert r.converged, (k, r.iterations, r.rel_residual)
+                h[1], h[0] = h[0], r.v.copy()
+                res[k] = r.v
+                if step >= 2:
+                    times[k].append(1e3 * (t1 - t0))
+                    iters[k].append(r.iterations)
+            dv = max(dv, np.abs(res["mg"] - res["ssor"]).max() / np.abs(res["ssor"]).max())
+        ms = {k: np.median(v) for k, v in times.items()}
+        print(f"N={mesh.n_vertices:6d} xi={a.xi:g}: ssor {ms['ssor']:8.2f} ms ({np.median(iters['ssor']):.0f} it)"
+              f"  mg {ms['mg']:8.2f} ms ({np.median(iters['mg']):.0f} it)  ssor/mg = {ms['ssor'] / ms['mg']:.2f}"
+              f"  max|dv|/max|v| = {dv:.1e}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,560 @@
+"""Geometric multigrid on the icosphere hierarchy for the viscous velocity solve (issue #15).
+
+The icosphere of level L (``solver.mesh.mesh.icosphere``) is built by splitting every triangle of
+level L−1 into four at its edge midpoints and appending the midpoints, so vertices ``0..N_{L−1}−1``
+of level L *are* the vertices of level L−1, and every appended vertex has exactly two coarse
+neighbours: the end points of the coarse edge it split.  :func:`icosphere_hierarchy` recovers this
+from the topology alone (no positions): prolongation ``P`` copies coarse vertices and gives each
+midpoint the mean of its two parents — the subdivision's linear interpolation (exact for fields
+linear along the coarse chords) — recursively down to a coarsest level of 12 or 42 vertices.  A
+topology that does not have this structure (a remeshed mesh, a periodic patch) returns ``None`` and
+the solver keeps its single-level preconditioner.
+
+Coarse operators are Galerkin, ``A_{l+1} = Pᵀ A_l P`` on the 3×3-block level (``P ⊗ I3``), rebuilt
+from the current fine matrix at every solve by a numba pass over precomputed contribution lists
+(so the preconditioner never lags the geometry and a resumed run repeats the same iterates).  The
+coarsest level is solved by a dense Cholesky factorization.  The V-cycle — block Gauss–Seidel
+forward sweep from zero, residual, restriction, coarse correction, prolongation, backward sweep —
+is symmetric, so it is an SPD preconditioner for CG.
+
+With ``xi = 0`` and the rigid gauge, the CG operator is ``K + alpha U Uᵀ``; the V-cycle is built on
+``K + delta M`` instead (``delta = eta_s / R²``, ``R² = area / 4π``), sparse and SPD, which differs
+from it only on the six rigid modes (a few extra CG iterations).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from solver.mesh.sym3 import sym3_cofactors
+
+_FM = {"nsz", "arcp", "contract", "reassoc"}
+
+#: the coarsest level has at most this many vertices (42: level 1, a 126×126 dense Cholesky)
+COARSEST_MAX_VERTICES = 42
+
+__all__ = ["Hierarchy", "icosphere_hierarchy", "MultigridPreconditioner", "COARSEST_MAX_VERTICES"]
+
+
+class Hierarchy(NamedTuple):
+    """Vertex hierarchy of an icosphere topology (topology vertex order on every level).
+
+    parents[l] : (N_l, 2) int64 — coarse parents of vertex i of level l (level 0 = the finest);
+        ``parents[l][i, 1] == -1`` for a vertex that is itself coarse (then ``parents[l][i, 0] == i``).
+    sizes : vertex counts, finest first.
+    """
+    parents: list
+    sizes: list
+
+    def prolongation(self, level: int):
+        """Scalar prolongation ``P_l`` (N_l × N_{l+1}) as a scipy CSR matrix."""
+        import scipy.sparse as sp
+        par = self.parents[level]
+        n_f, n_c = self.sizes[level], self.sizes[level + 1]
+        two = par[:, 1] >= 0
+        rows = np.concatenate([np.arange(n_f), np.nonzero(two)[0]])
+        cols = np.concatenate([par[:, 0], par[two, 1]])
+        vals = np.concatenate([np.where(two, 0.5, 1.0), np.full(int(two.sum()), 0.5)])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(n_f, n_c))
+
+
+def _level_of(n: int) -> int:
+    if n < 12 or (n - 2) % 10:
+        return -1
+    m, lev = (n - 2) // 10, 0
+    while m > 1 and m % 4 == 0:
+        m //= 4
+        lev += 1
+    return lev if m == 1 else -1
+
+
+def icosphere_hierarchy(topology, coarsest_max: int = COARSEST_MAX_VERTICES) -> Hierarchy | None:
+    """The subdivision hierarchy of an icosphere topology, or None if it is not one."""
+    n = int(topology.n_vertices)
+    lev = _level_of(n)
+    if lev < 1:
+        return None
+    ptr = np.asarray(topology.neighbor_ptr, dtype=np.int64)
+    idx = np.asarray(topology.neighbor_idx, dtype=np.int64)
+    parents, sizes = [], [n]
+    while lev >= 1 and sizes[-1] > coarsest_max:
+        n_f = sizes[-1]
+        n_c = 10 * 4 ** (lev - 1) + 2
+        rows = np.repeat(np.arange(n_f), np.diff(ptr))
+        coarse_nb = (idx < n_c) & (idx != rows) & (rows >= n_c)
+        cnt = np.bincount(rows[coarse_nb], minlength=n_f)
+        if not (np.all(cnt[n_c:] == 2) and np.all(cnt[:n_c] == 0)):
+            return None
+        par = np.empty((n_f, 2), dtype=np.int64)
+        par[:n_c, 0] = np.arange(n_c)
+        par[:n_c, 1] = -1
+        pr = idx[coarse_nb].reshape(-1, 2)                 # rows are sorted, so two per midpoint in order
+        par[n_c:] = pr
+        # coarse one-ring pattern (with self) from the parent pairs: each midpoint is one coarse edge
+        a, b = pr[:, 0], pr[:, 1]
+        if np.unique(np.minimum(a, b) * n_c + np.maximum(a, b)).shape[0] != pr.shape[0]:
+            return None
+        r = np.concatenate([a, b, np.arange(n_c)])
+        c = np.concatenate([b, a, np.arange(n_c)])
+        order = np.lexsort((c, r))
+        r, c = r[order], c[order]
+        ptr = np.zeros(n_c + 1, dtype=np.int64)
+        np.add.at(ptr, r + 1, 1)
+        ptr = np.cumsum(ptr)
+        idx = c
+        if np.any(np.diff(ptr) < 4):
+            return None
+        parents.append(par)
+        sizes.append(n_c)
+        lev -= 1
+    if len(parents) == 0:
+        return None
+    return Hierarchy(parents, sizes)
+
+
+# ------------------------------------------------------------------------------------------
+# numba kernels
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _galerkin_fine(blocks, rowof, diag, xia, zzs, c_src, c_slot, c_w, out):
+    """out = Pᵀ (blocks + diag(xia I + zzs e_z e_zᵀ)) P from the contribution lists (fine level)."""
+    out[:, :, :] = 0.0
+    for m in range(c_src.shape[0]):
+        k = c_src[m]
+        s = c_slot[m]
+        w = c_w[m]
+        for a in range(3):
+            for b in range(3):
+                out[s, a, b] += w * blocks[k, a, b]
+        i = rowof[k]
+        if diag[i] == k:
+            out[s, 0, 0] += w * xia[i]
+            out[s, 1, 1] += w * xia[i]
+            out[s, 2, 2] += w * (xia[i] + zzs[i])
+
+
+@njit(cache=True)
+def _galerkin(blocks, c_src, c_slot, c_w, out):
+    out[:, :, :] = 0.0
+    for m in range(c_src.shape[0]):
+        k = c_src[m]
+        s = c_slot[m]
+        w = c_w[m]
+        for a in range(3):
+            for b in range(3):
+                out[s, a, b] += w * blocks[k, a, b]
+
+
+@njit(cache=True)
+def _invert_diag(blocks, diag, xia, zzs, dinv):
+    for i in range(diag.shape[0]):
+        s = diag[i]
+        a00 = blocks[s, 0, 0] + xia[i]
+        a11 = blocks[s, 1, 1] + xia[i]
+        a22 = blocks[s, 2, 2] + xia[i] + zzs[i]
+        c00, c01, c02, c11, c12, c22, det = sym3_cofactors(a00, blocks[s, 0, 1], blocks[s, 0, 2],
+                                                           a11, blocks[s, 1, 2], a22)
+        m3 = (a00 + a11 + a22) / 3.0
+        if not (det > 1e-12 * m3 * m3 * m3):
+            sh = 1e-6 * m3
+            c00, c01, c02, c11, c12, c22, det = sym3_cofactors(a00 + sh, blocks[s, 0, 1], blocks[s, 0, 2],
+                                                               a11 + sh, blocks[s, 1, 2], a22 + sh)
+        inv = 1.0 / det
+        dinv[i, 0, 0] = c00 * inv
+        dinv[i, 0, 1] = c01 * inv
+        dinv[i, 0, 2] = c02 * inv
+        dinv[i, 1, 0] = c01 * inv
+        dinv[i, 1, 1] = c11 * inv
+        dinv[i, 1, 2] = c12 * inv
+        dinv[i, 2, 0] = c02 * inv
+        dinv[i, 2, 1] = c12 * inv
+        dinv[i, 2, 2] = c22 * inv
+
+
+@njit(cache=True, fastmath=_FM)
+def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
+    """x = (D+L)⁻¹ b (forward block Gauss–Seidel from zero), then res = b − A x = −U x."""
+    n = b.shape[0]
+    for i in range(n):
+        s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
+        for k in range(ptr[i], diag[i]):
+            j = idx[k]
+            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
+            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        x[i, 0] = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
+        x[i, 1] = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
+        x[i, 2] = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+    for i in range(n):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(diag[i] + 1, ptr[i + 1]):
+            j = idx[k]
+            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
+            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        res[i, 0] = s0
+        res[i, 1] = s1
+        res[i, 2] = s2
+
+
+@njit(cache=True, fastmath=_FM)
+def _smooth_up(ptr, idx, diag, blocks, xia, zzs, dinv, b, x):
+    """One backward block Gauss–Seidel sweep on A x = b (A = blocks + diag terms, in dinv)."""
+    for i in range(b.shape[0] - 1, -1, -1):
+        s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
+        for k in range(ptr[i], ptr[i + 1]):
+            if k == diag[i]:
+                continue
+            j = idx[k]
+            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
+            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        x[i, 0] = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
+        x[i, 1] = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
+        x[i, 2] = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+
+
+@njit(cache=True, fastmath=_FM)
+def _restrict(par, res, out):
+    """out = Pᵀ res."""
+    out[:, :] = 0.0
+    for i in range(par.shape[0]):
+        a = par[i, 0]
+        b = par[i, 1]
+        if b < 0:
+            for d in range(3):
+                out[a, d] += res[i, d]
+        else:
+            for d in range(3):
+                h = 0.5 * res[i, d]
+                out[a, d] += h
+                out[b, d] += h
+
+
+@njit(cache=True, fastmath=_FM)
+def _prolong_add(par, xc, x):
+    """x += P xc."""
+    for i in range(par.shape[0]):
+        a = par[i, 0]
+        b = par[i, 1]
+        if b < 0:
+            for d in range(3):
+                x[i, d] += xc[a, d]
+        else:
+            for d in range(3):
+                x[i, d] += 0.5 * (xc[a, d] + xc[b, d])
+
+
+@njit(cache=True)
+def _dense_from_blocks(ptr, idx, blocks, out):
+    n = ptr.shape[0] - 1
+    out[:, :] = 0.0
+    for i in range(n):
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            for a in range(3):
+                for b in range(3):
+                    out[3 * i + a, 3 * j + b] = blocks[k, a, b]
+
+
+@njit(cache=True, fastmath=_FM)
+def _vcycle(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv,
+           c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv, vo, bo,
+           par, paro, chol, r, z, bufb, bufx, bufr, nz0):
+    """z = V-cycle(r).  Level 0 = fine (f_*), levels 1.. coarse (c_*, concatenated, offsets vo
+    (vertices) / bo (blocks) / c_ptro (ptr entries)); par concatenated with paro; the coarsest
+    level (not in c_* smoothing) is solved with the dense Cholesky factor ``chol``."""
+    nlev = vo.shape[0] - 1                       # number of coarse levels
+    n0 = r.shape[0]
+    # ---- down: fine level
+    _smooth_down(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv, r, z, bufr[:n0])
+    _restrict(par[paro[0]:paro[1]], bufr[:n0], bufb[vo[0]:vo[1]])
+    # ---- down: coarse levels except the coarsest
+    for l in range(nlev - 1):
+        v0, v1 = vo[l], vo[l + 1]
+        p0, p1 = c_ptro[l], c_ptro[l + 1]
+        b0, b1 = bo[l], bo[l + 1]
+        _smooth_down(c_ptr[p0:p1], c_idx[b0:b1], c_diag[v0:v1], c_blocks[b0:b1], nz0, nz0,
+                     c_dinv[v0:v1], bufb[v0:v1], bufx[v0:v1], bufr[v0:v1])
+        _restrict(par[paro[l + 1]:paro[l + 2]], bufr[v0:v1], bufb[vo[l + 1]:vo[l + 2]])
+    # ---- coarsest: dense Cholesky solve
+    v0, v1 = vo[nlev - 1], vo[nlev]
+    nc = v1 - v0
+    y = np.empty(3 * nc)
+    for i in range(nc):
+        for d in range(3):
+            y[3 * i + d] = bufb[v0 + i, d]
+    m = 3 * nc
+    for i in range(m):                           # L y' = y
+        s = y[i]
+        for j in range(i):
+            s -= chol[i, j] * y[j]
+        y[i] = s / chol[i, i]
+    for i in range(m - 1, -1, -1):               # Lᵀ x = y'
+        s = y[i]
+        for j in range(i + 1, m):
+            s -= chol[j, i] * y[j]
+        y[i] = s / chol[i, i]
+    for i in range(nc):
+        for d in range(3):
+            bufx[v0 + i, d] = y[3 * i + d]
+    # ---- up: coarse levels
+    for l in range(nlev - 2, -1, -1):
+        v0, v1 = vo[l], vo[l + 1]
+        p0, p1 = c_ptro[l], c_ptro[l + 1]
+        b0, b1 = bo[l], bo[l + 1]
+        _prolong_add(par[paro[l + 1]:paro[l + 2]], bufx[vo[l + 1]:vo[l + 2]], bufx[v0:v1])
+        _smooth_up(c_ptr[p0:p1], c_idx[b0:b1], c_diag[v0:v1], c_blocks[b0:b1], nz0, nz0,
+                   c_dinv[v0:v1], bufb[v0:v1], bufx[v0:v1])
+    # ---- up: fine level
+    _prolong_add(par[paro[0]:paro[1]], bufx[vo[0]:vo[1]], z)
+    _smooth_up(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv, r, z)
+
+
+
+@njit(cache=True, fastmath=_FM)
+def _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, v, out):
+    """out = (xi M + K + zz shift + alpha U Uᵀ) v; returns v·out."""
+    nk = U.shape[2]
+    c = np.zeros(max(nk, 1))
+    for i in range(v.shape[0]):
+        for m in range(nk):
+            c[m] += U[i, 0, m] * v[i, 0] + U[i, 1, m] * v[i, 1] + U[i, 2, m] * v[i, 2]
+    vav = 0.0
+    for i in range(ptr.shape[0] - 1):
+        w = xia[i]
+        y0 = w * v[i, 0]
+        y1 = w * v[i, 1]
+        y2 = (w + zzs[i]) * v[i, 2]
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            w0, w1, w2 = v[j, 0], v[j, 1], v[j, 2]
+            y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        for m in range(nk):
+            am = alpha * c[m]
+            y0 += am * U[i, 0, m]
+            y1 += am * U[i, 1, m]
+            y2 += am * U[i, 2, m]
+        out[i, 0] = y0
+        out[i, 1] = y1
+        out[i, 2] = y2
+        vav += v[i, 0] * y0 + v[i, 1] * y1 + v[i, 2] * y2
+    return vav
+
+
+@njit(cache=True, fastmath=_FM)
+def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
+            c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv, vo, bo, par, paro, chol,
+            b, x, r, z, p, q, bufb, bufx, bufr, nz0, rtol, maxiter):
+    """CG on (xi M + K + gauge) x = b with the multigrid V-cycle as preconditioner (built on the
+    sparse matrix with ``pxia`` in place of ``xia``).  Stops on the true residual
+    ``||b − A x|| <= rtol ||b||`` (re-verified; restart from it if the recursion drifted).
+    Returns ``(iterations, rel_res, ok)``."""
+    n = b.shape[0]
+    bb = 0.0
+    for i in range(n):
+        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
+    bnorm = np.sqrt(bb)
+    if bnorm == 0.0:
+        x[:, :] = 0.0
+        return 0, 0.0, True
+    tol = rtol * bnorm
+    _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, x, q)
+    rr = 0.0
+    for i in range(n):
+        for d in range(3):
+            t = b[i, d] - q[i, d]
+            r[i, d] = t
+            rr += t * t
+    if np.sqrt(rr) <= tol:
+        return 0, np.sqrt(rr) / bnorm, True
+    it = 0
+    ok = False
+    first = True
+    rz = 0.0
+    while it < maxiter:
+        _vcycle(ptr, idx, diag, blocks, pxia, zzs, f_dinv, c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv,
+                vo, bo, par, paro, chol, r, z, bufb, bufx, bufr, nz0)
+        rz_new = 0.0
+        for i in range(n):
+            rz_new += r[i, 0] * z[i, 0] + r[i, 1] * z[i, 1] + r[i, 2] * z[i, 2]
+        if not (rz_new > 0.0):
+            break
+        if first:
+            p[:, :] = z
+            first = False
+        else:
+            beta = rz_new / rz
+            for i in range(n):
+                for d in range(3):
+                    p[i, d] = z[i, d] + beta * p[i, d]
+        rz = rz_new
+        pq = _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, p, q)
+        if not (pq > 0.0):
+            break
+        a = rz / pq
+        rr = 0.0
+        for i in range(n):
+            for d in range(3):
+                x[i, d] += a * p[i, d]
+                t = r[i, d] - a * q[i, d]
+                r[i, d] = t
+                rr += t * t
+        it += 1
+        if not (rr == rr):
+            break
+        if np.sqrt(rr) <= tol:
+            _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, x, q)
+            rr = 0.0
+            for i in range(n):
+                for d in range(3):
+                    t = b[i, d] - q[i, d]
+                    r[i, d] = t
+                    rr += t * t
+            if np.sqrt(rr) <= tol:
+                ok = True
+                break
+            first = True
+    if not ok:
+        _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, x, q)
+        rr = 0.0
+        for i in range(n):
+            for d in range(3):
+                t = b[i, d] - q[i, d]
+                rr += t * t
+    return it, np.sqrt(rr) / bnorm, ok
+
+
+# ------------------------------------------------------------------------------------------
+# Python API
+# ------------------------------------------------------------------------------------------
+
+def _contributions(ptr_f, idx_f, par, n_c):
+    """Symbolic Galerkin product Pᵀ A P: (coarse ptr, idx, diag) and, per contribution, the fine
+    block it reads, the coarse block it adds to, and its weight."""
+    n_f = ptr_f.shape[0] - 1
+    rows = np.repeat(np.arange(n_f), np.diff(ptr_f))
+    k = np.arange(idx_f.shape[0])
+    src, ci, cj, w = [], [], [], []
+    for sa in range(2):
+        pa = par[rows, sa]
+        wa = np.where(par[rows, 1] >= 0, 0.5, 1.0)
+        for sb in range(2):
+            pb = par[idx_f, sb]
+            wb = np.where(par[idx_f, 1] >= 0, 0.5, 1.0)
+            ok = (pa >= 0) & (pb >= 0)
+            src.append(k[ok])
+            ci.append(pa[ok])
+            cj.append(pb[ok])
+            w.append((wa * wb)[ok])
+    src, ci, cj, w = (np.concatenate(a) for a in (src, ci, cj, w))
+    key = ci * n_c + cj
+    uniq, slot = np.unique(key, return_inverse=True)
+    c_rows, c_cols = uniq // n_c, uniq % n_c
+    ptr = np.zeros(n_c + 1, dtype=np.int64)
+    np.add.at(ptr, c_rows + 1, 1)
+    ptr = np.cumsum(ptr)
+    diag = np.full(n_c, -1, dtype=np.int64)
+    is_d = c_rows == c_cols
+    diag[c_rows[is_d]] = np.nonzero(is_d)[0]
+    order = np.argsort(slot, kind="stable")                   # coarse-slot order: sequential writes
+    return (ptr, np.ascontiguousarray(c_cols, dtype=np.int64), diag,
+            np.ascontiguousarray(src[order], dtype=np.int64), np.ascontiguousarray(slot[order], dtype=np.int64),
+            np.ascontiguousarray(w[order]))
+
+
+class MultigridPreconditioner:
+    """Galerkin V-cycle on an icosphere hierarchy for a :class:`ViscousOperator` (internal order).
+
+    ``build(xia, zzs)`` recomputes the coarse operators from the operator's current blocks plus the
+    diagonal terms; :meth:`solve` runs CG with it.  See the module docstring.
+    """
+
+    def __init__(self, operator, hierarchy: Hierarchy):
+        self.op = operator
+        self.h = hierarchy
+        n = operator.n_vertices
+        if hierarchy.sizes[0] != n:
+            raise ValueError("hierarchy does not match the operator")
+        par0 = hierarchy.parents[0]
+        if operator.perm is not None:                           # fine rows in the operator's order
+            par0 = par0[operator.perm]
+        pars = [np.ascontiguousarray(par0)] + [np.ascontiguousarray(p) for p in hierarchy.parents[1:]]
+        self.n_levels = len(pars) + 1
+        self._rowof = np.ascontiguousarray(np.repeat(np.arange(n), np.diff(operator.ptr)), dtype=np.int64)
+        ptr_f, idx_f = operator.ptr, operator.idx
+        levels = []
+        for l, par in enumerate(pars):
+            n_c = hierarchy.sizes[l + 1]
+            ptr_c, idx_c, diag_c, src, slot, w = _contributions(ptr_f, idx_f, par, n_c)
+            levels.append(dict(ptr=ptr_c, idx=idx_c, diag=diag_c, src=src, slot=slot, w=w, n=n_c))
+            ptr_f, idx_f = ptr_c, idx_c
+        self._levels = levels
+        sizes = [lv["n"] for lv in levels]
+        nnzb = [lv["idx"].shape[0] for lv in levels]
+        self.vo = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.bo = np.concatenate([[0], np.cumsum(nnzb)]).astype(np.int64)
+        self.c_ptro = np.concatenate([[0], np.cumsum([s + 1 for s in sizes])]).astype(np.int64)
+        # per-level ptr rebased to the level's own block slice
+        self.c_ptr = np.ascontiguousarray(np.concatenate([lv["ptr"] for lv in levels]), dtype=np.int64)
+        self.c_idx = np.ascontiguousarray(np.concatenate([lv["idx"] for lv in levels]), dtype=np.int64)
+        self.c_diag = np.ascontiguousarray(np.concatenate([lv["diag"] for lv in levels]), dtype=np.int64)
+        self.c_blocks = np.zeros((int(self.bo[-1]), 3, 3))
+        self.c_dinv = np.zeros((int(self.vo[-1]), 3, 3))
+        self.par = np.ascontiguousarray(np.concatenate(pars), dtype=np.int64)
+        self.paro = np.concatenate([[0], np.cumsum([p.shape[0] for p in pars])]).astype(np.int64)
+        self.f_dinv = np.zeros((n, 3, 3))
+        self.chol = np.zeros((3 * sizes[-1], 3 * sizes[-1]))
+        self._dense = np.zeros_like(self.chol)
+        self._nz0 = np.zeros(max(sizes))
+        self._buf = np.zeros((3, max(int(self.vo[-1]), n), 3))
+        self._vec = np.zeros((4, n, 3))
+
+    def level_blocks(self, level: int):
+        """(ptr, idx, blocks) of coarse level ``level`` (1 = the first coarse level), views."""
+        lv = self._levels[level - 1]
+        b0, b1 = self.bo[level - 1], self.bo[level]
+        return lv["ptr"], lv["idx"], self.c_blocks[b0:b1]
+
+    def build(self, xia: np.ndarray, zzs: np.ndarray) -> None:
+        """Galerkin coarse operators of ``blocks + diag(xia I + zzs e_z e_zᵀ)`` and their smoothers."""
+        op = self.op
+        _invert_diag(op.blocks, op.diag_slots, xia, zzs, self.f_dinv)
+        lv = self._levels[0]
+        _galerkin_fine(op.blocks, self._rowof, op.diag_slots, xia, zzs, lv["src"], lv["slot"], lv["w"],
+                       self.c_blocks[self.bo[0]:self.bo[1]])
+        for l in range(1, len(self._levels)):
+            lv = self._levels[l]
+            _galerkin(self.c_blocks[self.bo[l - 1]:self.bo[l]], lv["src"], lv["slot"], lv["w"],
+                      self.c_blocks[self.bo[l]:self.bo[l + 1]])
+        nz = self._nz0
+        for l, lv in enumerate(self._levels[:-1]):
+            _invert_diag(self.c_blocks[self.bo[l]:self.bo[l + 1]], lv["diag"], nz, nz,
+                         self.c_dinv[self.vo[l]:self.vo[l + 1]])
+        lv = self._levels[-1]
+        _dense_from_blocks(lv["ptr"], lv["idx"], self.c_blocks[self.bo[-2]:self.bo[-1]], self._dense)
+        d = self._dense
+        d += 1e-13 * np.trace(d) / d.shape[0] * np.eye(d.shape[0])  # semi-definite guard
+        self.chol[...] = np.linalg.cholesky(d)
+
+    def solve(self, b, x, xia, zzs, U, alpha, pxia, rtol, maxiter):
+        """CG on ``(xi M + K + zz + alpha U Uᵀ) x = b`` (internal order), preconditioned by the
+        V-cycle of ``K + diag(pxia I + zzs e_z e_zᵀ)``; ``x`` is the warm start, updated in place."""
+        self.build(pxia, zzs)
+        op = self.op
+        r, z, p, q = self._vec
+        bb, bx, br = self._buf
+        return _pcg_mg(op.ptr, op.idx, op.diag_slots, op.blocks, xia, zzs, U, alpha, pxia, self.f_dinv,
+                       self.c_ptr, self.c_ptro, self.c_idx, self.c_diag, self.c_blocks, self.c_dinv,
+                       self.vo, self.bo, self.par, self.paro, self.chol,
+                       b, x, r, z, p, q, bb, bx, br, self._nz0, rtol, maxiter)
