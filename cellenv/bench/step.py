@@ -35,11 +35,15 @@ from cellenv.bench.reference_step import ReferenceStep
 VARIANTS = {
     "friction": ("migration", dict()),                      # polarized tension + bending + osmotic, ALE, diagonal solve
     "viscous": ("migration", dict(eta_s=1.0, zeta_s=1.0)),  # the same plus Boussinesq–Scriven viscosity
-    "viscous-natural": ("migration", dict(eta_s=1.0, zeta_s=1.0)),   # the same, icosphere vertex order (no RCM)
+    "viscous-ssor": ("migration", dict(eta_s=1.0, zeta_s=1.0)),      # the same, single-level block SSOR (no multigrid)
+    "viscous-natural": ("migration", dict(eta_s=1.0, zeta_s=1.0)),   # the same, icosphere vertex order (no RCM), SSOR
     "shear": ("shear", dict()),                             # uniform tension + bending + osmotic, shear flow, Lagrangian
 }
-#: bench variant -> ViscousOperator ordering forced on the simulation (others: the solver's "auto")
-VISCOUS_ORDERING = {"viscous-natural": "natural"}
+#: bench variant -> (ViscousOperator ordering, VelocitySolver preconditioner) forced on the simulation
+#: (others: the solver's "auto" for both: RCM and the icosphere multigrid from 5000 vertices on)
+VISCOUS_SOLVER = {"viscous-natural": ("natural", "ssor"), "viscous-ssor": ("auto", "ssor")}
+#: bench variant -> ViscousOperator ordering (kept for callers of the first round)
+VISCOUS_ORDERING = {k: v[0] for k, v in VISCOUS_SOLVER.items()}
 
 #: rows at this level and above (40962 vertices) use ``large_budget_s`` and at least
 #: ``LARGE_MIN_REPEATS`` pairs, and take dt from the friction-only estimate (see :func:`make_pair`)
@@ -90,12 +94,13 @@ def bench_scene(name: str, level: int, stepper: str = "explicit") -> solver.Scen
     return sc
 
 
-def _force_viscous_ordering(sim, ordering: str) -> None:
-    """Rebuild ``sim``'s viscous operator and solver with the given vertex ordering (a benchmark
-    control: the side-by-side row of the solver before the reverse Cuthill–McKee ordering)."""
+def _force_viscous_ordering(sim, ordering: str, preconditioner: str = "auto") -> None:
+    """Rebuild ``sim``'s viscous operator and solver with the given vertex ordering and
+    preconditioner (benchmark controls: the side-by-side rows of the solver before the reverse
+    Cuthill–McKee ordering and before the multigrid preconditioner)."""
     from solver.physics.dissipation import VelocitySolver, ViscousOperator
     sim._viscous = ViscousOperator(sim.topology, sim.scene.eta_s, sim.scene.zeta_s, ordering=ordering)
-    sim._velocity_solver = VelocitySolver(sim._viscous, rtol=sim.scene.solve_rtol)
+    sim._velocity_solver = VelocitySolver(sim._viscous, rtol=sim.scene.solve_rtol, preconditioner=preconditioner)
     sim._v = None
 
 
@@ -118,8 +123,8 @@ def make_pair(name: str, level: int, stepper: str = "explicit"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sim = solver.Simulation(sc.replace(stepper=stepper, dt=dt), check_stability=False)
-    if name in VISCOUS_ORDERING:
-        _force_viscous_ordering(sim, VISCOUS_ORDERING[name])
+    if name in VISCOUS_SOLVER:
+        _force_viscous_ordering(sim, *VISCOUS_SOLVER[name])
     return sim, ReferenceStep.from_simulation(sim)
 
 
@@ -177,7 +182,7 @@ def time_pair(sim, ref, repeats: int, warmup: int = 5, budget_s: float = 6.0, mi
     return row
 
 
-def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", "viscous-natural", "shear"),
+def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", "viscous-ssor", "viscous-natural", "shear"),
                steppers=None, verbose=True, stream=None, budget_s: float = 6.0, plots=None,
                large_budget_s: float = 3.0) -> dict:
     """Median ms per step for each scene, stepper and level, beside the numpy/scipy reference.
@@ -221,9 +226,10 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
                 r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, **kw)}
                 if sim._viscous is not None:
                     r["viscous_ordering"] = sim._viscous.ordering
+                    r["viscous_preconditioner"] = sim._velocity_solver.preconditioner
                 st_rows.append(r)
                 if verbose:
-                    iters = (f", CG {r['solve_iterations']}/{r['reference_cg_iterations']} ({r['viscous_ordering']})"
+                    iters = (f", CG {r['solve_iterations']}/{r['reference_cg_iterations']} ({r['viscous_ordering']}, {r['viscous_preconditioner']})"
                              if "viscous_ordering" in r else "")
                     print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
                           f"(min {r['min_ms']:.3f}, p90 {r['p90_ms']:.3f}), "

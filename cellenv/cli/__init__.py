@@ -271,10 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5, 6],
                     help="icosphere levels (default 3 4 5 6: 642 to 40962 vertices)")
     bs.add_argument("--repeats", type=int, default=200, help="interleaved step pairs per row (default 200)")
-    bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "viscous-natural", "shear"],
+    bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "viscous-ssor", "viscous-natural", "shear"],
                     help="friction (migration preset: polarized tension + bending + osmotic, diagonal solve), "
-                         "viscous (the same + eta_s = zeta_s = 1), viscous-natural (viscous without the "
-                         "reverse Cuthill-McKee vertex order: the solver before it, side by side), shear (shear preset)")
+                         "viscous (the same + eta_s = zeta_s = 1; icosphere multigrid from 5000 vertices), viscous-ssor "
+                         "(viscous with the single-level block SSOR solver, side by side), viscous-natural (viscous "
+                         "with SSOR and without the reverse Cuthill-McKee vertex order), shear (shear preset)")
     bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
     bs.add_argument("--budget", type=float, default=6.0,
                     help="stop a row once the reference has used this many seconds (at least 10 pairs; default 6)")

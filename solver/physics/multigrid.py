@@ -14,7 +14,7 @@ Coarse operators are Galerkin, ``A_{l+1} = Pᵀ A_l P`` on the 3×3-block level 
 from the current fine matrix at every solve by a numba pass over precomputed contribution lists
 (so the preconditioner never lags the geometry and a resumed run repeats the same iterates).  The
 coarsest level is solved by a dense Cholesky factorization.  The V-cycle — block Gauss–Seidel
-forward sweep from zero, residual, restriction, coarse correction, prolongation, backward sweep —
+backward sweep from zero, residual, restriction, coarse correction, prolongation, forward sweep —
 is symmetric, so it is an SPD preconditioner for CG.
 
 With ``xi = 0`` and the rigid gauge, the CG operator is ``K + alpha U Uᵀ``; the V-cycle is built on
@@ -34,6 +34,8 @@ _FM = {"nsz", "arcp", "contract", "reassoc"}
 
 #: the coarsest level has at most this many vertices (42: level 1, a 126×126 dense Cholesky)
 COARSEST_MAX_VERTICES = 42
+#: coarse levels with this many vertices are reordered by reverse Cuthill–McKee (as the fine one)
+RCM_MIN_VERTICES = 5000
 
 __all__ = ["Hierarchy", "icosphere_hierarchy", "MultigridPreconditioner", "COARSEST_MAX_VERTICES"]
 
@@ -118,34 +120,40 @@ def icosphere_hierarchy(topology, coarsest_max: int = COARSEST_MAX_VERTICES) -> 
 # numba kernels
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def _galerkin_fine(blocks, rowof, diag, xia, zzs, c_src, c_slot, c_w, out):
-    """out = Pᵀ (blocks + diag(xia I + zzs e_z e_zᵀ)) P from the contribution lists (fine level)."""
-    out[:, :, :] = 0.0
-    for m in range(c_src.shape[0]):
-        k = c_src[m]
-        s = c_slot[m]
-        w = c_w[m]
-        for a in range(3):
-            for b in range(3):
-                out[s, a, b] += w * blocks[k, a, b]
-        i = rowof[k]
-        if diag[i] == k:
-            out[s, 0, 0] += w * xia[i]
-            out[s, 1, 1] += w * xia[i]
-            out[s, 2, 2] += w * (xia[i] + zzs[i])
-
-
-@njit(cache=True)
-def _galerkin(blocks, c_src, c_slot, c_w, out):
-    out[:, :, :] = 0.0
-    for m in range(c_src.shape[0]):
-        k = c_src[m]
-        s = c_slot[m]
-        w = c_w[m]
-        for a in range(3):
-            for b in range(3):
-                out[s, a, b] += w * blocks[k, a, b]
+    """out = Pᵀ (blocks + diag(xia I + zzs e_z e_zᵀ)) P from the contribution lists (sorted by slot)."""
+    m = 0
+    nm = c_src.shape[0]
+    for s in range(out.shape[0]):
+        a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0
+        while m < nm and c_slot[m] == s:
+            k = c_src[m]
+            w = c_w[m]
+            a00 += w * blocks[k, 0, 0]
+            a01 += w * blocks[k, 0, 1]
+            a02 += w * blocks[k, 0, 2]
+            a10 += w * blocks[k, 1, 0]
+            a11 += w * blocks[k, 1, 1]
+            a12 += w * blocks[k, 1, 2]
+            a20 += w * blocks[k, 2, 0]
+            a21 += w * blocks[k, 2, 1]
+            a22 += w * blocks[k, 2, 2]
+            i = rowof[k]
+            if diag[i] == k:
+                a00 += w * xia[i]
+                a11 += w * xia[i]
+                a22 += w * (xia[i] + zzs[i])
+            m += 1
+        out[s, 0, 0] = a00
+        out[s, 0, 1] = a01
+        out[s, 0, 2] = a02
+        out[s, 1, 0] = a10
+        out[s, 1, 1] = a11
+        out[s, 1, 2] = a12
+        out[s, 2, 0] = a20
+        out[s, 2, 1] = a21
+        out[s, 2, 2] = a22
 
 
 @njit(cache=True)
@@ -176,9 +184,41 @@ def _invert_diag(blocks, diag, xia, zzs, dinv):
 
 @njit(cache=True, fastmath=_FM)
 def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
-    """x = (D+L)⁻¹ b (forward block Gauss–Seidel from zero), then res = b − A x = −U x."""
+    """x = (D+U)⁻¹ b (backward block Gauss–Seidel from zero) and res = b − A x = −L x, in one
+    pass over the upper blocks (A symmetric: row i's upper block A_ij is A_jiᵀ of the lower part).
+
+    The backward direction is the pre-smoother because a backward pass over memory was 2–3× slower
+    than a forward one at 40962 vertices on the development VM, and this one reads half the blocks;
+    the post-smoother (the adjoint, :func:`_smooth_up`) is a full forward sweep.
+    """
     n = b.shape[0]
-    for i in range(n):
+    res[:, :] = 0.0
+    for ii in range(n):
+        i = n - 1 - ii
+        s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
+        for k in range(diag[i] + 1, ptr[i + 1]):
+            j = idx[k]
+            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
+            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
+            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
+            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        x0 = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
+        x1 = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
+        x2 = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+        x[i, 0] = x0
+        x[i, 1] = x1
+        x[i, 2] = x2
+        for k in range(diag[i] + 1, ptr[i + 1]):
+            j = idx[k]                                 # res_j -= A_ji x_i = A_ijᵀ x_i
+            res[j, 0] -= blocks[k, 0, 0] * x0 + blocks[k, 1, 0] * x1 + blocks[k, 2, 0] * x2
+            res[j, 1] -= blocks[k, 0, 1] * x0 + blocks[k, 1, 1] * x1 + blocks[k, 2, 1] * x2
+            res[j, 2] -= blocks[k, 0, 2] * x0 + blocks[k, 1, 2] * x1 + blocks[k, 2, 2] * x2
+
+
+@njit(cache=True, fastmath=_FM)
+def _smooth_up(ptr, idx, diag, blocks, xia, zzs, dinv, b, x):
+    """One forward block Gauss–Seidel sweep on A x = b (A = blocks + diag terms, in dinv)."""
+    for i in range(b.shape[0]):
         s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
         for k in range(ptr[i], diag[i]):
             j = idx[k]
@@ -186,32 +226,7 @@ def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
             s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
             s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
             s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        x[i, 0] = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
-        x[i, 1] = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
-        x[i, 2] = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
-    for i in range(n):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
         for k in range(diag[i] + 1, ptr[i + 1]):
-            j = idx[k]
-            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
-            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        res[i, 0] = s0
-        res[i, 1] = s1
-        res[i, 2] = s2
-
-
-@njit(cache=True, fastmath=_FM)
-def _smooth_up(ptr, idx, diag, blocks, xia, zzs, dinv, b, x):
-    """One backward block Gauss–Seidel sweep on A x = b (A = blocks + diag terms, in dinv)."""
-    for i in range(b.shape[0] - 1, -1, -1):
-        s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
-        for k in range(ptr[i], ptr[i + 1]):
-            if k == diag[i]:
-                continue
             j = idx[k]
             w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
             s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
@@ -494,10 +509,25 @@ class MultigridPreconditioner:
         self._rowof = np.ascontiguousarray(np.repeat(np.arange(n), np.diff(operator.ptr)), dtype=np.int64)
         ptr_f, idx_f = operator.ptr, operator.idx
         levels = []
-        for l, par in enumerate(pars):
+        for l in range(len(pars)):
+            par = pars[l]
             n_c = hierarchy.sizes[l + 1]
             ptr_c, idx_c, diag_c, src, slot, w = _contributions(ptr_f, idx_f, par, n_c)
-            levels.append(dict(ptr=ptr_c, idx=idx_c, diag=diag_c, src=src, slot=slot, w=w, n=n_c))
+            if n_c >= RCM_MIN_VERTICES:
+                # cache-friendly order on big coarse levels too: relabel coarse vertices by RCM
+                from scipy.sparse import csr_matrix
+                from scipy.sparse.csgraph import reverse_cuthill_mckee
+                g = csr_matrix((np.ones(idx_c.shape[0]), idx_c, ptr_c), shape=(n_c, n_c))
+                perm = np.asarray(reverse_cuthill_mckee(g, symmetric_mode=True), dtype=np.int64)
+                inv = np.empty_like(perm)
+                inv[perm] = np.arange(n_c)
+                par = np.where(par >= 0, inv[np.maximum(par, 0)], -1)
+                pars[l] = np.ascontiguousarray(par)
+                if l + 1 < len(pars):
+                    pars[l + 1] = np.ascontiguousarray(pars[l + 1][perm])
+                ptr_c, idx_c, diag_c, src, slot, w = _contributions(ptr_f, idx_f, par, n_c)
+            rowof = np.ascontiguousarray(np.repeat(np.arange(ptr_f.shape[0] - 1), np.diff(ptr_f)), dtype=np.int64)
+            levels.append(dict(ptr=ptr_c, idx=idx_c, diag=diag_c, src=src, slot=slot, w=w, n=n_c, rowof=rowof))
             ptr_f, idx_f = ptr_c, idx_c
         self._levels = levels
         sizes = [lv["n"] for lv in levels]
@@ -535,8 +565,9 @@ class MultigridPreconditioner:
                        self.c_blocks[self.bo[0]:self.bo[1]])
         for l in range(1, len(self._levels)):
             lv = self._levels[l]
-            _galerkin(self.c_blocks[self.bo[l - 1]:self.bo[l]], lv["src"], lv["slot"], lv["w"],
-                      self.c_blocks[self.bo[l]:self.bo[l + 1]])
+            _galerkin_fine(self.c_blocks[self.bo[l - 1]:self.bo[l]], lv["rowof"], self._levels[l - 1]["diag"],
+                           self._nz0, self._nz0, lv["src"], lv["slot"], lv["w"],
+                           self.c_blocks[self.bo[l]:self.bo[l + 1]])
         nz = self._nz0
         for l, lv in enumerate(self._levels[:-1]):
             _invert_diag(self.c_blocks[self.bo[l]:self.bo[l + 1]], lv["diag"], nz, nz,
