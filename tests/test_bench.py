@@ -210,9 +210,12 @@ def test_seeded_sphere_is_a_jittered_rotation():
 
 def test_bench_step_viscous_rows_name_their_ordering_and_the_large_level_path(monkeypatch):
     import cellenv.bench.step as bs
-    out = bench_step(levels=(2,), repeats=3, scenes=("viscous", "viscous-natural"), steppers=("explicit",),
+    out = bench_step(levels=(2,), repeats=3, scenes=("viscous", "viscous-ssor", "viscous-natural"), steppers=("explicit",),
                      verbose=False)
     assert out["results"]["viscous-natural"][0]["viscous_ordering"] == "natural"
+    assert out["results"]["viscous-natural"][0]["viscous_preconditioner"] == "ssor"
+    assert out["results"]["viscous-ssor"][0]["viscous_preconditioner"] == "ssor"
+    assert out["results"]["viscous"][0]["viscous_preconditioner"] in ("ssor", "mg")      # the solver's "auto"
     assert out["results"]["viscous"][0]["viscous_ordering"] in ("natural", "rcm")        # the solver's "auto"
     # from LARGE_LEVEL on the viscous dt comes from the friction-only estimate, which is the smaller limit
     monkeypatch.setattr(bs, "LARGE_LEVEL", 2)

@@ -5,7 +5,7 @@ import scipy.sparse as sp
 
 from solver.mesh.mesh import icosphere, periodic_patch
 from solver.mesh.topology import build_topology
-from solver.physics.dissipation import MG_MIN_VERTICES, VelocitySolver, ViscousOperator
+from solver.physics.dissipation import MG_MIN_VERTICES, MG_MIN_VERTICES_XI0, VelocitySolver, ViscousOperator
 from solver.physics.multigrid import MultigridPreconditioner, icosphere_hierarchy
 
 
@@ -58,12 +58,16 @@ def test_no_hierarchy_for_other_topologies():
     assert VelocitySolver(op, preconditioner="auto").preconditioner == "ssor"
     with pytest.raises(ValueError, match="icosphere"):
         VelocitySolver(op, preconditioner="mg")
-    # auto picks the multigrid only from MG_MIN_VERTICES on
-    small = ViscousOperator(icosphere(4).topology, 1.0, 1.0)
-    assert small.n_vertices < MG_MIN_VERTICES
-    assert VelocitySolver(small).preconditioner == "ssor"
-    big = ViscousOperator(icosphere(5).topology, 1.0, 1.0)
-    assert VelocitySolver(big).preconditioner == "mg"
+    # auto picks the multigrid from MG_MIN_VERTICES on, and for xi = 0 from MG_MIN_VERTICES_XI0 on
+    assert VelocitySolver(ViscousOperator(icosphere(3).topology, 1.0, 1.0)).preconditioner == "ssor"
+    m, x, op, a, b = _setup(4, noise=0.0)
+    assert MG_MIN_VERTICES_XI0 <= op.n_vertices < MG_MIN_VERTICES
+    s = VelocitySolver(op)
+    s.solve(b, a, 0.5)
+    assert s.last_preconditioner == "ssor"
+    s.solve(b, a, 0.0, gauge="rigid", positions=x)
+    assert s.last_preconditioner == "mg"
+    assert MG_MIN_VERTICES <= 40962
 
 
 @pytest.mark.parametrize("level", [3, 5])          # 5: the fine level in reverse Cuthill–McKee order

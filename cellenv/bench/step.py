@@ -40,7 +40,7 @@ VARIANTS = {
     "shear": ("shear", dict()),                             # uniform tension + bending + osmotic, shear flow, Lagrangian
 }
 #: bench variant -> (ViscousOperator ordering, VelocitySolver preconditioner) forced on the simulation
-#: (others: the solver's "auto" for both: RCM and the icosphere multigrid from 5000 vertices on)
+#: (others: the solver's "auto" for both: RCM from 5000 vertices on, the icosphere multigrid from 20000 (xi = 0: 2000))
 VISCOUS_SOLVER = {"viscous-natural": ("natural", "ssor"), "viscous-ssor": ("auto", "ssor")}
 #: bench variant -> ViscousOperator ordering (kept for callers of the first round)
 VISCOUS_ORDERING = {k: v[0] for k, v in VISCOUS_SOLVER.items()}
@@ -226,7 +226,7 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
                 r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, **kw)}
                 if sim._viscous is not None:
                     r["viscous_ordering"] = sim._viscous.ordering
-                    r["viscous_preconditioner"] = sim._velocity_solver.preconditioner
+                    r["viscous_preconditioner"] = sim._velocity_solver.last_preconditioner
                 st_rows.append(r)
                 if verbose:
                     iters = (f", CG {r['solve_iterations']}/{r['reference_cg_iterations']} ({r['viscous_ordering']}, {r['viscous_preconditioner']})"

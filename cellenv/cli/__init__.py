@@ -273,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--repeats", type=int, default=200, help="interleaved step pairs per row (default 200)")
     bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "viscous-ssor", "viscous-natural", "shear"],
                     help="friction (migration preset: polarized tension + bending + osmotic, diagonal solve), "
-                         "viscous (the same + eta_s = zeta_s = 1; icosphere multigrid from 5000 vertices), viscous-ssor "
+                         "viscous (the same + eta_s = zeta_s = 1; icosphere multigrid from 20000 vertices), viscous-ssor "
                          "(viscous with the single-level block SSOR solver, side by side), viscous-natural (viscous "
                          "with SSOR and without the reverse Cuthill-McKee vertex order), shear (shear preset)")
     bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")

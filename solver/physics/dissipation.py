@@ -29,9 +29,16 @@ matrix whose per-face block slots are computed once per topology.  Two precondit
 the same 3×3 diagonal blocks of ``xi M + K`` (+ gauge terms):
 
 * ``"jacobi"``: block Jacobi (inverted diagonal blocks), two fused passes per iteration;
-* ``"ssor"`` (default): symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with Eisenstat's
+* ``"ssor"``: symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with Eisenstat's
   trick, so an iteration costs one backward plus one forward sweep (about one matvec).  It
   needs half the iterations of block Jacobi and is 1.4–1.5× faster in wall time for ``xi > 0``.
+* ``"mg"``: a geometric multigrid V-cycle on the icosphere subdivision hierarchy
+  (:mod:`solver.physics.multigrid`: Galerkin coarse operators rebuilt every solve, block
+  Gauss–Seidel smoothing, dense Cholesky on 42 vertices).  Its iteration count does not grow
+  with N (cold: 10 at 2562–40962 vertices for ``xi = 0.5``, against 32–107 for ssor), but one
+  iteration costs about 4 ssor iterations, so ``"auto"`` (default) uses it only from
+  ``MG_MIN_VERTICES`` on (``MG_MIN_VERTICES_XI0`` for ``xi = 0``), on icosphere topologies;
+  remeshed meshes and periodic patches keep ssor.
 
 Measured on the 2-core Xeon dev box, single thread, icosphere radius 10, ``xi = 0.5``,
 ``eta_s = zeta_s = 1``, rtol 1e-10, b = A_i × (random quadratic polynomial of x/R), 40 steps in
@@ -104,8 +111,12 @@ ORDERINGS = ("auto", "natural", "rcm")
 RCM_MIN_VERTICES = 5000
 #: VelocitySolver preconditioners ("auto" picks "mg" or "ssor")
 PRECONDITIONERS = ("auto", "mg", "ssor", "jacobi")
-#: "auto" uses the icosphere multigrid from this many vertices on (README, Performance)
-MG_MIN_VERTICES = 5000
+#: "auto" uses the icosphere multigrid from this many vertices on (README, Performance: at 10242 it
+#: was within a few % of block SSOR in the simulation step, at 40962 1.6-1.7× faster) ...
+MG_MIN_VERTICES = 20000
+#: ... and, for xi = 0 with the rigid gauge (CG with ssor takes 100-800 iterations there), from
+#: this many on (1.7× at 2562, 2.4× at 10242 in the interleaved benchmark)
+MG_MIN_VERTICES_XI0 = 2000
 
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
            "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis"]
@@ -972,7 +983,9 @@ class VelocitySolver:
         ``"mg"``: CG preconditioned by a geometric multigrid V-cycle on the icosphere subdivision
         hierarchy (:mod:`solver.physics.multigrid`; Galerkin coarse operators rebuilt every solve);
         only for icosphere topologies.  ``"auto"`` (default): ``"mg"`` from ``MG_MIN_VERTICES`` on
-        when the hierarchy is there, else ``"ssor"``.
+        when the hierarchy is there, and for ``xi = 0`` with the rigid gauge already from
+        ``MG_MIN_VERTICES_XI0``; else ``"ssor"``.  ``last_preconditioner`` says which one the last
+        solve used.
         ``"jacobi"``: 3×3 block Jacobi (inverted diagonal blocks of ``xi M + K`` + gauge terms).
         ``"ssor"`` (default): symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with the same
         diagonal blocks, applied with Eisenstat's trick (about one matvec per iteration); it
@@ -987,12 +1000,15 @@ class VelocitySolver:
         self.op = operator
         n = operator.n_vertices
         self._mg = None
+        self._mg_auto_xi0_only = False
         if preconditioner in ("auto", "mg"):
             from solver.physics.multigrid import MultigridPreconditioner, icosphere_hierarchy
             hier = icosphere_hierarchy(operator.topology) if (
-                preconditioner == "mg" or n >= MG_MIN_VERTICES) else None
+                preconditioner == "mg" or n >= MG_MIN_VERTICES_XI0) else None
             if hier is not None:
                 self._mg = MultigridPreconditioner(operator, hier)
+                # "auto" below MG_MIN_VERTICES: multigrid only for the (much harder) xi = 0 solves
+                self._mg_auto_xi0_only = preconditioner == "auto" and n < MG_MIN_VERTICES
                 preconditioner = "mg"
             elif preconditioner == "mg":
                 raise ValueError('preconditioner="mg" needs an icosphere topology (its subdivision '
@@ -1062,7 +1078,7 @@ class VelocitySolver:
         op = self.op
         c = self._c
         r, rh, z, p, t, w, qv = self._vec
-        jac = self.preconditioner == "jacobi"
+        jac = self.last_preconditioner == "jacobi"
         _diag_blocks(op.blocks, op.diag_slots, self._xia, zzs, u, alpha, jac,
                      self._dmat, self._dinv, self._dshift)
         if jac:
@@ -1162,7 +1178,9 @@ class VelocitySolver:
             u, zzs, alpha, q = self._gauge_terms(gauge, areas, positions, b)
             rhs = self._b
         self.last_alpha = alpha
-        if self._mg is not None:
+        use_mg = self._mg is not None and not (self._mg_auto_xi0_only and (xi > 0.0 or gauge != "rigid"))
+        self.last_preconditioner = "mg" if use_mg else ("jacobi" if self.preconditioner == "jacobi" else "ssor")
+        if use_mg:
             if xi > 0.0 or gauge != "rigid":
                 pxia = self._xia
             else:
@@ -1187,6 +1205,6 @@ class VelocitySolver:
         res = SolveResult(x, int(it), float(rel), bool(ok))
         if raise_on_failure and not ok:
             raise CGConvergenceError(
-                f"{self.preconditioner}-preconditioned CG did not reach rtol={rtol:g} in {it} "
+                f"{self.last_preconditioner}-preconditioned CG did not reach rtol={rtol:g} in {it} "
                 f"iterations (relative residual {rel:.3e}, xi={xi:g}, gauge={gauge!r})", res)
         return res
