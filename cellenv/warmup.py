@@ -61,6 +61,13 @@ def warm_up(verbose: bool = True) -> float:
             sim.diagnostics()
         sim = solver.Simulation(solver.preset("poiseuille", level=1))
         sim.step(2)
+        # the icosphere multigrid (used from 20000 vertices, or 2000 at xi = 0): one tiny solve
+        from solver.physics.dissipation import VelocitySolver, ViscousOperator
+        m = solver.icosphere(2)
+        op = ViscousOperator(m.topology, 1.0, 1.0)
+        op.assemble_from_vertices(m.vertices)
+        a = op.vertex_areas()
+        VelocitySolver(op, preconditioner="mg").solve(a[:, None] * m.vertices ** 2, a, 0.5)
         import gymnasium as gym
         import cellenv  # noqa: F401  (registers the env)
         for preset in ("fast", "accurate"):

@@ -25,7 +25,7 @@ EXAMPLES = REPO / "examples"
 #: examples tested elsewhere (train_ppo*.py and shape_study.py have their own tests, owned with them)
 TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "shape_study.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
-           "bench_step.py", "bench_env.py", "bench_recording.py", "bench_remesh.py", "readme_figure.py",
+           "bench_step.py", "bench_viscous_mg.py", "bench_env.py", "bench_recording.py", "bench_remesh.py", "readme_figure.py",
            "recording_screenshots.py"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -277,6 +277,13 @@ def test_bench_step_reports_median_per_level(tmp_path):
             assert all(_positive(r["median_ms"]) and r["min_ms"] <= r["median_ms"] <= r["p90_ms"] for r in rows)
             assert rows[1]["growth_from_previous"] == pytest.approx(rows[1]["median_ms"] / rows[0]["median_ms"])
     assert all(r["solve_iterations"] >= 1 for r in res["results"]["viscous"])
+
+
+def test_bench_viscous_mg_compares_the_two_solvers(tmp_path):
+    out = ok(run_example("bench_viscous_mg.py", "--levels", 3, "--steps", 2, cwd=tmp_path))
+    assert "N=   642" in out and "ssor/mg" in out
+    dv = float(out.rsplit("max|dv|/max|v| = ", 1)[1].split()[0])
+    assert dv < 1e-8                                         # same velocities within the solve tolerance
 
 
 def test_bench_env_reports_rates(tmp_path):
