@@ -1003,19 +1003,30 @@ class VelocitySolver:
         self._mg_auto_xi0_only = False
         if preconditioner in ("auto", "mg"):
             from solver.physics.multigrid import MultigridPreconditioner, icosphere_hierarchy
-            hier = icosphere_hierarchy(operator.topology) if (
-                preconditioner == "mg" or n >= MG_MIN_VERTICES_XI0) else None
-            if hier is not None:
-                self._mg = MultigridPreconditioner(operator, hier)
-                # "auto" below MG_MIN_VERTICES: multigrid only for the (much harder) xi = 0 solves
-                self._mg_auto_xi0_only = preconditioner == "auto" and n < MG_MIN_VERTICES
-                preconditioner = "mg"
-            elif preconditioner == "mg":
-                raise ValueError('preconditioner="mg" needs an icosphere topology (its subdivision '
-                                 'hierarchy); this one has none (remeshed or periodic?)')
+            if preconditioner == "mg" or n >= MG_MIN_VERTICES:
+                hier = icosphere_hierarchy(operator.topology)
+                if hier is not None:
+                    self._mg = MultigridPreconditioner(operator, hier)
+                    preconditioner = "mg"
+                elif preconditioner == "mg":
+                    raise ValueError('preconditioner="mg" needs an icosphere topology (its subdivision '
+                                     'hierarchy); this one has none (remeshed or periodic?)')
+                else:
+                    preconditioner = "ssor"
             else:
+                # "auto" below MG_MIN_VERTICES: ssor, and the multigrid only for the much harder
+                # xi = 0 solves from MG_MIN_VERTICES_XI0 on, set up at the first such solve (its
+                # hierarchy and setup cost ~0.1 s at 2562 vertices, too much for every env reset)
+                if n >= MG_MIN_VERTICES_XI0:
+                    def _lazy():
+                        h = icosphere_hierarchy(operator.topology)
+                        return None if h is None else MultigridPreconditioner(operator, h)
+                    self._mg = _lazy
+                    self._mg_auto_xi0_only = True
                 preconditioner = "ssor"
         self.preconditioner = preconditioner
+        #: the preconditioner of the last solve ("auto" below MG_MIN_VERTICES: "mg" only for xi = 0)
+        self.last_preconditioner = preconditioner
         self.n_vertices = n
         self.rtol = float(rtol)
         self.maxiter = int(maxiter) if maxiter is not None else max(200, 3 * n)
@@ -1179,7 +1190,10 @@ class VelocitySolver:
             rhs = self._b
         self.last_alpha = alpha
         use_mg = self._mg is not None and not (self._mg_auto_xi0_only and (xi > 0.0 or gauge != "rigid"))
-        self.last_preconditioner = "mg" if use_mg else ("jacobi" if self.preconditioner == "jacobi" else "ssor")
+        if use_mg and callable(self._mg):
+            self._mg = self._mg()                       # lazy set-up (None: not an icosphere)
+            use_mg = self._mg is not None
+        self.last_preconditioner = "mg" if use_mg else self.preconditioner
         if use_mg:
             if xi > 0.0 or gauge != "rigid":
                 pxia = self._xia
