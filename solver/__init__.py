@@ -11,7 +11,7 @@ Quick start::
     sim.vertices, sim.faces, sim.velocities, sim.diagnostics()
 """
 from solver.errors import (EnergyIncreaseError, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
-                     OscillationError, SolverError, VolumeCollapseError)
+                     OscillationError, RegulatorError, SolverError, VolumeCollapseError)
 from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from solver.stepping.integrate import StabilityWarning
 from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
@@ -23,7 +23,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CallableFlow", "EnergyIncreaseError", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",
-    "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "PolarizedTension", "Scene", "ShearFlow",
+    "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",
     "Simulation", "SolverError", "StabilityWarning", "UniformFlow", "UniformTension", "VertexTension",
     "VolumeCollapseError", "build_mesh", "icosphere", "icosphere_by_edge_length", "periodic_patch", "preset",
 ]

@@ -8,7 +8,8 @@ identical to an uninterrupted one: the scene, the current mesh (positions and fa
 count, dt and its stability estimate and cap, the reference volume and Π₀, the velocity history
 that warm-starts the solves (and the semi-implicit correction's), the adaptive-dt controller's
 memory, the tension field (uniform, polarized or per-vertex), the blow-up monitor's memory, the
-remeshing trigger and step-size tracker, the dt history, and optionally a numpy ``Generator``'s
+remeshing trigger and step-size tracker, the dt history, the regulator's amounts and its diffusion
+limit (``Scene.regulator``; a source callable cannot be saved), and optionally a numpy ``Generator``'s
 state (an RL or jitter RNG that drives the run).
 
 Format: ``numpy.savez`` arrays plus one JSON metadata string (``format``: ``cellenv-checkpoint``,
@@ -74,6 +75,10 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     if isinstance(sim.flow, CallableFlow) or type(sim.flow) is not type(sim._make_flow(None)):
         raise CheckpointError(f"cannot checkpoint a simulation with a flow of its own ({type(sim.flow).__name__}): "
                               f"allowed is the scene's flow (Scene.flow = none, uniform, shear)")
+    reg = sim._regulator
+    if reg is not None and reg.source is not None:
+        raise CheckpointError("cannot checkpoint a simulation with a regulator source (a Python callable): "
+                              "allowed is set_regulator_source(None)")
     arrays = {"vertices": np.asarray(sim._x, dtype=np.float64),
               "faces": np.asarray(sim.mesh.faces, dtype=np.int64),
               "dt_history": sim.dt_history}
@@ -81,6 +86,8 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     optional = {"v_prev": sim._v_prev, "v_prev2": sim._v_prev2, "w_prev": sim._w_prev,
                 "stab_x": None if stab is None else stab._x,
                 "stab_x_prev": None if stab is None else stab._x_prev}
+    if reg is not None:
+        optional["regulator_amount"] = reg.n
     for k, v in optional.items():
         if v is not None:
             arrays[k] = np.asarray(v, dtype=np.float64)
@@ -91,7 +98,8 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         "time": sim.time, "step_count": sim.step_count, "dt": sim.dt, "dt_stability": sim.dt_stability,
         "dt_max": sim._dt_max, "dt_prev": sim._dt_prev, "length_scale": sim._length_scale,
         "v_ref": sim.v_ref, "pi0": sim.pi0,
-        "tension": _tension_state(sim.tension, arrays),
+        "tension": None if reg is not None else _tension_state(sim.tension, arrays),
+        "dt_regulator": sim.dt_regulator,
         "tension_on": bool(sim.force_model.tension_on),
         "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
                                              "last_energy": mon._last_energy},
@@ -152,9 +160,9 @@ def read(path):
 def constructor_arguments(meta, arrays) -> dict:
     """Keyword arguments of ``Simulation(...)`` that rebuild the saved run's scene, mesh and tension."""
     scene = Scene(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["scene"].items()})
-    tension = _make_tension(meta["tension"], arrays)
+    tension = None if scene.regulator else _make_tension(meta["tension"], arrays)
     restore = {k: meta[k] for k in ("length_scale", "v_ref", "pi0", "dt_stability", "dt", "dt_max", "l_d")}
-    override = meta["tension_on"] and not scene.has_tension      # a tension passed to Simulation(...)
+    override = meta["tension_on"] and not scene.has_tension and not scene.regulator      # a tension passed to Simulation(...)
     return dict(scene=scene, mesh=(np.array(arrays["vertices"]), np.array(arrays["faces"])),
                 tension=tension if override else None, check_stability=False, _restore=restore)
 
@@ -162,7 +170,11 @@ def constructor_arguments(meta, arrays) -> dict:
 def restore_state(sim, meta, arrays) -> None:
     """Put the saved time, step history, warm starts and controller memories into ``sim``, a
     simulation built from :func:`constructor_arguments`."""
-    sim.tension = _make_tension(meta["tension"], arrays)
+    if sim._regulator is not None:
+        sim._regulator.set_amounts(np.array(arrays["regulator_amount"]), sim._A)
+        sim.dt_regulator = meta["dt_regulator"]
+    else:
+        sim.tension = _make_tension(meta["tension"], arrays)
     sim.time, sim.step_count = meta["time"], meta["step_count"]
     sim._dt_prev = meta["dt_prev"]
     sim._v_prev = _optional(arrays, "v_prev")

@@ -50,7 +50,8 @@ def compute(sim) -> dict:
     centroid for a periodic patch), angular_velocity, max_speed, net_friction_force and
     net_friction_torque (Σ ξA_i(v_i − u_e), Σ ξA_i x_i × (v_i − u_e); zero to round-off),
     solve_iterations, dt (the current step [τ]; the whole history is ``sim.dt_history``), stepper,
-    stabilizer_iterations (semi-implicit CG), and the mesh-quality figures of :func:`mesh_quality`.
+    stabilizer_iterations (semi-implicit CG), regulator_total / _min / _max (∫c dA, min and max c;
+    only with ``Scene.regulator``), and the mesh-quality figures of :func:`mesh_quality`.
     """
     v = sim.velocities
     x = np.asarray(sim.vertices)
@@ -76,5 +77,9 @@ def compute(sim) -> dict:
         "dt": float(sim.dt), "stepper": s.stepper,
         "stabilizer_iterations": sim._stabilizer.last_iterations if sim._stabilizer is not None else 0,
     }
+    reg = sim._regulator
+    if reg is not None:
+        out.update(regulator_total=float(reg.n.sum()), regulator_min=float(reg.c.min()),
+                   regulator_max=float(reg.c.max()))
     out.update(mesh_quality(sim))
     return out

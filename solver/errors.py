@@ -78,3 +78,9 @@ class LinearSolveError(SolverError):
     """The sparse velocity solve did not converge."""
 
     reason = "linear_solve"
+
+
+class RegulatorError(SolverError):
+    """The regulator concentration became negative or non-finite (solver/physics/regulator.py)."""
+
+    reason = "regulator"

@@ -55,6 +55,13 @@ remesh_every 0       remesh every k steps; 0 → when the accumulated non-rigid 
                      displacement reaches remesh_displacement · l_d
 remesh_displacement 0.1  trigger fraction of l_d (used when remesh_every = 0)
 remesh_min_angle 20  quality floor [deg]: faces with a smaller angle are fixed regardless of λ
+regulator   False    membrane-bound regulator c (solver/physics/regulator.py, sphere only): tension
+                     Γ = Γ₀ + Γ_a tanh(c − 1), c carried by the flow; False runs none of its code
+regulator_diffusion 1  D [l²/τ]
+regulator_turnover 0   k [1/τ]: relaxation of c towards 1
+regulator_gain 0     Γ_a [Γ₀]: dΓ/dc at c = 1; |Γ_a| < Γ₀ keeps Γ > 0
+regulator_noise 0.01  RMS of the seeded smooth (l = 1, 2) random initial perturbation of c = 1
+regulator_seed 0     seed of that perturbation
 ==========  =======  =================================================================
 """
 from __future__ import annotations
@@ -146,6 +153,12 @@ class Scene:
     remesh_every: int = 0
     remesh_displacement: float = 0.1
     remesh_min_angle: float = 20.0
+    regulator: bool = False
+    regulator_diffusion: float = 1.0
+    regulator_turnover: float = 0.0
+    regulator_gain: float = 0.0
+    regulator_noise: float = 0.01
+    regulator_seed: int = 0
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -214,7 +227,30 @@ class Scene:
                              f"(0: displacement trigger)")
         _finite("remesh_displacement", self.remesh_displacement, 0, 1, lo_open=True)
         _finite("remesh_min_angle", self.remesh_min_angle, 0, 40)
+        self._check_regulator()
         self._check_combinations()
+
+    def _check_regulator(self):
+        if not isinstance(self.regulator, bool):
+            raise ValueError(f"Scene.regulator = {self.regulator!r} is invalid: allowed is True or False")
+        _finite("regulator_diffusion", self.regulator_diffusion, 0)
+        _finite("regulator_turnover", self.regulator_turnover, 0)
+        _finite("regulator_noise", self.regulator_noise, 0, 1, hi_open=True)
+        if (not isinstance(self.regulator_seed, int) or isinstance(self.regulator_seed, bool)
+                or self.regulator_seed < 0):
+            raise ValueError(f"Scene.regulator_seed = {self.regulator_seed!r} is invalid: allowed is an integer >= 0")
+        _finite("regulator_gain", self.regulator_gain)
+        if not self.regulator:
+            return
+        if abs(self.regulator_gain) >= self.gamma0:
+            raise ValueError(f"Scene.regulator_gain = {self.regulator_gain!r} is invalid: allowed is |Γ_a| < "
+                             f"gamma0 ({self.gamma0:g}), which keeps Γ = Γ₀ + Γ_a tanh(c − 1) > 0")
+        if self.geometry != "sphere":
+            raise ValueError(f"Scene.regulator = True is invalid for geometry {self.geometry!r}: allowed is "
+                             f"geometry 'sphere'")
+        if self.gamma1 != 0:
+            raise ValueError(f"Scene.gamma1 = {self.gamma1!r} is invalid with regulator = True: allowed is 0 "
+                             f"(the regulator sets the tension pattern)")
 
     def _check_combinations(self):
         if self.xi == 0 and not self.has_viscosity:
@@ -293,6 +329,8 @@ class Scene:
             out.append(f"adaptive_dt_{self.dt_control}")
         if self.remesh:
             out.append("remesh")
+        if self.regulator:
+            out.append("regulator")
         return tuple(out)
 
     def replace(self, **changes) -> "Scene":

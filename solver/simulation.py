@@ -37,7 +37,7 @@ import numpy as np
 
 from solver import checkpoint
 from solver.mesh import geometry as geo
-from solver.errors import LinearSolveError, MeshError, NonFiniteError
+from solver.errors import LinearSolveError, MeshError, NonFiniteError, RegulatorError
 from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from solver.stepping.integrate import BlowupMonitor, StabilityWarning, explicit_stability_limit
 from solver.mesh.mesh import Mesh, icosphere, periodic_patch
@@ -77,13 +77,17 @@ class Simulation:
         if ``scene.dt`` exceeds it.
     detect_blowup : bool
         Run the per-step failure checks (cheap; on by default).
+    regulator : array (N,), optional
+        Initial regulator concentration c per vertex (needs ``scene.regulator``); default: 1 plus
+        the scene's seeded smooth noise (:func:`solver.physics.regulator.smooth_noise`).
 
     To save a run and continue it later (bitwise identical), see :mod:`solver.checkpoint`
     (:meth:`save_checkpoint`, :meth:`from_checkpoint`).
     """
 
     def __init__(self, scene: Scene, mesh=None, *, tension=None, flow=None,
-                 check_stability: bool = True, detect_blowup: bool = True, _restore: dict | None = None):
+                 check_stability: bool = True, detect_blowup: bool = True, regulator=None,
+                 _restore: dict | None = None):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene must be a solver.Scene, got {type(scene).__name__}")
         self.scene = scene
@@ -125,10 +129,18 @@ class Simulation:
         body = CounterflowSlabs(scene.body_force, scene.box[1]) if scene.body_force else None
         self.force_model = ForceModel(self.topology, kappa=scene.kappa, pi0=self.pi0, v_ref=self.v_ref,
                                       tension_on=scene.has_tension or tension is not None, body_force=body)
+        user_tension = tension
         if tension is None:
             tension = (PolarizedTension(scene.gamma0, scene.gamma1, scene.polarity) if scene.gamma1
                        else UniformTension(scene.gamma0))
         self.tension = tension
+        self._regulator = None
+        if scene.regulator:
+            self._regulator = self._make_regulator(regulator, user_tension)
+            self.tension = self._regulator
+        elif regulator is not None:
+            raise ValueError("Simulation(regulator=...) is invalid with Scene.regulator = False: allowed is "
+                             "regulator=None, or a scene with regulator=True")
         self.flow = self._make_flow(flow)
 
         # dissipation ------------------------------------------------------------------------
@@ -169,6 +181,15 @@ class Simulation:
                     f"Scene.dt = {scene.dt:g} exceeds the explicit stability estimate "
                     f"{self.dt_stability:.4g} of this mesh; expect period-2 flicker and a blow-up "
                     f"(use dt <= {0.8 * self.dt_stability:.3g})", StabilityWarning, stacklevel=2)
+        self.dt_regulator = None
+        if self._regulator is not None:
+            self.dt_regulator = self._regulator.stability_limit(self._x, self.mesh.faces, self._A)
+            if _restore is None:
+                if scene.dt is not None and self.dt > self.dt_regulator:
+                    warnings.warn(f"Scene.dt = {scene.dt:g} exceeds the regulator's explicit diffusion limit "
+                                  f"{self.dt_regulator:.4g}; the step is capped at dt_safety × that limit",
+                                  StabilityWarning, stacklevel=2)
+                self.dt = min(self.dt, scene.dt_safety * self.dt_regulator)
         self._stabilizer = self._make_stabilizer() if semi else None
         self._dt_max = self.dt if _restore is None else _restore["dt_max"]   # adaptive dt stays below the first step
         if _restore is None and scene.dt_control != "fixed" and not semi and np.isfinite(self.dt_stability):
@@ -195,6 +216,17 @@ class Simulation:
         self._mesh_velocity = np.empty((n, 3))
         self._dbl = np.empty(nf)                 # |N_T| of the current geometry (face_pass)
         self._vsum = np.empty((n, 3))            # Σ_{T∋i} N_T of the current geometry (ALE normals)
+
+    def _make_regulator(self, c, tension):
+        from solver.physics.regulator import Regulator, smooth_noise
+        s = self.scene
+        if tension is not None:
+            raise ValueError("Simulation(tension=...) is invalid with Scene.regulator = True: the regulator "
+                             "sets the tension; allowed is tension=None")
+        if c is None:
+            c = 1.0 + smooth_noise(self._x, self._geom["centroid"], s.regulator_noise, s.regulator_seed)
+        return Regulator(c, self._A, gamma0=s.gamma0, gain=s.regulator_gain, diffusion=s.regulator_diffusion,
+                         turnover=s.regulator_turnover)
 
     def _make_stabilizer(self):
         from solver.stepping.semi_implicit import NormalStabilizer
@@ -281,8 +313,32 @@ class Simulation:
         self._velocity()
         return self._energies
 
+    @property
+    def regulator(self) -> np.ndarray | None:
+        """Regulator concentration c_i (N,) of the current state (a copy); None without a regulator."""
+        return None if self._regulator is None else self._regulator.c.copy()
+
+    @property
+    def regulator_amount(self) -> float:
+        """Total regulator amount Σ_i c_i A_i = ∫ c dA [l²]."""
+        if self._regulator is None:
+            raise ValueError("regulator_amount is undefined with Scene.regulator = False")
+        return float(self._regulator.n.sum())
+
+    def set_regulator_source(self, source) -> None:
+        """Set the source s(x, t) [1/τ] of the regulator: ``source(positions (N, 3), time) -> (N,)``
+        per-area rates (a scalar is broadcast), or None for none.  Frozen over each step."""
+        if self._regulator is None:
+            raise ValueError("set_regulator_source needs Scene.regulator = True")
+        if source is not None and not callable(source):
+            raise ValueError(f"regulator source must be a callable (positions, time) -> (N,) or None, "
+                             f"got {type(source).__name__}")
+        self._regulator.source = source
+
     def set_tension(self, tension) -> None:
         """Replace the tension field (e.g. a controller's new pattern); takes effect now."""
+        if self._regulator is not None:
+            raise ValueError("set_tension is invalid with Scene.regulator = True: the regulator sets the tension")
         self.tension = tension
         self._v = None
         if self.monitor is not None:
@@ -365,6 +421,8 @@ class Simulation:
                 w = v_step
                 self._x += dt * v_step
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
+            if self._regulator is not None:
+                self._advance_regulator(x_old, None if w is v_step else v_step - w, dt)
             if mon is not None:
                 try:
                     ef = self.topology.edge_faces
@@ -374,6 +432,8 @@ class Simulation:
                                        not self.mesh.is_periodic, self.step_count, self.time, self._short_diag,
                                        fold=(c, int(ef[e, 0]), int(ef[e, 1])))
                 except Exception:
+                    if self._regulator is not None:
+                        self._regulator.n, self._regulator.c = self._regulator_prev
                     self._x[:] = x_old            # keep the last valid state
                     self._normals_prev, self._normals = self._normals, self._normals_prev
                     self._geometry(self._x, self._A, self._normals, check_flips=False)
@@ -390,6 +450,24 @@ class Simulation:
             self.step_count += 1
             if self._remesh_trigger is not None and self._remesh_trigger.advance(self._x, w, self._A, dt):
                 self.remesh()
+
+    def _advance_regulator(self, x_old, u, dt):
+        """The regulator's step (:meth:`Regulator.advance`), then the check that c stays finite and ≥ 0;
+        on failure the old positions and field are put back and :class:`RegulatorError` is raised."""
+        reg = self._regulator
+        self._regulator_prev = (reg.n, reg.c)
+        reg.advance(x_old, self.mesh.faces, u, dt, self._A, self.time)
+        c = reg.c
+        if not (np.isfinite(c).all() and c.min() >= 0.0):
+            bad = int(np.flatnonzero(~(np.isfinite(c) & (c >= 0)))[0])
+            value = float(c[bad])
+            reg.n, reg.c = self._regulator_prev
+            self._x[:] = x_old
+            self._normals_prev, self._normals = self._normals, self._normals_prev
+            self._geometry(self._x, self._A, self._normals, check_flips=False)
+            raise RegulatorError(f"regulator concentration of vertex {bad} became {value!r} (allowed: finite, "
+                                 f">= 0); dt {dt:.4g} vs the diffusion limit {self.dt_regulator:.4g}",
+                                 step=self.step_count, time=self.time, diagnostics=self._short_diag())
 
     def _semi_implicit_velocity(self, v, dt):
         """Step velocity of the linearly implicit scheme (:mod:`solver.stepping.semi_implicit`)."""
@@ -417,6 +495,8 @@ class Simulation:
         cap = self._dt_max
         if s.stepper == "explicit" and self.dt_stability is not None and np.isfinite(self.dt_stability):
             cap = min(cap, s.dt_safety * self.dt_stability)
+        if self.dt_regulator is not None:
+            cap = min(cap, s.dt_safety * self.dt_regulator)
         w = self._w_prev if self._w_prev is not None else v
         wmax = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
         dt = cap if wmax == 0 else min(cap, s.dt_displacement * ell / wmax)
@@ -529,6 +609,8 @@ class Simulation:
         tension = self.tension
 
         def gamma_fn(X, faces, fields, c):
+            if vertex_col is not None and self._regulator is not None:
+                return self._regulator.tension_of(fields[:, vertex_col]), None
             if vertex_col is not None:
                 return np.ascontiguousarray(fields[:, vertex_col]), None
             out = np.empty(X.shape[0])
@@ -560,6 +642,9 @@ class Simulation:
             k = 3
         if isinstance(self.tension, VertexTension):
             cols.append(self.tension.values[:, None])
+            vcol = k
+        elif self._regulator is not None:
+            cols.append(self._regulator.c[:, None])
             vcol = k
         fields = np.hstack(cols) if cols else None
         res = self._remesher.run(self._x, self.faces, self.topology, self._remesh_gamma(vcol), fields,
@@ -614,15 +699,30 @@ class Simulation:
             self._v_prev = np.ascontiguousarray(fields[:, :3])
         self._v_prev2 = None
         self._w_prev = None                       # the error controller restarts on the new mesh
-        if vertex_col is not None:
-            self.tension = VertexTension(fields[:, vertex_col].copy())
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
+        if self._regulator is not None:
+            self._remap_regulator(fields[:, vertex_col])
+        elif vertex_col is not None:
+            self.tension = VertexTension(fields[:, vertex_col].copy())
         self._v = None
         self._length_scale = res.report.quality["edge_length_mean"]
         if self.monitor is not None:
             self.monitor.reset()
         if self._dt_tracker is not None and res.report.topology_changed:
             self._refresh_dt()
+
+    def _remap_regulator(self, c):
+        """The regulator on the remeshed vertices: c as interpolated by the remesh operations, then
+        one factor on every amount so that Σ n_i equals the total before the pass (to round-off)."""
+        reg = self._regulator
+        total = reg.n.sum()
+        n = c * self._A
+        got = n.sum()
+        if got > 0:
+            n *= total / got
+        reg.set_amounts(n, self._A)
+        self.dt_regulator = reg.stability_limit(self._x, self.mesh.faces, self._A)
+        self.dt = min(self.dt, self.scene.dt_safety * self.dt_regulator)
 
     def _refresh_dt(self):
         tr = self._dt_tracker
@@ -634,6 +734,8 @@ class Simulation:
             self.dt_stability = tr.estimate(omega)
         factor = SEMI_IMPLICIT_DT_FACTOR if self._stabilizer is not None else 1.0
         self.dt = factor * self.scene.dt_safety * self.dt_stability
+        if self.dt_regulator is not None:
+            self.dt = min(self.dt, self.scene.dt_safety * self.dt_regulator)
         self._dt_max = self.dt
 
     # -- checkpoints -----------------------------------------------------------------------------

@@ -75,3 +75,67 @@ def observed_order(h: np.ndarray, err: np.ndarray) -> np.ndarray:
     h = np.asarray(h, dtype=np.float64)
     err = np.abs(np.asarray(err, dtype=np.float64))
     return np.log(err[:-1] / err[1:]) / np.log(h[:-1] / h[1:])
+
+
+# -- the membrane-bound regulator (docs/theory/regulator.md) -------------------------------------------
+
+def regulator_growth_rate_l1(gain: float, diffusion: float, turnover: float, xi: float, radius: float,
+                             zeta_s: float = 0.0) -> float:
+    """Linear growth rate σ₁ [1/τ] of the l = 1 (polarity) mode of c about c = 1 on a sphere
+    (docs/theory/regulator.md §2): σ₁ = 6Γ_a/(ξR² + 6ζ_s) − 2D/R² − k.
+
+    Independent of Γ₀, κ and η_s: the l = 1 flow is a rigid translation plus a gradient flow with no
+    shear.  The 6 is 2 (tangential Marangoni flow, ∇_s·v_t) + 4 (dilution 2H v_n of the normal part).
+    """
+    denom = xi * radius ** 2 + 6.0 * zeta_s
+    if denom == 0:
+        raise ValueError("σ₁ undefined for xi = 0 and zeta_s = 0")
+    return 6.0 * gain / denom - 2.0 * diffusion / radius ** 2 - turnover
+
+
+def regulator_threshold(diffusion: float, turnover: float, xi: float, radius: float, zeta_s: float = 0.0) -> float:
+    """Gain Γ_a* [Γ₀] where σ₁ changes sign: (2D/R² + k)(ξR² + 6ζ_s)/6."""
+    return (2.0 * diffusion / radius ** 2 + turnover) * (xi * radius ** 2 + 6.0 * zeta_s) / 6.0
+
+
+def regulator_mode_matrix(l: int, gain: float, diffusion: float, turnover: float, xi: float, radius: float,
+                          gamma0: float, kappa: float, eta_s: float = 0.0, zeta_s: float = 0.0) -> np.ndarray:
+    """Linear dynamics d/dt (ε, u) = J (ε, u) of a mode δc = ε Y_lm, normal displacement u Y_lm (l ≥ 1).
+
+    The velocity v_n = a Y, v_t = R b ∇_s Y minimises the Rayleighian (docs/theory/regulator.md §2):
+
+        (ξR² + 4ζ_s) a − 2Lζ_s b = −2Γ_a R ε − E_l R² u,
+        −2ζ_s a + (ξR² + η_s(L − 2) + Lζ_s) b = Γ_a R ε,       L = l(l + 1),
+
+    with the shape stiffness E_l = (l − 1)(l + 2)(Γ₀ + κL/R²)/R²; then u̇ = a and
+    ε̇ = −(2a − Lb)/R − (DL/R² + k) ε.  For l = 1, E_1 = 0 and u is a rigid translation.
+    """
+    L = l * (l + 1)
+    R = radius
+    E = (l - 1) * (l + 2) * (gamma0 + kappa * L / R ** 2) / R ** 2
+    M = np.array([[xi * R ** 2 + 4.0 * zeta_s, -2.0 * L * zeta_s],
+                  [-2.0 * zeta_s, xi * R ** 2 + eta_s * (L - 2) + L * zeta_s]])
+    # columns: response (a, b) to ε = 1 and to u = 1
+    rhs = np.array([[-2.0 * gain * R, -E * R ** 2], [gain * R, 0.0]])
+    ab = np.linalg.solve(M, rhs)
+    div = 2.0 * ab[0] - L * ab[1]                  # R ∇_s·v per unit ε and per unit u
+    J = np.empty((2, 2))
+    J[0] = -div / R
+    J[0, 0] -= diffusion * L / R ** 2 + turnover
+    J[1] = ab[0]
+    return J
+
+
+def regulator_growth_rate(l: int, gain: float, diffusion: float, turnover: float, xi: float, radius: float,
+                          gamma0: float, kappa: float, eta_s: float = 0.0, zeta_s: float = 0.0) -> float:
+    """Largest real part of the eigenvalues of :func:`regulator_mode_matrix` [1/τ] (l ≥ 2: c and shape
+    coupled); l = 1 gives :func:`regulator_growth_rate_l1`."""
+    if l == 1:
+        return regulator_growth_rate_l1(gain, diffusion, turnover, xi, radius, zeta_s)
+    J = regulator_mode_matrix(l, gain, diffusion, turnover, xi, radius, gamma0, kappa, eta_s, zeta_s)
+    return float(np.linalg.eigvals(J).real.max())
+
+
+def regulator_diffusion_rate(l: int, diffusion: float, radius: float) -> float:
+    """Decay rate D l(l + 1)/R² [1/τ] of a Y_lm pattern of c on a fixed sphere."""
+    return diffusion * l * (l + 1) / radius ** 2
