@@ -242,12 +242,12 @@ class Scene:
         _finite("regulator_gain", self.regulator_gain)
         if not self.regulator:
             return
-        if abs(self.regulator_gain) >= self.gamma0:
-            raise ValueError(f"Scene.regulator_gain = {self.regulator_gain!r} is invalid: allowed is |Γ_a| < "
-                             f"gamma0 ({self.gamma0:g}), which keeps Γ = Γ₀ + Γ_a tanh(c − 1) > 0")
         if self.geometry != "sphere":
             raise ValueError(f"Scene.regulator = True is invalid for geometry {self.geometry!r}: allowed is "
                              f"geometry 'sphere'")
+        if abs(self.regulator_gain) >= self.gamma0:
+            raise ValueError(f"Scene.regulator_gain = {self.regulator_gain!r} is invalid: allowed is |Γ_a| < "
+                             f"gamma0 ({self.gamma0:g}), which keeps Γ = Γ₀ + Γ_a tanh(c − 1) > 0")
         if self.gamma1 != 0:
             raise ValueError(f"Scene.gamma1 = {self.gamma1!r} is invalid with regulator = True: allowed is 0 "
                              f"(the regulator sets the tension pattern)")

@@ -165,7 +165,7 @@ class Regulator:
                              f"got shape {c.shape}")
         if not np.isfinite(c).all() or (c < 0).any():
             bad = int(np.flatnonzero(~(np.isfinite(c) & (c >= 0)))[0])
-            raise ValueError(f"regulator[{bad}] = {c[bad]!r} is invalid: allowed is a finite concentration >= 0")
+            raise ValueError(f"regulator[{bad}] = {float(c[bad])!r} is invalid: allowed is a finite concentration >= 0")
         self.gamma0 = float(gamma0)
         self.gain = float(gain)
         self.diffusion = float(diffusion)
