@@ -404,6 +404,14 @@ def _presets() -> dict[str, Scene]:
             name="shear", radius=10.0, level=3, gamma0=1.0, kappa=1.0, xi=0.5, flow="shear", shear_rate=0.0017,
             description="The paper's A2 cell in simple shear u_e = (q z, 0, 0) with q small enough that the "
                         "cell keeps its shape; angular velocity (0, q/2, 0) (docs/theory/model.md §4c)."),
+        "self-polarization": Scene(
+            name="self-polarization", radius=10.0, level=3, gamma0=1.0, kappa=1.0, xi=0.5, mesh_motion="ale",
+            regulator=True, regulator_diffusion=2.0, regulator_turnover=0.02, regulator_gain=0.8,
+            regulator_noise=0.05, duration=400.0,
+            description="A cell that polarizes by itself: a membrane-bound regulator c raises the tension "
+                        "(Γ = Γ₀ + Γ_a tanh(c − 1)) and is carried by the flow it drives; Γ_a = 0.8 is 1.6× the "
+                        "threshold Γ_a* = (2D/R² + k)ξR²/6 = 0.5 (docs/theory/regulator.md §2). From 5 % "
+                        "noise it polarizes in ~150 τ and migrates at a steady ≈ 0.18 l/τ."),
     }
 
 

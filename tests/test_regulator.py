@@ -225,3 +225,33 @@ def test_initial_noise_is_seeded_smooth_and_of_the_requested_rms():
     c = Simulation(s.replace(regulator_seed=1)).regulator
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     assert np.sqrt(np.mean((a - 1) ** 2)) == pytest.approx(0.05, rel=1e-12)
+
+
+# -- preset and recording --------------------------------------------------------------------------------
+
+def test_self_polarization_preset_is_above_threshold():
+    s = solver.preset("self-polarization")
+    assert s.regulator and "regulator" in s.terms
+    g_star = analytic.regulator_threshold(s.regulator_diffusion, s.regulator_turnover, s.xi, s.radius, s.zeta_s)
+    assert s.regulator_gain > g_star
+    # and below the friction-only well-posedness bound Γ_a < ξD (docs/theory/regulator.md §2)
+    assert s.regulator_gain < s.xi * s.regulator_diffusion
+    assert max(analytic.regulator_growth_rate(l, s.regulator_gain, s.regulator_diffusion, s.regulator_turnover,
+                                              s.xi, s.radius, s.gamma0, s.kappa) for l in range(2, 12)) < 0
+
+
+def test_recordings_carry_the_field_bitwise(tmp_path):
+    from cellenv.recording import Recorder, RecordingObserver, load_trajectory
+    sim = Simulation(solver.preset("self-polarization"))
+    rec = Recorder(mcap=tmp_path / "run.mcap", scene=sim.scene)
+    seen = []
+
+    def observe(s):
+        RecordingObserver(rec)(s)
+        seen.append(s.regulator)
+    sim.run(steps=6, observer=observe, every=3)
+    rec.close()
+    t = load_trajectory(tmp_path / "run.mcap")
+    assert len(t.regulator) == len(seen) == 3
+    for a, b in zip(t.regulator, seen):
+        assert a.dtype == np.float64 and np.array_equal(a, b)

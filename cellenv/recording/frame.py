@@ -15,7 +15,8 @@ class Frame:
     the first frame of each topology (``topology_id`` counts topology changes; a frame whose
     ``faces`` is None reuses the last one); ``tension`` (N,), ``velocities`` (N, 3),
     ``centroid`` (3,), ``action`` (any shape, stored as float64), ``reward`` and
-    ``diagnostics`` (a JSON-able dict) are optional.
+    ``diagnostics`` (a JSON-able dict) are optional, and so is ``regulator`` (N,) float64, the
+    membrane regulator concentration c of a ``Scene.regulator`` run.
     """
 
     time: float
@@ -30,6 +31,7 @@ class Frame:
     diagnostics: dict = field(default_factory=dict)
     index: int = 0
     topology_id: int = 0
+    regulator: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:

@@ -46,6 +46,7 @@ class Trajectory:
     summary: dict = field(default_factory=dict)   # written on close (frames, failure); {} if killed
     recovered: bool = False                       # read from a torn file
     frame_index: np.ndarray | None = None
+    regulator: list = field(default_factory=list)  # T arrays (N_t,) or None (Scene.regulator runs; rrd: all None)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -255,7 +256,8 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         action=[fr.action for fr in frames],
         reward=np.array([math.nan if fr.reward is None else fr.reward for fr in frames], dtype=float),
         diagnostics=[fr.diagnostics for fr in frames], topology_id=np.array([fr.topology_id for fr in frames]),
-        frame_index=np.array([fr.index for fr in frames], dtype=np.int64))
+        frame_index=np.array([fr.index for fr in frames], dtype=np.int64),
+        regulator=[fr.regulator for fr in frames])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -366,4 +368,5 @@ def _load_rrd(p: Path) -> Trajectory:
                       vertices=out["vertices"], faces=out["faces"], tension=out["tension"],
                       velocities=[None] * len(order), centroid=np.array(out["centroid"]).reshape(-1, 3),
                       action=out["action"], reward=np.array(out["reward"], dtype=float), diagnostics=out["diag"],
-                      topology_id=np.array(topo), frame_index=np.array(order, dtype=np.int64))
+                      topology_id=np.array(topo), frame_index=np.array(order, dtype=np.int64),
+                      regulator=[None] * len(order))

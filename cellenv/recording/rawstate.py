@@ -16,6 +16,7 @@ Fields (proto3)::
     repeated double  action = 11;      repeated fixed32 action_shape = 12;
     double  reward = 13;           bool has_reward = 14;
     string  diagnostics_json = 15; // a JSON object
+    repeated double  regulator = 16;   // N: regulator concentration c (Scene.regulator runs only)
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ _FIELDS = [  # name, number, type, repeated
     ("vertices", 6, "double", True), ("faces", 7, "fixed32", True), ("tension", 8, "double", True),
     ("velocities", 9, "double", True), ("centroid", 10, "double", True), ("action", 11, "double", True),
     ("action_shape", 12, "fixed32", True), ("reward", 13, "double", False), ("has_reward", 14, "bool", False),
-    ("diagnostics_json", 15, "string", False),
+    ("diagnostics_json", 15, "string", False), ("regulator", 16, "double", True),
 ]
 
 
@@ -87,6 +88,8 @@ def encode(frame: Frame, *, include_faces: bool) -> list:
         _packed(8, frame.tension, parts)
     if frame.velocities is not None:
         _packed(9, frame.velocities, parts)
+    if frame.regulator is not None:
+        _packed(16, frame.regulator, parts)
     tail = []
     if frame.centroid is not None:
         tail.append(pw.field_len(10, np.asarray(frame.centroid, "<f8").tobytes()))
@@ -157,6 +160,9 @@ def decode(buf) -> Frame:
         if vel.size != 3 * n:
             raise pw.WireError(f"{vel.size} velocity components for {n} vertices")
         vel = vel.reshape(n, 3)
+    regulator = array(16, "<f8")
+    if regulator is not None and regulator.size != n:
+        raise pw.WireError(f"{regulator.size} regulator values for {n} vertices")
     centroid = array(10, "<f8")
     action = array(11, "<f8")
     shape = array(12, "<u4")
@@ -180,4 +186,5 @@ def decode(buf) -> Frame:
             raise pw.WireError("diagnostics_json is not a JSON object")
     return Frame(time=scalar(1, "double", 0.0), step=scalar(2, "int64", 0), vertices=x, faces=faces,
                  tension=tension, velocities=vel, centroid=centroid, action=action, reward=reward,
-                 diagnostics=diagnostics, index=scalar(3, "uint", 0), topology_id=scalar(5, "uint", 0))
+                 diagnostics=diagnostics, index=scalar(3, "uint", 0), topology_id=scalar(5, "uint", 0),
+                 regulator=regulator)

@@ -158,7 +158,7 @@ class Recorder:
     # -- recording ---------------------------------------------------------------------------
     def record(self, *, time: float, step: int, vertices, faces, tension=None, velocities=None,
                centroid=None, action=None, reward=None, diagnostics: dict | None = None,
-               force: bool = False) -> bool:
+               force: bool = False, regulator=None) -> bool:
         """Record one frame (or skip it, by the stride); returns whether it was recorded.
 
         ``force=True`` records it whatever the stride (e.g. the last frame of an episode).  A
@@ -179,13 +179,14 @@ class Recorder:
             raise ValueError(f"faces must have shape (F, 3), got {F.shape}")
         tension = None if tension is None else as_vertex_array("tension", tension, n, None)
         velocities = None if velocities is None else as_vertex_array("velocities", velocities, n)
+        regulator = None if regulator is None else as_vertex_array("regulator", regulator, n, None)
         centroid = None if centroid is None else np.asarray(centroid, dtype=float).reshape(3)
         action = None if action is None else np.asarray(action, dtype=float)
         reward = None if reward is None else float(reward)
         time, step = float(time), int(step)
         for name, value in (("time", time), ("vertices", X), ("tension", tension), ("velocities", velocities),
                             ("centroid", centroid), ("action", action), ("reward", reward),
-                            ("diagnostics", diagnostics)):
+                            ("diagnostics", diagnostics), ("regulator", regulator)):
             hit = non_finite(name, value)
             if hit is not None:                        # refused before any state of the recorder changes
                 raise NonFiniteFrameError(hit[0], step, time, hit[1])
@@ -200,7 +201,8 @@ class Recorder:
             velocities = None                         # not a preview frame: no arrows to draw
         frame = Frame(time=time, step=step, vertices=X, faces=self._faces, tension=tension, velocities=velocities,
                       centroid=centroid, action=action, reward=reward,
-                      diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id)
+                      diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id,
+                      regulator=regulator)
         self.transport.send(rawstate.encode(frame, include_faces=changed))
         self.frames += 1
         return True
@@ -227,7 +229,8 @@ class Recorder:
         return self.record(time=sim.time, step=sim.step_count, vertices=sim.vertices, faces=sim.faces,
                            tension=sim.tension_values,
                            velocities=sim.velocities if self.store_velocities or preview else None, action=action,
-                           reward=reward, diagnostics=diagnostics, force=True)
+                           reward=reward, diagnostics=diagnostics, force=True,
+                           regulator=getattr(sim, "regulator", None))
 
     # -- control ------------------------------------------------------------------------------
     @property

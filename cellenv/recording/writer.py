@@ -38,6 +38,8 @@ class FrameWriter:
             self._abort()
             raise
         self.colors = TensionColors(config.get("tension_range"))
+        # a regulator run is coloured by c (fixed range: the first frame's noise would saturate it)
+        self.regulator_colors = TensionColors(config.get("regulator_range", (0.0, 3.0)))
         closed = (meta.get("scene") or {}).get("geometry", "sphere") != "periodic_patch"
         self.tracker = MetricsTracker(config.get("path_limit", 128), closed=closed)
         self.faces = None
@@ -57,7 +59,11 @@ class FrameWriter:
         elif self.faces is None:
             raise RecordingError("the first frame of a recording must carry its faces")
         preview = changed or frame.index % self.preview_every == 0
-        levels = self.colors.levels(frame.tension) if frame.tension is not None and preview else None
+        levels = None
+        if preview and frame.regulator is not None:
+            levels = self.regulator_colors.levels(frame.regulator)
+        elif preview and frame.tension is not None:
+            levels = self.colors.levels(frame.tension)
         metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
         path = self.tracker.path_points() if preview else None
         if self.mcap is not None:

@@ -195,3 +195,139 @@ def case_polarization_linear(levels=None, overrides=()):
     diffusion_rows(res, [3, 4], {4: 0.01})
     numerical_diffusivity_rows(res, 3)
     return res
+
+
+# -- nonlinear: conservation, spontaneous migration, bifurcation ------------------------------------------
+
+def conservation_run(level=3, t_end=300.0):
+    """Largest relative drift of ∫c dA over a long Lagrangian run with remeshing (k = s = 0, above
+    threshold so the cell polarizes and migrates), sampled every 50 steps; also the number of passes."""
+    s = base_scene(level, regulator_turnover=0.0, mesh_motion="lagrangian", remesh=True, regulator_noise=0.05)
+    s = s.replace(regulator_gain=1.6 * _threshold(s))
+    sim = Simulation(s)
+    m0 = sim.regulator_amount
+    drift = [0.0]
+
+    def observe(x):
+        drift.append(abs(x.regulator_amount / m0 - 1.0))
+    sim.run(t_end=t_end, observer=observe, every=50)
+    return max(drift), len(sim.remesh_history), sim
+
+
+def steady_migration(scene, t_end, window=50.0, sim=None):
+    """Run ``scene`` (or continue ``sim`` with its gain changed) to ``t_end`` and return the centroid speed
+    over the last two windows (speed, previous window's speed), the direction of motion over the last
+    window, the rear direction +P̂ (where c gathers) and the simulation."""
+    if sim is None:
+        sim = Simulation(scene)
+    else:
+        sim._regulator.gain = scene.regulator_gain
+        t_end = sim.time + t_end
+    marks = []
+    for t in (t_end - 2 * window, t_end - window, t_end):
+        if t > sim.time:
+            sim.run(t_end=t)
+        marks.append((sim.time, sim.centroid))
+    (t0, c0), (t1, c1), (t2, c2) = marks
+    v_prev = np.linalg.norm(c1 - c0) / (t1 - t0)
+    d = c2 - c1
+    speed = np.linalg.norm(d) / (t2 - t1)
+    P = polarity_vector(np.asarray(sim.vertices), sim._regulator.c, sim._A, sim.centroid)
+    return speed, v_prev, d / max(np.linalg.norm(d), 1e-300), P / np.linalg.norm(P), sim
+
+
+def initial_polarity(scene):
+    """+P̂ of the seeded initial noise (the direction the rear will take)."""
+    sim = Simulation(scene)
+    P = polarity_vector(np.asarray(sim.vertices), sim._regulator.c, sim._A, sim.centroid)
+    return P / np.linalg.norm(P)
+
+
+def migration_rows(res, level=3, seeds=range(8), t_end=400.0):
+    """Above threshold (Γ_a = 1.6 Γ_a*) from noise: a steady speed, a direction set by the seed (the
+    initial l = 1 part of the noise, opposite to the rear), isotropic over seeds; below (Γ_a*/2) no motion."""
+    s = base_scene(level)
+    g_star = _threshold(s)
+    dirs, speeds = [], []
+    for seed in seeds:
+        sc = s.replace(regulator_gain=1.6 * g_star, regulator_seed=seed)
+        v, v_prev, d, rear, _ = steady_migration(sc, t_end)
+        p0 = initial_polarity(sc)
+        dirs.append(d)
+        speeds.append(v)
+        res.add(level, 10 * 4 ** level + 2, f"seed {seed}: speed change over the last 50 tau", v, v_prev,
+                tolerance=0.01)
+        res.add(level, 10 * 4 ** level + 2, f"seed {seed}: cos(motion, -initial polarity)", float(-d @ p0), 1.0,
+                tolerance=0.02)
+        res.add(level, 10 * 4 ** level + 2, f"seed {seed}: cos(motion, -rear)", float(-d @ rear), 1.0,
+                tolerance=1e-3)
+    speeds, dirs = np.array(speeds), np.array(dirs)
+    res.add(level, 10 * 4 ** level + 2, "steady speed spread over seeds", speeds.max(), speeds.min(), tolerance=1e-3)
+    n = len(dirs)
+    # Rayleigh test of isotropy: 3n|mean|² is χ²(3) for uniform directions; its 99 % quantile is 11.34
+    stat = 3.0 * n * float(np.sum(dirs.mean(axis=0) ** 2))
+    res.add(level, 10 * 4 ** level + 2, "Rayleigh statistic 3n|mean dir|^2 (chi2_3, below 11.34)", stat, 11.34,
+            tolerance=None)
+    res.rows[-1]["passed"] = stat < 11.34
+    res.rows[-1]["tolerance"] = 0.0
+    sc = s.replace(regulator_gain=0.5 * g_star, regulator_noise=0.05)
+    v, _, _, _, _ = steady_migration(sc, t_end)
+    res.add(level, 10 * 4 ** level + 2, "speed below threshold [l/tau]", v, 0.0, tolerance=1e-5,
+            error_kind="absolute")
+    res.series["migration"] = dict(directions=dirs.tolist(), speeds=speeds.tolist(), seeds=list(seeds))
+
+
+def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.6, 1.75, 1.9), t_up=600.0, t_down=250.0):
+    """Steady speed against Γ_a: "up" from noise at each gain, "down" by continuation from the polarized
+    state of the next larger gain (a hysteresis loop would show as two branches)."""
+    s = base_scene(level)
+    g_star = _threshold(s)
+    up, down = [], []
+    for f in factors:
+        v, *_ = steady_migration(s.replace(regulator_gain=f * g_star, regulator_noise=0.05), t_up)
+        up.append(v)
+    sim = None
+    for f in sorted(factors, reverse=True) + [0.97, 0.9]:
+        sc = s.replace(regulator_gain=f * g_star, regulator_noise=0.05)
+        v, _, _, _, sim = steady_migration(sc, t_up if sim is None else t_down, sim=sim)
+        down.append((f, v))
+    down.sort()
+    return dict(gain_star=g_star, factors=list(factors), up=up, down_factors=[f for f, _ in down],
+                down=[v for _, v in down])
+
+
+def bifurcation_rows(res, level=3):
+    """Onset law: a supercritical (pitchfork) onset has V² linear in Γ_a vanishing at Γ_a*; the fit's
+    intercept is compared with the linear threshold, and both branches must agree (no hysteresis)."""
+    b = bifurcation(level)
+    g = np.array(b["factors"]) * b["gain_star"]
+    v = np.array(b["up"])
+    near = slice(0, 3)
+    slope, intercept = np.polyfit(g[near], v[near] ** 2, 1)
+    onset = -intercept / slope
+    res.add(level, 10 * 4 ** level + 2, "onset of V^2 ∝ (Γ_a − Γ_a*) fit vs linear Γ_a*", onset, b["gain_star"],
+            tolerance=0.03)
+    down = dict(zip(b["down_factors"], b["down"]))
+    gap = max(abs(down[f] - u) for f, u in zip(b["factors"], b["up"]))
+    res.add(level, 10 * 4 ** level + 2, "largest up/down branch difference [l/tau]", gap, 0.0, tolerance=2e-3,
+            error_kind="absolute")
+    res.add(level, 10 * 4 ** level + 2, "speed just below Γ_a* on the down branch [l/tau]", down[0.97], 0.0,
+            tolerance=2e-3, error_kind="absolute")
+    res.series["bifurcation"] = b
+
+
+def case_polarization(levels=None, overrides=()):
+    """The full case (slow, a few minutes): levels 3 and 4, thresholds, conservation, migration, bifurcation."""
+    levels = levels or [3, 4]
+    res = CaseResult("polarization")
+    growth_rate_rows(res, levels, ("ale", "lagrangian+remesh"), {4: 0.02, 3: 0.06}, overrides=overrides)
+    for L in levels:
+        threshold_rows(res, L, 0.02 if L >= 4 else 0.03)
+    diffusion_rows(res, [3, 4, 5], {4: 0.01, 5: 0.002})
+    numerical_diffusivity_rows(res, 3)
+    drift, passes, _ = conservation_run()
+    res.add(3, 642, f"relative drift of the total amount over {passes} remesh passes", drift, 0.0,
+            tolerance=1e-12, error_kind="absolute")
+    migration_rows(res)
+    bifurcation_rows(res)
+    return res

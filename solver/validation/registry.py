@@ -11,6 +11,9 @@ Cases (``CASES``):
 * ``poiseuille``  A1 planar flow, ξ = 0: v_max vs f L_y²/(32 η_s) and the RMS profile error.
 * ``shear``       A2 cell in simple shear: angular velocity vs q/2 and the exact force/torque
                   identities; ``shear-viscous`` adds membrane viscosity.
+* ``polarization-linear``  the regulator's l = 1 growth rate vs 6Γ_a/(ξR² + 6ζ_s) − 2D/R² − k at
+                  level 3 (ALE; Lagrangian + remeshing), thresholds, Y_lm diffusion, the numerical
+                  diffusivity of the ALE flux (:mod:`solver.validation.polarization`).
 
 Slow cases (``SLOW_CASES``, run only when named, e.g. ``cellenv validate remesh-gaps``; each takes
 one to three minutes on one core):
@@ -23,6 +26,9 @@ one to three minutes on one core):
 * ``migration-long``  a migrating cell with Lagrangian vertices and remeshing over two diameters:
                       minimum angle ≥ 20°, edges within [0.5, 2] l_d, no invariant violated, mean
                       speed within 2 % of 2Γ₁R/(ξR² + 6ζ_s), volume drift from remeshing < 1e-4.
+* ``polarization``    the regulator at levels 3 and 4 (σ₁ within 2 % at level 4, observed order),
+                      thresholds, conservation over a long remeshing run, spontaneous migration over
+                      seeds and the bifurcation diagram (about 5 minutes).
 * ``extremes``        the extremes matrix (:mod:`solver.validation.extremes`, ~10 s): μ = 0, ξ = 0, κ = 0, Γ₁ > Γ₀,
                       ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
                       semi-implicit steps, env truncation, recordings of failing runs; ``--set
@@ -35,6 +41,7 @@ import warnings
 from solver.validation.cases import (case_migration, case_migration_long, case_poiseuille, case_relaxation,
                                      case_remesh_gaps, case_shear, case_sphere)
 from solver.validation.extremes import case_extremes
+from solver.validation.polarization import case_polarization, case_polarization_linear
 
 CASES = {
     "sphere": case_sphere,
@@ -44,6 +51,7 @@ CASES = {
     "poiseuille": case_poiseuille,
     "shear": case_shear,
     "shear-viscous": lambda levels=None, overrides=(): case_shear(levels, overrides, viscous=True),
+    "polarization-linear": case_polarization_linear,
 }
 
 #: cases that take minutes; run only when named (``run_cases(None)`` and a bare
@@ -52,6 +60,7 @@ SLOW_CASES = {
     "remesh-gaps": case_remesh_gaps,
     "migration-long": case_migration_long,
     "extremes": case_extremes,
+    "polarization": case_polarization,
 }
 
 
