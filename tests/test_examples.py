@@ -25,7 +25,8 @@ EXAMPLES = REPO / "examples"
 #: examples tested elsewhere (train_ppo.py has its own test, owned with it)
 TESTED_ELSEWHERE = {"train_ppo.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
-           "bench_step.py", "bench_env.py", "bench_recording.py", "bench_remesh.py", "readme_figure.py"}
+           "bench_step.py", "bench_env.py", "bench_recording.py", "bench_remesh.py", "readme_figure.py",
+           "self_polarization.py"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -322,3 +323,13 @@ def test_readme_figure_is_rendered_from_a_real_episode(tmp_path):
     assert not np.array_equal(frames[0], frames[2])          # the cell moved and turned blue at the front
     out = mod.make_figure(str(tmp_path / "fig.png"))
     assert Path(out).read_bytes()[:8] == PNG_MAGIC
+
+
+def test_self_polarization_figure_from_a_short_run(tmp_path):
+    """The README's self-polarized cell, with a small budget: the script runs, writes a PNG and
+    reports a speed, a direction and the range of c."""
+    out = ok(run_example("self_polarization.py", "--t-end", "20", "--size", "64", "--out", tmp_path / "sp.png",
+                         cwd=tmp_path))
+    assert (tmp_path / "sp.png").read_bytes()[:8] == PNG_MAGIC
+    m = re.search(r"speed ([0-9.]+) l/τ.*c in \[([0-9.]+), ([0-9.]+)\]", out)
+    assert m and float(m.group(2)) < 1.0 < float(m.group(3))

@@ -1,7 +1,8 @@
 """``cellenv bench step``: wall time of one solver step beside a numpy/scipy reference step.
 
 For each scene (``VARIANTS``: the ``migration`` preset with friction only, the same with
-Boussinesq–Scriven viscosity η_s = ζ_s = 1, and the ``shear`` preset), each stepper and each mesh
+Boussinesq–Scriven viscosity η_s = ζ_s = 1, and the ``shear`` preset; and on request ``regulator``,
+timed against the friction scene instead of the reference, see :func:`time_regulator_pair`), each stepper and each mesh
 level, a :class:`solver.Simulation` and a :class:`cellenv.bench.reference_step.ReferenceStep` of the same
 physics start from the same state and are stepped alternately in one process (interleaved, the
 order swapped every pair, so machine noise hits both).  Reported per row: median / min / p90 ms per
@@ -37,6 +38,11 @@ VARIANTS = {
     "viscous": ("migration", dict(eta_s=1.0, zeta_s=1.0)),  # the same plus Boussinesq–Scriven viscosity
     "shear": ("shear", dict()),                             # uniform tension + bending + osmotic, shear flow, Lagrangian
 }
+
+#: the ``regulator`` scene: the ``self-polarization`` preset (the friction scene's cell with Γ set by the
+#: membrane regulator c instead of the imposed Γ₁ pattern); its "reference" is the ``friction`` scene's
+#: Simulation at the same level, so the ratio is the regulator's overhead
+REGULATOR_SCENE = "regulator"
 
 #: semi-implicit rows run at this multiple of the explicit stability estimate
 SEMI_IMPLICIT_DT_MULTIPLE = 8.0
@@ -95,6 +101,41 @@ def make_pair(name: str, level: int, stepper: str = "explicit"):
             warnings.simplefilter("ignore")
             sim = solver.Simulation(sc.replace(stepper=stepper, dt=dt), check_stability=False)
     return sim, ReferenceStep.from_simulation(sim)
+
+
+def time_regulator_pair(level: int, repeats: int, budget_s: float = 6.0, warmup: int = 5) -> dict:
+    """Alternate single steps of the regulator scene and the friction scene (both explicit, ALE, one
+    process, the order swapped every pair); ``overhead`` = median regulator ms / median friction ms − 1."""
+    reg = solver.Simulation(solver.preset("self-polarization", level=int(level)))
+    fric = solver.Simulation(bench_scene("friction", level))
+    reg.step(warmup)
+    fric.step(warmup)
+    ts, tr, cs, cr = [], [], [], []
+    spent = 0.0
+    for k in range(int(repeats)):
+        for which in ((0, 1) if k % 2 == 0 else (1, 0)):
+            c0, t0 = time.thread_time(), time.perf_counter()
+            (reg if which == 0 else fric).step(1)
+            (ts if which == 0 else tr).append(time.perf_counter() - t0)
+            (cs if which == 0 else cr).append(time.thread_time() - c0)
+            spent += ts[-1] if which == 0 else 0.0
+        if spent > budget_s and k >= 10:
+            break
+    ts, tr = np.array(ts), np.array(tr)
+    n = reg.mesh.n_vertices
+    row = {"n_vertices": int(n), **_stats(ts), "repeats": int(ts.size), "dt": float(reg.dt),
+           "solve_iterations": 0, "reference_cg_iterations": 0}
+    row["vertex_steps_per_s"] = float(n / (row["median_ms"] * 1e-3))
+    row.update({f"reference_{k}": v for k, v in _stats(tr).items()})
+    row["ratio"] = float(row["reference_median_ms"] / row["median_ms"])
+    row["ratio_min"] = float(row["reference_min_ms"] / row["min_ms"])
+    row["cpu_median_ms"] = float(np.median(cs) * 1e3)
+    row["reference_cpu_median_ms"] = float(np.median(cr) * 1e3)
+    row["ratio_cpu"] = float(np.median(cr) / np.median(cs))
+    row["overhead"] = float(row["median_ms"] / row["reference_median_ms"] - 1.0)
+    row["overhead_cpu"] = float(np.median(cs) / np.median(cr) - 1.0)
+    row["max_position_difference"] = 0.0
+    return row
 
 
 def _stats(times: np.ndarray) -> dict:
@@ -164,8 +205,9 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "sh
     """
     stream = sys.stdout if stream is None else stream
     for name in scenes:
-        if name not in VARIANTS:
-            raise ValueError(f"unknown bench variant {name!r}: allowed are {', '.join(VARIANTS)}")
+        if name not in VARIANTS and name != REGULATOR_SCENE:
+            raise ValueError(f"unknown bench variant {name!r}: allowed are {', '.join(VARIANTS)}, "
+                             f"{REGULATOR_SCENE}")
     steppers = resolve_steppers(steppers)
     levels = [int(L) for L in levels]
     for L in levels:
@@ -184,7 +226,18 @@ def bench_step(levels=(3, 4, 5), repeats=200, scenes=("friction", "viscous", "sh
         rows = []
         for st in steppers:
             st_rows = []
+            if name == REGULATOR_SCENE and st != "explicit":
+                continue
             for L in levels:
+                if name == REGULATOR_SCENE:
+                    r = {"scene": name, "stepper": st, "level": L, **time_regulator_pair(L, repeats, budget_s)}
+                    st_rows.append(r)
+                    if verbose:
+                        print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
+                              f"(min {r['min_ms']:.3f}); friction scene {r['reference_median_ms']:8.3f} ms; "
+                              f"regulator overhead {100 * r['overhead']:+.1f} % (CPU time {100 * r['overhead_cpu']:+.1f} %)",
+                              file=stream, flush=True)
+                    continue
                 sim, ref = make_pair(name, L, st)
                 r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, budget_s=budget_s)}
                 st_rows.append(r)

@@ -140,6 +140,54 @@ def _migration_long(res, path):
     plt.close(fig)
 
 
+def _polarization(res, path):
+    """Regulator case: measured vs closed-form σ₁ against Γ_a (per level and motion), and (full case)
+    the bifurcation diagram, steady speed against Γ_a on the up and down branches."""
+    plt = _plt()
+    s = res.series
+    bif = s.get("bifurcation")
+    fig, axes = plt.subplots(1, 2 if bif else 1, figsize=(10 if bif else 5.2, 4), squeeze=False)
+    ax = axes[0, 0]
+    growth = s.get("growth", [])
+    for key in sorted({(g["level"], g["motion"]) for g in growth}):
+        pts = [g for g in growth if (g["level"], g["motion"]) == key]
+        ax.plot([g["gain"] for g in pts], [g["measured"] for g in pts], "o", ms=5 if key[0] == 3 else 8,
+                mfc="none" if key[0] == 4 else None, label=f"level {key[0]}, {key[1]}")
+    for th in s.get("threshold", []):
+        ax.plot(th["gains"], th["rates"], "x", color="gray", ms=5)
+    if growth:
+        g = np.linspace(0, 1.1 * max(p["gain"] for p in growth), 50)
+        from solver.validation.polarization import base_scene
+        from solver.validation import analytic
+        b = base_scene(3)
+        ax.plot(g, [analytic.regulator_growth_rate_l1(x, b.regulator_diffusion, b.regulator_turnover, b.xi,
+                                                      b.radius) for x in g], "k-", lw=1,
+                label="6Γ_a/(ξR²+6ζ_s) − 2D/R² − k")
+    ax.axhline(0, color="gray", lw=0.6)
+    ax.set_xlabel("Γ_a [Γ₀]")
+    ax.set_ylabel("σ₁ [1/τ]")
+    ax.set_title("l = 1 growth rate (D = 2, k = 0.02, ξ = 0.5, R = 10)", fontsize=9)
+    ax.legend(fontsize=7)
+    if bif:
+        ax = axes[0, 1]
+        g_star = bif["gain_star"]
+        ax.plot(np.array(bif["factors"]) * g_star, bif["up"], "o-", label="from noise (up)")
+        ax.plot(np.array(bif["factors"]) * g_star, bif["down"], "s--", mfc="none",
+                label="continuation (down)")
+        gg = np.linspace(g_star, max(bif["factors"]) * g_star, 100)
+        g3 = np.array(bif["factors"][:3]) * g_star
+        a, b0 = np.polyfit(g3, np.array(bif["down"][:3]) ** 2, 1)
+        ax.plot(gg, np.sqrt(np.clip(a * gg + b0, 0, None)), "k:", lw=1, label="√(a(Γ_a − Γ_a*)) fit")
+        ax.axvline(g_star, color="k", ls=":", lw=0.8, label="linear Γ_a*")
+        ax.set_xlabel("Γ_a [Γ₀]")
+        ax.set_ylabel("steady speed [l/τ]")
+        ax.set_title("bifurcation diagram (level 3, ALE)", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def write_plots(results, out_dir) -> list[str]:
     """One PNG per case into ``out_dir``; returns the paths."""
     out = Path(out_dir)
@@ -159,6 +207,8 @@ def write_plots(results, out_dir) -> list[str]:
             _poiseuille(res, path)
         elif res.case.startswith("shear"):
             _shear(res, path)
+        elif res.case.startswith("polarization"):
+            _polarization(res, path)
         else:
             continue
         paths.append(str(path))

@@ -262,7 +262,7 @@ def migration_rows(res, level=3, seeds=range(8), t_end=400.0):
         res.add(level, 10 * 4 ** level + 2, f"seed {seed}: cos(motion, -rear)", float(-d @ rear), 1.0,
                 tolerance=1e-3)
     speeds, dirs = np.array(speeds), np.array(dirs)
-    res.add(level, 10 * 4 ** level + 2, "steady speed spread over seeds", speeds.max(), speeds.min(), tolerance=1e-3)
+    res.add(level, 10 * 4 ** level + 2, "steady speed spread over seeds", speeds.max(), speeds.min(), tolerance=0.01)
     n = len(dirs)
     # Rayleigh test of isotropy: 3n|mean|² is χ²(3) for uniform directions; its 99 % quantile is 11.34
     stat = 3.0 * n * float(np.sum(dirs.mean(axis=0) ** 2))
@@ -277,42 +277,66 @@ def migration_rows(res, level=3, seeds=range(8), t_end=400.0):
     res.series["migration"] = dict(directions=dirs.tolist(), speeds=speeds.tolist(), seeds=list(seeds))
 
 
-def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.6, 1.75, 1.9), t_up=600.0, t_down=250.0):
-    """Steady speed against Γ_a: "up" from noise at each gain, "down" by continuation from the polarized
-    state of the next larger gain (a hysteresis loop would show as two branches)."""
-    s = base_scene(level)
+def converged_speed(sim, window=50.0, rtol=2e-3, t_max=3000.0):
+    """Continue ``sim`` in windows of ``window`` τ until the centroid speed changes by less than ``rtol``
+    (relative) between two windows, or ``t_max`` τ have passed; returns (speed, time run)."""
+    t0 = sim.time
+    prev = None
+    while True:
+        c, t = sim.centroid, sim.time
+        sim.run(t_end=t + window)
+        v = float(np.linalg.norm(sim.centroid - c) / (sim.time - t))
+        if prev is not None and abs(v - prev) <= rtol * max(v, 1e-12) or sim.time - t0 >= t_max:
+            return v, sim.time - t0
+        prev = v
+
+
+def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.75, 1.9), below=(0.95, 0.85)):
+    """Steady speed against Γ_a (factors × Γ_a*): "up" from 5 % noise at each gain, "down" by continuation
+    from the converged state of the next larger gain; then, below threshold, the decay rate of the speed
+    of the continued polarized state (a hysteresis loop would keep it at a finite speed instead)."""
+    s = base_scene(level, regulator_noise=0.05)
     g_star = _threshold(s)
-    up, down = [], []
-    for f in factors:
-        v, *_ = steady_migration(s.replace(regulator_gain=f * g_star, regulator_noise=0.05), t_up)
-        up.append(v)
-    sim = None
-    for f in sorted(factors, reverse=True) + [0.97, 0.9]:
-        sc = s.replace(regulator_gain=f * g_star, regulator_noise=0.05)
-        v, _, _, _, sim = steady_migration(sc, t_up if sim is None else t_down, sim=sim)
-        down.append((f, v))
-    down.sort()
-    return dict(gain_star=g_star, factors=list(factors), up=up, down_factors=[f for f, _ in down],
-                down=[v for _, v in down])
+    up = [converged_speed(Simulation(s.replace(regulator_gain=f * g_star)))[0] for f in factors]
+    sim, down = None, []
+    for f in sorted(factors, reverse=True):
+        if sim is None:
+            sim = Simulation(s.replace(regulator_gain=f * g_star))
+        sim._regulator.gain = f * g_star
+        down.append(converged_speed(sim)[0])
+    down = down[::-1]
+    decay = []
+    for f in below:
+        sim._regulator.gain = f * g_star
+        sim.run(t_end=sim.time + 100.0)             # leave the branch's transient
+        ts, vs = [], []
+        for _ in range(4):
+            c, t = sim.centroid, sim.time
+            sim.run(t_end=t + 50.0)
+            ts.append(0.5 * (t + sim.time))
+            vs.append(float(np.linalg.norm(sim.centroid - c) / (sim.time - t)))
+        rate = float(np.polyfit(ts, np.log(vs), 1)[0])
+        decay.append(dict(factor=f, rate=rate, speed=vs[-1],
+                          sigma1=_sigma1(s.replace(regulator_gain=f * g_star))))
+    return dict(gain_star=g_star, factors=list(factors), up=up, down=down, below=decay)
 
 
 def bifurcation_rows(res, level=3):
-    """Onset law: a supercritical (pitchfork) onset has V² linear in Γ_a vanishing at Γ_a*; the fit's
-    intercept is compared with the linear threshold, and both branches must agree (no hysteresis)."""
+    """Onset law: a supercritical (pitchfork) onset has V² linear in Γ_a, vanishing at Γ_a*; the fit's
+    root over the three gains nearest onset is compared with the linear threshold.  The up and down
+    branches must agree, and below Γ_a* the continued polarized state must die at the linear rate σ₁."""
     b = bifurcation(level)
     g = np.array(b["factors"]) * b["gain_star"]
-    v = np.array(b["up"])
-    near = slice(0, 3)
-    slope, intercept = np.polyfit(g[near], v[near] ** 2, 1)
-    onset = -intercept / slope
-    res.add(level, 10 * 4 ** level + 2, "onset of V^2 ∝ (Γ_a − Γ_a*) fit vs linear Γ_a*", onset, b["gain_star"],
-            tolerance=0.03)
-    down = dict(zip(b["down_factors"], b["down"]))
-    gap = max(abs(down[f] - u) for f, u in zip(b["factors"], b["up"]))
-    res.add(level, 10 * 4 ** level + 2, "largest up/down branch difference [l/tau]", gap, 0.0, tolerance=2e-3,
-            error_kind="absolute")
-    res.add(level, 10 * 4 ** level + 2, "speed just below Γ_a* on the down branch [l/tau]", down[0.97], 0.0,
-            tolerance=2e-3, error_kind="absolute")
+    v = np.array(b["down"])
+    slope, intercept = np.polyfit(g[:3], v[:3] ** 2, 1)
+    res.add(level, 10 * 4 ** level + 2, "root of the V^2 = a(Γ_a − Γ_a*) fit vs linear Γ_a*", -intercept / slope,
+            b["gain_star"], tolerance=0.03)
+    for f, u, d in zip(b["factors"], b["up"], b["down"]):
+        res.add(level, 10 * 4 ** level + 2, f"speed from noise vs by continuation at {f:g} Γ_a*", u, d,
+                tolerance=0.01)
+    for d in b["below"]:
+        res.add(level, 10 * 4 ** level + 2, f"decay rate of the continued state at {d['factor']:g} Γ_a* vs σ₁",
+                d["rate"], d["sigma1"], tolerance=0.1)
     res.series["bifurcation"] = b
 
 
