@@ -99,7 +99,7 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         "dt_max": sim._dt_max, "dt_prev": sim._dt_prev, "length_scale": sim._length_scale,
         "v_ref": sim.v_ref, "pi0": sim.pi0,
         "tension": None if reg is not None else _tension_state(sim.tension, arrays),
-        "dt_regulator": sim.dt_regulator,
+        "dt_regulator": sim.dt_regulator, "regulator_pending": sim._regulator_pending,
         "tension_on": bool(sim.force_model.tension_on),
         "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
                                              "last_energy": mon._last_energy},
@@ -173,6 +173,7 @@ def restore_state(sim, meta, arrays) -> None:
     if sim._regulator is not None:
         sim._regulator.set_amounts(np.array(arrays["regulator_amount"]), sim._A)
         sim.dt_regulator = meta["dt_regulator"]
+        sim._regulator_pending = meta["regulator_pending"]
     else:
         sim.tension = _make_tension(meta["tension"], arrays)
     sim.time, sim.step_count = meta["time"], meta["step_count"]

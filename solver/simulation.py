@@ -182,6 +182,7 @@ class Simulation:
                     f"{self.dt_stability:.4g} of this mesh; expect period-2 flicker and a blow-up "
                     f"(use dt <= {0.8 * self.dt_stability:.3g})", StabilityWarning, stacklevel=2)
         self.dt_regulator = None
+        self._regulator_pending = 0.0           # time since the last regulator exchange (multirate)
         if self._regulator is not None:
             self.dt_regulator = self._regulator.stability_limit(self._x, self.mesh.faces, self._A)
             if _restore is None:
@@ -421,8 +422,10 @@ class Simulation:
                 w = v_step
                 self._x += dt * v_step
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
+            regulator_advanced = False
             if self._regulator is not None:
-                self._advance_regulator(x_old, None if w is v_step else v_step - w, dt)
+                self._advance_regulator(x_old, None if w is v_step else v_step, w, dt)
+                regulator_advanced = True
             if mon is not None:
                 try:
                     ef = self.topology.edge_faces
@@ -432,8 +435,9 @@ class Simulation:
                                        not self.mesh.is_periodic, self.step_count, self.time, self._short_diag,
                                        fold=(c, int(ef[e, 0]), int(ef[e, 1])))
                 except Exception:
-                    if self._regulator is not None:
-                        self._regulator.n, self._regulator.c = self._regulator_prev
+                    if regulator_advanced:
+                        self._regulator.restore(self._regulator_prev)
+                        self._regulator_pending = self._regulator_pending_prev
                     self._x[:] = x_old            # keep the last valid state
                     self._normals_prev, self._normals = self._normals, self._normals_prev
                     self._geometry(self._x, self._A, self._normals, check_flips=False)
@@ -451,17 +455,25 @@ class Simulation:
             if self._remesh_trigger is not None and self._remesh_trigger.advance(self._x, w, self._A, dt):
                 self.remesh()
 
-    def _advance_regulator(self, x_old, u, dt):
-        """The regulator's step (:meth:`Regulator.advance`), then the check that c stays finite and ≥ 0;
+    def _advance_regulator(self, x_old, v, w, dt):
+        """The regulator's step (:meth:`Regulator.advance`; ``v``, ``w`` the material and mesh velocities
+        under ALE, ``v`` None for Lagrangian vertices), which also checks that c stays finite and ≥ 0;
         on failure the old positions and field are put back and :class:`RegulatorError` is raised."""
         reg = self._regulator
-        self._regulator_prev = (reg.n, reg.c)
-        reg.advance(x_old, self.mesh.faces, u, dt, self._A, self.time)
-        c = reg.c
-        if not (np.isfinite(c).all() and c.min() >= 0.0):
-            bad = int(np.flatnonzero(~(np.isfinite(c) & (c >= 0)))[0])
-            value = float(c[bad])
-            reg.n, reg.c = self._regulator_prev
+        self._regulator_prev = reg.state()
+        self._regulator_pending_prev = pending = self._regulator_pending
+        pending += dt
+        if pending + dt > self.scene.dt_safety * self.dt_regulator * (1.0 + 1e-12):
+            # exchange, turnover and source over the time gathered since the last exchange
+            bad = reg.advance(x_old, self.mesh.faces, v, w, pending, self._A, self.time + dt - pending)
+            self._regulator_pending = 0.0
+        else:
+            bad = reg.refresh(self._A)
+            self._regulator_pending = pending
+        if bad >= 0:
+            value = float(reg.c[bad])
+            reg.restore(self._regulator_prev)
+            self._regulator_pending = self._regulator_pending_prev
             self._x[:] = x_old
             self._normals_prev, self._normals = self._normals, self._normals_prev
             self._geometry(self._x, self._A, self._normals, check_flips=False)

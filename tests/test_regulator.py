@@ -77,12 +77,13 @@ def test_turnover_and_source_are_integrated_exactly():
         reg = Regulator(c0, A, gamma0=1.0, gain=0.0, diffusion=0.0, turnover=k)
         reg.source = lambda x, t: np.full(len(x), s)
         for i in range(steps):
-            reg.advance(X, F, None, t_end / steps, A, i * t_end / steps)
+            reg.advance(X, F, None, None, t_end / steps, A, i * t_end / steps)
         np.testing.assert_allclose(reg.c, exact, rtol=1e-13, atol=1e-13)
 
 
 def test_a_source_adds_its_rate_times_the_area():
-    sim = Simulation(base_scene(3).replace(regulator_gain=0.0, regulator_diffusion=0.0, regulator_turnover=0.0,
+    # D large enough that every step is an exchange step (dt = dt_safety × the diffusion limit)
+    sim = Simulation(base_scene(3).replace(regulator_gain=0.0, regulator_diffusion=200.0, regulator_turnover=0.0,
                                            regulator_noise=0.0))
     m0 = sim.regulator_amount
     sim.set_regulator_source(lambda x, t: 0.01)
@@ -177,11 +178,12 @@ def test_checkpoint_refuses_a_source_callable(tmp_path):
 def test_non_finite_or_negative_c_raises_regulator_error_and_keeps_the_state(rate):
     sim = Simulation(_above())
     sim.step(3)
-    c, x, t = sim.regulator, np.asarray(sim.vertices).copy(), sim.time
     sim.set_regulator_source(lambda pos, time: np.full(len(pos), rate))
     with pytest.raises(RegulatorError) as e:
-        sim.step()
-    assert e.value.reason == "regulator" and e.value.step == 3
+        for _ in range(10):            # the source acts at the next exchange step (multirate)
+            c, x, t, k = sim.regulator, np.asarray(sim.vertices).copy(), sim.time, sim.step_count
+            sim.step()
+    assert e.value.reason == "regulator" and e.value.step == k
     assert np.array_equal(sim.regulator, c) and np.array_equal(np.asarray(sim.vertices), x) and sim.time == t
 
 

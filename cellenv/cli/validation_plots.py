@@ -167,7 +167,8 @@ def _polarization(res, path):
     ax.set_xlabel("Γ_a [Γ₀]")
     ax.set_ylabel("σ₁ [1/τ]")
     ax.set_title("l = 1 growth rate (D = 2, k = 0.02, ξ = 0.5, R = 10)", fontsize=9)
-    ax.legend(fontsize=7)
+    if growth:
+        ax.legend(fontsize=7)
     if bif:
         ax = axes[0, 1]
         g_star = bif["gain_star"]

@@ -126,7 +126,7 @@ def diffusion_decay(level, l, diffusion=1.0, radius=10.0, t_end=20.0):
     steps = int(np.ceil(t_end / dt))
     amp0 = float(((reg.c - 1.0) * A) @ p)
     for i in range(steps):
-        reg.advance(X, F, None, dt, A, i * dt)
+        reg.advance(X, F, None, None, dt, A, i * dt)
     amp = float(((reg.c - 1.0) * A) @ p)
     return -np.log(amp / amp0) / (steps * dt), float(m.edge_lengths().mean())
 
@@ -145,13 +145,13 @@ def numerical_diffusivity(level, scheme, diffusion=1.0, radius=10.0, omega=0.02,
     steps = int(np.ceil(t_end / dt))
     P0 = np.linalg.norm(polarity_vector(X, c, A, np.zeros(3)))
     dn = np.zeros_like(n)
-    zero = np.zeros((1, 3))
+    zero, w = np.zeros((1, 3)), np.zeros_like(u)
     for _ in range(steps):
         dn[:] = 0.0
         if scheme == "central":
-            exchange(X, F, c, diffusion, u, True, dt, dn)
+            exchange(X, F, c, diffusion, u, w, True, dt, dn)
         else:
-            exchange(X, F, c, diffusion, zero, False, dt, dn)
+            exchange(X, F, c, diffusion, zero, zero, False, dt, dn)
             upwind_exchange(X, F, c, u, dt, dn)
         n = n + dn
         c = n / A
@@ -277,7 +277,7 @@ def migration_rows(res, level=3, seeds=range(8), t_end=400.0):
     res.series["migration"] = dict(directions=dirs.tolist(), speeds=speeds.tolist(), seeds=list(seeds))
 
 
-def converged_speed(sim, window=50.0, rtol=2e-3, t_max=3000.0):
+def converged_speed(sim, window=50.0, rtol=5e-4, t_max=3000.0):
     """Continue ``sim`` in windows of ``window`` τ until the centroid speed changes by less than ``rtol``
     (relative) between two windows, or ``t_max`` τ have passed; returns (speed, time run)."""
     t0 = sim.time
@@ -291,7 +291,7 @@ def converged_speed(sim, window=50.0, rtol=2e-3, t_max=3000.0):
         prev = v
 
 
-def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.75, 1.9), below=(0.95, 0.85)):
+def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.75, 1.9), below=(0.85, 0.7)):
     """Steady speed against Γ_a (factors × Γ_a*): "up" from 5 % noise at each gain, "down" by continuation
     from the converged state of the next larger gain; then, below threshold, the decay rate of the speed
     of the continued polarized state (a hysteresis loop would keep it at a finite speed instead)."""
@@ -308,7 +308,7 @@ def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.75, 1.9), below=(
     decay = []
     for f in below:
         sim._regulator.gain = f * g_star
-        sim.run(t_end=sim.time + 100.0)             # leave the branch's transient
+        sim.run(t_end=sim.time + 150.0)             # leave the nonlinear transient (amplitude → linear regime)
         ts, vs = [], []
         for _ in range(4):
             c, t = sim.centroid, sim.time
