@@ -257,3 +257,12 @@ def test_recordings_carry_the_field_bitwise(tmp_path):
     assert len(t.regulator) == len(seen) == 3
     for a, b in zip(t.regulator, seen):
         assert a.dtype == np.float64 and np.array_equal(a, b)
+
+
+def test_bench_has_a_regulator_row_timed_against_the_friction_scene():
+    from cellenv.bench.step import bench_step, step_table
+    out = bench_step(levels=(2,), repeats=3, scenes=("regulator",), steppers=("explicit",), verbose=False)
+    (row,) = out["results"]["regulator"]
+    assert row["n_vertices"] == 162 and row["median_ms"] > 0 and row["reference_median_ms"] > 0
+    assert row["overhead"] == pytest.approx(row["median_ms"] / row["reference_median_ms"] - 1)
+    assert "| regulator | explicit | 162 |" in step_table(out)
