@@ -235,7 +235,7 @@ class Scene:
             raise ValueError(f"Scene.regulator = {self.regulator!r} is invalid: allowed is True or False")
         _finite("regulator_diffusion", self.regulator_diffusion, 0)
         _finite("regulator_turnover", self.regulator_turnover, 0)
-        _finite("regulator_noise", self.regulator_noise, 0, 1, hi_open=True)
+        _finite("regulator_noise", self.regulator_noise, 0, 1)
         if (not isinstance(self.regulator_seed, int) or isinstance(self.regulator_seed, bool)
                 or self.regulator_seed < 0):
             raise ValueError(f"Scene.regulator_seed = {self.regulator_seed!r} is invalid: allowed is an integer >= 0")

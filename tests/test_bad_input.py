@@ -74,9 +74,13 @@ SCALAR_FIELDS = {
     "remesh_lambda_acc": (False, False, 1.0),
     "remesh_displacement": (False, False, 1.0),
     "remesh_min_angle": (False, True, 40.0),
+    "regulator_diffusion": (False, True, None),
+    "regulator_turnover": (False, True, None),
+    "regulator_gain": (True, True, None),     # |Γ_a| < Γ₀ is checked only with regulator = True
+    "regulator_noise": (False, True, 1.0),
 }
 # name -> (smallest allowed, largest allowed or None)
-INT_FIELDS = {"level": (0, 6), "patch_nx": (3, None), "remesh_every": (0, None)}
+INT_FIELDS = {"level": (0, 6), "patch_nx": (3, None), "remesh_every": (0, None), "regulator_seed": (0, None)}
 # name -> (length, zero vector allowed, negative components allowed)
 VECTOR_FIELDS = {"box": (2, False, False), "polarity": (3, False, True), "flow_velocity": (3, True, True)}
 
