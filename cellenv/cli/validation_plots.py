@@ -153,22 +153,26 @@ def _polarization(res, path):
         pts = [g for g in growth if (g["level"], g["motion"]) == key]
         ax.plot([g["gain"] for g in pts], [g["measured"] for g in pts], "o", ms=5 if key[0] == 3 else 8,
                 mfc="none" if key[0] == 4 else None, label=f"level {key[0]}, {key[1]}")
+    from solver.validation import analytic
+    from solver.validation.polarization import PARAMETER_SETS, base_scene
     for th in s.get("threshold", []):
-        ax.plot(th["gains"], th["rates"], "x", color="gray", ms=5)
-    if growth:
-        g = np.linspace(0, 1.1 * max(p["gain"] for p in growth), 50)
-        from solver.validation.polarization import base_scene
-        from solver.validation import analytic
-        b = base_scene(3)
-        ax.plot(g, [analytic.regulator_growth_rate_l1(x, b.regulator_diffusion, b.regulator_turnover, b.xi,
-                                                      b.radius) for x in g], "k-", lw=1,
-                label="6Γ_a/(ξR²+6ζ_s) − 2D/R² − k")
+        ax.plot(th["gains"], th["rates"], "x", color="k" if th["set"] == 0 else "gray", ms=6)
+    if growth or s.get("threshold"):
+        for i, style in ((0, "k-"), (1, "--")):
+            b = base_scene(3, **PARAMETER_SETS[i])
+            g = np.linspace(0, 0.85, 50)
+            ps = PARAMETER_SETS[i]
+            ax.plot(g, [analytic.regulator_growth_rate_l1(x, b.regulator_diffusion, b.regulator_turnover, b.xi,
+                                                          b.radius, b.zeta_s) for x in g], style, lw=1,
+                    color="k" if i == 0 else "gray",
+                    label=f"σ₁ closed form, D = {ps['regulator_diffusion']:g}, k = {ps['regulator_turnover']:g}, "
+                          f"ζ_s = {ps['zeta_s']:g}")
     ax.axhline(0, color="gray", lw=0.6)
     ax.set_xlabel("Γ_a [Γ₀]")
     ax.set_ylabel("σ₁ [1/τ]")
-    ax.set_title("l = 1 growth rate (D = 2, k = 0.02, ξ = 0.5, R = 10)", fontsize=9)
-    if growth:
-        ax.legend(fontsize=7)
+    ax.set_title("l = 1 growth rate (ξ = 0.5, R = 10; ×: threshold runs)", fontsize=9)
+    if growth or s.get("threshold"):
+        ax.legend(fontsize=6)
     if bif:
         ax = axes[0, 1]
         g_star = bif["gain_star"]

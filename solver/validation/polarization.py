@@ -291,10 +291,12 @@ def converged_speed(sim, window=50.0, rtol=5e-4, t_max=3000.0):
         prev = v
 
 
-def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.75, 1.9), below=(0.85, 0.7)):
+def bifurcation(level=3, factors=(1.04, 1.1, 1.2, 1.35, 1.5, 1.75, 1.9), below=(0.85,)):
     """Steady speed against Γ_a (factors × Γ_a*): "up" from 5 % noise at each gain, "down" by continuation
     from the converged state of the next larger gain; then, below threshold, the decay rate of the speed
-    of the continued polarized state (a hysteresis loop would keep it at a finite speed instead)."""
+    of the continued polarized state (a hysteresis loop would keep it at a finite speed instead).  Only
+    just below onset: further below, the speed reaches the mesh's residual-flow floor (~1e-6 l/τ) before
+    the rate can be measured."""
     s = base_scene(level, regulator_noise=0.05)
     g_star = _threshold(s)
     up = [converged_speed(Simulation(s.replace(regulator_gain=f * g_star)))[0] for f in factors]
