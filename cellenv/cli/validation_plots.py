@@ -158,7 +158,7 @@ def _polarization(res, path):
     for th in s.get("threshold", []):
         ax.plot(th["gains"], th["rates"], "x", color="k" if th["set"] == 0 else "gray", ms=6)
     if growth or s.get("threshold"):
-        for i, style in ((0, "k-"), (1, "--")):
+        for i, style in ((0, "-"), (1, "--")):
             b = base_scene(3, **PARAMETER_SETS[i])
             g = np.linspace(0, 0.85, 50)
             ps = PARAMETER_SETS[i]
