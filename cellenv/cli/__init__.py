@@ -174,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--repeats", type=int, default=200, help="interleaved step pairs per row (default 200)")
     bs.add_argument("--variants", "--scenes", nargs="+", default=["friction", "viscous", "shear"],
                     help="friction (migration preset: polarized tension + bending + osmotic, diagonal solve), "
-                         "viscous (the same + eta_s = zeta_s = 1), shear (shear preset)")
+                         "viscous (the same + eta_s = zeta_s = 1), shear (shear preset), regulator (self-polarization "
+                         "preset timed against the friction scene: the regulator's overhead)")
     bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
     bs.add_argument("--budget", type=float, default=6.0,
                     help="stop a row once the reference has used this many seconds (at least 10 pairs; default 6)")
