@@ -8,7 +8,8 @@ identical to an uninterrupted one: the scene, the current mesh (positions and fa
 edge tables in the order the force kernels sum over them, time, step count, dt and its stability
 estimate and cap, the reference volume and Π₀, the velocity history that warm-starts the solves
 (and the semi-implicit correction's), the adaptive-dt controller's memory, the tension field
-(uniform, polarized or per-vertex), the blow-up monitor's memory, the remeshing trigger,
+(uniform, polarized or per-vertex) or the regulator's amounts and its diffusion limit
+(``Scene.regulator``; a source callable cannot be saved), the blow-up monitor's memory, the remeshing trigger,
 step-size tracker and half-edge structure (its element order decides the order of the next
 pass's operations), the dt summary and history, and optionally a numpy ``Generator``'s state.
 
@@ -82,7 +83,7 @@ HEADER = sch.Obj({
     "tension": sch.OneOf(
         sch.Obj({"kind": sch.Str(choices=("uniform",)), "gamma0": sch.Num()}),
         sch.Obj({"kind": sch.Str(choices=("polarized",)), "gamma0": sch.Num(), "gamma1": sch.Num()}),
-        sch.Obj({"kind": sch.Str(choices=("vertex",))})),
+        sch.Obj({"kind": sch.Str(choices=("vertex",))}), nullable=True),      # null: the regulator sets Γ
     "tension_on": sch.Bool(),
     "monitor": sch.Obj({"passive": sch.Bool(), "flicker_run": sch.Int(ge=0),
                         "last_energy": sch.Num(finite=False, nullable=True)}, nullable=True),
@@ -103,6 +104,8 @@ HEADER = sch.Obj({
     "halfedge": sch.Obj({"dirty": sch.Bool(), "stamp": sch.Int(ge=0), "passes": sch.Int(ge=0)},
                         nullable=True),
     "topology_saved": sch.Bool(),
+    "dt_regulator": sch.Num(gt=0, finite=False, nullable=True),  # with Scene.regulator
+    "regulator_pending": sch.Num(ge=0),
 }, extra=sch.AnyJSON(max_items=100_000))   # state a newer field adds: plain JSON (give it a node above)
 _V2_KEYS = ("package_version", "fingerprint", "arrays", "dt_summary", "halfedge", "topology_saved")
 
@@ -113,7 +116,7 @@ def _digest(obj) -> str:
 
 def fingerprint(scene_dict: dict, tension_meta: dict, arrays: dict) -> dict:
     """SHA-256 of the scene's parameters and of the tension state (header and arrays)."""
-    t = dict(tension_meta)
+    t = dict(tension_meta or {})
     for k in ("tension_direction", "tension_values"):
         if k in arrays:
             t[k] = hashlib.sha256(np.ascontiguousarray(arrays[k], dtype="<f8").tobytes()).hexdigest()
@@ -164,6 +167,10 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     if isinstance(sim.flow, CallableFlow) or type(sim.flow) is not type(sim._make_flow(None)):
         raise CheckpointError(f"cannot checkpoint a simulation with a flow of its own ({type(sim.flow).__name__}): "
                               f"allowed is the scene's flow (Scene.flow = none, uniform, shear)")
+    reg = sim._regulator
+    if reg is not None and reg.source is not None:
+        raise CheckpointError("cannot checkpoint a simulation with a regulator source (a Python callable): "
+                              "allowed is set_regulator_source(None)")
     hist = sim._dt_history
     arrays = {"vertices": np.asarray(sim._x, dtype=np.float64),
               "faces": np.asarray(sim.mesh.faces, dtype=np.int64),
@@ -173,7 +180,8 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     stab = sim._stabilizer
     optional = {"v_prev": sim._v_prev, "v_prev2": sim._v_prev2, "w_prev": sim._w_prev,
                 "stab_x": None if stab is None else stab._x,
-                "stab_x_prev": None if stab is None else stab._x_prev}
+                "stab_x_prev": None if stab is None else stab._x_prev,
+                "regulator_amount": None if reg is None else reg.n}
     for k, v in optional.items():
         if v is not None:
             arrays[k] = np.asarray(v, dtype=np.float64)
@@ -183,7 +191,7 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
             arrays["he_" + k] = np.asarray(getattr(rem._he, k))
     mon = sim.monitor
     scene_dict = sim.scene.to_dict()
-    tension = _tension_state(sim.tension, arrays)
+    tension = None if reg is not None else _tension_state(sim.tension, arrays)
     v_ref = float(sim.v_ref)
     meta = {
         "format": FORMAT, "version": VERSION, "package_version": __version__,
@@ -192,6 +200,7 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         "dt_max": sim._dt_max, "dt_prev": sim._dt_prev, "length_scale": sim._length_scale,
         "v_ref": v_ref if np.isfinite(v_ref) else None, "pi0": sim.pi0,
         "tension": tension,
+        "dt_regulator": sim.dt_regulator, "regulator_pending": sim._regulator_pending,
         "tension_on": bool(sim.force_model.tension_on),
         "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
                                              "last_energy": mon._last_energy},
@@ -364,7 +373,18 @@ def _check_arrays(meta, arrays):
     for k in ("stab_x", "stab_x_prev"):
         if k in arrays:
             need(k, "f", (n,))
-    t = meta["tension"]["kind"]
+    if meta["scene"].get("regulator"):
+        c = need("regulator_amount", "f", (n,))
+        if not (c >= 0).all():
+            raise sch.SchemaError("arrays.regulator_amount", "<negative amounts>", "amounts >= 0")
+        if meta.get("dt_regulator") is None or "regulator_pending" not in meta:
+            raise sch.SchemaError("header.dt_regulator", meta.get("dt_regulator"),
+                                  "a positive limit and header.regulator_pending (Scene.regulator is on)")
+        if meta["tension"] is not None:
+            raise sch.SchemaError("header.tension", meta["tension"]["kind"], "null (the regulator sets the tension)")
+    elif meta["tension"] is None:
+        raise sch.SchemaError("header.tension", None, "a tension state (Scene.regulator is off)")
+    t = None if meta["tension"] is None else meta["tension"]["kind"]
     if t == "polarized":
         d = need("tension_direction", "f", (3,))
         if abs(float(np.linalg.norm(d)) - 1.0) > 1e-12:
@@ -469,11 +489,11 @@ def constructor_arguments(meta, arrays, path="checkpoint") -> dict:
         raise CheckpointError(f"{path!r}: {e}") from None
     except ValueError as e:            # MeshError: the saved mesh is not a valid surface
         raise CheckpointError(f"{path!r}: arrays.vertices/faces are not a valid mesh: {e}") from None
-    tension = _make_tension(meta["tension"], arrays)
+    tension = None if scene.regulator else _make_tension(meta["tension"], arrays)
     restore = {k: meta[k] for k in ("length_scale", "v_ref", "pi0", "dt_stability", "dt", "dt_max", "l_d")}
     if restore["v_ref"] is None:
         restore["v_ref"] = float("nan")
-    override = meta["tension_on"] and not scene.has_tension      # a tension passed to Simulation(...)
+    override = meta["tension_on"] and not scene.has_tension and not scene.regulator   # a tension passed in
     summ = meta.get("dt_summary")
     limit = summ["limit"] if summ is not None else None
     return dict(scene=scene, mesh=mesh, tension=tension if override else None, check_stability=False,
@@ -483,7 +503,12 @@ def constructor_arguments(meta, arrays, path="checkpoint") -> dict:
 def restore_state(sim, meta, arrays, path="checkpoint") -> None:
     """Put the saved time, step history, warm starts and controller memories into ``sim``, a
     simulation built from :func:`constructor_arguments`."""
-    sim.tension = _make_tension(meta["tension"], arrays)
+    if sim._regulator is not None:
+        sim._regulator.set_amounts(np.array(arrays["regulator_amount"]), sim._A)
+        sim.dt_regulator = meta["dt_regulator"]
+        sim._regulator_pending = meta["regulator_pending"]
+    else:
+        sim.tension = _make_tension(meta["tension"], arrays)
     sim.time, sim.step_count = meta["time"], meta["step_count"]
     sim._dt_prev = meta["dt_prev"]
     sim._v_prev = _optional(arrays, "v_prev")

@@ -55,25 +55,25 @@ def checked_range(name: str, value_range) -> tuple[float, float]:
 
 
 def scene_tension_range(scene: dict | None, first_tension: np.ndarray | None) -> tuple[float, float]:
-    """A range centred on the scene's Γ₀: Γ₀ ± max(Γ₁, the first frame's largest |Γ − Γ₀|,
-    0.05 |Γ₀|) (without a scene: centred on the first frame's mean)."""
+    """A range centred on the scene's Γ₀: Γ₀ ± max(Γ₁ (or the regulator's gain Γ_a), the first
+    frame's largest |Γ − Γ₀|, 0.05 |Γ₀|) (without a scene: centred on the first frame's mean)."""
     scene = scene or {}
     g = None if first_tension is None else np.asarray(first_tension, dtype=float)
     g = None if g is None or not g.size or not np.isfinite(g).all() else g
     g0 = scene.get("gamma0")
     g0 = float(g0) if isinstance(g0, (int, float)) and np.isfinite(g0) else (float(g.mean()) if g is not None else 1.0)
     half = abs(float(scene.get("gamma1") or 0.0))
+    if scene.get("regulator"):                       # Γ = Γ₀ + Γ_a tanh(c − 1) reaches Γ₀ ± Γ_a
+        half = max(half, abs(float(scene.get("regulator_gain") or 0.0)))
     if g is not None:
         half = max(half, float(np.abs(g - g0).max()))
     half = max(half, 0.05 * abs(g0), 1e-12)
     return g0 - half, g0 + half
 
 
-def first_frame_range(values: np.ndarray | None) -> tuple[float, float]:
-    """[0, max] of a non-negative field's first frame (for the regulator); (0, 1) when it is all 0."""
-    v = None if values is None else np.asarray(values, dtype=float)
-    hi = float(v[np.isfinite(v)].max()) if v is not None and np.isfinite(v).any() else 0.0
-    return (0.0, hi) if hi > 0 else (0.0, 1.0)
+#: colour range of the regulator c: c − 1 ∈ [−1, 2] is where Γ₀ + Γ_a tanh(c − 1) still changes
+#: (a first frame, c = 1 plus 1 % noise, would give a range every later frame saturates)
+REGULATOR_RANGE = (0.0, 3.0)
 
 
 class ColorScale:

@@ -96,7 +96,8 @@ class FrameWriter:
             self.colors = colormap.ColorScale(rng, colormap.TENSION_MAP)
             field = "tension"
         else:
-            self.colors = colormap.ColorScale(colormap.first_frame_range(values), colormap.REGULATOR_MAP)
+            rng = colormap.REGULATOR_RANGE
+            self.colors = colormap.ColorScale(rng, colormap.REGULATOR_MAP)
             field = "regulator"
         legend = {"field": field, "colormap": self.colors.cmap, "range": list(self.colors.range),
                   "arrow_fraction": self.arrows.fraction, "arrow_max_length": None}
