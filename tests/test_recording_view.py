@@ -261,7 +261,8 @@ def test_cli_run_paraview_and_export(tmp_path):
 # -- the regulator (a per-vertex field frames may carry: Frame.regulator) ------------------------------
 def test_regulator_colours_and_polarity_when_frames_carry_one(tmp_path, monkeypatch):
     """Frames carrying ``regulator`` c = 1 + ε p̂·r̂ (attached as the writer decodes them) are coloured
-    by it on viridis over [0, first max] and plotted as |Σ c A r̂| / Σ c A = ε/3."""
+    by it on viridis over the fixed range [0, 3] (c − 1 ∈ [−1, 2], where tanh(c − 1) sets the tension)
+    and plotted as |Σ c A r̂| / Σ c A = ε/3."""
     from cellenv.recording import Recorder, writer
     eps = 0.3
     decode = writer.rawstate.decode
@@ -281,7 +282,7 @@ def test_regulator_colours_and_polarity_when_frames_carry_one(tmp_path, monkeypa
             sim.step(2)
     s = view_summary(tmp_path / "r.rrd")
     assert s["field"] == "regulator" and s["colormap"] == "viridis"
-    assert s["range"] == pytest.approx((0.0, 1.0 + eps), rel=1e-12)
+    assert s["range"] == pytest.approx((0.0, 3.0), rel=1e-12)
     import json
     from mcap.reader import make_reader
     with open(tmp_path / "r.mcap", "rb") as fh:
