@@ -275,7 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="friction (migration preset: polarized tension + bending + osmotic, diagonal solve), "
                          "viscous (the same + eta_s = zeta_s = 1; icosphere multigrid from 20000 vertices), viscous-ssor "
                          "(viscous with the single-level block SSOR solver, side by side), viscous-natural (viscous "
-                         "with SSOR and without the reverse Cuthill-McKee vertex order), shear (shear preset)")
+                         "with SSOR and without the reverse Cuthill-McKee vertex order), shear (shear preset), "
+                         "regulator (self-polarization preset timed against the friction scene: the regulator's overhead)")
     bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
     bs.add_argument("--budget", type=float, default=6.0,
                     help="stop a row once the reference has used this many seconds (at least 10 pairs; default 6)")

@@ -195,6 +195,8 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
                 break
     write_meta()
     extra = {"resume": restore} if restore is not None else {}
+    if scene.regulator:                      # the field that sets the tension is what shows the polarity
+        recorder_options.setdefault("color_by", "regulator")
     status, interrupted = "finished", None
     try:
         res = record_simulation_run(sim, work / "run", steps=steps, every=every, progress=progress,
