@@ -10,7 +10,9 @@ estimate and cap, the reference volume and Π₀, the velocity history that warm
 (and the semi-implicit correction's), the adaptive-dt controller's memory, the tension field
 (uniform, polarized or per-vertex), the blow-up monitor's memory, the remeshing trigger,
 step-size tracker and half-edge structure (its element order decides the order of the next
-pass's operations), the dt summary and history, and optionally a numpy ``Generator``'s state.
+pass's operations), the dt summary and history, the regulator's amounts, its diffusion limit and
+multirate clock (``Scene.regulator``; a source callable cannot be saved), and optionally a numpy
+``Generator``'s state.
 
 Format: ``numpy.savez`` arrays plus one JSON header (``format``: ``cellenv-checkpoint``,
 ``version``: 2, the package version, a physics fingerprint); nothing is pickled and loading uses
@@ -42,6 +44,7 @@ from solver.mesh.halfedge import HalfEdgeMesh
 from solver.mesh.mesh import Mesh
 from solver.mesh.topology import Topology, build_topology
 from solver.physics.flows import CallableFlow
+from solver.physics.regulator import Regulator
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 from solver.scene import Scene
 from solver.stepping.dt_history import DtHistory
@@ -82,7 +85,8 @@ HEADER = sch.Obj({
     "tension": sch.OneOf(
         sch.Obj({"kind": sch.Str(choices=("uniform",)), "gamma0": sch.Num()}),
         sch.Obj({"kind": sch.Str(choices=("polarized",)), "gamma0": sch.Num(), "gamma1": sch.Num()}),
-        sch.Obj({"kind": sch.Str(choices=("vertex",))})),
+        sch.Obj({"kind": sch.Str(choices=("vertex",))}),
+        sch.Obj({"kind": sch.Str(choices=("regulator",))})),
     "tension_on": sch.Bool(),
     "monitor": sch.Obj({"passive": sch.Bool(), "flicker_run": sch.Int(ge=0),
                         "last_energy": sch.Num(finite=False, nullable=True)}, nullable=True),
@@ -103,6 +107,8 @@ HEADER = sch.Obj({
     "halfedge": sch.Obj({"dirty": sch.Bool(), "stamp": sch.Int(ge=0), "passes": sch.Int(ge=0)},
                         nullable=True),
     "topology_saved": sch.Bool(),
+    "dt_regulator": sch.Num(gt=0, nullable=True),            # Scene.regulator runs
+    "regulator_pending": sch.Num(ge=0, nullable=True),
 }, extra=sch.AnyJSON(max_items=100_000))   # state a newer field adds: plain JSON (give it a node above)
 _V2_KEYS = ("package_version", "fingerprint", "arrays", "dt_summary", "halfedge", "topology_saved")
 
@@ -121,6 +127,8 @@ def fingerprint(scene_dict: dict, tension_meta: dict, arrays: dict) -> dict:
 
 
 def _tension_state(tension, arrays):
+    if isinstance(tension, Regulator):      # Scene.regulator: the tension follows c (saved as amounts)
+        return {"kind": "regulator"}
     if isinstance(tension, UniformTension):
         return {"kind": "uniform", "gamma0": tension.gamma0}
     if isinstance(tension, PolarizedTension):
@@ -165,6 +173,10 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         raise CheckpointError(f"cannot checkpoint a simulation with a flow of its own ({type(sim.flow).__name__}): "
                               f"allowed is the scene's flow (Scene.flow = none, uniform, shear)")
     hist = sim._dt_history
+    reg = sim._regulator
+    if reg is not None and reg.source is not None:
+        raise CheckpointError("cannot checkpoint a simulation with a regulator source (a Python callable): "
+                              "allowed is set_regulator_source(None)")
     arrays = {"vertices": np.asarray(sim._x, dtype=np.float64),
               "faces": np.asarray(sim.mesh.faces, dtype=np.int64),
               "dt_history": hist.array()}
@@ -174,6 +186,8 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     optional = {"v_prev": sim._v_prev, "v_prev2": sim._v_prev2, "w_prev": sim._w_prev,
                 "stab_x": None if stab is None else stab._x,
                 "stab_x_prev": None if stab is None else stab._x_prev}
+    if reg is not None:
+        optional["regulator_amount"] = reg.n
     for k, v in optional.items():
         if v is not None:
             arrays[k] = np.asarray(v, dtype=np.float64)
@@ -192,6 +206,7 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         "dt_max": sim._dt_max, "dt_prev": sim._dt_prev, "length_scale": sim._length_scale,
         "v_ref": v_ref if np.isfinite(v_ref) else None, "pi0": sim.pi0,
         "tension": tension,
+        "dt_regulator": sim.dt_regulator, "regulator_pending": sim._regulator_pending,
         "tension_on": bool(sim.force_model.tension_on),
         "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
                                              "last_energy": mon._last_energy},
@@ -371,6 +386,13 @@ def _check_arrays(meta, arrays):
             raise sch.SchemaError("arrays.tension_direction", d.tolist(), "a unit vector")
     elif t == "vertex":
         need("tension_values", "f", (n,))
+    elif t == "regulator":
+        a = need("regulator_amount", "f", (n,))
+        if (a < 0).any():
+            raise sch.SchemaError("arrays.regulator_amount", "<negative values>", "amounts >= 0")
+        if meta.get("dt_regulator") is None or meta.get("regulator_pending") is None:
+            raise sch.SchemaError("header.dt_regulator", meta.get("dt_regulator"),
+                                  "a number (with header.regulator_pending) in a regulator checkpoint")
     summ = meta.get("dt_summary")
     if summ is not None:
         if summ["count"] != meta["step_count"]:
@@ -464,16 +486,19 @@ def constructor_arguments(meta, arrays, path="checkpoint") -> dict:
         mesh = Mesh.from_arrays(x, faces)
         if (scene.stepper == "semi-implicit") != ("stab_x" in arrays):
             raise sch.SchemaError("header.scene.stepper", scene.stepper, "the stepper the saved state was run with")
+        if bool(scene.regulator) != (meta["tension"]["kind"] == "regulator"):
+            raise sch.SchemaError("header.tension.kind", meta["tension"]["kind"],
+                                  "'regulator' exactly when header.scene.regulator is true")
         mesh.__dict__["topology"] = _saved_topology(meta, arrays, mesh.faces, mesh.n_vertices)
     except sch.SchemaError as e:
         raise CheckpointError(f"{path!r}: {e}") from None
     except ValueError as e:            # MeshError: the saved mesh is not a valid surface
         raise CheckpointError(f"{path!r}: arrays.vertices/faces are not a valid mesh: {e}") from None
-    tension = _make_tension(meta["tension"], arrays)
+    tension = None if scene.regulator else _make_tension(meta["tension"], arrays)
     restore = {k: meta[k] for k in ("length_scale", "v_ref", "pi0", "dt_stability", "dt", "dt_max", "l_d")}
     if restore["v_ref"] is None:
         restore["v_ref"] = float("nan")
-    override = meta["tension_on"] and not scene.has_tension      # a tension passed to Simulation(...)
+    override = meta["tension_on"] and not scene.has_tension and not scene.regulator   # a tension passed to Simulation(...)
     summ = meta.get("dt_summary")
     limit = summ["limit"] if summ is not None else None
     return dict(scene=scene, mesh=mesh, tension=tension if override else None, check_stability=False,
@@ -483,7 +508,12 @@ def constructor_arguments(meta, arrays, path="checkpoint") -> dict:
 def restore_state(sim, meta, arrays, path="checkpoint") -> None:
     """Put the saved time, step history, warm starts and controller memories into ``sim``, a
     simulation built from :func:`constructor_arguments`."""
-    sim.tension = _make_tension(meta["tension"], arrays)
+    if sim._regulator is not None:
+        sim._regulator.set_amounts(np.array(arrays["regulator_amount"]), sim._A)
+        sim.dt_regulator = meta["dt_regulator"]
+        sim._regulator_pending = meta["regulator_pending"]
+    else:
+        sim.tension = _make_tension(meta["tension"], arrays)
     sim.time, sim.step_count = meta["time"], meta["step_count"]
     sim._dt_prev = meta["dt_prev"]
     sim._v_prev = _optional(arrays, "v_prev")
