@@ -177,6 +177,9 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     if reg is not None and reg.source is not None:
         raise CheckpointError("cannot checkpoint a simulation with a regulator source (a Python callable): "
                               "allowed is set_regulator_source(None)")
+    if reg is not None and reg.added is not None:
+        raise CheckpointError("cannot checkpoint a simulation with an added tension pattern (a Python object): "
+                              "allowed is set_added_tension(None)")
     arrays = {"vertices": np.asarray(sim._x, dtype=np.float64),
               "faces": np.asarray(sim.mesh.faces, dtype=np.int64),
               "dt_history": hist.array()}

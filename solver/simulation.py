@@ -348,6 +348,28 @@ class Simulation:
                              f"got {type(source).__name__}")
         self._regulator.source = source
 
+    def set_added_tension(self, pattern) -> None:
+        """Add a tension pattern δΓ(x) on top of the regulator's Γ₀ + Γ_a tanh(c − 1) (an external
+        nudge, e.g. optogenetic): ``pattern`` is any object with ``evaluate(X, centroid, out)`` that
+        writes δΓ_i (N,) [Γ₀] (re-evaluated at every force evaluation, like a tension field; an optional
+        ``max_delta`` attribute bounds |δΓ| for the step-size tracker), or None for none.  Takes effect
+        now; needs ``Scene.regulator`` (without one, :meth:`set_tension` sets the whole field)."""
+        if self._regulator is None:
+            raise ValueError("set_added_tension needs Scene.regulator = True (without a regulator use "
+                             "set_tension, which sets the whole tension field)")
+        if pattern is not None and not callable(getattr(pattern, "evaluate", None)):
+            raise ValueError(f"added tension must have evaluate(X, centroid, out) or be None, got "
+                             f"{type(pattern).__name__}")
+        self._regulator.added = pattern
+        self._v = None
+        if self.monitor is not None:
+            self.monitor.passive = False
+
+    @property
+    def added_tension(self):
+        """The pattern set by :meth:`set_added_tension` (None if none or without a regulator)."""
+        return None if self._regulator is None else self._regulator.added
+
     def set_tension(self, tension) -> None:
         """Replace the tension field (e.g. a controller's new pattern); takes effect now."""
         if self._regulator is not None:
@@ -640,7 +662,9 @@ class Simulation:
 
         def gamma_fn(X, faces, fields, c):
             if vertex_col is not None and self._regulator is not None:
-                return self._regulator.tension_of(fields[:, vertex_col]), None
+                g = self._regulator.tension_of(fields[:, vertex_col])
+                self._regulator.add_pattern(X, c, g)
+                return g, None
             if vertex_col is not None:
                 return np.ascontiguousarray(fields[:, vertex_col]), None
             out = np.empty(X.shape[0])

@@ -7,6 +7,8 @@
   task while an unobserved external flow pushes the cell.
 * ``cellenv/ShapeControl-v0`` — :class:`cellenv.envs.shape_control.ShapeControlEnv`: hold a target
   l = 2 shape near the origin (remeshing on).
+* ``cellenv/SelfPolarizingCell-v0`` — :class:`cellenv.envs.self_polarizing.SelfPolarizingCellEnv`: a
+  cell that polarizes by itself (membrane-bound regulator) steered to a target by a weak added tension.
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -34,3 +36,7 @@ def register_envs() -> None:
     if sc.ENV_ID not in gymnasium.registry:
         gymnasium.register(id=sc.ENV_ID, entry_point="cellenv.envs.shape_control:ShapeControlEnv",
                            max_episode_steps=sc.MAX_EPISODE_STEPS, reward_threshold=sc.REWARD_THRESHOLD)
+    from cellenv.envs import self_polarizing as sp
+    if sp.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=sp.ENV_ID, entry_point="cellenv.envs.self_polarizing:SelfPolarizingCellEnv",
+                           max_episode_steps=sp.MAX_EPISODE_STEPS, reward_threshold=sp.REWARD_THRESHOLD)

@@ -197,7 +197,9 @@ class Regulator:
     """The regulator state: amounts ``n`` (N,) on the vertices, concentration ``c = n / A`` (N,).
 
     Also the tension field the force model reads (``evaluate``), Γ_i = Γ₀ + Γ_a tanh(c_i − 1), kept in
-    ``gamma`` and refreshed with c.
+    ``gamma`` and refreshed with c, plus an optional added pattern δΓ_i (``added``: any field with
+    ``evaluate(X, centroid, out)`` writing δΓ, e.g. a controller's nudge; set by
+    :meth:`solver.Simulation.set_added_tension`), evaluated at the geometry the force model asks for.
     """
 
     is_uniform = False
@@ -215,6 +217,8 @@ class Regulator:
         self.diffusion = float(diffusion)
         self.turnover = float(turnover)
         self.source = None
+        self.added = None
+        self._added_buf = np.empty(0)
         self.set_amounts(c * A, A)
 
     # -- tension field interface ------------------------------------------------------------------
@@ -223,9 +227,21 @@ class Regulator:
 
     def evaluate(self, X, centroid, out) -> None:
         out[:] = self.gamma
+        if self.added is not None:
+            self.add_pattern(X, centroid, out)
+
+    def add_pattern(self, X, centroid, out) -> None:
+        """``out += δΓ`` of the added pattern at positions ``X`` (nothing without one)."""
+        if self.added is None:
+            return
+        if self._added_buf.shape[0] != out.shape[0]:
+            self._added_buf = np.empty(out.shape[0])
+        self.added.evaluate(X, centroid, self._added_buf)
+        out += self._added_buf
 
     def max_tension(self) -> float:
-        return self.gamma0 + abs(self.gain)
+        extra = 0.0 if self.added is None else abs(float(getattr(self.added, "max_delta", 0.0)))
+        return self.gamma0 + abs(self.gain) + extra
 
     # -- state ------------------------------------------------------------------------------------
     def set_amounts(self, n: np.ndarray, A: np.ndarray) -> None:

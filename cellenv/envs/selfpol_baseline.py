@@ -1,0 +1,139 @@
+"""Scripted baselines for ``cellenv/SelfPolarizingCell-v0`` and a seed-by-seed evaluator.
+
+* :class:`~cellenv.envs.flow_baseline.RandomController` — uniform random polarity actions;
+* :class:`~cellenv.envs.flow_baseline.AimController` — push straight at the target (δΓ = −ΔΓ t̂·r̂);
+* :class:`SteerController` — reads the cell's own polarity p̂ off the ``regulator`` observation
+  (p̂ = −Σ_k (c_k − c̄) d_k, towards low c) and pushes along the direction obtained by turning p̂
+  towards the target t̂ by ``lead`` degrees (at most the angle θ between them): ``lead`` = 90° pushes
+  the component of t̂ perpendicular to p̂ (the push that turns the polarity), ``lead`` ≥ 180° is
+  :class:`AimController`.  Once θ < ``align`` it pushes along t̂ (the nudge then adds its own
+  0.08 l/τ to the cell's 0.18 l/τ).  With the perpendicular push the polarity turns at ≈ 1.9°/τ while the cell moves at ≈ 0.2 l/τ: it
+  turns on a circle of radius ≈ 6.5 l, so a target close beside or behind it can be orbited.  (A
+  Dubins-car rule — go straight on while the target is inside that circle — was tried and lost
+  episodes on the training seeds 0–7; not kept.)
+
+    python -m cellenv.envs.selfpol_baseline --seeds 10000:10020        # random, aim, steer: a table
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from cellenv.envs.flow_baseline import AimController, RandomController, _unit, summarize
+
+__all__ = ["AimController", "RandomController", "SteerController", "evaluate", "run_episode", "summarize"]
+
+
+class SteerController:
+    """Turn the cell's own polarity towards the target (dict observations with ``regulator``).
+
+    ``directions`` (K, 3): the env's fixed directions (``env.unwrapped.shape_descriptor.directions``).
+    """
+
+    def __init__(self, directions: np.ndarray, lead: float = 90.0, align: float = 10.0):
+        self.directions = np.asarray(directions, dtype=np.float64)
+        self.lead, self.align = float(lead), float(align)
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def polarity(self, obs) -> np.ndarray:
+        c = np.asarray(obs["regulator"], dtype=np.float64)
+        return _unit(-((c - c.mean()) @ self.directions))
+
+    def __call__(self, obs) -> np.ndarray:
+        t = _unit(np.asarray(obs["target"], dtype=np.float64))
+        p = self.polarity(obs)
+        cos = float(np.clip(p @ t, -1.0, 1.0))
+        theta = np.degrees(np.arccos(cos))
+        if theta < self.align or not p.any():
+            return t.astype(np.float32)
+        perp = t - cos * p
+        if np.linalg.norm(perp) < 1e-6:            # target straight behind: turn either way (fixed choice)
+            perp = np.cross(p, [1.0, 0.0, 0.0])
+            if np.linalg.norm(perp) < 1e-6:
+                perp = np.cross(p, [0.0, 1.0, 0.0])
+        perp = _unit(perp)
+        phi = np.radians(min(theta, self.lead))
+        return np.clip(np.cos(phi) * p + np.sin(phi) * perp, -1, 1).astype(np.float32)
+
+
+def run_episode(env, controller, seed: int) -> dict:
+    """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``,
+    ``final_distance``, ``initial_angle`` (degrees between the initial polarity and the target),
+    ``failure`` (reason or None), ``wall_s``."""
+    t0 = time.perf_counter()
+    if hasattr(controller, "reset"):
+        controller.reset(seed)
+    obs, info = env.reset(seed=int(seed))
+    angle = float(np.degrees(np.arccos(np.clip(info["polarity"] @ _unit(info["target"] - info["centroid"]), -1, 1))))
+    total, steps = 0.0, 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(controller(obs))
+        total += reward
+        steps += 1
+        if terminated or truncated:
+            break
+    failure = info.get("failure")
+    return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
+            "return": float(total), "final_distance": float(info["distance"]), "initial_angle": angle,
+            "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
+
+
+def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
+    """Run ``controller`` once per seed on ``env`` (default ``gymnasium.make(SelfPolarizingCell-v0, **env_kwargs)``)."""
+    import gymnasium as gym
+
+    import cellenv  # noqa: F401
+
+    own = env is None
+    if own:
+        env = gym.make("cellenv/SelfPolarizingCell-v0", **env_kwargs)
+    try:
+        return summarize([run_episode(env, controller, s) for s in seeds])
+    finally:
+        if own:
+            env.close()
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+
+    import gymnasium as gym
+
+    import cellenv  # noqa: F401
+
+    p = argparse.ArgumentParser(description="Evaluate the scripted SelfPolarizingCell-v0 baselines.")
+    p.add_argument("--seeds", default="10000:10020", help="A:B (seeds A..B-1)")
+    p.add_argument("--preset", default="fast")
+    p.add_argument("--controllers", default="random,aim,steer")
+    p.add_argument("--lead", type=float, default=90.0, help="steer: degrees ahead of the polarity")
+    p.add_argument("--align", type=float, default=10.0, help="steer: push at the target within this angle")
+    p.add_argument("--json", default=None, help="write the results here")
+    a = p.parse_args(argv)
+    lo, hi = (int(x) for x in a.seeds.split(":"))
+    env = gym.make("cellenv/SelfPolarizingCell-v0", preset=a.preset)
+    dirs = env.unwrapped.shape_descriptor.directions
+    make = {"random": lambda: RandomController(3), "aim": AimController,
+            "steer": lambda: SteerController(dirs, lead=a.lead, align=a.align)}
+    results = {}
+    for name in a.controllers.split(","):
+        t0 = time.perf_counter()
+        r = evaluate(make[name](), range(lo, hi), env=env)
+        r["wall_s"] = time.perf_counter() - t0
+        results[name] = r
+        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
+        print(f"{name:8s} success {r['n_success']}/{r['n']}  mean time to success {ttt:>9s}  "
+              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}  failures {r['failures']}  "
+              f"({r['wall_s']:.0f} s)", flush=True)
+    env.close()
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(results, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

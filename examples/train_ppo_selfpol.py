@@ -1,0 +1,188 @@
+"""Train Stable-Baselines3 PPO on cellenv/SelfPolarizingCell-v0 (steer a self-polarized cell by a weak nudge).
+
+    python examples/train_ppo_selfpol.py                                # recommended budget → runs/ppo-selfpol/
+    python examples/train_ppo_selfpol.py --timesteps 2048 --eval-seeds 2 --out runs/ppo-selfpol-smoke
+
+Set-up: the ``fast`` preset, the ``polarity`` codec (ΔΓ = 0.2 added to the regulator's tension), the
+flat observation rescaled by :class:`SelfPolPolicyObservation` to ``[centroid/R, c − 1, shape − 1,
+|t|/R, t̂, p̂]`` (c the regulator samples, t = target − centroid, p̂ = the polarity read off c as the
+scripted controller does); the env's own reward (progress/R − action cost, +2 on success),
+1500-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch thread, ``n_envs`` in-process
+envs (DummyVecEnv).
+
+Default budget: ``--timesteps 400000 --n-envs 2 --seed 0`` (≈ 20 min on the shared 2-core
+development machine; see README "Task suite").  Output in ``--out``: ``policy.zip``,
+``learning_curve.json`` / ``.png`` (training episodes), ``evaluation.json`` (PPO, random, aim and
+steer controllers on held-out seeds, default 10000..10019).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+import cellenv  # noqa: E402,F401
+from cellenv.envs.self_polarizing import ENV_ID, polarity_of  # noqa: E402
+from cellenv.envs.selfpol_baseline import AimController, RandomController, SteerController, evaluate  # noqa: E402
+
+DEFAULT_TIMESTEPS = 400_000
+ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
+PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
+              "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
+POLICY_KWARGS = {"net_arch": [64, 64], "log_std_init": -0.5}
+
+
+class SelfPolPolicyObservation(gym.ObservationWrapper):
+    """Flat ``[centroid, regulator, shape, target]`` → ``[centroid/R, c − 1, shape − 1, |t|/R, t̂, p̂]``
+    (every entry O(1); p̂ = −Σ (c_k − c̄) d_k normalised, the cell's polarity)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        base = env.unwrapped
+        if getattr(base, "observation_mode", None) != "flat" or getattr(base, "partial", True):
+            raise ValueError("SelfPolPolicyObservation needs observation_mode = 'flat' and partial = False")
+        self.radius = float(base.radius)
+        self.directions = base.shape_descriptor.directions
+        self.k = self.directions.shape[0]
+        n = env.observation_space.shape[0] + 1 + 3
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+
+    def observation(self, obs):
+        obs = np.asarray(obs, dtype=np.float64)
+        k = self.k
+        centroid, c, shape, t = obs[:3], obs[3:3 + k], obs[3 + k:3 + 2 * k], obs[-3:]
+        d = float(np.linalg.norm(t))
+        direction = t / d if d > 0 else np.zeros(3)
+        p = polarity_of(self.directions, c)
+        return np.concatenate([centroid / self.radius, c - 1.0, shape - 1.0, [d / self.radius], direction,
+                               p]).astype(np.float32)
+
+
+def make_env(**overrides) -> gym.Env:
+    return SelfPolPolicyObservation(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides}))
+
+
+class PolicyController:
+    """A trained SB3 model acting on dict observations (flattened and rescaled like :func:`make_env`)."""
+
+    def __init__(self, model, env):
+        self.model, self.wrapper = model, SelfPolPolicyObservation(gym.make(ENV_ID, **ENV_KWARGS))
+        self.base = env.unwrapped
+
+    def __call__(self, obs) -> np.ndarray:
+        flat = self.wrapper.observation(self.base.flatten_observation(obs))
+        action, _ = self.model.predict(flat, deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+
+def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None):
+    """Train PPO on ``env_fn()`` (default :func:`make_env`); returns ``(model, episodes, stats)``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    class Curve(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.episodes = []
+
+        def _on_step(self) -> bool:
+            for info, done in zip(self.locals["infos"], self.locals["dones"]):
+                if done and "episode" in info:
+                    self.episodes.append({"timesteps": int(self.num_timesteps), "return": float(info["episode"]["r"]),
+                                          "length": int(info["episode"]["l"]),
+                                          "success": bool(info.get("is_success", False))})
+            return True
+
+    torch.set_num_threads(1)
+    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed,
+                        monitor_kwargs={"info_keywords": ("is_success",)})
+    kwargs = dict(PPO_KWARGS if ppo_kwargs is None else ppo_kwargs)
+    # small budgets: the largest power of two ≤ timesteps / n_envs (≥ 64), so that batches divide the rollout
+    kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))
+    kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
+    model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
+    cb = Curve()
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=cb)
+    wall = time.perf_counter() - t0
+    venv.close()
+    stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "timesteps_per_s": model.num_timesteps / wall,
+             "episodes": len(cb.episodes)}
+    if stream is not None:
+        print(f"trained {stats['timesteps']} timesteps in {wall:.0f} s ({stats['timesteps_per_s']:.0f}/s)", file=stream)
+    return model, cb.episodes, stats
+
+
+def plot_learning_curve(episodes, path: Path, title: str = "PPO on SelfPolarizingCell-v0") -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if episodes:
+        x = [e["timesteps"] for e in episodes]
+        ax.plot(x, [e["return"] for e in episodes], ".", alpha=0.4, label="episode return")
+        k = max(1, len(episodes) // 20)
+        succ = np.convolve([e["success"] for e in episodes], np.ones(k) / k, mode="same")
+        ax.plot(x, succ, "-", label=f"success (running mean of {k})")
+        ax.legend(loc="lower right")
+    ax.set_xlabel("timesteps")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--timesteps", type=int, default=DEFAULT_TIMESTEPS)
+    p.add_argument("--n-envs", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
+    p.add_argument("--out", default="runs/ppo-selfpol")
+    a = p.parse_args(argv)
+    for flag, value, low in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
+                             ("--eval-seeds", a.eval_seeds, 1), ("--seed", a.seed, 0)):
+        if value < low:
+            p.error(f"{flag} = {value} is invalid: allowed is an integer >= {low}")
+    if a.seed + a.n_envs > 10_000:
+        p.error(f"--seed = {a.seed} is invalid: training seeds must stay below the held-out seeds 10000..")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed)
+    model.save(out / "policy.zip")
+    (out / "learning_curve.json").write_text(json.dumps(episodes))
+    plot_learning_curve(episodes, out / "learning_curve.png")
+    seeds = list(range(10_000, 10_000 + a.eval_seeds))
+    env = gym.make(ENV_ID, preset="fast", codec="polarity")
+    dirs = env.unwrapped.shape_descriptor.directions
+    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "ppo_kwargs": PPO_KWARGS, "training": stats,
+              "eval_seeds": seeds}
+    for name, ctrl in (("ppo", PolicyController(model, env)), ("random", RandomController(3)),
+                       ("aim", AimController()), ("steer", SteerController(dirs))):
+        r = evaluate(ctrl, seeds, env=env)
+        report[name] = r
+        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
+        print(f"{name:13s} success {r['n_success']}/{r['n']}  mean time to success {ttt}  "
+              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}")
+    env.close()
+    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {out}/policy.zip, learning_curve.png, evaluation.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
