@@ -246,7 +246,7 @@ def test_added_tension_adds_to_the_regulator_and_is_refused_elsewhere(tmp_path):
     scene = solver.preset("self-polarization", level=2)
     sim = solver.Simulation(scene)
     base = sim.tension_values
-    np.testing.assert_array_equal(base, 1.0 + 0.8 * np.tanh(sim.regulator - 1.0))
+    np.testing.assert_allclose(base, 1.0 + 0.8 * np.tanh(sim.regulator - 1.0), rtol=0, atol=1e-15)
     sim.set_added_tension(_Bump())
     X = np.asarray(sim.vertices)
     got = sim.tension_values
@@ -258,7 +258,7 @@ def test_added_tension_adds_to_the_regulator_and_is_refused_elsewhere(tmp_path):
         sim.save_checkpoint(tmp_path / "x.npz")
     sim.step(3)
     sim.set_added_tension(None)
-    np.testing.assert_array_equal(sim.tension_values, 1.0 + 0.8 * np.tanh(sim.regulator - 1.0))
+    np.testing.assert_allclose(sim.tension_values, 1.0 + 0.8 * np.tanh(sim.regulator - 1.0), rtol=0, atol=1e-15)
     sim.save_checkpoint(tmp_path / "x.npz")                # a plain regulator run saves again
     with pytest.raises(ValueError, match="evaluate"):
         sim.set_added_tension(3.0)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Mapping
 
 import gymnasium as gym
@@ -10,6 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 import solver
+from solver.stepping.integrate import StabilityWarning
 
 from cellenv.envs.cell_migration import (CellMigrationEnv, _reset_target, _real_kwarg, _scene_overrides,
                                          stability_estimate)
@@ -20,7 +22,7 @@ ENV_ID = "cellenv/SelfPolarizingCell-v0"
 #: the keys ``reset(options=...)`` understands
 SELFPOL_RESET_OPTIONS = ("target", "polarity")
 MAX_EPISODE_STEPS = 1500           # 300 τ at 0.2 τ per action
-#: see the class docstring: successful scripted episodes return >= 2.8, failed ones <= 1.9
+#: a miss returns < (20 − 1)/R = 1.9; held-out scripted successes returned >= 2.81, misses <= −0.11
 REWARD_THRESHOLD = 2.0
 #: the regulator of the ``self-polarization`` scene preset (Γ_a = 0.8 = 1.6 × the threshold Γ_a*)
 REGULATOR_FIELDS = ("regulator_diffusion", "regulator_turnover", "regulator_gain")
@@ -110,8 +112,8 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
     added pattern only, plus ``success_bonus`` (2.0) on reaching the target.  **Episode** — a target
     U(``target_distance``) = U(10, 20) l away in a uniformly random direction, ``terminated`` within
     ``target_radius`` (1 l), ``truncated`` at 1500 actions (300 τ) or on a solver failure
-    (``info["failure"]``).  A success returns ≥ (10 − 1)/R + 2 − cost ≥ 2.5, a miss < (20 − 1)/R =
-    1.9: ``reward_threshold`` = 2.0.
+    (``info["failure"]``).  A miss returns < (20 − 1)/R = 1.9 (no bonus); on the 20 held-out seeds the
+    scripted successes returned ≥ 2.81 and the misses ≤ −0.11: ``reward_threshold`` = 2.0.
 
     ``reset(options=...)``: ``target`` (x, y, z) and ``polarity`` (the initial p̂₀, 3 numbers, normalised).
     **info** adds ``regulator`` (N,) c_i, ``polarity`` (3,) p̂ of the current c and ``polarization``
@@ -175,6 +177,13 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
                 self.substeps = max(1, math.ceil(period / dt - 1e-9))
         else:
             dt = base.dt
+            probe = solver.Simulation(self.regulator_scene, regulator=np.ones(len(self._base_mesh.vertices)),
+                                      mesh=self._base_mesh, check_stability=False, detect_blowup=False)
+            if dt > probe.dt_regulator:
+                warnings.warn(f"dt = {dt:g} exceeds the regulator's explicit diffusion limit "
+                              f"{probe.dt_regulator:.4g}: the solver caps each step at dt_safety × that limit",
+                              StabilityWarning, stacklevel=2)
+        self._explicit_dt = explicit_dt
         self.scene = self.regulator_scene.replace(dt=dt)
         self.profile = steady_profile(self.regulator_scene)
         self.dict_observation_space = spaces.Dict({
@@ -224,7 +233,10 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
         p0 = p0 if fixed_polarity is None else fixed_polarity
         u, prof = self.profile
         c0 = np.interp(self._unit @ p0, u, prof)
-        self.sim = solver.Simulation(self.scene, mesh=mesh, regulator=c0, check_stability=False)
+        with warnings.catch_warnings():
+            if self._explicit_dt:          # a user's dt above the diffusion limit: warned once, in __init__
+                warnings.simplefilter("ignore", StabilityWarning)
+            self.sim = solver.Simulation(self.scene, mesh=mesh, regulator=c0, check_stability=False)
         self._faces = np.asarray(self.sim.faces)
         self.shape_descriptor.reset()
         self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
