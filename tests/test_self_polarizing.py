@@ -265,3 +265,17 @@ def test_added_tension_adds_to_the_regulator_and_is_refused_elsewhere(tmp_path):
     plain = solver.Simulation(solver.preset("migration", level=2))
     with pytest.raises(ValueError, match="set_added_tension needs Scene.regulator = True"):
         plain.set_added_tension(_Bump())
+
+
+def test_recordings_carry_the_target(tmp_path):
+    from cellenv.recording import RecordTrajectory, load_trajectory
+    env = RecordTrajectory(_make(max_episode_steps=3), tmp_path, instance="sp", formats=("mcap",))
+    _, info = env.reset(seed=1)
+    done = False
+    while not done:
+        _, r, term, trunc, info = env.step(np.zeros(3, dtype=np.float32))
+        done = term or trunc
+    env.close()
+    tr = load_trajectory(tmp_path / "cellenv-sp-ep00000.mcap")
+    assert len(tr) == 4
+    np.testing.assert_allclose(tr.metadata["view"]["target"], info["target"])
