@@ -99,8 +99,8 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
     tension (``solver.Simulation.set_added_tension``): δΓ = −ΔΓ p·r̂ with ``max_delta`` ΔΓ = 0.2 =
     Γ_a/4 by default (must be < Γ_a/2), an optogenetic-like nudge.  Alone it would move the cell at
     2ΔΓR/(ξR² + 6ζ_s) = 0.08 l/τ; its real use is to turn the cell's own polarity, which has memory:
-    a push against the polarity only slows the cell (an unstable equilibrium, the polarity does not
-    turn), a push perpendicular to it turns it at ≈ 1–2°/τ.
+    a push against the polarity only slows the cell (an unstable equilibrium: by symmetry the polarity
+    does not turn until shape noise tips it), a push perpendicular to it turns it at ≈ 1.9°/τ.
 
     **Observation** — ``Dict``: ``centroid``, ``shape``, ``target`` (CellMigration-v0's) and
     ``regulator`` (K,): c at the vertex whose direction from the centroid is closest to each of the K
