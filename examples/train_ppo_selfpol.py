@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
@@ -35,11 +34,13 @@ import cellenv  # noqa: E402,F401
 from cellenv.envs.self_polarizing import ENV_ID, polarity_of  # noqa: E402
 from cellenv.envs.selfpol_baseline import AimController, RandomController, SteerController, evaluate  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from train_ppo_flow import plot_learning_curve, train  # noqa: E402  (the same PPO set-up and curve)
+
 DEFAULT_TIMESTEPS = 400_000
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
               "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
-POLICY_KWARGS = {"net_arch": [64, 64], "log_std_init": -0.5}
 
 
 class SelfPolPolicyObservation(gym.ObservationWrapper):
@@ -85,67 +86,6 @@ class PolicyController:
         return np.asarray(action, dtype=np.float32)
 
 
-def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None):
-    """Train PPO on ``env_fn()`` (default :func:`make_env`); returns ``(model, episodes, stats)``."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.env_util import make_vec_env
-
-    class Curve(BaseCallback):
-        def __init__(self):
-            super().__init__()
-            self.episodes = []
-
-        def _on_step(self) -> bool:
-            for info, done in zip(self.locals["infos"], self.locals["dones"]):
-                if done and "episode" in info:
-                    self.episodes.append({"timesteps": int(self.num_timesteps), "return": float(info["episode"]["r"]),
-                                          "length": int(info["episode"]["l"]),
-                                          "success": bool(info.get("is_success", False))})
-            return True
-
-    torch.set_num_threads(1)
-    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed,
-                        monitor_kwargs={"info_keywords": ("is_success",)})
-    kwargs = dict(PPO_KWARGS if ppo_kwargs is None else ppo_kwargs)
-    # small budgets: the largest power of two ≤ timesteps / n_envs (≥ 64), so that batches divide the rollout
-    kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))
-    kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
-    model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
-    cb = Curve()
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=timesteps, callback=cb)
-    wall = time.perf_counter() - t0
-    venv.close()
-    stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "timesteps_per_s": model.num_timesteps / wall,
-             "episodes": len(cb.episodes)}
-    if stream is not None:
-        print(f"trained {stats['timesteps']} timesteps in {wall:.0f} s ({stats['timesteps_per_s']:.0f}/s)", file=stream)
-    return model, cb.episodes, stats
-
-
-def plot_learning_curve(episodes, path: Path, title: str = "PPO on SelfPolarizingCell-v0") -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    if episodes:
-        x = [e["timesteps"] for e in episodes]
-        ax.plot(x, [e["return"] for e in episodes], ".", alpha=0.4, label="episode return")
-        k = max(1, len(episodes) // 20)
-        succ = np.convolve([e["success"] for e in episodes], np.ones(k) / k, mode="same")
-        ax.plot(x, succ, "-", label=f"success (running mean of {k})")
-        ax.legend(loc="lower right")
-    ax.set_xlabel("timesteps")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--timesteps", type=int, default=DEFAULT_TIMESTEPS)
@@ -162,10 +102,10 @@ def main(argv=None) -> int:
         p.error(f"--seed = {a.seed} is invalid: training seeds must stay below the held-out seeds 10000..")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_env, ppo_kwargs=PPO_KWARGS)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
-    plot_learning_curve(episodes, out / "learning_curve.png")
+    plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on SelfPolarizingCell-v0")
     seeds = list(range(10_000, 10_000 + a.eval_seeds))
     env = gym.make(ENV_ID, preset="fast", codec="polarity")
     dirs = env.unwrapped.shape_descriptor.directions
