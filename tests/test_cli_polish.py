@@ -52,6 +52,9 @@ def test_info_shows_envs_and_their_presets(capsys):
     assert cli.main(["info"]) == 0
     out = capsys.readouterr().out
     assert ENV_ID in out
+    for env_id in ("cellenv/FlowNavigation-v0", "cellenv/ShapeControl-v0", "cellenv/SelfPolarizingCell-v0"):
+        assert env_id in out
+    assert "semi-implicit" in out                      # the accurate preset's stepper
     for name in (*ENV_PRESETS, *PRESETS):
         assert name in out
     assert "642 vertices" in out and "2562 vertices" in out

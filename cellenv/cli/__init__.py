@@ -173,18 +173,28 @@ def cmd_info(args) -> int:
     from solver.scene import PRESETS
     print(f"cellenv {solver.__version__}")
     print("scene presets (cellenv run SCENE, solver.preset(NAME)):")
+    width = max(len(n) for n in PRESETS)
     for name, sc in PRESETS.items():
-        print(f"  {name:12s} terms: {', '.join(sc.terms)}")
-        print(f"  {'':12s} {sc.description}")
-    from cellenv.envs import ENV_ID, ENV_PRESETS
+        print(f"  {name:{width}s} terms: {', '.join(sc.terms)}")
+        print(f"  {'':{width}s} {sc.description}")
+    import gymnasium
+    from cellenv.envs import ENV_PRESETS
+    ids = sorted(k for k, s in gymnasium.registry.items() if str(s.entry_point).startswith("cellenv."))
     print("Gymnasium envs (import cellenv; gymnasium.make(ID, preset=NAME)):")
-    print(f"  {ENV_ID}")
+    for env_id in ids:
+        spec = gymnasium.registry[env_id]
+        goal = "" if spec.reward_threshold is None else f", reward_threshold {spec.reward_threshold:g}"
+        print(f"  {env_id:34s} at most {spec.max_episode_steps} actions per episode{goal}")
+    print("env presets (every env; an env may adjust the step size or substeps, see its docstring):")
     for name, p in ENV_PRESETS.items():
         sc = solver.preset("migration", **p["scene"])
         n = 10 * 4 ** sc.level + 2
         visc = f"eta_s = {sc.eta_s:g}, zeta_s = {sc.zeta_s:g}" if sc.eta_s or sc.zeta_s else "no viscosity"
-        print(f"    preset {name:9s} {n} vertices, {visc}, dt = {p['dt_safety']:g} x the stability estimate, "
-              f"{p['action_period']:g} τ per action")
+        if sc.stepper == "semi-implicit":
+            stepping = f"semi-implicit, {p.get('semi_steps_per_action', 1)} step(s) per action"
+        else:
+            stepping = f"explicit, dt = {p['dt_safety']:g} x the stability estimate"
+        print(f"  preset {name:9s} {n} vertices, {visc}, {stepping}, {p['action_period']:g} τ per action")
     return 0
 
 
