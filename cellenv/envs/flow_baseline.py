@@ -134,20 +134,26 @@ def summarize(episodes: list[dict]) -> dict:
             "failures": sum(e["failure"] is not None for e in episodes), "episodes": episodes}
 
 
-def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
-    """Run ``controller`` once per seed on ``env`` (default ``gymnasium.make(FlowNavigation-v0, **env_kwargs)``)."""
+def evaluate_episodes(env_id: str, run, controller, seeds, env=None, **env_kwargs) -> dict:
+    """:func:`summarize` of ``run(env, controller, seed)`` once per seed on ``env`` (default
+    ``gymnasium.make(env_id, **env_kwargs)``, closed afterwards)."""
     import gymnasium as gym
 
     import cellenv  # noqa: F401
 
     own = env is None
     if own:
-        env = gym.make("cellenv/FlowNavigation-v0", **env_kwargs)
+        env = gym.make(env_id, **env_kwargs)
     try:
-        return summarize([run_episode(env, controller, s) for s in seeds])
+        return summarize([run(env, controller, s) for s in seeds])
     finally:
         if own:
             env.close()
+
+
+def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
+    """Run ``controller`` once per seed on ``env`` (default ``gymnasium.make(FlowNavigation-v0, **env_kwargs)``)."""
+    return evaluate_episodes("cellenv/FlowNavigation-v0", run_episode, controller, seeds, env, **env_kwargs)
 
 
 def main(argv=None) -> int:

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from cellenv.envs.flow_baseline import AimController, RandomController, _unit, summarize
+from cellenv.envs.flow_baseline import AimController, RandomController, _unit, evaluate_episodes, summarize
 
 __all__ = ["AimController", "RandomController", "SteerController", "evaluate", "run_episode", "summarize"]
 
@@ -83,18 +83,7 @@ def run_episode(env, controller, seed: int) -> dict:
 
 def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
     """Run ``controller`` once per seed on ``env`` (default ``gymnasium.make(SelfPolarizingCell-v0, **env_kwargs)``)."""
-    import gymnasium as gym
-
-    import cellenv  # noqa: F401
-
-    own = env is None
-    if own:
-        env = gym.make("cellenv/SelfPolarizingCell-v0", **env_kwargs)
-    try:
-        return summarize([run_episode(env, controller, s) for s in seeds])
-    finally:
-        if own:
-            env.close()
+    return evaluate_episodes("cellenv/SelfPolarizingCell-v0", run_episode, controller, seeds, env, **env_kwargs)
 
 
 def main(argv=None) -> int:
