@@ -165,7 +165,11 @@ class RerunSink:
             self._eye = eye_direction(np.asarray(target, dtype=float) - np.asarray(start if start is not None
                                                                                     else np.zeros(3)))
         rec = rr.RecordingStream("cellenv", recording_id=recording_id)
-        bp = blueprint(radius=self._radius or 10.0, eye=self._eye)
+        # until the closing blueprint (empty plots dropped, y ranges set) arrives: no target plot without a target
+        expected = {e for _, entities, _ in PLOTS for e in entities}
+        if target is None:
+            expected.discard("metrics/distance_to_target")
+        bp = blueprint(logged=expected, radius=self._radius or 10.0, eye=self._eye)
         if viewer:
             rec.spawn(connect=False)
             rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(), default_blueprint=bp)
