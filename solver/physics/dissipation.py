@@ -99,6 +99,7 @@ import numpy as np
 from numba import njit
 
 from solver.mesh.sym3 import sym3_cofactors
+from solver.physics.block_matvec import block_apply, lowrank_coef
 
 # fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
 _FM = {"nsz", "arcp", "contract", "reassoc"}
@@ -325,45 +326,6 @@ def _bsr_matvec(ptr, idx, blocks, v, out):
     return vkv
 
 
-@njit(cache=True, fastmath=_FM)
-def _lowrank_coef(U, v, c):
-    """c = Uᵀ v for U (N, 3, k)."""
-    nk = U.shape[2]
-    for m in range(nk):
-        c[m] = 0.0
-    for i in range(v.shape[0]):
-        for m in range(nk):
-            c[m] += U[i, 0, m] * v[i, 0] + U[i, 1, m] * v[i, 1] + U[i, 2, m] * v[i, 2]
-
-
-@njit(cache=True, fastmath=_FM)
-def _apply(ptr, idx, blocks, xia, zzs, U, alpha, c, v, out):
-    """out = (xi M + K + zz shift + alpha U Uᵀ) v, with c = Uᵀ v precomputed; returns v·out."""
-    nk = U.shape[2]
-    vav = 0.0
-    for i in range(ptr.shape[0] - 1):
-        w = xia[i]
-        y0 = w * v[i, 0]
-        y1 = w * v[i, 1]
-        y2 = (w + zzs[i]) * v[i, 2]
-        for k in range(ptr[i], ptr[i + 1]):
-            j = idx[k]
-            w0, w1, w2 = v[j, 0], v[j, 1], v[j, 2]
-            y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        for m in range(nk):
-            am = alpha * c[m]
-            y0 += am * U[i, 0, m]
-            y1 += am * U[i, 1, m]
-            y2 += am * U[i, 2, m]
-        out[i, 0] = y0
-        out[i, 1] = y1
-        out[i, 2] = y2
-        vav += v[i, 0] * y0 + v[i, 1] * y1 + v[i, 2] * y2
-    return vav
-
-
 @njit(cache=True)
 def _diag_blocks(blocks, diag, xia, zzs, U, alpha, with_lowrank, dmat, dinv, dshift):
     """Diagonal 3×3 blocks of the system matrix and their inverses.
@@ -441,8 +403,8 @@ def _precondition(dinv, r, z):
 @njit(cache=True, fastmath=_FM)
 def _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q):
     """r = b - A x; returns r·r."""
-    _lowrank_coef(U, x, c)
-    _apply(ptr, idx, blocks, xia, zzs, U, alpha, c, x, q)
+    lowrank_coef(U, x, c)
+    block_apply(ptr, idx, blocks, xia, zzs, U, alpha, c, x, q)
     rr = 0.0
     for i in range(b.shape[0]):
         for d in range(3):
@@ -477,7 +439,7 @@ def _pcg_jacobi(ptr, idx, blocks, xia, zzs, U, alpha, dinv, b, x, r, z, p, q, c,
     if np.sqrt(rr) <= tol:
         return 0, np.sqrt(rr) / bnorm, True
     rz, rr = _precondition(dinv, r, z)
-    _lowrank_coef(U, z, c)
+    lowrank_coef(U, z, c)
     beta = 0.0
     first = True                       # first iteration: p = z, q = A z
     it = 0
@@ -554,7 +516,7 @@ def _pcg_jacobi(ptr, idx, blocks, xia, zzs, U, alpha, dinv, b, x, r, z, p, q, c,
                 break
             # recursive residual drifted from the true one: restart from the true residual
             rz, rr = _precondition(dinv, r, z)
-            _lowrank_coef(U, z, c)
+            lowrank_coef(U, z, c)
             first = True
             continue
         beta = rz_new / rz

@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from solver.mesh.sym3 import sym3_cofactors
+from solver.physics.block_matvec import block_apply, lowrank_coef
 
 _FM = {"nsz", "arcp", "contract", "reassoc"}
 
@@ -338,33 +339,9 @@ def _vcycle(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv,
 @njit(cache=True, fastmath=_FM)
 def _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, v, out):
     """out = (xi M + K + zz shift + alpha U Uᵀ) v; returns v·out."""
-    nk = U.shape[2]
-    c = np.zeros(max(nk, 1))
-    for i in range(v.shape[0]):
-        for m in range(nk):
-            c[m] += U[i, 0, m] * v[i, 0] + U[i, 1, m] * v[i, 1] + U[i, 2, m] * v[i, 2]
-    vav = 0.0
-    for i in range(ptr.shape[0] - 1):
-        w = xia[i]
-        y0 = w * v[i, 0]
-        y1 = w * v[i, 1]
-        y2 = (w + zzs[i]) * v[i, 2]
-        for k in range(ptr[i], ptr[i + 1]):
-            j = idx[k]
-            w0, w1, w2 = v[j, 0], v[j, 1], v[j, 2]
-            y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        for m in range(nk):
-            am = alpha * c[m]
-            y0 += am * U[i, 0, m]
-            y1 += am * U[i, 1, m]
-            y2 += am * U[i, 2, m]
-        out[i, 0] = y0
-        out[i, 1] = y1
-        out[i, 2] = y2
-        vav += v[i, 0] * y0 + v[i, 1] * y1 + v[i, 2] * y2
-    return vav
+    c = np.zeros(max(U.shape[2], 1))
+    lowrank_coef(U, v, c)
+    return block_apply(ptr, idx, blocks, xia, zzs, U, alpha, c, v, out)
 
 
 @njit(cache=True, fastmath=_FM)
