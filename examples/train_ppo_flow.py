@@ -147,13 +147,14 @@ def plot_learning_curve(episodes, path: Path, title: str = "PPO on FlowNavigatio
     return path
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--timesteps", type=int, default=DEFAULT_TIMESTEPS)
+def parse_training_args(argv, description: str, default_timesteps: int, default_out: str):
+    """The command line the PPO examples share; returns ``(args, out)`` with the folder ``out`` created."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--timesteps", type=int, default=default_timesteps)
     p.add_argument("--n-envs", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
-    p.add_argument("--out", default="runs/ppo-flow")
+    p.add_argument("--out", default=default_out)
     a = p.parse_args(argv)
     for flag, value, low in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
                              ("--eval-seeds", a.eval_seeds, 1), ("--seed", a.seed, 0)):
@@ -163,6 +164,25 @@ def main(argv=None) -> int:
         p.error(f"--seed = {a.seed} is invalid: training seeds must stay below the held-out seeds 10000..")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    return a, out
+
+
+def report_evaluations(out: Path, report: dict, evaluations, env, width: int = 13) -> None:
+    """Run each ``(name, evaluate)`` of ``evaluations`` (a callable returning a baseline summary),
+    print its line, close ``env`` and write ``report`` plus the summaries to ``out/evaluation.json``."""
+    for name, run in evaluations:
+        r = run()
+        report[name] = r
+        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
+        print(f"{name:{width}s} success {r['n_success']}/{r['n']}  mean time to success {ttt}  "
+              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}")
+    env.close()
+    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {out}/policy.zip, learning_curve.png, evaluation.json")
+
+
+def main(argv=None) -> int:
+    a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-flow")
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
@@ -172,16 +192,10 @@ def main(argv=None) -> int:
     vmax = env.unwrapped.top_speed
     report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "ppo_kwargs": PPO_KWARGS, "training": stats,
               "eval_seeds": seeds}
-    for name, ctrl in (("ppo", PolicyController(model, env)), ("random", RandomController(3)),
-                       ("aim", AimController()), ("compensating", DriftCompensatingController(vmax))):
-        r = evaluate(ctrl, seeds, env=env)
-        report[name] = r
-        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
-        print(f"{name:13s} success {r['n_success']}/{r['n']}  mean time to success {ttt}  "
-              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}")
-    env.close()
-    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
-    print(f"wrote {out}/policy.zip, learning_curve.png, evaluation.json")
+    controllers = (("ppo", PolicyController(model, env)), ("random", RandomController(3)),
+                   ("aim", AimController()), ("compensating", DriftCompensatingController(vmax)))
+    runs = [(n, lambda c=c: evaluate(c, seeds, env=env)) for n, c in controllers]
+    report_evaluations(out, report, runs, env)
     return 0
 
 

@@ -17,7 +17,6 @@ held-out seeds 10000..).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -36,7 +35,7 @@ from cellenv.envs.shape_baseline import RandomController, ShapeController, run_e
 from cellenv.envs.shape_control import ENV_ID  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_ppo_flow import plot_learning_curve, train  # noqa: E402
+from train_ppo_flow import parse_training_args, plot_learning_curve, report_evaluations, train  # noqa: E402
 
 DEFAULT_TIMESTEPS = 300_000
 ENV_KWARGS = {"preset": "fast", "observation_mode": "flat"}
@@ -85,21 +84,7 @@ class PolicyController:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--timesteps", type=int, default=DEFAULT_TIMESTEPS)
-    p.add_argument("--n-envs", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
-    p.add_argument("--out", default="runs/ppo-shape")
-    a = p.parse_args(argv)
-    for flag, value, low in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
-                             ("--eval-seeds", a.eval_seeds, 1), ("--seed", a.seed, 0)):
-        if value < low:
-            p.error(f"{flag} = {value} is invalid: allowed is an integer >= {low}")
-    if a.seed + a.n_envs > 10_000:
-        p.error(f"--seed = {a.seed} is invalid: training seeds must stay below the held-out seeds 10000..")
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+    a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-shape")
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_env, ppo_kwargs=PPO_KWARGS)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
@@ -108,16 +93,10 @@ def main(argv=None) -> int:
     env = gym.make(ENV_ID)
     report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "ppo_kwargs": PPO_KWARGS, "training": stats,
               "eval_seeds": seeds}
-    for name, ctrl in (("ppo", PolicyController(model, env)), ("random", RandomController(15)),
-                       ("p", ShapeController(ki=0.0)), ("pi", ShapeController())):
-        r = summarize([run_episode(env, ctrl, s) for s in seeds])
-        report[name] = r
-        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
-        print(f"{name:7s} success {r['n_success']}/{r['n']}  mean time to success {ttt}  "
-              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}")
-    env.close()
-    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
-    print(f"wrote {out}/policy.zip, learning_curve.png, evaluation.json")
+    controllers = (("ppo", PolicyController(model, env)), ("random", RandomController(15)),
+                   ("p", ShapeController(ki=0.0)), ("pi", ShapeController()))
+    runs = [(n, lambda c=c: summarize([run_episode(env, c, s) for s in seeds])) for n, c in controllers]
+    report_evaluations(out, report, runs, env, width=7)
     return 0
 
 
