@@ -8,6 +8,7 @@ run tries a few hundred cases; ``pytest -m slow`` tries thousands.  Each test pr
 counts (``pytest -s``).
 """
 import collections
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -249,12 +250,31 @@ def test_a_two_value_centroid_is_a_clear_error(tmp_path):
             load_trajectory(p)
 
 
-def test_an_rrd_file_that_aborts_rerun_is_a_clean_error(files, tmp_path):
-    """Find a flip that makes rerun's native reader abort (it panics on some corrupt Arrow buffers):
+#: a .rrd (rerun-sdk 0.41) with one bit flipped (byte 35833, bit 0) that makes rerun's native reader
+#: abort with SIGABRT: found once by the seeded search below and stored, because the search's own file
+#: differs per run (timestamps) and a given 400 flips did not always include an aborting one.
+ABORTING_RRD = Path(__file__).resolve().parent / "data" / "rerun-abort.rrd"
+
+
+def test_an_rrd_file_that_aborts_rerun_is_a_clean_error(tmp_path):
+    """A file that makes rerun's native reader abort (it panics on some corrupt Arrow buffers):
     load_trajectory raises RecordingFormatError naming the file instead of taking the process down."""
+    target = tmp_path / "abort.rrd"
+    target.write_bytes(ABORTING_RRD.read_bytes())
+    with pytest.raises(RecordingFormatError, match="crashed") as exc:
+        load_trajectory(target)
+    assert str(exc.value).startswith(str(target)) and "SIGABRT" in str(exc.value)
+    assert target.read_bytes() == ABORTING_RRD.read_bytes()          # the reader left the file alone
+
+
+@pytest.mark.slow
+def test_seeded_flips_of_a_fresh_rrd_that_abort_rerun_are_clean_errors(files, tmp_path):
+    """The search that found ABORTING_RRD, on this run's own recording: every flip that crashes rerun's
+    reader is reported as RecordingFormatError naming the file and the signal."""
     data = files["rrd"].read_bytes()
     rng = np.random.default_rng(5)
     target = tmp_path / "abort.rrd"
+    crashes = 0
     for _ in range(400):
         target.write_bytes(_mutate(data, ("flip", int(rng.integers(len(data))), int(rng.integers(8)))))
         try:
@@ -262,5 +282,5 @@ def test_an_rrd_file_that_aborts_rerun_is_a_clean_error(files, tmp_path):
         except RecordingFormatError as e:
             if "crashed" in str(e):
                 assert str(e).startswith(str(target)) and "SIGABRT" in str(e)
-                return
-    pytest.skip("no flip among 400 made rerun's reader abort on this file")
+                crashes += 1
+    print(f"{crashes} of 400 flips made rerun's reader abort")
