@@ -53,6 +53,9 @@ VERSION = 2
 BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 #: the half-edge structure's arrays (HalfEdgeMesh attributes), saved as ``he_<name>``
 HALFEDGE_ARRAYS = ("hv", "hn", "hf", "vh", "val", "fh", "X", "fields", "labels", "cnt", "mark")
+#: at most this many velocities older than v_prev2 are saved (v_prev3, ...: the viscous warm start,
+#: solver.physics.dissipation.WARM_START_ORDER − 2 of them)
+OLDER_VELOCITIES_MAX = 8
 TOPOLOGY_ARRAYS = ("edges", "edge_opposite", "edge_faces", "edge_face_corner", "neighbor_ptr", "neighbor_idx")
 
 
@@ -185,6 +188,8 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
                 "stab_x": None if stab is None else stab._x,
                 "stab_x_prev": None if stab is None else stab._x_prev,
                 "regulator_amount": None if reg is None else reg.n}
+    for j, v in enumerate(sim._v_older):                   # v_prev3, v_prev4, ... (warm start)
+        optional[f"v_prev{j + 3}"] = v
     for k, v in optional.items():
         if v is not None:
             arrays[k] = np.asarray(v, dtype=np.float64)
@@ -368,6 +373,11 @@ def _check_arrays(meta, arrays):
             need(k, "f", (n, 3))
     if "v_prev2" in arrays and "v_prev" not in arrays:
         raise sch.SchemaError("arrays.v_prev", "<missing>", "present whenever v_prev2 is")
+    for j in range(3, 3 + OLDER_VELOCITIES_MAX):
+        if f"v_prev{j}" in arrays:
+            need(f"v_prev{j}", "f", (n, 3))
+            if f"v_prev{j - 1}" not in arrays:
+                raise sch.SchemaError(f"arrays.v_prev{j - 1}", "<missing>", f"present whenever v_prev{j} is")
     if meta.get("dt_prev") is not None and meta["scene"].get("dt_control", "fixed") != "fixed" \
             and "w_prev" not in arrays:
         raise sch.SchemaError("arrays.w_prev", "<missing>", "present whenever header.dt_prev is (adaptive dt)")
@@ -516,6 +526,13 @@ def restore_state(sim, meta, arrays, path="checkpoint") -> None:
     sim._dt_prev = meta["dt_prev"]
     sim._v_prev = _optional(arrays, "v_prev")
     sim._v_prev2 = _optional(arrays, "v_prev2")
+    older = []
+    for j in range(3, 3 + OLDER_VELOCITIES_MAX):
+        v = _optional(arrays, f"v_prev{j}")
+        if v is None:
+            break
+        older.append(v)
+    sim._v_older = older[:max(sim._warm_start_order - 2, 0)]
     sim._w_prev = _optional(arrays, "w_prev")
     if sim._stabilizer is not None:
         if "stab_x" in arrays:

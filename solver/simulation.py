@@ -115,6 +115,7 @@ class Simulation:
         self._v = None               # velocity of the current positions (cache)
         self._v_prev = None          # velocity used by the previous step
         self._v_prev2 = None         # and the one before (warm-start extrapolation)
+        self._v_older = []           # v^{n-3}, v^{n-4}, ... newest first (higher-order warm start)
         self._energies = None
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
         self._length_scale = (float(mesh.edge_lengths(self._x).mean()) if _restore is None
@@ -157,8 +158,13 @@ class Simulation:
 
         # dissipation ------------------------------------------------------------------------
         self._viscous = None
+        self._warm_start_order = 2
         if scene.has_viscosity:
-            from solver.physics.dissipation import VelocitySolver, ViscousOperator
+            from solver.physics.dissipation import (WARM_START_ORDER, VelocitySolver, ViscousOperator,
+                                                    extrapolate_velocity)
+            self._extrapolate = extrapolate_velocity
+            # its weights assume equal steps: an adaptive dt keeps the linear extrapolation
+            self._warm_start_order = WARM_START_ORDER if scene.dt_control == "fixed" else 2
             self._viscous = ViscousOperator(self.topology, scene.eta_s, scene.zeta_s)
             self._gauge = None
             if scene.xi == 0:
@@ -403,10 +409,11 @@ class Simulation:
             if ue is not None:
                 rhs += s.xi * A[:, None] * ue
             self._viscous.assemble_from_vertices(x, self.mesh.face_shifts)
+            # polynomial extrapolation in time of the last k velocities (solver.physics.dissipation.
+            # extrapolate_velocity): the warm start misses v by O(dt^k) instead of O(dt)
             x0 = self._v_prev
             if self._v_prev2 is not None:
-                # linear extrapolation in time: the warm start misses v by O(dt²) instead of O(dt)
-                x0 = 2.0 * self._v_prev - self._v_prev2
+                x0 = self._extrapolate([self._v_prev, self._v_prev2, *self._v_older])
             result = self._velocity_solver.solve(rhs, A, s.xi, x0, gauge=self._gauge, positions=x)
             v = result.v
             self.last_solve_iterations = result.iterations
@@ -477,6 +484,8 @@ class Simulation:
                     self._geometry(self._x, self._A, self._normals, check_flips=False)
                     raise
             self._geom = geom
+            if self._v_prev2 is not None and self._warm_start_order > 2:
+                self._v_older = [self._v_prev2, *self._v_older][:self._warm_start_order - 2]
             self._v_prev2 = self._v_prev
             self._v_prev = v
             self._v = None
@@ -752,6 +761,7 @@ class Simulation:
         if self._v_prev is not None:
             self._v_prev = np.ascontiguousarray(fields[:, :3])
         self._v_prev2 = None
+        self._v_older = []
         self._w_prev = None                       # the error controller restarts on the new mesh
         self._geom = self._geometry(self._x, self._A, self._normals, check_flips=False)
         if self._regulator is not None:

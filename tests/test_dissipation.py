@@ -402,3 +402,58 @@ def test_rcm_ordering_on_a_periodic_patch():
     v_nat = VelocitySolver(nat).solve(b, areas, 0.3).v
     v_rcm = VelocitySolver(rcm).solve(b, areas, 0.3).v
     assert np.linalg.norm(v_rcm - v_nat) <= 1e-9 * np.linalg.norm(v_nat)
+
+
+# ------------------------------------------------------------------------------------------
+# warm start: polynomial extrapolation of the previous velocities
+# ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_extrapolation_is_exact_for_polynomials_of_degree_k_minus_1(k):
+    from solver.physics.dissipation import extrapolate_velocity
+    rng = np.random.default_rng(k)
+    coef = rng.normal(size=(k, 7, 3))                         # v(t) = Σ_p coef[p] t^p, degree k-1
+    v = lambda t: sum(coef[p] * t ** p for p in range(k))
+    hist = [v(float(-j)) for j in range(1, k + 1)]           # v(-1), v(-2), ..., newest first
+    np.testing.assert_allclose(extrapolate_velocity(hist), v(0.0), rtol=1e-12, atol=1e-12)
+    if k == 2:
+        assert np.array_equal(extrapolate_velocity(hist), 2.0 * hist[0] - hist[1])
+
+
+def test_viscous_fixed_dt_run_keeps_the_velocity_history_and_resumes_bitwise(tmp_path):
+    from solver import Simulation, preset
+    from solver.physics.dissipation import WARM_START_ORDER
+    scene = preset("migration", level=2, eta_s=1.0, zeta_s=1.0)
+    a = Simulation(scene)
+    a.step(8)
+    assert len(a._v_older) == WARM_START_ORDER - 2
+    # the history is the previous steps' velocities, newest first
+    b0 = Simulation(scene)
+    vs = []
+    for _ in range(8):
+        vs.append(np.asarray(b0.velocities).copy())
+        b0.step(1)
+    for j, v in enumerate([a._v_prev, a._v_prev2, *a._v_older]):
+        assert np.array_equal(v, vs[-1 - j])
+    path = a.save_checkpoint(tmp_path / "run")
+    a.step(10)
+    b = Simulation.from_checkpoint(path)
+    b.step(10)
+    assert np.array_equal(np.asarray(a.vertices), np.asarray(b.vertices))
+    assert np.array_equal(a.velocities, b.velocities)
+
+
+def test_extrapolated_warm_start_gives_the_velocities_of_a_cold_solve_within_tolerance():
+    from solver import Simulation, preset
+    sim = Simulation(preset("migration", level=3, eta_s=1.0, zeta_s=1.0))
+    sim.step(12)
+    assert len(sim._v_older) > 0
+    v = np.asarray(sim.velocities)                           # warm-started from the extrapolation
+    rhs = sim._forces.copy()                                 # no flow: b = the membrane forces
+    op, vsol, xi = sim._viscous, sim._velocity_solver, sim.scene.xi
+    A = op.vertex_areas()
+    a = op.to_scipy() + sp.diags(np.repeat(xi * A, 3))
+    res = np.linalg.norm(rhs.reshape(-1) - a @ v.reshape(-1)) / np.linalg.norm(rhs)
+    assert res <= 1.01 * sim.scene.solve_rtol
+    cold = spla.spsolve(a.tocsc(), rhs.reshape(-1)).reshape(-1, 3)
+    assert np.abs(cold - v).max() <= 1e-7 * np.abs(v).max()

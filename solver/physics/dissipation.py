@@ -119,8 +119,15 @@ MG_MIN_VERTICES = 20000
 #: this many on (1.7× at 2562, 2.4× at 10242 in the interleaved benchmark)
 MG_MIN_VERTICES_XI0 = 2000
 
+#: warm start of the velocity solve in a fixed-dt run: polynomial extrapolation in time of this many
+#: previous velocities (Simulation keeps them; checkpoints save them).  In the viscous migration
+#: scene (rtol 1e-10) the block-SSOR CG took 12.1 / 8.9 / 6.4 / 5.1 / 4.0 iterations per step with
+#: k = 2 / 3 / 4 / 5 / 6 at 2562 vertices and 18.8 / 13.5 / 9.1 / 6.5 / 6.2 at 10242 (README, Performance)
+WARM_START_ORDER = 4
+
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
-           "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis"]
+           "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis",
+           "extrapolate_velocity", "WARM_START_ORDER"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -701,6 +708,31 @@ def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b,
 # ------------------------------------------------------------------------------------------
 # Python API
 # ------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _extrapolate(hist, w, out):
+    """out = Σ_j w[j] hist[j] (fixed summation order, so resumed runs repeat it bitwise)."""
+    n = out.shape[0]
+    for i in range(n):
+        for d in range(3):
+            s = 0.0
+            for j in range(w.shape[0]):
+                s += w[j] * hist[j][i, d]
+            out[i, d] = s
+
+
+def extrapolate_velocity(history) -> np.ndarray:
+    """Warm start ``Σ_j (-1)^j C(k, j+1) v^{n-1-j}``: the degree-(k−1) polynomial through the last
+    k velocities (newest first, each (N, 3) [L/time], equal time steps) evaluated one step ahead;
+    k = 2 is ``2 v^{n-1} − v^{n-2}``.  Returns a new (N, 3) array."""
+    from math import comb
+    k = len(history)
+    w = np.array([(-1.0) ** j * comb(k, j + 1) for j in range(k)])
+    h = tuple(np.ascontiguousarray(v, dtype=np.float64) for v in history)
+    out = np.empty_like(h[0])
+    _extrapolate(h, w, out)
+    return out
+
 
 def face_areas_from_corners(corners: np.ndarray) -> np.ndarray:
     """Triangle areas (F,) [L²] from unwrapped corner positions (F, 3, 3) [L]."""
