@@ -616,7 +616,7 @@ def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b,
             p[i, 0] = p0
             p[i, 1] = p1
             p[i, 2] = p2
-            for k in range(diag[i] + 1, ptr[i + 1]):
+            for k in range(ptr[i + 1] - 1, diag[i], -1):      # descending, as i: one backward stream
                 j = idx[k]
                 w0, w1, w2 = t[j, 0], t[j, 1], t[j, 2]
                 p0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2

@@ -188,16 +188,18 @@ def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
     """x = (D+U)⁻¹ b (backward block Gauss–Seidel from zero) and res = b − A x = −L x, in one
     pass over the upper blocks (A symmetric: row i's upper block A_ij is A_jiᵀ of the lower part).
 
-    The backward direction is the pre-smoother because a backward pass over memory was 2–3× slower
-    than a forward one at 40962 vertices on the development VM, and this one reads half the blocks;
-    the post-smoother (the adjoint, :func:`_smooth_up`) is a full forward sweep.
+    The backward direction is the pre-smoother because it reads half the blocks; the post-smoother
+    (the adjoint, :func:`_smooth_up`) is a full forward sweep.  Within a row the blocks are also read
+    in descending order: rows descending with ascending blocks inside (a saw-tooth) made a
+    backward matvec 2.1–2.4× slower than a forward one at 40962 vertices on the development VM,
+    fully descending reads were as fast as forward ones (README, Performance).
     """
     n = b.shape[0]
     res[:, :] = 0.0
     for ii in range(n):
         i = n - 1 - ii
         s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
-        for k in range(diag[i] + 1, ptr[i + 1]):
+        for k in range(ptr[i + 1] - 1, diag[i], -1):
             j = idx[k]
             w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
             s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
@@ -209,7 +211,7 @@ def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
         x[i, 0] = x0
         x[i, 1] = x1
         x[i, 2] = x2
-        for k in range(diag[i] + 1, ptr[i + 1]):
+        for k in range(ptr[i + 1] - 1, diag[i], -1):
             j = idx[k]                                 # res_j -= A_ji x_i = A_ijᵀ x_i
             res[j, 0] -= blocks[k, 0, 0] * x0 + blocks[k, 1, 0] * x1 + blocks[k, 2, 0] * x2
             res[j, 1] -= blocks[k, 0, 1] * x0 + blocks[k, 1, 1] * x1 + blocks[k, 2, 1] * x2
