@@ -710,6 +710,24 @@ def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b,
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True)
+def _gather_rows(src, perm, out):
+    """out[k] = src[perm[k]] for (N, m) arrays (topology -> internal order); returns out."""
+    for k in range(perm.shape[0]):
+        for d in range(src.shape[1]):
+            out[k, d] = src[perm[k], d]
+    return out
+
+
+@njit(cache=True)
+def _scatter_rows(src, perm, out):
+    """out[perm[k]] = src[k] (internal -> topology order); returns out."""
+    for k in range(perm.shape[0]):
+        for d in range(src.shape[1]):
+            out[perm[k], d] = src[k, d]
+    return out
+
+
+@njit(cache=True)
 def _extrapolate(hist, w, out):
     """out = Σ_j w[j] hist[j] (fixed summation order, so resumed runs repeat it bitwise)."""
     n = out.shape[0]
@@ -1152,10 +1170,14 @@ class VelocitySolver:
             if out is not None and (out.shape != (n, 3) or out.dtype != np.float64 or not out.flags.c_contiguous):
                 raise ValueError(f"out must be a C-contiguous float64 array of shape ({n}, 3)")
             perm = op.perm
-            b, areas = b[perm], areas[perm]
-            positions = None if positions is None else np.asarray(positions, dtype=np.float64)[perm]
-            x0 = None if x0 is None else np.asarray(x0, dtype=np.float64)[perm]
-            user_out, out = out, None
+            b = _gather_rows(np.ascontiguousarray(b), perm, np.empty((n, 3)))
+            areas = _gather_rows(np.ascontiguousarray(areas).reshape(n, 1), perm, np.empty((n, 1))).reshape(n)
+            if positions is not None and xi == 0.0:                  # only the rigid gauge reads them
+                positions = np.asarray(positions, dtype=np.float64)[perm]
+            x = np.zeros((n, 3))                                      # the internal-order iterate
+            if x0 is not None:
+                _gather_rows(np.ascontiguousarray(x0, dtype=np.float64), perm, x)
+            user_out, out, x0 = out, x, x
 
         if out is None:
             x = np.zeros((n, 3)) if x0 is None else np.array(x0, dtype=np.float64, order="C", copy=True)
@@ -1206,10 +1228,7 @@ class VelocitySolver:
             if gauge == "planar":
                 x[:, 2] = 0.0
         if op.perm is not None:
-            x = op.from_internal(x)
-            if user_out is not None:
-                user_out[...] = x
-                x = user_out
+            x = _scatter_rows(x, op.perm, np.empty((n, 3)) if user_out is None else user_out)
         res = SolveResult(x, int(it), float(rel), bool(ok))
         if raise_on_failure and not ok:
             raise CGConvergenceError(
