@@ -729,14 +729,16 @@ def _scatter_rows(src, perm, out):
 
 @njit(cache=True)
 def _extrapolate(hist, w, out):
-    """out = Σ_j w[j] hist[j] (fixed summation order, so resumed runs repeat it bitwise)."""
-    n = out.shape[0]
-    for i in range(n):
-        for d in range(3):
-            s = 0.0
-            for j in range(w.shape[0]):
-                s += w[j] * hist[j][i, d]
-            out[i, d] = s
+    """out = Σ_j w[j] hist[j] over flat arrays, j ascending (so resumed runs repeat it bitwise)."""
+    h0 = hist[0]
+    w0 = w[0]
+    for i in range(out.shape[0]):
+        out[i] = w0 * h0[i]
+    for j in range(1, w.shape[0]):
+        hj = hist[j]
+        wj = w[j]
+        for i in range(out.shape[0]):
+            out[i] += wj * hj[i]
 
 
 def extrapolate_velocity(history) -> np.ndarray:
@@ -746,10 +748,10 @@ def extrapolate_velocity(history) -> np.ndarray:
     from math import comb
     k = len(history)
     w = np.array([(-1.0) ** j * comb(k, j + 1) for j in range(k)])
-    h = tuple(np.ascontiguousarray(v, dtype=np.float64) for v in history)
-    out = np.empty_like(h[0])
+    h = tuple(np.ascontiguousarray(v, dtype=np.float64).reshape(-1) for v in history)
+    out = np.empty(h[0].shape[0])
     _extrapolate(h, w, out)
-    return out
+    return out.reshape(np.shape(history[0]))
 
 
 def face_areas_from_corners(corners: np.ndarray) -> np.ndarray:
