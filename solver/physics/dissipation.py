@@ -23,7 +23,8 @@ Choice of solver
 The geometry, hence ``K`` and ``M``, changes every time step, so a sparse factorization would
 have to be redone every step (about 100 ms at 2562 vertices with scipy ``splu``) or lagged
 (used as a preconditioner for a slightly different matrix).  The velocity changes little from
-step to step, so we use conjugate gradients warm-started from the previous step's velocity,
+step to step, so we use conjugate gradients warm-started from the previous step's velocity
+(the simulation passes the cubic extrapolation of the last four, :func:`extrapolate_velocity`),
 written entirely in numba (one call per solve, no Python per iteration) on a BSR-like block
 matrix whose per-face block slots are computed once per topology.  Two preconditioners share
 the same 3×3 diagonal blocks of ``xi M + K`` (+ gauge terms):
@@ -87,6 +88,16 @@ after convergence, the solution is M-projected onto the gauge exactly.
   (rank 2) plus every purely normal (z) field, whose ``P_N`` term is diagonal: ``alpha A_i``
   on the zz entry of each diagonal block.  The result has ``v_z = 0``.  This assumes the patch
   is flat; it is exact only then.
+
+Precision
+---------
+Everything is float64.  Float32 copies of the preconditioner data were measured and not kept: a
+block matvec with float32 blocks took 0.287 against 0.274 ms at 10242 vertices (the 5 MB matrix sits
+in L3 and the kernel is bound by arithmetic and latency, not traffic) and 1.18 against 1.47 ms at
+40962; the SSOR iteration cannot use them at all, because with Eisenstat's trick the sweeps' blocks
+*are* the CG operator (float32 blocks would change the matrix being solved, not the
+preconditioner), and for the multigrid the smoother-only saving at 40962 (at most ~20 % of the
+smoother time, minus a float32 copy of the fine matrix every solve) came to an estimated 4 %.
 
 Units: lengths L, ``eta_s, zeta_s`` in force·time/length (2D viscosities), ``xi`` in
 force·time/length³, areas L², ``b`` in force, ``v`` in L/time, ``K`` in force·time/length.
