@@ -131,9 +131,11 @@ MG_MIN_VERTICES = 20000
 MG_MIN_VERTICES_XI0 = 2000
 
 #: warm start of the velocity solve in a fixed-dt run: polynomial extrapolation in time of this many
-#: previous velocities (Simulation keeps them; checkpoints save them).  In the viscous migration
-#: scene (rtol 1e-10) the block-SSOR CG took 12.1 / 8.9 / 6.4 / 5.1 / 4.0 iterations per step with
-#: k = 2 / 3 / 4 / 5 / 6 at 2562 vertices and 18.8 / 13.5 / 9.1 / 6.5 / 6.2 at 10242 (README, Performance)
+#: previous velocities (Simulation keeps them; checkpoints save them).  Viscous migration scene
+#: (rtol 1e-10, block-SSOR CG), mean iterations per step with k = 2 / 3 / 4 / 5 / 6 velocities:
+#: 7.5 / 4.1 / 3.6 / 4.5 / 5.8 over steps 50-200 at 2562 vertices, 13.9 / 7.1 / 6.6 / 7.8 (k <= 5)
+#: over steps 30-120 at 10242.  Higher orders lose because they amplify the solve error of the
+#: previous velocities (rtol); in the first ~5 steps of a run the linear one is the best.
 WARM_START_ORDER = 4
 
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
