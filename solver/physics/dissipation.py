@@ -23,7 +23,8 @@ Choice of solver
 The geometry, hence ``K`` and ``M``, changes every time step, so a sparse factorization would
 have to be redone every step (about 100 ms at 2562 vertices with scipy ``splu``) or lagged
 (used as a preconditioner for a slightly different matrix).  The velocity changes little from
-step to step, so we use conjugate gradients warm-started from the previous step's velocity,
+step to step, so we use conjugate gradients warm-started from the previous step's velocity
+(the simulation passes the cubic extrapolation of the last four, :func:`extrapolate_velocity`),
 written entirely in numba (one call per solve, no Python per iteration) on a BSR-like block
 matrix whose per-face block slots are computed once per topology.  Two preconditioners share
 the same 3×3 diagonal blocks of ``xi M + K`` (+ gauge terms):
@@ -88,6 +89,16 @@ after convergence, the solution is M-projected onto the gauge exactly.
   on the zz entry of each diagonal block.  The result has ``v_z = 0``.  This assumes the patch
   is flat; it is exact only then.
 
+Precision
+---------
+Everything is float64.  Float32 copies of the preconditioner data were measured and not kept: a
+block matvec with float32 blocks took 0.287 against 0.274 ms at 10242 vertices (the 5 MB matrix sits
+in L3 and the kernel is bound by arithmetic and latency, not traffic) and 1.18 against 1.47 ms at
+40962; the SSOR iteration cannot use them at all, because with Eisenstat's trick the sweeps' blocks
+*are* the CG operator (float32 blocks would change the matrix being solved, not the
+preconditioner), and for the multigrid the smoother-only saving at 40962 (at most ~20 % of the
+smoother time, minus a float32 copy of the fine matrix every solve) came to an estimated 4 %.
+
 Units: lengths L, ``eta_s, zeta_s`` in force·time/length (2D viscosities), ``xi`` in
 force·time/length³, areas L², ``b`` in force, ``v`` in L/time, ``K`` in force·time/length.
 """
@@ -119,8 +130,17 @@ MG_MIN_VERTICES = 20000
 #: this many on (1.7× at 2562, 2.4× at 10242 in the interleaved benchmark)
 MG_MIN_VERTICES_XI0 = 2000
 
+#: warm start of the velocity solve in a fixed-dt run: polynomial extrapolation in time of this many
+#: previous velocities (Simulation keeps them; checkpoints save them).  Viscous migration scene
+#: (rtol 1e-10, block-SSOR CG), mean iterations per step with k = 2 / 3 / 4 / 5 / 6 velocities:
+#: 7.5 / 4.1 / 3.6 / 4.5 / 5.8 over steps 50-200 at 2562 vertices, 13.9 / 7.1 / 6.6 / 7.8 (k <= 5)
+#: over steps 30-120 at 10242.  Higher orders lose because they amplify the solve error of the
+#: previous velocities (rtol); in the first ~5 steps of a run the linear one is the best.
+WARM_START_ORDER = 4
+
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
-           "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis"]
+           "face_areas_from_corners", "vertex_areas_from_corners", "rigid_motion_basis",
+           "extrapolate_velocity", "WARM_START_ORDER"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -609,7 +629,7 @@ def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b,
             p[i, 0] = p0
             p[i, 1] = p1
             p[i, 2] = p2
-            for k in range(diag[i] + 1, ptr[i + 1]):
+            for k in range(ptr[i + 1] - 1, diag[i], -1):      # descending, as i: one backward stream
                 j = idx[k]
                 w0, w1, w2 = t[j, 0], t[j, 1], t[j, 2]
                 p0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
@@ -701,6 +721,51 @@ def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b,
 # ------------------------------------------------------------------------------------------
 # Python API
 # ------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _gather_rows(src, perm, out):
+    """out[k] = src[perm[k]] for (N, m) arrays (topology -> internal order); returns out."""
+    for k in range(perm.shape[0]):
+        for d in range(src.shape[1]):
+            out[k, d] = src[perm[k], d]
+    return out
+
+
+@njit(cache=True)
+def _scatter_rows(src, perm, out):
+    """out[perm[k]] = src[k] (internal -> topology order); returns out."""
+    for k in range(perm.shape[0]):
+        for d in range(src.shape[1]):
+            out[perm[k], d] = src[k, d]
+    return out
+
+
+@njit(cache=True)
+def _extrapolate(hist, w, out):
+    """out = Σ_j w[j] hist[j] over flat arrays, j ascending (so resumed runs repeat it bitwise)."""
+    h0 = hist[0]
+    w0 = w[0]
+    for i in range(out.shape[0]):
+        out[i] = w0 * h0[i]
+    for j in range(1, w.shape[0]):
+        hj = hist[j]
+        wj = w[j]
+        for i in range(out.shape[0]):
+            out[i] += wj * hj[i]
+
+
+def extrapolate_velocity(history) -> np.ndarray:
+    """Warm start ``Σ_j (-1)^j C(k, j+1) v^{n-1-j}``: the degree-(k−1) polynomial through the last
+    k velocities (newest first, each (N, 3) [L/time], equal time steps) evaluated one step ahead;
+    k = 2 is ``2 v^{n-1} − v^{n-2}``.  Returns a new (N, 3) array."""
+    from math import comb
+    k = len(history)
+    w = np.array([(-1.0) ** j * comb(k, j + 1) for j in range(k)])
+    h = tuple(np.ascontiguousarray(v, dtype=np.float64).reshape(-1) for v in history)
+    out = np.empty(h[0].shape[0])
+    _extrapolate(h, w, out)
+    return out.reshape(np.shape(history[0]))
+
 
 def face_areas_from_corners(corners: np.ndarray) -> np.ndarray:
     """Triangle areas (F,) [L²] from unwrapped corner positions (F, 3, 3) [L]."""
@@ -1120,10 +1185,14 @@ class VelocitySolver:
             if out is not None and (out.shape != (n, 3) or out.dtype != np.float64 or not out.flags.c_contiguous):
                 raise ValueError(f"out must be a C-contiguous float64 array of shape ({n}, 3)")
             perm = op.perm
-            b, areas = b[perm], areas[perm]
-            positions = None if positions is None else np.asarray(positions, dtype=np.float64)[perm]
-            x0 = None if x0 is None else np.asarray(x0, dtype=np.float64)[perm]
-            user_out, out = out, None
+            b = _gather_rows(np.ascontiguousarray(b), perm, np.empty((n, 3)))
+            areas = _gather_rows(np.ascontiguousarray(areas).reshape(n, 1), perm, np.empty((n, 1))).reshape(n)
+            if positions is not None and xi == 0.0:                  # only the rigid gauge reads them
+                positions = np.asarray(positions, dtype=np.float64)[perm]
+            x = np.zeros((n, 3))                                      # the internal-order iterate
+            if x0 is not None:
+                _gather_rows(np.ascontiguousarray(x0, dtype=np.float64), perm, x)
+            user_out, out, x0 = out, x, x
 
         if out is None:
             x = np.zeros((n, 3)) if x0 is None else np.array(x0, dtype=np.float64, order="C", copy=True)
@@ -1174,10 +1243,7 @@ class VelocitySolver:
             if gauge == "planar":
                 x[:, 2] = 0.0
         if op.perm is not None:
-            x = op.from_internal(x)
-            if user_out is not None:
-                user_out[...] = x
-                x = user_out
+            x = _scatter_rows(x, op.perm, np.empty((n, 3)) if user_out is None else user_out)
         res = SolveResult(x, int(it), float(rel), bool(ok))
         if raise_on_failure and not ok:
             raise CGConvergenceError(
