@@ -355,14 +355,16 @@ class CellMigrationEnv(gym.Env):
         return self._observation(), info
 
     def step(self, action):
+        """One action: :meth:`_apply_action`, ``substeps`` solver steps, then the reward
+        (progress/R − ``action_cost`` · :meth:`_action_effort` · Δt + :meth:`_terminal_bonus`) and
+        the info (:meth:`_step_info`).  Subclasses override those hooks, not this method."""
         if self.sim is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._failure is not None:
             raise gym.error.ResetNeeded("the episode was truncated by a solver failure "
                                         f"({self._failure['reason']}); call reset()")
-        field = self.codec.decode(action)
+        applied = self._apply_action(action)
         sim = self.sim
-        sim.set_tension(field)
         t0 = sim.time
         velocities = None
         try:
@@ -384,21 +386,48 @@ class CellMigrationEnv(gym.Env):
         self._centroid = volume_centroid(X, self._faces)
         self._path.append(self._centroid.copy())
         distance = float(np.linalg.norm(self.target - self._centroid))
-        tension = sim.tension_values
-        effort = 0.0
-        if self.codec.max_delta > 0:
-            rel = (tension - self.codec.gamma0) / self.codec.max_delta
-            effort = float(np.mean(rel * rel))
+        effort, tension = self._action_effort(applied, X)
         reward = (self._distance - distance) / self.radius - self.action_cost * effort * (sim.time - t0)
         self._distance = distance
         terminated = distance < self.target_radius
         truncated = self._failure is not None
+        if terminated:
+            bonus = self._terminal_bonus()
+            if bonus is not None:
+                reward += bonus
         want_diag = terminated or truncated or (self.diagnostics_every > 0
                                                 and self._steps % self.diagnostics_every == 0)
         info = self._info(diagnostics=want_diag, tension=tension, velocities=velocities)
         if self._failure is not None:
             info["failure"] = self._failure
-        return self._observation(), float(reward), bool(terminated), bool(truncated), info
+        return self._observation(), float(reward), bool(terminated), bool(truncated), self._step_info(info)
+
+    # -- step hooks (overridden by the task variants) --------------------------------------------
+    def _apply_action(self, action):
+        """Decode ``action`` (validating it) and put it on the simulation; returns what
+        :meth:`_action_effort` needs (here the codec's tension field, set as the whole tension)."""
+        field = self.codec.decode(action)
+        self.sim.set_tension(field)
+        return field
+
+    def _action_effort(self, applied, X: np.ndarray) -> tuple[float, np.ndarray | None]:
+        """(effort ∈ [0, 1], the tension Γ_i for the info or None to read it there) after the
+        step; ``applied`` is :meth:`_apply_action`'s result, ``X`` the vertices.  Here effort =
+        mean(((Γ_i − Γ₀)/ΔΓ)²) of the whole tension."""
+        tension = self.sim.tension_values
+        effort = 0.0
+        if self.codec.max_delta > 0:
+            rel = (tension - self.codec.gamma0) / self.codec.max_delta
+            effort = float(np.mean(rel * rel))
+        return effort, tension
+
+    def _terminal_bonus(self) -> float | None:
+        """Reward added on the step that reaches the target; None: no bonus (here)."""
+        return None
+
+    def _step_info(self, info: dict) -> dict:
+        """The step's info as returned (task variants add their keys)."""
+        return info
 
     # -- observation and info ------------------------------------------------------------------
     def _observation(self):

@@ -149,9 +149,10 @@ class FlowNavigationEnv(CellMigrationEnv):
         dt = info["time"] - self._prev_time
         self._velocity = (info["centroid"] - self._prev_centroid) / dt if dt > 0 else np.zeros(3)
         self._prev_centroid, self._prev_time = info["centroid"], info["time"]
-        if terminated:
-            reward += self.success_bonus
-        return self._flow_observation(obs), float(reward), terminated, truncated, self._flow_info(info)
+        return self._flow_observation(obs), reward, terminated, truncated, self._flow_info(info)
+
+    def _terminal_bonus(self) -> float:
+        return self.success_bonus
 
     # -- observation and info ------------------------------------------------------------------
     def _flow_observation(self, obs):

@@ -252,53 +252,28 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
         info = self._info(diagnostics=True)
         return self._observation(), self._selfpol_info(info)
 
-    def step(self, action):
-        if self.sim is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        if self._failure is not None:
-            raise gym.error.ResetNeeded("the episode was truncated by a solver failure "
-                                        f"({self._failure['reason']}); call reset()")
+    # -- step hooks (CellMigrationEnv.step runs the step) ----------------------------------------
+    def _apply_action(self, action):
+        """The codec's pattern *added* to the regulator's tension: δΓ = decoded field − Γ₀."""
         pattern = _Deviation(self.codec.decode(action), self.codec.gamma0, self.codec.max_delta)
-        sim = self.sim
-        sim.set_added_tension(pattern)
-        t0 = sim.time
-        velocities = None
-        try:
-            with np.errstate(all="ignore"):
-                if self.substeps > 1:
-                    sim.step(self.substeps - 1)
-                if not self.exact_velocities:
-                    velocities = sim.velocities
-                sim.step(1)
-        except solver.SolverError as err:
-            self._failure = err.as_dict()
-            velocities = None
-        self._steps += 1
-        X = np.asarray(sim.vertices)
-        self._faces = np.asarray(sim.faces)
-        if velocities is not None and velocities.shape != X.shape:
-            velocities = None
-        self._centroid = volume_centroid(X, self._faces)
-        self._path.append(self._centroid.copy())
-        distance = float(np.linalg.norm(self.target - self._centroid))
+        self.sim.set_added_tension(pattern)
+        return pattern
+
+    def _action_effort(self, applied, X):
+        """effort = mean((δΓ_i/ΔΓ)²) of the added pattern only; the info reads the tension itself."""
         effort = 0.0
         if self.codec.max_delta > 0:
             d = np.empty(X.shape[0])
-            pattern.evaluate(X, self._centroid, d)
+            applied.evaluate(X, self._centroid, d)
             rel = d / self.codec.max_delta
             effort = float(np.mean(rel * rel))
-        reward = (self._distance - distance) / self.radius - self.action_cost * effort * (sim.time - t0)
-        self._distance = distance
-        terminated = distance < self.target_radius
-        truncated = self._failure is not None
-        if terminated:
-            reward += self.success_bonus
-        want_diag = terminated or truncated or (self.diagnostics_every > 0
-                                                and self._steps % self.diagnostics_every == 0)
-        info = self._info(diagnostics=want_diag, velocities=velocities)
-        if self._failure is not None:
-            info["failure"] = self._failure
-        return self._observation(), float(reward), bool(terminated), bool(truncated), self._selfpol_info(info)
+        return effort, None
+
+    def _terminal_bonus(self) -> float:
+        return self.success_bonus
+
+    def _step_info(self, info: dict) -> dict:
+        return self._selfpol_info(info)
 
     # -- observation and info ------------------------------------------------------------------
     def _observation(self):
