@@ -41,3 +41,103 @@ class ArrowScale:
         self.v_max = max(self.v_max, float(speed.max()) if len(speed) else 0.0)
         scale = self.max_length / self.v_max if self.v_max > 0 else 0.0
         return o, scale * v
+
+
+# ------------------------------------------------------------------------------------------------
+# the external flow u_e(x) = U₀ + G (x − x₀), drawn as arrows on a lattice around the cell
+# ------------------------------------------------------------------------------------------------
+
+#: a recorded flow is 15 float64 numbers: U₀ (3) [l/τ], G row-major (9) [1/τ], x₀ (3) [l]
+FLOW_SIZE = 15
+FLOW_ALLOWED = ("None, a linear flow (solver's LinearFlow, UniformFlow, ShearFlow or NoFlow) or 15 finite "
+                "numbers [U₀ (3), G row-major (9), x₀ (3)] of u_e(x) = U₀ + G (x − x₀)")
+
+
+def linear_flow_params(flow, *, strict: bool = True) -> np.ndarray | None:
+    """``flow`` as the (15,) float64 array [U₀, G (row-major), x₀] of u_e(x) = U₀ + G (x − x₀).
+
+    Takes the solver's ``LinearFlow`` (``u``, ``gradient``, ``origin``), ``UniformFlow`` (``u``),
+    ``ShearFlow`` (``rate``: G = q e_x e_zᵀ), ``NoFlow`` / a zero flow (None: nothing to draw) or
+    15 numbers.  A flow that is no linear flow (e.g. ``CallableFlow``) raises a ValueError, or
+    gives None with ``strict=False``."""
+    if flow is None or getattr(flow, "is_zero", False) is True:
+        return None
+    if hasattr(flow, "velocity"):
+        if hasattr(flow, "u") and hasattr(flow, "gradient") and hasattr(flow, "origin"):
+            parts = (flow.u, flow.gradient, flow.origin)
+        elif hasattr(flow, "u") and not hasattr(flow, "gradient"):
+            parts = (flow.u, np.zeros(9), np.zeros(3))
+        elif hasattr(flow, "rate"):
+            G = np.zeros((3, 3))
+            G[0, 2] = float(flow.rate)
+            parts = (np.zeros(3), G, np.zeros(3))
+        elif strict:
+            raise ValueError(f"flow = {type(flow).__name__} is invalid: allowed is {FLOW_ALLOWED}")
+        else:
+            return None
+        try:
+            a = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
+        except (TypeError, ValueError):
+            a = np.empty(0)
+    else:
+        try:
+            a = np.asarray(flow, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            a = np.empty(0)
+    if a.shape != (FLOW_SIZE,):
+        if not strict:
+            return None
+        raise ValueError(f"flow = {flow!r:.80} is invalid: allowed is {FLOW_ALLOWED}")
+    return np.ascontiguousarray(a)
+
+
+def flow_velocity(params: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """u_e at ``points`` (k, 3) of a (15,) flow (:func:`linear_flow_params`), as the solver's
+    ``LinearFlow.velocity`` computes it (bitwise: same operations)."""
+    p = np.asarray(params, dtype=np.float64)
+    return p[:3] + (np.asarray(points, dtype=np.float64) - p[12:15]) @ p[3:12].reshape(3, 3).T
+
+
+class FlowArrows:
+    """Arrows of the external flow on a horizontal lattice around the cell.
+
+    The lattice has spacing ``spacing`` · R and is snapped to the world grid of that spacing, so the
+    arrows stay put while the cell moves through them (they are redrawn when the cell has moved
+    into another lattice cell or the flow changed); it covers a disc of ``extent`` · R around the
+    centroid in the plane of the centroid (snapped), without the points inside 1.15 R (hidden by the
+    membrane).  Lengths: ``scale`` [l per l/τ], fixed by the first flow so that its fastest arrow
+    then is ``fill`` · spacing · R long (the arrows of one recording compare).
+    """
+
+    def __init__(self, spacing: float = 0.4, extent: float = 2.6, fill: float = 0.8):
+        self.spacing, self.extent, self.fill = float(spacing), float(extent), float(fill)
+        self.scale = None               # [l per l/τ], fixed by the first flow
+        self._key = None                # (lattice centre, flow) of the last arrows drawn
+        self._last = None
+
+    def offsets(self, R: float) -> np.ndarray:
+        h = self.spacing * R
+        n = int(np.ceil(self.extent / self.spacing))
+        i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+        d = np.stack([i.ravel() * h, j.ravel() * h, np.zeros(i.size)], axis=1)
+        r = np.linalg.norm(d, axis=1)
+        return d[(r <= self.extent * R + 1e-9) & (r >= 1.15 * R)]
+
+    def arrows(self, params, centroid, R: float):
+        """``(origins (k, 3), vectors (k, 3), changed)`` [l] for a frame with flow ``params`` (15,)
+        and ``centroid``, or None without a flow; ``changed``: they differ from the last call's."""
+        if params is None or centroid is None or not R > 0:
+            self._key = self._last = None
+            return None
+        h = self.spacing * R
+        centre = np.round(np.asarray(centroid, dtype=np.float64) / h) * h
+        key = (tuple(centre.tolist()), tuple(np.asarray(params).tolist()))
+        if key == self._key:
+            return (*self._last, False)
+        origins = centre + self.offsets(R)
+        u = flow_velocity(params, origins)
+        if self.scale is None:
+            vmax = float(np.linalg.norm(u, axis=1).max()) if len(u) else 0.0
+            self.scale = self.fill * h / vmax if vmax > 0 else 0.0
+        self._key, self._last = key, (origins, self.scale * u)
+        return (*self._last, True)

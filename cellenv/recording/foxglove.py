@@ -9,7 +9,8 @@ coloured by tension, the colour map of :mod:`.colormap`), entity ``velocity`` (o
 ``ArrowPrimitive`` with a head per sampled vertex, lengths as in :mod:`.arrows`), entity ``path``
 (the centroid's path as a line strip), entity ``centroid`` (a small sphere) and, when the
 recording knows one, entity ``target`` (a green sphere of the target's radius, and a pin standing
-1.5 R above it with a ball on top: the target mostly lies inside the membrane); a transform
+1.5 R above it with a ball on top: the target mostly lies inside the membrane), entity ``flow``
+(teal arrows of the external flow around the cell, when the run has one); a transform
 ``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.
 """
 from __future__ import annotations
@@ -175,15 +176,21 @@ def _entity_raw(entity_id: str, ts: bytes, primitives: bytes) -> bytes:
 
 def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_colors: bytes | None,
                  arrows: tuple[np.ndarray, np.ndarray] | None, path: np.ndarray | None, *,
-                 centroid=None, target=None, target_radius: float = 1.0, radius: float = 1.0) -> bytes:
-    """One ``SceneUpdate``: the membrane, its velocity arrows, the centroid path, the centroid and the
-    target; ``radius`` (R [l]) sizes the arrows' shafts and the centroid's sphere."""
+                 centroid=None, target=None, target_radius: float = 1.0, radius: float = 1.0,
+                 flow: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+    """One ``SceneUpdate``: the membrane, its velocity arrows, the centroid path, the centroid, the
+    target and the external flow's arrows (``flow``: origins, vectors); ``radius`` (R [l]) sizes the
+    arrows' shafts and the centroid's sphere."""
     ts = _timestamp(log_time_ns)
     out = [_entity("membrane", ts, 12, triangle_list(X, faces_u4, vertex_colors))]
     if arrows is not None and len(arrows[0]):
         prims = arrow_primitives(arrows[0], arrows[1], 0.024 * radius, (1.0, 0.67, 0.12))
         if prims:
             out.append(_entity_raw("velocity", ts, prims))
+    if flow is not None and len(flow[0]):
+        prims = arrow_primitives(flow[0], flow[1], 0.03 * radius, (0.0, 0.75, 0.69))
+        if prims:
+            out.append(_entity_raw("flow", ts, prims))
     if path is not None and len(path) >= 2:
         out.append(_entity("path", ts, 11, line_primitive(0, path, (1.0, 0.9, 0.0), 3.0)))
     if centroid is not None:

@@ -16,7 +16,8 @@ class Frame:
     ``faces`` is None reuses the last one); ``tension`` (N,), ``velocities`` (N, 3),
     ``centroid`` (3,), ``action`` (any shape, stored as float64), ``reward`` and
     ``diagnostics`` (a JSON-able dict) are optional, and so is ``regulator`` (N,) float64, the
-    membrane regulator concentration c of a ``Scene.regulator`` run.
+    membrane regulator concentration c of a ``Scene.regulator`` run, and ``flow`` (15,) float64,
+    the external flow u_e(x) = U₀ + G (x − x₀) as [U₀, G row-major, x₀] (:mod:`.arrows`).
     """
 
     time: float
@@ -32,6 +33,7 @@ class Frame:
     index: int = 0
     topology_id: int = 0
     regulator: np.ndarray | None = None
+    flow: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:

@@ -1,7 +1,10 @@
 """Read recordings back: ``load_trajectory(path)`` for ``.mcap`` and ``.rrd`` files.
 
 The MCAP raw channel gives the recorded float64 state bitwise; a ``.rrd`` file gives float32
-positions (what rerun stores) and the tension, without velocities.  Vertex and face counts
+positions (what rerun stores), the tension and the regulator, without velocities.  Both give the
+external flow exactly (``traj.flow``, (T, 15) [U₀, G, x₀]; ``flow_drift``, ``flow_gradient``,
+``flow_origin``, ``flow_velocity(i, points)``); a ``.rrd`` file holds it from the preview frame
+where it was logged on.  Vertex and face counts
 may change between frames, so per-vertex data come as lists of arrays; per-frame scalars as
 arrays.  Nothing from a file is unpickled or evaluated: the readers parse MCAP records,
 protobuf wire bytes, Arrow data and JSON only.
@@ -49,10 +52,44 @@ class Trajectory:
     summary: dict = field(default_factory=dict)   # written on close (frames, failure); {} if killed
     recovered: bool = False                       # read from a torn file
     frame_index: np.ndarray | None = None
-    regulator: list = field(default_factory=list)  # T arrays (N_t,) or None (Scene.regulator runs; rrd: all None)
+    regulator: list = field(default_factory=list)  # T arrays (N_t,) or None (Scene.regulator runs; rrd: float32 values)
+    flow: np.ndarray | None = None                # (T, 15) [U₀, G row-major, x₀] of u_e; NaN rows: no flow
+
+    def __post_init__(self):
+        if self.flow is None:
+            self.flow = np.full((len(self.time), 15), np.nan)
 
     def __len__(self) -> int:
         return len(self.time)
+
+    # -- the external flow u_e(x) = U₀ + G (x − x₀) (FlowNavigation, Scene.flow runs) -----------
+    @property
+    def has_flow(self) -> np.ndarray:
+        """(T,) bool: frames that carry an external flow."""
+        return np.isfinite(self.flow).all(axis=1)
+
+    @property
+    def flow_drift(self) -> np.ndarray:
+        """(T, 3) U₀ [l/τ] (NaN where a frame has no flow)."""
+        return self.flow[:, :3]
+
+    @property
+    def flow_gradient(self) -> np.ndarray:
+        """(T, 3, 3) G [1/τ] (NaN where a frame has no flow)."""
+        return self.flow[:, 3:12].reshape(-1, 3, 3)
+
+    @property
+    def flow_origin(self) -> np.ndarray:
+        """(T, 3) x₀ [l] (NaN where a frame has no flow)."""
+        return self.flow[:, 12:15]
+
+    def flow_velocity(self, frame: int, points) -> np.ndarray:
+        """u_e (k, 3) [l/τ] of frame ``frame`` at ``points`` (k, 3) [l], computed as the solver's
+        ``LinearFlow.velocity`` does; a ValueError if that frame carries no flow."""
+        from .arrows import flow_velocity
+        if not self.has_flow[frame]:
+            raise ValueError(f"{self.path}: frame {frame} carries no external flow")
+        return flow_velocity(self.flow[frame], np.atleast_2d(points))
 
     @property
     def scene(self):
@@ -281,7 +318,7 @@ def _finite(p, i, name, a):
 
 def _check_frame(p, i, fr):
     """Finite values and consistent shapes in one decoded raw-state frame."""
-    for name in ("vertices", "tension", "velocities", "action"):
+    for name in ("vertices", "tension", "velocities", "action", "regulator", "flow"):
         _finite(p, i, name, getattr(fr, name))
     if not math.isfinite(fr.time):
         raise RecordingFormatError(p, f"frame {i}: time = {fr.time} is not finite")
@@ -351,7 +388,9 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         reward=np.array([math.nan if fr.reward is None else fr.reward for fr in frames], dtype=float),
         diagnostics=[fr.diagnostics for fr in frames], topology_id=np.array([fr.topology_id for fr in frames]),
         frame_index=np.array([fr.index for fr in frames], dtype=np.int64),
-        regulator=[fr.regulator for fr in frames])
+        regulator=[fr.regulator for fr in frames],
+        flow=np.array([np.full(15, np.nan) if fr.flow is None else fr.flow for fr in frames],
+                      dtype=float).reshape(-1, 15))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -376,7 +415,9 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
     if not order:
         raise RecordingFormatError(p, "holds no mesh frames (world/cell)")
     faces, topo, tid, kept = None, [], -1, []
-    out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag")}
+    out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag",
+                           "regulator", "flow")}
+    flow = None                                # the latest flow logged (world/flow holds it from then on)
     for k in order:
         r = rows[k]
         if "faces" in r:
@@ -397,6 +438,11 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         if len(faces) and (faces.min() < 0 or faces.max() >= len(X32)):
             raise RecordingFormatError(p, f"frame {k}: faces index beyond its {len(X32)} vertices")
         t32 = r.get("tension")
+        reg32 = r.get("regulator")
+        if "flow" in r:
+            flow = np.asarray(r["flow"], dtype=np.float64).reshape(-1)
+            if flow.shape != (15,) or not np.isfinite(flow).all():
+                raise RecordingFormatError(p, f"frame {k}: its flow is not 15 finite numbers (U₀, G, x₀)")
         c32 = r["centroid"][0] if "centroid" in r and len(r["centroid"]) else None
         scalars = {n[2:]: float(v.reshape(-1)[0]) for n, v in r.items() if n.startswith("m:") and v.size}
         action = r.get("action")
@@ -407,6 +453,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
                 raise RecordingFormatError(p, f"frame {k} fails its checksum: the file is corrupt")
         if t32 is not None and t32.shape != (len(X32),):
             raise RecordingFormatError(p, f"frame {k}: {t32.size} tension values for {len(X32)} vertices")
+        if reg32 is not None and (reg32.shape != (len(X32),) or not np.isfinite(reg32).all()):
+            raise RecordingFormatError(p, f"frame {k}: its regulator is not {len(X32)} finite values")
         X = X32.astype(np.float64)
         for name, a in (("vertices", X), ("tension", t32), ("centroid", c32), ("action", action)):
             if a is not None and not np.isfinite(a).all():
@@ -416,6 +464,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         out["faces"].append(faces)
         topo.append(tid)
         out["tension"].append(None if t32 is None else t32.astype(np.float64))
+        out["regulator"].append(None if reg32 is None else reg32.astype(np.float64))
+        out["flow"].append(np.full(15, np.nan) if flow is None else flow)
         out["centroid"].append(c32.astype(np.float64) if c32 is not None else mesh_geometry(X, faces)[2])
         out["action"].append(None if action is None else action.astype(np.float64))
         out["reward"].append(scalars.get("reward", math.nan))
@@ -431,4 +481,4 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
                       velocities=[None] * len(out["vertices"]), centroid=np.array(out["centroid"]).reshape(-1, 3),
                       action=out["action"], reward=np.array(out["reward"], dtype=float), diagnostics=out["diag"],
                       topology_id=np.array(topo), frame_index=np.array(kept, dtype=np.int64),
-                      regulator=[None] * len(out["vertices"]))
+                      regulator=out["regulator"], flow=np.array(out["flow"], dtype=float).reshape(-1, 15))

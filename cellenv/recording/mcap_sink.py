@@ -2,9 +2,11 @@
 
 Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
 
-* ``/cell/state``    ``cellenv.RawState`` (protobuf): the frame exactly as recorded, float64;
-* ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension, velocity arrows
-  (``ArrowPrimitive``), centroid path and centroid, the target (frame ``world``);
+* ``/cell/state``    ``cellenv.RawState`` (protobuf): the frame exactly as recorded, float64 (with
+  the regulator c and the external flow [U₀, G, x₀] when the run has them);
+* ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension (or the regulator),
+  velocity arrows (``ArrowPrimitive``), the flow's arrows (entity ``flow``), centroid path and
+  centroid, the target (frame ``world``);
 * ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid);
 * ``/cell/metrics``  JSON (schema ``cellenv.Metrics``): volume, area, energy, speed, reward, ...
 
@@ -88,7 +90,7 @@ class McapSink:
 
     def write(self, frame: Frame, raw: bytes, faces: np.ndarray, topology_changed: bool, preview: bool,
               levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None,
-              arrows=None, colors=None) -> None:
+              arrows=None, colors=None, flow_arrows=None) -> None:
         """The raw state and the metrics always; the 3D scene and transform if ``preview``."""
         w, t = self.writer, time_ns(frame.time)
         seq = int(frame.index) & 0xFFFFFFFF
@@ -102,7 +104,9 @@ class McapSink:
         vc = self.colors.encode(levels) if levels is not None and self.colors is not None else None
         w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, vc, arrows, path, centroid=centroid,
                                                           target=self.target, target_radius=self.target_radius,
-                                                          radius=self.radius), t, seq)
+                                                          radius=self.radius,
+                                                          flow=None if flow_arrows is None else flow_arrows[:2]),
+                      t, seq)
         w.add_message(self.tf, t, foxglove.frame_transform(t, centroid), t, seq)
 
     def log_event(self, frame_index: int, text: str, level: str = "WARN") -> None:

@@ -17,6 +17,7 @@ Fields (proto3)::
     double  reward = 13;           bool has_reward = 14;
     string  diagnostics_json = 15; // a JSON object
     repeated double  regulator = 16;   // N: regulator concentration c (Scene.regulator runs only)
+    repeated double  flow = 17;        // 15: external flow [U₀ (3), G row-major (9), x₀ (3)], when there is one
 """
 from __future__ import annotations
 
@@ -37,6 +38,7 @@ _FIELDS = [  # name, number, type, repeated
     ("velocities", 9, "double", True), ("centroid", 10, "double", True), ("action", 11, "double", True),
     ("action_shape", 12, "fixed32", True), ("reward", 13, "double", False), ("has_reward", 14, "bool", False),
     ("diagnostics_json", 15, "string", False), ("regulator", 16, "double", True),
+    ("flow", 17, "double", True),
 ]
 
 
@@ -103,6 +105,8 @@ def encode(frame: Frame, *, include_faces: bool) -> list:
         tail.append(pw.field_double(13, float(frame.reward)) + pw.field_varint(14, 1))
     if frame.diagnostics:
         tail.append(pw.field_string(15, json.dumps(frame.diagnostics, default=_json_default, allow_nan=True)))
+    if frame.flow is not None:
+        tail.append(pw.field_len(17, np.asarray(frame.flow, "<f8").tobytes()))
     if tail:
         parts.append(b"".join(tail))
     return parts
@@ -164,6 +168,9 @@ def decode(buf) -> Frame:
     if regulator is not None and regulator.size != n:
         raise pw.WireError(f"{regulator.size} regulator values for {n} vertices")
     centroid = array(10, "<f8")
+    flow = array(17, "<f8")
+    if flow is not None and flow.size != 15:
+        raise pw.WireError(f"{flow.size} flow values: a flow is 15 (U₀, G, x₀)")
     action = array(11, "<f8")
     shape = array(12, "<u4")
     if shape is not None:
@@ -187,4 +194,4 @@ def decode(buf) -> Frame:
     return Frame(time=scalar(1, "double", 0.0), step=scalar(2, "int64", 0), vertices=x, faces=faces,
                  tension=tension, velocities=vel, centroid=centroid, action=action, reward=reward,
                  diagnostics=diagnostics, index=scalar(3, "uint", 0), topology_id=scalar(5, "uint", 0),
-                 regulator=regulator)
+                 regulator=regulator, flow=flow)

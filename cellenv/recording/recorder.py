@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import rawstate
-from .arrows import DEFAULT_FRACTION
+from .arrows import DEFAULT_FRACTION, linear_flow_params
 from .colormap import COLOR_BY, checked_range
 from .errors import NonFiniteFrameError, RecordingError
 from .frame import Frame, as_faces, as_vertex_array, non_finite
@@ -109,6 +109,9 @@ class Recorder:
         Γ₀ ± Γ₁ (see :func:`.colormap.scene_tension_range`).  :class:`RecordTrajectory` passes
         the env's codec bounds.
     color_by : ``"tension"`` (default) or ``"regulator"`` (viridis, when frames carry one).
+    regulator_range : (lo, hi), optional
+        Fixed colour range of the regulator c (default (0, 3), :data:`.colormap.REGULATOR_RANGE`);
+        :class:`RecordTrajectory` passes the span of SelfPolarizingCell-v0's steady profile.
     target, target_radius : an (x, y, z) point [l] and its radius [l], drawn in both viewers and
         plotted as ``distance_to_target``.
     transport : a transport shared between recordings (see :func:`.transport.make_transport`);
@@ -119,6 +122,7 @@ class Recorder:
                  flush_interval: float = 1.0, queue_size: int = 64, backend: str = "process",
                  preview_every: int = 1, store_velocities: bool = True, viewer: bool = False, mcap_compression: str = "zstd", max_arrows: int = 128,
                  arrow_fraction: float = DEFAULT_FRACTION, tension_range=None, color_by: str = "tension",
+                 regulator_range=None,
                  target=None, target_radius: float | None = None, recording_id: str | None = None,
                  fsync: bool = False, transport=None):
         if rrd is None and mcap is None:
@@ -134,6 +138,8 @@ class Recorder:
             raise ValueError(f"mcap_compression {mcap_compression!r} is invalid: allowed are zstd, lz4, none")
         if tension_range is not None:
             tension_range = checked_range("tension_range", tension_range)
+        if regulator_range is not None:
+            regulator_range = checked_range("regulator_range", regulator_range)
         if color_by not in COLOR_BY:
             raise ValueError(f"color_by {color_by!r} is invalid: allowed are {', '.join(COLOR_BY)}")
         if not (isinstance(arrow_fraction, numbers.Real) and math.isfinite(arrow_fraction) and arrow_fraction > 0):
@@ -155,6 +161,7 @@ class Recorder:
         self.store_velocities = bool(store_velocities)
         self.recording_id = recording_id or str(uuid.uuid4())
         view = {"tension_range": None if tension_range is None else list(tension_range), "color_by": color_by,
+                "regulator_range": None if regulator_range is None else list(regulator_range),
                 "target": target, "target_radius": None if target_radius is None else float(target_radius),
                 "arrow_fraction": float(arrow_fraction)}
         self.metadata = base_metadata(scene, {"recording_id": self.recording_id, "stride": self.stride,
@@ -165,7 +172,8 @@ class Recorder:
                   "mcap_compression": mcap_compression, "max_arrows": int(max_arrows),
                   "arrow_fraction": float(arrow_fraction), "fsync": bool(fsync), "color_by": color_by,
                   "target": target, "target_radius": None if target_radius is None else float(target_radius),
-                  "tension_range": None if tension_range is None else list(tension_range)}
+                  "tension_range": None if tension_range is None else list(tension_range),
+                  "regulator_range": None if regulator_range is None else list(regulator_range)}
         self._own_transport = transport is None
         self.transport = make_transport(backend, queue_size) if transport is None else transport
         self.calls = 0
@@ -186,14 +194,17 @@ class Recorder:
     # -- recording ---------------------------------------------------------------------------
     def record(self, *, time: float, step: int, vertices, faces, tension=None, velocities=None,
                centroid=None, action=None, reward=None, diagnostics: dict | None = None,
-               force: bool = False, regulator=None) -> bool:
+               force: bool = False, regulator=None, flow=None) -> bool:
         """Record one frame (or skip it, by the stride); returns whether it was recorded.
 
         ``force=True`` records it whatever the stride (e.g. the last frame of an episode).  A
         frame holding NaN or inf (time, vertices, tension, velocities, centroid, action, reward
         or any number in ``diagnostics``; None marks an undefined diagnostic) raises
         :class:`~.errors.NonFiniteFrameError` naming the field and the frame: nothing of it is
-        written and the recording stays readable and usable."""
+        written and the recording stays readable and usable.  ``regulator`` (N,) is the regulator
+        concentration c; ``flow`` the external flow (a solver ``LinearFlow``/``UniformFlow``/
+        ``ShearFlow`` or 15 numbers [U₀, G row-major, x₀], see :func:`.arrows.linear_flow_params`),
+        stored exactly and drawn as arrows around the cell."""
         if self._closed:
             raise RecordingError("record() on a closed Recorder")
         call = self.calls
@@ -209,12 +220,13 @@ class Recorder:
         velocities = None if velocities is None else as_vertex_array("velocities", velocities, n)
         regulator = None if regulator is None else as_vertex_array("regulator", regulator, n, None)
         centroid = None if centroid is None else np.asarray(centroid, dtype=float).reshape(3)
+        flow = linear_flow_params(flow)
         action = None if action is None else np.asarray(action, dtype=float)
         reward = None if reward is None else float(reward)
         time, step = float(time), int(step)
         for name, value in (("time", time), ("vertices", X), ("tension", tension), ("velocities", velocities),
                             ("centroid", centroid), ("action", action), ("reward", reward),
-                            ("diagnostics", diagnostics), ("regulator", regulator)):
+                            ("diagnostics", diagnostics), ("regulator", regulator), ("flow", flow)):
             hit = non_finite(name, value)
             if hit is not None:                        # refused before any state of the recorder changes
                 raise NonFiniteFrameError(hit[0], step, time, hit[1])
@@ -230,7 +242,7 @@ class Recorder:
         frame = Frame(time=time, step=step, vertices=X, faces=self._faces, tension=tension, velocities=velocities,
                       centroid=centroid, action=action, reward=reward,
                       diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id,
-                      regulator=regulator)
+                      regulator=regulator, flow=flow)
         self.transport.send(rawstate.encode(frame, include_faces=changed))
         self.frames += 1
         return True
@@ -258,7 +270,8 @@ class Recorder:
                            tension=sim.tension_values,
                            velocities=sim.velocities if self.store_velocities or preview else None, action=action,
                            reward=reward, diagnostics=diagnostics, force=True,
-                           regulator=getattr(sim, "regulator", None))
+                           regulator=getattr(sim, "regulator", None),
+                           flow=linear_flow_params(getattr(sim, "flow", None), strict=False))
 
     # -- control ------------------------------------------------------------------------------
     @property

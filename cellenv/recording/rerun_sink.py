@@ -8,6 +8,10 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
   topologies); the tension (and the regulator, when frames carry one) as extra components;
 * ``world/cell/velocity``  ``Arrows3D`` at up to ``max_arrows`` vertices, the fastest so far
   ``arrow_fraction`` · R long (:mod:`.arrows`);
+* ``world/flow``           ``Arrows3D`` (teal) of the external flow u_e, when frames carry one, on a
+  horizontal lattice around the cell (:class:`.arrows.FlowArrows`; logged when the cell enters
+  another lattice cell or the flow changes), with the exact flow [U₀, G, x₀] (float64) as the
+  extra component ``flow``;
 * ``world/cell_frame``     ``Transform3D`` to the centroid: the 3D view's origin, so the camera
   follows the cell while the path and target stay in the world frame;
 * ``world/centroid``       ``Points3D``; ``world/path`` the centroid's path (``LineStrips3D``);
@@ -44,6 +48,8 @@ METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward", "return",
 METADATA_ENTITY = "cellenv/metadata"
 LEGEND_ENTITY = "cellenv/legend"
 CELL_FRAME = "world/cell_frame"
+FLOW_ENTITY = "world/flow"
+FLOW_COLOR = (0, 190, 175, 255)       # teal: the flow (velocity arrows orange, target green, path magenta)
 MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
 # (view name, entities, y unit); a plot is left out when none of its entities was logged
 PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
@@ -197,16 +203,20 @@ class RerunSink:
         lo, hi = legend["range"]
         text = (f"colour: {legend['field']} on matplotlib's {legend['colormap']} over [{lo:.4g}, {hi:.4g}] "
                 f"(end colours saturate)\nvelocity arrows: the fastest so far is {legend['arrow_fraction']:g} R "
-                f"= {legend['arrow_max_length']:.3g} l long\n" + json.dumps(legend))
+                f"= {legend['arrow_max_length']:.3g} l long\n"
+                + (f"flow arrows (teal): u_e on a lattice of spacing {legend['flow_spacing']:.3g} l, "
+                   f"{legend['flow_arrow_scale']:.3g} l long per l/τ\n" if legend.get("flow_arrow_scale") else "")
+                + json.dumps(legend))
         self._radius = legend["arrow_max_length"] / legend["arrow_fraction"] if legend["arrow_fraction"] else None
         self.rec.log(LEGEND_ENTITY, self.rr.TextDocument(text, media_type="text/plain"), static=True)
 
     # -- per frame --------------------------------------------------------------------------
     def write(self, frame: Frame, faces: np.ndarray, topology_changed: bool, preview: bool,
               levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None,
-              arrows, colors=None) -> None:
+              arrows, colors=None, flow_arrows=None) -> None:
         """Buffer one frame: scalars always; the mesh, arrows, centroid and path if ``preview``.
-        ``levels`` index the writer's colour table ``colors`` (rgba32, (256,))."""
+        ``levels`` index the writer's colour table ``colors`` (rgba32, (256,)); ``flow_arrows``
+        (origins, vectors, changed) of the external flow (logged when changed)."""
         if self._t_first is None:
             self._t_first = float(frame.time)
         self._t_last = float(frame.time)
@@ -222,6 +232,10 @@ class RerunSink:
                 self._push("action", frame, a)
         if preview:
             self._buffer_preview(frame, faces, topology_changed, levels, centroid, path, arrows, colors)
+            if flow_arrows is not None and flow_arrows[2] and frame.flow is not None:
+                self._batch["flow"].append(((frame.index, frame.step, float(frame.time)),
+                                            flow_arrows[0].astype(np.float32), flow_arrows[1].astype(np.float32),
+                                            np.asarray(frame.flow, dtype=np.float64)))
             # what the loader will read back of this frame, so that corruption cannot load silently
             self._batch[CHECKSUM].append(((frame.index, frame.step, float(frame.time)), float(frame_checksum(
                 frame.index, frame.step, time_ns(frame.time), frame.vertices, frame.tension, centroid, scalars, a))))
@@ -252,7 +266,7 @@ class RerunSink:
 
     def _new_batch(self):
         self._batch = {k: [] for k in ("mesh", "faces", "tension", "regulator", "arrows", "centroid", "path",
-                                       CHECKSUM)}
+                                       "flow", CHECKSUM)}
         self._bytes = 0
 
     def _indexes(self, rows):
@@ -300,6 +314,17 @@ class RerunSink:
                                        colors=np.tile(np.array([255, 170, 30, 255], np.uint8), (total, 1)))
             rr.send_columns("world/cell/velocity", indexes=self._indexes([a[0] for a in A]),
                             columns=cols.partition(n), recording=rec)
+        if b["flow"]:
+            W = b["flow"]
+            n = [len(w[1]) for w in W]
+            total = sum(n)
+            cols = rr.Arrows3D.columns(origins=np.concatenate([w[1] for w in W]),
+                                       vectors=np.concatenate([w[2] for w in W]),
+                                       radii=np.full(total, 0.015 * R, np.float32),
+                                       colors=np.tile(np.array(FLOW_COLOR, np.uint8), (total, 1)))
+            rr.send_columns("world/flow", indexes=self._indexes([w[0] for w in W]),
+                            columns=[*cols.partition(n), self._list_column("flow", [(w[0], w[3]) for w in W])],
+                            recording=rec)
         if b["centroid"]:
             C = b["centroid"]
             pos = np.array([c[1] for c in C])
@@ -320,7 +345,8 @@ class RerunSink:
         self._new_batch()
 
     def _list_column(self, name, items):
-        """A per-vertex extra component ``name`` (float32 lists) from ``[(row, values), ...]``."""
+        """An extra component ``name`` (one list per row, float32 or float64 as given) from
+        ``[(row, values), ...]``."""
         import pyarrow as pa
         t = pa.array(np.concatenate([v for _, v in items]))
         offsets = pa.array(np.concatenate([[0], np.cumsum([len(v) for _, v in items])]).astype(np.int32))

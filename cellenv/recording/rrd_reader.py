@@ -110,9 +110,12 @@ def _rows(path: str):
         if ent == "/world/cell":
             for col, key, width in (("Mesh3D:vertex_positions", "vertices", 3),
                                     ("Mesh3D:triangle_indices", "faces", 3), ("tension", "tension", None),
+                                    ("regulator", "regulator", None),
                                     ("checksum", "checksum", None), ("faces_checksum", "faces_checksum", None)):
                 if col in names:
                     put(key, _list_rows(rb.column(col), width))
+        elif ent == "/world/flow" and "flow" in names:
+            put("flow", _list_rows(rb.column("flow"), None))
         elif ent == "/world/centroid" and "Points3D:positions" in names:
             put("centroid", _list_rows(rb.column("Points3D:positions"), 3))
         elif ent.startswith("/metrics/") and "Scalars:scalars" in names:

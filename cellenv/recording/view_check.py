@@ -4,7 +4,9 @@
 frame's vertices drawn in an end colour of the map, whether a target entity exists, the
 longest velocity arrow over the recording as a fraction of R, the 3D view's origin in the
 active blueprint, the colour levels in use on the last frame (lowest, highest, how many
-distinct), and the chunk count against its lower bound (:func:`chunk_counts`).  The
+distinct), the external flow's arrows (``world/flow``: how often they were logged, how many on
+the last log, the longest as a fraction of R, their lattice spacing and length scale from the
+legend) and the chunk count against its lower bound (:func:`chunk_counts`).  The
 tests and ``examples/recording_screenshots.py`` use it; nothing here changes a file.
 """
 from __future__ import annotations
@@ -73,6 +75,7 @@ def view_summary(path) -> dict:
     from rerun.chunk import RrdReader
     path = Path(path)
     legend, last_colors, longest, frames, target = None, None, 0.0, set(), False
+    flow_logs, flow_last, flow_longest = 0, None, 0.0
     for ch in RrdReader(str(path)).stream():
         ent = ch.entity_path
         rb = ch.to_record_batch()
@@ -89,6 +92,16 @@ def view_summary(path) -> dict:
             k = int(np.argmax(idx))
             if last_colors is None or idx[k] >= last_colors[0]:
                 last_colors = (int(idx[k]), rows[k])
+        elif ent == "/world/flow" and "Arrows3D:vectors" in names:
+            idx = rb.column("frame").to_numpy(zero_copy_only=False)
+            for i, v in zip(idx, _flat_values(rb.column("Arrows3D:vectors"), 3)):
+                if v is None:
+                    continue
+                flow_logs += 1
+                if len(v):
+                    flow_longest = max(flow_longest, float(np.linalg.norm(v, axis=1).max()))
+                if flow_last is None or int(i) >= flow_last[0]:
+                    flow_last = (int(i), len(v))
         elif ent == "/world/cell/velocity" and "Arrows3D:vectors" in names:
             for v in _flat_values(rb.column("Arrows3D:vectors"), 3):
                 if v is not None and len(v):
@@ -97,12 +110,17 @@ def view_summary(path) -> dict:
     out = {"frames": len(frames), "target": target, "chunks": chunks, "chunk_lower_bound": bound,
            "view_origin": blueprint_view_origins(path).get("3D"), "field": None, "colormap": None,
            "range": (float("nan"), float("nan")), "end_colour_fraction": float("nan"), "colour_levels": None,
-           "arrow_fraction": float("nan"), "longest_arrow_over_R": float("nan")}
+           "arrow_fraction": float("nan"), "longest_arrow_over_R": float("nan"),
+           "flow_logs": flow_logs, "flow_arrows": 0 if flow_last is None else flow_last[1],
+           "longest_flow_arrow_over_R": float("nan"), "flow_spacing": None, "flow_arrow_scale": None}
     if legend is not None:
         out.update(field=legend["field"], colormap=legend["colormap"], range=tuple(legend["range"]),
                    arrow_fraction=legend["arrow_fraction"])
         R = legend["arrow_max_length"] / legend["arrow_fraction"]
         out["longest_arrow_over_R"] = longest / R if R > 0 else float("nan")
+        out["flow_spacing"], out["flow_arrow_scale"] = legend.get("flow_spacing"), legend.get("flow_arrow_scale")
+        if flow_logs:
+            out["longest_flow_arrow_over_R"] = flow_longest / R if R > 0 else float("nan")
         if last_colors is not None and last_colors[1] is not None:
             table = colormap.rgba32(legend["colormap"])
             c = last_colors[1].astype(np.uint32)

@@ -9,29 +9,47 @@ pass ``instance=`` for stable names.  One background writer process serves all e
 wrapper.
 
 It reads the env's ``info`` (``vertices``, ``faces``, ``tension``, ``velocities``, ``time``,
-``sim_step``, ``centroid``, ``diagnostics``, ``failure``) on reset and on every step, plus
-the action and reward; ``env.unwrapped.scene`` goes into the metadata with the env id, its
-keyword arguments and the reset seed, which is what ``cellenv replay --verify`` needs.
-Unless given, the colour range is the env's tension bounds (``env.unwrapped.codec.bounds``,
-what any action can reach) and the target (``env.unwrapped.target``, ``target_radius``) is
-drawn in both viewers.
+``sim_step``, ``centroid``, ``diagnostics``, ``failure`` and, where the env has them,
+``regulator``) on reset and on every step, plus the action and reward, and the external flow of
+the simulation (``env.unwrapped.sim.flow``: FlowNavigation-v0's drift + shear, a linear flow);
+``env.unwrapped.scene`` goes into the metadata with the env id, its keyword arguments and the
+reset seed, which is what ``cellenv replay --verify`` needs.  Unless given, the colour range is
+what any action can reach (the env's tension bounds ``env.unwrapped.codec.bounds``, widened by
+the regulator's gain Γ_a for a regulator scene) and the target (``env.unwrapped.target``,
+``target_radius``) is drawn in both viewers, the flow as teal arrows around the cell.
+``color_by="regulator"`` colours the membrane by the regulator c instead of the tension
+(SelfPolarizingCell-v0: the field that polarizes the cell), over a range from the env's steady
+profile (``env.unwrapped.profile``, :func:`regulator_colour_range`).
 """
 from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
+from .arrows import linear_flow_params
 from .errors import NonFiniteFrameError
 from .recorder import Recorder, positive_int
 from .transport import make_transport
 
 _instances = itertools.count()
 REQUIRED_INFO = ("vertices", "faces", "time", "sim_step")
+
+
+def regulator_colour_range(u, c) -> tuple[float, float]:
+    """Colour range of the regulator for a steady profile c(u), u = r̂·p̂: from 0.9 × its lowest
+    value (the front) to its value at u = −0.5, rounded out to 0.1.  c rises steeply in a narrow
+    rear cap: over the whole span the front three quarters of the surface (which the camera, placed
+    towards the target, mostly sees) would share the darkest colours; the rear quarter saturates."""
+    u, c = np.asarray(u, dtype=float), np.asarray(c, dtype=float)
+    lo = math.floor(9 * float(c.min())) / 10
+    hi = math.ceil(10 * float(np.interp(-0.5, u, c)) - 1e-9) / 10
+    return lo, max(hi, lo + 0.1)
 
 
 def _jsonable(value):
@@ -91,12 +109,15 @@ class RecordTrajectory(gym.Wrapper):
         if missing:
             raise KeyError(f"RecordTrajectory: the env's info lacks {', '.join(missing)} "
                            f"(needed: {', '.join(REQUIRED_INFO)})")
+        sim = getattr(self.env.unwrapped, "sim", None)
+        flow = linear_flow_params(getattr(sim, "flow", None), strict=False)
         try:
             self.recorder.record(time=info["time"], step=info["sim_step"], vertices=info["vertices"],
                                  faces=info["faces"], tension=info.get("tension"),
                                  velocities=info.get("velocities"), centroid=info.get("centroid"),
                                  action=None if action is None else self._flat(action), reward=reward,
-                                 diagnostics=info.get("diagnostics"), force=force)
+                                 diagnostics=info.get("diagnostics"), force=force,
+                                 regulator=info.get("regulator"), flow=flow)
         except NonFiniteFrameError as e:
             refused = e.as_failure()
             if self._failure is None:
@@ -143,7 +164,14 @@ class RecordTrajectory(gym.Wrapper):
             scene = getattr(base, "scene", None)
             bounds = getattr(getattr(base, "codec", None), "bounds", None)
             if bounds is not None:
-                opts.setdefault("tension_range", tuple(bounds))
+                lo, hi = (float(b) for b in bounds)
+                if getattr(scene, "regulator", False):      # Γ₀ + Γ_a tanh(c − 1) + the action's δΓ
+                    gain = abs(float(getattr(scene, "regulator_gain", 0.0) or 0.0))
+                    lo, hi = lo - gain, hi + gain
+                opts.setdefault("tension_range", (lo, hi))
+            profile = getattr(base, "profile", None)       # SelfPolarizingCell: the steady regulator profile
+            if profile is not None and getattr(scene, "regulator", False):
+                opts.setdefault("regulator_range", regulator_colour_range(*profile))
             if getattr(base, "target", None) is not None:
                 opts.setdefault("target", np.asarray(base.target, dtype=float))
                 if getattr(base, "target_radius", None) is not None:

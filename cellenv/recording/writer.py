@@ -10,7 +10,7 @@ import time
 
 from . import rawstate
 from . import colormap
-from .arrows import DEFAULT_FRACTION, ArrowScale
+from .arrows import DEFAULT_FRACTION, ArrowScale, FlowArrows
 from .errors import RecordingError
 from .metrics import MetricsTracker
 
@@ -46,6 +46,7 @@ class FrameWriter:
         self.color_by = config.get("color_by", "tension")
         self.colors = None                     # a ColorScale, fixed by the first frame
         self.arrows = ArrowScale(config.get("max_arrows", 128), config.get("arrow_fraction", DEFAULT_FRACTION))
+        self.flow_arrows = FlowArrows()
         closed = (meta.get("scene") or {}).get("geometry", "sphere") != "periodic_patch"
         self.tracker = MetricsTracker(config.get("path_limit", 128), closed=closed, target=target)
         self.faces = None
@@ -65,18 +66,22 @@ class FrameWriter:
         elif self.faces is None:
             raise RecordingError("the first frame of a recording must carry its faces")
         preview = changed or frame.index % self.preview_every == 0
+        if self.arrows.radius is None:
+            self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
+        metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
+        flow = self.flow_arrows.arrows(frame.flow, centroid, self.arrows.radius) if preview else None
         values = self._color_values(frame)
         if self.colors is None and values is not None:
             self._fix_colors(frame, values)
         levels = self.colors.levels(values) if values is not None and preview else None
-        metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
         path = self.tracker.path_points() if preview else None
         arrows = self.arrows.arrows(frame.vertices, frame.velocities) if preview else None
         if self.mcap is not None:
-            self.mcap.write(frame, raw, self.faces, changed, preview, levels, metrics, centroid, path, arrows)
+            self.mcap.write(frame, raw, self.faces, changed, preview, levels, metrics, centroid, path, arrows,
+                            flow_arrows=flow)
         if self.rerun is not None:
             self.rerun.write(frame, self.faces, changed, preview, levels, metrics, centroid, path, arrows,
-                             None if self.colors is None else self.colors.rgba32)
+                             None if self.colors is None else self.colors.rgba32, flow_arrows=flow)
         self.frames += 1
         self.last_index = frame.index
 
@@ -96,13 +101,17 @@ class FrameWriter:
             self.colors = colormap.ColorScale(rng, colormap.TENSION_MAP)
             field = "tension"
         else:
-            rng = colormap.REGULATOR_RANGE
+            given = self.config.get("regulator_range")
+            rng = tuple(given) if given is not None else colormap.REGULATOR_RANGE
             self.colors = colormap.ColorScale(rng, colormap.REGULATOR_MAP)
             field = "regulator"
         legend = {"field": field, "colormap": self.colors.cmap, "range": list(self.colors.range),
                   "arrow_fraction": self.arrows.fraction, "arrow_max_length": None}
         self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
         legend["arrow_max_length"] = self.arrows.max_length
+        if self.flow_arrows.scale is not None:              # the first frame carried a flow
+            legend["flow_spacing"] = self.flow_arrows.spacing * self.arrows.radius
+            legend["flow_arrow_scale"] = self.flow_arrows.scale
         for s in self.sinks:
             s.write_legend(legend)
 
