@@ -1,7 +1,6 @@
 """The external flow (FlowNavigation-v0) and the regulator (SelfPolarizingCell-v0) in recordings made by
 RecordTrajectory: stored exactly in MCAP and in the .rrd, read back to numpy equal to what the env had,
 drawn (flow arrows in both viewers, the regulator as the membrane's colour) and refused when malformed."""
-import json
 
 import gymnasium as gym
 import numpy as np
@@ -12,7 +11,7 @@ import solver
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.self_polarizing import SelfPolarizingCellEnv
 from cellenv.recording import Recorder, RecordTrajectory, load_trajectory, rawstate
-from cellenv.recording.arrows import FlowArrows, flow_velocity, linear_flow_params
+from cellenv.recording.arrows import flow_velocity, linear_flow_params
 from cellenv.recording.errors import NonFiniteFrameError
 from cellenv.recording.frame import Frame
 from cellenv.recording.mcap_sink import MESH_TOPIC
@@ -226,9 +225,10 @@ def test_bad_regulator_range_is_refused(tmp_path):
 
 
 # -- the step hooks ----------------------------------------------------------------------------------
-def test_selfpolarizing_overrides_the_step_hooks_not_step():
+def test_selfpolarizing_overrides_the_hooks_not_step_or_reset_body():
     assert "step" not in SelfPolarizingCellEnv.__dict__
-    for hook in ("_apply_action", "_action_effort", "_terminal_bonus", "_step_info"):
+    for hook in ("_apply_action", "_action_effort", "_terminal_bonus", "_task_info", "_reset_options",
+                 "_new_simulation"):
         assert hook in SelfPolarizingCellEnv.__dict__ and hook in CellMigrationEnv.__dict__
 
 

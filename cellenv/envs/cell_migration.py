@@ -317,7 +317,39 @@ class CellMigrationEnv(gym.Env):
 
     # -- episode ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode; ``options={"target": (x, y, z)}`` fixes the target [l] (the only option)."""
+        """Start an episode; ``options={"target": (x, y, z)}`` fixes the target [l] (the only option).
+
+        The options are checked by :meth:`_reset_options`, the simulation is built by
+        :meth:`_new_simulation` and the info finished by :meth:`_task_info` (the subclass hooks)."""
+        fixed = self._reset_options(options)
+        super().reset(seed=seed)
+        rng = self.np_random
+        # a smooth random shape perturbation (harmonics l = 2..4, unit RMS over the vertices)
+        g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
+        g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
+        X = self._base_mesh.vertices * (1.0 + self.initial_perturbation * g)[:, None]
+        mesh = self._base_mesh.with_vertices(X)
+        self.sim = self._new_simulation(mesh, rng, fixed)
+        self._faces = np.asarray(self.sim.faces)
+        self.shape_descriptor.reset()
+        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
+        direction = rng.standard_normal(3)
+        direction /= np.linalg.norm(direction)
+        distance = rng.uniform(*self.target_distance)
+        target = self._centroid + distance * direction if fixed["target"] is None else fixed["target"]
+        self.target = target
+        self.start = self._centroid.copy()
+        self._distance = float(np.linalg.norm(self.target - self._centroid))
+        self._failure = None
+        self._steps = 0
+        self._path = [self._centroid.copy()]
+        info = self._info(diagnostics=True)
+        return self._observation(), self._task_info(info)
+
+    # -- reset hooks (overridden by the task variants) -------------------------------------------
+    def _reset_options(self, options) -> dict:
+        """``options`` checked (a ValueError naming a bad key or value) and parsed: ``{"target":
+        (3,) point or None}`` (subclasses add their keys)."""
         if options is None:
             options = {}
         if not isinstance(options, Mapping):
@@ -328,36 +360,18 @@ class CellMigrationEnv(gym.Env):
             raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
                              f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
                              f"{', '.join(map(repr, RESET_OPTIONS))} (options['target']: an (x, y, z) point [l])")
-        fixed_target = _reset_target(options["target"]) if "target" in options else None
-        super().reset(seed=seed)
-        rng = self.np_random
-        # a smooth random shape perturbation (harmonics l = 2..4, unit RMS over the vertices)
-        g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
-        g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
-        X = self._base_mesh.vertices * (1.0 + self.initial_perturbation * g)[:, None]
-        mesh = self._base_mesh.with_vertices(X)
-        self.sim = solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
-                                     check_stability=False)
-        self._faces = np.asarray(self.sim.faces)
-        self.shape_descriptor.reset()
-        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
-        direction = rng.standard_normal(3)
-        direction /= np.linalg.norm(direction)
-        distance = rng.uniform(*self.target_distance)
-        target = self._centroid + distance * direction if fixed_target is None else fixed_target
-        self.target = target
-        self.start = self._centroid.copy()
-        self._distance = float(np.linalg.norm(self.target - self._centroid))
-        self._failure = None
-        self._steps = 0
-        self._path = [self._centroid.copy()]
-        info = self._info(diagnostics=True)
-        return self._observation(), info
+        return {"target": _reset_target(options["target"]) if "target" in options else None}
+
+    def _new_simulation(self, mesh, rng, fixed: dict) -> solver.Simulation:
+        """The episode's simulation on the perturbed ``mesh``; ``rng`` is ``self.np_random`` (draws
+        here come after the shape perturbation, before the target), ``fixed`` the parsed options."""
+        return solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
+                                 check_stability=False)
 
     def step(self, action):
         """One action: :meth:`_apply_action`, ``substeps`` solver steps, then the reward
         (progress/R − ``action_cost`` · :meth:`_action_effort` · Δt + :meth:`_terminal_bonus`) and
-        the info (:meth:`_step_info`).  Subclasses override those hooks, not this method."""
+        the info (:meth:`_task_info`).  Subclasses override those hooks, not this method."""
         if self.sim is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._failure is not None:
@@ -400,7 +414,7 @@ class CellMigrationEnv(gym.Env):
         info = self._info(diagnostics=want_diag, tension=tension, velocities=velocities)
         if self._failure is not None:
             info["failure"] = self._failure
-        return self._observation(), float(reward), bool(terminated), bool(truncated), self._step_info(info)
+        return self._observation(), float(reward), bool(terminated), bool(truncated), self._task_info(info)
 
     # -- step hooks (overridden by the task variants) --------------------------------------------
     def _apply_action(self, action):
@@ -425,8 +439,8 @@ class CellMigrationEnv(gym.Env):
         """Reward added on the step that reaches the target; None: no bonus (here)."""
         return None
 
-    def _step_info(self, info: dict) -> dict:
-        """The step's info as returned (task variants add their keys)."""
+    def _task_info(self, info: dict) -> dict:
+        """The info of reset and step as returned (task variants add their keys)."""
         return info
 
     # -- observation and info ------------------------------------------------------------------

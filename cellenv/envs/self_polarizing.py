@@ -6,7 +6,6 @@ import math
 import warnings
 from collections.abc import Mapping
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
@@ -200,6 +199,10 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
     # -- episode ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode; ``options``: ``target`` (x, y, z) [l], ``polarity`` (initial p̂₀, (3,))."""
+        return super().reset(seed=seed, options=options)
+
+    # -- reset hooks (CellMigrationEnv.reset runs the reset) --------------------------------------
+    def _reset_options(self, options) -> dict:
         if options is None:
             options = {}
         if not isinstance(options, Mapping):
@@ -221,36 +224,19 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
                 raise ValueError(f"options['polarity'] = {options['polarity']!r} is invalid: allowed are 3 finite "
                                  f"numbers, not all zero (a direction; it is normalised)")
             fixed_polarity = fixed_polarity / np.linalg.norm(fixed_polarity)
-        gym.Env.reset(self, seed=seed)
-        rng = self.np_random
-        from cellenv.envs.actions import real_harmonics
-        g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
-        g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
-        X = self._base_mesh.vertices * (1.0 + self.initial_perturbation * g)[:, None]
-        mesh = self._base_mesh.with_vertices(X)
+        return {"target": fixed_target, "polarity": fixed_polarity}
+
+    def _new_simulation(self, mesh, rng, fixed: dict) -> solver.Simulation:
+        """The regulator starts from the steady profile c(r̂·p̂₀), p̂₀ uniform (or ``polarity``)."""
         p0 = rng.standard_normal(3)
         p0 /= np.linalg.norm(p0)
-        p0 = p0 if fixed_polarity is None else fixed_polarity
+        p0 = p0 if fixed["polarity"] is None else fixed["polarity"]
         u, prof = self.profile
         c0 = np.interp(self._unit @ p0, u, prof)
         with warnings.catch_warnings():
             if self._explicit_dt:          # a user's dt above the diffusion limit: warned once, in __init__
                 warnings.simplefilter("ignore", StabilityWarning)
-            self.sim = solver.Simulation(self.scene, mesh=mesh, regulator=c0, check_stability=False)
-        self._faces = np.asarray(self.sim.faces)
-        self.shape_descriptor.reset()
-        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
-        direction = rng.standard_normal(3)
-        direction /= np.linalg.norm(direction)
-        distance = rng.uniform(*self.target_distance)
-        self.target = self._centroid + distance * direction if fixed_target is None else fixed_target
-        self.start = self._centroid.copy()
-        self._distance = float(np.linalg.norm(self.target - self._centroid))
-        self._failure = None
-        self._steps = 0
-        self._path = [self._centroid.copy()]
-        info = self._info(diagnostics=True)
-        return self._observation(), self._selfpol_info(info)
+            return solver.Simulation(self.scene, mesh=mesh, regulator=c0, check_stability=False)
 
     # -- step hooks (CellMigrationEnv.step runs the step) ----------------------------------------
     def _apply_action(self, action):
@@ -272,7 +258,7 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
     def _terminal_bonus(self) -> float:
         return self.success_bonus
 
-    def _step_info(self, info: dict) -> dict:
+    def _task_info(self, info: dict) -> dict:
         return self._selfpol_info(info)
 
     # -- observation and info ------------------------------------------------------------------

@@ -109,7 +109,7 @@ class FlowArrows:
     then is ``fill`` · spacing · R long (the arrows of one recording compare).
     """
 
-    def __init__(self, spacing: float = 0.4, extent: float = 2.6, fill: float = 0.8):
+    def __init__(self, spacing: float = 0.4, extent: float = 2.2, fill: float = 0.8):
         self.spacing, self.extent, self.fill = float(spacing), float(extent), float(fill)
         self.scale = None               # [l per l/τ], fixed by the first flow
         self._key = None                # (lattice centre, flow) of the last arrows drawn

@@ -320,7 +320,7 @@ class RerunSink:
             total = sum(n)
             cols = rr.Arrows3D.columns(origins=np.concatenate([w[1] for w in W]),
                                        vectors=np.concatenate([w[2] for w in W]),
-                                       radii=np.full(total, 0.015 * R, np.float32),
+                                       radii=np.full(total, 0.012 * R, np.float32),
                                        colors=np.tile(np.array(FLOW_COLOR, np.uint8), (total, 1)))
             rr.send_columns("world/flow", indexes=self._indexes([w[0] for w in W]),
                             columns=[*cols.partition(n), self._list_column("flow", [(w[0], w[3]) for w in W])],
