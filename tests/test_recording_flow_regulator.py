@@ -87,7 +87,7 @@ def test_flow_arrows_are_drawn_in_rerun_around_the_cell(flow_episode):
     u = flow.velocity(o)
     assert np.allclose(v, s["flow_arrow_scale"] * u, rtol=1e-5, atol=1e-5)      # float32 arrows
     d = np.linalg.norm(o - infos[0]["centroid"], axis=1)
-    assert d.min() >= 1.1 * R and d.max() <= 3.0 * R           # around the cell, outside its membrane
+    assert d.min() >= 1.14 * R and d.max() <= 2.7 * R          # around the cell, outside its membrane
 
 
 def test_flow_arrows_in_the_foxglove_scene(flow_episode):
@@ -110,6 +110,16 @@ def test_flow_arrows_in_the_foxglove_scene(flow_episode):
             speed = float(np.linalg.norm(flow.velocity(p[None])[0]))
             assert a.shaft_length + a.head_length == pytest.approx(scale * speed, rel=1e-12)
             assert (a.color.r, a.color.g, a.color.b) == pytest.approx((0.0, 0.75, 0.69))
+
+
+def test_to_rerun_keeps_the_flow_and_its_arrows(flow_episode, tmp_path):
+    from cellenv.cli.replay import to_rerun
+    flow, _, files = flow_episode
+    to_rerun(files["mcap"], tmp_path / "c.rrd")
+    tr = load_trajectory(tmp_path / "c.rrd")
+    assert np.array_equal(tr.flow, load_trajectory(files["rrd"]).flow)
+    s = view_summary(tmp_path / "c.rrd")
+    assert s["flow_logs"] >= 1 and s["flow_arrows"] >= 20
 
 
 def test_a_run_without_flow_records_none(tmp_path):
@@ -136,6 +146,13 @@ def test_record_simulation_stores_the_scenes_shear_flow(tmp_path):
         assert np.array_equal(tr.flow, np.tile(want, (len(tr), 1)))
         X = tr.vertices[0]
         assert np.allclose(tr.flow_velocity(0, X), sim.flow.velocity(X), rtol=0, atol=1e-15)
+    # drawn in the shear plane x–z (the horizontal plane through the centroid would show zeros)
+    from rerun.chunk import RrdReader
+    rb = next(ch.to_record_batch() for ch in RrdReader(str(tmp_path / "s.rrd")).stream()
+              if ch.entity_path == "/" + FLOW_ENTITY)
+    o = np.asarray(rb.column("Arrows3D:origins")[0].values.flatten(), dtype=float).reshape(-1, 3)
+    assert np.ptp(o[:, 1]) == 0 and np.ptp(o[:, 2]) > 30
+    assert 0.2 < view_summary(tmp_path / "s.rrd")["longest_flow_arrow_over_R"] < 0.5
 
 
 def test_linear_flow_params_of_the_solvers_flows():

@@ -98,15 +98,35 @@ def flow_velocity(params: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p[:3] + (np.asarray(points, dtype=np.float64) - p[12:15]) @ p[3:12].reshape(3, 3).T
 
 
-class FlowArrows:
-    """Arrows of the external flow on a horizontal lattice around the cell.
+def flow_plane(params) -> tuple[np.ndarray, np.ndarray]:
+    """Two orthonormal directions of the plane the flow arrows are drawn in: horizontal (e_x, e_y) for
+    a uniform flow; for a velocity gradient G (largest singular pair G ≈ σ f̂ ĝᵀ) the shear plane
+    span(f̂, ĝ), where the arrows show how the flow changes (the paper's shear u = (q z, 0, 0): the
+    x–z plane; the horizontal plane through the centroid would show zeros)."""
+    G = np.asarray(params, dtype=np.float64)[3:12].reshape(3, 3)
+    if not np.abs(G).max() > 0:
+        return np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    U, _, Vt = np.linalg.svd(G)
+    f, g = U[:, 0], Vt[0]
+    b = g - (g @ f) * f
+    if np.linalg.norm(b) < 0.1:                      # f̂ ∥ ĝ (a stretching flow): f̂ and a horizontal direction
+        b = np.cross([0.0, 0.0, 1.0], f)
+        if np.linalg.norm(b) < 0.1:
+            b = np.array([1.0, 0.0, 0.0])
+        b = b - (b @ f) * f
+    return f, b / np.linalg.norm(b)
 
-    The lattice has spacing ``spacing`` · R and is snapped to the world grid of that spacing, so the
-    arrows stay put while the cell moves through them (they are redrawn when the cell has moved
-    into another lattice cell or the flow changed); it covers a disc of ``extent`` · R around the
-    centroid in the plane of the centroid (snapped), without the points inside 1.15 R (hidden by the
-    membrane).  Lengths: ``scale`` [l per l/τ], fixed by the first flow so that its fastest arrow
-    then is ``fill`` · spacing · R long (the arrows of one recording compare).
+
+class FlowArrows:
+    """Arrows of the external flow on a planar lattice around the cell.
+
+    The lattice (in the plane of :func:`flow_plane`: horizontal for a uniform drift) has spacing
+    ``spacing`` · R and its centre is snapped to the world grid of that spacing, so the arrows stay
+    put while the cell moves through them (they are redrawn when the cell has moved into another
+    grid cell or the flow changed); it covers a disc of ``extent`` · R around the centre, without
+    the points within 1.15 R of the centroid (hidden by the membrane).  Lengths: ``scale`` [l per l/τ], fixed by the
+    first flow that moves somewhere on the lattice so that its fastest arrow then is
+    ``fill`` · spacing · R long (the arrows of one recording compare).
     """
 
     def __init__(self, spacing: float = 0.4, extent: float = 2.2, fill: float = 0.8):
@@ -115,13 +135,17 @@ class FlowArrows:
         self._key = None                # (lattice centre, flow) of the last arrows drawn
         self._last = None
 
-    def offsets(self, R: float) -> np.ndarray:
+    def offsets(self, R: float, plane=None) -> np.ndarray:
+        """Lattice points relative to the centre [l], (k, 3), in ``plane`` (two unit vectors;
+        default horizontal)."""
         h = self.spacing * R
         n = int(np.ceil(self.extent / self.spacing))
         i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
-        d = np.stack([i.ravel() * h, j.ravel() * h, np.zeros(i.size)], axis=1)
-        r = np.linalg.norm(d, axis=1)
-        return d[(r <= self.extent * R + 1e-9) & (r >= 1.15 * R)]
+        ij = np.stack([i.ravel() * h, j.ravel() * h], axis=1)
+        r = np.linalg.norm(ij, axis=1)
+        ij = ij[r <= self.extent * R + 1e-9]
+        a, b = plane if plane is not None else (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+        return ij[:, :1] * np.asarray(a)[None, :] + ij[:, 1:] * np.asarray(b)[None, :]
 
     def arrows(self, params, centroid, R: float):
         """``(origins (k, 3), vectors (k, 3), changed)`` [l] for a frame with flow ``params`` (15,)
@@ -134,10 +158,13 @@ class FlowArrows:
         key = (tuple(centre.tolist()), tuple(np.asarray(params).tolist()))
         if key == self._key:
             return (*self._last, False)
-        origins = centre + self.offsets(R)
+        origins = centre + self.offsets(R, flow_plane(params))
+        c = np.asarray(centroid, dtype=np.float64)
+        origins = origins[np.linalg.norm(origins - c, axis=1) >= 1.15 * R]      # not inside the membrane
         u = flow_velocity(params, origins)
         if self.scale is None:
             vmax = float(np.linalg.norm(u, axis=1).max()) if len(u) else 0.0
-            self.scale = self.fill * h / vmax if vmax > 0 else 0.0
-        self._key, self._last = key, (origins, self.scale * u)
+            if vmax > 0:
+                self.scale = self.fill * h / vmax
+        self._key, self._last = key, (origins, (self.scale or 0.0) * u)
         return (*self._last, True)

@@ -254,7 +254,9 @@ class Recorder:
         Computing the state's velocities may raise the solver's ``SolverError`` (e.g.
         ``NonFiniteError``), a non-finite tension raises :class:`~.errors.NonFiniteFrameError`;
         either way nothing is written.  For a periodic patch the undefined (NaN) ``volume`` and
-        ``total_mean_curvature`` of ``sim.diagnostics()`` are recorded as None."""
+        ``total_mean_curvature`` of ``sim.diagnostics()`` are recorded as None.  The regulator
+        (``sim.regulator``) and a linear external flow (``sim.flow``: a uniform or shear scene flow,
+        a ``LinearFlow``; not a callable one) are recorded with the frame."""
         if not force and self.calls % self.stride:
             self.calls += 1
             return False
