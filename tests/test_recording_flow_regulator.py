@@ -268,3 +268,21 @@ def test_selfpolarizing_reward_is_progress_minus_the_added_patterns_cost(tmp_pat
         assert r == pytest.approx(want + (base.success_bonus if term else 0.0), rel=1e-12, abs=1e-15)
         d_prev, t_prev, done = info["distance"], info["time"], term or trunc
     assert term and info["is_success"]
+
+
+def test_flow_arrows_lie_horizontal_unless_only_the_shear_plane_shows_the_flow():
+    from cellenv.recording.arrows import FlowArrows
+    drift_and_weak_shear = np.r_[0.1, 0.0, -0.02, (0.0008 * np.outer([0.3, 0.5, 0.8], [0.8, -0.6, 0.0])).ravel(),
+                                 np.zeros(3)]
+    o, v, changed = FlowArrows().arrows(drift_and_weak_shear, np.zeros(3), 10.0)
+    assert changed and np.ptp(o[:, 2]) == 0 and len(o) >= 40
+    assert np.linalg.norm(v, axis=1).max() == pytest.approx(0.8 * 4.0)       # 0.8 spacings for the fastest
+    assert FlowArrows().arrows(None, np.zeros(3), 10.0) is None
+    shear = np.zeros(15)
+    shear[5] = 0.0017                                                        # u = (q z, 0, 0)
+    fa = FlowArrows()
+    o, v, _ = fa.arrows(shear, np.zeros(3), 10.0)
+    assert np.ptp(o[:, 1]) == 0 and np.ptp(o[:, 2]) > 30                     # the x–z plane
+    assert np.linalg.norm(o, axis=1).min() >= 11.5                           # none inside the membrane
+    assert fa.arrows(shear, [0.1, 0.0, 0.0], 10.0)[2] is False               # same grid cell: not redrawn
+    assert fa.arrows(shear, [4.0, 0.0, 0.0], 10.0)[2] is True                # the next one: redrawn

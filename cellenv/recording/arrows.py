@@ -98,14 +98,16 @@ def flow_velocity(params: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p[:3] + (np.asarray(points, dtype=np.float64) - p[12:15]) @ p[3:12].reshape(3, 3).T
 
 
-def flow_plane(params) -> tuple[np.ndarray, np.ndarray]:
-    """Two orthonormal directions of the plane the flow arrows are drawn in: horizontal (e_x, e_y) for
-    a uniform flow; for a velocity gradient G (largest singular pair G ≈ σ f̂ ĝᵀ) the shear plane
-    span(f̂, ĝ), where the arrows show how the flow changes (the paper's shear u = (q z, 0, 0): the
-    x–z plane; the horizontal plane through the centroid would show zeros)."""
+HORIZONTAL = (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+
+
+def shear_plane(params) -> tuple[np.ndarray, np.ndarray]:
+    """Two orthonormal directions of the shear plane span(f̂, ĝ) of the flow's velocity gradient G
+    (its largest singular pair, G ≈ σ f̂ ĝᵀ), where arrows show how the flow changes (the paper's
+    shear u = (q z, 0, 0): the x–z plane); horizontal (e_x, e_y) for a uniform flow."""
     G = np.asarray(params, dtype=np.float64)[3:12].reshape(3, 3)
     if not np.abs(G).max() > 0:
-        return np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+        return HORIZONTAL
     U, _, Vt = np.linalg.svd(G)
     f, g = U[:, 0], Vt[0]
     b = g - (g @ f) * f
@@ -120,7 +122,9 @@ def flow_plane(params) -> tuple[np.ndarray, np.ndarray]:
 class FlowArrows:
     """Arrows of the external flow on a planar lattice around the cell.
 
-    The lattice (in the plane of :func:`flow_plane`: horizontal for a uniform drift) has spacing
+    The lattice lies in the horizontal plane, or in the shear plane (:func:`shear_plane`) when the
+    flow on the horizontal lattice is under half as fast as there (the paper's shear u = (q z, 0, 0)
+    is zero in the horizontal plane through the centroid); chosen once per flow.  It has spacing
     ``spacing`` · R and its centre is snapped to the world grid of that spacing, so the arrows stay
     put while the cell moves through them (they are redrawn when the cell has moved into another
     grid cell or the flow changed); it covers a disc of ``extent`` · R around the centre, without
@@ -134,6 +138,7 @@ class FlowArrows:
         self.scale = None               # [l per l/τ], fixed by the first flow
         self._key = None                # (lattice centre, flow) of the last arrows drawn
         self._last = None
+        self._plane = None              # (flow, plane) chosen for that flow
 
     def offsets(self, R: float, plane=None) -> np.ndarray:
         """Lattice points relative to the centre [l], (k, 3), in ``plane`` (two unit vectors;
@@ -147,6 +152,18 @@ class FlowArrows:
         a, b = plane if plane is not None else (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
         return ij[:, :1] * np.asarray(a)[None, :] + ij[:, 1:] * np.asarray(b)[None, :]
 
+    def plane(self, params, centre, R: float):
+        """The lattice plane for flow ``params`` (chosen at its first use, see the class doc)."""
+        key = tuple(np.asarray(params).tolist())
+        if self._plane is None or self._plane[0] != key:
+            def fastest(plane):
+                u = flow_velocity(params, centre + self.offsets(R, plane))
+                return float(np.linalg.norm(u, axis=1).max()) if len(u) else 0.0
+            shear = shear_plane(params)
+            use = HORIZONTAL if fastest(HORIZONTAL) >= 0.5 * fastest(shear) else shear
+            self._plane = (key, use)
+        return self._plane[1]
+
     def arrows(self, params, centroid, R: float):
         """``(origins (k, 3), vectors (k, 3), changed)`` [l] for a frame with flow ``params`` (15,)
         and ``centroid``, or None without a flow; ``changed``: they differ from the last call's."""
@@ -158,7 +175,7 @@ class FlowArrows:
         key = (tuple(centre.tolist()), tuple(np.asarray(params).tolist()))
         if key == self._key:
             return (*self._last, False)
-        origins = centre + self.offsets(R, flow_plane(params))
+        origins = centre + self.offsets(R, self.plane(params, centre, R))
         c = np.asarray(centroid, dtype=np.float64)
         origins = origins[np.linalg.norm(origins - c, axis=1) >= 1.15 * R]      # not inside the membrane
         u = flow_velocity(params, origins)
