@@ -317,7 +317,39 @@ class CellMigrationEnv(gym.Env):
 
     # -- episode ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode; ``options={"target": (x, y, z)}`` fixes the target [l] (the only option)."""
+        """Start an episode; ``options={"target": (x, y, z)}`` fixes the target [l] (the only option).
+
+        The options are checked by :meth:`_reset_options`, the simulation is built by
+        :meth:`_new_simulation` and the info finished by :meth:`_task_info` (the subclass hooks)."""
+        fixed = self._reset_options(options)
+        super().reset(seed=seed)
+        rng = self.np_random
+        # a smooth random shape perturbation (harmonics l = 2..4, unit RMS over the vertices)
+        g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
+        g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
+        X = self._base_mesh.vertices * (1.0 + self.initial_perturbation * g)[:, None]
+        mesh = self._base_mesh.with_vertices(X)
+        self.sim = self._new_simulation(mesh, rng, fixed)
+        self._faces = np.asarray(self.sim.faces)
+        self.shape_descriptor.reset()
+        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
+        direction = rng.standard_normal(3)
+        direction /= np.linalg.norm(direction)
+        distance = rng.uniform(*self.target_distance)
+        target = self._centroid + distance * direction if fixed["target"] is None else fixed["target"]
+        self.target = target
+        self.start = self._centroid.copy()
+        self._distance = float(np.linalg.norm(self.target - self._centroid))
+        self._failure = None
+        self._steps = 0
+        self._path = [self._centroid.copy()]
+        info = self._info(diagnostics=True)
+        return self._observation(), self._task_info(info)
+
+    # -- reset hooks (overridden by the task variants) -------------------------------------------
+    def _reset_options(self, options) -> dict:
+        """``options`` checked (a ValueError naming a bad key or value) and parsed: ``{"target":
+        (3,) point or None}`` (subclasses add their keys)."""
         if options is None:
             options = {}
         if not isinstance(options, Mapping):
@@ -328,41 +360,25 @@ class CellMigrationEnv(gym.Env):
             raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
                              f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
                              f"{', '.join(map(repr, RESET_OPTIONS))} (options['target']: an (x, y, z) point [l])")
-        fixed_target = _reset_target(options["target"]) if "target" in options else None
-        super().reset(seed=seed)
-        rng = self.np_random
-        # a smooth random shape perturbation (harmonics l = 2..4, unit RMS over the vertices)
-        g = real_harmonics(self._unit, 4)[:, 3:] @ rng.standard_normal(21)
-        g /= max(float(np.sqrt(np.mean(g * g))), 1e-12)
-        X = self._base_mesh.vertices * (1.0 + self.initial_perturbation * g)[:, None]
-        mesh = self._base_mesh.with_vertices(X)
-        self.sim = solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
-                                     check_stability=False)
-        self._faces = np.asarray(self.sim.faces)
-        self.shape_descriptor.reset()
-        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
-        direction = rng.standard_normal(3)
-        direction /= np.linalg.norm(direction)
-        distance = rng.uniform(*self.target_distance)
-        target = self._centroid + distance * direction if fixed_target is None else fixed_target
-        self.target = target
-        self.start = self._centroid.copy()
-        self._distance = float(np.linalg.norm(self.target - self._centroid))
-        self._failure = None
-        self._steps = 0
-        self._path = [self._centroid.copy()]
-        info = self._info(diagnostics=True)
-        return self._observation(), info
+        return {"target": _reset_target(options["target"]) if "target" in options else None}
+
+    def _new_simulation(self, mesh, rng, fixed: dict) -> solver.Simulation:
+        """The episode's simulation on the perturbed ``mesh``; ``rng`` is ``self.np_random`` (draws
+        here come after the shape perturbation, before the target), ``fixed`` the parsed options."""
+        return solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
+                                 check_stability=False)
 
     def step(self, action):
+        """One action: :meth:`_apply_action`, ``substeps`` solver steps, then the reward
+        (progress/R − ``action_cost`` · :meth:`_action_effort` · Δt + :meth:`_terminal_bonus`) and
+        the info (:meth:`_task_info`).  Subclasses override those hooks, not this method."""
         if self.sim is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._failure is not None:
             raise gym.error.ResetNeeded("the episode was truncated by a solver failure "
                                         f"({self._failure['reason']}); call reset()")
-        field = self.codec.decode(action)
+        applied = self._apply_action(action)
         sim = self.sim
-        sim.set_tension(field)
         t0 = sim.time
         velocities = None
         try:
@@ -384,21 +400,48 @@ class CellMigrationEnv(gym.Env):
         self._centroid = volume_centroid(X, self._faces)
         self._path.append(self._centroid.copy())
         distance = float(np.linalg.norm(self.target - self._centroid))
-        tension = sim.tension_values
-        effort = 0.0
-        if self.codec.max_delta > 0:
-            rel = (tension - self.codec.gamma0) / self.codec.max_delta
-            effort = float(np.mean(rel * rel))
+        effort, tension = self._action_effort(applied, X)
         reward = (self._distance - distance) / self.radius - self.action_cost * effort * (sim.time - t0)
         self._distance = distance
         terminated = distance < self.target_radius
         truncated = self._failure is not None
+        if terminated:
+            bonus = self._terminal_bonus()
+            if bonus is not None:
+                reward += bonus
         want_diag = terminated or truncated or (self.diagnostics_every > 0
                                                 and self._steps % self.diagnostics_every == 0)
         info = self._info(diagnostics=want_diag, tension=tension, velocities=velocities)
         if self._failure is not None:
             info["failure"] = self._failure
-        return self._observation(), float(reward), bool(terminated), bool(truncated), info
+        return self._observation(), float(reward), bool(terminated), bool(truncated), self._task_info(info)
+
+    # -- step hooks (overridden by the task variants) --------------------------------------------
+    def _apply_action(self, action):
+        """Decode ``action`` (validating it) and put it on the simulation; returns what
+        :meth:`_action_effort` needs (here the codec's tension field, set as the whole tension)."""
+        field = self.codec.decode(action)
+        self.sim.set_tension(field)
+        return field
+
+    def _action_effort(self, applied, X: np.ndarray) -> tuple[float, np.ndarray | None]:
+        """(effort ∈ [0, 1], the tension Γ_i for the info or None to read it there) after the
+        step; ``applied`` is :meth:`_apply_action`'s result, ``X`` the vertices.  Here effort =
+        mean(((Γ_i − Γ₀)/ΔΓ)²) of the whole tension."""
+        tension = self.sim.tension_values
+        effort = 0.0
+        if self.codec.max_delta > 0:
+            rel = (tension - self.codec.gamma0) / self.codec.max_delta
+            effort = float(np.mean(rel * rel))
+        return effort, tension
+
+    def _terminal_bonus(self) -> float | None:
+        """Reward added on the step that reaches the target; None: no bonus (here)."""
+        return None
+
+    def _task_info(self, info: dict) -> dict:
+        """The info of reset and step as returned (task variants add their keys)."""
+        return info
 
     # -- observation and info ------------------------------------------------------------------
     def _observation(self):
