@@ -56,6 +56,8 @@ HALFEDGE_ARRAYS = ("hv", "hn", "hf", "vh", "val", "fh", "X", "fields", "labels",
 #: at most this many velocities older than v_prev2 are saved (v_prev3, ...: the viscous warm start,
 #: solver.physics.dissipation.WARM_START_ORDER − 2 of them)
 OLDER_VELOCITIES_MAX = 8
+#: what the semi-implicit stabilizer's lagged factor is built from, saved as ``stab_ref_<name>``
+STABILIZER_REFERENCE_ARRAYS = ("x", "normals", "A", "d")
 TOPOLOGY_ARRAYS = ("edges", "edge_opposite", "edge_faces", "edge_face_corner", "neighbor_ptr", "neighbor_idx")
 
 
@@ -109,6 +111,10 @@ HEADER = sch.Obj({
     "topology_saved": sch.Bool(),
     "dt_regulator": sch.Num(gt=0, finite=False, nullable=True),  # with Scene.regulator
     "regulator_pending": sch.Num(ge=0),
+    # the semi-implicit stabilizer's lagged factor was built from arrays stab_ref_* and these
+    "stabilizer_reference": sch.Obj({"gamma": sch.Num(ge=0), "dt": sch.Num(gt=0),
+                                     "first_iterations": sch.Int(ge=0, nullable=True),
+                                     "excess_iterations": sch.Int(ge=0)}, nullable=True),
 }, extra=sch.AnyJSON(max_items=100_000))   # state a newer field adds: plain JSON (give it a node above)
 _V2_KEYS = ("package_version", "fingerprint", "arrays", "dt_summary", "halfedge", "topology_saved")
 
@@ -190,6 +196,10 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
                 "regulator_amount": None if reg is None else reg.n}
     for j, v in enumerate(sim._v_older):                   # v_prev3, v_prev4, ... (warm start)
         optional[f"v_prev{j + 3}"] = v
+    ref = None if stab is None else stab.reference
+    if ref is not None:
+        for k in STABILIZER_REFERENCE_ARRAYS:
+            optional["stab_ref_" + k] = ref[k]
     for k, v in optional.items():
         if v is not None:
             arrays[k] = np.asarray(v, dtype=np.float64)
@@ -221,6 +231,9 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         "halfedge": None if rem is None else {"dirty": bool(rem._he.dirty), "stamp": int(rem._stamp),
                                               "passes": int(rem.passes)},
         "topology_saved": True,
+        "stabilizer_reference": None if ref is None else {
+            "gamma": ref["gamma"], "dt": ref["dt"], "first_iterations": stab.first_iterations,
+            "excess_iterations": stab.excess_iterations},
         "dt_summary": hist.state(),
         "rng": None if rng is None else rng.bit_generator.state,
         "rng_kind": None if rng is None else type(rng.bit_generator).__name__,
@@ -386,6 +399,12 @@ def _check_arrays(meta, arrays):
     for k in ("stab_x", "stab_x_prev"):
         if k in arrays:
             need(k, "f", (n,))
+    has_ref = [("stab_ref_" + k) in arrays for k in STABILIZER_REFERENCE_ARRAYS]
+    if any(has_ref) or meta.get("stabilizer_reference") is not None:
+        if meta.get("stabilizer_reference") is None:
+            raise sch.SchemaError("header.stabilizer_reference", None, "present whenever arrays.stab_ref_* are")
+        for k in STABILIZER_REFERENCE_ARRAYS:
+            need("stab_ref_" + k, "f", (n, 3) if k in ("x", "normals") else (n,))
     if meta["scene"].get("regulator"):
         c = need("regulator_amount", "f", (n,))
         if not (c >= 0).all():
@@ -538,6 +557,15 @@ def restore_state(sim, meta, arrays, path="checkpoint") -> None:
         if "stab_x" in arrays:
             sim._stabilizer._x[:] = arrays["stab_x"]
         sim._stabilizer._x_prev = _optional(arrays, "stab_x_prev")
+        ref = meta.get("stabilizer_reference")
+        # rebuilt from what the saving run built it from: the same factor, the same iterates
+        if ref is None:
+            sim._stabilizer.set_reference(None)
+        else:
+            sim._stabilizer.set_reference(
+                dict(gamma=ref["gamma"], dt=ref["dt"],
+                     **{k: np.array(arrays["stab_ref_" + k]) for k in STABILIZER_REFERENCE_ARRAYS}),
+                first_iterations=ref["first_iterations"], excess_iterations=ref["excess_iterations"])
     summ = meta.get("dt_summary")
     if summ is None:                    # version 1: every step's dt was saved
         rows = np.asarray(arrays["dt_history"])

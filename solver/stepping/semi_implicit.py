@@ -390,6 +390,142 @@ def _pcg_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p
     return it, math.sqrt(rn) / bn
 
 
+#: preconditioners of the stabilizer's CG: the lagged sparse factor (default) or Jacobi
+PRECONDITIONERS = ("factor", "jacobi")
+#: entries of the lagged factor kept: |L_ij| √(D_j/D_i) > this (the dropped ones cost < 1 CG iteration)
+FACTOR_DROP_TOL = 1e-4
+#: rebuild the lagged factor once the CG iterations beyond those of the factor's first solve (clipped to
+#: 2–6 a step), summed since the build, exceed this: about the cost of a build (≈ 100–500 iterations at 642–10242
+#: vertices), so a factor that goes stale is soon replaced and one that no rebuild would improve (a tension
+#: pattern that changes every step) costs at most ≈ 2× the iterations it would take anyway
+FACTOR_REBUILD_EXCESS = 200
+
+
+def build_factor(ptr, idx, lh, A, d, gamma, kappa, dt, drop_tol=FACTOR_DROP_TOL):
+    """Sparse L D Lᵀ of M = d + dt (Γ L̂ + κ L̂ D⁻¹ L̂) (the system without the deflation) on a fill-reducing order.
+
+    SuperLU (minimum degree on MᵀM + M, no pivoting: M is SPD, so L U = L D Lᵀ) factors M; entries of the
+    unit lower L with |L_ij| √(D_j/D_i) ≤ ``drop_tol`` are dropped, which keeps L̃ D L̃ᵀ SPD.  Deterministic
+    in its inputs.  Returns (ptr, idx, val, diag, perm): the strictly lower L̃ in CSR (int64, float64) of
+    the permuted index space, D (N,), and perm (N,): row i of M is row perm[i] of the factored matrix."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+    N = ptr.shape[0] - 1
+    Lh = sp.csr_matrix((lh, idx, ptr), shape=(N, N))
+    M = sp.diags(d) + dt * (gamma * Lh + kappa * (Lh @ sp.diags(1.0 / A) @ Lh))
+    lu = splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+              options=dict(SymmetricMode=True))
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        raise RuntimeError("semi-implicit factor: SuperLU pivoted (the stabilized system is not SPD)")
+    D = np.ascontiguousarray(lu.U.diagonal(), dtype=np.float64)
+    if not (D > 0).all():
+        raise RuntimeError("semi-implicit factor: a non-positive pivot (the stabilized system is not SPD)")
+    L = sp.tril(lu.L, -1).tocoo()
+    keep = np.abs(L.data) * np.sqrt(D[L.col] / D[L.row]) > drop_tol
+    Lk = sp.csr_matrix((L.data[keep], (L.row[keep], L.col[keep])), shape=(N, N))
+    Lk.sort_indices()
+    return (np.ascontiguousarray(Lk.indptr, dtype=np.int64), np.ascontiguousarray(Lk.indices, dtype=np.int64),
+            np.ascontiguousarray(Lk.data, dtype=np.float64), D, np.ascontiguousarray(lu.perm_c, dtype=np.int64))
+
+
+@njit(cache=True)
+def _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out):
+    """out = (P L̃ D L̃ᵀ Pᵀ)⁻¹ u for the factor of :func:`build_factor`; y: (N,) work array."""
+    m = u.shape[0]
+    for i in range(m):
+        y[perm[i]] = u[i]
+    for k in range(m):                              # forward: L̃ y = u (unit diagonal), rows gathered
+        acc = y[k]
+        for s in range(fptr[k], fptr[k + 1]):
+            acc -= fval[s] * y[fidx[s]]
+        y[k] = acc
+    for k in range(m):
+        y[k] /= fdiag[k]
+    for k in range(m - 1, -1, -1):                  # backward: L̃ᵀ z = y, row k scattered once z_k is final
+        z = y[k]
+        for s in range(fptr[k], fptr[k + 1]):
+            y[fidx[s]] -= fval[s] * z
+    for i in range(m):
+        out[i] = y[perm[i]]
+
+
+@njit(cache=True)
+def _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, out):
+    """out = T G⁻¹ Tᵀ r + Π M⁻¹ Πᵀ r (M the lagged factor; exact inverse of the deflated system when M is
+    current: that system is block diagonal in range(T) ⊕ its d-orthogonal complement); u, y: (N,) work."""
+    m = n.shape[0]
+    r0 = r1 = r2 = 0.0
+    for i in range(m):
+        r0 += r[i] * n[i, 0]
+        r1 += r[i] * n[i, 1]
+        r2 += r[i] * n[i, 2]
+    c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
+    for i in range(m):
+        u[i] = r[i] - d[i] * (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
+    _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out)
+    e0, e1, e2 = _deflation_rhs(n, d, G, out)
+    for i in range(m):
+        out[i] += n[i, 0] * (c0 - e0) + n[i, 1] * (c1 - e1) + n[i, 2] * (c2 - e2)
+
+
+@njit(cache=True)
+def _pcg_factor(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, fptr, fidx, fval, fdiag, perm, b, x, r, zp, p, q,
+                pa, t1, w, u, y, rtol, maxiter):
+    """CG for the stabilized normal system (:func:`_pcg_scalar`'s) preconditioned by the lagged factor
+    (:func:`_precondition`); returns (iterations, rel. residual)."""
+    m = n.shape[0]
+    c0, c1, c2 = _deflation_rhs(n, d, G, x)
+    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, x, c0, c1, c2, pa, t1, w, q)
+    bn = 0.0
+    rn = 0.0
+    for i in range(m):
+        bn += b[i] * b[i]
+        ri = b[i] - q[i]
+        r[i] = ri
+        rn += ri * ri
+    bn = math.sqrt(bn)
+    if bn == 0.0:
+        x[:] = 0.0
+        return 0, 0.0
+    it = 0
+    if math.sqrt(rn) <= rtol * bn:
+        return it, math.sqrt(rn) / bn
+    _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, zp)
+    rz = 0.0
+    for i in range(m):
+        p[i] = zp[i]
+        rz += r[i] * zp[i]
+    c0, c1, c2 = _deflation_rhs(n, d, G, p)
+    while math.sqrt(rn) > rtol * bn and it < maxiter:
+        pq = _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, p, c0, c1, c2, pa, t1, w, q)
+        alpha = rz / pq
+        rn = 0.0
+        for i in range(m):
+            x[i] += alpha * p[i]
+            ri = r[i] - alpha * q[i]
+            r[i] = ri
+            rn += ri * ri
+        it += 1
+        if math.sqrt(rn) <= rtol * bn:
+            break
+        _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, zp)
+        rz_new = 0.0
+        for i in range(m):
+            rz_new += r[i] * zp[i]
+        beta = rz_new / rz
+        rz = rz_new
+        r0 = r1 = r2 = 0.0
+        for i in range(m):
+            pi = zp[i] + beta * p[i]
+            p[i] = pi
+            v = d[i] * pi
+            r0 += v * n[i, 0]
+            r1 += v * n[i, 1]
+            r2 += v * n[i, 2]
+        c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
+    return it, math.sqrt(rn) / bn
+
+
 class NormalStabilizer:
     """The semi-implicit normal-velocity correction of one mesh (rebuild after a remesh).
 
@@ -404,7 +540,11 @@ class NormalStabilizer:
         Relative residual of the CG solve.
     """
 
-    def __init__(self, topology, kappa: float, tension_on: bool, rtol: float = 1e-10):
+    def __init__(self, topology, kappa: float, tension_on: bool, rtol: float = 1e-10,
+                 preconditioner: str = "factor"):
+        if preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"preconditioner = {preconditioner!r} is invalid: allowed are {', '.join(PRECONDITIONERS)}")
+        self.preconditioner = preconditioner
         self.topology = topology
         self.kappa = float(kappa)
         self.tension_on = bool(tension_on)
@@ -429,6 +569,35 @@ class NormalStabilizer:
         self.last_iterations = 0
         self.last_residual = 0.0
         self.extrapolate = True
+        self.rebuild_excess = FACTOR_REBUILD_EXCESS
+        self.factor_builds = 0                   # how many times the lagged factor was built
+        self._factor = None                      # (ptr, idx, val, diag, perm) of build_factor
+        self.reference = None                    # what the factor was built from (checkpointed)
+        self.first_iterations = None             # iterations of the factor's first solve (checkpointed)
+        self.excess_iterations = 0               # iterations beyond those since the build (checkpointed)
+        self._work_f = [np.empty(n) for _ in range(2)]
+
+    def set_reference(self, reference, first_iterations=None, excess_iterations=0) -> None:
+        """Rebuild the lagged factor from ``reference`` (the dict :attr:`reference` holds: ``x`` (N, 3)
+        positions, ``normals`` (N, 3), ``A`` (N,), ``d`` (N,), ``gamma``, ``dt``); None drops it.
+        The factor is a deterministic function of these, and the rebuild schedule of them and of the
+        iteration counts, so a resumed run given the saved ones repeats the same iterates."""
+        self.first_iterations = first_iterations
+        self.excess_iterations = int(excess_iterations)
+        if reference is None:
+            self._factor, self.reference = None, None
+            return
+        t = self.topology
+        ref = {k: (np.array(v, dtype=np.float64) if k in ("x", "normals", "A", "d") else float(v))
+               for k, v in reference.items()}
+        data = np.empty_like(self._data)
+        lh = np.empty_like(self._lh)
+        _cot_laplacian(ref["x"], t.edges, t.edge_opposite, self._ij, self._ji, self._dg, data)
+        _normal_laplacian_scalar(self._ptr, self._idx, data, ref["normals"], lh)
+        self._factor = build_factor(self._ptr, self._idx, lh, ref["A"], ref["d"], ref["gamma"], self.kappa,
+                                    ref["dt"])
+        self.reference = ref
+        self.factor_builds += 1
 
     def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None) -> np.ndarray:
         """Semi-implicit step velocity from the explicit velocity ``v``.
@@ -451,7 +620,11 @@ class NormalStabilizer:
         r, zp, p, q, pa, t1, t2 = self._work1
         lh = self._lh
         _normal_laplacian_scalar(self._ptr, self._idx, self._data, n, lh)
-        _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
+        factor = self.preconditioner == "factor"
+        if factor and self._factor is None:
+            self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
+        if not factor:
+            _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
         ae = np.einsum("ij,ij->i", v, n)
         args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
@@ -467,8 +640,20 @@ class NormalStabilizer:
                 self._x *= 2.0
                 self._x -= self._x_prev
                 self._x_prev = last
-        it, rel = _pcg_scalar(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, self.rtol,
-                              max(200, 2 * n.shape[0]))
+        maxiter = max(200, 2 * n.shape[0])
+        if factor:
+            it, rel = _pcg_factor(*args, *self._factor, self._b, self._x, r, zp, p, q, pa, t1, t2,
+                                  *self._work_f, self.rtol, maxiter)
+        else:
+            it, rel = _pcg_scalar(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, self.rtol,
+                                  maxiter)
         self.last_iterations = int(it)
         self.last_residual = float(rel)
+        if factor:
+            if self.first_iterations is None:
+                self.first_iterations = int(it)
+            self.excess_iterations += max(0, int(it) - min(max(self.first_iterations, 2), 6))
+            if self.excess_iterations > self.rebuild_excess:
+                # the geometry (or dt, Γ_s) has moved away from the factor's: refactor at this step's state
+                self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
         return v + n * self._x[:, None]
