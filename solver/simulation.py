@@ -534,7 +534,8 @@ class Simulation:
             # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
         gamma_s = max(float(self._gamma.max()), 0.0) if self.force_model.tension_on else 0.0
-        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n)
+        dbl = None if self.mesh.is_periodic else self._dbl      # |N_T| of this geometry (its face pass)
+        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl)
 
     def _choose_dt(self, v) -> float:
         """Next step size under ``Scene.dt_control`` (docs/theory/numerics.md §3.3).

@@ -75,6 +75,48 @@ def _cot_laplacian(X, E, O, ij, ji, dg, data):
 
 
 @njit(cache=True)
+def _assemble_with_areas(X, E, O, EF, dbl, n, ij, ji, dg, data, lh):
+    """L (into ``data``) and the scalar L̂ (into ``lh``, :func:`_normal_laplacian_scalar`'s) in one edge pass,
+    the cotangents taken as (u·v)/|u×v| with |u×v| = ``dbl`` (F,), twice the face areas of ``X`` (the face
+    pass has them); EF: (E, 2) the faces holding the opposite vertices ``O``.  L̂_ii = Σ_j w_ij n_i·n_j."""
+    for i in range(dg.shape[0]):
+        data[dg[i]] = 0.0
+        lh[dg[i]] = 0.0
+    for e in range(E.shape[0]):
+        i, j = E[e, 0], E[e, 1]
+        w = 0.0
+        for side in range(2):
+            m = O[e, side]
+            ux, uy, uz = X[i, 0] - X[m, 0], X[i, 1] - X[m, 1], X[i, 2] - X[m, 2]
+            vx, vy, vz = X[j, 0] - X[m, 0], X[j, 1] - X[m, 1], X[j, 2] - X[m, 2]
+            w += 0.5 * (ux * vx + uy * vy + uz * vz) / dbl[EF[e, side]]
+        c = w * (n[i, 0] * n[j, 0] + n[i, 1] * n[j, 1] + n[i, 2] * n[j, 2])
+        data[ij[e]] = -w
+        data[ji[e]] = -w
+        data[dg[i]] += w
+        data[dg[j]] += w
+        lh[ij[e]] = -c
+        lh[ji[e]] = -c
+        lh[dg[i]] += c
+        lh[dg[j]] += c
+
+
+@njit(cache=True)
+def _normal_component(v, n, out):
+    """out_i = v_i·n_i."""
+    for i in range(v.shape[0]):
+        out[i] = v[i, 0] * n[i, 0] + v[i, 1] * n[i, 1] + v[i, 2] * n[i, 2]
+
+
+@njit(cache=True)
+def _add_normal(v, n, a, out):
+    """out = v + n a (row-wise)."""
+    for i in range(v.shape[0]):
+        for k in range(3):
+            out[i, k] = v[i, k] + n[i, k] * a[i]
+
+
+@njit(cache=True)
 def _spmv3(ptr, idx, data, u, out):
     for i in range(ptr.shape[0] - 1):
         s0 = s1 = s2 = 0.0
@@ -570,12 +612,14 @@ class NormalStabilizer:
         self.last_residual = 0.0
         self.extrapolate = True
         self.rebuild_excess = FACTOR_REBUILD_EXCESS
+        self.drop_tol = FACTOR_DROP_TOL
         self.factor_builds = 0                   # how many times the lagged factor was built
         self._factor = None                      # (ptr, idx, val, diag, perm) of build_factor
         self.reference = None                    # what the factor was built from (checkpointed)
         self.first_iterations = None             # iterations of the factor's first solve (checkpointed)
         self.excess_iterations = 0               # iterations beyond those since the build (checkpointed)
         self._work_f = [np.empty(n) for _ in range(2)]
+        self._ae = np.empty(n)
 
     def set_reference(self, reference, first_iterations=None, excess_iterations=0) -> None:
         """Rebuild the lagged factor from ``reference`` (the dict :attr:`reference` holds: ``x`` (N, 3)
@@ -595,17 +639,19 @@ class NormalStabilizer:
         _cot_laplacian(ref["x"], t.edges, t.edge_opposite, self._ij, self._ji, self._dg, data)
         _normal_laplacian_scalar(self._ptr, self._idx, data, ref["normals"], lh)
         self._factor = build_factor(self._ptr, self._idx, lh, ref["A"], ref["d"], ref["gamma"], self.kappa,
-                                    ref["dt"])
+                                    ref["dt"], drop_tol=self.drop_tol)
         self.reference = ref
         self.factor_builds += 1
 
-    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None) -> np.ndarray:
+    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None, dbl=None) -> np.ndarray:
         """Semi-implicit step velocity from the explicit velocity ``v``.
 
         x : (N, 3) positions; faces : (F, 3); A : (N,) vertex areas [l²];
         v : (N, 3) explicit velocity [l/τ]; d : (N,) normal-normal dissipation diagonal [Γ₀ τ/l];
         gamma_s : stabilizing tension Γ_s ≥ 0; dt : step [τ];
-        normals : (N, 3) unit vertex normals of ``x`` if the caller has them (else computed here).
+        normals : (N, 3) unit vertex normals of ``x`` if the caller has them (else computed here);
+        dbl : (F,) twice the face areas of ``x`` if the caller has them (the cotangents then need no
+        cross products).
         Returns a new (N, 3) array v + n δa.
         """
         t = self.topology
@@ -614,19 +660,24 @@ class NormalStabilizer:
             vertex_normals(x, faces, n)
         else:
             n = normals
-        _cot_laplacian(x, t.edges, t.edge_opposite, self._ij, self._ji, self._dg, self._data)
+        lh = self._lh
+        if dbl is None:
+            _cot_laplacian(x, t.edges, t.edge_opposite, self._ij, self._ji, self._dg, self._data)
+            _normal_laplacian_scalar(self._ptr, self._idx, self._data, n, lh)
+        else:
+            _assemble_with_areas(x, t.edges, t.edge_opposite, t.edge_faces, dbl, n, self._ij, self._ji, self._dg,
+                                 self._data, lh)
         _deflation(n, d, self._G)
         gamma = gamma_s if self.tension_on else 0.0
         r, zp, p, q, pa, t1, t2 = self._work1
-        lh = self._lh
-        _normal_laplacian_scalar(self._ptr, self._idx, self._data, n, lh)
         factor = self.preconditioner == "factor"
         if factor and self._factor is None:
             self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
         if not factor:
             _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
-        ae = np.einsum("ij,ij->i", v, n)
+        ae = self._ae
+        _normal_component(v, n, ae)
         args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
         c0, c1, c2 = _deflation_rhs(n, d, self._G, ae)
         _apply_scalar(*args, ae, c0, c1, c2, pa, t1, t2, q)
@@ -656,4 +707,6 @@ class NormalStabilizer:
             if self.excess_iterations > self.rebuild_excess:
                 # the geometry (or dt, Γ_s) has moved away from the factor's: refactor at this step's state
                 self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
-        return v + n * self._x[:, None]
+        out = np.empty_like(v)
+        _add_normal(v, n, self._x, out)
+        return out
