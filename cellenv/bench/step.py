@@ -39,7 +39,10 @@ VARIANTS = {
     "viscous-ssor": ("migration", dict(eta_s=1.0, zeta_s=1.0)),      # the same, single-level block SSOR (no multigrid)
     "viscous-natural": ("migration", dict(eta_s=1.0, zeta_s=1.0)),   # the same, icosphere vertex order (no RCM), SSOR
     "shear": ("shear", dict()),                             # uniform tension + bending + osmotic, shear flow, Lagrangian
+    "friction-jacobi": ("migration", dict()),               # the friction scene, semi-implicit CG with Jacobi (no factor)
 }
+#: bench variant -> preconditioner forced on the semi-implicit stabilizer (others: its default, the lagged factor)
+STABILIZER_PRECONDITIONER = {"friction-jacobi": "jacobi"}
 #: bench variant -> (ViscousOperator ordering, VelocitySolver preconditioner) forced on the simulation
 #: (others: the solver's "auto" for both: RCM from 5000 vertices on, the icosphere multigrid from 20000 (xi = 0: 2000))
 VISCOUS_SOLVER = {"viscous-natural": ("natural", "ssor"), "viscous-ssor": ("auto", "ssor")}
@@ -131,6 +134,8 @@ def make_pair(name: str, level: int, stepper: str = "explicit"):
             sim = solver.Simulation(sc.replace(stepper=stepper, dt=dt), check_stability=False)
     if name in VISCOUS_SOLVER:
         _force_viscous_ordering(sim, *VISCOUS_SOLVER[name])
+    if name in STABILIZER_PRECONDITIONER and sim._stabilizer is not None:
+        sim._stabilizer.preconditioner = STABILIZER_PRECONDITIONER[name]
     return sim, ReferenceStep.from_simulation(sim)
 
 
@@ -205,6 +210,8 @@ def time_pair(sim, ref, repeats: int, warmup: int = 5, budget_s: float = 6.0, mi
     stab = getattr(sim, "_stabilizer", None)
     if stab is not None:
         row["stabilizer_iterations"] = int(stab.last_iterations)
+        row["stabilizer_preconditioner"] = stab.preconditioner
+        row["stabilizer_factor_builds"] = int(stab.factor_builds)   # the lagged factor (semi_implicit.py)
     row["vertex_steps_per_s"] = float(n / (row["median_ms"] * 1e-3))
     ref_stats = _stats(tr)
     row.update({f"reference_{k}": v for k, v in ref_stats.items()})

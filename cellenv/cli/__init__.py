@@ -286,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "viscous (the same + eta_s = zeta_s = 1; icosphere multigrid from 20000 vertices), viscous-ssor "
                          "(viscous with the single-level block SSOR solver, side by side), viscous-natural (viscous "
                          "with SSOR and without the reverse Cuthill-McKee vertex order), shear (shear preset), "
+                         "friction-jacobi (friction, the semi-implicit CG with Jacobi instead of the lagged factor), "
                          "regulator (self-polarization preset timed against the friction scene: the regulator's overhead)")
     bs.add_argument("--steppers", nargs="+", help="explicit and/or semi-implicit (default: every stepper)")
     bs.add_argument("--budget", type=float, default=6.0,

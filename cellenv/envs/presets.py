@@ -20,7 +20,13 @@ action lasts ``action_period`` = 0.2 τ of simulated time by default, in both pr
 ``semi_steps_per_action`` steps per action (dt = action_period / that; ``dt_safety`` or a
 ``stepper="explicit"`` scene override falls back to 0.5 × the estimate).  It leaves migration
 unbiased: the speed error stays the spatial −0.18 % of 2562 vertices (tests/test_env.py), at
-≈ 20× the env steps/s of 74 explicit substeps; shape relaxation is damped by ≈ −σΔt.
+≈ 20× the env steps/s of 74 explicit substeps; shape relaxation is damped by ≈ −σΔt.  Its
+stabilizer CG is preconditioned by a lagged sparse factor (solver/stepping/semi_implicit.py).
+
+``fast`` stays explicit: one semi-implicit step of 0.2 τ (≈ 3× the estimate at 642 vertices) per
+action instead of the 4 explicit substeps is about as fast, not faster (the stabilizer costs ≈ 1.5–2
+explicit steps there: every action changes the tension pattern and Γ_s, so its CG still takes 3–6
+iterations after the factor), and it would damp the shape dynamics the ShapeControl env rewards.
 """
 from __future__ import annotations
 
