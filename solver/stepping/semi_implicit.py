@@ -20,10 +20,16 @@ too: the stabilizer then leaves a translating cell alone, so steady migration ca
 (Without the deflation the normal field of a translation is an l = 1 mode that S̃ damps by
 1/(1 + 4Γ_sΔt/(ξR²)): 5 % at 10× the explicit limit on the migration preset.)
 
-The system is SPD; it is solved by Jacobi-preconditioned CG in numba, warm-started from the
-previous step's correction.  The CG runs on the scalar matrix L̂_ij = L_ij (n_i·n_j) (off the
-diagonal; L̂_ii = L_ii − n_i·(L n)_i), formed once per step, with the deflation's 3-vector carried
-from the search-direction update, so an iteration costs two scalar sparse products and four
+The system is SPD; it is solved by CG in numba, warm-started from the previous step's correction
+and preconditioned by a *lagged* sparse factor (:func:`build_factor`: L D Lᵀ of d + Δt S on a
+minimum-degree order, small entries dropped) of the system at an earlier geometry, combined with the
+deflation exactly (:func:`_precondition`): 2–3 iterations at 10–100× the explicit limit, against
+≈ 25–90 with Jacobi (still available, ``preconditioner="jacobi"``).  The factor is rebuilt with every
+new stabilizer (each remesh that changes the topology) and once the iterations beyond its first
+solve add up to :data:`FACTOR_REBUILD_EXCESS`; it is a deterministic function of
+:attr:`NormalStabilizer.reference` (checkpointed), so resumed runs repeat the same iterates.
+The CG runs on the scalar matrix L̂_ij = L_ij (n_i·n_j) (off the diagonal; L̂_ii = L_ii − n_i·(L n)_i),
+formed once per step, with the deflation's 3-vector carried from the search-direction update, so an iteration costs two scalar sparse products and four
 vector passes (the field form n·L(n a), three components per product, remains as :func:`_operator`
 for reference and tests); it is 2–3× cheaper per iteration at the same iterates up to round-off.
 """
