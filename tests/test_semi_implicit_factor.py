@@ -133,3 +133,18 @@ def test_unknown_preconditioner_is_named():
     sim = _sim()
     with pytest.raises(ValueError, match="preconditioner"):
         NormalStabilizer(sim.topology, 1.0, True, preconditioner="ilu")
+
+
+def test_one_pass_assembly_with_face_areas_equals_the_cotangent_kernels():
+    sim = _sim()
+    sim.step(3)
+    st = sim._stabilizer
+    t = st.topology
+    n = sim._vertex_normals
+    si._cot_laplacian(sim._x, t.edges, t.edge_opposite, st._ij, st._ji, st._dg, st._data)
+    lh = _current_lhat(st, sim._x, n)
+    data = st._data.copy()
+    si._assemble_with_areas(sim._x, t.edges, t.edge_opposite, t.edge_faces, sim._dbl, n, st._ij, st._ji, st._dg,
+                            st._data, st._lh)
+    np.testing.assert_allclose(st._data, data, rtol=0, atol=1e-13 * np.abs(data).max())
+    np.testing.assert_allclose(st._lh, lh, rtol=0, atol=1e-13 * np.abs(lh).max())
