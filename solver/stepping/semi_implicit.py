@@ -381,6 +381,26 @@ def _deflation_rhs(n, d, G, a):
 
 
 @njit(cache=True)
+def _right_hand_side(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, v, ae, pa, t1, w, q, b):
+    """The deflation G⁻¹ (into ``G``), a_e = v·n (into ``ae``) and b = d∘a_e − (d + dt S') a_e = −dt S' a_e."""
+    _deflation(n, d, G)
+    _normal_component(v, n, ae)
+    c0, c1, c2 = _deflation_rhs(n, d, G, ae)
+    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, ae, c0, c1, c2, pa, t1, w, q)
+    for i in range(ae.shape[0]):
+        b[i] = d[i] * ae[i] - q[i]
+
+
+@njit(cache=True)
+def _extrapolate(x, x_prev):
+    """x, x_prev ← 2x − x_prev, x (linear extrapolation in time, in place)."""
+    for i in range(x.shape[0]):
+        t = x[i]
+        x[i] = 2.0 * t - x_prev[i]
+        x_prev[i] = t
+
+
+@njit(cache=True)
 def _pcg_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p, q, pa, t1, w, rtol, maxiter):
     """Jacobi-preconditioned CG for the stabilized normal system on the scalar L̂ (the system of
     :func:`_pcg`, about a third of its memory traffic per iteration); returns (iterations, rel. residual)."""
@@ -673,7 +693,6 @@ class NormalStabilizer:
         else:
             _assemble_with_areas(x, t.edges, t.edge_opposite, t.edge_faces, dbl, n, self._ij, self._ji, self._dg,
                                  self._data, lh)
-        _deflation(n, d, self._G)
         gamma = gamma_s if self.tension_on else 0.0
         r, zp, p, q, pa, t1, t2 = self._work1
         factor = self.preconditioner == "factor"
@@ -682,21 +701,14 @@ class NormalStabilizer:
         if not factor:
             _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
-        ae = self._ae
-        _normal_component(v, n, ae)
         args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
-        c0, c1, c2 = _deflation_rhs(n, d, self._G, ae)
-        _apply_scalar(*args, ae, c0, c1, c2, pa, t1, t2, q)
-        np.subtract(d * ae, q, out=self._b)     # = −dt S' a_e
+        _right_hand_side(*args, v, self._ae, pa, t1, t2, q, self._b)     # b = −dt S' a_e
         if self.extrapolate:
             if self._x_prev is None:
                 self._x_prev = self._x.copy()
             else:
                 # linear extrapolation in time of the correction (as the viscous solve's warm start)
-                last = self._x.copy()
-                self._x *= 2.0
-                self._x -= self._x_prev
-                self._x_prev = last
+                _extrapolate(self._x, self._x_prev)
         maxiter = max(200, 2 * n.shape[0])
         if factor:
             it, rel = _pcg_factor(*args, *self._factor, self._b, self._x, r, zp, p, q, pa, t1, t2,
