@@ -24,9 +24,10 @@ unbiased: the speed error stays the spatial −0.18 % of 2562 vertices (tests/te
 stabilizer CG is preconditioned by a lagged sparse factor (solver/stepping/semi_implicit.py).
 
 ``fast`` stays explicit: one semi-implicit step of 0.2 τ (≈ 3× the estimate at 642 vertices) per
-action instead of the 4 explicit substeps is about as fast, not faster (the stabilizer costs ≈ 1.5–2
-explicit steps there: every action changes the tension pattern and Γ_s, so its CG still takes 3–6
-iterations after the factor), and it would damp the shape dynamics the ShapeControl env rewards.
+action instead of the 4 explicit substeps measured no faster (0.97× the env steps/s, same process:
+every action changes the tension pattern and Γ_s, so the stabilizer's CG still takes 3–6 iterations
+with the lagged factor, and at 642 vertices the stabilizer costs about as much as the three explicit
+steps it saves), and it would damp the shape dynamics the ShapeControl env rewards (≈ −σΔt).
 """
 from __future__ import annotations
 
