@@ -148,3 +148,19 @@ def test_one_pass_assembly_with_face_areas_equals_the_cotangent_kernels():
                             st._data, st._lh)
     np.testing.assert_allclose(st._data, data, rtol=0, atol=1e-13 * np.abs(data).max())
     np.testing.assert_allclose(st._lh, lh, rtol=0, atol=1e-13 * np.abs(lh).max())
+
+
+def test_a_factor_that_cannot_be_built_leaves_the_jacobi_cg(monkeypatch):
+    sim = _sim()
+    sim.step(2)
+    v, n, d, gamma = _inputs(sim)
+    want = NormalStabilizer(sim.topology, sim.scene.kappa, True, rtol=1e-10, preconditioner="jacobi").correct(
+        sim._x, sim.faces, sim._A, v, d, gamma, sim.dt, normals=n)
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("semi-implicit factor: a non-positive pivot")
+    monkeypatch.setattr(si, "build_factor", refuse)
+    st = NormalStabilizer(sim.topology, sim.scene.kappa, True, rtol=1e-10)
+    got = st.correct(sim._x, sim.faces, sim._A, v, d, gamma, sim.dt, normals=n)
+    assert st.preconditioner == "jacobi" and st._factor is None and st.reference is not None
+    assert np.array_equal(got, want)

@@ -664,8 +664,14 @@ class NormalStabilizer:
         lh = np.empty_like(self._lh)
         _cot_laplacian(ref["x"], t.edges, t.edge_opposite, self._ij, self._ji, self._dg, data)
         _normal_laplacian_scalar(self._ptr, self._idx, data, ref["normals"], lh)
-        self._factor = build_factor(self._ptr, self._idx, lh, ref["A"], ref["d"], ref["gamma"], self.kappa,
-                                    ref["dt"], drop_tol=self.drop_tol)
+        try:
+            self._factor = build_factor(self._ptr, self._idx, lh, ref["A"], ref["d"], ref["gamma"], self.kappa,
+                                        ref["dt"], drop_tol=self.drop_tol)
+        except RuntimeError:
+            # d + dt S without the deflation is not SPD here (Jacobi CG needs only the deflated system to be):
+            # this stabilizer keeps Jacobi (a resumed run rebuilding from the same reference does the same)
+            self._factor = None
+            self.preconditioner = "jacobi"
         self.reference = ref
         self.factor_builds += 1
 
@@ -695,9 +701,9 @@ class NormalStabilizer:
                                  self._data, lh)
         gamma = gamma_s if self.tension_on else 0.0
         r, zp, p, q, pa, t1, t2 = self._work1
-        factor = self.preconditioner == "factor"
-        if factor and self._factor is None:
+        if self.preconditioner == "factor" and self._factor is None:
             self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
+        factor = self.preconditioner == "factor"
         if not factor:
             _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
