@@ -26,7 +26,7 @@ EXAMPLES = REPO / "examples"
 TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "train_ppo_selfpol.py",
                     "shape_study.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
-           "bench_step.py", "bench_viscous_mg.py", "bench_env.py", "bench_recording.py", "bench_remesh.py",
+           "bench_step.py", "bench_viscous_mg.py", "bench_semi_implicit.py", "bench_env.py", "bench_recording.py", "bench_remesh.py",
            "readme_figure.py", "recording_screenshots.py",
            "self_polarization.py"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -286,6 +286,14 @@ def test_bench_viscous_mg_compares_the_two_solvers(tmp_path):
     assert "N=   642" in out and "ssor/mg" in out
     dv = float(out.rsplit("max|dv|/max|v| = ", 1)[1].split()[0])
     assert dv < 1e-8                                         # same velocities within the solve tolerance
+
+
+def test_bench_semi_implicit_compares_the_two_preconditioners(tmp_path):
+    out = ok(run_example("bench_semi_implicit.py", "--levels", 2, "--multiples", 10, "--steps", 4, cwd=tmp_path))
+    rows = {line.split()[4]: line for line in out.splitlines() if " 10x " in line}
+    assert set(rows) == {"factor", "jacobi"}
+    its = {k: int(v.split("CG ")[1].split()[0]) for k, v in rows.items()}
+    assert its["factor"] < its["jacobi"]                      # iterations, not timings
 
 
 def test_bench_env_reports_rates(tmp_path):
