@@ -20,10 +20,16 @@ too: the stabilizer then leaves a translating cell alone, so steady migration ca
 (Without the deflation the normal field of a translation is an l = 1 mode that S̃ damps by
 1/(1 + 4Γ_sΔt/(ξR²)): 5 % at 10× the explicit limit on the migration preset.)
 
-The system is SPD; it is solved by Jacobi-preconditioned CG in numba, warm-started from the
-previous step's correction.  The CG runs on the scalar matrix L̂_ij = L_ij (n_i·n_j) (off the
-diagonal; L̂_ii = L_ii − n_i·(L n)_i), formed once per step, with the deflation's 3-vector carried
-from the search-direction update, so an iteration costs two scalar sparse products and four
+The system is SPD; it is solved by CG in numba, warm-started from the previous step's correction
+and preconditioned by a *lagged* sparse factor (:func:`build_factor`: L D Lᵀ of d + Δt S on a
+minimum-degree order, small entries dropped) of the system at an earlier geometry, combined with the
+deflation exactly (:func:`_precondition`): 2–3 iterations at 10–100× the explicit limit, against
+≈ 25–90 with Jacobi (still available, ``preconditioner="jacobi"``).  The factor is rebuilt with every
+new stabilizer (each remesh that changes the topology) and once the iterations beyond its first
+solve add up to :data:`FACTOR_REBUILD_EXCESS`; it is a deterministic function of
+:attr:`NormalStabilizer.reference` (checkpointed), so resumed runs repeat the same iterates.
+The CG runs on the scalar matrix L̂_ij = L_ij (n_i·n_j) (off the diagonal; L̂_ii = L_ii − n_i·(L n)_i),
+formed once per step, with the deflation's 3-vector carried from the search-direction update, so an iteration costs two scalar sparse products and four
 vector passes (the field form n·L(n a), three components per product, remains as :func:`_operator`
 for reference and tests); it is 2–3× cheaper per iteration at the same iterates up to round-off.
 """
@@ -72,6 +78,48 @@ def _cot_laplacian(X, E, O, ij, ji, dg, data):
         data[ji[e]] -= w
         data[dg[i]] += w
         data[dg[j]] += w
+
+
+@njit(cache=True)
+def _assemble_with_areas(X, E, O, EF, dbl, n, ij, ji, dg, data, lh):
+    """L (into ``data``) and the scalar L̂ (into ``lh``, :func:`_normal_laplacian_scalar`'s) in one edge pass,
+    the cotangents taken as (u·v)/|u×v| with |u×v| = ``dbl`` (F,), twice the face areas of ``X`` (the face
+    pass has them); EF: (E, 2) the faces holding the opposite vertices ``O``.  L̂_ii = Σ_j w_ij n_i·n_j."""
+    for i in range(dg.shape[0]):
+        data[dg[i]] = 0.0
+        lh[dg[i]] = 0.0
+    for e in range(E.shape[0]):
+        i, j = E[e, 0], E[e, 1]
+        w = 0.0
+        for side in range(2):
+            m = O[e, side]
+            ux, uy, uz = X[i, 0] - X[m, 0], X[i, 1] - X[m, 1], X[i, 2] - X[m, 2]
+            vx, vy, vz = X[j, 0] - X[m, 0], X[j, 1] - X[m, 1], X[j, 2] - X[m, 2]
+            w += 0.5 * (ux * vx + uy * vy + uz * vz) / dbl[EF[e, side]]
+        c = w * (n[i, 0] * n[j, 0] + n[i, 1] * n[j, 1] + n[i, 2] * n[j, 2])
+        data[ij[e]] = -w
+        data[ji[e]] = -w
+        data[dg[i]] += w
+        data[dg[j]] += w
+        lh[ij[e]] = -c
+        lh[ji[e]] = -c
+        lh[dg[i]] += c
+        lh[dg[j]] += c
+
+
+@njit(cache=True)
+def _normal_component(v, n, out):
+    """out_i = v_i·n_i."""
+    for i in range(v.shape[0]):
+        out[i] = v[i, 0] * n[i, 0] + v[i, 1] * n[i, 1] + v[i, 2] * n[i, 2]
+
+
+@njit(cache=True)
+def _add_normal(v, n, a, out):
+    """out = v + n a (row-wise)."""
+    for i in range(v.shape[0]):
+        for k in range(3):
+            out[i, k] = v[i, k] + n[i, k] * a[i]
 
 
 @njit(cache=True)
@@ -333,6 +381,26 @@ def _deflation_rhs(n, d, G, a):
 
 
 @njit(cache=True)
+def _right_hand_side(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, v, ae, pa, t1, w, q, b):
+    """The deflation G⁻¹ (into ``G``), a_e = v·n (into ``ae``) and b = d∘a_e − (d + dt S') a_e = −dt S' a_e."""
+    _deflation(n, d, G)
+    _normal_component(v, n, ae)
+    c0, c1, c2 = _deflation_rhs(n, d, G, ae)
+    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, ae, c0, c1, c2, pa, t1, w, q)
+    for i in range(ae.shape[0]):
+        b[i] = d[i] * ae[i] - q[i]
+
+
+@njit(cache=True)
+def _extrapolate(x, x_prev):
+    """x, x_prev ← 2x − x_prev, x (linear extrapolation in time, in place)."""
+    for i in range(x.shape[0]):
+        t = x[i]
+        x[i] = 2.0 * t - x_prev[i]
+        x_prev[i] = t
+
+
+@njit(cache=True)
 def _pcg_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p, q, pa, t1, w, rtol, maxiter):
     """Jacobi-preconditioned CG for the stabilized normal system on the scalar L̂ (the system of
     :func:`_pcg`, about a third of its memory traffic per iteration); returns (iterations, rel. residual)."""
@@ -390,6 +458,142 @@ def _pcg_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p
     return it, math.sqrt(rn) / bn
 
 
+#: preconditioners of the stabilizer's CG: the lagged sparse factor (default) or Jacobi
+PRECONDITIONERS = ("factor", "jacobi")
+#: entries of the lagged factor kept: |L_ij| √(D_j/D_i) > this (the dropped ones cost < 1 CG iteration)
+FACTOR_DROP_TOL = 1e-4
+#: rebuild the lagged factor once the CG iterations beyond those of the factor's first solve (clipped to
+#: 2–6 a step), summed since the build, exceed this: about the cost of a build (≈ 100–500 iterations at 642–10242
+#: vertices), so a factor that goes stale is soon replaced and one that no rebuild would improve (a tension
+#: pattern that changes every step) costs at most ≈ 2× the iterations it would take anyway
+FACTOR_REBUILD_EXCESS = 200
+
+
+def build_factor(ptr, idx, lh, A, d, gamma, kappa, dt, drop_tol=FACTOR_DROP_TOL):
+    """Sparse L D Lᵀ of M = d + dt (Γ L̂ + κ L̂ D⁻¹ L̂) (the system without the deflation) on a fill-reducing order.
+
+    SuperLU (minimum degree on MᵀM + M, no pivoting: M is SPD, so L U = L D Lᵀ) factors M; entries of the
+    unit lower L with |L_ij| √(D_j/D_i) ≤ ``drop_tol`` are dropped, which keeps L̃ D L̃ᵀ SPD.  Deterministic
+    in its inputs.  Returns (ptr, idx, val, diag, perm): the strictly lower L̃ in CSR (int64, float64) of
+    the permuted index space, D (N,), and perm (N,): row i of M is row perm[i] of the factored matrix."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+    N = ptr.shape[0] - 1
+    Lh = sp.csr_matrix((lh, idx, ptr), shape=(N, N))
+    M = sp.diags(d) + dt * (gamma * Lh + kappa * (Lh @ sp.diags(1.0 / A) @ Lh))
+    lu = splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+              options=dict(SymmetricMode=True))
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        raise RuntimeError("semi-implicit factor: SuperLU pivoted (the stabilized system is not SPD)")
+    D = np.ascontiguousarray(lu.U.diagonal(), dtype=np.float64)
+    if not (D > 0).all():
+        raise RuntimeError("semi-implicit factor: a non-positive pivot (the stabilized system is not SPD)")
+    L = sp.tril(lu.L, -1).tocoo()
+    keep = np.abs(L.data) * np.sqrt(D[L.col] / D[L.row]) > drop_tol
+    Lk = sp.csr_matrix((L.data[keep], (L.row[keep], L.col[keep])), shape=(N, N))
+    Lk.sort_indices()
+    return (np.ascontiguousarray(Lk.indptr, dtype=np.int64), np.ascontiguousarray(Lk.indices, dtype=np.int64),
+            np.ascontiguousarray(Lk.data, dtype=np.float64), D, np.ascontiguousarray(lu.perm_c, dtype=np.int64))
+
+
+@njit(cache=True)
+def _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out):
+    """out = (P L̃ D L̃ᵀ Pᵀ)⁻¹ u for the factor of :func:`build_factor`; y: (N,) work array."""
+    m = u.shape[0]
+    for i in range(m):
+        y[perm[i]] = u[i]
+    for k in range(m):                              # forward: L̃ y = u (unit diagonal), rows gathered
+        acc = y[k]
+        for s in range(fptr[k], fptr[k + 1]):
+            acc -= fval[s] * y[fidx[s]]
+        y[k] = acc
+    for k in range(m):
+        y[k] /= fdiag[k]
+    for k in range(m - 1, -1, -1):                  # backward: L̃ᵀ z = y, row k scattered once z_k is final
+        z = y[k]
+        for s in range(fptr[k], fptr[k + 1]):
+            y[fidx[s]] -= fval[s] * z
+    for i in range(m):
+        out[i] = y[perm[i]]
+
+
+@njit(cache=True)
+def _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, out):
+    """out = T G⁻¹ Tᵀ r + Π M⁻¹ Πᵀ r (M the lagged factor; exact inverse of the deflated system when M is
+    current: that system is block diagonal in range(T) ⊕ its d-orthogonal complement); u, y: (N,) work."""
+    m = n.shape[0]
+    r0 = r1 = r2 = 0.0
+    for i in range(m):
+        r0 += r[i] * n[i, 0]
+        r1 += r[i] * n[i, 1]
+        r2 += r[i] * n[i, 2]
+    c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
+    for i in range(m):
+        u[i] = r[i] - d[i] * (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
+    _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out)
+    e0, e1, e2 = _deflation_rhs(n, d, G, out)
+    for i in range(m):
+        out[i] += n[i, 0] * (c0 - e0) + n[i, 1] * (c1 - e1) + n[i, 2] * (c2 - e2)
+
+
+@njit(cache=True)
+def _pcg_factor(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, fptr, fidx, fval, fdiag, perm, b, x, r, zp, p, q,
+                pa, t1, w, u, y, rtol, maxiter):
+    """CG for the stabilized normal system (:func:`_pcg_scalar`'s) preconditioned by the lagged factor
+    (:func:`_precondition`); returns (iterations, rel. residual)."""
+    m = n.shape[0]
+    c0, c1, c2 = _deflation_rhs(n, d, G, x)
+    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, x, c0, c1, c2, pa, t1, w, q)
+    bn = 0.0
+    rn = 0.0
+    for i in range(m):
+        bn += b[i] * b[i]
+        ri = b[i] - q[i]
+        r[i] = ri
+        rn += ri * ri
+    bn = math.sqrt(bn)
+    if bn == 0.0:
+        x[:] = 0.0
+        return 0, 0.0
+    it = 0
+    if math.sqrt(rn) <= rtol * bn:
+        return it, math.sqrt(rn) / bn
+    _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, zp)
+    rz = 0.0
+    for i in range(m):
+        p[i] = zp[i]
+        rz += r[i] * zp[i]
+    c0, c1, c2 = _deflation_rhs(n, d, G, p)
+    while math.sqrt(rn) > rtol * bn and it < maxiter:
+        pq = _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, p, c0, c1, c2, pa, t1, w, q)
+        alpha = rz / pq
+        rn = 0.0
+        for i in range(m):
+            x[i] += alpha * p[i]
+            ri = r[i] - alpha * q[i]
+            r[i] = ri
+            rn += ri * ri
+        it += 1
+        if math.sqrt(rn) <= rtol * bn:
+            break
+        _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, zp)
+        rz_new = 0.0
+        for i in range(m):
+            rz_new += r[i] * zp[i]
+        beta = rz_new / rz
+        rz = rz_new
+        r0 = r1 = r2 = 0.0
+        for i in range(m):
+            pi = zp[i] + beta * p[i]
+            p[i] = pi
+            v = d[i] * pi
+            r0 += v * n[i, 0]
+            r1 += v * n[i, 1]
+            r2 += v * n[i, 2]
+        c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
+    return it, math.sqrt(rn) / bn
+
+
 class NormalStabilizer:
     """The semi-implicit normal-velocity correction of one mesh (rebuild after a remesh).
 
@@ -404,7 +608,11 @@ class NormalStabilizer:
         Relative residual of the CG solve.
     """
 
-    def __init__(self, topology, kappa: float, tension_on: bool, rtol: float = 1e-10):
+    def __init__(self, topology, kappa: float, tension_on: bool, rtol: float = 1e-10,
+                 preconditioner: str = "factor"):
+        if preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"preconditioner = {preconditioner!r} is invalid: allowed are {', '.join(PRECONDITIONERS)}")
+        self.preconditioner = preconditioner
         self.topology = topology
         self.kappa = float(kappa)
         self.tension_on = bool(tension_on)
@@ -429,14 +637,53 @@ class NormalStabilizer:
         self.last_iterations = 0
         self.last_residual = 0.0
         self.extrapolate = True
+        self.rebuild_excess = FACTOR_REBUILD_EXCESS
+        self.drop_tol = FACTOR_DROP_TOL
+        self.factor_builds = 0                   # how many times the lagged factor was built
+        self._factor = None                      # (ptr, idx, val, diag, perm) of build_factor
+        self.reference = None                    # what the factor was built from (checkpointed)
+        self.first_iterations = None             # iterations of the factor's first solve (checkpointed)
+        self.excess_iterations = 0               # iterations beyond those since the build (checkpointed)
+        self._work_f = [np.empty(n) for _ in range(2)]
+        self._ae = np.empty(n)
 
-    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None) -> np.ndarray:
+    def set_reference(self, reference, first_iterations=None, excess_iterations=0) -> None:
+        """Rebuild the lagged factor from ``reference`` (the dict :attr:`reference` holds: ``x`` (N, 3)
+        positions, ``normals`` (N, 3), ``A`` (N,), ``d`` (N,), ``gamma``, ``dt``); None drops it.
+        The factor is a deterministic function of these, and the rebuild schedule of them and of the
+        iteration counts, so a resumed run given the saved ones repeats the same iterates."""
+        self.first_iterations = first_iterations
+        self.excess_iterations = int(excess_iterations)
+        if reference is None:
+            self._factor, self.reference = None, None
+            return
+        t = self.topology
+        ref = {k: (np.array(v, dtype=np.float64) if k in ("x", "normals", "A", "d") else float(v))
+               for k, v in reference.items()}
+        data = np.empty_like(self._data)
+        lh = np.empty_like(self._lh)
+        _cot_laplacian(ref["x"], t.edges, t.edge_opposite, self._ij, self._ji, self._dg, data)
+        _normal_laplacian_scalar(self._ptr, self._idx, data, ref["normals"], lh)
+        try:
+            self._factor = build_factor(self._ptr, self._idx, lh, ref["A"], ref["d"], ref["gamma"], self.kappa,
+                                        ref["dt"], drop_tol=self.drop_tol)
+        except RuntimeError:
+            # d + dt S without the deflation is not SPD here (Jacobi CG needs only the deflated system to be):
+            # this stabilizer keeps Jacobi (a resumed run rebuilding from the same reference does the same)
+            self._factor = None
+            self.preconditioner = "jacobi"
+        self.reference = ref
+        self.factor_builds += 1
+
+    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None, dbl=None) -> np.ndarray:
         """Semi-implicit step velocity from the explicit velocity ``v``.
 
         x : (N, 3) positions; faces : (F, 3); A : (N,) vertex areas [l²];
         v : (N, 3) explicit velocity [l/τ]; d : (N,) normal-normal dissipation diagonal [Γ₀ τ/l];
         gamma_s : stabilizing tension Γ_s ≥ 0; dt : step [τ];
-        normals : (N, 3) unit vertex normals of ``x`` if the caller has them (else computed here).
+        normals : (N, 3) unit vertex normals of ``x`` if the caller has them (else computed here);
+        dbl : (F,) twice the face areas of ``x`` if the caller has them (the cotangents then need no
+        cross products).
         Returns a new (N, 3) array v + n δa.
         """
         t = self.topology
@@ -445,30 +692,45 @@ class NormalStabilizer:
             vertex_normals(x, faces, n)
         else:
             n = normals
-        _cot_laplacian(x, t.edges, t.edge_opposite, self._ij, self._ji, self._dg, self._data)
-        _deflation(n, d, self._G)
+        lh = self._lh
+        if dbl is None:
+            _cot_laplacian(x, t.edges, t.edge_opposite, self._ij, self._ji, self._dg, self._data)
+            _normal_laplacian_scalar(self._ptr, self._idx, self._data, n, lh)
+        else:
+            _assemble_with_areas(x, t.edges, t.edge_opposite, t.edge_faces, dbl, n, self._ij, self._ji, self._dg,
+                                 self._data, lh)
         gamma = gamma_s if self.tension_on else 0.0
         r, zp, p, q, pa, t1, t2 = self._work1
-        lh = self._lh
-        _normal_laplacian_scalar(self._ptr, self._idx, self._data, n, lh)
-        _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
+        if self.preconditioner == "factor" and self._factor is None:
+            self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
+        factor = self.preconditioner == "factor"
+        if not factor:
+            _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
-        ae = np.einsum("ij,ij->i", v, n)
         args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
-        c0, c1, c2 = _deflation_rhs(n, d, self._G, ae)
-        _apply_scalar(*args, ae, c0, c1, c2, pa, t1, t2, q)
-        np.subtract(d * ae, q, out=self._b)     # = −dt S' a_e
+        _right_hand_side(*args, v, self._ae, pa, t1, t2, q, self._b)     # b = −dt S' a_e
         if self.extrapolate:
             if self._x_prev is None:
                 self._x_prev = self._x.copy()
             else:
                 # linear extrapolation in time of the correction (as the viscous solve's warm start)
-                last = self._x.copy()
-                self._x *= 2.0
-                self._x -= self._x_prev
-                self._x_prev = last
-        it, rel = _pcg_scalar(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, self.rtol,
-                              max(200, 2 * n.shape[0]))
+                _extrapolate(self._x, self._x_prev)
+        maxiter = max(200, 2 * n.shape[0])
+        if factor:
+            it, rel = _pcg_factor(*args, *self._factor, self._b, self._x, r, zp, p, q, pa, t1, t2,
+                                  *self._work_f, self.rtol, maxiter)
+        else:
+            it, rel = _pcg_scalar(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, self.rtol,
+                                  maxiter)
         self.last_iterations = int(it)
         self.last_residual = float(rel)
-        return v + n * self._x[:, None]
+        if factor:
+            if self.first_iterations is None:
+                self.first_iterations = int(it)
+            self.excess_iterations += max(0, int(it) - min(max(self.first_iterations, 2), 6))
+            if self.excess_iterations > self.rebuild_excess:
+                # the geometry (or dt, Γ_s) has moved away from the factor's: refactor at this step's state
+                self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
+        out = np.empty_like(v)
+        _add_normal(v, n, self._x, out)
+        return out
