@@ -53,6 +53,10 @@ VISCOUS_ORDERING = {k: v[0] for k, v in VISCOUS_SOLVER.items()}
 #: ``LARGE_MIN_REPEATS`` pairs, and take dt from the friction-only estimate (see :func:`make_pair`)
 LARGE_LEVEL = 6
 LARGE_MIN_REPEATS = 3
+#: untimed steps before each row, the same at every level: they fill the viscous solve's cubic warm
+#: start (4 previous velocities) and pass its start-up transient, so that every level is timed in the
+#: same regime (a 40962 row timed from its first steps compared start-up with 10242's steady state)
+WARMUP_STEPS = 8
 
 #: the ``regulator`` scene: the ``self-polarization`` preset (the friction scene's cell with Γ set by the
 #: membrane regulator c instead of the imposed Γ₁ pattern); its "reference" is the ``friction`` scene's
@@ -179,7 +183,7 @@ def _stats(times: np.ndarray) -> dict:
             "p90_ms": float(np.quantile(times, 0.9) * 1e3)}
 
 
-def time_pair(sim, ref, repeats: int, warmup: int = 5, budget_s: float = 6.0, min_repeats: int = 10) -> dict:
+def time_pair(sim, ref, repeats: int, warmup: int = WARMUP_STEPS, budget_s: float = 6.0, min_repeats: int = 10) -> dict:
     """Alternate single steps of ``sim`` and ``ref``; stop after ``repeats`` pairs, or earlier once
     the reference has used ``budget_s`` seconds (at least ``min_repeats`` pairs)."""
     sim.step(warmup)
@@ -242,7 +246,8 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
     ``reference_growth_from_previous`` (N → 4N, from the second level on), ``solve_iterations``.
     Progress lines go to ``stream`` (default stdout).  ``plots``: a folder for ``bench_step.png``.
     Rows from :data:`LARGE_LEVEL` (40962 vertices) on stop after ``large_budget_s`` of reference
-    time (at least :data:`LARGE_MIN_REPEATS` pairs, one warm-up step), so the level stays short.
+    time (at least :data:`LARGE_MIN_REPEATS` pairs), so the level stays short; every level first runs
+    :data:`WARMUP_STEPS` untimed steps.
     """
     stream = sys.stdout if stream is None else stream
     for name in scenes:
@@ -282,7 +287,7 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
                     continue
                 sim, ref = make_pair(name, L, st)
                 kw = dict(budget_s=budget_s) if L < LARGE_LEVEL else \
-                    dict(budget_s=large_budget_s, min_repeats=LARGE_MIN_REPEATS, warmup=1)
+                    dict(budget_s=large_budget_s, min_repeats=LARGE_MIN_REPEATS)
                 r = {"scene": name, "stepper": st, "level": L, **time_pair(sim, ref, repeats, **kw)}
                 if sim._viscous is not None:
                     r["viscous_ordering"] = sim._viscous.ordering
