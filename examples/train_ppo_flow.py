@@ -136,8 +136,9 @@ def plot_learning_curve(episodes, path: Path, title: str = "PPO on FlowNavigatio
         x = [e["timesteps"] for e in episodes]
         ax.plot(x, [e["return"] for e in episodes], ".", alpha=0.4, label="episode return")
         k = max(1, len(episodes) // 20)
-        succ = np.convolve([e["success"] for e in episodes], np.ones(k) / k, mode="same")
-        ax.plot(x, succ, "-", label=f"success (running mean of {k})")
+        # a trailing mean over full windows only (zero padding at the ends would read as a drop)
+        succ = np.convolve([float(e["success"]) for e in episodes], np.ones(k) / k, mode="valid")
+        ax.plot(x[k - 1:], succ, "-", label=f"success (mean of the last {k} episodes)")
         ax.legend(loc="lower right")
     ax.set_xlabel("timesteps")
     ax.set_title(title)
