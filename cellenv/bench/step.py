@@ -334,14 +334,15 @@ def step_table(result: dict) -> str:
 
 
 def write_step_plot(result: dict, folder) -> str:
-    """ms per step vs N (log-log), solver solid and reference dashed; returns the PNG path."""
+    """Thread-CPU ms per step vs N (log-log; wall ms for rows without CPU times), solver solid and
+    reference dashed, legend beside the axes; returns the PNG path."""
     from pathlib import Path
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, ax = plt.subplots(figsize=(9, 4.8))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     k = 0
     for name, rows in result["results"].items():
@@ -350,13 +351,15 @@ def write_step_plot(result: dict, folder) -> str:
             n = [r["n_vertices"] for r in rr]
             c = colours[k % len(colours)]
             k += 1
-            ax.loglog(n, [r["median_ms"] for r in rr], "o-", color=c, label=f"{name} {st} (cellenv)")
-            ax.loglog(n, [r["reference_median_ms"] for r in rr], "s--", color=c, alpha=0.6,
+            ax.loglog(n, [r.get("cpu_median_ms", r["median_ms"]) for r in rr], "o-", color=c,
+                      label=f"{name} {st} (cellenv)")
+            ax.loglog(n, [r.get("reference_cpu_median_ms", r["reference_median_ms"]) for r in rr], "s--",
+                      color=c, alpha=0.6,
                       label=f"{name} {st} (numpy ref.)")
     ax.set_xlabel("vertices N")
-    ax.set_ylabel("ms per step (median)")
+    ax.set_ylabel("ms per step (median thread CPU)")
     ax.set_title("cellenv bench step")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     path = folder / "bench_step.png"
