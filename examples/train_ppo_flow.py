@@ -10,9 +10,9 @@ v_max units) is the drift the policy has to infer; the env's own reward (progres
 +1 on success), 1000-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch thread,
 ``n_envs`` in-process envs (DummyVecEnv).
 
-Recommended budget (the default, NOT measured in this repository yet): ``--timesteps 500000
---n-envs 2 --seed 0`` — about 9–10 min at the ≈ 900 timesteps/s the CellMigration-v0 script
-reached on the 2-core development machine.  Output in ``--out``: ``policy.zip``,
+Default budget: ``--timesteps 500000 --n-envs 2 --seed 0`` — measured (README "Task suite"): 1,077 s
+of CPU on one core in all; 20/20 held-out seeds in 41.0 τ, against 37.3 τ for the drift-compensating
+controller (PPO learned to aim, not to compensate).  Output in ``--out``: ``policy.zip``,
 ``learning_curve.json`` / ``.png`` (training episodes), ``evaluation.json`` (PPO, random, aim
 and drift-compensating controllers on held-out seeds, default 10000..10019).
 """

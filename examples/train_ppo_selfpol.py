@@ -13,8 +13,9 @@ timesteps: the task is symmetric under rotations, and in the frame a policy need
 The env's own reward (progress/R − action cost, +2 on success), 1500-action episodes.  SB3 PPO,
 ``MlpPolicy`` 64-64, CPU, one torch thread, ``n_envs`` in-process envs (DummyVecEnv).
 
-Default budget: ``--timesteps 400000 --n-envs 2 --seed 0`` (≈ 20 min on the shared 2-core
-development machine; see README "Task suite").  Output in ``--out``: ``policy.zip``,
+Default budget: ``--timesteps 400000 --n-envs 2 --seed 0`` — measured (README "Task suite"): 1,379 s
+of CPU on one core in all; 20/20 held-out seeds in 83.0 τ, against 13/20 for both scripted controllers.
+Output in ``--out``: ``policy.zip``,
 ``learning_curve.json`` / ``.png`` (training episodes), ``evaluation.json`` (PPO, random, aim and
 steer controllers on held-out seeds, default 10000..10019).
 """

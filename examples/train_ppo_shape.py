@@ -9,9 +9,9 @@ Set-up: the ``fast`` preset with remeshing (the env's default), the ``harmonics`
 target l = 2 coefficients), the env's own reward, 400-action episodes.  PPO as in
 ``train_ppo_flow.py`` (MlpPolicy 64-64, CPU, one torch thread, DummyVecEnv), γ = 0.99.
 
-Recommended budget (the default, NOT run in this repository yet): ``--timesteps 300000 --n-envs 2``
-— remeshing makes the env slower than CellMigration-v0 (≈ 100–250 steps/s on one core measured by
-the baseline runs), so plan ≈ 25–30 min on 2 cores.  Output in ``--out``: ``policy.zip``,
+Default budget: ``--timesteps 300000 --n-envs 2`` — measured (README "Task suite"): 1,784 s of CPU on
+one core in all (remeshing makes the env slower than CellMigration-v0); 15/20 held-out seeds in 11.4 τ,
+against 20/20 in 9.5 τ for the PI controller.  Output in ``--out``: ``policy.zip``,
 ``learning_curve.json`` / ``.png``, ``evaluation.json`` (PPO, random, P and PI controllers on
 held-out seeds 10000..).
 """

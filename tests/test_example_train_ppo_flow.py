@@ -60,3 +60,16 @@ def test_bad_flags_are_rejected(tp, tmp_path, capsys):
             tp.main(argv + ["--out", str(tmp_path / "never")])
         assert needle in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.slow
+def test_documented_budget_reaches_every_target(tp, tmp_path):
+    """The default budget (500k timesteps, README "Task suite"): PPO reaches the target on >= 90 % of
+    the 20 held-out seeds despite the unobserved drift, far above random."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "ppo"
+    assert tp.main(["--out", str(out)]) == 0
+    report = json.loads((out / "evaluation.json").read_text())
+    assert report["training"]["timesteps"] >= tp.DEFAULT_TIMESTEPS
+    assert report["ppo"]["success_rate"] >= 0.9
+    assert report["ppo"]["success_rate"] > report["random"]["success_rate"] + 0.5

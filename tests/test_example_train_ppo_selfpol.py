@@ -108,3 +108,16 @@ def test_bad_flags_are_rejected(tp, tmp_path, capsys):
             tp.main(argv + ["--out", str(tmp_path / "never")])
         assert needle in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.slow
+def test_documented_budget_beats_the_scripts(tp, tmp_path):
+    """The default budget (400k timesteps in the polarity frame, README "Task suite"): PPO reaches more
+    of the 20 held-out targets than either scripted controller (the run there: 20/20 against 13/20)."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "ppo"
+    assert tp.main(["--out", str(out)]) == 0
+    report = json.loads((out / "evaluation.json").read_text())
+    assert report["training"]["timesteps"] >= tp.DEFAULT_TIMESTEPS
+    best_script = max(report["aim"]["n_success"], report["steer"]["n_success"])
+    assert report["ppo"]["n_success"] >= best_script + 3

@@ -48,3 +48,16 @@ def test_train_ppo_shape_smoke(tp, tmp_path):
     assert report["pi"]["success_rate"] == 1.0
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "policy.zip").is_file()
+
+
+@pytest.mark.slow
+def test_documented_budget_holds_most_targets(tp, tmp_path):
+    """The default budget (300k timesteps, README "Task suite"): PPO holds the target shape on >= 60 % of
+    the 20 held-out seeds (the run there: 15/20), far above random (0/20)."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "ppo"
+    assert tp.main(["--out", str(out)]) == 0
+    report = json.loads((out / "evaluation.json").read_text())
+    assert report["training"]["timesteps"] >= tp.DEFAULT_TIMESTEPS
+    assert report["ppo"]["success_rate"] >= 0.6
+    assert report["ppo"]["success_rate"] > report["random"]["success_rate"] + 0.5
