@@ -144,6 +144,19 @@ def compact_rrd(path) -> bool:
     return ok
 
 
+
+def _arrow_columns(batch, radius: float, colour) -> list:
+    """rerun Arrows3D columns of a batch of ``(frame, origins (k, 3), vectors (k, 3), ...)`` entries,
+    partitioned per frame; every arrow of radius ``radius`` in the RGBA ``colour``."""
+    import rerun as rr
+    n = [len(a[1]) for a in batch]
+    total = sum(n)
+    cols = rr.Arrows3D.columns(origins=np.concatenate([a[1] for a in batch]),
+                               vectors=np.concatenate([a[2] for a in batch]),
+                               radii=np.full(total, radius, np.float32),
+                               colors=np.tile(np.array(colour, np.uint8), (total, 1)))
+    return list(cols.partition(n))
+
 class RerunSink:
     """Writes frames to ``path`` (a ``.rrd`` file); ``viewer=True`` also spawns a live viewer."""
 
@@ -306,24 +319,13 @@ class RerunSink:
                             recording=rec)
         if b["arrows"]:
             A = b["arrows"]
-            n = [len(a[1]) for a in A]
-            total = sum(n)
-            cols = rr.Arrows3D.columns(origins=np.concatenate([a[1] for a in A]),
-                                       vectors=np.concatenate([a[2] for a in A]),
-                                       radii=np.full(total, 0.012 * R, np.float32),
-                                       colors=np.tile(np.array([255, 170, 30, 255], np.uint8), (total, 1)))
             rr.send_columns("world/cell/velocity", indexes=self._indexes([a[0] for a in A]),
-                            columns=cols.partition(n), recording=rec)
+                            columns=_arrow_columns(A, 0.012 * R, (255, 170, 30, 255)), recording=rec)
         if b["flow"]:
             W = b["flow"]
-            n = [len(w[1]) for w in W]
-            total = sum(n)
-            cols = rr.Arrows3D.columns(origins=np.concatenate([w[1] for w in W]),
-                                       vectors=np.concatenate([w[2] for w in W]),
-                                       radii=np.full(total, 0.012 * R, np.float32),
-                                       colors=np.tile(np.array(FLOW_COLOR, np.uint8), (total, 1)))
             rr.send_columns("world/flow", indexes=self._indexes([w[0] for w in W]),
-                            columns=[*cols.partition(n), self._list_column("flow", [(w[0], w[3]) for w in W])],
+                            columns=[*_arrow_columns(W, 0.012 * R, FLOW_COLOR),
+                                     self._list_column("flow", [(w[0], w[3]) for w in W])],
                             recording=rec)
         if b["centroid"]:
             C = b["centroid"]
