@@ -63,8 +63,53 @@ class ShapePolicyObservation(gym.ObservationWrapper):
                               ).astype(np.float32)
 
 
+#: the largest change the residual policy can make to each PI coefficient (the action stays in [−1, 1])
+RESIDUAL_SCALE = 0.5
+
+
+class ResidualOnPI(gym.Wrapper):
+    """PPO learns a correction to the PI controller: env action = clip(PI(obs) + RESIDUAL_SCALE · a, −1, 1).
+
+    Wraps a flat-observation ShapeControl env; observations pass through unchanged (the PI controller
+    reads the dict form of each, ``spaces.unflatten`` of the env's dict space).  A zero policy is the PI
+    controller exactly, so training starts from the best script and PPO has only to improve on it.
+    """
+
+    def __init__(self, env: gym.Env, scale: float = RESIDUAL_SCALE):
+        super().__init__(env)
+        base = env.unwrapped
+        if getattr(base, "observation_mode", None) != "flat":
+            raise ValueError(f"observation_mode = {getattr(base, 'observation_mode', None)!r} is invalid for "
+                             f"ResidualOnPI: allowed is 'flat'")
+        self.scale = float(scale)
+        self.pi = ShapeController(dim=int(base.codec.dim), radius=float(base.radius))
+        self._dict_space = base.dict_observation_space
+        self._obs = None
+
+    def combine(self, dict_obs, action) -> np.ndarray:
+        """The env action for a residual ``action`` given the dict observation (advances PI's integral)."""
+        a = self.pi(dict_obs) + self.scale * np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.pi.reset()
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        act = self.combine(spaces.unflatten(self._dict_space, self._obs), action)
+        obs, reward, terminated, truncated, info = self.env.step(act)
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+
 def make_env(**overrides) -> gym.Env:
     return ShapePolicyObservation(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides}))
+
+
+def make_residual_env(**overrides) -> gym.Env:
+    return ShapePolicyObservation(ResidualOnPI(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides})))
 
 
 class PolicyController:
@@ -83,17 +128,35 @@ class PolicyController:
         return np.asarray(action, dtype=np.float32)
 
 
+class ResidualPolicyController(PolicyController):
+    """A residual model (trained with ``--residual``) on top of its own PI controller, dict observations."""
+
+    def __init__(self, model, env):
+        super().__init__(model, env)
+        self.residual = ResidualOnPI(gym.make(ENV_ID, **ENV_KWARGS))
+
+    def reset(self, seed=None) -> None:
+        self.residual.pi.reset()
+
+    def __call__(self, obs) -> np.ndarray:
+        return self.residual.combine(obs, super().__call__(obs))
+
+
 def main(argv=None) -> int:
+    residual = "--residual" in (argv if argv is not None else sys.argv[1:])
+    argv = [x for x in (argv if argv is not None else sys.argv[1:]) if x != "--residual"]
     a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-shape")
-    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_env, ppo_kwargs=PPO_KWARGS)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_residual_env if residual else make_env,
+                                   ppo_kwargs=PPO_KWARGS)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on ShapeControl-v0")
     seeds = list(range(10_000, 10_000 + a.eval_seeds))
     env = gym.make(ENV_ID)
     report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "ppo_kwargs": PPO_KWARGS, "training": stats,
-              "eval_seeds": seeds}
-    controllers = (("ppo", PolicyController(model, env)), ("random", RandomController(15)),
+              "eval_seeds": seeds, "residual_on_pi": residual}
+    policy = (ResidualPolicyController if residual else PolicyController)(model, env)
+    controllers = (("ppo", policy), ("random", RandomController(15)),
                    ("p", ShapeController(ki=0.0)), ("pi", ShapeController()))
     runs = [(n, lambda c=c: summarize([run_episode(env, c, s) for s in seeds])) for n, c in controllers]
     report_evaluations(out, report, runs, env, width=7)
