@@ -2,6 +2,7 @@
 
     python examples/train_ppo_shape.py                                   # recommended budget → runs/ppo-shape/
     python examples/train_ppo_shape.py --timesteps 2048 --eval-seeds 2 --out runs/ppo-shape-smoke
+    python examples/train_ppo_shape.py --residual --out runs/ppo-shape-residual  # PPO corrects the PI controller
 
 Set-up: the ``fast`` preset with remeshing (the env's default), the ``harmonics`` codec of degree 3
 (15 coefficients), the flat observation rescaled by :class:`ShapePolicyObservation` to
