@@ -116,7 +116,7 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
 
     ``reset(options=...)``: ``target`` (x, y, z) and ``polarity`` (the initial p̂₀, 3 numbers, normalised).
     **info** adds ``regulator`` (N,) c_i, ``polarity`` (3,) p̂ of the current c and ``polarization``
-    |Σ(c_i − c̄) r̂_i A_i| / Σ A_i.
+    ``|Σ(c_i − c̄) r̂_i A_i| / Σ A_i``.
 
     **Presets** — ``fast``: 642 vertices, explicit steps at dt = 0.5 × the stability estimate at
     Γ₀ + Γ_a + ΔΓ (0.8 × fails), ``accurate``: 2562 vertices, η_s = ζ_s = 1, semi-implicit at the
