@@ -156,9 +156,30 @@ def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
     return evaluate_episodes("cellenv/FlowNavigation-v0", run_episode, controller, seeds, env, **env_kwargs)
 
 
+def print_table(make: dict, names, evaluate, seeds, env, json_path=None, width: int = 13) -> dict:
+    """Evaluate ``make[name]()`` for each of ``names`` with ``evaluate(controller, seeds, env=env)``, print a
+    line per controller (success, mean time to success, return ± std over seeds, failures, wall time), close
+    ``env``, write the results to ``json_path`` if given; returns ``{name: summary}``."""
+    import json
+    results = {}
+    for name in names:
+        t0 = time.perf_counter()
+        r = evaluate(make[name](), seeds, env=env)
+        r["wall_s"] = time.perf_counter() - t0
+        results[name] = r
+        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
+        print(f"{name:{width}s} success {r['n_success']}/{r['n']}  mean time to success {ttt:>9s}  "
+              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}  failures {r['failures']}  "
+              f"({r['wall_s']:.0f} s)", flush=True)
+    env.close()
+    if json_path:
+        with open(json_path, "w") as fh:
+            json.dump(results, fh, indent=1)
+    return results
+
+
 def main(argv=None) -> int:
     import argparse
-    import json
 
     import gymnasium as gym
 
@@ -179,20 +200,7 @@ def main(argv=None) -> int:
     vmax = env.unwrapped.top_speed
     make = {"random": lambda: RandomController(3), "aim": AimController,
             "compensating": lambda: DriftCompensatingController(vmax)}
-    results = {}
-    for name in a.controllers.split(","):
-        t0 = time.perf_counter()
-        r = evaluate(make[name](), range(lo, hi), env=env)
-        r["wall_s"] = time.perf_counter() - t0
-        results[name] = r
-        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
-        print(f"{name:13s} success {r['n_success']}/{r['n']}  mean time to success {ttt:>9s}  "
-              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}  failures {r['failures']}  "
-              f"({r['wall_s']:.0f} s)", flush=True)
-    env.close()
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(results, fh, indent=1)
+    print_table(make, a.controllers.split(","), evaluate, range(lo, hi), env, json_path=a.json)
     return 0
 
 

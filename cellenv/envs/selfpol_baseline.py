@@ -20,7 +20,8 @@ import time
 
 import numpy as np
 
-from cellenv.envs.flow_baseline import AimController, RandomController, _unit, evaluate_episodes, summarize
+from cellenv.envs.flow_baseline import (AimController, RandomController, _unit, evaluate_episodes, print_table,
+                                        summarize)
 
 __all__ = ["AimController", "RandomController", "SteerController", "evaluate", "run_episode", "summarize"]
 
@@ -88,7 +89,6 @@ def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
 
 def main(argv=None) -> int:
     import argparse
-    import json
 
     import gymnasium as gym
 
@@ -107,20 +107,7 @@ def main(argv=None) -> int:
     dirs = env.unwrapped.shape_descriptor.directions
     make = {"random": lambda: RandomController(3), "aim": AimController,
             "steer": lambda: SteerController(dirs, lead=a.lead, align=a.align)}
-    results = {}
-    for name in a.controllers.split(","):
-        t0 = time.perf_counter()
-        r = evaluate(make[name](), range(lo, hi), env=env)
-        r["wall_s"] = time.perf_counter() - t0
-        results[name] = r
-        ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
-        print(f"{name:8s} success {r['n_success']}/{r['n']}  mean time to success {ttt:>9s}  "
-              f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}  failures {r['failures']}  "
-              f"({r['wall_s']:.0f} s)", flush=True)
-    env.close()
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(results, fh, indent=1)
+    print_table(make, a.controllers.split(","), evaluate, range(lo, hi), env, json_path=a.json, width=8)
     return 0
 
 
