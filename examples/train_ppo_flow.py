@@ -148,14 +148,17 @@ def plot_learning_curve(episodes, path: Path, title: str = "PPO on FlowNavigatio
     return path
 
 
-def parse_training_args(argv, description: str, default_timesteps: int, default_out: str):
-    """The command line the PPO examples share; returns ``(args, out)`` with the folder ``out`` created."""
+def parse_training_args(argv, description: str, default_timesteps: int, default_out: str, add_arguments=None):
+    """The command line the PPO examples share; returns ``(args, out)`` with the folder ``out`` created.
+    ``add_arguments(parser)``: a script's own flags, added before parsing."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--timesteps", type=int, default=default_timesteps)
     p.add_argument("--n-envs", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
     p.add_argument("--out", default=default_out)
+    if add_arguments is not None:
+        add_arguments(p)
     a = p.parse_args(argv)
     for flag, value, low in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
                              ("--eval-seeds", a.eval_seeds, 1), ("--seed", a.seed, 0)):

@@ -144,9 +144,11 @@ class ResidualPolicyController(PolicyController):
 
 
 def main(argv=None) -> int:
-    residual = "--residual" in (argv if argv is not None else sys.argv[1:])
-    argv = [x for x in (argv if argv is not None else sys.argv[1:]) if x != "--residual"]
-    a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-shape")
+    a, out = parse_training_args(
+        argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-shape",
+        add_arguments=lambda p: p.add_argument("--residual", action="store_true",
+                                               help="PPO learns a correction on top of the PI controller"))
+    residual = a.residual
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_residual_env if residual else make_env,
                                    ppo_kwargs=PPO_KWARGS)
     model.save(out / "policy.zip")
