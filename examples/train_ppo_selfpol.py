@@ -144,10 +144,14 @@ class PolarityFrame(gym.Wrapper):
         e1, e2 = self._frame
         return np.clip(a[0] * e1 + a[1] * e2, -1.0, 1.0).astype(np.float32)
 
+    def start(self, flat) -> None:
+        """Begin an episode at the flat observation ``flat``: previous action 0, polarization scale P₀."""
+        self._last = np.zeros(2)
+        self._p0 = max(self._polarization(np.asarray(flat, dtype=np.float64)[3:3 + self.k]), 1e-12)
+
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._last = np.zeros(2)
-        self._p0 = max(self._polarization(np.asarray(obs, dtype=np.float64)[3:3 + self.k]), 1e-12)
+        self.start(obs)
         return self.frame_observation(obs), info
 
     def step(self, action):
@@ -174,9 +178,7 @@ class PolicyController:
     def __call__(self, obs) -> np.ndarray:
         flat = self.base.flatten_observation(obs)
         if self._fresh:
-            self.frame._last = np.zeros(2)
-            self.frame._p0 = max(self.frame._polarization(np.asarray(flat, dtype=np.float64)[3:3 + self.frame.k]),
-                                 1e-12)
+            self.frame.start(flat)
             self._fresh = False
         action, _ = self.model.predict(self.frame.frame_observation(flat), deterministic=True)
         return self.frame.world_action(action)
