@@ -2,7 +2,7 @@
 
 Build: ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (the ``docs`` extra
 installs what is needed: ``pip install -e ".[docs]"``).  Pages are Markdown (MyST, with
-``$...$`` / ``$$...$$`` math); the API reference is generated from the numpy-style docstrings
+``$...$`` / ``$$...$$`` math, typeset by a MathJax bundled with the docs: no network needed); the API reference is generated from the numpy-style docstrings
 by autodoc + napoleon, so a renamed or removed public name breaks the build.
 """
 from __future__ import annotations
@@ -32,6 +32,10 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.napoleon",
     "sphinx.ext.mathjax",
+    # MathJax 3 bundled in the wheel and copied into _static/mathjax/: the math renders without a
+    # network (Sphinx's default loads MathJax from a CDN); tests/test_docs_build.py checks that no page
+    # loads a script or style sheet from another host
+    "sphinx-mathjax-offline",
     "cellenv_docs",          # docs/_ext/cellenv_docs.py: the command-line help directive
 ]
 

@@ -1,6 +1,6 @@
 """The README's picture: a real episode of cellenv/CellMigration-v0 steered by the scripted controller.
 
-    python examples/readme_figure.py                      # writes docs/cell-migration.png
+    python examples/readme_figure.py                      # writes runs/figure/cell-migration.png
     python examples/readme_figure.py --out fig.png --seed 3
 
 Three snapshots (start, halfway, arrival) rendered offscreen by cellenv.envs.render (membrane
@@ -63,6 +63,7 @@ def make_figure(out: str, seed: int = 0) -> str:
                  "(blue: low Γ at the front, red: high Γ at the rear)", fontsize=10)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
@@ -70,7 +71,9 @@ def make_figure(out: str, seed: int = 0) -> str:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default=os.path.join("docs", "cell-migration.png"))
+    p.add_argument("--out", default=os.path.join("runs", "figure", "cell-migration.png"),
+                   help="PNG to write (default runs/figure/cell-migration.png, under the current directory; "
+                        "the README shows docs/cell-migration.png)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     print("wrote", make_figure(args.out, args.seed))

@@ -1,6 +1,6 @@
 """The README's picture of a self-polarized cell: the ``self-polarization`` preset from noise.
 
-    python examples/self_polarization.py                       # 400 τ, writes docs/self-polarization.png
+    python examples/self_polarization.py                       # 400 τ, writes runs/self-polarization/self-polarization.png
     python examples/self_polarization.py --t-end 50 --out fig.png --seed 3
 
 Three snapshots (start, polarizing, steady migration) rendered offscreen by cellenv.envs.render, the
@@ -69,6 +69,7 @@ def make_figure(out: str, t_end: float = 400.0, seed: int = 0, size: int = 300) 
     ax.legend(loc="upper left", fontsize=7, frameon=False)
     ax2.legend(loc="lower right", fontsize=7, frameon=False)
     fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     d = sim.centroid - start
@@ -84,7 +85,9 @@ def main(argv=None):
     p.add_argument("--t-end", type=float, default=400.0, help="simulated time [τ] (default 400)")
     p.add_argument("--seed", type=int, default=0, help="regulator_seed of the initial noise")
     p.add_argument("--size", type=int, default=300, help="snapshot size in pixels")
-    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "self-polarization.png"))
+    p.add_argument("--out", default=os.path.join("runs", "self-polarization", "self-polarization.png"),
+                   help="PNG to write (default runs/self-polarization/self-polarization.png, under the current "
+                        "directory; the picture in the docs is docs/self-polarization.png)")
     a = p.parse_args(argv)
     if not a.t_end > 0:
         p.error(f"--t-end {a.t_end} is invalid: allowed is a simulated time > 0")

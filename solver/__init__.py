@@ -19,7 +19,7 @@ from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "CallableFlow", "EnergyIncreaseError", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",

@@ -33,7 +33,7 @@ dt          None     time step [τ]; None → dt_safety × the explicit stabilit
                      (semi-implicit: 10 × that); with dt_control ≠ fixed: the first and the largest step
 dt_safety   0.5      fraction of the stability estimate used when dt is None
 stepper     explicit  ``explicit`` (Euler, the paper's scheme) or ``semi-implicit`` (linearly implicit
-                     normal-mode stabilizer, stable far above the explicit limit; solver/semi_implicit.py)
+                     normal-mode stabilizer, stable far above the explicit limit; solver/stepping/semi_implicit.py)
 dt_control  fixed    ``fixed``; ``displacement``: dt ≤ dt_displacement · l̄ / max|w| each step;
                      ``error``: also the embedded Euler/Heun local error ≤ dt_tolerance · l̄ per step
                      (explicit: never above dt_safety × the stability estimate); history in sim.dt_history
@@ -43,8 +43,8 @@ solve_rtol  1e-10    relative residual of the viscous velocity solve
 duration    10       default simulated time of ``cellenv run`` [τ]
 mesh_motion lagrangian  ``lagrangian``: vertices move with the membrane (x += dt·v, the paper's scheme);
                      ``ale``: normal velocity plus the tangential part of the cell's rigid translation
-                     (same shape dynamics, no front-to-rear vertex drift; see solver/mesh_motion.py)
-remesh      False    dynamic remeshing (solver/remesh.py; sphere only); False costs nothing
+                     (same shape dynamics, no front-to-rear vertex drift; see solver/stepping/mesh_motion.py)
+remesh      False    dynamic remeshing (solver/remesh/remesher.py; sphere only); False costs nothing
 l_d         None     target edge length l_d [l]; None → mean edge length of the initial mesh
 remesh_lambda 0.01   λ: tangential relaxation fraction λ_r per pass, and (unless
                      remesh_lambda_acc is set) the flip acceptance threshold λ_acc

@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 
-_MISSING = [m for m in ("sphinx", "myst_parser", "furo") if importlib.util.find_spec(m) is None]
+_MISSING = [m for m in ("sphinx", "myst_parser", "furo", "sphinx-mathjax-offline") if importlib.util.find_spec(m) is None]
 pytestmark = pytest.mark.skipif(bool(_MISSING), reason=f"the docs extra is not installed (missing: "
                                 f"{', '.join(_MISSING)}); pip install -e '.[docs]'")
 
@@ -79,3 +79,57 @@ def test_cli_page_shows_the_real_help(built):
     subcommands = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"][0].choices
     for name in subcommands:
         assert f"{parser.prog} {name}" in cli, name
+
+
+_EXTERNAL = r"""(?:[a-zA-Z][a-zA-Z0-9+.-]*:)?//"""        # http://, https://, protocol-relative //
+
+
+def _loaded_resources(html: str) -> list[str]:
+    """What a page makes the browser fetch on its own: script sources, style sheets and other
+    <link> resources (preloads, icons, fonts), and CSS url(...) / @import in inline styles; plain
+    <a href> links are not loaded."""
+    import re
+    found = re.findall(r"""<script\b[^>]*\bsrc\s*=\s*["']?([^"'\s>]+)""", html, flags=re.I)
+    for tag in re.findall(r"<link\b[^>]*>", html, flags=re.I):
+        rel = re.search(r"""\brel\s*=\s*["']?([^"'>]+)""", tag, flags=re.I)
+        if rel and not set(rel.group(1).lower().split()) & {"stylesheet", "preload", "modulepreload", "icon",
+                                                             "prefetch", "preconnect", "dns-prefetch", "manifest"}:
+            continue
+        href = re.search(r"""\bhref\s*=\s*["']?([^"'\s>]+)""", tag, flags=re.I)
+        if href:
+            found.append(href.group(1))
+    for style in re.findall(r"<style\b[^>]*>(.*?)</style>", html, flags=re.I | re.S):
+        found += re.findall(r"""url\(\s*["']?([^"')\s]+)""", style) + re.findall(r"""@import\s+["']([^"']+)""", style)
+    return found
+
+
+def test_no_page_loads_anything_from_another_host(built):
+    """The docs must render offline: every script, style sheet and font a built page (or a style sheet
+    it ships) loads is a file of the site itself — the math too (MathJax is bundled)."""
+    import re
+    offenders = []
+    for page in sorted(built.rglob("*.html")):
+        for url in _loaded_resources(page.read_text(encoding="utf-8", errors="replace")):
+            if re.match(_EXTERNAL, url):
+                offenders.append(f"{page.relative_to(built)}: {url}")
+    for css in sorted(built.rglob("*.css")):
+        text = css.read_text(encoding="utf-8", errors="replace")
+        for url in re.findall(r"""url\(\s*["']?([^"')\s]+)""", text) + re.findall(r"""@import\s+["']([^"']+)""", text):
+            if re.match(_EXTERNAL, url):
+                offenders.append(f"{css.relative_to(built)}: {url}")
+    assert not offenders, "resources from another host:\n" + "\n".join(offenders)
+    model = (built / "theory/model.html").read_text(encoding="utf-8")
+    scripts = re.findall(r"""<script\b[^>]*\bsrc\s*=\s*["']?([^"'\s>]+)""", model)
+    mathjax = [s for s in scripts if "mathjax" in s.lower()]
+    assert mathjax, "the theory page loads no MathJax: its formulas would show as raw TeX"
+    for src in mathjax:
+        assert (built / "theory" / src.split("?")[0]).resolve().is_file(), f"{src} is not in the built site"
+
+
+def test_the_resource_check_catches_remote_scripts_and_styles():
+    page = ('<script src="https://cdn.example.org/mathjax.js"></script><script src="../_static/a.js"></script>'
+            '<link rel="stylesheet" href="//fonts.example.org/x.css"><a href="https://example.org/">a link</a>'
+            '<style>@import "http://example.org/y.css"; .m{background:url(_static/z.png)}</style>')
+    import re
+    remote = [u for u in _loaded_resources(page) if re.match(_EXTERNAL, u)]
+    assert remote == ["https://cdn.example.org/mathjax.js", "//fonts.example.org/x.css", "http://example.org/y.css"]

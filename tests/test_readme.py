@@ -1,4 +1,7 @@
-"""The README's Python snippets run as written (after a short version of the main job)."""
+"""The README's Python snippets run as written (after a short version of the main job), and every
+command it shows is valid; the same holds for the docs pages that took over the README's detail
+(the guides and the performance page), so that no command lost its test when it moved."""
+import functools
 import re
 import textwrap
 from pathlib import Path
@@ -7,8 +10,17 @@ import pytest
 
 from cellenv import cli
 
-README = Path(__file__).resolve().parents[1] / "README.md"
-SNIPPETS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+#: pages whose snippets and commands were the README's before it was cut to its essentials
+MOVED = [ROOT / p for p in ("docs/guide/recordings.md", "docs/guide/data-safety.md", "docs/guide/learn.md",
+                            "docs/guide/task-results.md", "docs/guide/simulate.md",
+                            "docs/guide/self-polarization.md", "docs/guide/validation-results.md",
+                            "docs/performance.md")]
+PAGES = [README] + [p for p in MOVED if p.is_file()]
+SNIPPETS = [(page, code) for page in PAGES
+            for code in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)]
+README_SNIPPETS = [code for page, code in SNIPPETS if page == README]
 
 
 @pytest.fixture(scope="module")
@@ -20,35 +32,68 @@ def workdir(tmp_path_factory):
 
 
 def test_readme_has_python_snippets():
-    assert len(SNIPPETS) >= 3
+    assert len(README_SNIPPETS) >= 3
 
 
-@pytest.mark.parametrize("index", range(len(SNIPPETS)))
+def test_readme_is_short():
+    assert len(README.read_text().splitlines()) <= 400
+
+
+@pytest.mark.parametrize("index", range(len(SNIPPETS)),
+                         ids=[f"{p.relative_to(ROOT)}-{i}" for i, (p, _) in enumerate(SNIPPETS)])
 def test_readme_snippet_runs(index, workdir, monkeypatch):
     monkeypatch.chdir(workdir)
-    code = textwrap.dedent(SNIPPETS[index])          # snippets inside list items are indented
-    exec(compile(code, f"README.md snippet {index}", "exec"), {"__name__": "__readme__"})
+    page, code = SNIPPETS[index]
+    code = textwrap.dedent(code)                     # snippets inside list items are indented
+    exec(compile(code, f"{page.name} snippet {index}", "exec"), {"__name__": "__readme__"})
 
 
-def _readme_commands():
-    """Every `cellenv ...` and `python examples/...` command in the README's bash blocks."""
+_RUNNABLE = ("cellenv ", "python examples/", "python -m cellenv")
+#: an inline command with a placeholder (DIR, FILE, CASE ...), an ellipsis or optional parts is a usage
+#: line, not a command to run
+_PLACEHOLDER = re.compile(r"\b[A-Z][A-Z0-9_]+\b|\.\.\.|\[")
+
+
+def _commands(page: Path):
+    """Every `cellenv ...`, `python examples/...` and `python -m cellenv...` command of a page: the
+    lines of its bash blocks, and inline code spans that are whole commands (a subcommand and at
+    least one argument, no placeholder)."""
+    text = page.read_text()
     out = []
-    for block in re.findall(r"```bash\n(.*?)```", README.read_text(), flags=re.S):
+    for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
         for line in block.splitlines():
             for part in line.split("#")[0].split("&&"):
                 part = part.strip()
-                if part.startswith("cellenv ") or part.startswith("python examples/"):
+                if part.startswith(_RUNNABLE):
                     out.append(part)
+    prose = re.sub(r"```.*?```", "", text, flags=re.S)
+    for span in re.findall(r"`([^`\n]+)`", prose):
+        span = span.strip()
+        if span.startswith(_RUNNABLE) and len(span.split()) >= 3 and not _PLACEHOLDER.search(span):
+            out.append(span)
     return out
 
 
-COMMANDS = _readme_commands()
+COMMANDS = sorted({c for page in PAGES for c in _commands(page)})
+README_COMMANDS = _commands(README)
+
+
+@functools.lru_cache(maxsize=None)
+def _help_text(*words) -> str:
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, *words, "--help"], capture_output=True, text=True,
+                          timeout=120, cwd=ROOT).stdout
 
 
 def test_readme_shows_the_journeys():
-    assert any(c.startswith("cellenv run") for c in COMMANDS)
-    assert any("train_ppo.py" in c for c in COMMANDS) and any("sweep.py" in c for c in COMMANDS)
-    assert any(c.startswith("cellenv validate") for c in COMMANDS)
+    assert any(c.startswith("cellenv run") for c in README_COMMANDS)
+    assert any("train_ppo.py" in c for c in README_COMMANDS) and any("sweep.py" in c for c in README_COMMANDS)
+    assert any(c.startswith("cellenv validate") for c in README_COMMANDS)
+    assert any("steer_to_target.py" in c for c in README_COMMANDS)
+    text = README.read_text()
+    assert "pip install -e . && cellenv run migration --out runs/demo" in text
+    assert 'pip install -e ".[test,rl,docs]" && python -m pytest' in text
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -56,8 +101,6 @@ def test_readme_command_is_valid(command):
     """cellenv commands parse with the real parser (and name real validation cases); example scripts
     exist and accept every flag the README gives them (checked against their --help)."""
     import shlex
-    import subprocess
-    import sys
     words = shlex.split(command)
     if words[0] == "cellenv":
         from solver.validation.registry import CASES, SLOW_CASES
@@ -68,9 +111,15 @@ def test_readme_command_is_valid(command):
         if words[1] == "validate":
             assert set(args.cases or []) <= set(CASES) | set(SLOW_CASES), command
         return
-    script = README.parent / words[1]
-    assert script.is_file(), command
-    help_text = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
-                               timeout=120, cwd=README.parent).stdout
+    if words[1] == "-m":
+        import importlib.util
+        assert importlib.util.find_spec(words[2]) is not None, command
+        help_text, name = _help_text("-m", words[2]), words[2]
+        rest = words[3:]
+    else:
+        script = ROOT / words[1]
+        assert script.is_file(), command
+        help_text, name, rest = _help_text(str(script)), words[1], words[2:]
+    words = [name, name] + rest
     for flag in (w.split("=")[0] for w in words[2:] if w.startswith("--")):
-        assert flag in help_text, f"{command}: {flag} is not an option of {words[1]}"
+        assert flag in help_text, f"{command}: {flag} is not an option of {name}"

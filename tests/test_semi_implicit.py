@@ -1,4 +1,4 @@
-"""The semi-implicit stepper (solver/semi_implicit.py) and adaptive dt (Scene.dt_control).
+"""The semi-implicit stepper (solver/stepping/semi_implicit.py) and adaptive dt (Scene.dt_control).
 
 Claims checked: stable at ≥ 10× the explicit limit at 642 and 2562 vertices; no Δt bias on
 steady migration (rigid translations are deflated); a first-order-in-Δt bias on the l = 2

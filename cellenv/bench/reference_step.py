@@ -20,9 +20,9 @@ Python loop over vertices), so the ratio "reference ms / solver ms" measures wha
 * mesh motion as in the scene: Lagrangian x += dt·v, or ALE x += dt·w with
   w = v_n n + (I − nnᵀ)U (the rigid-drift fit of :mod:`solver.stepping.mesh_motion`).
 
-What it reuses from ``solver``: nothing per step (the formulas follow solver/terms.py,
-solver/geometry.py, solver/tension.py, solver/dissipation.py, solver/semi_implicit.py and
-solver/mesh_motion.py; the code is separate).  The initial positions, faces, ``dt``, Π₀ and
+What it reuses from ``solver``: nothing per step (the formulas follow solver/physics/terms.py,
+solver/mesh/geometry.py, solver/physics/tension.py, solver/physics/dissipation.py, solver/stepping/semi_implicit.py and
+solver/stepping/mesh_motion.py; the code is separate).  The initial positions, faces, ``dt``, Π₀ and
 V_ref are taken from a :class:`~solver.Simulation` by :meth:`ReferenceStep.from_simulation` (so
 both start from the same state); edges and their opposite vertices are rebuilt here from the
 faces.  It does no blow-up checks and no remeshing (the solver's step does the checks; their
@@ -376,7 +376,7 @@ class ReferenceStep:
         return nv / np.sqrt(_rows_dot(nv, nv))[:, None]
 
     def semi_implicit_velocity(self, x, v, g, dt):
-        """v + n δa with (d + Δt S') (a_e + δa) = d a_e (solver/semi_implicit.py), (N, 3).
+        """v + n δa with (d + Δt S') (a_e + δa) = d a_e (solver/stepping/semi_implicit.py), (N, 3).
 
         S' = Πᵀ S Π, S = Γ_s L̂ + κ L̂ D⁻¹ L̂, L̂ = S̃_L − diag(ρ): the normal-projected cotangent
         Laplacian S̃_L,ij = L_ij n_i·n_j with its row sums ρ_i = n_i·(L n)_i removed (L̂ 1 = 0).

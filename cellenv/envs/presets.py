@@ -11,7 +11,7 @@ Both start from ``solver.preset("migration")`` (R = 10, Γ₀ = 1, κ = 1, ξ = 
 motion); the tension pattern comes from the actions, so the scene's own Γ₁ is set to 0.  The
 stability estimate is taken once per env, on the initial sphere with a uniform tension at the
 codec's upper bound Γ₀ + ΔΓ (the stiffest tension an action can produce).  0.8 is the largest
-safety factor the solver recommends (solver/integrate.py); the fast preset runs 5,000 solver
+safety factor the solver recommends (solver/stepping/integrate.py); the fast preset runs 5,000 solver
 steps (260 τ) under random actions of every codec without a failure (tests/test_env.py), while
 1.0 × the estimate fails within a few hundred steps for the harmonics and patches codecs.  Each
 action lasts ``action_period`` = 0.2 τ of simulated time by default, in both presets.
