@@ -66,15 +66,19 @@ def _commands(page: Path):
                 part = part.strip()
                 if part.startswith(_RUNNABLE):
                     out.append(part)
-    prose = re.sub(r"```.*?```", "", text, flags=re.S)
-    for span in re.findall(r"`([^`\n]+)`", prose):
-        span = span.strip()
-        if span.startswith(_RUNNABLE) and len(span.split()) >= 3 and not _PLACEHOLDER.search(span):
-            out.append(span)
     return out
 
 
+def _inline_commands(page: Path):
+    """Inline code spans that name a command with options (`cellenv replay --verify`): a mention
+    in prose, not always a whole command line, so only its subcommand and options are checked."""
+    prose = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
+    spans = (s.strip() for s in re.findall(r"`([^`\n]+)`", prose))
+    return [s for s in spans if s.startswith(_RUNNABLE) and len(s.split()) >= 2]
+
+
 COMMANDS = sorted({c for page in PAGES for c in _commands(page)})
+INLINE = sorted({c for page in PAGES for c in _inline_commands(page)} - set(COMMANDS))
 README_COMMANDS = _commands(README)
 
 
@@ -123,3 +127,37 @@ def test_readme_command_is_valid(command):
     words = [name, name] + rest
     for flag in (w.split("=")[0] for w in words[2:] if w.startswith("--")):
         assert flag in help_text, f"{command}: {flag} is not an option of {name}"
+
+
+def _subparser(parser, names):
+    """The (sub)parser that `cellenv NAME [NAME ...]` reaches, and the words left after it."""
+    import argparse
+    words = list(names)
+    while words:
+        sub = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not sub or words[0] not in sub[0].choices:
+            break
+        parser = sub[0].choices[words.pop(0)]
+    return parser, words
+
+
+@pytest.mark.parametrize("command", INLINE)
+def test_inline_command_names_real_options(command):
+    """A command named in prose (`cellenv replay --verify`, `python examples/sweep.py --dask local`)
+    names a real subcommand or script and only options it has."""
+    import shlex
+    words = shlex.split(command.replace("...", ""))
+    flags = [f for w in words if w.startswith("--") for f in w.split("=")[0].split("/")]   # --set/--t-end
+    if words[0] == "cellenv":
+        parser, rest = _subparser(cli.build_parser(), words[1:])
+        assert parser.prog != "cellenv" or not rest or rest[0].startswith("-"), f"{command}: no such subcommand"
+        known = {o for a in parser._actions for o in a.option_strings}
+    elif words[1] == "-m":
+        import importlib.util
+        assert importlib.util.find_spec(words[2]) is not None, command
+        known = set(re.findall(r"--[\w-]+", _help_text("-m", words[2])))
+    else:
+        assert (ROOT / words[1]).is_file(), command
+        known = set(re.findall(r"--[\w-]+", _help_text(str(ROOT / words[1]))))
+    unknown = [f for f in flags if f not in known]
+    assert not unknown, f"{command}: {unknown} are not options"

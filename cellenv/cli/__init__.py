@@ -107,6 +107,8 @@ def cmd_run(args) -> int:
     import signal
 
     from cellenv.cli.run import run_scene
+    from cellenv.numba_cache import announce_if_cold
+    announce_if_cold()                       # one line on stderr if a kernel the run needs must compile
     try:
         summary = run_scene(args.scene, args.out, steps=args.steps, t_end=args.t_end,
                             overrides=args.set or [], every=args.every, progress=not args.quiet,
