@@ -251,6 +251,8 @@ class Scene:
         if self.gamma1 != 0:
             raise ValueError(f"Scene.gamma1 = {self.gamma1!r} is invalid with regulator = True: allowed is 0 "
                              f"(the regulator sets the tension pattern)")
+        from solver.physics.regulator import warn_if_ill_posed
+        warn_if_ill_posed(self)                         # friction only and Γ_a > ξD: IllPosedWarning
 
     def _check_combinations(self):
         if self.xi == 0 and not self.has_viscosity:
