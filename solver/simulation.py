@@ -590,7 +590,14 @@ class Simulation:
             observer: Callable[["Simulation"], None] | None = None, every: int = 1,
             progress: bool = False) -> None:
         """Step until ``time >= t_end`` (or for ``steps`` steps), calling ``observer(sim)`` every
-        ``every`` steps (and once at the start).  ``progress`` shows a tqdm bar."""
+        ``every`` steps (and once at the start).  ``progress`` shows a tqdm bar.
+
+        With a fixed ``dt`` (``dt_control="fixed"``) the run takes whole steps of ``dt``:
+        ``ceil((t_end - time) / dt)`` of them, so it stops at the first step time at or past ``t_end``,
+        less than one ``dt`` beyond it (``t_end = 5`` with dt = 0.0343 stops at 5.0206); every step
+        keeps the same ``dt``, which keeps runs and resumed runs bitwise reproducible.  With an adaptive
+        ``dt`` (``dt_control="displacement"`` or ``"error"``) the last step is shortened and the run
+        lands on ``t_end`` exactly.  ``sim.time`` tells where it stopped."""
         if (t_end is None) == (steps is None):
             raise ValueError("give exactly one of t_end or steps")
         if steps is None and (self.scene.dt_control != "fixed"

@@ -46,6 +46,7 @@ def test_each_remesh_pass_transfers_the_total_amount():
         assert abs(sim.regulator_amount - m0) <= 1e-14 * m0 * 10
 
 
+@pytest.mark.filterwarnings("ignore::solver.IllPosedWarning")   # D = 0 on purpose: exact transport, short run
 def test_lagrangian_vertices_carry_amounts_exactly_without_diffusion():
     sim = Simulation(_above(regulator_diffusion=0.0, regulator_turnover=0.0, mesh_motion="lagrangian"))
     n0, c0 = sim._regulator.n.copy(), sim.regulator

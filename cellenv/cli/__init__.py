@@ -1,4 +1,4 @@
-"""The cellenv command line: run, replay, validate, bench, info.
+"""The cellenv command line: run, replay, export, validate, bench, info.
 
   cellenv run SCENE --out DIR    run a preset and record it to DIR/run.rrd and DIR/run.mcap
   cellenv replay FILE            summarize a recording (--to-rerun OUT.rrd, --verify, --recover)
@@ -14,6 +14,53 @@ import argparse
 import json
 import os
 import sys
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose unknown options are reported by the subcommand they were given to
+    (``cellenv run --tend 5`` prints ``cellenv run``'s usage and the nearest option, ``--t-end``), not
+    by the top-level parser, whose usage would not help."""
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            target = self._subcommand_parser(ns)
+            message = f"unrecognized arguments: {' '.join(extras)}"
+            hints = []
+            import difflib
+            options = [o for a in target._actions for o in a.option_strings if o.startswith("--")]
+            for word in extras:
+                if word.startswith("-"):
+                    near = difflib.get_close_matches(word.split("=")[0], options, n=1, cutoff=0.6)
+                    if near:
+                        hints.append(f"{word.split('=')[0]} → did you mean {near[0]}?")
+            target.error(message + ("; " + "; ".join(hints) if hints else "")
+                         + f" (see `{target.prog} --help`)")
+        return ns
+
+    def _subcommand_parser(self, ns) -> argparse.ArgumentParser:
+        """The deepest subcommand parser the namespace reached (``cellenv bench step``)."""
+        parser = self
+        while True:
+            subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+            if not subs:
+                return parser
+            chosen = getattr(ns, subs[0].dest, None)
+            if chosen is None or chosen not in subs[0].choices:
+                return parser
+            parser = subs[0].choices[chosen]
+
+
+def _positive_steps(text: str) -> int:
+    """``--steps``: an integer >= 1 (a run of zero steps would record nothing and call itself finished)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: allowed is an integer >= 1") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} is invalid: allowed is an integer >= 1 (leave --steps out to run "
+                                         f"the preset's own duration)")
+    return n
 
 
 def _limit_threads():
@@ -218,14 +265,30 @@ def _preset_help() -> str:
     return "preset name (default: migration): " + ", ".join(PRESETS)
 
 
+def _steps_help() -> str:
+    from solver.scene import PRESETS
+    durations = ", ".join(f"{name} {sc.duration:g} τ" for name, sc in PRESETS.items())
+    return (f"number of steps, an integer >= 1 (default: the preset's own simulated time: {durations}; "
+            f"a resumed run goes on to that time)")
+
+
+def _bench_without_benchmark(parser):
+    def run(args) -> int:
+        parser.print_usage(sys.stderr)
+        print(f"{parser.prog}: choose a benchmark: `cellenv bench step` (ms per solver step beside a numpy "
+              f"reference) or `cellenv bench tradeoff` (error against wall time); `cellenv bench step --help` "
+              f"lists its options", file=sys.stderr)
+        return 2
+    return run
+
+
 def _format_warning(message, category, filename, lineno, line=None):
     # the command line has no user code to point at: the warning alone, not a line inside cellenv
     return f"cellenv: {category.__name__}: {message}\n"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cellenv", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(prog="cellenv", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -247,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--checkpoint-every", type=int, default=20, metavar="K",
                    help="write DIR/checkpoint.npz every K recorded frames (default 20; 0: only at the end); "
                         "also on SIGINT/SIGTERM")
-    r.add_argument("--steps", type=int, help="number of steps (default: 250 τ of simulated time)")
+    r.add_argument("--steps", type=_positive_steps, help=_steps_help())
     r.add_argument("--t-end", type=float, help="simulated time to reach (not with --steps)")
     r.add_argument("--every", type=int, default=10, help="record every N steps (default 10)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scene parameter")
@@ -276,8 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print the result as JSON")
     rp.set_defaults(func=cmd_replay)
 
-    b = sub.add_parser("bench", help="benchmarks")
-    bsub = b.add_subparsers(dest="bench", required=True)
+    b = sub.add_parser("bench", help="benchmarks: step (ms per solver step), tradeoff (error against wall time)")
+    b.set_defaults(func=_bench_without_benchmark(b))
+    bsub = b.add_subparsers(dest="bench", metavar="{step,tradeoff}")
     bs = bsub.add_parser("step", help="ms per step at 642 / 2562 / 10242 / 40962 vertices beside a numpy/scipy "
                                       "reference step of the same physics")
     bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5, 6],
