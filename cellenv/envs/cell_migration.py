@@ -163,9 +163,9 @@ class CellMigrationEnv(gym.Env):
     261) on average; a zero action never moves the cell (0/20).
 
     **Presets** (:mod:`cellenv.envs.presets`) — ``"fast"`` (642 vertices, no viscosity, dt = 0.8×
-    the stability estimate = 0.052 τ, 4 substeps; ≈ 1,150 env steps/s on one core, `python examples/bench_env.py`) for RL;
+    the stability estimate = 0.052 τ, 4 substeps; its env steps/s: docs/performance.md §5) for RL;
     ``"accurate"`` (2562 vertices, η_s = ζ_s = 1, the semi-implicit stepper at dt = 0.2 τ ≈ 37× the
-    explicit estimate, 1 substep; ≈ 100 env steps/s, migration speed −0.18 % from the closed form as
+    explicit estimate, 1 substep; migration speed −0.18 % from the closed form as
     with explicit steps; shape relaxation damped by ≈ −σΔt, −1.7 % for l = 2) for analysis.  Each action lasts ``action_period`` = 0.2 τ
     (substeps = ceil(action_period/dt)) unless ``substeps`` is given.
 

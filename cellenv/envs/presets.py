@@ -19,15 +19,16 @@ action lasts ``action_period`` = 0.2 τ of simulated time by default, in both pr
 ``accurate`` uses the semi-implicit stepper (solver/stepping/semi_implicit.py) with
 ``semi_steps_per_action`` steps per action (dt = action_period / that; ``dt_safety`` or a
 ``stepper="explicit"`` scene override falls back to 0.5 × the estimate).  It leaves migration
-unbiased: the speed error stays the spatial −0.18 % of 2562 vertices (tests/test_env.py), at
-≈ 20× the env steps/s of 74 explicit substeps; shape relaxation is damped by ≈ −σΔt.  Its
-stabilizer CG is preconditioned by a lagged sparse factor (solver/stepping/semi_implicit.py).
+unbiased: the speed error stays the spatial −0.18 % of 2562 vertices (tests/test_env.py), at a
+fraction of the cost of the explicit substeps it replaces (env steps/s: docs/performance.md §5);
+shape relaxation is damped by ≈ −σΔt.  Its stabilizer CG is preconditioned by a lagged sparse
+factor (solver/stepping/semi_implicit.py).
 
 ``fast`` stays explicit: one semi-implicit step of 0.2 τ (≈ 3× the estimate at 642 vertices) per
-action instead of the 4 explicit substeps measured no faster (0.97× the env steps/s, same process:
-every action changes the tension pattern and Γ_s, so the stabilizer's CG still takes 3–6 iterations
-with the lagged factor, and at 642 vertices the stabilizer costs about as much as the three explicit
-steps it saves), and it would damp the shape dynamics the ShapeControl env rewards (≈ −σΔt).
+action instead of the 4 explicit substeps is no faster (docs/performance.md §5: every action changes
+the tension pattern and Γ_s, so the stabilizer's CG still iterates, and at 642 vertices the
+stabilizer costs about as much as the explicit steps it saves), and it would damp the shape dynamics
+the ShapeControl env rewards (≈ −σΔt).
 """
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ on a closed mesh.  On a flat mesh every normal velocity field is also in the nul
 Choice of solver
 ----------------
 The geometry, hence ``K`` and ``M``, changes every time step, so a sparse factorization would
-have to be redone every step (about 100 ms at 2562 vertices with scipy ``splu``) or lagged
+have to be redone every step (far dearer than a warm-started CG: docs/performance.md §7) or lagged
 (used as a preconditioner for a slightly different matrix).  The velocity changes little from
 step to step, so we use conjugate gradients warm-started from the previous step's velocity
 (the simulation passes the cubic extrapolation of the last four, :func:`extrapolate_velocity`),
@@ -32,46 +32,26 @@ the same 3×3 diagonal blocks of ``xi M + K`` (+ gauge terms):
 * ``"jacobi"``: block Jacobi (inverted diagonal blocks), two fused passes per iteration;
 * ``"ssor"``: symmetric block Gauss–Seidel ``(D+L) D⁻¹ (D+Lᵀ)`` with Eisenstat's
   trick, so an iteration costs one backward plus one forward sweep (about one matvec).  It
-  needs half the iterations of block Jacobi and is 1.4–1.5× faster in wall time for ``xi > 0``.
+  needs about half the iterations of block Jacobi and is the faster of the two for ``xi > 0``.
 * ``"mg"``: a geometric multigrid V-cycle on the icosphere subdivision hierarchy
   (:mod:`solver.physics.multigrid`: Galerkin coarse operators rebuilt every solve, block
   Gauss–Seidel smoothing, dense Cholesky on 42 vertices).  Its iteration count does not grow
-  with N (cold: 10 at 2562–40962 vertices for ``xi = 0.5``, against 32–107 for ssor), but one
-  iteration costs about 4 ssor iterations, so ``"auto"`` (default) uses it only from
+  with N, but one iteration costs several ssor iterations, so ``"auto"`` (default) uses it only from
   ``MG_MIN_VERTICES`` on (``MG_MIN_VERTICES_XI0`` for ``xi = 0``), on icosphere topologies;
   remeshed meshes and periodic patches keep ssor.
 
-Measured on the 2-core Xeon dev box, single thread, icosphere radius 10, ``xi = 0.5``,
-``eta_s = zeta_s = 1``, rtol 1e-10, b = A_i × (random quadratic polynomial of x/R), 40 steps in
-which the positions are scaled radially by ``1 + 1e-4·N(0,1)`` per vertex and each solve is
-warm-started from the previous velocity (medians; ``assemble`` = :meth:`ViscousOperator.assemble`
-from ready corners; ``mesh.corner_positions`` costs another 0.04 / 0.14 / 0.6 ms, which
-:meth:`ViscousOperator.assemble_from_vertices` avoids):
+Cost (figures, with the commands that measure them: docs/performance.md §7): assembly and one
+CG iteration are O(N); the iteration count grows like ``ell_h / h`` (``ell_h = sqrt(eta_s/xi)``, the
+hydrodynamic length) for the single-level preconditioners, which cannot remove the
+``O((ell_h/h)²)`` conditioning, and stays flat for the multigrid.  A warm start from the previous
+velocities leaves a residual set by how much the geometry moved in one step.
 
-    =====  ========  ======================  ======================  ===========
-    N      assemble  ssor solve (iters)      jacobi solve (iters)    splu
-    =====  ========  ======================  ======================  ===========
-    642    0.08 ms   0.31 ms (12; cold 17)   0.48 ms (24; cold 35)   15 ms
-    2562   0.32 ms   2.5 ms (23; cold 33)    3.8 ms (49; cold 71)    97 ms
-    10242  1.8 ms    27 ms (48; cold 66)     37 ms (108; cold 146)   800 ms
-    =====  ========  ======================  ======================  ===========
-
-So assemble + solve at 2562 vertices is about 2.8 ms (ssor) / 4.1 ms (jacobi), above the 2 ms
-goal: this vertex-wise radial noise leaves a warm-start residual of about 1e-2·||b||, and the
-iteration count grows like ``ell_h / h`` (``ell_h = sqrt(eta_s/xi)``, hydrodynamic length) as
-block preconditioners cannot remove the ``O((ell_h/h)²)`` conditioning.  With rtol 1e-8 the
-ssor solve takes 1.9 ms (16 iterations).  A smooth perturbation instead of per-vertex noise
-saves only a few iterations.
-
-``xi = 0`` (gauge-fixed, below) is much worse conditioned: cold solves on the unperturbed
-sphere took 130 (ssor) / 177 (jacobi) iterations, about 18 ms, at 2562 vertices and 265 / 372
-iterations, about 0.2 s, at 10242.  Beware that ``K`` itself becomes nearly singular beyond the
-rigid modes when vertex stars are nearly flat (normal motion of a flat star does not stretch
-any edge to first order): radial noise comparable to the vertex sagitta ``h²/2R`` drives the
-7th eigenvalue of ``K`` down to 1e-12 of the largest (642 vertices, 1 % noise).  In the benchmark
-above run at ``xi = 0`` with 10242 vertices the velocity then grew about 10× per step and CG
-stalled after 3 steps (reported as ``converged=False``).  That is a property of the model at
-``xi = 0``, not of the solver.
+``xi = 0`` (gauge-fixed, below) is much worse conditioned.  Beware that ``K`` itself becomes nearly
+singular beyond the rigid modes when vertex stars are nearly flat (normal motion of a flat star does
+not stretch any edge to first order): radial noise comparable to the vertex sagitta ``h²/2R`` drives
+the 7th eigenvalue of ``K`` down to 1e-12 of the largest (642 vertices, 1 % noise), and CG then
+stalls (reported as ``converged=False``).  That is a property of the model at ``xi = 0``, not of the
+solver.
 
 Gauge for ``xi = 0``
 --------------------
@@ -91,13 +71,9 @@ after convergence, the solution is M-projected onto the gauge exactly.
 
 Precision
 ---------
-Everything is float64.  Float32 copies of the preconditioner data were measured and not kept: a
-block matvec with float32 blocks took 0.287 against 0.274 ms at 10242 vertices (the 5 MB matrix sits
-in L3 and the kernel is bound by arithmetic and latency, not traffic) and 1.18 against 1.47 ms at
-40962; the SSOR iteration cannot use them at all, because with Eisenstat's trick the sweeps' blocks
-*are* the CG operator (float32 blocks would change the matrix being solved, not the
-preconditioner), and for the multigrid the smoother-only saving at 40962 (at most ~20 % of the
-smoother time, minus a float32 copy of the fine matrix every solve) came to an estimated 4 %.
+Everything is float64.  Float32 copies of the preconditioner data do not pay (docs/performance.md §7):
+the block matvec is bound by arithmetic and latency, not memory traffic, and with Eisenstat's trick the
+SSOR sweeps' blocks *are* the CG operator, so float32 blocks would change the system being solved.
 
 Units: lengths L, ``eta_s, zeta_s`` in force·time/length (2D viscosities), ``xi`` in
 force·time/length³, areas L², ``b`` in force, ``v`` in L/time, ``K`` in force·time/length.
@@ -117,25 +93,21 @@ _FM = {"nsz", "arcp", "contract", "reassoc"}
 
 #: vertex orderings of the block matrix (ViscousOperator(ordering=...)); "auto" picks by size
 ORDERINGS = ("auto", "natural", "rcm")
-#: "auto" reorders by reverse Cuthill–McKee from this many vertices on: the 10242-vertex matrix
-#: (5 MB of blocks) no longer fits the cache in icosphere order; RCM halved the assembly and cut the
-#: step ×1.35 there, while at 2562 the gain was within noise (module docstring)
+#: "auto" reorders by reverse Cuthill–McKee from this many vertices on, where the block matrix no longer
+#: fits the cache in icosphere order (the measurements behind the threshold: docs/performance.md §7)
 RCM_MIN_VERTICES = 5000
 #: VelocitySolver preconditioners ("auto" picks "mg" or "ssor")
 PRECONDITIONERS = ("auto", "mg", "ssor", "jacobi")
-#: "auto" uses the icosphere multigrid from this many vertices on (README, Performance: at 10242 it
-#: was within a few % of block SSOR in the simulation step, at 40962 1.6-1.7× faster) ...
+#: "auto" uses the icosphere multigrid from this many vertices on (where it overtakes block SSOR in the
+#: simulation step; docs/performance.md §7) ...
 MG_MIN_VERTICES = 20000
-#: ... and, for xi = 0 with the rigid gauge (CG with ssor takes 100-800 iterations there), from
-#: this many on (1.7× at 2562, 2.4× at 10242 in the interleaved benchmark)
+#: ... and, for xi = 0 with the rigid gauge (far worse conditioned for ssor), from this many on
 MG_MIN_VERTICES_XI0 = 2000
 
 #: warm start of the velocity solve in a fixed-dt run: polynomial extrapolation in time of this many
-#: previous velocities (Simulation keeps them; checkpoints save them).  Viscous migration scene
-#: (rtol 1e-10, block-SSOR CG), mean iterations per step with k = 2 / 3 / 4 / 5 / 6 velocities:
-#: 7.5 / 4.1 / 3.6 / 4.5 / 5.8 over steps 50-200 at 2562 vertices, 13.9 / 7.1 / 6.6 / 7.8 (k <= 5)
-#: over steps 30-120 at 10242.  Higher orders lose because they amplify the solve error of the
-#: previous velocities (rtol); in the first ~5 steps of a run the linear one is the best.
+#: previous velocities (Simulation keeps them; checkpoints save them).  Higher orders amplify the solve
+#: error of the previous velocities (rtol), so beyond 4 the iteration count rises again (the counts per
+#: order: docs/performance.md §7).
 WARM_START_ORDER = 4
 
 __all__ = ["ViscousOperator", "VelocitySolver", "SolveResult", "CGConvergenceError",
