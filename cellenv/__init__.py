@@ -1,7 +1,7 @@
 """cellenv: simulate, steer and record a migrating cell's fluid membrane.
 
 The numerics live in the ``solver`` package; ``cellenv`` adds the command line (``cellenv run``,
-``cellenv validate``, ``cellenv bench``), the Gymnasium environment ``cellenv/CellMigration-v0``
+``cellenv validate``, ``cellenv bench``), four Gymnasium environments (``cellenv/CellMigration-v0`` and three harder tasks)
 (registered on import; see :mod:`cellenv.envs`) and the trajectory recorders (:mod:`cellenv.recording`).
 
 Importing cellenv leaves numba's configuration alone: its kernels are serial, so
