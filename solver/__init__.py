@@ -10,7 +10,7 @@ Quick start::
     sim.run(t_end=5.0)
     sim.vertices, sim.faces, sim.velocities, sim.diagnostics()
 """
-from solver.errors import (EnergyIncreaseError, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
+from solver.errors import (EnergyIncreaseError, IllPosedWarning, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
                      OscillationError, RegulatorError, SolverError, VolumeCollapseError)
 from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from solver.stepping.integrate import StabilityWarning
@@ -18,7 +18,6 @@ from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic
 from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
-from solver.physics.regulator import IllPosedWarning
 
 __version__ = "0.2.0"
 

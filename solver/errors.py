@@ -84,3 +84,9 @@ class RegulatorError(SolverError):
     """The regulator concentration became negative or non-finite (solver/physics/regulator.py)."""
 
     reason = "regulator"
+
+
+class IllPosedWarning(UserWarning):
+    """The scene's model has no continuum limit (short wavelengths grow without bound), so its result
+    depends on the mesh: the regulator with friction only and Γ_a > ξD (docs/theory/regulator.md §2).
+    Silence it with ``warnings.filterwarnings("ignore", category=solver.IllPosedWarning)``."""

@@ -73,6 +73,35 @@ import numbers
 import numpy as np
 from dataclasses import dataclass, field, fields
 
+
+def regulator_ill_posedness(gain: float, xi: float, diffusion: float, eta_s: float, zeta_s: float) -> str | None:
+    """Why the regulator model with these parameters is ill posed, or None when it is well posed.
+
+    With friction only (``eta_s == zeta_s == 0``, ``xi > 0``) the short wavelengths of c grow at
+    σ_l ≈ l(l+1)(Γ_a/ξ − D)/R², so the model is well posed only for Γ_a ≤ ξD; membrane viscosity bounds
+    the short-wavelength mobility and removes the limit."""
+    if eta_s > 0 or zeta_s > 0 or xi <= 0 or not gain > xi * diffusion:
+        return None
+    return (f"regulator_gain Γ_a = {gain:g} exceeds xi × regulator_diffusion = {xi:g} × {diffusion:g} = "
+            f"{xi * diffusion:g} with friction only (eta_s = zeta_s = 0): the short wavelengths of the "
+            f"regulator are anti-diffusive (growth ≈ l(l+1)(Γ_a/ξ − D)/R²), so the model is ill posed and "
+            f"the result depends on the mesh (docs/theory/regulator.md §2). Well posed: Γ_a ≤ ξD, or "
+            f"membrane viscosity eta_s > 0 or zeta_s > 0")
+
+
+def _caller_stacklevel() -> int:
+    """The stacklevel of the first frame outside the solver package and the dataclass machinery (the
+    generated ``__init__``, ``dataclasses.replace``): the user's line."""
+    import os
+    import sys
+    package = os.path.dirname(os.path.abspath(__file__))          # solver/
+    frame, level = sys._getframe(1), 1
+    while frame is not None and (os.path.abspath(frame.f_code.co_filename).startswith(package + os.sep)
+                                 or os.path.basename(frame.f_code.co_filename) == "dataclasses.py"
+                                 or (frame.f_code.co_filename == "<string>" and frame.f_code.co_name == "__init__")):
+        frame, level = frame.f_back, level + 1
+    return level
+
 GEOMETRIES = ("sphere", "periodic_patch")
 FLOWS = ("none", "uniform", "shear")
 MESH_MOTIONS = ("lagrangian", "ale")
@@ -251,8 +280,12 @@ class Scene:
         if self.gamma1 != 0:
             raise ValueError(f"Scene.gamma1 = {self.gamma1!r} is invalid with regulator = True: allowed is 0 "
                              f"(the regulator sets the tension pattern)")
-        from solver.physics.regulator import warn_if_ill_posed
-        warn_if_ill_posed(self)                         # friction only and Γ_a > ξD: IllPosedWarning
+        why = regulator_ill_posedness(self.regulator_gain, self.xi, self.regulator_diffusion, self.eta_s,
+                                      self.zeta_s)
+        if why is not None:                             # friction only and Γ_a > ξD
+            import warnings
+            from solver.errors import IllPosedWarning
+            warnings.warn(f"Scene: {why}", IllPosedWarning, stacklevel=_caller_stacklevel())
 
     def _check_combinations(self):
         if self.xi == 0 and not self.has_viscosity:
@@ -425,3 +458,4 @@ def preset(name: str, **overrides) -> Scene:
     if name not in PRESETS:
         raise ValueError(f"unknown scene preset {name!r}: allowed are {', '.join(PRESETS)}")
     return PRESETS[name].replace(**overrides) if overrides else PRESETS[name]
+

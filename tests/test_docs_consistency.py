@@ -62,3 +62,12 @@ def test_readme_links_resolve_to_files():
         if "://" in target:
             continue
         assert (ROOT / target).exists(), f"README links to {target}, which does not exist"
+
+
+def test_the_version_is_one_and_has_a_changelog_entry():
+    import tomllib
+
+    import solver
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert version == solver.__version__ == cellenv.__version__
+    assert re.search(rf"^## {re.escape(version)}\b", (ROOT / "CHANGELOG.md").read_text(), flags=re.M)

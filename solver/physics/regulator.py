@@ -29,59 +29,15 @@ Well-posedness (docs/theory/regulator.md §2): with friction only (η_s = ζ_s =
 tension gradients drive carries c up its own gradient with a strength Γ_a/ξ, an anti-diffusion that
 beats D at every short wavelength once Γ_a > ξD.  Such a model has no continuum limit: mesh-scale
 noise grows and the result depends on the mesh.  A scene in that regime warns with
-:class:`IllPosedWarning` when it is constructed (:func:`warn_if_ill_posed`).
+:class:`solver.IllPosedWarning` when it is constructed (``Scene`` validation,
+:func:`solver.scene.regulator_ill_posedness`).
 """
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 from numba import njit
-
-
-class IllPosedWarning(UserWarning):
-    """The scene's model has no continuum limit (short wavelengths grow without bound), so its result
-    depends on the mesh.  Silence it with ``warnings.filterwarnings("ignore", category=solver.IllPosedWarning)``."""
-
-
-def ill_posedness(gain: float, xi: float, diffusion: float, eta_s: float, zeta_s: float) -> str | None:
-    """Why the regulator model with these parameters is ill posed, or None when it is well posed.
-
-    With friction only (``eta_s == zeta_s == 0``, ``xi > 0``) the short wavelengths of c grow at
-    σ_l ≈ l(l+1)(Γ_a/ξ − D)/R², so the model is well posed only for Γ_a ≤ ξD; membrane viscosity bounds
-    the short-wavelength mobility and removes the limit."""
-    if eta_s > 0 or zeta_s > 0 or xi <= 0 or not gain > xi * diffusion:
-        return None
-    return (f"regulator_gain Γ_a = {gain:g} exceeds xi × regulator_diffusion = {xi:g} × {diffusion:g} = "
-            f"{xi * diffusion:g} with friction only (eta_s = zeta_s = 0): the short wavelengths of the "
-            f"regulator are anti-diffusive (growth ≈ l(l+1)(Γ_a/ξ − D)/R²), so the model is ill posed and "
-            f"the result depends on the mesh (docs/theory/regulator.md §2). Well posed: Γ_a ≤ ξD, or "
-            f"membrane viscosity eta_s > 0 or zeta_s > 0")
-
-
-def _caller_stacklevel() -> int:
-    """The stacklevel of the first frame outside the solver package and the dataclass machinery (the
-    generated ``__init__``, ``dataclasses.replace``): the user's line."""
-    import os
-    import sys
-    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    frame, level = sys._getframe(1), 1
-    while frame is not None and (os.path.abspath(frame.f_code.co_filename).startswith(package + os.sep)
-                                 or os.path.basename(frame.f_code.co_filename) == "dataclasses.py"
-                                 or (frame.f_code.co_filename == "<string>" and frame.f_code.co_name == "__init__")):
-        frame, level = frame.f_back, level + 1
-    return level
-
-
-def warn_if_ill_posed(scene) -> str | None:
-    """Warn (:class:`IllPosedWarning`) if a scene with the regulator is ill posed; returns the reason."""
-    if not getattr(scene, "regulator", False):
-        return None
-    why = ill_posedness(scene.regulator_gain, scene.xi, scene.regulator_diffusion, scene.eta_s, scene.zeta_s)
-    if why is not None:
-        warnings.warn(f"Scene: {why}", IllPosedWarning, stacklevel=_caller_stacklevel())
-    return why
 
 
 @njit(cache=True, inline="always")
