@@ -27,7 +27,7 @@ def test_the_check_guide_lists_every_validation_case():
 
 
 def test_every_preset_list_names_every_preset():
-    for page in (README, DOCS / "guide" / "simulate.md"):
+    for page in (README, DOCS / "guide" / "simulate.md", DOCS / "theory" / "model.md"):
         text = page.read_text()
         missing = [n for n in PRESETS if f"`{n}`" not in text]
         assert not missing, f"{page.relative_to(ROOT)} leaves out the presets {missing}"
