@@ -37,6 +37,7 @@ def test_no_example_defaults_to_writing_into_docs(script):
 @pytest.mark.parametrize("script, args, produced", [
     ("self_polarization.py", ["--t-end", "5", "--size", "32"], "runs/self-polarization/self-polarization.png"),
     ("record_run.py", ["--t-end", "1", "--level", "1"], "runs/example/run.mcap"),
+    ("readme_figure.py", [], "runs/figure/cell-migration.png"),         # the README picture's script
 ])
 def test_an_example_run_from_another_directory_leaves_the_checkout_clean(script, args, produced, tmp_path):
     before = _status()
