@@ -58,7 +58,7 @@ def _env_row(res, dt, max_steps=50):
     import cellenv  # noqa: F401  (registers the env)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")           # the StabilityWarning is the point of the row
-        env = gym.make("cellenv/CellMigration-v0", dt=dt)
+        env = gym.make("cellenv/CellMigration-v0", dt=dt, info_arrays=True)
         res.run = (f"gymnasium.make('cellenv/CellMigration-v0', dt={dt:g}) (= {dt / env.unwrapped.dt_stability:.0f} × "
                    f"its stability estimate), action p = (1, 0, 0), ≤ {max_steps} actions")
         obs, info = env.reset(seed=0)

@@ -61,11 +61,11 @@ def run_case(pattern: str, amplitude: float, mesh: str, t_end: float, every: flo
 
     if MESHES[mesh] is None:
         env = gym.make("cellenv/ShapeControl-v0", codec_options={"degree": DEGREE}, initial_perturbation=0.0,
-                       max_delta=max_delta, dt_safety=0.8, max_episode_steps=10**9)
+                       max_delta=max_delta, dt_safety=0.8, max_episode_steps=10**9, info_arrays=True)
     else:
         env = gym.make("cellenv/CellMigration-v0", codec="harmonics", codec_options={"degree": DEGREE},
                        initial_perturbation=0.0, scene=dict(MESHES[mesh]), max_delta=max_delta,
-                       max_episode_steps=10**9)
+                       max_episode_steps=10**9, info_arrays=True)
     obs, info = env.reset(seed=0)
     action = pattern_action(pattern, amplitude)
     rows, failure, t0 = [], None, time.perf_counter()

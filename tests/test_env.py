@@ -100,8 +100,8 @@ def test_flat_observation_is_the_flattened_dict():
     assert np.array_equal(PolarityController()(oa), PolarityController()(ob))
 
 
-def test_info_carries_the_full_mesh():
-    env = gym.make(ENV_ID)
+def test_info_carries_the_full_mesh_on_request():
+    env = gym.make(ENV_ID, info_arrays=True)
     obs, info = env.reset(seed=0)
     n = env.unwrapped.sim.mesh.n_vertices
     for step in range(2):
@@ -124,8 +124,8 @@ def test_info_carries_the_full_mesh():
 
 
 def test_info_velocities_are_the_last_substeps_and_exact_on_request():
-    fast = CellMigrationEnv()
-    exact = CellMigrationEnv(exact_velocities=True)
+    fast = CellMigrationEnv(info_arrays=True)
+    exact = CellMigrationEnv(exact_velocities=True, info_arrays=True)
     fast.reset(seed=2)
     exact.reset(seed=2)
     a = np.array([0.0, 1.0, 0.0])
@@ -170,7 +170,7 @@ def test_invalid_actions_raise_through_the_wrappers():
 
 @pytest.mark.parametrize("codec,opts", CODECS)
 def test_tension_in_info_respects_the_bound(codec, opts):
-    env = CellMigrationEnv(codec=codec, codec_options=opts, max_delta=0.45)
+    env = CellMigrationEnv(codec=codec, codec_options=opts, max_delta=0.45, info_arrays=True)
     env.reset(seed=0)
     lo, hi = 1.0 - 0.45, 1.0 + 0.45
     for _ in range(5):
@@ -538,7 +538,7 @@ def test_accurate_preset_migrates_at_the_viscous_closed_form_speed():
     assert s.level == 4 and s.eta_s == 1.0 and s.zeta_s == 1.0 and s.stepper == "semi-implicit"
     assert s.dt == pytest.approx(0.2) and env.substeps == 1 and s.dt > 30 * env.dt_stability
     obs, info = env.reset(seed=0)
-    assert info["vertices"].shape == (2562, 3) and obs["shape"].shape == (162,)
+    assert env.sim.mesh.n_vertices == 2562 and obs["shape"].shape == (162,)
     up = np.array([0.0, 0.0, 1.0], np.float32)
     for _ in range(15):                                             # 3 τ start-up transient
         *_, mid = env.step(up)

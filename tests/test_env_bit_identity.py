@@ -72,11 +72,10 @@ def run_case(env_id: str, kwargs: dict, steps: int, info_keys=None, arrays: bool
 
     import cellenv  # noqa: F401  (registers the envs)
 
-    env_cls = gym.spec(env_id).entry_point
-    mod, _, name = env_cls.partition(":")
-    cls = getattr(__import__(mod, fromlist=[name]), name)
+    from cellenv.envs.cell_migration import CellMigrationEnv
+
     kw = dict(kwargs)
-    if arrays and "info_arrays" in inspect.signature(cls.__init__).parameters:
+    if arrays and "info_arrays" in inspect.signature(CellMigrationEnv.__init__).parameters:
         kw["info_arrays"] = True
     env = gym.make(env_id, **kw)
     rng = np.random.default_rng(11)

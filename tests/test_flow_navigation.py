@@ -295,7 +295,7 @@ def test_accurate_preset_advects_and_migrates_at_the_viscous_closed_form():
 def test_reset_info_velocities_include_the_flow():
     """Without viscosity v = F/(ξA) + u_e: the reset velocities with and without a flow differ by U₀
     on every vertex (the sphere's own radial relaxation is the same in both)."""
-    env = _make(initial_perturbation=0.0)
+    env = _make(initial_perturbation=0.0, info_arrays=True)
     _, still = env.reset(seed=0, options={"flow": [0.0, 0.0, 0.0]})
     _, info = env.reset(seed=0, options={"flow": [0.0, 0.1, 0.0]})
     np.testing.assert_allclose(info["velocities"] - still["velocities"],

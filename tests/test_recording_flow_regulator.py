@@ -252,7 +252,7 @@ def test_selfpolarizing_overrides_the_hooks_not_step_or_reset_body():
 def test_selfpolarizing_reward_is_progress_minus_the_added_patterns_cost(tmp_path):
     """The hooks give SelfPolarizingCell's reward: progress/R − cost·mean((δΓ/ΔΓ)²)·Δt (δΓ the added
     pattern at the new vertices), and the success bonus on reaching the target."""
-    env = gym.make("cellenv/SelfPolarizingCell-v0", action_cost=0.5)
+    env = gym.make("cellenv/SelfPolarizingCell-v0", action_cost=0.5, info_arrays=True)
     base = env.unwrapped
     obs, info = env.reset(seed=1, options={"polarity": [1.0, 0.0, 0.0], "target": [1.4, 0.0, 0.0]})
     a = np.array([1.0, 0.0, 0.0], np.float32)

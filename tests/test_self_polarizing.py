@@ -77,7 +77,7 @@ def test_flat_and_partial_observations():
 
 
 def test_regulator_observation_samples_c_along_the_shape_directions():
-    env = _make()
+    env = _make(info_arrays=True)
     obs, info = env.reset(seed=5)
     u = env.unwrapped
     X = info["vertices"] - info["centroid"]
@@ -92,7 +92,7 @@ def test_regulator_observation_samples_c_along_the_shape_directions():
 def test_the_cell_polarizes_and_migrates_by_itself():
     """Zero action: the episode starts from the steady polarized profile along options['polarity']; the
     cell keeps it and migrates along it at the regulator's steady speed (≈ 0.18 l/τ, Γ_a = 1.6 Γ_a*)."""
-    env = _make()
+    env = _make(info_arrays=True)
     obs, info = env.reset(seed=0, options={"polarity": [0, 0, 2.0]})
     assert _angle(info["polarity"], [0, 0, 1]) < 2
     c0 = info["centroid"]
@@ -112,7 +112,7 @@ def test_the_cell_polarizes_and_migrates_by_itself():
 def test_the_nudge_turns_the_polarity_only_when_not_antiparallel():
     """A push against the polarity (an unstable equilibrium by symmetry) does not turn it; a push
     perpendicular to it turns it towards the push."""
-    env = _make(initial_perturbation=0.0)
+    env = _make(initial_perturbation=0.0, info_arrays=True)
     angles = {}
     for name, a in (("anti", [-1, 0, 0]), ("perp", [0, 1, 0])):
         obs, info = env.reset(seed=0, options={"polarity": [1, 0, 0]})

@@ -76,7 +76,7 @@ def test_observation_contents():
 def test_slack_poles_make_a_prolate_cell_and_the_mesh_is_remeshed():
     """−Y₂₀ (low tension at the poles) elongates the cell along z: q_20 > 0; the remesher changes
     the vertex count while the observation keeps its size."""
-    env = gym.make(ENV_ID, initial_perturbation=0.0)
+    env = gym.make(ENV_ID, initial_perturbation=0.0, info_arrays=True)
     obs, info = env.reset(seed=0)
     n0 = len(info["vertices"])
     a = np.zeros(15, dtype=np.float32)

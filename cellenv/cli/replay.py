@@ -211,6 +211,9 @@ def _verify_env(path, traj, source, compare, trusted=frozenset()) -> dict | None
         env = gym.make(env_id, **kwargs)
     except (TypeError, ValueError) as e:
         raise RecordingFormatError(path, f"source.env_kwargs are not valid for {env_id}: {e}") from None
+    request = getattr(env.unwrapped, "request_info_arrays", None)
+    if callable(request):               # cellenv envs put info["vertices"] only when asked
+        request(True)
     try:
         _, info = env.reset(seed=source.get("seed"), options=source.get("options"))
         compare(0, np.asarray(info["vertices"], dtype=float))

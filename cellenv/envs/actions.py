@@ -50,6 +50,12 @@ class InvalidActionError(ValueError):
     """An action has the wrong shape, is not made of real numbers (strings, complex) or contains NaN/inf."""
 
 
+def _short_repr(value, limit: int = 120) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a 400-digit int stays readable)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 5] + " ...)"
+
+
 def _real_option(name: str, value, allowed: str, ok) -> float:
     """A codec option that must be a real number (not a bool or string) with ``ok(value)``."""
     real = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
@@ -233,6 +239,10 @@ class ActionCodec:
             if kind not in "biufO":                   # strings, bytes, dates: not numbers
                 raise TypeError(f"dtype kind {kind!r}")
             a = np.asarray(action, dtype=np.float64)
+        except OverflowError:                        # a Python int beyond float64 (e.g. 10**400)
+            raise InvalidActionError(f"{self.name} action has an entry too large for float64 "
+                                     f"(|x| > 1.8e308): {_short_repr(action)} (allowed is a real array of shape "
+                                     f"({self.dim},); entries are clipped to [-1, 1])") from None
         except (TypeError, ValueError) as exc:
             raise InvalidActionError(f"{self.name} action must be a numeric array of shape ({self.dim},), "
                                      f"got {action!r}") from exc

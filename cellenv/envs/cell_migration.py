@@ -178,22 +178,27 @@ class CellMigrationEnv(gym.Env):
     ``target_radius``, ``initial_perturbation``, ``n_shape_directions``, ``observation_mode``,
     ``action_cost``,
     ``diagnostics_every`` (put ``info["diagnostics"]`` every k steps; 0 = only on reset, on
-    reaching the target and on a failure: it costs ≈ 0.4 ms; the env does not see the TimeLimit
-    wrapper's truncation, use ``env.unwrapped.diagnostics()`` there), ``exact_velocities``
-    (see info), ``render_mode`` (``"rgb_array"``),
+    reaching the target and on a failure; the env does not see the TimeLimit
+    wrapper's truncation, use ``env.unwrapped.diagnostics()`` there), ``info_arrays`` and
+    ``exact_velocities`` (see info), ``render_mode`` (``"rgb_array"``),
     ``render_size`` ((height, width), default (256, 256)).  Every keyword is checked up front: a
     bad one raises ``ValueError`` naming it, its value and what is allowed (numbers must be real
     numbers, not strings; integers must be integers, 2.5 or NaN is never truncated; flags must be
     bools; ``scene`` keys must be ``solver.Scene`` fields).  ``reset(options=...)`` takes only
     ``"target"`` (an (x, y, z) point).
 
-    **info** (reset and every step) — ``vertices`` (N, 3) float64, ``faces`` (F, 3) int64,
-    ``tension`` (N,) Γ_i, ``velocities`` (N, 3), ``time`` [τ], ``sim_step``, ``centroid`` (3,),
-    ``target`` (3,), ``distance``, ``is_success`` (all copies); ``diagnostics`` (dict of
+    **info** (reset and every step) — ``time`` [τ], ``sim_step``, ``centroid`` (3,),
+    ``target`` (3,), ``distance``, ``is_success``, ``reward_terms`` (step only: a dict name → float
+    whose values sum to the reward) (all copies); ``diagnostics`` (dict of
     ``sim.diagnostics()``, see ``diagnostics_every``); ``failure`` only after a solver failure.
-    ``velocities`` is the membrane velocity of the last solver substep (evaluated one dt before
-    ``vertices``; free, since the substep needs it anyway); ``exact_velocities=True`` gives the
-    velocity at the returned positions instead, for one extra force evaluation per step (≈ 15 %).
+    With ``info_arrays=True`` (or after ``env.unwrapped.request_info_arrays()``, which the
+    recording wrapper calls) also the per-step arrays ``vertices`` (N, 3) float64, ``faces``
+    (F, 3) int64, ``tension`` (N,) Γ_i and ``velocities`` (N, 3); they are left out by default,
+    since a policy never reads them and copying them costs env throughput.  The episode is the
+    same bits either way.  ``velocities`` is the membrane velocity of the last solver substep
+    (the one that substep computed and moved with, evaluated one dt before ``vertices``; no new
+    solve); ``exact_velocities=True`` gives the velocity at the returned positions instead, for
+    one extra force evaluation (explicit) or viscous solve per step.
     The solver objects are ``env.unwrapped.scene`` and ``env.unwrapped.sim``.
     """
 
@@ -204,8 +209,8 @@ class CellMigrationEnv(gym.Env):
                  substeps: int | None = None, action_period: float | None = None, max_delta: float = 0.5,
                  target_distance=(8.0, 12.0), target_radius: float = 1.0, initial_perturbation: float = 0.02,
                  n_shape_directions: int = 162, observation_mode: str = "dict", action_cost: float = 0.01,
-                 diagnostics_every: int = 0, exact_velocities: bool = False, render_mode: str | None = None,
-                 render_size=(256, 256)):
+                 diagnostics_every: int = 0, exact_velocities: bool = False, info_arrays: bool = False,
+                 render_mode: str | None = None, render_size=(256, 256)):
         super().__init__()
         cfg = env_preset(preset)
         self.preset = preset
@@ -276,6 +281,10 @@ class CellMigrationEnv(gym.Env):
         if not isinstance(exact_velocities, (bool, np.bool_)):
             raise ValueError(f"exact_velocities = {_show(exact_velocities)} is invalid: allowed is True or False")
         self.exact_velocities = bool(exact_velocities)
+        if not isinstance(info_arrays, (bool, np.bool_)):
+            raise ValueError(f"info_arrays = {_show(info_arrays)} is invalid: allowed is True or False")
+        #: put the per-step arrays (vertices, faces, tension, velocities) into ``info`` (opt-in)
+        self.info_arrays = bool(info_arrays)
         self.diagnostics_every = _int_kwarg("diagnostics_every", diagnostics_every, 0)
 
         # observation ------------------------------------------------------------------------
@@ -343,6 +352,7 @@ class CellMigrationEnv(gym.Env):
         self._failure = None
         self._steps = 0
         self._path = [self._centroid.copy()]
+        self._start_task(rng, fixed)
         info = self._info(diagnostics=True)
         return self._observation(), self._task_info(info)
 
@@ -368,10 +378,16 @@ class CellMigrationEnv(gym.Env):
         return solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
                                  check_stability=False)
 
+    def _start_task(self, rng, fixed: dict) -> None:
+        """Draw the rest of the episode's task (after the target; ``rng`` is ``self.np_random``,
+        ``fixed`` the parsed options), before the reset's info and observation.  Nothing here."""
+
     def step(self, action):
-        """One action: :meth:`_apply_action`, ``substeps`` solver steps, then the reward
-        (progress/R − ``action_cost`` · :meth:`_action_effort` · Δt + :meth:`_terminal_bonus`) and
-        the info (:meth:`_task_info`).  Subclasses override those hooks, not this method."""
+        """One action: :meth:`_apply_action`, ``substeps`` solver steps, :meth:`_after_step`, the
+        observation (:meth:`_observation`), :meth:`_is_terminated`, the reward and its terms
+        (:meth:`_reward`; here progress/R − ``action_cost`` · :meth:`_action_effort` · Δt +
+        :meth:`_terminal_bonus`) and the info (:meth:`_task_info`).  Subclasses override those
+        hooks, not this method."""
         if self.sim is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._failure is not None:
@@ -381,40 +397,42 @@ class CellMigrationEnv(gym.Env):
         sim = self.sim
         t0 = sim.time
         velocities = None
+        arrays = self.info_arrays
         try:
             with np.errstate(all="ignore"):
-                if self.substeps > 1:
-                    sim.step(self.substeps - 1)
-                if not self.exact_velocities:
+                if arrays and not self.exact_velocities:
+                    if self.substeps > 1:
+                        sim.step(self.substeps - 1)
                     # the velocity the last substep is about to use: computed here, reused by step(1)
                     velocities = sim.velocities
-                sim.step(1)
+                    sim.step(1)
+                else:
+                    sim.step(self.substeps)
         except solver.SolverError as err:
             self._failure = err.as_dict()
             velocities = None
         self._steps += 1
         X = np.asarray(sim.vertices)
         self._faces = np.asarray(sim.faces)          # remeshing (Scene.remesh) may have changed them
-        if velocities is not None and velocities.shape != X.shape:
+        if arrays and velocities is not None and velocities.shape != X.shape:
             velocities = None                        # a remesh during the last substep: recompute
         self._centroid = volume_centroid(X, self._faces)
         self._path.append(self._centroid.copy())
+        self._after_step()
         distance = float(np.linalg.norm(self.target - self._centroid))
         effort, tension = self._action_effort(applied, X)
-        reward = (self._distance - distance) / self.radius - self.action_cost * effort * (sim.time - t0)
-        self._distance = distance
-        terminated = distance < self.target_radius
         truncated = self._failure is not None
-        if terminated:
-            bonus = self._terminal_bonus()
-            if bonus is not None:
-                reward += bonus
+        obs = self._observation()
+        terminated = bool(self._is_terminated(distance, truncated))
+        reward, terms = self._reward(distance, effort, sim.time - t0, terminated)
+        self._distance = distance
         want_diag = terminated or truncated or (self.diagnostics_every > 0
                                                 and self._steps % self.diagnostics_every == 0)
         info = self._info(diagnostics=want_diag, tension=tension, velocities=velocities)
+        info["reward_terms"] = terms
         if self._failure is not None:
             info["failure"] = self._failure
-        return self._observation(), float(reward), bool(terminated), bool(truncated), self._task_info(info)
+        return obs, float(reward), terminated, bool(truncated), self._task_info(info)
 
     # -- step hooks (overridden by the task variants) --------------------------------------------
     def _apply_action(self, action):
@@ -434,6 +452,30 @@ class CellMigrationEnv(gym.Env):
             rel = (tension - self.codec.gamma0) / self.codec.max_delta
             effort = float(np.mean(rel * rel))
         return effort, tension
+
+    def _after_step(self) -> None:
+        """Called after the solver steps of an action, once the centroid is updated (before the
+        observation and the reward).  Nothing here."""
+
+    def _is_terminated(self, distance: float, truncated: bool) -> bool:
+        """``terminated`` of the step; ``distance`` is the new centroid–target distance [l].
+        Here: the target is reached (distance < ``target_radius``)."""
+        return distance < self.target_radius
+
+    def _reward(self, distance: float, effort: float, duration: float, terminated: bool) -> tuple[float, dict]:
+        """(reward, reward_terms) of the step: the terms (a dict name → float, in the order they
+        are added) sum to the reward.  ``distance`` is the new distance (``self._distance`` still
+        the previous one), ``effort`` :meth:`_action_effort`'s, ``duration`` the simulated time of
+        the step [τ].  Here: ``progress`` (d_prev − d)/R, ``action_cost`` −cost·effort·Δt and
+        ``success_bonus`` (:meth:`_terminal_bonus` on reaching the target, else 0)."""
+        progress = (self._distance - distance) / self.radius
+        cost = self.action_cost * effort * duration
+        reward = progress - cost
+        bonus = self._terminal_bonus() if terminated else None
+        if bonus is not None:
+            reward += bonus
+        return reward, {"progress": float(progress), "action_cost": float(-cost),
+                        "success_bonus": 0.0 if bonus is None else float(bonus)}
 
     def _terminal_bonus(self) -> float | None:
         """Reward added on the step that reaches the target; None: no bonus (here)."""
@@ -459,13 +501,21 @@ class CellMigrationEnv(gym.Env):
         except solver.SolverError:            # e.g. a viscous solve that fails on a broken state
             return np.full((self.sim.mesh.n_vertices, 3), np.nan)
 
+    def request_info_arrays(self, on: bool = True) -> None:
+        """Put (``on``) or leave out the per-step arrays ``vertices``, ``faces``, ``tension`` and
+        ``velocities`` of ``info`` from the next ``reset``/``step`` on (the ``info_arrays`` keyword;
+        recorders call this)."""
+        self.info_arrays = bool(on)
+
     def _info(self, diagnostics: bool, tension=None, velocities=None) -> dict:
         sim = self.sim
-        info = {
-            "vertices": np.array(sim.vertices),
-            "faces": self._faces.copy(),
-            "tension": sim.tension_values if tension is None else tension,
-            "velocities": self._current_velocities() if velocities is None else velocities,
+        info = {}
+        if self.info_arrays:
+            info["vertices"] = np.array(sim.vertices)
+            info["faces"] = self._faces.copy()
+            info["tension"] = sim.tension_values if tension is None else tension
+            info["velocities"] = self._current_velocities() if velocities is None else velocities
+        info |= {
             "time": float(sim.time),
             "sim_step": int(sim.step_count),
             "centroid": self._centroid.copy(),

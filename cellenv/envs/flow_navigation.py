@@ -100,6 +100,10 @@ class FlowNavigationEnv(CellMigrationEnv):
     # -- episode ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode; ``options``: ``target`` (x, y, z) [l], ``flow`` U₀ [l/τ], ``shear_rate`` q [1/τ]."""
+        return super().reset(seed=seed, options=options)
+
+    # -- reset hooks (CellMigrationEnv.reset runs the reset) --------------------------------------
+    def _reset_options(self, options) -> dict:
         if options is None:
             options = {}
         if not isinstance(options, Mapping):
@@ -115,13 +119,16 @@ class FlowNavigationEnv(CellMigrationEnv):
         if "shear_rate" in options:
             fixed_rate = _real_kwarg("options['shear_rate']", options["shear_rate"], "a finite number >= 0 [1/τ]",
                                      lambda x: math.isfinite(x) and x >= 0)
-        rest = {k: v for k, v in options.items() if k == "target"}
-        obs, info = super().reset(seed=seed, options=rest)
-        rng = self.np_random
+        fixed = super()._reset_options({k: v for k, v in options.items() if k == "target"})
+        return {**fixed, "flow": fixed_flow, "shear_rate": fixed_rate}
+
+    def _start_task(self, rng, fixed: dict) -> None:
+        """The flow: a drift U₀ (or ``flow``) and a shear of rate q (or ``shear_rate``) about the
+        initial centroid, drawn after the target."""
         direction = rng.standard_normal(3)
         direction /= np.linalg.norm(direction)
         speed = rng.uniform(*self.flow_fraction) * self.top_speed
-        drift = speed * direction if fixed_flow is None else fixed_flow
+        drift = speed * direction if fixed["flow"] is None else fixed["flow"]
         # shear axes: f̂ (flow direction) ⟂ ĝ (gradient direction), both random
         f = rng.standard_normal(3)
         f /= np.linalg.norm(f)
@@ -129,33 +136,37 @@ class FlowNavigationEnv(CellMigrationEnv):
         g -= (g @ f) * f
         g /= np.linalg.norm(g)
         rate = rng.uniform(0.0, 1.0) * self.shear_fraction * self.top_speed / self.radius
-        rate = rate if fixed_rate is None else fixed_rate
-        self.flow = LinearFlow(drift, rate * np.outer(f, g), origin=info["centroid"])
+        rate = rate if fixed["shear_rate"] is None else fixed["shear_rate"]
+        self.flow = LinearFlow(drift, rate * np.outer(f, g), origin=self._centroid.copy())
         self.shear_rate = float(rate)
         self.sim.flow = self.flow
-        self.sim.set_tension(self.sim.tension)            # drop the velocity cached without the flow
-        with np.errstate(all="ignore"):
-            info["velocities"] = np.array(self.sim.velocities)
-        if "diagnostics" in info:
-            info["diagnostics"] = self.diagnostics()
+        self.sim.set_tension(self.sim.tension)            # drop any velocity cached without the flow
         self._last_action = np.zeros(self.codec.dim)
         self._velocity = np.zeros(3)
-        self._prev_centroid, self._prev_time = info["centroid"], info["time"]
-        return self._flow_observation(obs), self._flow_info(info)
+        self._prev_centroid, self._prev_time = self._centroid.copy(), float(self.sim.time)
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)   # validates the action
+    # -- step hooks (CellMigrationEnv.step runs the step) ----------------------------------------
+    def _apply_action(self, action):
+        applied = super()._apply_action(action)            # validates the action
         self._last_action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
-        dt = info["time"] - self._prev_time
-        self._velocity = (info["centroid"] - self._prev_centroid) / dt if dt > 0 else np.zeros(3)
-        self._prev_centroid, self._prev_time = info["centroid"], info["time"]
-        return self._flow_observation(obs), reward, terminated, truncated, self._flow_info(info)
+        return applied
+
+    def _after_step(self) -> None:
+        """The observed velocity: the centroid displacement over the action / its duration."""
+        time = float(self.sim.time)
+        dt = time - self._prev_time
+        self._velocity = (self._centroid - self._prev_centroid) / dt if dt > 0 else np.zeros(3)
+        self._prev_centroid, self._prev_time = self._centroid.copy(), time
 
     def _terminal_bonus(self) -> float:
         return self.success_bonus
 
+    def _task_info(self, info: dict) -> dict:
+        return self._flow_info(info)
+
     # -- observation and info ------------------------------------------------------------------
-    def _flow_observation(self, obs):
+    def _observation(self):
+        obs = super()._observation()
         v, a = self._velocity.astype(np.float32), self._last_action.astype(np.float32)
         if self.observation_mode == "flat":
             obs = {"centroid": obs[:3], "shape": obs[3:-3], "target": obs[-3:]}

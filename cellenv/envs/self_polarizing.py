@@ -276,7 +276,7 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
 
     def _selfpol_info(self, info: dict) -> dict:
         c = self.sim.regulator
-        X = info["vertices"]
+        X = np.asarray(self.sim.vertices)
         r = X - self._centroid
         u = r / np.linalg.norm(r, axis=1)[:, None]
         A = np.asarray(self.sim._A)

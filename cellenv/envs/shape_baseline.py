@@ -69,7 +69,7 @@ def run_episode(env, controller, seed: int) -> dict:
     failure = info.get("failure")
     return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
             "return": float(total), "final_error": float(info["shape_error"]), "min_error": float(best),
-            "target_amplitude": float(env.unwrapped.target_amplitude), "n_vertices": int(len(info["vertices"])),
+            "target_amplitude": float(env.unwrapped.target_amplitude), "n_vertices": int(env.unwrapped.sim.mesh.n_vertices),
             "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
 
 

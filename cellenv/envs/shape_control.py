@@ -7,7 +7,7 @@ from collections.abc import Mapping
 import numpy as np
 from gymnasium import spaces
 
-from cellenv.envs.actions import real_harmonics
+from cellenv.envs.actions import _short_repr, real_harmonics
 from cellenv.envs.cell_migration import CellMigrationEnv, _int_kwarg, _real_kwarg, _show, _target_distance
 from cellenv.envs.presets import env_preset
 
@@ -30,6 +30,36 @@ def quadrupole(radii: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """The l = 2 shape coefficients q (5,) of the radii: r(d) ≈ r₀ (1 + Σ q_m Y_2m(d) + l = 1 terms)."""
     c = basis @ np.asarray(radii, dtype=np.float64)
     return c[4:9] / c[0]
+
+
+#: the range of |axis| that ``reset(options={"axis": ...})`` accepts (its direction is what counts)
+AXIS_NORM_RANGE = (1e-100, 1e100)
+
+
+def reset_axis(value) -> np.ndarray:
+    """``options["axis"]`` as a (3,) float64 vector of finite numbers with |axis| in
+    :data:`AXIS_NORM_RANGE` (so that normalising it is exact enough and never overflows)."""
+    lo, hi = AXIS_NORM_RANGE
+    allowed = f"allowed is a (3,) vector of finite real numbers with {lo:g} <= |axis| <= {hi:g} (a direction)"
+    try:
+        raw = np.asarray(value, dtype=object)
+    except (TypeError, ValueError):
+        raw = None
+    ok = raw is not None and raw.shape == (3,) and all(
+        isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) for v in raw)
+    axis = None
+    if ok:
+        try:
+            axis = np.asarray(value, dtype=np.float64)
+        except OverflowError:                    # a Python int beyond float64 (e.g. 10**400)
+            axis = None
+    if axis is None or not np.isfinite(axis).all():
+        raise ValueError(f"options['axis'] = {_short_repr(value)} is invalid: {allowed}")
+    with np.errstate(over="ignore", under="ignore"):
+        norm = float(np.linalg.norm(axis))
+    if not lo <= norm <= hi:
+        raise ValueError(f"options['axis'] = {_short_repr(value)} is invalid (|axis| = {norm:g}): {allowed}")
+    return axis
 
 
 def axisymmetric_target(axis: np.ndarray, amplitude: float) -> np.ndarray:
@@ -117,6 +147,10 @@ class ShapeControlEnv(CellMigrationEnv):
     # -- episode ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode; ``options``: ``axis`` (3,) and ``amplitude`` s fix the target shape."""
+        return super().reset(seed=seed, options=options)
+
+    # -- reset hooks (CellMigrationEnv.reset runs the reset) --------------------------------------
+    def _reset_options(self, options) -> dict:
         options = {} if options is None else options
         if not isinstance(options, Mapping) or any(k not in SHAPE_RESET_OPTIONS for k in options):
             bad = options if not isinstance(options, Mapping) else [k for k in options if k not in SHAPE_RESET_OPTIONS]
@@ -124,51 +158,56 @@ class ShapeControlEnv(CellMigrationEnv):
                              f"{', '.join(map(repr, SHAPE_RESET_OPTIONS))}")
         axis = options.get("axis")
         if axis is not None:
-            raw = np.asarray(axis, dtype=object)
-            ok = raw.shape == (3,) and all(isinstance(v, (int, float, np.number)) for v in raw)
-            axis = np.asarray(axis, dtype=np.float64) if ok else None
-            if axis is None or not np.isfinite(axis).all() or np.linalg.norm(axis) == 0:
-                raise ValueError(f"options['axis'] = {options['axis']!r} is invalid: allowed is a non-zero, "
-                                 f"finite (3,) vector")
+            axis = reset_axis(axis)
         s_fixed = options.get("amplitude")
         if s_fixed is not None:
             s_fixed = _real_kwarg("options['amplitude']", s_fixed, "0 < |s| <= 0.3",
                                   lambda x: 0 < abs(x) <= 0.3)
-        obs, info = super().reset(seed=seed, options={"target": np.zeros(3)})
-        rng = self.np_random
+        return {"target": np.zeros(3), "axis": axis, "amplitude": s_fixed}
+
+    def _start_task(self, rng, fixed: dict) -> None:
+        """The target shape: an axis n̂ and an amplitude s (or the fixed ones), drawn after the target."""
         n = rng.standard_normal(3)
         n /= np.linalg.norm(n)
         s = rng.uniform(*self.amplitude) * (1.0 if rng.uniform() < 0.5 else -1.0)
+        axis = fixed["axis"]
         self.target_axis = n if axis is None else axis / np.linalg.norm(axis)
-        self.target_amplitude = s if s_fixed is None else s_fixed
+        self.target_amplitude = s if fixed["amplitude"] is None else fixed["amplitude"]
         self.target_shape = axisymmetric_target(self.target_axis, self.target_amplitude)
         self._hold = 0
-        self._error = self._shape_error(obs)
-        return self._shape_observation(obs), self._shape_info(info)
+        self._error = None
 
-    def step(self, action):
+    # -- step hooks (CellMigrationEnv.step runs the step) ----------------------------------------
+    def _apply_action(self, action):
         if self.action_duration is not None and self.sim is not None:
             # keep each action ≈ action_duration long while the remeshed mesh changes the step
             self.substeps = max(1, math.ceil(self.action_duration / self.sim.dt - 1e-9))
-        obs, _, _, truncated, info = super().step(action)
-        error = self._shape_error(obs)
-        near = float(np.linalg.norm(info["centroid"])) < self.origin_radius
-        inside = error < self.tolerance and near
-        self._hold = self._hold + 1 if inside else 0
-        terminated = self._hold >= self.hold_steps and not truncated
-        reward = (self._error - error) / 0.1 + (0.01 if inside else 0.0) + (self.success_bonus if terminated else 0.0)
-        self._error = error
-        return self._shape_observation(obs), float(reward), bool(terminated), bool(truncated), self._shape_info(info)
+        return super()._apply_action(action)
+
+    def _is_terminated(self, distance: float, truncated: bool) -> bool:
+        """Success: e < ``tolerance`` near the origin for ``hold_steps`` consecutive actions."""
+        self._inside = self._obs_error < self.tolerance and \
+            float(np.linalg.norm(self._centroid)) < self.origin_radius
+        self._hold = self._hold + 1 if self._inside else 0
+        return self._hold >= self.hold_steps and not truncated
+
+    def _reward(self, distance: float, effort: float, duration: float, terminated: bool) -> tuple[float, dict]:
+        """``shaping`` (e_prev − e)/0.1, ``hold`` 0.01 inside the tolerance near the origin and
+        ``success_bonus`` on success (no action cost in this task)."""
+        terms = {"shaping": (self._error - self._obs_error) / 0.1, "hold": 0.01 if self._inside else 0.0,
+                 "success_bonus": self.success_bonus if terminated else 0.0}
+        return terms["shaping"] + terms["hold"] + terms["success_bonus"], terms
+
+    def _task_info(self, info: dict) -> dict:
+        self._error = self._obs_error
+        return self._shape_info(info)
 
     # -- observation and info ------------------------------------------------------------------
-    def _radii(self, obs) -> np.ndarray:
-        return np.asarray(obs["shape"] if isinstance(obs, dict) else obs[3:-3], dtype=np.float64)
-
-    def _shape_error(self, obs) -> float:
-        self._q = quadrupole(self._radii(obs), self._basis)
-        return float(np.linalg.norm(self._q - self.target_shape))
-
-    def _shape_observation(self, obs):
+    def _observation(self):
+        obs = super()._observation()
+        radii = np.asarray(obs["shape"] if isinstance(obs, dict) else obs[3:-3], dtype=np.float64)
+        self._q = quadrupole(radii, self._basis)
+        self._obs_error = float(np.linalg.norm(self._q - self.target_shape))
         extra = {"shape_l2": self._q.astype(np.float32), "target_shape": self.target_shape.astype(np.float32)}
         if self.observation_mode == "flat":
             obs = {"centroid": obs[:3], "shape": obs[3:-3], "target": obs[-3:]}

@@ -8,7 +8,8 @@ defaults to the process id plus a per-process counter, so that the sub-envs of a
 pass ``instance=`` for stable names.  One background writer process serves all episodes of a
 wrapper.
 
-It reads the env's ``info`` (``vertices``, ``faces``, ``tension``, ``velocities``, ``time``,
+It asks the env for its per-step arrays (``env.unwrapped.request_info_arrays()``, where the
+env has it) and reads the env's ``info`` (``vertices``, ``faces``, ``tension``, ``velocities``, ``time``,
 ``sim_step``, ``centroid``, ``diagnostics``, ``failure`` and, where the env has them,
 ``regulator``) on reset and on every step, plus the action and reward, and the external flow of
 the simulation (``env.unwrapped.sim.flow``: FlowNavigation-v0's drift + shear, a linear flow);
@@ -77,6 +78,9 @@ class RecordTrajectory(gym.Wrapper):
     def __init__(self, env: gym.Env, directory, *, name_prefix: str = "cellenv", instance: str | None = None,
                  stride: int = 1, formats=("rrd", "mcap"), episode_trigger=None, **recorder_options):
         super().__init__(env)
+        request = getattr(env.unwrapped, "request_info_arrays", None)
+        if callable(request):           # cellenv envs leave the per-step arrays out of info unless asked
+            request(True)
         stride = positive_int("stride", stride)
         bad = set(formats) - {"rrd", "mcap"}
         if bad or not formats:
