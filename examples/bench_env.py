@@ -2,21 +2,23 @@
 
     OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python examples/bench_env.py [--preset fast]
 
-Measures, on one core each:
+Measures:
 
-* the bare solver: ``sim.step(n)`` on the env's own simulation with a fixed tension field of its codec;
-* a single env (``gymnasium.make``, all wrappers, full ``info``): steps/s, a new random action each step;
-* ``SyncVectorEnv`` of 2 (``gymnasium.make_vec(..., vectorization_mode="sync")``): env steps/s
-  counted over both envs;
-* optionally (``--async``) ``AsyncVectorEnv`` of 2 (one process per env: uses both cores);
-* Gymnasium's MuJoCo ``Ant-v5`` and ``HalfCheetah-v5`` (``pip install -e ".[bench]"``), single env,
-  random actions, timed in the same process and interleaved round by round with the cellenv env,
-  so that machine load hits both alike (``--no-mujoco`` skips them; they are skipped with a note if
-  mujoco is not installed).
+* the bare solver per action: ``sim.set_tension(codec.decode(a))`` then ``sim.step(substeps)`` on the
+  env's own simulation, a new random action each time (the same work the env's solver does); and,
+  for reference, ``sim.step(n)`` under one fixed tension field (warm starts then help the viscous
+  solve more than a new action per step allows);
+* a single env (``gymnasium.make``, all wrappers, default ``info``): steps/s, the same actions;
+  env overhead = 1 − env rate / bare-solver-per-action rate;
+* ``SyncVectorEnv`` against ``AsyncVectorEnv`` (one subprocess per env) over 2 workers
+  (``gymnasium.make_vec(..., vectorization_mode="sync"|"async")``): env steps/s counted over both;
+* Gymnasium's MuJoCo ``Ant-v5`` (and ``HalfCheetah-v5``) (``pip install -e ".[bench]"``), single env
+  and the same two vector envs, random actions, timed in the same process and interleaved round by
+  round with the cellenv env, so that machine load hits both alike (``--no-mujoco`` skips them; they
+  are skipped with a note if mujoco is not installed).
 
-The ideal env rate is solver rate / substeps; the difference is the env's overhead (observation,
-info, reward).  Each figure is the best of ``--rounds`` timed rounds (a shared machine only ever
-makes things slower), with the median in brackets.
+Each figure is the best of ``--rounds`` timed rounds (a shared machine only ever makes things
+slower), with the median in brackets; ratios are medians of per-round ratios.
 """
 from __future__ import annotations
 
@@ -43,9 +45,24 @@ def _rounds(fn, rounds: int) -> tuple[float, float]:
     return max(rates), float(np.median(rates))
 
 
-def bench_solver(env, steps: int) -> float:
-    """Bare solver steps/s: ``sim.step`` on the env's own simulation (same scene, dt, perturbed shape),
-    with one fixed tension field of the env's codec."""
+def bench_solver(env, actions) -> float:
+    """Bare solver env steps/s: per action ``sim.set_tension(codec.decode(a))`` and ``sim.step(substeps)``
+    on the env's own simulation (same scene, dt, perturbed shape), as the env's solver does."""
+    u = env.unwrapped
+    env.reset(seed=0)
+    sim, codec, n = u.sim, u.codec, u.substeps
+    for a in actions[:10]:
+        sim.set_tension(codec.decode(a))
+        sim.step(n)
+    t0 = time.perf_counter()
+    for a in actions:
+        sim.set_tension(codec.decode(a))
+        sim.step(n)
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def bench_solver_fixed(env, steps: int) -> float:
+    """Bare solver steps/s under one fixed tension field of the env's codec."""
     u = env.unwrapped
     env.reset(seed=0)
     field = u.codec.decode(np.random.default_rng(1).uniform(-1, 1, u.codec.dim))
@@ -109,13 +126,14 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="fast", choices=sorted(cellenv.envs.ENV_PRESETS))
     p.add_argument("--codec", default="polarity", choices=["polarity", "harmonics", "patches"])
-    p.add_argument("--steps", type=int, default=None, help="env steps per timed round (default 500 fast, 10 accurate)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="env steps per timed round (default 500 fast and draft, 40 accurate)")
     p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--async", dest="run_async", action="store_true", help="also time AsyncVectorEnv of 2")
+    p.add_argument("--no-vector", action="store_true", help="skip the SyncVectorEnv / AsyncVectorEnv rows")
     p.add_argument("--no-mujoco", action="store_true", help="skip the MuJoCo Ant-v5 / HalfCheetah-v5 comparison")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     a = p.parse_args(argv)
-    steps = a.steps or (500 if a.preset == "fast" else 10)
+    steps = a.steps or (40 if a.preset == "accurate" else 500)
     kw = dict(preset=a.preset, codec=a.codec, target_distance=FAR, max_episode_steps=10 ** 9)
 
     env = gym.make(ENV_ID, **kw)
@@ -123,9 +141,8 @@ def main(argv=None) -> dict:
     # a new random action every step (no cache can help), the same sequence in every measurement
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, u.codec.dim)).astype(np.float32)
     res = {"preset": a.preset, "codec": a.codec, "n_vertices": solver.build_mesh(u.scene).n_vertices,
-           "dt": u.scene.dt, "substeps": u.substeps}
-    res["solver_steps_per_s"], res["solver_median"] = _rounds(lambda: bench_solver(env, steps * u.substeps), a.rounds)
-    res["ideal_env_steps_per_s"] = res["solver_steps_per_s"] / u.substeps
+           "dt": u.scene.dt, "substeps": u.substeps, "action_duration": u.substeps * u.scene.dt,
+           "cpu_count": os.cpu_count()}
     mujoco = {}
     if not a.no_mujoco:
         for env_id in MUJOCO_ENVS:
@@ -135,48 +152,63 @@ def main(argv=None) -> dict:
                 continue
             menv.action_space.seed(0)
             m_steps = max(steps, 2000)
-            mujoco[env_id] = (menv, [menv.action_space.sample() for _ in range(m_steps)])
+            mujoco[env_id] = (menv, np.array([menv.action_space.sample() for _ in range(m_steps)]))
             bench_plain(menv, mujoco[env_id][1][:200])                         # warm-up
-    # interleaved rounds: cellenv, then each MuJoCo env, so that load changes hit all of them
-    rates = {"cellenv": []} | {k: [] for k in mujoco}
+    # interleaved rounds: solver, cellenv, then each MuJoCo env, so that load changes hit all of them
+    rates = {"solver": [], "solver_fixed": [], "cellenv": []} | {k: [] for k in mujoco}
     for _ in range(a.rounds):
+        rates["solver"].append(bench_solver(env, actions))
+        rates["solver_fixed"].append(bench_solver_fixed(env, steps * u.substeps))
         rates["cellenv"].append(bench_single(env, actions))
         for env_id, (menv, macts) in mujoco.items():
             rates[env_id].append(bench_plain(menv, macts))
+    res["solver_env_steps_per_s"], res["solver_median"] = max(rates["solver"]), float(np.median(rates["solver"]))
+    res["solver_fixed_steps_per_s"] = max(rates["solver_fixed"])
+    res["solver_fixed_env_steps_per_s"] = res["solver_fixed_steps_per_s"] / u.substeps
     res["env_steps_per_s"], res["env_median"] = max(rates["cellenv"]), float(np.median(rates["cellenv"]))
+    # per round, so both numbers come from the same stretch of machine time
+    res["env_overhead_fraction"] = float(np.median(1.0 - np.array(rates["cellenv"]) / np.array(rates["solver"])))
     for env_id in mujoco:
         res[f"{env_id}_steps_per_s"] = max(rates[env_id])
         res[f"{env_id}_median"] = float(np.median(rates[env_id]))
-        # per round, so both numbers come from the same stretch of machine time
         res[f"ratio_to_{env_id}"] = float(np.median(np.array(rates["cellenv"]) / np.array(rates[env_id])))
         mujoco[env_id][0].close()
     env.close()
 
-    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", **kw)
-    res["sync2_env_steps_per_s"], res["sync2_median"] = _rounds(lambda: bench_vector(venv, actions),
-                                                                a.rounds)
-    venv.close()
-    if a.run_async:
-        venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="async", **kw)
-        res["async2_env_steps_per_s"], res["async2_median"] = _rounds(lambda: bench_vector(venv, actions),
-                                                                      a.rounds)
-        venv.close()
-    res["env_overhead_fraction"] = 1.0 - res["env_steps_per_s"] / res["ideal_env_steps_per_s"]
+    if not a.no_vector:
+        # 2 workers each: cellenv and Ant-v5, sync (one process) and async (one subprocess per env),
+        # interleaved round by round
+        ids = {"cellenv": (ENV_ID, kw, actions)}
+        if "Ant-v5" in mujoco:
+            ids["Ant-v5"] = ("Ant-v5", {}, mujoco["Ant-v5"][1][:max(steps, 1000)])
+        venvs = {(name, mode): gym.make_vec(env_id, num_envs=2, vectorization_mode=mode, **ekw)
+                 for name, (env_id, ekw, _) in ids.items() for mode in ("sync", "async")}
+        vrates = {k: [] for k in venvs}
+        for _ in range(a.rounds):
+            for (name, mode), venv in venvs.items():
+                vrates[(name, mode)].append(bench_vector(venv, ids[name][2]))
+        for (name, mode), venv in venvs.items():
+            venv.close()
+            key = f"{'' if name == 'cellenv' else name + '_'}{mode}2"
+            res[f"{key}_env_steps_per_s"] = max(vrates[(name, mode)])
+            res[f"{key}_median"] = float(np.median(vrates[(name, mode)]))
+        res["async2_over_sync2"] = float(np.median(np.array(vrates[("cellenv", "async")])
+                                                   / np.array(vrates[("cellenv", "sync")])))
+        if "Ant-v5" in ids:
+            for mode in ("sync", "async"):
+                res[f"{mode}2_ratio_to_Ant-v5"] = float(np.median(np.array(vrates[("cellenv", mode)])
+                                                                  / np.array(vrates[("Ant-v5", mode)])))
 
     if a.json:
         print(json.dumps(res, indent=2))
     else:
         print(f"preset {a.preset}, codec {a.codec}: {res['n_vertices']} vertices, dt = {res['dt']:.4g} τ, "
-              f"{u.substeps} substeps/action")
-        print(f"  solver              {res['solver_steps_per_s']:8.0f} steps/s  (median {res['solver_median']:.0f})"
-              f"  -> ideal {res['ideal_env_steps_per_s']:.0f} env steps/s")
-        print(f"  single env          {res['env_steps_per_s']:8.0f} steps/s  (median {res['env_median']:.0f});"
-              f" env overhead {100 * res['env_overhead_fraction']:.0f} %")
-        print(f"  SyncVectorEnv(2)    {res['sync2_env_steps_per_s']:8.0f} env steps/s  "
-              f"(median {res['sync2_median']:.0f})")
-        if a.run_async:
-            print(f"  AsyncVectorEnv(2)   {res['async2_env_steps_per_s']:8.0f} env steps/s  "
-                  f"(median {res['async2_median']:.0f})")
+              f"{u.substeps} substeps/action ({res['action_duration']:.4g} τ)")
+        print(f"  solver per action   {res['solver_env_steps_per_s']:8.0f} env steps/s  (median "
+              f"{res['solver_median']:.0f}); fixed tension {res['solver_fixed_steps_per_s']:.0f} steps/s "
+              f"= {res['solver_fixed_env_steps_per_s']:.0f} env steps/s")
+        print(f"  single env          {res['env_steps_per_s']:8.0f} env steps/s  (median {res['env_median']:.0f});"
+              f" env overhead {100 * res['env_overhead_fraction']:.1f} % (median of per-round)")
         for env_id in MUJOCO_ENVS:
             if f"{env_id}_steps_per_s" in res:
                 print(f"  MuJoCo {env_id:14s} {res[f'{env_id}_steps_per_s']:6.0f} env steps/s  (median "
@@ -184,6 +216,16 @@ def main(argv=None) -> dict:
                       f"(median of per-round ratios)")
             elif env_id in res.get("mujoco_skipped", {}):
                 print(f"  MuJoCo {env_id}: skipped ({res['mujoco_skipped'][env_id]})")
+        if not a.no_vector:
+            print(f"  SyncVectorEnv(2)    {res['sync2_env_steps_per_s']:8.0f} env steps/s  "
+                  f"(median {res['sync2_median']:.0f})")
+            print(f"  AsyncVectorEnv(2)   {res['async2_env_steps_per_s']:8.0f} env steps/s  "
+                  f"(median {res['async2_median']:.0f}); async / sync = {res['async2_over_sync2']:.2f} "
+                  f"on {res['cpu_count']} cores")
+            for mode, name in (("sync", "SyncVectorEnv"), ("async", "AsyncVectorEnv")):
+                if f"Ant-v5_{mode}2_env_steps_per_s" in res:
+                    print(f"  Ant-v5 {name}(2) {res[f'Ant-v5_{mode}2_env_steps_per_s']:6.0f} env steps/s; "
+                          f"cellenv / it = {res[f'{mode}2_ratio_to_Ant-v5']:.2f}")
     return res
 
 

@@ -299,10 +299,12 @@ def test_bench_semi_implicit_compares_the_two_preconditioners(tmp_path):
 def test_bench_env_reports_rates(tmp_path):
     res = json.loads(ok(run_example("bench_env.py", "--steps", 20, "--rounds", 1, "--json", cwd=tmp_path)))
     assert res["n_vertices"] == 642 and res["substeps"] == 4 and res["preset"] == "fast"
-    for k in ("solver_steps_per_s", "env_steps_per_s", "sync2_env_steps_per_s"):
+    for k in ("solver_env_steps_per_s", "solver_fixed_steps_per_s", "env_steps_per_s", "sync2_env_steps_per_s",
+              "async2_env_steps_per_s", "async2_over_sync2"):
         assert _positive(res[k])
-    assert res["ideal_env_steps_per_s"] == pytest.approx(res["solver_steps_per_s"] / 4)
-    assert res["env_overhead_fraction"] == pytest.approx(1 - res["env_steps_per_s"] / res["ideal_env_steps_per_s"])
+    assert res["solver_fixed_env_steps_per_s"] == pytest.approx(res["solver_fixed_steps_per_s"] / 4)
+    assert res["env_overhead_fraction"] == pytest.approx(1 - res["env_steps_per_s"] / res["solver_env_steps_per_s"])
+    assert res["action_duration"] == pytest.approx(4 * res["dt"])
     try:
         import mujoco  # noqa: F401
     except ImportError:
@@ -310,6 +312,8 @@ def test_bench_env_reports_rates(tmp_path):
     else:
         for env_id in ("Ant-v5", "HalfCheetah-v5"):
             assert _positive(res[f"{env_id}_steps_per_s"]) and _positive(res[f"ratio_to_{env_id}"])
+        for mode in ("sync", "async"):
+            assert _positive(res[f"Ant-v5_{mode}2_env_steps_per_s"]) and _positive(res[f"{mode}2_ratio_to_Ant-v5"])
 
 
 def test_bench_recording_reports_sizes_and_overheads(tmp_path):

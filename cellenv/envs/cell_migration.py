@@ -449,8 +449,10 @@ class CellMigrationEnv(gym.Env):
         tension = self.sim.tension_values
         effort = 0.0
         if self.codec.max_delta > 0:
-            rel = (tension - self.codec.gamma0) / self.codec.max_delta
-            effort = float(np.mean(rel * rel))
+            rel = tension - self.codec.gamma0
+            rel /= self.codec.max_delta
+            rel *= rel
+            effort = float(np.add.reduce(rel) / rel.shape[0])     # np.mean's sum and division
         return effort, tension
 
     def _after_step(self) -> None:
