@@ -95,24 +95,47 @@ def evaluate_controller(controller=None, seeds=range(20), env=None, **env_kwargs
     }
 
 
+CONTROLLERS = {"polarity": "point the polarity at the target (PolarityController)",
+               "zero": "always the zero action (ZeroController)"}
+
+
+def make_controller(name: str, env=None):
+    """A fresh controller by its :data:`CONTROLLERS` name."""
+    return {"polarity": PolarityController, "zero": ZeroController}[name]()
+
+
+def _run(env, controller, seed):
+    return run_episode(env, controller, seed=int(seed))
+
+
 def main(argv=None) -> int:
-    import argparse
     import json
 
-    p = argparse.ArgumentParser(description="Evaluate the scripted polarity baseline of CellMigration-v0.")
-    p.add_argument("--seeds", type=int, default=20, help="number of seeds (0..n-1)")
-    p.add_argument("--zero", action="store_true", help="evaluate the zero action instead")
-    p.add_argument("--preset", default="fast")
-    p.add_argument("--json", action="store_true")
+    from cellenv.envs.baseline_cli import Runner, baseline_parser, run_seeds
+
+    p = baseline_parser("cellenv.envs.baseline", "Evaluate the scripted baselines of CellMigration-v0.", CONTROLLERS, "polarity",
+                        default_seeds="20")
+    p.add_argument("--zero", action="store_true", help="evaluate the zero action (same as --controllers zero)")
     a = p.parse_args(argv)
-    ctrl = ZeroController() if a.zero else PolarityController()
-    res = evaluate_controller(ctrl, seeds=range(a.seeds), preset=a.preset)
+    names = ["zero"] if a.zero else a.controllers
+    seeds = a.seeds
+    out = {}
+    for name in names:
+        episodes = run_seeds(Runner(make_controller, _run), "cellenv/CellMigration-v0", {"preset": a.preset},
+                             name, seeds, workers=a.workers)
+        ok = [e for e in episodes if e["success"]]
+        nan = float("nan")
+        res = {"success_rate": len(ok) / len(episodes),
+               "mean_time_to_target": float(np.mean([e["time"] for e in ok])) if ok else nan,
+               "mean_steps_to_target": float(np.mean([e["steps"] for e in ok])) if ok else nan,
+               "mean_return": float(np.mean([e["return"] for e in episodes])), "episodes": episodes}
+        out[name] = res
+        print(f"{name:9s} success rate {res['success_rate']:.0%} over {len(seeds)} seeds "
+              f"({seeds.start}..{seeds.stop - 1}); mean time-to-target {res['mean_time_to_target']:.2f} τ "
+              f"({res['mean_steps_to_target']:.1f} actions); mean return {res['mean_return']:.3f}", flush=True)
     if a.json:
-        print(json.dumps(res, indent=2))
-    else:
-        print(f"success rate {res['success_rate']:.0%} over {a.seeds} seeds; mean time-to-target "
-              f"{res['mean_time_to_target']:.2f} τ ({res['mean_steps_to_target']:.1f} actions); "
-              f"mean return {res['mean_return']:.3f}")
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=1)
     return 0
 
 

@@ -156,51 +156,64 @@ def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
     return evaluate_episodes("cellenv/FlowNavigation-v0", run_episode, controller, seeds, env, **env_kwargs)
 
 
-def print_table(make: dict, names, evaluate, seeds, env, json_path=None, width: int = 13) -> dict:
-    """Evaluate ``make[name]()`` for each of ``names`` with ``evaluate(controller, seeds, env=env)``, print a
-    line per controller (success, mean time to success, return ± std over seeds, failures, wall time), close
-    ``env``, write the results to ``json_path`` if given; returns ``{name: summary}``."""
+def print_table(make, names, evaluate, seeds, env, json_path=None, width: int = 13, runner=None,
+                env_id=None, env_kwargs=None, workers=None) -> dict:
+    """Evaluate each controller of ``names`` over ``seeds``: with ``runner`` (a
+    :class:`~cellenv.envs.baseline_cli.Runner`) over worker processes (:func:`~cellenv.envs.baseline_cli.run_seeds`
+    of ``env_id``/``env_kwargs``; ``workers`` 1 = in this process on ``env``), else with ``make[name]()``
+    and ``evaluate(controller, seeds, env=env)``; print a line per controller (success, mean time to
+    success, return ± std over seeds, failures, wall time), close ``env``, write the results to
+    ``json_path`` if given; returns ``{name: summary}``."""
     import json
+
+    from cellenv.envs.baseline_cli import run_seeds
     results = {}
     for name in names:
         t0 = time.perf_counter()
-        r = evaluate(make[name](), seeds, env=env)
+        if runner is not None:
+            r = summarize(run_seeds(runner, env_id, env_kwargs or {}, name, seeds, workers=workers, env=env))
+        else:
+            r = evaluate(make[name](), seeds, env=env)
         r["wall_s"] = time.perf_counter() - t0
         results[name] = r
         ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
         print(f"{name:{width}s} success {r['n_success']}/{r['n']}  mean time to success {ttt:>9s}  "
               f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}  failures {r['failures']}  "
               f"({r['wall_s']:.0f} s)", flush=True)
-    env.close()
+    if env is not None:
+        env.close()
     if json_path:
         with open(json_path, "w") as fh:
             json.dump(results, fh, indent=1)
     return results
 
 
+CONTROLLERS = {"random": "uniform random actions (RandomController)",
+               "aim": "point the polarity at the target, ignoring the flow (AimController)",
+               "compensating": "estimate the drift and cancel it (DriftCompensatingController)"}
+
+
+def make_controller(name: str, env):
+    """A fresh controller by its :data:`CONTROLLERS` name for ``env``."""
+    if name == "random":
+        return RandomController(3)
+    if name == "aim":
+        return AimController()
+    return DriftCompensatingController(env.unwrapped.top_speed)
+
+
 def main(argv=None) -> int:
-    import argparse
+    from cellenv.envs.baseline_cli import Runner, baseline_parser, parse_fraction, parse_fraction_range
 
-    import gymnasium as gym
-
-    import cellenv  # noqa: F401
-
-    p = argparse.ArgumentParser(description="Evaluate the scripted FlowNavigation-v0 baselines.")
-    p.add_argument("--seeds", default="10000:10020", help="A:B (seeds A..B-1)")
-    p.add_argument("--preset", default="fast")
-    p.add_argument("--shear-fraction", type=float, default=0.0)
-    p.add_argument("--flow-fraction", default="0.5:0.8", help="LOW:HIGH drift speed range [v_max]")
-    p.add_argument("--controllers", default="random,aim,compensating")
-    p.add_argument("--json", default=None, help="write the results here")
+    p = baseline_parser("cellenv.envs.flow_baseline", "Evaluate the scripted FlowNavigation-v0 baselines.", CONTROLLERS,
+                        "random,aim,compensating")
+    p.add_argument("--shear-fraction", type=parse_fraction, default=0.0, help="0..1 (default 0)")
+    p.add_argument("--flow-fraction", type=parse_fraction_range, default=(0.5, 0.8),
+                   help="LOW:HIGH drift speed range [v_max], 0 <= LOW <= HIGH <= 1 (default 0.5:0.8)")
     a = p.parse_args(argv)
-    lo, hi = (int(x) for x in a.seeds.split(":"))
-    flow_fraction = tuple(float(x) for x in a.flow_fraction.split(":"))
-    env = gym.make("cellenv/FlowNavigation-v0", preset=a.preset, shear_fraction=a.shear_fraction,
-                   flow_fraction=flow_fraction)
-    vmax = env.unwrapped.top_speed
-    make = {"random": lambda: RandomController(3), "aim": AimController,
-            "compensating": lambda: DriftCompensatingController(vmax)}
-    print_table(make, a.controllers.split(","), evaluate, range(lo, hi), env, json_path=a.json)
+    kwargs = {"preset": a.preset, "shear_fraction": a.shear_fraction, "flow_fraction": a.flow_fraction}
+    print_table(None, a.controllers, None, a.seeds, None, json_path=a.json, runner=Runner(make_controller, run_episode),
+                env_id="cellenv/FlowNavigation-v0", env_kwargs=kwargs, workers=a.workers)
     return 0
 
 

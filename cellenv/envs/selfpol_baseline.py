@@ -16,6 +16,8 @@
 """
 from __future__ import annotations
 
+import functools
+
 import time
 
 import numpy as np
@@ -87,27 +89,30 @@ def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
     return evaluate_episodes("cellenv/SelfPolarizingCell-v0", run_episode, controller, seeds, env, **env_kwargs)
 
 
+CONTROLLERS = {"random": "uniform random nudges (RandomController)",
+               "aim": "push straight at the target (AimController)",
+               "steer": "turn the cell's own polarity towards the target (SteerController)"}
+
+
+def make_controller(name: str, env, lead: float = 90.0, align: float = 10.0):
+    """A fresh controller by its :data:`CONTROLLERS` name for ``env``."""
+    if name == "random":
+        return RandomController(3)
+    if name == "aim":
+        return AimController()
+    return SteerController(env.unwrapped.shape_descriptor.directions, lead=lead, align=align)
+
+
 def main(argv=None) -> int:
-    import argparse
+    from cellenv.envs.baseline_cli import Runner, baseline_parser
 
-    import gymnasium as gym
-
-    import cellenv  # noqa: F401
-
-    p = argparse.ArgumentParser(description="Evaluate the scripted SelfPolarizingCell-v0 baselines.")
-    p.add_argument("--seeds", default="10000:10020", help="A:B (seeds A..B-1)")
-    p.add_argument("--preset", default="fast")
-    p.add_argument("--controllers", default="random,aim,steer")
+    p = baseline_parser("cellenv.envs.selfpol_baseline", "Evaluate the scripted SelfPolarizingCell-v0 baselines.", CONTROLLERS, "random,aim,steer")
     p.add_argument("--lead", type=float, default=90.0, help="steer: degrees ahead of the polarity")
     p.add_argument("--align", type=float, default=10.0, help="steer: push at the target within this angle")
-    p.add_argument("--json", default=None, help="write the results here")
     a = p.parse_args(argv)
-    lo, hi = (int(x) for x in a.seeds.split(":"))
-    env = gym.make("cellenv/SelfPolarizingCell-v0", preset=a.preset)
-    dirs = env.unwrapped.shape_descriptor.directions
-    make = {"random": lambda: RandomController(3), "aim": AimController,
-            "steer": lambda: SteerController(dirs, lead=a.lead, align=a.align)}
-    print_table(make, a.controllers.split(","), evaluate, range(lo, hi), env, json_path=a.json, width=8)
+    runner = Runner(functools.partial(make_controller, lead=a.lead, align=a.align), run_episode)
+    print_table(None, a.controllers, None, a.seeds, None, json_path=a.json, width=8, runner=runner,
+                env_id="cellenv/SelfPolarizingCell-v0", env_kwargs={"preset": a.preset}, workers=a.workers)
     return 0
 
 

@@ -73,29 +73,31 @@ def run_episode(env, controller, seed: int) -> dict:
             "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
 
 
+CONTROLLERS = {"random": "uniform random patterns (RandomController)",
+               "p": "proportional feedback on the l = 2 error (ShapeController, ki = 0)",
+               "pi": "proportional-integral feedback (ShapeController)"}
+
+
+def make_controller(name: str, env):
+    """A fresh controller by its :data:`CONTROLLERS` name for ``env``."""
+    if name == "random":
+        return RandomController(env.action_space.shape[0])
+    return ShapeController(ki=0.0) if name == "p" else ShapeController()
+
+
 def main(argv=None) -> int:
-    import argparse
     import json
 
-    import gymnasium as gym
-
-    import cellenv  # noqa: F401
+    from cellenv.envs.baseline_cli import Runner, baseline_parser, run_seeds
     from cellenv.envs.flow_baseline import summarize
 
-    p = argparse.ArgumentParser(description="Evaluate the scripted ShapeControl-v0 baselines.")
-    p.add_argument("--seeds", default="10000:10020", help="A:B (seeds A..B-1)")
-    p.add_argument("--controllers", default="random,p,pi")
-    p.add_argument("--json", default=None)
+    p = baseline_parser("cellenv.envs.shape_baseline", "Evaluate the scripted ShapeControl-v0 baselines.", CONTROLLERS, "random,p,pi")
     a = p.parse_args(argv)
-    lo, hi = (int(x) for x in a.seeds.split(":"))
-    env = gym.make("cellenv/ShapeControl-v0")
-    make = {"random": lambda: RandomController(env.action_space.shape[0]),
-            "p": lambda: ShapeController(ki=0.0), "pi": ShapeController}
     results = {}
-    for name in a.controllers.split(","):
+    for name in a.controllers:
         t0 = time.perf_counter()
-        ctrl = make[name]()
-        r = summarize([run_episode(env, ctrl, s) for s in range(lo, hi)])
+        r = summarize(run_seeds(Runner(make_controller, run_episode), "cellenv/ShapeControl-v0",
+                                {"preset": a.preset}, name, a.seeds, workers=a.workers))
         r["wall_s"] = time.perf_counter() - t0
         results[name] = r
         ttt = "—" if r["mean_time_to_success"] is None else f"{r['mean_time_to_success']:.1f} τ"
@@ -103,7 +105,6 @@ def main(argv=None) -> int:
               f"return {r['mean_return']:+.3f} ± {r['std_return']:.3f}  failures {r['failures']}  "
               f"median min error {np.median([e['min_error'] for e in r['episodes']]):.3f}  ({r['wall_s']:.0f} s)",
               flush=True)
-    env.close()
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(results, fh, indent=1)
