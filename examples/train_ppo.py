@@ -8,9 +8,9 @@ Set-up: the ``fast`` preset (642 vertices), the ``polarity`` action codec (a = t
 vector, 3 numbers) and the flat observation ``[centroid, shape, t = target − centroid]``
 rescaled by :class:`PolicyObservation` to ``[centroid/R, shape − 1, |t|/R, t/|t|]`` (R = the
 cell radius, 10 l), the env's own reward unchanged, 400-action episodes.  SB3 PPO with
-``MlpPolicy`` (64-64) on the CPU, ``n_envs`` envs stepped in-process (``DummyVecEnv``; on the
-shared 2-core machine it outran ``--vec subproc``, 900 vs 780 steps/s), one torch thread (two
-threads: 520–550 steps/s, far worse under load).
+``MlpPolicy`` (64-64) on the CPU, ``n_envs`` envs each in its own process (``SubprocVecEnv``, the
+default ``--vec auto`` on a machine with more than one core; ``--vec dummy`` steps them in-process),
+one torch thread.
 
 Documented budget (the defaults): ``--timesteps 300000 --n-envs 2 --seed 0 --torch-threads 1``.
 On the 2-core development machine (load average ≈ 2 from other work) training took 327 s
@@ -56,7 +56,9 @@ DEFAULT_TIMESTEPS = 300_000
 DEFAULT_N_ENVS = 2
 DEFAULT_EVAL_SEEDS = "10000:10020"
 DEFAULT_TORCH_THREADS = 1
-DEFAULT_VEC = "dummy"
+#: "auto": SubprocVecEnv (one process per env, every core busy) when the machine has more than one
+#: core and n_envs > 1, else DummyVecEnv (in-process)
+DEFAULT_VEC = "auto"
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 # PPO settings (SB3 defaults except n_steps, batch_size and the initial exploration noise)
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
@@ -182,9 +184,11 @@ def train(timesteps: int = DEFAULT_TIMESTEPS, n_envs: int = DEFAULT_N_ENVS, seed
     for name, value, low in (("timesteps", timesteps, 1), ("n_envs", n_envs, 1), ("torch_threads", torch_threads, 1)):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} = {value!r} is invalid: allowed is an integer >= {low}")
-    if vec not in ("subproc", "dummy"):
-        raise ValueError(f"vec = {vec!r} is invalid: allowed are 'subproc', 'dummy'")
+    if vec not in ("auto", "subproc", "dummy"):
+        raise ValueError(f"vec = {vec!r} is invalid: allowed are 'auto', 'subproc', 'dummy'")
     torch.set_num_threads(int(torch_threads))
+    if vec == "auto":
+        vec = "subproc" if (os.cpu_count() or 1) > 1 else "dummy"
     vec_cls = SubprocVecEnv if (vec == "subproc" and n_envs > 1) else DummyVecEnv
     # fork: the workers start in milliseconds and need not re-import this script (cellenv selects numba's
     # fork-safe workqueue layer on import); SB3's default elsewhere (forkserver or spawn)
@@ -324,8 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-seeds", default=DEFAULT_EVAL_SEEDS,
                    help="held-out seeds: a count N (10000..10000+N-1), a range A:B or a list a,b,c")
     p.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS, help="torch.set_num_threads")
-    p.add_argument("--vec", choices=("subproc", "dummy"), default=DEFAULT_VEC,
-                   help="SubprocVecEnv (one process per env) or DummyVecEnv (in-process)")
+    p.add_argument("--vec", choices=("auto", "subproc", "dummy"), default=DEFAULT_VEC,
+                   help="SubprocVecEnv (one process per env), DummyVecEnv (in-process) or auto (subproc "
+                        "on a machine with more than one core)")
     p.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
     return p
 

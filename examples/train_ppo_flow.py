@@ -8,7 +8,8 @@ Set-up: the ``fast`` preset, the ``polarity`` codec, the flat observation rescal
 (t = target − centroid, v_max = the top migration speed 0.2 l/τ): velocity − last_action (in
 v_max units) is the drift the policy has to infer; the env's own reward (progress/R − action cost,
 +1 on success), 1000-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch thread,
-``n_envs`` in-process envs (DummyVecEnv).
+``n_envs`` envs, each in its own process (SubprocVecEnv) on a machine with more than one core
+(``--vec dummy``: in-process).
 
 Default budget: ``--timesteps 500000 --n-envs 2 --seed 0`` — measured (README "Task suite"): 1,077 s
 of CPU on one core in all; 20/20 held-out seeds in 41.0 τ, against 37.3 τ for the drift-compensating
@@ -86,8 +87,26 @@ class PolicyController:
         return np.asarray(action, dtype=np.float32)
 
 
-def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None):
-    """Train PPO on ``env_fn()`` (default :func:`make_env`); returns ``(model, episodes, stats)``."""
+def vec_env_class(vec: str, n_envs: int):
+    """(SB3 vec-env class, its kwargs) for ``vec`` = "auto" (SubprocVecEnv on a machine with more than
+    one core and n_envs > 1, else DummyVecEnv), "subproc" or "dummy"."""
+    import multiprocessing as mp
+
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    if vec not in ("auto", "subproc", "dummy"):
+        raise ValueError(f"vec = {vec!r} is invalid: allowed are 'auto', 'subproc', 'dummy'")
+    if vec == "auto":
+        vec = "subproc" if (os.cpu_count() or 1) > 1 else "dummy"
+    if vec == "subproc" and n_envs > 1:
+        # fork: the workers start in milliseconds and need not re-import the script
+        return SubprocVecEnv, ({"start_method": "fork"} if "fork" in mp.get_all_start_methods() else None)
+    return DummyVecEnv, None
+
+
+def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None,
+          vec: str = "auto"):
+    """Train PPO on ``env_fn()`` (default :func:`make_env`) over ``n_envs`` envs (``vec``: see
+    :func:`vec_env_class`); returns ``(model, episodes, stats)``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -107,8 +126,9 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
             return True
 
     torch.set_num_threads(1)
-    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed,
-                        monitor_kwargs={"info_keywords": ("is_success",)})
+    vec_cls, vec_kwargs = vec_env_class(vec, n_envs)
+    venv = make_vec_env(make_env if env_fn is None else env_fn, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
+                        vec_env_kwargs=vec_kwargs, monitor_kwargs={"info_keywords": ("is_success",)})
     kwargs = dict(PPO_KWARGS if ppo_kwargs is None else ppo_kwargs)
     # small budgets: the largest power of two ≤ timesteps / n_envs (≥ 64), so that batches divide the rollout
     kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))
@@ -120,7 +140,7 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
     wall = time.perf_counter() - t0
     venv.close()
     stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "timesteps_per_s": model.num_timesteps / wall,
-             "episodes": len(cb.episodes)}
+             "episodes": len(cb.episodes), "n_envs": int(n_envs), "vec": vec_cls.__name__}
     if stream is not None:
         print(f"trained {stats['timesteps']} timesteps in {wall:.0f} s ({stats['timesteps_per_s']:.0f}/s)", file=stream)
     return model, cb.episodes, stats
@@ -157,6 +177,9 @@ def parse_training_args(argv, description: str, default_timesteps: int, default_
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-seeds", type=int, default=20, help="N held-out seeds 10000..10000+N-1")
     p.add_argument("--out", default=default_out)
+    p.add_argument("--vec", choices=("auto", "subproc", "dummy"), default="auto",
+                   help="SubprocVecEnv (one process per env), DummyVecEnv (in-process) or auto (default: "
+                        "subproc on a machine with more than one core)")
     if add_arguments is not None:
         add_arguments(p)
     a = p.parse_args(argv)
@@ -187,7 +210,7 @@ def report_evaluations(out: Path, report: dict, evaluations, env, width: int = 1
 
 def main(argv=None) -> int:
     a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-flow")
-    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, vec=a.vec)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png")

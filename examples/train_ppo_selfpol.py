@@ -11,7 +11,7 @@ target perpendicular to it.  The world-frame parameterisation (:class:`SelfPolPo
 ``[centroid/R, c − 1, shape − 1, |t|/R, t̂, p̂]`` and a 3-vector action) learned 0/20 at 300k
 timesteps: the task is symmetric under rotations, and in the frame a policy need not learn that.
 The env's own reward (progress/R − action cost, +2 on success), 1500-action episodes.  SB3 PPO,
-``MlpPolicy`` 64-64, CPU, one torch thread, ``n_envs`` in-process envs (DummyVecEnv).
+``MlpPolicy`` 64-64, CPU, one torch thread, ``n_envs`` envs in their own processes (SubprocVecEnv; ``--vec dummy``: in-process).
 
 Default budget: ``--timesteps 400000 --n-envs 2 --seed 0`` — measured (README "Task suite"): 1,379 s
 of CPU on one core in all; 20/20 held-out seeds in 83.0 τ, against 13/20 for both scripted controllers.
@@ -186,7 +186,7 @@ class PolicyController:
 
 def main(argv=None) -> int:
     a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-selfpol")
-    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_env, ppo_kwargs=PPO_KWARGS)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_env, ppo_kwargs=PPO_KWARGS, vec=a.vec)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on SelfPolarizingCell-v0")

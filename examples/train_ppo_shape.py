@@ -8,7 +8,7 @@ Set-up: the ``fast`` preset with remeshing (the env's default), the ``harmonics`
 (15 coefficients), the flat observation rescaled by :class:`ShapePolicyObservation` to
 ``[centroid/R, shape − 1, q, (origin − centroid)/R, q*, (q* − q)/0.1]`` (q, q*: the observed and
 target l = 2 coefficients), the env's own reward, 400-action episodes.  PPO as in
-``train_ppo_flow.py`` (MlpPolicy 64-64, CPU, one torch thread, DummyVecEnv), γ = 0.99.
+``train_ppo_flow.py`` (MlpPolicy 64-64, CPU, one torch thread, SubprocVecEnv on more than one core), γ = 0.99.
 
 Default budget: ``--timesteps 300000 --n-envs 2`` — measured (README "Task suite"): 1,784 s of CPU on
 one core in all (remeshing makes the env slower than CellMigration-v0); 15/20 held-out seeds in 11.4 τ,
@@ -150,7 +150,7 @@ def main(argv=None) -> int:
                                                help="PPO learns a correction on top of the PI controller"))
     residual = a.residual
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, env_fn=make_residual_env if residual else make_env,
-                                   ppo_kwargs=PPO_KWARGS)
+                                   ppo_kwargs=PPO_KWARGS, vec=a.vec)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on ShapeControl-v0")
