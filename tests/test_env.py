@@ -1,4 +1,5 @@
 """cellenv/CellMigration-v0: the Gymnasium contract, determinism, failures, the baseline."""
+import math
 import os
 import subprocess
 import sys
@@ -528,8 +529,9 @@ def test_scene_kwargs_and_their_validation():
 def test_fast_preset_defaults():
     env = CellMigrationEnv()
     assert env.scene.level == 3 and not env.scene.has_viscosity and env.scene.mesh_motion == "ale"
-    assert env.scene.dt == pytest.approx(0.8 * env.dt_stability)
-    assert env.substeps * env.scene.dt >= 0.2 - 1e-12 and (env.substeps - 1) * env.scene.dt < 0.2
+    # an action is exactly 0.2 τ: the fewest equal substeps of at most 0.8 × the stability estimate
+    assert env.substeps * env.scene.dt == pytest.approx(0.2, rel=1e-14)
+    assert env.scene.dt <= 0.8 * env.dt_stability and (env.substeps - 1) * 0.8 * env.dt_stability < 0.2
 
 
 def test_accurate_preset_migrates_at_the_viscous_closed_form_speed():
@@ -563,7 +565,8 @@ def test_accurate_preset_is_stable_under_random_actions():
 
 def test_accurate_preset_falls_back_to_explicit_steps_when_asked():
     env = CellMigrationEnv(preset="accurate", scene={"stepper": "explicit"})
-    assert env.scene.dt == pytest.approx(0.5 * env.dt_stability) and env.substeps > 30
+    assert env.substeps == math.ceil(0.2 / (0.5 * env.dt_stability)) and env.substeps > 30
+    assert env.scene.dt * env.substeps == pytest.approx(0.2, rel=1e-14) and env.scene.dt <= 0.5 * env.dt_stability
 
 
 # -- rendering --------------------------------------------------------------------------------------

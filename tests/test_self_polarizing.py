@@ -95,11 +95,13 @@ def test_the_cell_polarizes_and_migrates_by_itself():
     env = _make(info_arrays=True)
     obs, info = env.reset(seed=0, options={"polarity": [0, 0, 2.0]})
     assert _angle(info["polarity"], [0, 0, 1]) < 2
-    c0 = info["centroid"]
     pol0 = info["polarization"]
-    for _ in range(100):                         # 20 τ
+    for _ in range(50):                          # 10 τ start-up: the speed still decays from ≈ 0.23 l/τ
         obs, r, term, trunc, info = env.step(np.zeros(3, dtype=np.float32))
-    v = (info["centroid"] - c0) / info["time"]
+    c0, t0 = info["centroid"], info["time"]
+    for _ in range(50):                          # then 10 τ
+        obs, r, term, trunc, info = env.step(np.zeros(3, dtype=np.float32))
+    v = (info["centroid"] - c0) / (info["time"] - t0)
     assert _angle(v, [0, 0, 1]) < 3
     assert 0.15 < np.linalg.norm(v) < 0.2
     assert _angle(info["polarity"], [0, 0, 1]) < 2

@@ -199,8 +199,8 @@ def test_recordings_follow_the_changing_vertex_count(tmp_path):
 
 
 def test_actions_keep_their_duration_while_the_step_follows_the_mesh():
-    """substeps = ceil(0.2 τ / dt) before every action: an action lasts 0.2 τ up to one step, except
-    where a remesh pass changes dt inside it."""
+    """The substeps split the time left in the action evenly into steps of at most the solver's dt
+    of the current mesh: every action lasts exactly 0.2 τ, also where a remesh pass changes dt inside it."""
     env = gym.make(ENV_ID)
     base = env.unwrapped
     obs, info = env.reset(seed=0)
@@ -214,8 +214,5 @@ def test_actions_keep_their_duration_while_the_step_follows_the_mesh():
         durations.append(info["time"] - t0)
         dts.append((dt0, base.sim.dt))
     assert len({round(d[0], 12) for d in dts}) > 1                      # the step did change with the mesh
-    steady = [d for d, (before, after) in zip(durations, dts) if before == after]
-    assert len(steady) >= 40
-    assert all(0.2 - 1e-9 <= d < 0.2 + max(max(x) for x in dts) for d in steady)
-    assert all(0.7 * 0.2 < d < 1.3 * 0.2 for d in durations)
+    assert all(abs(d - 0.2) < 1e-12 for d in durations)
     env.close()

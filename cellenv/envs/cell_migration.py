@@ -156,18 +156,19 @@ class CellMigrationEnv(gym.Env):
     at distance U(``target_distance``) = U(8, 12) l in a uniformly random 3D direction from the
     initial centroid (``options={"target": xyz}`` fixes it).  ``terminated`` when the distance
     drops below ``target_radius`` (1 l).  ``truncated`` at ``max_episode_steps`` (registered: 400
-    actions ≈ 84 τ; TimeLimit) or when the solver fails: ``info["failure"]`` (reason, message,
+    actions = 80 τ; TimeLimit) or when the solver fails: ``info["failure"]`` (reason, message,
     step, time, diagnostics) then describes it and the observation is the last valid state
     (``step()`` then raises ``ResetNeeded`` until ``reset()``).  The scripted polarity controller
-    (:mod:`cellenv.envs.baseline`) reaches the target on 20/20 seeds in 45.8 τ (219 actions, at most
-    261) on average; a zero action never moves the cell (0/20).
+    (:mod:`cellenv.envs.baseline`) reaches the target on 20/20 seeds in 45.8 τ (229 actions, at most
+    273) on average; a zero action never moves the cell (0/20).
 
     **Presets** (:mod:`cellenv.envs.presets`) — ``"fast"`` (642 vertices, no viscosity, dt = 0.8×
-    the stability estimate = 0.052 τ, 4 substeps; ≈ 1,150 env steps/s on one core, `python examples/bench_env.py`) for RL;
-    ``"accurate"`` (2562 vertices, η_s = ζ_s = 1, the semi-implicit stepper at dt = 0.2 τ ≈ 37× the
-    explicit estimate, 1 substep; ≈ 100 env steps/s, migration speed −0.18 % from the closed form as
-    with explicit steps; shape relaxation damped by ≈ −σΔt, −1.7 % for l = 2) for analysis.  Each action lasts ``action_period`` = 0.2 τ
-    (substeps = ceil(action_period/dt)) unless ``substeps`` is given.
+    the stability estimate, made 0.05 τ so that 4 substeps make the action) for RL; ``"draft"`` (162
+    vertices, explicit, 2 substeps of 0.1 τ) the cheap end; ``"accurate"`` (2562 vertices, η_s = ζ_s
+    = 1, the semi-implicit stepper at dt = 0.2 τ ≈ 37× the explicit estimate, 1 substep) for analysis.
+    Their accuracy and env steps/s: docs/guide/tasks.md ("Presets").  Each action lasts exactly
+    ``action_period`` = 0.2 τ: ``substeps`` = ceil(action_period/dt) equal steps of action_period/substeps
+    (≤ the preset's or the given ``dt``); with ``substeps`` given, an action lasts ``substeps`` × dt.
 
     Other keyword arguments: ``codec`` (name or :class:`~cellenv.envs.actions.ActionCodec`),
     ``codec_options`` (dict), ``max_delta`` (ΔΓ), ``scene`` (dict of ``solver.Scene`` overrides
@@ -265,9 +266,11 @@ class CellMigrationEnv(gym.Env):
                 warnings.warn(f"dt = {dt:g} exceeds the explicit stability estimate {self.dt_stability:.4g} "
                               f"of this scene; episodes will likely end early with info['failure']",
                               StabilityWarning, stacklevel=2)
-        self.scene: solver.Scene = base.replace(dt=dt)
         if substeps is None:
-            substeps = max(1, math.ceil(period / dt - 1e-9))
+            # an action lasts exactly action_period: the fewest substeps of at most dt, of equal length
+            substeps = max(cfg.get("min_substeps", 1), math.ceil(period / dt - 1e-9))
+            dt = period / substeps
+        self.scene: solver.Scene = base.replace(dt=dt)
         self.substeps = _int_kwarg("substeps", substeps, 1)
 
         # task -------------------------------------------------------------------------------
@@ -400,14 +403,7 @@ class CellMigrationEnv(gym.Env):
         arrays = self.info_arrays
         try:
             with np.errstate(all="ignore"):
-                if arrays and not self.exact_velocities:
-                    if self.substeps > 1:
-                        sim.step(self.substeps - 1)
-                    # the velocity the last substep is about to use: computed here, reused by step(1)
-                    velocities = sim.velocities
-                    sim.step(1)
-                else:
-                    sim.step(self.substeps)
+                velocities = self._run_substeps(sim, arrays and not self.exact_velocities)
         except solver.SolverError as err:
             self._failure = err.as_dict()
             velocities = None
@@ -454,6 +450,18 @@ class CellMigrationEnv(gym.Env):
             rel *= rel
             effort = float(np.add.reduce(rel) / rel.shape[0])     # np.mean's sum and division
         return effort, tension
+
+    def _run_substeps(self, sim: solver.Simulation, want_velocity: bool) -> np.ndarray | None:
+        """The solver steps of one action (here ``substeps`` steps of ``scene.dt``); returns the
+        velocity the last substep moved with if ``want_velocity`` (no new solve), else None."""
+        if not want_velocity:
+            sim.step(self.substeps)
+            return None
+        if self.substeps > 1:
+            sim.step(self.substeps - 1)
+        velocities = sim.velocities          # the last substep's own velocity: step(1) reuses the cache
+        sim.step(1)
+        return velocities
 
     def _after_step(self) -> None:
         """Called after the solver steps of an action, once the centroid is updated (before the

@@ -173,7 +173,9 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
                 safety = DT_SAFETY if dt_safety is None else float(dt_safety)
                 dt = min(safety * self.dt_stability, cap)
             if kwargs.get("substeps") is None:
+                # an action lasts exactly action_period: equal substeps of at most dt
                 self.substeps = max(1, math.ceil(period / dt - 1e-9))
+                dt = period / self.substeps
         else:
             dt = base.dt
             probe = solver.Simulation(self.regulator_scene, regulator=np.ones(len(self._base_mesh.vertices)),

@@ -77,9 +77,9 @@ class ShapeControlEnv(CellMigrationEnv):
 
     The scene is CellMigration-v0's with Lagrangian vertices and dynamic remeshing (the vertex count
     changes; the observation does not), ``dt_safety`` 0.5 of the stability estimate *of the current
-    mesh* (the solver refreshes it after each remesh; ``substeps`` is re-chosen before every action so
-    that an action still lasts ≈ ``action_duration`` = 0.2 τ; an explicit ``dt`` or ``substeps``
-    stays fixed), and the
+    mesh* (the solver refreshes it after each remesh; the substeps of an action split the time left
+    evenly into steps of at most that dt, so that an action lasts exactly ``action_duration`` = 0.2 τ;
+    an explicit ``dt`` or ``substeps`` stays fixed), and the
     ``harmonics`` codec of degree 3 (15 coefficients, ΔΓ = 0.5).  At ``reset`` a target is drawn from the set a constant pattern
     holds (docs/shape-control.md): an axisymmetric shape r ∝ 1 + s P₂(n̂·d) along a random axis
     n̂, prolate (s > 0) or oblate (s < 0), |s| ~ U(``amplitude``) = U(0.06, 0.16).
@@ -178,11 +178,29 @@ class ShapeControlEnv(CellMigrationEnv):
         self._error = None
 
     # -- step hooks (CellMigrationEnv.step runs the step) ----------------------------------------
-    def _apply_action(self, action):
-        if self.action_duration is not None and self.sim is not None:
-            # keep each action ≈ action_duration long while the remeshed mesh changes the step
-            self.substeps = max(1, math.ceil(self.action_duration / self.sim.dt - 1e-9))
-        return super()._apply_action(action)
+    def _run_substeps(self, sim, want_velocity: bool):
+        """With the step following the mesh (``action_duration`` set): substeps until exactly
+        ``action_duration`` has passed, each of the remaining time split evenly into steps of at
+        most the solver's own dt (``scene.dt_safety`` × its stability estimate of the current mesh,
+        which a remesh refreshes); else CellMigrationEnv's fixed ``substeps``."""
+        if self.action_duration is None:
+            return super()._run_substeps(sim, want_velocity)
+        t_end = sim.time + self.action_duration
+        velocities = None
+        count = 0
+        while True:
+            remaining = t_end - sim.time
+            if remaining <= 1e-9 * self.action_duration:
+                break
+            natural = self.scene.dt_safety * sim.dt_stability
+            n = max(1, math.ceil(remaining / natural - 1e-9))
+            sim.dt = remaining / n
+            if want_velocity and n == 1:
+                velocities = sim.velocities          # the last substep's own velocity (cached, reused)
+            sim.step(1)
+            count += 1
+        self.substeps = count
+        return velocities
 
     def _is_terminated(self, distance: float, truncated: bool) -> bool:
         """Success: e < ``tolerance`` near the origin for ``hold_steps`` consecutive actions."""
