@@ -122,6 +122,69 @@ def bench_plain(env, actions) -> float:
     return len(actions) / (time.perf_counter() - t0)
 
 
+def preset_errors(preset: str) -> dict:
+    """Accuracy of an env preset against the closed forms: the migration speed of a full-strength
+    polarity, 2ΔΓR/(ξR² + 6ζ_s), measured on the env itself (no initial perturbation, after a 5 τ
+    start-up, over 10 τ), and the decay rate of a small l = 2 shape mode, σ₂ = 4(Γ₀ + 6κ/R²)/(ξR²)
+    (``solver.validation.cases.measure_relaxation_rate``: friction only, where σ₂ holds, on the
+    preset's mesh level with its stepper and dt)."""
+    from solver.validation.analytic import shape_relaxation_rate
+    from solver.validation.cases import measure_relaxation_rate
+
+    env = gym.make(ENV_ID, preset=preset, initial_perturbation=0.0, target_distance=FAR,
+                   max_episode_steps=10 ** 9)
+    u = env.unwrapped
+    s = u.scene
+    env.reset(seed=0)
+    up = np.array([0.0, 0.0, 1.0], np.float32)
+    period = u.substeps * s.dt
+    for _ in range(round(5.0 / period)):
+        *_, mid = env.step(up)
+    for _ in range(round(10.0 / period)):
+        *_, info = env.step(up)
+    v = (info["centroid"][2] - mid["centroid"][2]) / (info["time"] - mid["time"])
+    v_exact = 2 * u.codec.max_delta * s.radius / (s.xi * s.radius ** 2 + 6 * s.zeta_s)
+    env.close()
+    relax = solver.Scene(name="relaxation", gamma0=1.0, kappa=1.0, xi=0.5, level=s.level, stepper=s.stepper,
+                         dt=s.dt)
+    _, rate, _, _ = measure_relaxation_rate(relax)
+    sigma = shape_relaxation_rate(2, 1.0, 1.0, 0.5, relax.radius)
+    return {"preset": preset, "n_vertices": solver.build_mesh(s).n_vertices, "stepper": s.stepper, "dt": s.dt,
+            "substeps": u.substeps, "speed": v, "speed_exact": v_exact, "speed_error": v / v_exact - 1,
+            "relaxation_rate": rate, "relaxation_exact": sigma, "relaxation_error": rate / sigma - 1}
+
+
+def tradeoff(rounds: int = 3, presets=("draft", "fast", "accurate")) -> list[dict]:
+    """One row per preset: its errors (:func:`preset_errors`) and its single-env steps/s (best of
+    ``rounds``, interleaved round by round across the presets) with the ratio to ``fast``."""
+    rows = [preset_errors(p) for p in presets]
+    envs = {p: gym.make(ENV_ID, preset=p, target_distance=FAR, max_episode_steps=10 ** 9) for p in presets}
+    acts = {p: np.random.default_rng(0).uniform(-1, 1, (40 if p == "accurate" else 400, 3)).astype(np.float32)
+            for p in presets}
+    rates = {p: [] for p in presets}
+    for _ in range(rounds):
+        for p in presets:
+            rates[p].append(bench_single(envs[p], acts[p]))
+    for row in rows:
+        p = row["preset"]
+        row["env_steps_per_s"] = max(rates[p])
+        if "fast" in rates:
+            row["ratio_to_fast"] = float(np.median(np.array(rates[p]) / np.array(rates["fast"])))
+        envs[p].close()
+    return rows
+
+
+def print_tradeoff(rows) -> None:
+    print("| preset | vertices | stepper, dt × substeps | migration speed error | l = 2 relaxation error | "
+          "env steps/s (× fast) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        ratio = f" ({r['ratio_to_fast']:.2f} ×)" if "ratio_to_fast" in r else ""
+        print(f"| {r['preset']} | {r['n_vertices']} | {r['stepper']}, {r['dt']:.3g} τ × {r['substeps']} | "
+              f"{100 * r['speed_error']:+.2f} % | {100 * r['relaxation_error']:+.2f} % | "
+              f"{r['env_steps_per_s']:.0f}{ratio} |")
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="fast", choices=sorted(cellenv.envs.ENV_PRESETS))
@@ -132,7 +195,14 @@ def main(argv=None) -> dict:
     p.add_argument("--no-vector", action="store_true", help="skip the SyncVectorEnv / AsyncVectorEnv rows")
     p.add_argument("--no-mujoco", action="store_true", help="skip the MuJoCo Ant-v5 / HalfCheetah-v5 comparison")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--tradeoff", action="store_true",
+                   help="instead: the speed/accuracy table of the presets (migration-speed and l = 2 "
+                        "relaxation errors against the closed forms, env steps/s)")
     a = p.parse_args(argv)
+    if a.tradeoff:
+        rows = tradeoff(a.rounds)
+        print(json.dumps(rows, indent=2)) if a.json else print_tradeoff(rows)
+        return {"tradeoff": rows}
     steps = a.steps or (40 if a.preset == "accurate" else 500)
     kw = dict(preset=a.preset, codec=a.codec, target_distance=FAR, max_episode_steps=10 ** 9)
 
