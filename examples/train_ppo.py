@@ -33,6 +33,7 @@ Output in ``--out`` (default ``runs/ppo``):
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import multiprocessing as mp
@@ -170,7 +171,7 @@ def _callback_class():
 
 def train(timesteps: int = DEFAULT_TIMESTEPS, n_envs: int = DEFAULT_N_ENVS, seed: int = 0,
           torch_threads: int = DEFAULT_TORCH_THREADS, vec: str = DEFAULT_VEC, progress_every_s: float = 30.0,
-          stream=sys.stdout):
+          stream=sys.stdout, preset: str | None = None):
     """Train PPO; returns ``(model, episodes, stats)``.
 
     ``episodes``: one dict per finished training episode (``timesteps``, ``return``, ``length``,
@@ -194,7 +195,8 @@ def train(timesteps: int = DEFAULT_TIMESTEPS, n_envs: int = DEFAULT_N_ENVS, seed
     # fork-safe workqueue layer on import); SB3's default elsewhere (forkserver or spawn)
     vec_kwargs = ({"start_method": "fork"} if vec_cls is SubprocVecEnv and "fork" in mp.get_all_start_methods()
                   else None)
-    venv = make_vec_env(make_env, n_envs=int(n_envs), seed=int(seed), vec_env_cls=vec_cls,
+    env_fn = make_env if preset is None else functools.partial(make_env, preset=preset)
+    venv = make_vec_env(env_fn, n_envs=int(n_envs), seed=int(seed), vec_env_cls=vec_cls,
                         vec_env_kwargs=vec_kwargs, monitor_kwargs={"info_keywords": ("is_success",)})
     try:
         n_steps = PPO_KWARGS["n_steps"]
@@ -288,10 +290,11 @@ def _summary(result: dict) -> dict:
             "episodes": eps}
 
 
-def evaluate(model, seeds) -> dict:
-    """Success rate and mean time-to-target of PPO (deterministic), random and scripted on ``seeds``."""
+def evaluate(model, seeds, preset: str | None = None) -> dict:
+    """Success rate and mean time-to-target of PPO (deterministic), random and scripted on ``seeds``
+    (on ``preset``, default the training env's)."""
     seeds = [int(s) for s in seeds]
-    env = make_env()
+    env = make_env() if preset is None else make_env(preset=preset)
     try:
         out = {}
         for name, ctrl in (("ppo", PolicyController(model)), ("random", RandomController(3, seed=seeds[0])),
@@ -332,6 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SubprocVecEnv (one process per env), DummyVecEnv (in-process) or auto (subproc "
                         "on a machine with more than one core)")
     p.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
+    p.add_argument("--preset", default=ENV_KWARGS["preset"], choices=sorted(cellenv.envs.ENV_PRESETS),
+                   help="env preset to train on")
+    p.add_argument("--eval-presets", default=None,
+                   help="comma-separated presets to evaluate the policy on (default: the training preset), "
+                        "e.g. draft,fast to check that a policy trained on draft transfers to fast")
     return p
 
 
@@ -346,6 +354,11 @@ def main(argv=None) -> int:
             build_parser().error(f"{flag} = {value} is invalid: allowed is an integer >= 1")
     if a.seed < 0:
         build_parser().error(f"--seed = {a.seed} is invalid: allowed is an integer >= 0")
+    eval_presets = [a.preset] if a.eval_presets is None else [x.strip() for x in a.eval_presets.split(",")]
+    bad = [x for x in eval_presets if x not in cellenv.envs.ENV_PRESETS]
+    if bad or not eval_presets:
+        build_parser().error(f"--eval-presets = {a.eval_presets!r} is invalid: allowed are comma-separated "
+                             f"presets from {', '.join(cellenv.envs.ENV_PRESETS)}")
     if not (a.progress_every > 0):
         build_parser().error(f"--progress-every = {a.progress_every} is invalid: allowed is a number of seconds > 0")
     train_seeds = set(range(a.seed, a.seed + a.n_envs))
@@ -359,22 +372,28 @@ def main(argv=None) -> int:
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"training PPO on {ENV_ID} {ENV_KWARGS}: {a.timesteps} timesteps, {a.n_envs} envs ({a.vec}), "
+    env_kwargs = {**ENV_KWARGS, "preset": a.preset}
+    print(f"training PPO on {ENV_ID} {env_kwargs}: {a.timesteps} timesteps, {a.n_envs} envs ({a.vec}), "
           f"seed {a.seed}, torch threads {a.torch_threads}")
-    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, a.torch_threads, a.vec, a.progress_every)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, a.torch_threads, a.vec, a.progress_every,
+                                   preset=a.preset)
     print(f"trained {stats['timesteps']} timesteps in {stats['wall_s']:.0f} s "
           f"({stats['timesteps_per_s']:.0f} timesteps/s, {stats['episodes']} episodes)")
     model.save(out / "policy.zip")
     png = plot_learning_curve(episodes, out / "learning_curve.png")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     t0 = time.perf_counter()
-    ev = evaluate(model, seeds)
+    evs = {}
+    for ep in eval_presets:
+        evs[ep] = evaluate(model, seeds, preset=ep)
+        print(f"[{ep} preset] " + format_evaluation(evs[ep], seeds))
+    ev = evs[eval_presets[0]]
     eval_s = time.perf_counter() - t0
-    print(format_evaluation(ev, seeds))
-    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS,
+    report = {"env_id": ENV_ID, "env_kwargs": env_kwargs,
               "observation": "PolicyObservation(flat): [centroid/R, shape - 1, |t|/R, t/|t|]",
               "ppo_kwargs": PPO_KWARGS, "policy_kwargs": POLICY_KWARGS, "training": stats,
-              "eval_seeds": seeds, "eval_wall_s": eval_s, **ev}
+              "eval_seeds": seeds, "eval_wall_s": eval_s, **ev,
+              **({"by_eval_preset": evs} if len(evs) > 1 else {})}
     (out / "evaluation.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {out / 'policy.zip'}, {png}, {out / 'evaluation.json'}")
     return 0
