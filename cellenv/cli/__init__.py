@@ -193,8 +193,9 @@ def cmd_info(args) -> int:
         if sc.stepper == "semi-implicit":
             stepping = f"semi-implicit, {p.get('semi_steps_per_action', 1)} step(s) per action"
         else:
-            stepping = f"explicit, dt = {p['dt_safety']:g} x the stability estimate"
-        print(f"  preset {name:9s} {n} vertices, {visc}, {stepping}, {p['action_period']:g} τ per action")
+            stepping = (f"explicit, equal substeps of at most {p['dt_safety']:g} x the stability estimate"
+                        + (f" (at least {p['min_substeps']})" if p.get("min_substeps", 1) > 1 else ""))
+        print(f"  preset {name:9s} {n} vertices, {visc}, {stepping}, exactly {p['action_period']:g} τ per action")
     return 0
 
 
