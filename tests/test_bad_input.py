@@ -363,8 +363,8 @@ def _make_env(**kwargs):
 
 
 ENV_KWARGS = [
-    ("preset", "nope", ["preset = 'nope'", "allowed are fast, accurate"]),
-    ("preset", None, ["preset = None", "allowed are fast, accurate"]),
+    ("preset", "nope", ["preset = 'nope'", "allowed are draft, fast, accurate"]),
+    ("preset", None, ["preset = None", "allowed are draft, fast, accurate"]),
     ("codec", "nope", ["codec = 'nope'", "allowed are polarity, harmonics, patches"]),
     ("codec", 3, ["codec = 3", "allowed are"]),
     ("codec_options", {"bogus": 1}, ["invalid options for the polarity codec: 'bogus'",
