@@ -8,9 +8,9 @@ Set-up: the ``fast`` preset (642 vertices), the ``polarity`` action codec (a = t
 vector, 3 numbers) and the flat observation ``[centroid, shape, t = target − centroid]``
 rescaled by :class:`PolicyObservation` to ``[centroid/R, shape − 1, |t|/R, t/|t|]`` (R = the
 cell radius, 10 l), the env's own reward unchanged, 400-action episodes.  SB3 PPO with
-``MlpPolicy`` (64-64) on the CPU, ``n_envs`` envs stepped in-process (``DummyVecEnv``; on the
-shared 2-core machine it outran ``--vec subproc``, 900 vs 780 steps/s), one torch thread (two
-threads: 520–550 steps/s, far worse under load).
+``MlpPolicy`` (64-64) on the CPU, ``n_envs`` envs each in its own process (``SubprocVecEnv``, the
+default ``--vec auto`` on a machine with more than one core; ``--vec dummy`` steps them in-process),
+one torch thread.
 
 Documented budget (the defaults): ``--timesteps 300000 --n-envs 2 --seed 0 --torch-threads 1``.
 On the 2-core development machine (load average ≈ 2 from other work) training took 327 s
@@ -33,6 +33,7 @@ Output in ``--out`` (default ``runs/ppo``):
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import multiprocessing as mp
@@ -56,7 +57,9 @@ DEFAULT_TIMESTEPS = 300_000
 DEFAULT_N_ENVS = 2
 DEFAULT_EVAL_SEEDS = "10000:10020"
 DEFAULT_TORCH_THREADS = 1
-DEFAULT_VEC = "dummy"
+#: "auto": SubprocVecEnv (one process per env, every core busy) when the machine has more than one
+#: core and n_envs > 1, else DummyVecEnv (in-process)
+DEFAULT_VEC = "auto"
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 # PPO settings (SB3 defaults except n_steps, batch_size and the initial exploration noise)
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
@@ -168,7 +171,7 @@ def _callback_class():
 
 def train(timesteps: int = DEFAULT_TIMESTEPS, n_envs: int = DEFAULT_N_ENVS, seed: int = 0,
           torch_threads: int = DEFAULT_TORCH_THREADS, vec: str = DEFAULT_VEC, progress_every_s: float = 30.0,
-          stream=sys.stdout):
+          stream=sys.stdout, preset: str | None = None):
     """Train PPO; returns ``(model, episodes, stats)``.
 
     ``episodes``: one dict per finished training episode (``timesteps``, ``return``, ``length``,
@@ -182,15 +185,18 @@ def train(timesteps: int = DEFAULT_TIMESTEPS, n_envs: int = DEFAULT_N_ENVS, seed
     for name, value, low in (("timesteps", timesteps, 1), ("n_envs", n_envs, 1), ("torch_threads", torch_threads, 1)):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} = {value!r} is invalid: allowed is an integer >= {low}")
-    if vec not in ("subproc", "dummy"):
-        raise ValueError(f"vec = {vec!r} is invalid: allowed are 'subproc', 'dummy'")
+    if vec not in ("auto", "subproc", "dummy"):
+        raise ValueError(f"vec = {vec!r} is invalid: allowed are 'auto', 'subproc', 'dummy'")
     torch.set_num_threads(int(torch_threads))
+    if vec == "auto":
+        vec = "subproc" if (os.cpu_count() or 1) > 1 else "dummy"
     vec_cls = SubprocVecEnv if (vec == "subproc" and n_envs > 1) else DummyVecEnv
     # fork: the workers start in milliseconds and need not re-import this script (cellenv selects numba's
     # fork-safe workqueue layer on import); SB3's default elsewhere (forkserver or spawn)
     vec_kwargs = ({"start_method": "fork"} if vec_cls is SubprocVecEnv and "fork" in mp.get_all_start_methods()
                   else None)
-    venv = make_vec_env(make_env, n_envs=int(n_envs), seed=int(seed), vec_env_cls=vec_cls,
+    env_fn = make_env if preset is None else functools.partial(make_env, preset=preset)
+    venv = make_vec_env(env_fn, n_envs=int(n_envs), seed=int(seed), vec_env_cls=vec_cls,
                         vec_env_kwargs=vec_kwargs, monitor_kwargs={"info_keywords": ("is_success",)})
     try:
         n_steps = PPO_KWARGS["n_steps"]
@@ -284,10 +290,11 @@ def _summary(result: dict) -> dict:
             "episodes": eps}
 
 
-def evaluate(model, seeds) -> dict:
-    """Success rate and mean time-to-target of PPO (deterministic), random and scripted on ``seeds``."""
+def evaluate(model, seeds, preset: str | None = None) -> dict:
+    """Success rate and mean time-to-target of PPO (deterministic), random and scripted on ``seeds``
+    (on ``preset``, default the training env's)."""
     seeds = [int(s) for s in seeds]
-    env = make_env()
+    env = make_env() if preset is None else make_env(preset=preset)
     try:
         out = {}
         for name, ctrl in (("ppo", PolicyController(model)), ("random", RandomController(3, seed=seeds[0])),
@@ -324,9 +331,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-seeds", default=DEFAULT_EVAL_SEEDS,
                    help="held-out seeds: a count N (10000..10000+N-1), a range A:B or a list a,b,c")
     p.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS, help="torch.set_num_threads")
-    p.add_argument("--vec", choices=("subproc", "dummy"), default=DEFAULT_VEC,
-                   help="SubprocVecEnv (one process per env) or DummyVecEnv (in-process)")
+    p.add_argument("--vec", choices=("auto", "subproc", "dummy"), default=DEFAULT_VEC,
+                   help="SubprocVecEnv (one process per env), DummyVecEnv (in-process) or auto (subproc "
+                        "on a machine with more than one core)")
     p.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
+    p.add_argument("--preset", default=ENV_KWARGS["preset"], choices=sorted(cellenv.envs.ENV_PRESETS),
+                   help="env preset to train on")
+    p.add_argument("--eval-presets", default=None,
+                   help="comma-separated presets to evaluate the policy on (default: the training preset), "
+                        "e.g. draft,fast to check that a policy trained on draft transfers to fast")
     return p
 
 
@@ -341,6 +354,11 @@ def main(argv=None) -> int:
             build_parser().error(f"{flag} = {value} is invalid: allowed is an integer >= 1")
     if a.seed < 0:
         build_parser().error(f"--seed = {a.seed} is invalid: allowed is an integer >= 0")
+    eval_presets = [a.preset] if a.eval_presets is None else [x.strip() for x in a.eval_presets.split(",")]
+    bad = [x for x in eval_presets if x not in cellenv.envs.ENV_PRESETS]
+    if bad or not eval_presets:
+        build_parser().error(f"--eval-presets = {a.eval_presets!r} is invalid: allowed are comma-separated "
+                             f"presets from {', '.join(cellenv.envs.ENV_PRESETS)}")
     if not (a.progress_every > 0):
         build_parser().error(f"--progress-every = {a.progress_every} is invalid: allowed is a number of seconds > 0")
     train_seeds = set(range(a.seed, a.seed + a.n_envs))
@@ -354,22 +372,28 @@ def main(argv=None) -> int:
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"training PPO on {ENV_ID} {ENV_KWARGS}: {a.timesteps} timesteps, {a.n_envs} envs ({a.vec}), "
+    env_kwargs = {**ENV_KWARGS, "preset": a.preset}
+    print(f"training PPO on {ENV_ID} {env_kwargs}: {a.timesteps} timesteps, {a.n_envs} envs ({a.vec}), "
           f"seed {a.seed}, torch threads {a.torch_threads}")
-    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, a.torch_threads, a.vec, a.progress_every)
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, a.torch_threads, a.vec, a.progress_every,
+                                   preset=a.preset)
     print(f"trained {stats['timesteps']} timesteps in {stats['wall_s']:.0f} s "
           f"({stats['timesteps_per_s']:.0f} timesteps/s, {stats['episodes']} episodes)")
     model.save(out / "policy.zip")
     png = plot_learning_curve(episodes, out / "learning_curve.png")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     t0 = time.perf_counter()
-    ev = evaluate(model, seeds)
+    evs = {}
+    for ep in eval_presets:
+        evs[ep] = evaluate(model, seeds, preset=ep)
+        print(f"[{ep} preset] " + format_evaluation(evs[ep], seeds))
+    ev = evs[eval_presets[0]]
     eval_s = time.perf_counter() - t0
-    print(format_evaluation(ev, seeds))
-    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS,
+    report = {"env_id": ENV_ID, "env_kwargs": env_kwargs,
               "observation": "PolicyObservation(flat): [centroid/R, shape - 1, |t|/R, t/|t|]",
               "ppo_kwargs": PPO_KWARGS, "policy_kwargs": POLICY_KWARGS, "training": stats,
-              "eval_seeds": seeds, "eval_wall_s": eval_s, **ev}
+              "eval_seeds": seeds, "eval_wall_s": eval_s, **ev,
+              **({"by_eval_preset": evs} if len(evs) > 1 else {})}
     (out / "evaluation.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {out / 'policy.zip'}, {png}, {out / 'evaluation.json'}")
     return 0

@@ -1,4 +1,5 @@
 """cellenv/CellMigration-v0: the Gymnasium contract, determinism, failures, the baseline."""
+import math
 import os
 import subprocess
 import sys
@@ -100,8 +101,8 @@ def test_flat_observation_is_the_flattened_dict():
     assert np.array_equal(PolarityController()(oa), PolarityController()(ob))
 
 
-def test_info_carries_the_full_mesh():
-    env = gym.make(ENV_ID)
+def test_info_carries_the_full_mesh_on_request():
+    env = gym.make(ENV_ID, info_arrays=True)
     obs, info = env.reset(seed=0)
     n = env.unwrapped.sim.mesh.n_vertices
     for step in range(2):
@@ -124,8 +125,8 @@ def test_info_carries_the_full_mesh():
 
 
 def test_info_velocities_are_the_last_substeps_and_exact_on_request():
-    fast = CellMigrationEnv()
-    exact = CellMigrationEnv(exact_velocities=True)
+    fast = CellMigrationEnv(info_arrays=True)
+    exact = CellMigrationEnv(exact_velocities=True, info_arrays=True)
     fast.reset(seed=2)
     exact.reset(seed=2)
     a = np.array([0.0, 1.0, 0.0])
@@ -170,7 +171,7 @@ def test_invalid_actions_raise_through_the_wrappers():
 
 @pytest.mark.parametrize("codec,opts", CODECS)
 def test_tension_in_info_respects_the_bound(codec, opts):
-    env = CellMigrationEnv(codec=codec, codec_options=opts, max_delta=0.45)
+    env = CellMigrationEnv(codec=codec, codec_options=opts, max_delta=0.45, info_arrays=True)
     env.reset(seed=0)
     lo, hi = 1.0 - 0.45, 1.0 + 0.45
     for _ in range(5):
@@ -528,8 +529,9 @@ def test_scene_kwargs_and_their_validation():
 def test_fast_preset_defaults():
     env = CellMigrationEnv()
     assert env.scene.level == 3 and not env.scene.has_viscosity and env.scene.mesh_motion == "ale"
-    assert env.scene.dt == pytest.approx(0.8 * env.dt_stability)
-    assert env.substeps * env.scene.dt >= 0.2 - 1e-12 and (env.substeps - 1) * env.scene.dt < 0.2
+    # an action is exactly 0.2 τ: the fewest equal substeps of at most 0.8 × the stability estimate
+    assert env.substeps * env.scene.dt == pytest.approx(0.2, rel=1e-14)
+    assert env.scene.dt <= 0.8 * env.dt_stability and (env.substeps - 1) * 0.8 * env.dt_stability < 0.2
 
 
 def test_accurate_preset_migrates_at_the_viscous_closed_form_speed():
@@ -538,7 +540,7 @@ def test_accurate_preset_migrates_at_the_viscous_closed_form_speed():
     assert s.level == 4 and s.eta_s == 1.0 and s.zeta_s == 1.0 and s.stepper == "semi-implicit"
     assert s.dt == pytest.approx(0.2) and env.substeps == 1 and s.dt > 30 * env.dt_stability
     obs, info = env.reset(seed=0)
-    assert info["vertices"].shape == (2562, 3) and obs["shape"].shape == (162,)
+    assert env.sim.mesh.n_vertices == 2562 and obs["shape"].shape == (162,)
     up = np.array([0.0, 0.0, 1.0], np.float32)
     for _ in range(15):                                             # 3 τ start-up transient
         *_, mid = env.step(up)
@@ -563,7 +565,8 @@ def test_accurate_preset_is_stable_under_random_actions():
 
 def test_accurate_preset_falls_back_to_explicit_steps_when_asked():
     env = CellMigrationEnv(preset="accurate", scene={"stepper": "explicit"})
-    assert env.scene.dt == pytest.approx(0.5 * env.dt_stability) and env.substeps > 30
+    assert env.substeps == math.ceil(0.2 / (0.5 * env.dt_stability)) and env.substeps > 30
+    assert env.scene.dt * env.substeps == pytest.approx(0.2, rel=1e-14) and env.scene.dt <= 0.5 * env.dt_stability
 
 
 # -- rendering --------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from solver.stepping.integrate import StabilityWarning
 from cellenv.envs.actions import ActionCodec, make_codec, real_harmonics
 from cellenv.envs.observations import ShapeDescriptor, volume_centroid
 from cellenv.envs.presets import env_preset
-from cellenv.numba_cache import announce_if_cold
+from cellenv.warmup import announce_if_cold
 
 OBSERVATION_MODES = ("dict", "flat")
 #: the keys ``reset(options=...)`` understands
@@ -156,18 +156,19 @@ class CellMigrationEnv(gym.Env):
     at distance U(``target_distance``) = U(8, 12) l in a uniformly random 3D direction from the
     initial centroid (``options={"target": xyz}`` fixes it).  ``terminated`` when the distance
     drops below ``target_radius`` (1 l).  ``truncated`` at ``max_episode_steps`` (registered: 400
-    actions ≈ 84 τ; TimeLimit) or when the solver fails: ``info["failure"]`` (reason, message,
+    actions = 80 τ; TimeLimit) or when the solver fails: ``info["failure"]`` (reason, message,
     step, time, diagnostics) then describes it and the observation is the last valid state
     (``step()`` then raises ``ResetNeeded`` until ``reset()``).  The scripted polarity controller
-    (:mod:`cellenv.envs.baseline`) reaches the target on 20/20 seeds in 45.8 τ (219 actions, at most
-    261) on average; a zero action never moves the cell (0/20).
+    (:mod:`cellenv.envs.baseline`) reaches the target on 20/20 seeds in 45.8 τ (229 actions, at most
+    273) on average; a zero action never moves the cell (0/20).
 
     **Presets** (:mod:`cellenv.envs.presets`) — ``"fast"`` (642 vertices, no viscosity, dt = 0.8×
-    the stability estimate = 0.052 τ, 4 substeps; its env steps/s: docs/performance.md §5) for RL;
-    ``"accurate"`` (2562 vertices, η_s = ζ_s = 1, the semi-implicit stepper at dt = 0.2 τ ≈ 37× the
-    explicit estimate, 1 substep; migration speed −0.18 % from the closed form as
-    with explicit steps; shape relaxation damped by ≈ −σΔt, −1.7 % for l = 2) for analysis.  Each action lasts ``action_period`` = 0.2 τ
-    (substeps = ceil(action_period/dt)) unless ``substeps`` is given.
+    the stability estimate, made 0.05 τ so that 4 substeps make the action) for RL; ``"draft"`` (162
+    vertices, explicit, 2 substeps of 0.1 τ) the cheap end; ``"accurate"`` (2562 vertices, η_s = ζ_s
+    = 1, the semi-implicit stepper at dt = 0.2 τ ≈ 37× the explicit estimate, 1 substep) for analysis.
+    Their accuracy and env steps/s: docs/guide/steer.md ("Presets: what each gives up").  Each action lasts exactly
+    ``action_period`` = 0.2 τ: ``substeps`` = ceil(action_period/dt) equal steps of action_period/substeps
+    (≤ the preset's or the given ``dt``); with ``substeps`` given, an action lasts ``substeps`` × dt.
 
     Other keyword arguments: ``codec`` (name or :class:`~cellenv.envs.actions.ActionCodec`),
     ``codec_options`` (dict), ``max_delta`` (ΔΓ), ``scene`` (dict of ``solver.Scene`` overrides
@@ -178,22 +179,27 @@ class CellMigrationEnv(gym.Env):
     ``target_radius``, ``initial_perturbation``, ``n_shape_directions``, ``observation_mode``,
     ``action_cost``,
     ``diagnostics_every`` (put ``info["diagnostics"]`` every k steps; 0 = only on reset, on
-    reaching the target and on a failure: it costs ≈ 0.4 ms; the env does not see the TimeLimit
-    wrapper's truncation, use ``env.unwrapped.diagnostics()`` there), ``exact_velocities``
-    (see info), ``render_mode`` (``"rgb_array"``),
+    reaching the target and on a failure; the env does not see the TimeLimit
+    wrapper's truncation, use ``env.unwrapped.diagnostics()`` there), ``info_arrays`` and
+    ``exact_velocities`` (see info), ``render_mode`` (``"rgb_array"``),
     ``render_size`` ((height, width), default (256, 256)).  Every keyword is checked up front: a
     bad one raises ``ValueError`` naming it, its value and what is allowed (numbers must be real
     numbers, not strings; integers must be integers, 2.5 or NaN is never truncated; flags must be
     bools; ``scene`` keys must be ``solver.Scene`` fields).  ``reset(options=...)`` takes only
     ``"target"`` (an (x, y, z) point).
 
-    **info** (reset and every step) — ``vertices`` (N, 3) float64, ``faces`` (F, 3) int64,
-    ``tension`` (N,) Γ_i, ``velocities`` (N, 3), ``time`` [τ], ``sim_step``, ``centroid`` (3,),
-    ``target`` (3,), ``distance``, ``is_success`` (all copies); ``diagnostics`` (dict of
+    **info** (reset and every step) — ``time`` [τ], ``sim_step``, ``centroid`` (3,),
+    ``target`` (3,), ``distance``, ``is_success``, ``reward_terms`` (step only: a dict name → float
+    whose values sum to the reward) (all copies); ``diagnostics`` (dict of
     ``sim.diagnostics()``, see ``diagnostics_every``); ``failure`` only after a solver failure.
-    ``velocities`` is the membrane velocity of the last solver substep (evaluated one dt before
-    ``vertices``; free, since the substep needs it anyway); ``exact_velocities=True`` gives the
-    velocity at the returned positions instead, for one extra force evaluation per step (≈ 15 %).
+    With ``info_arrays=True`` (or after ``env.unwrapped.request_info_arrays()``, which the
+    recording wrapper calls) also the per-step arrays ``vertices`` (N, 3) float64, ``faces``
+    (F, 3) int64, ``tension`` (N,) Γ_i and ``velocities`` (N, 3); they are left out by default,
+    since a policy never reads them and copying them costs env throughput.  The episode is the
+    same bits either way.  ``velocities`` is the membrane velocity of the last solver substep
+    (the one that substep computed and moved with, evaluated one dt before ``vertices``; no new
+    solve); ``exact_velocities=True`` gives the velocity at the returned positions instead, for
+    one extra force evaluation (explicit) or viscous solve per step.
     The solver objects are ``env.unwrapped.scene`` and ``env.unwrapped.sim``.
     """
 
@@ -204,8 +210,8 @@ class CellMigrationEnv(gym.Env):
                  substeps: int | None = None, action_period: float | None = None, max_delta: float = 0.5,
                  target_distance=(8.0, 12.0), target_radius: float = 1.0, initial_perturbation: float = 0.02,
                  n_shape_directions: int = 162, observation_mode: str = "dict", action_cost: float = 0.01,
-                 diagnostics_every: int = 0, exact_velocities: bool = False, render_mode: str | None = None,
-                 render_size=(256, 256)):
+                 diagnostics_every: int = 0, exact_velocities: bool = False, info_arrays: bool = False,
+                 render_mode: str | None = None, render_size=(256, 256)):
         super().__init__()
         cfg = env_preset(preset)
         self.preset = preset
@@ -260,9 +266,11 @@ class CellMigrationEnv(gym.Env):
                 warnings.warn(f"dt = {dt:g} exceeds the explicit stability estimate {self.dt_stability:.4g} "
                               f"of this scene; episodes will likely end early with info['failure']",
                               StabilityWarning, stacklevel=2)
-        self.scene: solver.Scene = base.replace(dt=dt)
         if substeps is None:
-            substeps = max(1, math.ceil(period / dt - 1e-9))
+            # an action lasts exactly action_period: the fewest substeps of at most dt, of equal length
+            substeps = max(cfg.get("min_substeps", 1), math.ceil(period / dt - 1e-9))
+            dt = period / substeps
+        self.scene: solver.Scene = base.replace(dt=dt)
         self.substeps = _int_kwarg("substeps", substeps, 1)
 
         # task -------------------------------------------------------------------------------
@@ -276,6 +284,10 @@ class CellMigrationEnv(gym.Env):
         if not isinstance(exact_velocities, (bool, np.bool_)):
             raise ValueError(f"exact_velocities = {_show(exact_velocities)} is invalid: allowed is True or False")
         self.exact_velocities = bool(exact_velocities)
+        if not isinstance(info_arrays, (bool, np.bool_)):
+            raise ValueError(f"info_arrays = {_show(info_arrays)} is invalid: allowed is True or False")
+        #: put the per-step arrays (vertices, faces, tension, velocities) into ``info`` (opt-in)
+        self.info_arrays = bool(info_arrays)
         self.diagnostics_every = _int_kwarg("diagnostics_every", diagnostics_every, 0)
 
         # observation ------------------------------------------------------------------------
@@ -343,6 +355,7 @@ class CellMigrationEnv(gym.Env):
         self._failure = None
         self._steps = 0
         self._path = [self._centroid.copy()]
+        self._start_task(rng, fixed)
         info = self._info(diagnostics=True)
         return self._observation(), self._task_info(info)
 
@@ -368,10 +381,16 @@ class CellMigrationEnv(gym.Env):
         return solver.Simulation(self.scene, mesh=mesh, tension=self.codec.decode(np.zeros(self.codec.dim)),
                                  check_stability=False)
 
+    def _start_task(self, rng, fixed: dict) -> None:
+        """Draw the rest of the episode's task (after the target; ``rng`` is ``self.np_random``,
+        ``fixed`` the parsed options), before the reset's info and observation.  Nothing here."""
+
     def step(self, action):
-        """One action: :meth:`_apply_action`, ``substeps`` solver steps, then the reward
-        (progress/R − ``action_cost`` · :meth:`_action_effort` · Δt + :meth:`_terminal_bonus`) and
-        the info (:meth:`_task_info`).  Subclasses override those hooks, not this method."""
+        """One action: :meth:`_apply_action`, ``substeps`` solver steps, :meth:`_after_step`, the
+        observation (:meth:`_observation`), :meth:`_is_terminated`, the reward and its terms
+        (:meth:`_reward`; here progress/R − ``action_cost`` · :meth:`_action_effort` · Δt +
+        :meth:`_terminal_bonus`) and the info (:meth:`_task_info`).  Subclasses override those
+        hooks, not this method."""
         if self.sim is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._failure is not None:
@@ -381,40 +400,35 @@ class CellMigrationEnv(gym.Env):
         sim = self.sim
         t0 = sim.time
         velocities = None
+        arrays = self.info_arrays
         try:
             with np.errstate(all="ignore"):
-                if self.substeps > 1:
-                    sim.step(self.substeps - 1)
-                if not self.exact_velocities:
-                    # the velocity the last substep is about to use: computed here, reused by step(1)
-                    velocities = sim.velocities
-                sim.step(1)
+                velocities = self._run_substeps(sim, arrays and not self.exact_velocities)
         except solver.SolverError as err:
             self._failure = err.as_dict()
             velocities = None
         self._steps += 1
         X = np.asarray(sim.vertices)
         self._faces = np.asarray(sim.faces)          # remeshing (Scene.remesh) may have changed them
-        if velocities is not None and velocities.shape != X.shape:
+        if arrays and velocities is not None and velocities.shape != X.shape:
             velocities = None                        # a remesh during the last substep: recompute
         self._centroid = volume_centroid(X, self._faces)
         self._path.append(self._centroid.copy())
+        self._after_step()
         distance = float(np.linalg.norm(self.target - self._centroid))
         effort, tension = self._action_effort(applied, X)
-        reward = (self._distance - distance) / self.radius - self.action_cost * effort * (sim.time - t0)
-        self._distance = distance
-        terminated = distance < self.target_radius
         truncated = self._failure is not None
-        if terminated:
-            bonus = self._terminal_bonus()
-            if bonus is not None:
-                reward += bonus
+        obs = self._observation()
+        terminated = bool(self._is_terminated(distance, truncated))
+        reward, terms = self._reward(distance, effort, sim.time - t0, terminated)
+        self._distance = distance
         want_diag = terminated or truncated or (self.diagnostics_every > 0
                                                 and self._steps % self.diagnostics_every == 0)
         info = self._info(diagnostics=want_diag, tension=tension, velocities=velocities)
+        info["reward_terms"] = terms
         if self._failure is not None:
             info["failure"] = self._failure
-        return self._observation(), float(reward), bool(terminated), bool(truncated), self._task_info(info)
+        return obs, float(reward), terminated, bool(truncated), self._task_info(info)
 
     # -- step hooks (overridden by the task variants) --------------------------------------------
     def _apply_action(self, action):
@@ -431,9 +445,47 @@ class CellMigrationEnv(gym.Env):
         tension = self.sim.tension_values
         effort = 0.0
         if self.codec.max_delta > 0:
-            rel = (tension - self.codec.gamma0) / self.codec.max_delta
-            effort = float(np.mean(rel * rel))
+            rel = tension - self.codec.gamma0
+            rel /= self.codec.max_delta
+            rel *= rel
+            effort = float(np.add.reduce(rel) / rel.shape[0])     # np.mean's sum and division
         return effort, tension
+
+    def _run_substeps(self, sim: solver.Simulation, want_velocity: bool) -> np.ndarray | None:
+        """The solver steps of one action (here ``substeps`` steps of ``scene.dt``); returns the
+        velocity the last substep moved with if ``want_velocity`` (no new solve), else None."""
+        if not want_velocity:
+            sim.step(self.substeps)
+            return None
+        if self.substeps > 1:
+            sim.step(self.substeps - 1)
+        velocities = sim.velocities          # the last substep's own velocity: step(1) reuses the cache
+        sim.step(1)
+        return velocities
+
+    def _after_step(self) -> None:
+        """Called after the solver steps of an action, once the centroid is updated (before the
+        observation and the reward).  Nothing here."""
+
+    def _is_terminated(self, distance: float, truncated: bool) -> bool:
+        """``terminated`` of the step; ``distance`` is the new centroid–target distance [l].
+        Here: the target is reached (distance < ``target_radius``)."""
+        return distance < self.target_radius
+
+    def _reward(self, distance: float, effort: float, duration: float, terminated: bool) -> tuple[float, dict]:
+        """(reward, reward_terms) of the step: the terms (a dict name → float, in the order they
+        are added) sum to the reward.  ``distance`` is the new distance (``self._distance`` still
+        the previous one), ``effort`` :meth:`_action_effort`'s, ``duration`` the simulated time of
+        the step [τ].  Here: ``progress`` (d_prev − d)/R, ``action_cost`` −cost·effort·Δt and
+        ``success_bonus`` (:meth:`_terminal_bonus` on reaching the target, else 0)."""
+        progress = (self._distance - distance) / self.radius
+        cost = self.action_cost * effort * duration
+        reward = progress - cost
+        bonus = self._terminal_bonus() if terminated else None
+        if bonus is not None:
+            reward += bonus
+        return reward, {"progress": float(progress), "action_cost": float(-cost),
+                        "success_bonus": 0.0 if bonus is None else float(bonus)}
 
     def _terminal_bonus(self) -> float | None:
         """Reward added on the step that reaches the target; None: no bonus (here)."""
@@ -459,13 +511,21 @@ class CellMigrationEnv(gym.Env):
         except solver.SolverError:            # e.g. a viscous solve that fails on a broken state
             return np.full((self.sim.mesh.n_vertices, 3), np.nan)
 
+    def request_info_arrays(self, on: bool = True) -> None:
+        """Put (``on``) or leave out the per-step arrays ``vertices``, ``faces``, ``tension`` and
+        ``velocities`` of ``info`` from the next ``reset``/``step`` on (the ``info_arrays`` keyword;
+        recorders call this)."""
+        self.info_arrays = bool(on)
+
     def _info(self, diagnostics: bool, tension=None, velocities=None) -> dict:
         sim = self.sim
-        info = {
-            "vertices": np.array(sim.vertices),
-            "faces": self._faces.copy(),
-            "tension": sim.tension_values if tension is None else tension,
-            "velocities": self._current_velocities() if velocities is None else velocities,
+        info = {}
+        if self.info_arrays:
+            info["vertices"] = np.array(sim.vertices)
+            info["faces"] = self._faces.copy()
+            info["tension"] = sim.tension_values if tension is None else tension
+            info["velocities"] = self._current_velocities() if velocities is None else velocities
+        info |= {
             "time": float(sim.time),
             "sim_step": int(sim.step_count),
             "centroid": self._centroid.copy(),

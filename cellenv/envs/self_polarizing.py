@@ -173,7 +173,9 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
                 safety = DT_SAFETY if dt_safety is None else float(dt_safety)
                 dt = min(safety * self.dt_stability, cap)
             if kwargs.get("substeps") is None:
+                # an action lasts exactly action_period: equal substeps of at most dt
                 self.substeps = max(1, math.ceil(period / dt - 1e-9))
+                dt = period / self.substeps
         else:
             dt = base.dt
             probe = solver.Simulation(self.regulator_scene, regulator=np.ones(len(self._base_mesh.vertices)),
@@ -276,7 +278,7 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
 
     def _selfpol_info(self, info: dict) -> dict:
         c = self.sim.regulator
-        X = info["vertices"]
+        X = np.asarray(self.sim.vertices)
         r = X - self._centroid
         u = r / np.linalg.norm(r, axis=1)[:, None]
         A = np.asarray(self.sim._A)
