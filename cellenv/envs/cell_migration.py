@@ -17,7 +17,7 @@ from solver.stepping.integrate import StabilityWarning
 from cellenv.envs.actions import ActionCodec, make_codec, real_harmonics
 from cellenv.envs.observations import ShapeDescriptor, volume_centroid
 from cellenv.envs.presets import env_preset
-from cellenv.warmup import announce_if_cold
+from cellenv.numba_cache import announce_if_cold
 
 OBSERVATION_MODES = ("dict", "flat")
 #: the keys ``reset(options=...)`` understands
