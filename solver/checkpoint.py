@@ -48,7 +48,12 @@ from solver.scene import Scene
 from solver.stepping.dt_history import DtHistory
 
 FORMAT = "cellenv-checkpoint"
-VERSION = 2
+VERSION = 3
+#: versions read: only those whose fingerprint covers every field that changes the physics or the
+#: stepping (versions 1 and 2 left dt, pi0, v_ref, time, tension_on and the arrays unverified)
+READABLE_VERSIONS = (3,)
+#: header fields outside the fingerprint: the writer's version (it only warns) and the fingerprint
+UNFINGERPRINTED = ("package_version", "fingerprint")
 #: numpy bit generators a checkpoint may name (nothing else of numpy is looked up by name)
 BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 #: the half-edge structure's arrays (HalfEdgeMesh attributes), saved as ``he_<name>``
@@ -74,7 +79,7 @@ class CheckpointVersionWarning(UserWarning):
 _POS = sch.Num(gt=0)
 HEADER = sch.Obj({
     "format": sch.Str(choices=(FORMAT,)),
-    "version": sch.Int(ge=1, le=VERSION),
+    "version": sch.Int(ge=min(READABLE_VERSIONS), le=VERSION),
     "scene": sch.Obj({}, extra=sch.AnyJSON(max_items=10_000)),
     "time": sch.Num(ge=0),
     "step_count": sch.Int(ge=0),
@@ -101,7 +106,8 @@ HEADER = sch.Obj({
     "rng_kind": sch.Str(choices=BIT_GENERATORS, nullable=True),
 }, optional={                                               # version 2
     "package_version": sch.Str(max_len=64),
-    "fingerprint": sch.Obj({"scene": sch.Str(max_len=64), "tension": sch.Str(max_len=64)}),
+    "fingerprint": sch.Obj({"scene": sch.Str(max_len=64), "tension": sch.Str(max_len=64),
+                            "header": sch.Str(max_len=64), "arrays": sch.Str(max_len=64)}),
     "arrays": sch.List(sch.Str(max_len=64), max_len=64),
     "dt_summary": sch.Obj({"limit": sch.Int(ge=0, nullable=True), "count": sch.Int(ge=0),
                            "min": sch.Num(gt=0, nullable=True), "max": sch.Num(gt=0, nullable=True),
@@ -123,13 +129,30 @@ def _digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, allow_nan=True).encode()).hexdigest()
 
 
-def fingerprint(scene_dict: dict, tension_meta: dict, arrays: dict) -> dict:
-    """SHA-256 of the scene's parameters and of the tension state (header and arrays)."""
+def _arrays_digest(arrays: dict) -> str:
+    """SHA-256 of every array: names in order, dtype, shape and bytes."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(json.dumps([k, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def fingerprint(scene_dict: dict, tension_meta: dict, arrays: dict, header: dict | None = None) -> dict:
+    """SHA-256 digests that tie a checkpoint together: of the scene's parameters, of the tension
+    state (header and arrays), of every other header field (all but :data:`UNFINGERPRINTED`: dt,
+    dt_max, pi0, v_ref, time, step_count, tension_on, the controllers' memories, ...) and of every
+    array.  An edit of any of them (without recomputing the digests) is refused by :func:`read`."""
     t = dict(tension_meta or {})
     for k in ("tension_direction", "tension_values"):
         if k in arrays:
             t[k] = hashlib.sha256(np.ascontiguousarray(arrays[k], dtype="<f8").tobytes()).hexdigest()
-    return {"scene": _digest(scene_dict), "tension": _digest(t)}
+    out = {"scene": _digest(scene_dict), "tension": _digest(t)}
+    if header is not None:
+        out["header"] = _digest({k: v for k, v in header.items() if k not in UNFINGERPRINTED})
+        out["arrays"] = _arrays_digest(arrays)
+    return out
 
 
 def _tension_state(tension, arrays):
@@ -238,8 +261,10 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
         "rng": None if rng is None else rng.bit_generator.state,
         "rng_kind": None if rng is None else type(rng.bit_generator).__name__,
     }
-    meta["fingerprint"] = fingerprint(scene_dict, tension, arrays)
     meta["arrays"] = sorted(arrays)
+    text = json.dumps(meta)
+    meta = json.loads(text)                      # the digests are of what read() will see
+    meta["fingerprint"] = fingerprint(scene_dict, tension, arrays, header=meta)
     text = json.dumps(meta)
     try:
         sch.check(json.loads(text), HEADER, "header")          # never write what read() would refuse
@@ -288,6 +313,10 @@ def read(path):
                               f"this one starts with {head!r}")
     try:
         arrays = _read_npz(path)
+    except MemoryError:
+        raise CheckpointError(f"cannot read checkpoint {path!r}: not enough memory for its arrays "
+                              f"({os.path.getsize(path)} bytes on disk; the file is intact as far as "
+                              f"was read)") from None
     except Exception as e:                 # noqa: BLE001 - any failure to parse a file is the file's fault
         raise CheckpointError(f"{path!r} is not a readable checkpoint (truncated or corrupt .npz: "
                               f"{type(e).__name__}: {e})") from None
@@ -300,50 +329,103 @@ def read(path):
             raise sch.SchemaError("header", type(meta).__name__, "a JSON object")
         if meta.get("format") != FORMAT:
             raise CheckpointError(f"{path!r} is not a cellenv checkpoint (header.format {meta.get('format')!r})")
-        if meta.get("version") not in (1, VERSION):
+        if meta.get("version") in (1, 2):
+            raise CheckpointError(f"{path!r}: checkpoint version {meta['version']} is not accepted: its "
+                                  f"fingerprint does not cover dt, pi0, v_ref, time, tension_on and the arrays, so "
+                                  f"an edit of them would go unnoticed (allowed: version {VERSION}; resume it with "
+                                  f"the release that wrote it)")
+        if meta.get("version") not in READABLE_VERSIONS:
             raise CheckpointError(f"{path!r}: checkpoint version {meta.get('version')!r} is not supported "
-                                  f"(allowed: 1, {VERSION})")
+                                  f"(allowed: {', '.join(map(str, READABLE_VERSIONS))})")
         sch.check(meta, HEADER, "header")
-        if meta["version"] >= 2:
-            missing = [k for k in _V2_KEYS if k not in meta]
-            if missing:
-                raise sch.SchemaError(f"header.{missing[0]}", "<missing>", "a required key of version 2")
+        missing = [k for k in _V2_KEYS if k not in meta]
+        if missing:
+            raise sch.SchemaError(f"header.{missing[0]}", "<missing>", f"a required key of version {VERSION}")
+        if meta["dt"] > meta["dt_max"]:
+            raise sch.SchemaError("header.dt", meta["dt"], f"at most header.dt_max = {meta['dt_max']!r}")
         _check_arrays(meta, arrays)
         _scene(meta)
     except sch.SchemaError as e:
         raise CheckpointError(f"{path!r}: {e}") from None
-    if meta["version"] >= 2:
-        fp = fingerprint(meta["scene"], meta["tension"], arrays)
-        for part in ("scene", "tension"):
-            if fp[part] != meta["fingerprint"][part]:
-                raise CheckpointError(f"{path!r}: header.{part} does not match the physics fingerprint "
-                                      f"saved with the state (the header was edited or is corrupt)")
-        from solver import __version__
-        if meta["package_version"] != __version__:
-            warnings.warn(f"{path}: written by cellenv {meta['package_version']}, this is {__version__}; "
-                          f"the continuation may differ in the last bits", CheckpointVersionWarning, stacklevel=3)
+    fp = fingerprint(meta["scene"], meta["tension"], arrays, header=meta)
+    for part, what in (("scene", "header.scene"), ("tension", "header.tension"),
+                       ("header", "a header field (time, step_count, dt, dt_max, pi0, v_ref, tension_on, ...)"),
+                       ("arrays", "an array (vertices, faces, velocities, ...)")):
+        if fp[part] != meta["fingerprint"][part]:
+            raise CheckpointError(f"{path!r}: {what} does not match the fingerprint saved with the state "
+                                  f"(the file was edited or is corrupt)")
+    from solver import __version__
+    if meta["package_version"] != __version__:
+        warnings.warn(f"{path}: written by cellenv {meta['package_version']}, this is {__version__}; "
+                      f"the continuation may differ in the last bits", CheckpointVersionWarning, stacklevel=3)
     return meta, arrays
 
 
 #: largest array a checkpoint member may hold [bytes] (a 10242-vertex run needs ~1 MB an array)
 MAX_MEMBER_BYTES = 1 << 30
+#: most members a checkpoint may have (it has fewer than 64)
+MAX_MEMBERS = 256
+#: largest JSON header [bytes]
+MAX_HEADER_BYTES = 64 << 20
+
+
+def _member_sizes(zf, file_size: int):
+    """Every member's declared size, checked before a byte is inflated: stored uncompressed (as
+    :func:`save` writes them: nothing inflates beyond the file's own bytes), within
+    :data:`MAX_MEMBER_BYTES` (the header :data:`MAX_HEADER_BYTES`), all of them together within
+    the file; raises ValueError naming the member."""
+    infos = zf.infolist()
+    if len(infos) > MAX_MEMBERS:
+        raise ValueError(f"{len(infos)} members (a checkpoint has fewer than 64; allowed are {MAX_MEMBERS})")
+    total = 0
+    for info in infos:
+        limit = MAX_HEADER_BYTES if info.filename == "meta.npy" else MAX_MEMBER_BYTES
+        if info.compress_type != zipfile.ZIP_STORED:
+            raise ValueError(f"member {info.filename} is compressed (method {info.compress_type}): a cellenv "
+                             f"checkpoint stores its arrays uncompressed")
+        if info.file_size != info.compress_size or info.file_size > limit:
+            raise ValueError(f"member {info.filename} claims {info.file_size} bytes ({info.compress_size} stored; "
+                             f"allowed: equal, at most {limit})")
+        total += info.compress_size
+    if total > file_size:
+        raise ValueError(f"the members claim {total} bytes, more than the file's {file_size}")
+    return infos
+
+
+def _npy_array(name: str, data: bytes) -> np.ndarray:
+    """One ``.npy`` member: its header's shape and dtype must fit the member's bytes before
+    numpy allocates anything."""
+    buf = io.BytesIO(data)
+    version = np.lib.format.read_magic(buf)
+    if version not in ((1, 0), (2, 0), (3, 0)):
+        raise ValueError(f"member {name}: .npy format version {version}")
+    reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, _fortran, dtype = reader(buf, max_header_size=1 << 16)
+    if dtype.hasobject:
+        raise ValueError(f"member {name}: object arrays are not allowed")
+    count = 1
+    for d in shape:
+        count *= int(d)
+    need = count * dtype.itemsize
+    if need > len(data) - buf.tell():
+        raise ValueError(f"member {name}: its header claims {need} bytes of data, the member holds "
+                         f"{len(data) - buf.tell()}")
+    buf.seek(0)
+    return np.lib.format.read_array(buf, allow_pickle=False)
 
 
 def _read_npz(path) -> dict:
     """The arrays of an ``.npz`` file, each member read whole first so that zip's CRC-32 is checked
-    before numpy parses a byte of it (``np.load`` parses the header of a member before its CRC)."""
+    before numpy parses a byte of it (``np.load`` parses the header of a member before its CRC);
+    every declared size is checked before anything is allocated (:func:`_member_sizes`)."""
     arrays = {}
+    size = os.path.getsize(path)
     with zipfile.ZipFile(path) as zf:
-        infos = zf.infolist()
-        if len(infos) > 256:
-            raise ValueError(f"{len(infos)} members (a checkpoint has fewer than 64)")
-        for info in infos:
-            if info.file_size > MAX_MEMBER_BYTES:
-                raise ValueError(f"member {info.filename} claims {info.file_size} bytes")
+        for info in _member_sizes(zf, size):
             name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
             if name in arrays:
                 raise ValueError(f"member {info.filename} appears twice")
-            arrays[name] = np.lib.format.read_array(io.BytesIO(zf.read(info)), allow_pickle=False)
+            arrays[name] = _npy_array(info.filename, zf.read(info))
     return arrays
 
 

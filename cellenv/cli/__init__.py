@@ -115,7 +115,16 @@ def cmd_run(args) -> int:
     except ValueError as e:
         print(f"cellenv run: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        from cellenv.files import os_error_text
+        print(f"cellenv run: {os_error_text(e, args.out)}", file=sys.stderr)
+        return 2
     print(json.dumps(summary, indent=2))
+    failure = summary.get("failure") or {}
+    if failure.get("reason") == "io_error":
+        print(f"cellenv run: cannot write the run: {failure['message']}; {summary['out']}/scene.json marks it "
+              f"failed (the last checkpoint and the frames before the error are kept)", file=sys.stderr)
+        return 1
     if summary["status"] == "interrupted":
         print(f"cellenv run: interrupted by {summary['signal']}; resume with cellenv run --resume "
               f"{os.path.join(summary['out'], 'checkpoint.npz')} --out NEW_DIR", file=sys.stderr)
@@ -138,6 +147,10 @@ def cmd_export(args) -> int:
         pvd = export_paraview(args.file, args.paraview, every=args.every)
     except (ValueError, FileNotFoundError, RecordingFormatError) as e:
         print(f"cellenv export: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:                      # /proc, /sys, a path under a file, a full disk
+        from cellenv.files import os_error_text
+        print(f"cellenv export: {os_error_text(e, args.paraview)}", file=sys.stderr)
         return 2
     print(f"wrote {pvd}")
     return 0
@@ -265,6 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="summarize, convert or re-simulate a recording (.mcap or .rrd)")
     rp.add_argument("file", help="a recording written by cellenv (.mcap or .rrd)")
     rp.add_argument("--to-rerun", metavar="OUT.rrd", help="convert an MCAP recording to a rerun file")
+    rp.add_argument("--overwrite", action="store_true", help="let --to-rerun replace an existing OUT.rrd")
     rp.add_argument("--verify", action="store_true",
                     help="re-simulate from the stored scene and actions; exit 1 if the largest deviation "
                          "exceeds --tolerance")

@@ -9,6 +9,7 @@
 """
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from cellenv.recording import RecordingFormatError, load_trajectory
+from cellenv.recording.errors import RecordingError
 from cellenv.recording.loaders import sniff
 
 
@@ -46,10 +48,18 @@ def _same_file(a, b) -> bool:
     return a.resolve() == b.resolve()
 
 
-def to_rerun(src, out) -> dict:
-    """Convert an MCAP recording ``src`` into the rerun file ``out`` (never onto ``src``)."""
+def to_rerun(src, out, *, overwrite: bool = False) -> dict:
+    """Convert an MCAP recording ``src`` into the rerun file ``out`` (never onto ``src``; an existing
+    ``out`` only with ``overwrite``).
+
+    The output path is the caller's alone: nothing read from ``src`` chooses a path, a process or
+    a port (its ``metadata.view`` gives only colours, arrows and the target,
+    :func:`cellenv.recording.metadata.view_settings`).  The file is written to an exclusive
+    temporary name beside ``out`` and renamed when complete, so ``out`` is either the old file
+    or the whole new one."""
     from mcap.reader import make_reader
 
+    from cellenv.files import temp_path
     from cellenv.recording.mcap_sink import STATE_TOPIC
     from cellenv.recording.writer import FrameWriter
     if str(out).strip() == "":
@@ -57,19 +67,43 @@ def to_rerun(src, out) -> dict:
     if _same_file(src, out):
         raise ValueError(f"--to-rerun {out} is the input recording itself: allowed is another file "
                          f"(the source is never written)")
-    if Path(out).is_dir():
+    out = Path(out)
+    if out.is_dir():
         raise ValueError(f"--to-rerun {out} is a directory: allowed is the path of an .rrd file")
+    if os.path.lexists(out) and not overwrite:
+        raise ValueError(f"--to-rerun {out} already exists: allowed is a new file, or --overwrite to replace it")
     traj = load_trajectory(src)                       # validates the file, gives metadata
     if traj.format != "mcap":
         raise RecordingFormatError(src, "is already a rerun recording; --to-rerun converts MCAP files")
-    writer = FrameWriter({"rrd": str(out), "metadata": traj.metadata,
-                          "recording_id": traj.metadata.get("recording_id")})
+    if not out.parent.is_dir():
+        raise ValueError(f"--to-rerun {out} is invalid: its folder {out.parent} does not exist")
+    tmp = temp_path(out, suffix=".rrd")
     try:
-        with open(src, "rb") as f:
-            for _, _, msg in make_reader(f).iter_messages(topics=[STATE_TOPIC]):
-                writer.write(msg.data)
-    finally:
-        result = writer.close(traj.summary)
+        # the whole configuration is written here: rrd = the temporary file, no MCAP, no viewer
+        writer = FrameWriter({"rrd": str(tmp), "mcap": None, "viewer": False, "metadata": traj.metadata,
+                              "recording_id": traj.metadata.get("recording_id")})
+        try:
+            with open(src, "rb") as f:
+                for _, _, msg in make_reader(f).iter_messages(topics=[STATE_TOPIC]):
+                    writer.write(msg.data)
+        finally:
+            result = writer.close(traj.summary)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        try:                                          # rerun writes from its own thread: check it did
+            written = len(load_trajectory(tmp))
+        except RecordingFormatError as e:
+            raise OSError(errno.EIO, f"the rerun file written is incomplete ({e.problem})", str(out)) from None
+        if written != result["frames"]:
+            raise OSError(errno.EIO, f"the rerun file written holds {written} of {result['frames']} frames "
+                                     f"(disk full?)", str(out))
+        os.replace(tmp, out)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
     return {"out": str(out), "frames": result["frames"]}
 
 
@@ -251,14 +285,18 @@ def main(args) -> int:
             traj = load_trajectory(args.file, recover=args.recover)
         out["summary"] = summarize(traj)
         if args.to_rerun:
-            out["to_rerun"] = to_rerun(args.file, args.to_rerun)
+            out["to_rerun"] = to_rerun(args.file, args.to_rerun, overwrite=getattr(args, "overwrite", False))
         if args.verify:
             out["verify"] = verify(args.file, tolerance=args.tolerance, recover=args.recover)
     except (FileNotFoundError, RecordingFormatError, ValueError) as e:
         print(f"cellenv replay: {e}", file=sys.stderr)
         return 2
     except OSError as e:
-        print(f"cellenv replay: {getattr(e, 'filename', None) or args.file}: {e.strerror or e}", file=sys.stderr)
+        from cellenv.files import os_error_text
+        print(f"cellenv replay: {os_error_text(e, args.to_rerun or args.file)}", file=sys.stderr)
+        return 2
+    except RecordingError as e:               # the writer could not write the output
+        print(f"cellenv replay: {args.to_rerun}: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(out, indent=2, default=str))

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import time as _time
 import warnings
@@ -37,6 +36,8 @@ from pathlib import Path
 import numpy as np
 
 import solver
+from cellenv.files import (RunLock, atomic_write_text, clean_stale_temps, os_error_text, remove_entry,
+                           rewrite_in_place)
 
 #: the files a run writes (``failure_state.npz`` only after a failure)
 RUN_FILES = ("scene.json", "run.rrd", "run.mcap", "checkpoint.npz")
@@ -53,19 +54,14 @@ class RunInterrupted(BaseException):
 
 
 def _atomic_write(path: Path, text: str):
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def existing_run(out: Path) -> list[str]:
-    """The files of a previous run in ``out`` (empty if none)."""
+    """The files of a previous run in ``out`` (empty if none; ``paraview`` counts: it belongs to a run)."""
     if not out.is_dir():
         return []
-    return [n for n in (*RUN_FILES, "failure_state.npz") if (out / n).exists()]
+    return [n for n in (*RUN_FILES, "failure_state.npz", "paraview") if os.path.lexists(out / n)]
 
 
 def check_out_dir(out_dir, *, overwrite: bool = False, inputs=()) -> Path:
@@ -86,7 +82,11 @@ def check_out_dir(out_dir, *, overwrite: bool = False, inputs=()) -> Path:
             raise ValueError(f"--out {out} holds the input {p}; allowed is another directory")
     probe_dir = out
     while not probe_dir.exists():
+        if probe_dir.is_symlink() or probe_dir == probe_dir.parent:
+            raise ValueError(f"--out {out} is invalid: {probe_dir} is a dangling symlink")
         probe_dir = probe_dir.parent
+    if not probe_dir.is_dir():
+        raise ValueError(f"--out {out} is invalid: {probe_dir} is a file, not a folder")
     if not os.access(probe_dir, os.W_OK | os.X_OK):
         raise ValueError(f"--out {out} is invalid: {probe_dir} is not writable")
     return out
@@ -95,12 +95,14 @@ def check_out_dir(out_dir, *, overwrite: bool = False, inputs=()) -> Path:
 def _make_dir(out: Path):
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".cellenv-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
     except OSError as e:
-        raise ValueError(f"--out {out} is invalid: cannot create or write that directory "
-                         f"({e.strerror or e})") from None
+        raise ValueError(f"--out {out} is invalid: cannot create that directory ({os_error_text(e, out)})") from None
+
+
+def _io_failure(e: BaseException, where) -> dict:
+    """The ``failure`` of a run that could not write its files (disk full, file size limit, ...)."""
+    text = os_error_text(e, where) if isinstance(e, OSError) else str(e).splitlines()[0] if str(e) else type(e).__name__
+    return {"reason": "io_error", "error": type(e).__name__, "message": text}
 
 
 def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every=10, progress=True,
@@ -108,8 +110,35 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
               paraview: bool = False,
               **recorder_options) -> dict:
     """Run preset ``name`` (or continue the checkpoint ``resume``), record it into ``out_dir``;
-    return a summary dict (``status``: finished, failed or interrupted)."""
+    return a summary dict (``status``: finished, failed or interrupted).
+
+    With ``handle_signals`` SIGINT and SIGTERM are caught from the first line on: a signal at any
+    moment ends the run ``interrupted`` at the next recorded frame, with a checkpoint of that
+    frame and complete recordings (the writer child is in a process group of its own and ignores
+    both: only this process decides when it stops).  ``out_dir`` is locked for the whole run
+    (:class:`cellenv.files.RunLock`): a second run on it is refused."""
+    pending = []
+    old = {}
+    if handle_signals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                old[sig] = signal.signal(sig, lambda signum, _frame: pending.append(signum))
+            except ValueError:              # not the main thread: no handlers, periodic checkpoints only
+                break
+    try:
+        return _run_scene(name, out_dir, steps=steps, t_end=t_end, overrides=overrides, every=every,
+                          progress=progress, resume=resume, overwrite=overwrite,
+                          checkpoint_every=checkpoint_every, paraview=paraview, pending=pending,
+                          **recorder_options)
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _run_scene(name, out_dir, *, steps, t_end, overrides, every, progress, resume, overwrite, checkpoint_every,
+               paraview, pending, **recorder_options) -> dict:
     from cellenv.recording import load_trajectory, record_simulation_run
+    from cellenv.recording.errors import RecordingError
     from solver import Simulation
     from solver.checkpoint import CheckpointError
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
@@ -143,16 +172,36 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
             warnings.simplefilter("always")
             sim = solver.Simulation(scene)      # may still reject the scene: before anything is written
         for w in caught:
-            warnings.warn(w.message, w.category, stacklevel=2)
+            warnings.warn(w.message, w.category, stacklevel=3)
     if steps is None:
         target = t_end if t_end is not None else max(scene.duration, sim.time)
         steps = int(np.ceil((target - sim.time) / sim.dt - 1e-9))
-    replacing = bool(existing_run(out))
     _make_dir(out)
+    lock = RunLock(out)                       # this run owns out/ (and out/.partial) from here on
+    try:
+        check_out_dir(out, overwrite=overwrite, inputs=(resume,))     # again, now that nobody else writes
+        clean_stale_temps(out)
+        if resume is not None:
+            src = Path(resume).resolve().parent
+            if src == out.resolve() or not RunLock.held(src):         # never under a live run's feet
+                clean_stale_temps(src)
+        return _record(sim, scene, out, steps=steps, every=every, progress=progress, resume=resume,
+                       checkpoint_every=checkpoint_every, paraview=paraview, pending=pending,
+                       load_trajectory=load_trajectory, record_simulation_run=record_simulation_run,
+                       RecordingError=RecordingError, **recorder_options)
+    finally:
+        lock.release()
+
+
+def _record(sim, scene, out, *, steps, every, progress, resume, checkpoint_every, paraview, pending,
+            load_trajectory, record_simulation_run, RecordingError, **recorder_options) -> dict:
+    replacing = bool(existing_run(out))
     work = out / ".partial" if replacing else out
     if replacing:
-        if work.exists():
-            shutil.rmtree(work)
+        try:
+            remove_entry(work)                # a stale or planted .partial (a symlink is unlinked, not followed)
+        except OSError as e:
+            raise ValueError(f"--out {out}: cannot remove the stale {work} ({os_error_text(e, work)})") from None
         _make_dir(work)
     restore = None
     if resume is not None:
@@ -164,9 +213,15 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
             "files": ["run.rrd", "run.mcap"], "checkpoint": None, "updated": None,
             "resumed_from": None if resume is None else {"path": str(resume), **restore}}
 
-    def write_meta():
+    def write_meta(last_resort=False):
         meta["updated"] = _time.strftime("%Y-%m-%dT%H:%M:%SZ", _time.gmtime())
-        _atomic_write(work / "scene.json", json.dumps(meta, indent=2))
+        text = json.dumps(meta, indent=2)
+        try:
+            _atomic_write(work / "scene.json", text)
+        except OSError:
+            if not last_resort or not (work / "scene.json").is_file():
+                raise
+            rewrite_in_place(work / "scene.json", text)   # no room for a temporary file: overwrite
 
     def checkpoint():
         sim.save_checkpoint(work / "checkpoint.npz")
@@ -175,7 +230,6 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
             meta["files"].append("checkpoint.npz")
         write_meta()
 
-    pending = []
     frames = [0]
 
     def on_frame(s):
@@ -186,14 +240,10 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
         if checkpoint_every and frames[0] % checkpoint_every == 0:
             checkpoint()
 
-    old = {}
-    if handle_signals:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                old[sig] = signal.signal(sig, lambda signum, _frame: pending.append(signum))
-            except ValueError:              # not the main thread: no handlers, periodic checkpoints only
-                break
-    write_meta()
+    try:
+        write_meta()
+    except OSError as e:
+        raise ValueError(f"--out {out}: cannot write {work / 'scene.json'} ({os_error_text(e)})") from None
     extra = {"resume": restore} if restore is not None else {}
     if scene.regulator:                      # the field that sets the tension is what shows the polarity
         recorder_options.setdefault("color_by", "regulator")
@@ -204,40 +254,55 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
         failure = res["failure"]
     except RunInterrupted as e:
         failure, interrupted, status = None, e.signum, "interrupted"
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+    except (OSError, RecordingError) as e:    # disk full, file size limit, a writer that failed
+        failure = _io_failure(e, work)
     meta["failure"] = failure
-    if failure is not None:
-        status = "failed"
-        sim.save_checkpoint(work / "failure_state.npz")      # the last valid state, for a post-mortem
-        meta["files"].append("failure_state.npz")
-    elif interrupted is None:
-        checkpoint()
+    try:
+        if failure is not None:
+            status = "failed"
+            if failure.get("reason") != "io_error":
+                sim.save_checkpoint(work / "failure_state.npz")      # the last valid state, for a post-mortem
+                meta["files"].append("failure_state.npz")
+        elif interrupted is None:
+            checkpoint()
+    except OSError as e:
+        status, failure = "failed", _io_failure(e, work)
+        meta["failure"] = failure
     meta["status"] = status
-    write_meta()
+    try:
+        write_meta(last_resort=True)
+    except OSError as e:
+        if failure is None:
+            status, failure = "failed", _io_failure(e, work)
+        failure = {**failure, "scene_json": f"not updated: {os_error_text(e, work / 'scene.json')}"}
     final = out
-    if replacing:
+    if work != out:
         if status in ("failed", "interrupted"):        # only a finished run replaces the previous one
             final = out / f"{status}-run"
-            if final.exists():
-                shutil.rmtree(final)
+            remove_entry(final)
             os.replace(work, final)
         else:
             for n in existing_run(out):
                 if n not in meta["files"] and n != "scene.json":
-                    (out / n).unlink()
+                    remove_entry(out / n)              # failure_state.npz, paraview/ of the old run
             for n in os.listdir(work):
                 os.replace(work / n, out / n)
             os.rmdir(work)
-    traj = load_trajectory(final / "run.mcap", recover=interrupted is not None)
     files = ["scene.json", *meta["files"]]
+    try:
+        traj = load_trajectory(final / "run.mcap", recover=status != "finished")
+    except Exception as e:                 # noqa: BLE001 - a run that could not write its recording
+        if status == "finished":
+            raise
+        traj = None
+        failure = {**(failure or {}), "recording": f"not readable: {str(e).splitlines()[0] if str(e) else e}"}
     if paraview and status == "finished":
         from cellenv.export import export_paraview
         files.append(str(export_paraview(traj, final / "paraview").relative_to(final)))
-    dist = traj.distance_travelled()
+    dist = traj.distance_travelled() if traj is not None else 0.0
     elapsed = sim.time - (restore["time"] if restore else 0.0)
-    return {"scene": scene.name, "out": str(final), "status": status, "frames": len(traj), "steps": sim.step_count,
+    return {"scene": scene.name, "out": str(final), "status": status, "frames": len(traj) if traj is not None else 0,
+            "steps": sim.step_count,
             "time": sim.time, "dt": sim.dt, "n_vertices": sim.mesh.n_vertices,
             "distance_travelled": dist, "mean_speed": dist / elapsed if elapsed else 0.0,
             "files": files, "failure": failure,

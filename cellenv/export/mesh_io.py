@@ -57,13 +57,14 @@ def write_mesh(path, vertices, faces, point_data: dict | None = None, file_forma
         if a.shape[:1] != (len(X),) or a.ndim > 2:
             raise ValueError(f"point_data[{k!r}] has shape {a.shape}: allowed is ({len(X)},) or ({len(X)}, k)")
         data[k] = a
+    from cellenv.files import temp_path
     p = Path(path)
-    tmp = p.with_name(f".{p.name}.tmp{p.suffix}")
+    tmp = temp_path(p, suffix=p.suffix)         # exclusive, never through a planted symlink
     try:
         meshio.write(tmp, meshio.Mesh(X, [("triangle", F.astype(np.int64))], point_data=data),
                      file_format=file_format)
         tmp.replace(p)
-    except Exception:
+    except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return p

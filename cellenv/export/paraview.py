@@ -14,6 +14,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from cellenv.files import atomic_write_text
+
 from .mesh_io import write_mesh
 
 
@@ -52,7 +54,5 @@ def export_paraview(trajectory, out_dir, *, every: int = 1, name: str = "run") -
     lines += [f'    <DataSet timestep="{t!r}" group="" part="0" file={quoteattr(f)}/>' for t, f in entries]
     lines += ["  </Collection>", "</VTKFile>", ""]
     pvd = out / f"{name}.pvd"
-    tmp = pvd.with_name(pvd.name + ".tmp")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, pvd)
+    atomic_write_text(pvd, "\n".join(lines))
     return pvd

@@ -27,6 +27,18 @@ SOURCE = s.Obj({}, optional={
     "every": s.Int(ge=1),
 }, extra=_JSON)
 
+#: the display settings a recording's ``metadata.view`` may describe (colours, arrows, target): the
+#: only keys :func:`view_settings` passes on; paths, ``viewer`` and every other key are dropped
+VIEW = s.Obj({}, optional={
+    "tension_range": s.List(s.Num(), min_len=2, max_len=2, nullable=True),
+    "regulator_range": s.List(s.Num(), min_len=2, max_len=2, nullable=True),
+    "color_by": s.Str(choices=("tension", "regulator"), nullable=True),
+    "target": s.List(s.Num(), min_len=3, max_len=3, nullable=True),
+    "target_radius": s.Num(gt=0, nullable=True),
+    "arrow_fraction": s.Num(gt=0, nullable=True),
+}, extra=_JSON)
+VIEW_KEYS = ("tension_range", "regulator_range", "color_by", "target", "target_radius", "arrow_fraction")
+
 METADATA = s.Obj({}, optional={
     "format": s.Str(max_len=64),
     "version": s.Str(max_len=64),
@@ -37,6 +49,7 @@ METADATA = s.Obj({}, optional={
     "source": SOURCE,
     "dt": s.Num(gt=0, nullable=True),
     "resume": s.Obj({}, extra=_JSON, nullable=True),
+    "view": VIEW,
 }, extra=_JSON)
 
 SUMMARY = s.Obj({}, optional={
@@ -69,3 +82,16 @@ def check_metadata(path, meta, summary=None) -> None:
             s.check(summary, SUMMARY, "summary")
     except s.SchemaError as e:
         raise RecordingFormatError(path, str(e)) from None
+
+
+def view_settings(view) -> dict:
+    """The display settings of a recording's ``metadata.view`` (checked against :data:`VIEW`):
+    only :data:`VIEW_KEYS`, never a path, a process or a port (``mcap``, ``rrd``, ``viewer`` ...
+    in a file are ignored).  Invalid settings raise ``ValueError`` naming the field."""
+    if not view:
+        return {}
+    try:
+        s.check(view, VIEW, "metadata.view")
+    except s.SchemaError as e:
+        raise ValueError(str(e)) from None
+    return {k: view[k] for k in VIEW_KEYS if view.get(k) is not None}

@@ -131,7 +131,7 @@ def compact_rrd(path) -> bool:
     import sys
     path = Path(path)
     tmp = path.with_name(f".{path.name}.compact.rrd")
-    cmd = [sys.executable, "-m", "rerun_cli", "rrd", "optimize", "--max-size", "8MiB", "--max-rows", "1000000",
+    cmd = [sys.executable, "-P", "-m", "rerun_cli", "rrd", "optimize", "--max-size", "8MiB", "--max-rows", "1000000",
            "--max-rows-if-unsorted", "1000000", str(path), "-o", str(tmp)]
     try:
         ok = subprocess.run(cmd, capture_output=True, timeout=300).returncode == 0 and tmp.is_file()

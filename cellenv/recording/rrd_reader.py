@@ -231,19 +231,17 @@ def _child(path: str, out: str, recover: bool, rewrite: str | None = None) -> No
 
 
 class _Server:
-    """A long-lived ``python -m cellenv.recording.rrd_reader --serve`` process with rerun imported;
+    """A long-lived ``cellenv.recording.rrd_reader --serve`` process with rerun imported (started
+    with the working directory off its import path, :func:`.transport.child_command`);
     it forks one child per file (cheap), so that no file is read in the caller's process and the
     caller's main module is never re-imported (as multiprocessing's spawn/forkserver would)."""
 
     def __init__(self):
         import subprocess
         import sys
-        env = dict(os.environ)
-        here = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = here + os.pathsep + env.get("PYTHONPATH", "")
-        env["RUST_BACKTRACE"] = "0"
-        env["RUST_LOG"] = "off"
-        self.proc = subprocess.Popen([sys.executable, "-m", "cellenv.recording.rrd_reader", "--serve"],
+        from .transport import child_command, child_env
+        env = child_env({"RUST_BACKTRACE": "0", "RUST_LOG": "off"})
+        self.proc = subprocess.Popen(child_command("cellenv.recording.rrd_reader", "--serve"),
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                      start_new_session=True)
 
@@ -365,7 +363,16 @@ def read_rrd(path, *, recover: bool = False, timeout: float = 120.0, rewrite=Non
     return (head["meta_text"], head["meta_checksum"]), rows, head["legacy"], head["salvaged_at"]
 
 
+def main(argv=None) -> int:
+    """``--serve``: the server loop (the parent starts it with :func:`.transport.child_command`)."""
+    import sys
+    if (sys.argv[1:] if argv is None else list(argv)) != ["--serve"]:
+        print("usage: cellenv.recording.rrd_reader --serve", file=sys.stderr)
+        return 2
+    _serve()
+    return 0
+
+
 if __name__ == "__main__":
     import sys
-    if sys.argv[1:] == ["--serve"]:
-        _serve()
+    sys.exit(main())

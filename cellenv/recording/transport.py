@@ -38,24 +38,45 @@ def _enlarge_pipe(fd: int, size: int = 4 << 20) -> None:
         pass
 
 
+def child_command(module: str, *args: str) -> list[str]:
+    """``python -P -c 'import MODULE; MODULE.main()' ARGS``: a child interpreter whose import path
+    does not start with the working directory (``-P``), so that a ``cellenv/`` (or ``rerun_cli/``)
+    folder there is never imported; the package is found through :func:`child_env`'s PYTHONPATH."""
+    code = f"import sys; from {module} import main; sys.exit(main())"
+    return [sys.executable, "-P", "-c", code, *args]
+
+
+def child_env(extra: dict | None = None) -> dict:
+    """The environment of a child process: the parent's, with this package's folder first on
+    PYTHONPATH, the parent's other PYTHONPATH entries kept (made absolute; empty entries, which
+    mean the working directory, dropped) and one BLAS thread unless set."""
+    env = dict(os.environ)
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+        env.setdefault(var, "1")
+    pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    entries = [pkg_root] + [os.path.abspath(e) for e in env.get("PYTHONPATH", "").split(os.pathsep) if e]
+    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(entries))
+    env.pop("PYTHONSTARTUP", None)
+    env.update(extra or {})
+    return env
+
+
 class ProcessTransport:
-    """A ``python -m cellenv.recording.worker`` child connected by two pipes."""
+    """A ``python -P -c 'from cellenv.recording.worker import main ...'`` child connected by two
+    pipes, in a process group of its own: a signal to the caller's group (Ctrl-C, ``timeout``,
+    ``kill -- -PGID``, a batch scheduler) never reaches it; it drains and finishes the files when
+    the caller closes the recording or exits (end of file on the data pipe)."""
 
     def __init__(self, queue_size: int = 64, start_timeout: float = 60.0):
         data_r, self._data_w = os.pipe()
         status_r, status_w = os.pipe()
         _enlarge_pipe(self._data_w)
-        env = dict(os.environ)
-        for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
-            env.setdefault(var, "1")
-        pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-c", "import sys; from cellenv.recording.worker import main; sys.exit(main())",
-                 "--data-fd", str(data_r),
-                 "--status-fd", str(status_w), "--queue-size", str(int(queue_size))],
-                pass_fds=(data_r, status_w), stdin=subprocess.DEVNULL, env=env, close_fds=True)
+                child_command("cellenv.recording.worker", "--data-fd", str(data_r),
+                              "--status-fd", str(status_w), "--queue-size", str(int(queue_size))),
+                pass_fds=(data_r, status_w), stdin=subprocess.DEVNULL, env=child_env(), close_fds=True,
+                process_group=0)
         finally:
             os.close(data_r)
             os.close(status_w)

@@ -12,8 +12,9 @@ and reports on the status pipe, one JSON object per line.  A record is an 12-byt
 
 End of file on the data pipe (the producer exited or was killed) closes an open recording
 properly, so a killed simulation still leaves complete files.  Nothing is unpickled: the
-only inputs are JSON and protobuf bytes.  SIGINT is ignored (Ctrl-C in a terminal reaches the
-whole process group; the producer decides when to stop).
+only inputs are JSON and protobuf bytes.  The child runs in a process group of its own and
+ignores SIGINT and SIGTERM besides (a signal meant for the run reaches the producer, which
+decides when to stop and then closes the recording: the writer drains its queue first).
 """
 from __future__ import annotations
 
@@ -147,7 +148,8 @@ def serve(data_fd: int, status_fd: int, queue_size: int = 64) -> int:
 
 
 def main(argv=None) -> int:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
     p = argparse.ArgumentParser(prog="cellenv.recording.worker")
     p.add_argument("--data-fd", type=int, required=True)
     p.add_argument("--status-fd", type=int, required=True)

@@ -22,10 +22,12 @@ class FrameWriter:
         meta = config.get("metadata", {})
         self.sinks = []
         self.rerun = self.mcap = None
-        # view settings: the config's, else those stored in the metadata (``cellenv replay --to-rerun``)
-        view = meta.get("view") or {}
-        config = {**{k: v for k, v in view.items() if v is not None}, **{k: v for k, v in config.items()
-                                                                        if v is not None}}
+        # display settings: the config's, else those the metadata describes (``cellenv replay --to-rerun``).
+        # Metadata describes, it never directs: only the keys of VIEW_KEYS are taken from it, never an
+        # output path, a viewer process or anything else a file could name.
+        from .metadata import view_settings
+        view = view_settings(meta.get("view"))
+        config = {**view, **{k: v for k, v in config.items() if v is not None}}
         self.config = config
         target = config.get("target")
         common = {"target": target, "target_radius": config.get("target_radius")}
