@@ -66,7 +66,12 @@ def check_frames(traj, at_least):
 
 def test_sigkill_of_recorder_and_writer_keeps_flushed_frames(tmp_path):
     proc, flushed = run_until_flushed(tmp_path, "process")
-    os.killpg(proc.pid, signal.SIGKILL)                 # the simulation and its writer process
+    # the writer is in a process group of its own (a group signal never reaches it): kill both
+    children = [int(c) for c in open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()]
+    assert children, "the process backend runs a writer child"
+    for pid in children:
+        os.kill(pid, signal.SIGKILL)
+    os.killpg(proc.pid, signal.SIGKILL)                 # the simulation
     proc.wait(30)
     time.sleep(0.2)
     mcap, rrd = tmp_path / "run.mcap", tmp_path / "run.rrd"

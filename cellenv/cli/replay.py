@@ -134,8 +134,25 @@ def _initial_sim(scene, traj, resume=None):
     same = (sim.vertices.shape == x0.shape and np.array_equal(sim.faces, f0)
             and float(np.max(np.abs(sim.vertices - x0))) <= atol)
     if not same:
+        _check_scene_mesh(traj, scene, np.asarray(sim.vertices), x0)
         sim = solver.Simulation(scene, mesh=(x0.copy(), f0.copy()))
     return sim
+
+
+def _check_scene_mesh(traj, scene, X, x0):
+    """Frame 0 is not the scene's own initial mesh: it must at least be one of the same size (a
+    jittered or rotated sphere of ``metadata.scene.level`` and ``radius``), else the metadata
+    disagrees with the frames and re-simulating frame 0's mesh would not test the scene stored."""
+    if len(X) != len(x0):
+        raise RecordingFormatError(traj.path, f"metadata.scene.level = {scene.level} gives a mesh of {len(X)} "
+                                              f"vertices, frame 0 has {len(x0)}: the metadata disagrees with the frames")
+    if scene.geometry != "periodic_patch":
+        r_scene = float(np.mean(np.linalg.norm(X - X.mean(axis=0), axis=1)))
+        r_frame = float(np.mean(np.linalg.norm(x0 - x0.mean(axis=0), axis=1)))
+        if not abs(r_frame - r_scene) <= 1e-3 * r_scene:
+            raise RecordingFormatError(traj.path, f"metadata.scene.radius = {scene.radius!r} gives a sphere of mean "
+                                                  f"radius {r_scene:.6g}, frame 0 has {r_frame:.6g}: the metadata "
+                                                  f"disagrees with the frames")
 
 
 def _resume_schema():
@@ -168,24 +185,15 @@ def verify(path, *, tolerance: float = 1e-12, recover: bool = False, env_ids=())
     source = traj.metadata.get("source") or {"kind": "solver"}
     cmp = _Comparison(path, traj)
     failure = None
-    if source.get("kind") == "env":
-        failure = _verify_env(path, traj, source, cmp, set(env_ids))
-    else:
-        sim = _initial_sim(scene, traj, traj.metadata.get("resume"))
-        dt = traj.metadata.get("dt")
-        if dt is not None and sim.dt != dt:
-            raise RecordingFormatError(path, f"re-simulation chose dt = {sim.dt!r}, the recording used {dt!r} "
-                                             f"(different machine or solver version?)")
-        for i in range(len(traj)):
-            target = int(traj.step[i])
-            if target < sim.step_count:
-                raise RecordingFormatError(path, f"frame {i} goes back in steps ({target} < {sim.step_count})")
-            try:
-                sim.step(target - sim.step_count)
-            except solver.SolverError as e:
-                failure = e.as_dict()
-                break
-            cmp(i, np.asarray(sim.vertices))
+    try:
+        if source.get("kind") == "env":
+            failure = _verify_env(path, traj, source, cmp, set(env_ids))
+        else:
+            failure = _verify_solver(path, traj, scene, source, cmp)
+    except RecordingFormatError:
+        raise
+    except (ValueError, TypeError, OverflowError, IndexError, KeyError) as e:   # what the file made the solver refuse
+        raise RecordingFormatError(path, f"cannot be re-simulated: {type(e).__name__}: {e}") from None
     worst, worst_frame, compared = cmp.worst, cmp.worst_frame, cmp.compared
     tol = tolerance if traj.format == "mcap" else max(tolerance, 1e-6 * max(1.0, _scale(traj)))
     return {"file": str(traj.path), "format": traj.format, "frames_compared": compared, "frames": len(traj),
@@ -209,6 +217,55 @@ class _Comparison:
         if not math.isfinite(d) or d > self.worst:
             self.worst, self.worst_frame = d, i
         self.compared += 1
+
+
+#: steps between two frames that --verify re-simulates when the metadata gives no ``every``
+MAX_STEP_GAP = 100_000
+
+
+def _step_gaps(path, traj, first: int, every) -> None:
+    """Refuse frame step counts the recording's own stride cannot have made, before stepping:
+    frame 0 at ``first``, then at most ``every`` (metadata.source.every) steps a frame."""
+    limit = int(every) if isinstance(every, int) and every >= 1 else MAX_STEP_GAP
+    if int(traj.step[0]) != first:
+        raise RecordingFormatError(path, f"frame 0 is step {int(traj.step[0])}: allowed is the run's first step "
+                                         f"{first}")
+    gaps = np.diff(np.asarray(traj.step, dtype=np.int64))
+    bad = np.flatnonzero((gaps < 0) | (gaps > limit))
+    if len(bad):
+        i = int(bad[0]) + 1
+        raise RecordingFormatError(path, f"frame {i} is step {int(traj.step[i])}, {int(gaps[i - 1])} steps after frame "
+                                         f"{i - 1}: allowed are 0 to {limit} (the recording's every)")
+
+
+def _verify_solver(path, traj, scene, source, cmp):
+    import solver
+    resume = traj.metadata.get("resume")
+    if resume is not None:
+        from solver.schema import SchemaError, check
+        try:
+            check(resume, _RESUME, "metadata.resume")
+        except SchemaError as e:
+            raise RecordingFormatError(path, str(e)) from None
+    first = 0 if resume is None else resume["step"]
+    if resume is None and int(traj.step[0]) != 0:
+        first = int(traj.step[0])            # a run recorded from a later state: frame 0 is its start
+    _step_gaps(path, traj, first, source.get("every"))
+    sim = _initial_sim(scene, traj, resume)
+    dt = traj.metadata.get("dt")
+    if dt is not None and sim.dt != dt:
+        raise RecordingFormatError(path, f"re-simulation chose dt = {sim.dt!r}, the recording used {dt!r} "
+                                         f"(different machine or solver version?)")
+    for i in range(len(traj)):
+        target = int(traj.step[i])
+        if target < sim.step_count:
+            raise RecordingFormatError(path, f"frame {i} goes back in steps ({target} < {sim.step_count})")
+        try:
+            sim.step(target - sim.step_count)
+        except solver.SolverError as e:
+            return e.as_dict()
+        cmp(i, np.asarray(sim.vertices))
+    return None
 
 
 def _scale(traj) -> float:

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import rawstate
 from .errors import RecordingFormatError
+from .limits import check_mcap_sizes
 from .metadata import check_metadata, parse_value
 from .metrics import mesh_geometry
 from .protowire import WireError
@@ -185,6 +186,7 @@ def _mcap_records(p: Path, recover: bool):
     schemas: dict[int, Schema] = {}
     torn = False
     with open(p, "rb") as f:
+        check_mcap_sizes(p, f)                   # before anything is inflated (also for recover)
         try:
             _verify_mcap_crcs(f)
             reader = make_reader(f, validate_crcs=True)
@@ -205,6 +207,8 @@ def _mcap_records(p: Path, recover: bool):
             return meta, summary, states, metrics, False
         except RecordingFormatError:
             raise
+        except MemoryError:
+            raise _out_of_memory(p) from None
         except Exception as e:                      # torn or corrupt: no usable summary/index
             if not recover:
                 raise RecordingFormatError(
@@ -233,12 +237,19 @@ def _mcap_records(p: Path, recover: bool):
                         _take_metrics(rec.data, metrics)
         except RecordingFormatError:
             raise
+        except MemoryError:
+            raise _out_of_memory(p) from None
         except Exception:
             pass                                     # the tear (or a bad CRC): keep what came before it
     if not states and not channels:
         raise RecordingFormatError(p, "holds no readable MCAP records")
     _state_channels(p, channels, schemas)
     return meta, summary, states, metrics, torn
+
+
+def _out_of_memory(p) -> RecordingFormatError:
+    return RecordingFormatError(p, "needs more memory than this process may use (MemoryError while reading "
+                                   "it): the file is not known to be corrupt; read it with more memory")
 
 
 class McapCrcError(ValueError):

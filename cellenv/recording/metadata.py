@@ -24,7 +24,7 @@ SOURCE = s.Obj({}, optional={
     "options": s.Obj({}, extra=_JSON, nullable=True),
     "stride": s.Int(ge=1),
     "dt": s.Num(gt=0, nullable=True),
-    "every": s.Int(ge=1),
+    "every": s.Int(ge=1, le=10**7),       # bounds what replay --verify re-simulates between frames
 }, extra=_JSON)
 
 #: the display settings a recording's ``metadata.view`` may describe (colours, arrows, target): the

@@ -11,7 +11,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from cellenv.files import temp_path
+
 from .errors import RecordingFormatError
+from .limits import check_mcap_sizes
 from .loaders import MCAP_MAGIC, sniff
 
 
@@ -23,17 +26,30 @@ def recover_mcap(src, dst=None) -> dict:
     """Rewrite the readable part of ``src`` (an MCAP file, torn or not) to ``dst``
     (default ``NAME.recovered.mcap``); returns ``{"path", "messages", "complete"}``, where
     ``complete`` tells whether ``src`` ended properly."""
-    from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-    from mcap.writer import Writer
-
     src = Path(src)
     if sniff(src) != "mcap":
         raise RecordingFormatError(src, "is not an MCAP file")
     dst = _default_dst(src, ".mcap") if dst is None else Path(dst)
     if dst.resolve() == src.resolve():
         raise ValueError(f"{dst}: recover_mcap writes a new file; give a destination other than the source")
-    tmp = dst.with_name(dst.name + ".tmp")
+    with open(src, "rb") as fi:
+        check_mcap_sizes(src, fi)                    # before any chunk is inflated
+    tmp = temp_path(dst, suffix=".mcap")             # exclusive: never an existing file or a symlink
+    try:
+        res = _rewrite_mcap(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    with open(dst, "rb") as f:
+        assert f.read(8) == MCAP_MAGIC
+    return {"path": str(dst), **res}
+
+
+def _rewrite_mcap(src: Path, tmp: Path) -> dict:
+    from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import Writer
     n, complete, schemas, channels = 0, False, {}, {}
     with open(src, "rb") as fi, open(tmp, "wb") as fo:
         w = Writer(fo, enable_data_crcs=True)
@@ -59,15 +75,14 @@ def recover_mcap(src, dst=None) -> dict:
                 elif isinstance(rec, (DataEnd, Footer)):
                     complete = True
                     break
+        except MemoryError:
+            raise RecordingFormatError(src, "needs more memory than this process may use") from None
         except Exception:
             pass                                      # the tear
         if not complete:
             w.add_metadata("cellenv.recovery", {"source": str(src), "messages": str(n)})
         w.finish()
-    os.replace(tmp, dst)
-    with open(dst, "rb") as f:
-        assert f.read(8) == MCAP_MAGIC
-    return {"path": str(dst), "messages": n, "complete": complete}
+    return {"messages": n, "complete": complete}
 
 
 def recover_rrd(src, dst=None) -> dict:
@@ -84,7 +99,7 @@ def recover_rrd(src, dst=None) -> dict:
     dst = _default_dst(src, ".rrd") if dst is None else Path(dst)
     if dst.resolve() == src.resolve() or (dst.exists() and os.path.samefile(dst, src)):
         raise ValueError(f"{dst}: recover_rrd writes a new file; give a destination other than the source")
-    tmp = dst.with_name(dst.name + ".tmp")
+    tmp = temp_path(dst, suffix=".rrd")
     try:
         res = read_rrd(src, recover=True, rewrite=tmp)
         os.replace(tmp, dst)
