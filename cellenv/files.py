@@ -40,13 +40,21 @@ def os_error_text(e: OSError, path=None) -> str:
 def temp_path(target, suffix: str = "") -> Path:
     """A new empty file beside ``target``, created exclusively (``.NAME.XXXX.cellenv-tmp[suffix]``)."""
     target = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".cellenv-tmp" + suffix,
-                               dir=os.fspath(target.parent) or ".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".cellenv-tmp" + suffix,
+                                   dir=os.fspath(target.parent) or ".")
+    except OSError as e:
+        raise _renamed(e, target) from None
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)              # mkstemp's 0600 → the permissions of any new file
     return Path(tmp)
+
+
+def _renamed(e: OSError, target) -> OSError:
+    """``e`` naming ``target`` (the file the caller asked for) instead of a temporary name."""
+    return type(e)(e.errno, e.strerror or str(e), os.fspath(target))
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -62,11 +70,13 @@ def atomic_write_text(path, text: str) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError) and e.errno is not None:
+            raise _renamed(e, path) from None
         raise
 
 

@@ -98,11 +98,13 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
             raise OSError(errno.EIO, f"the rerun file written holds {written} of {result['frames']} frames "
                                      f"(disk full?)", str(out))
         os.replace(tmp, out)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError) and e.errno is not None:
+            raise OSError(e.errno, e.strerror or str(e), str(out)) from None      # the file asked for, not tmp
         raise
     return {"out": str(out), "frames": result["frames"]}
 

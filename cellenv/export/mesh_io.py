@@ -64,7 +64,9 @@ def write_mesh(path, vertices, faces, point_data: dict | None = None, file_forma
         meshio.write(tmp, meshio.Mesh(X, [("triangle", F.astype(np.int64))], point_data=data),
                      file_format=file_format)
         tmp.replace(p)
-    except BaseException:
+    except BaseException as e:
         tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError) and e.errno is not None:
+            raise OSError(e.errno, e.strerror or str(e), str(p)) from None       # the file asked for, not tmp
         raise
     return p
