@@ -105,6 +105,8 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
             pass
         if isinstance(e, OSError) and e.errno is not None:
             raise OSError(e.errno, e.strerror or str(e), str(out)) from None      # the file asked for, not tmp
+        if isinstance(e, RuntimeError) and not isinstance(e, RecordingError):   # rerun's writer (e.g. disk full)
+            raise RecordingError(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
         raise
     return {"out": str(out), "frames": result["frames"]}
 

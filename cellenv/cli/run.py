@@ -101,7 +101,10 @@ def _make_dir(out: Path):
 
 def _io_failure(e: BaseException, where) -> dict:
     """The ``failure`` of a run that could not write its files (disk full, file size limit, ...)."""
-    text = os_error_text(e, where) if isinstance(e, OSError) else str(e).splitlines()[0] if str(e) else type(e).__name__
+    if isinstance(e, OSError):
+        text = os_error_text(e, where)
+    else:
+        text = f"{where}: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
     return {"reason": "io_error", "error": type(e).__name__, "message": text}
 
 

@@ -75,7 +75,9 @@ class ProcessTransport:
             self.proc = subprocess.Popen(
                 child_command("cellenv.recording.worker", "--data-fd", str(data_r),
                               "--status-fd", str(status_w), "--queue-size", str(int(queue_size))),
-                pass_fds=(data_r, status_w), stdin=subprocess.DEVNULL, env=child_env(), close_fds=True,
+                pass_fds=(data_r, status_w), stdin=subprocess.DEVNULL, close_fds=True,
+                # rerun's own log lines (e.g. a full disk) would repeat what the status pipe reports
+                env=child_env({"RUST_LOG": os.environ.get("RUST_LOG", "off")}),
                 process_group=0)
         finally:
             os.close(data_r)
