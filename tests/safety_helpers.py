@@ -9,7 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+import cellenv
+
+#: the tree of the cellenv under test (PYTHONPATH): child processes run the same code
+ROOT = Path(cellenv.__file__).resolve().parents[1]
 
 
 def rewrite_mcap(src, dst, *, metadata=None, state=None):
