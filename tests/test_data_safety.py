@@ -291,7 +291,10 @@ def check_failed_on_io(out, rc, err):
     assert leftovers(out) == [], leftovers(out)
     if (out / "checkpoint.npz").exists():
         Simulation.from_checkpoint(out / "checkpoint.npz")        # the last periodic checkpoint is intact
-    load_trajectory(out / "run.mcap", recover=True)
+    try:
+        load_trajectory(out / "run.mcap", recover=True)              # the frames written before the error
+    except RecordingFormatError as e:
+        assert "no readable MCAP records" in str(e)                  # the limit struck in the first chunk
 
 
 def _fsize_limit(nbytes):

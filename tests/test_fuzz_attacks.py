@@ -172,9 +172,14 @@ def _signal_at_random_moments(tmp_path, trials, rng):
     for k in range(trials):
         out = tmp_path / f"sig{k}"
         sig = [signal.SIGTERM, signal.SIGINT][k % 2]
-        delay = float(rng.uniform(0.0, 12.0))
-        proc = start_cellenv(["run", "migration", "--out", out, "--steps", "400", *SMALL,
+        startup = k % 3 == 0                  # during start-up (imports, JIT), else while recording
+        delay = float(rng.uniform(0.0, 4.0))
+        proc = start_cellenv(["run", "migration", "--out", out, "--steps", "100000", *SMALL,
                               "--checkpoint-every", "3"])
+        if not startup:
+            deadline = time.monotonic() + 120
+            while not (out / "scene.json").exists() and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
         time.sleep(delay)
         os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=300)
@@ -193,7 +198,7 @@ def _signal_at_random_moments(tmp_path, trials, rng):
         except AssertionError as e:
             ok = False
             err = f"{err}\n{e}"
-        results.append((f"{signal.Signals(sig).name} after {delay:.2f} s: rc {rc}, "
+        results.append((f"{signal.Signals(sig).name} {delay:.2f} s after {'start' if startup else 'scene.json'}: rc {rc}, "
                         f"{None if meta is None else meta['status']}", ok))
     return results
 
@@ -287,7 +292,7 @@ def _full_disk_results(tmp_path, limits):
             else:
                 check_failed_on_io(out, rc, err)
                 ok = True
-        except (AssertionError, FileNotFoundError, json.JSONDecodeError) as e:
+        except (AssertionError, FileNotFoundError, json.JSONDecodeError):
             ok = False
         results.append((f"RLIMIT_FSIZE {limit}: rc {rc}", ok))
     return results

@@ -76,7 +76,8 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
     if traj.format != "mcap":
         raise RecordingFormatError(src, "is already a rerun recording; --to-rerun converts MCAP files")
     if not out.parent.is_dir():
-        raise ValueError(f"--to-rerun {out} is invalid: its folder {out.parent} does not exist")
+        what = "is not a folder" if os.path.lexists(out.parent) else "does not exist"
+        raise ValueError(f"--to-rerun {out} is invalid: its folder {out.parent} {what}")
     tmp = temp_path(out, suffix=".rrd")
     try:
         # the whole configuration is written here: rrd = the temporary file, no MCAP, no viewer

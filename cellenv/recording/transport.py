@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import signal
 import subprocess
 import sys
 import threading
@@ -24,6 +25,7 @@ from .errors import RecordingError
 from .worker import HEADER
 
 _F_SETPIPE_SZ = 1031
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def _enlarge_pipe(fd: int, size: int = 4 << 20) -> None:
@@ -71,6 +73,9 @@ class ProcessTransport:
         data_r, self._data_w = os.pipe()
         status_r, status_w = os.pipe()
         _enlarge_pipe(self._data_w)
+        # SIGINT/SIGTERM blocked while the child forks: one sent to the caller's group before the child
+        # has its own group stays pending in it (blocked) and is dropped when the worker ignores both
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
         try:
             self.proc = subprocess.Popen(
                 child_command("cellenv.recording.worker", "--data-fd", str(data_r),
@@ -80,6 +85,7 @@ class ProcessTransport:
                 env=child_env({"RUST_LOG": os.environ.get("RUST_LOG", "off")}),
                 process_group=0)
         finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             os.close(data_r)
             os.close(status_w)
         self._status = os.fdopen(status_r, "r")

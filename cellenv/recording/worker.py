@@ -149,7 +149,8 @@ def serve(data_fd: int, status_fd: int, queue_size: int = 64) -> int:
 
 def main(argv=None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
+        signal.signal(sig, signal.SIG_IGN)          # also drops one left pending while the parent forked us
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     p = argparse.ArgumentParser(prog="cellenv.recording.worker")
     p.add_argument("--data-fd", type=int, required=True)
     p.add_argument("--status-fd", type=int, required=True)
