@@ -13,15 +13,20 @@ estimate and cap, the reference volume and Π₀, the velocity history that warm
 step-size tracker and half-edge structure (its element order decides the order of the next
 pass's operations), the dt summary and history, and optionally a numpy ``Generator``'s state.
 
-Format: ``numpy.savez`` arrays plus one JSON header (``format``: ``cellenv-checkpoint``,
-``version``: 2, the package version, a physics fingerprint); nothing is pickled and loading uses
-``allow_pickle=False``.  The file is written to a temporary name in the target folder and
-renamed, so an interrupted save never leaves a half-written checkpoint.
+Format: ``numpy.savez`` arrays (stored, uncompressed) plus one JSON header (``format``:
+``cellenv-checkpoint``, ``version``: 3, the package version, a fingerprint: SHA-256 of the scene, of
+the tension state, of every other header field but ``package_version`` and of every array); nothing
+is pickled and loading uses ``allow_pickle=False``.  The file is written to an exclusive temporary
+name in the target folder and renamed, so an interrupted save never leaves a half-written checkpoint.
+Versions 1 and 2 are refused: their fingerprints left dt, Π₀, V_ref, time, ``tension_on`` and the
+arrays unverified.
 
 Reading trusts nothing: the header is checked against :data:`HEADER` (types, ranges, required
 keys, nesting and size limits; :mod:`solver.schema`), every array against the shape and dtype
-the header implies, the indices against the mesh, the scene and tension against the
-fingerprint.  Any problem raises :class:`CheckpointError` naming the file and the field.
+the header implies, the indices against the mesh, every field and array against the
+fingerprint; the zip members' declared sizes and each ``.npy`` header's shape are checked against
+the file's bytes before anything is read (:func:`_member_sizes`), so a decompression bomb is refused
+before it inflates.  Any problem raises :class:`CheckpointError` naming the file and the field.
 Custom Python objects (a callable flow, a tension class of your own) cannot be saved;
 :func:`save` says so instead of writing a checkpoint that would not resume.
 """

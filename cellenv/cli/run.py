@@ -23,6 +23,12 @@ it finished; a failed or interrupted one stays in ``DIR/failed-run/`` or ``DIR/i
 and the old run is left as it was.
 The recordings are flushed every second while running, so even a killed run leaves readable
 files and (from the last checkpoint) a resumable state.
+
+A run owns ``DIR`` while it runs (an exclusive lock on ``DIR/.cellenv.lock``; a second run is
+refused), removes what a killed writer left there (stale temporary files), ends ``interrupted``
+on SIGINT/SIGTERM sent to it or to its whole process group (the recording writer is in a group of
+its own), and ends ``failed`` with ``failure.reason = "io_error"`` when it cannot write (a full
+disk, a file size limit).  docs/guide/data-safety.md lists the guarantees as tested.
 """
 from __future__ import annotations
 
