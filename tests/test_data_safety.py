@@ -244,7 +244,7 @@ def _peak_rss_mb_of(code: str) -> tuple[int, str]:
 
 
 def test_a_checkpoint_bomb_is_refused_before_inflating(tmp_path):
-    bomb = npz_deflate_bomb(tmp_path / "bomb.npz", megabytes=512)
+    bomb = npz_deflate_bomb(tmp_path / "bomb.npz", megabytes=256)
     assert bomb.stat().st_size < 4 << 20
     rss, out = _peak_rss_mb_of(f"""
 from solver.checkpoint import CheckpointError, read

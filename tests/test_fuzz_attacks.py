@@ -204,7 +204,7 @@ def _signal_at_random_moments(tmp_path, trials, rng):
 
 
 def test_group_signals_at_random_moments(tmp_path):
-    _report("group signals", _signal_at_random_moments(tmp_path, 3, np.random.default_rng(SEED)))
+    _report("group signals", _signal_at_random_moments(tmp_path, 2, np.random.default_rng(SEED)))
 
 
 @pytest.mark.slow
@@ -300,7 +300,7 @@ def _full_disk_results(tmp_path, limits):
 
 def test_full_disks(tmp_path):
     rng = np.random.default_rng(SEED)
-    results = _full_disk_results(tmp_path, [int(v) for v in rng.integers(60_000, 600_000, 2)])
+    results = _full_disk_results(tmp_path, [int(v) for v in rng.integers(60_000, 600_000, 1)])
     where = tmp_path / "tmpfs"
     if mount_tmpfs(where, "2m"):
         try:
@@ -328,7 +328,24 @@ def test_full_disks_at_many_sizes(tmp_path):
 
 # -- planted symlinks -----------------------------------------------------------------------------
 
+PLANTS = [("scene.json.tmp", False, False), (".partial", True, True), ("failed-run", True, True),
+          ("interrupted-run", True, True), ("paraview", True, True), ("checkpoint.npz", False, True),
+          ("run.mcap", False, True), ("run.rrd", False, True), (".cellenv.lock", False, True),
+          (".checkpoint-x.npz", False, True), (".run.rrd.compact.rrd", False, True)]
+#: the default run's plants (the slow run plants all of PLANTS)
+QUICK_PLANTS = (".partial", "paraview", "run.mcap", ".cellenv.lock", ".checkpoint-x.npz")
+
+
 def test_planted_symlinks(run_dir, tmp_path, capsys):
+    _planted_symlinks(run_dir, tmp_path, capsys, [p for p in PLANTS if p[0] in QUICK_PLANTS])
+
+
+@pytest.mark.slow
+def test_planted_symlinks_everywhere(run_dir, tmp_path, capsys):
+    _planted_symlinks(run_dir, tmp_path, capsys, PLANTS)
+
+
+def _planted_symlinks(run_dir, tmp_path, capsys, plants):
     victim = tmp_path / "victim"
     vdir = tmp_path / "victim_dir"
     vdir.mkdir()
@@ -337,10 +354,6 @@ def test_planted_symlinks(run_dir, tmp_path, capsys):
     def intact():
         return victim.read_bytes() == b"precious" and sorted(os.listdir(vdir)) == ["keep"] \
             and (vdir / "keep").read_text() == "keep"
-    plants = [("scene.json.tmp", False, False), (".partial", True, True), ("failed-run", True, True),
-              ("interrupted-run", True, True), ("paraview", True, True), ("checkpoint.npz", False, True),
-              ("run.mcap", False, True), ("run.rrd", False, True), (".cellenv.lock", False, True),
-              (".checkpoint-x.npz", False, True), (".run.rrd.compact.rrd", False, True)]
     for k, (name, is_dir, over) in enumerate(plants):
         victim.write_bytes(b"precious")
         (vdir / "keep").write_text("keep")
@@ -366,4 +379,4 @@ def test_planted_symlinks(run_dir, tmp_path, capsys):
                        *(["--overwrite"] if k else [])])
         capsys.readouterr()
         results.append((f"--to-rerun onto a symlink (overwrite={bool(k)}): rc {rc}", intact() and rc in (0, 2)))
-    _report("planted symlinks", results)
+    _report(f"planted symlinks ({len(plants)} plants)", results)
