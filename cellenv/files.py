@@ -150,6 +150,11 @@ class RunLock:
                 holder = os.pread(self.fd, 64, 0).decode("ascii", "replace").strip()
             except OSError:
                 pass
+            if e.errno in (errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOLCK):
+                import warnings                  # e.g. Lustre mounted without flock: run unlocked, say so
+                warnings.warn(f"{what} {self.folder}: this filesystem cannot lock files ({os_error_text(e)}); "
+                              f"nothing stops a second run on the same directory", RuntimeWarning, stacklevel=2)
+                return
             os.close(self.fd)
             if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise DirectoryBusy(f"{what} {self.folder} is in use by another cellenv run"
