@@ -45,7 +45,9 @@ from solver.mesh.mesh import Mesh, icosphere, periodic_patch
 from solver.stepping.mesh_motion import ale_mesh_velocity, normalise_sums
 from solver.scene import Scene
 from solver.physics.tension import PolarizedTension, UniformTension
-from solver.physics.terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
+from solver.physics.model import TermList, scene_terms
+from solver.physics.term import Energies, TermGeometry
+from solver.physics.terms import ForceModel, virial_pi0
 
 #: With ``stepper="semi-implicit"`` and ``dt=None`` the step is this many times the explicit default.
 SEMI_IMPLICIT_DT_FACTOR = 10.0
@@ -84,6 +86,9 @@ class Simulation:
     regulator : array (N,), optional
         Initial regulator concentration c per vertex (needs ``scene.regulator``); default: 1 plus
         the scene's seeded smooth noise (:func:`solver.physics.regulator.smooth_noise`).
+    terms : sequence of :class:`solver.Term`, optional
+        Terms added to the scene's (docs/theory/terms.md): their forces, energies (``energies[name]``),
+        friction, stiffness and step guards enter every part of the step, remeshing and checkpoints.
 
     To save a run and continue it later (bitwise identical), see :mod:`solver.checkpoint`
     (:meth:`save_checkpoint`, :meth:`from_checkpoint`).
@@ -91,7 +96,7 @@ class Simulation:
 
     def __init__(self, scene: Scene, mesh=None, *, tension=None, flow=None,
                  check_stability: bool = True, detect_blowup: bool = True, regulator=None,
-                 dt_history_limit: int | None = DEFAULT_LIMIT, _restore: dict | None = None):
+                 dt_history_limit: int | None = DEFAULT_LIMIT, terms=(), _restore: dict | None = None):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene must be a solver.Scene, got {type(scene).__name__}")
         self.scene = scene
@@ -139,9 +144,12 @@ class Simulation:
             self.pi0 = scene.pi0 if scene.pi0 is not None else virial_pi0(scene.gamma0, self._geom["area"], self.v_ref)
         else:
             self.pi0 = 0.0
-        body = CounterflowSlabs(scene.body_force, scene.box[1]) if scene.body_force else None
-        self.force_model = ForceModel(self.topology, kappa=scene.kappa, pi0=self.pi0, v_ref=self.v_ref,
-                                      tension_on=scene.has_tension or tension is not None, body_force=body)
+        self._tension_on = scene.has_tension or tension is not None
+        user = TermList(terms if terms is not None else ())
+        self.terms = TermList([*scene_terms(scene), *user.terms], user.names)
+        self._tg = None                 # TermGeometry of the current state's force pass (with terms)
+        self._zeta = None               # per-vertex friction ξA_i + Σ ξ_term,i A_i (with friction terms)
+        self._build_model(self.topology)
         user_tension = tension
         if tension is None:
             tension = (PolarizedTension(scene.gamma0, scene.gamma1, scene.polarity) if scene.gamma1
@@ -173,7 +181,7 @@ class Simulation:
         self.last_solve_iterations = 0
 
         passive = (getattr(self.tension, "is_uniform", False) and (self.flow.is_zero or scene.xi == 0)
-                   and body is None)
+                   and len(self.terms.conservative) == len(self.terms))
         self.monitor = BlowupMonitor(passive=passive) if detect_blowup else None
         self.dt_stability = None
         self.remesh_history = []         # RemeshReport of every pass
@@ -223,6 +231,18 @@ class Simulation:
             self._setup_remesh()
 
     # -- construction helpers ------------------------------------------------------------------
+    def _build_model(self, topology):
+        """The force model of ``topology``: the fused core and the term list (at construction and
+        after every remesh that changes the connectivity)."""
+        s = self.scene
+        self.force_model = ForceModel(topology, kappa=s.kappa, pi0=self.pi0, v_ref=self.v_ref,
+                                      tension_on=self._tension_on)
+        self.terms = self.terms.for_topology(topology)
+        if getattr(self, "_remesher", None) is not None:
+            self._remesher.terms = self.terms.conservative
+        self._tg = None
+        self._zeta = None
+
     def _allocate_buffers(self, mesh):
         """Per-vertex and per-face work arrays for ``mesh`` (again after a remesh)."""
         n, nf = mesh.n_vertices, mesh.n_faces
@@ -329,6 +349,9 @@ class Simulation:
 
     @property
     def energies(self) -> Energies:
+        """Energies of the current state [Γ₀ l²]: a mapping name → energy (``energies["bending"]``,
+        one entry per term) with ``.total``; ``.osmotic``, ``.tension``, ``.bending`` and
+        ``.total_mean_curvature`` as attributes."""
         self._velocity()
         return self._energies
 
@@ -368,6 +391,7 @@ class Simulation:
                              f"{type(pattern).__name__}")
         self._regulator.added = pattern
         self._v = None
+        self._tg = self._zeta = None
         if self.monitor is not None:
             self.monitor.passive = False
 
@@ -382,16 +406,38 @@ class Simulation:
             raise ValueError("set_tension is invalid with Scene.regulator = True: the regulator sets the tension")
         self.tension = tension
         self._v = None
+        self._tg = self._zeta = None
         if self.monitor is not None:
             self.monitor.passive = False
 
     # -- the physics ---------------------------------------------------------------------------
     def _internal_forces(self, x, A, volume, centroid, out):
-        if self.force_model.tension_on:
+        """Forces of the current state ``x`` (``self._x``): the core, then every term."""
+        fm = self.force_model
+        if fm.tension_on:
             self.tension.evaluate(x, centroid, self._gamma)
-        if x is self._x and not self.mesh.is_periodic:      # the current state: its face pass is cached
-            return self.force_model.evaluate(x, A, volume, self._gamma, out, normals=self._normals, dbl=self._dbl)
-        return self.force_model.evaluate(x, A, volume, self._gamma, out)
+        if not self.terms:
+            if x is self._x and not self.mesh.is_periodic:      # the current state: its face pass is cached
+                return fm.evaluate(x, A, volume, self._gamma, out, normals=self._normals, dbl=self._dbl)
+            return fm.evaluate(x, A, volume, self._gamma, out)
+        tg = self._tg = self._term_geometry(x, A, self._normals, self._dbl, self._vsum, self._vertex_normals,
+                                            volume, centroid)
+        periodic = self.mesh.is_periodic
+        en = fm.evaluate(x, A, volume, self._gamma, out, normals=None if periodic else self._normals,
+                         dbl=None if periodic else self._dbl, area_weights=self.terms.area_weights(tg))
+        self.terms.add_forces(tg, out, en)
+        return en
+
+    def _term_geometry(self, x, A, normals, dbl, vsum, vertex_normals, volume, centroid) -> TermGeometry:
+        """The :class:`TermGeometry` of a pass whose face pass filled ``A``, ``normals``, ``dbl``
+        and ``vsum``; the unit vertex normals go into ``vertex_normals``."""
+        if self.mesh.is_periodic:
+            vsum = np.zeros_like(x)
+            for c in range(3):
+                np.add.at(vsum, self.mesh.faces[:, c], normals * dbl[:, None])
+        normalise_sums(vsum, vertex_normals)
+        return TermGeometry(x, A, vertex_normals, normals, dbl, volume, centroid, self.mesh.faces, self.topology,
+                            self.time, self._gamma if self.force_model.tension_on else None)
 
     def _velocity(self) -> np.ndarray:
         if self._v is not None:
@@ -399,11 +445,17 @@ class Simulation:
         s, x, A = self.scene, self._x, self._A
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
+        zeta = self._zeta = self._friction_diagonal()
         if self._viscous is None:
             v = np.empty_like(self._forces)
-            geo.friction_velocity(self._forces, A, s.xi, v)     # v = F / (ξA_i)
-            if ue is not None:
-                v += ue
+            if zeta is None:
+                geo.friction_velocity(self._forces, A, s.xi, v)     # v = F / (ξA_i)
+                if ue is not None:
+                    v += ue
+            else:                                                  # v = (F + ξA_i u_e) / ζ_i
+                np.divide(self._forces, zeta[:, None], out=v)
+                if ue is not None:
+                    v += (s.xi * A / zeta)[:, None] * ue
         else:
             rhs = self._forces.copy()
             if ue is not None:
@@ -430,6 +482,17 @@ class Simulation:
         if self._pending_report is not None:
             self._complete_remesh_report()
         return v
+
+    def _friction_diagonal(self):
+        """ζ_i = (ξ + Σ_terms ξ_i) A_i (N,) of the current state, or None when no term adds friction."""
+        if not self.terms.with_friction:
+            return None
+        extra = self.terms.friction(self._tg)
+        if extra is None:
+            return None
+        if not (np.isfinite(extra).all() and (extra >= 0).all()):
+            raise ValueError("a term's friction() returned a negative or non-finite ξ_i: allowed is ξ_i >= 0")
+        return (self.scene.xi + extra) * self._A
 
     def _short_diag(self) -> dict:
         g = self._geom
@@ -458,10 +521,12 @@ class Simulation:
             if self.scene.mesh_motion == "ale":
                 w = ale_mesh_velocity(self._x, self.mesh.faces, v_step, self._A, self._vertex_normals,
                                       self._mesh_velocity, normal_sums=self._vsum)
-                self._x += dt * w
             else:
                 w = v_step
-                self._x += dt * v_step
+            if self.terms.with_step_limit:
+                # every term's guarantee holds over the step: its displacement scaled, dt shortened
+                dt *= self.terms.step_fraction(self._state_term_geometry(), dt * w)
+            self._x += dt * w
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             regulator_advanced = False
             if self._regulator is not None:
@@ -489,6 +554,7 @@ class Simulation:
             self._v_prev2 = self._v_prev
             self._v_prev = v
             self._v = None
+            self._tg = self._zeta = None
             self._dt_history.append(self.time, dt)
             if adaptive:
                 self._w_prev = w.copy() if w is self._mesh_velocity else w
@@ -529,13 +595,18 @@ class Simulation:
         s = self.scene
         n = self._vertex_normals
         normalise_sums(self._vsum, n)             # the current face pass's vertex normal sums
-        d = s.xi * self._A
+        zeta = self._state_friction()
+        d = s.xi * self._A if zeta is None else zeta
         if self._viscous is not None:
             # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
         gamma_s = max(float(self._gamma.max()), 0.0) if self.force_model.tension_on else 0.0
         dbl = None if self.mesh.is_periodic else self._dbl      # |N_T| of this geometry (its face pass)
-        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl)
+        k = self.terms.stiffness(self._state_term_geometry()) if self.terms.with_stiffness else None
+        if k is None:
+            return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl)
+        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl,
+                                        extra_stiffness=k)
 
     def _choose_dt(self, v) -> float:
         """Next step size under ``Scene.dt_control`` (docs/theory/numerics.md §3.3).
@@ -551,6 +622,10 @@ class Simulation:
         cap = self._dt_max
         if s.stepper == "explicit" and self.dt_stability is not None and np.isfinite(self.dt_stability):
             cap = min(cap, s.dt_safety * self.dt_stability)
+        if s.stepper == "explicit" and self.terms.with_stiffness:
+            rate = self._stiffness_rate()                # the terms' stiffness at this state
+            if rate > 0:
+                cap = min(cap, s.dt_safety * 2.0 / rate)
         if self.dt_regulator is not None:
             cap = min(cap, s.dt_safety * self.dt_regulator)
         w = self._w_prev if self._w_prev is not None else v
@@ -748,9 +823,7 @@ class Simulation:
             self.topology = res.topology
             self._x = res.vertices
             self._allocate_buffers(mesh)
-            fm = self.force_model
-            self.force_model = ForceModel(self.topology, kappa=fm.kappa, pi0=fm.pi0, v_ref=fm.v_ref,
-                                          tension_on=fm.tension_on, body_force=fm.body_force)
+            self._build_model(self.topology)
             if self._viscous is not None:
                 from solver.physics.dissipation import VelocitySolver, ViscousOperator
                 self._viscous = ViscousOperator(self.topology, s.eta_s, s.zeta_s)
@@ -770,6 +843,7 @@ class Simulation:
         elif vertex_col is not None:
             self.tension = VertexTension(fields[:, vertex_col].copy())
         self._v = None
+        self._tg = self._zeta = None
         self._length_scale = res.report.quality["edge_length_mean"]
         if self.monitor is not None:
             self.monitor.reset()
@@ -821,31 +895,97 @@ class Simulation:
         return (sim, checkpoint.saved_rng(meta)) if return_rng else sim
 
     # -- analysis ------------------------------------------------------------------------------
-    def force_at(self, x: np.ndarray) -> np.ndarray:
-        """Internal forces (N, 3) at positions ``x`` with the current Γ frozen (no body force)."""
+    def _evaluate_at(self, x):
+        """(forces, energies) at positions ``x`` with the current Γ frozen: the core and every
+        conservative term (a given force such as the body force is left out)."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != self._x.shape:
+            raise ValueError(f"positions of shape {x.shape} are invalid: allowed is {self._x.shape} (the mesh's)")
         A = np.empty(x.shape[0])
         nrm = np.empty_like(self._normals)
-        g = self._geometry(x, A, nrm, check_flips=False, dbl=np.empty(nrm.shape[0]), vsum=np.empty_like(x))
+        dbl, vsum = np.empty(nrm.shape[0]), np.empty_like(x)
+        g = self._geometry(x, A, nrm, check_flips=False, dbl=dbl, vsum=vsum)
         out = np.empty_like(x)
-        if self.force_model.tension_on:
+        fm = self.force_model
+        if fm.tension_on:
             self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)
-        self.force_model.evaluate(x, A, g["volume"], self._gamma, out, include_body_force=False)
-        return out
+        terms = self.terms.conservative
+        if not terms:
+            return out, fm.evaluate(x, A, g["volume"], self._gamma, out)
+        tg = self._term_geometry(x, A, nrm, dbl, vsum, np.empty_like(x), g["volume"], g["centroid"])
+        en = fm.evaluate(x, A, g["volume"], self._gamma, out, area_weights=self.terms.area_weights(tg, terms))
+        self.terms.add_forces(tg, out, en, terms)
+        return out, en
+
+    def force_at(self, x: np.ndarray) -> np.ndarray:
+        """Forces −∂U/∂x (N, 3) [Γ₀ l] at positions ``x`` with the current Γ frozen: the core and every
+        conservative term (a given force such as the A1 body force is left out)."""
+        return self._evaluate_at(x)[0]
+
+    def energy_at(self, x: np.ndarray) -> Energies:
+        """Energies [Γ₀ l²] at positions ``x`` with the current Γ frozen, as :attr:`energies`
+        (the terms of :meth:`force_at`: ``force_at(x) = −∂ energy_at(x).total / ∂x``)."""
+        return self._evaluate_at(x)[1]
 
     def _mobility_solve(self, rhs, inner):
         s = self.scene
+        zeta = self._state_friction()
         if self._viscous is None:
-            z = rhs / (s.xi * self._A[:, None])
-            return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
+            if zeta is None:
+                z = rhs / (s.xi * self._A[:, None])
+                return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
+            return rhs / zeta[:, None], float(np.einsum("i,ij,ij->", zeta, inner, inner))
         self._viscous.assemble_from_vertices(self._x, self.mesh.face_shifts)
-        z = self._velocity_solver.solve(rhs, self._A, s.xi, None, gauge=self._gauge, positions=self._x).v
-        a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
+        if zeta is None:
+            z = self._velocity_solver.solve(rhs, self._A, s.xi, None, gauge=self._gauge, positions=self._x).v
+            a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
+        else:
+            z = self._velocity_solver.solve(rhs, zeta, None, gauge=self._gauge, positions=self._x).v
+            a_inner = np.einsum("i,ij,ij->", zeta, inner, inner) + 2.0 * self._viscous.dissipation(inner)
         return z, float(a_inner)
 
+    def _state_term_geometry(self):
+        """The :class:`TermGeometry` of the current state (built from its face pass if no force pass
+        has run on it yet); None without terms."""
+        if not self.terms:
+            return None
+        if self._tg is None:
+            g = self._geom
+            if self.force_model.tension_on:
+                self.tension.evaluate(self._x, g["centroid"], self._gamma)
+            self._tg = self._term_geometry(self._x, self._A, self._normals, self._dbl, self._vsum,
+                                           self._vertex_normals, g["volume"], g["centroid"])
+        return self._tg
+
+    def _state_friction(self):
+        """ζ_i of the current state (None: ξA_i, no term adds friction)."""
+        if not self.terms.with_friction:
+            return None
+        if self._zeta is None:
+            self._state_term_geometry()
+            self._zeta = self._friction_diagonal()
+        return self._zeta
+
+    def _stiffness_rate(self) -> float:
+        """max_i k_i / ζ_i [1/τ] of the terms' normal stiffness at the current state (0 without)."""
+        if not self.terms.with_stiffness:
+            return 0.0
+        k = self.terms.stiffness(self._state_term_geometry())
+        if k is None:
+            return 0.0
+        zeta = self._state_friction()
+        zeta = self.scene.xi * self._A if zeta is None else zeta
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(k > 0, k / zeta, 0.0)
+        return float(r.max()) if r.size else 0.0
+
     def stability_limit(self, iterations: int = 40) -> float:
-        """Explicit-Euler stability estimate 2/λ_max(A⁻¹H) of the current mesh [τ]."""
-        return explicit_stability_limit(self.force_at, self._mobility_solve, self._x.copy(),
-                                        self._length_scale, iterations=iterations)
+        """Explicit-Euler stability estimate 2/λ_max(A⁻¹H) of the current mesh [τ], and at most
+        2 ζ_i / k_i for the terms' normal stiffness k_i (:meth:`solver.Term.normal_stiffness`)."""
+        est = explicit_stability_limit(self.force_at, self._mobility_solve, self._x.copy(),
+                                       self._length_scale, iterations=iterations)
+        rate = self._stiffness_rate()
+        return min(est, 2.0 / rate) if rate > 0 else est
 
     def diagnostics(self) -> dict:
         """Scalars describing the current state (see :func:`solver.diagnostics.compute`)."""

@@ -5,22 +5,25 @@ U = U_V + Σ_i Γ_i A_i + 2κ Σ_i M_i²/A_i, with
 * osmotic volume term  U_V = −Π₀ V_ref ln(V / V_ref)         (pressure Π₀ V_ref / V)
 * surface tension      Σ_i Γ_i A_i, Γ held fixed in the gradient (active stress)
 * Jülicher bending     2κ Σ_i M_i²/A_i  (a sphere gives 8πκ)
-* an external body force density b(x) per unit area (not an energy): F_i += A_i b(x_i).
 
-:class:`ForceModel` evaluates only the terms its scene switches on, with preallocated buffers,
-in at most three passes: one edge pass for curvature and one for its gradient (bending only),
-and one fused face pass for the area-weighted tension, the bending area term and the osmotic
-volume gradient.
+:class:`ForceModel` is the fused core of the model: it evaluates only the parts its scene switches
+on, with preallocated buffers, in at most three passes: one edge pass for curvature and one for its
+gradient (bending only), and one fused face pass for the area-weighted tension, the bending area
+term, the osmotic volume gradient and the area weights of the other terms
+(:meth:`solver.physics.term.Term.area_weights`).  Everything else is a
+:class:`~solver.physics.term.Term` beside it, such as the A1 body force :class:`CounterflowSlabs`,
+an external force density b(x) per unit area (not an energy): F_i += A_i b(x_i).
 """
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from solver.mesh.geometry import (add_area_volume_gradient, add_area_volume_gradient_cached, add_dihedral_gradient,
                        bending_weights, dihedral_pass, start_forces)
 from solver.mesh.topology import Topology
+from solver.physics.term import Energies, Term, register_term
+
+__all__ = ["CounterflowSlabs", "Energies", "ForceModel", "virial_pi0"]
 
 
 def virial_pi0(gamma0: float, area: float, v_ref: float) -> float:
@@ -31,30 +34,30 @@ def virial_pi0(gamma0: float, area: float, v_ref: float) -> float:
     return 2.0 * gamma0 * area / (3.0 * v_ref)
 
 
-@dataclass
-class Energies:
-    """Energy breakdown in units of Γ₀ l²."""
-
-    osmotic: float = 0.0
-    tension: float = 0.0
-    bending: float = 0.0
-    total_mean_curvature: float = float("nan")
-
-    @property
-    def total(self) -> float:
-        return self.osmotic + self.tension + self.bending
-
-
-class CounterflowSlabs:
+@register_term("counterflow_slabs")
+class CounterflowSlabs(Term):
     """Body force density f·s(y)·x̂ with s = sgn sin(2πy/L_y) (docs/theory/model.md §4a, A1 case).
 
     Two counter-flowing slabs of width L_y/2; the steady profile is plane Poiseuille with
-    v_max = f L_y²/(32 η_s) at y = L_y/4.  s and the vertex areas are frozen (not differentiated).
+    v_max = f L_y²/(32 η_s) at y = L_y/4.  s and the vertex areas are frozen (not differentiated):
+    a given force, not an energy (:attr:`~solver.physics.term.Term.conservative` False, energy 0).
+    Built from ``Scene.body_force`` (f) and ``Scene.box[1]`` (L_y).
     """
+
+    name = "body_force"
+    conservative = False
 
     def __init__(self, f: float, ly: float):
         self.f = float(f)
         self.ly = float(ly)
+
+    def add_forces(self, geometry, out) -> float:
+        """out += A_i b(x_i); returns 0 (no energy)."""
+        out += geometry.A[:, None] * self.density(geometry.X)
+        return 0.0
+
+    def config(self) -> dict:
+        return {"type": "counterflow_slabs", "f": self.f, "ly": self.ly}
 
     def density(self, X: np.ndarray) -> np.ndarray:
         s = np.sign(np.sin(2.0 * np.pi * X[:, 1] / self.ly))
@@ -67,7 +70,7 @@ class CounterflowSlabs:
 
 
 class ForceModel:
-    """Evaluates F = −∂U/∂x (Γ fixed) plus body forces for the terms a scene uses.
+    """The fused core: F = −∂U/∂x (Γ fixed) of the osmotic, tension and bending energy.
 
     Parameters
     ----------
@@ -75,17 +78,14 @@ class ForceModel:
     kappa : bending rigidity (0 → no bending passes).
     pi0, v_ref : osmotic modulus and reference volume (``pi0 = 0`` → no osmotic term).
     tension_on : whether Γ_i enters at all.
-    body_force : object with ``density(X) -> (N, 3)`` or None.
     """
 
-    def __init__(self, topology: Topology, *, kappa: float, pi0: float, v_ref: float,
-                 tension_on: bool, body_force=None):
+    def __init__(self, topology: Topology, *, kappa: float, pi0: float, v_ref: float, tension_on: bool):
         self.topology = topology
         self.kappa = float(kappa)
         self.pi0 = float(pi0)
         self.v_ref = float(v_ref)
         self.tension_on = bool(tension_on)
-        self.body_force = body_force
         n, e = topology.n_vertices, topology.n_edges
         self._theta = np.empty(e)
         self._length = np.empty(e)
@@ -98,15 +98,14 @@ class ForceModel:
         return self.tension_on or self.kappa > 0 or self.pi0 > 0
 
     def evaluate(self, X: np.ndarray, A: np.ndarray, volume: float, gamma: np.ndarray | None,
-                 out: np.ndarray, include_body_force: bool = True, normals=None, dbl=None) -> Energies:
-        """Write forces (N, 3) into ``out`` and return the energies.
+                 out: np.ndarray, normals=None, dbl=None, area_weights=None) -> Energies:
+        """Write the core's forces (N, 3) into ``out`` and return the energies.
 
         ``A`` are the vertex areas and ``volume`` the enclosed volume of ``X`` (from the
         geometry pass); ``gamma`` (N,) the frozen tension, ignored when tension is off.
         ``normals`` (F, 3) and ``dbl`` (F,), the unit face normals and |N_T| of the same pass,
-        save the area/volume gradient its cross products when given.
-        The body force is given data (its s(y) and A_i frozen), so the stability analysis
-        leaves it out (``include_body_force=False``).
+        save the area/volume gradient its cross products when given.  ``area_weights`` (N,): the
+        other terms' w_i, added to the face pass's weights (their energy is theirs to report).
         """
         t = self.topology
         en = Energies()
@@ -119,17 +118,17 @@ class ForceModel:
             # H_i = M_i/A_i; dihedral weights κH_i; ∂U/∂A_i = Γ_i − 2κH_i²
             en.bending = bending_weights(M, A, self.kappa, w, self._wb)
             add_dihedral_gradient(X, t.edges, t.edge_opposite, self._theta, self._length, self._wb, -1.0, out)
+        if area_weights is not None:
+            w += area_weights
         p = 0.0
         if self.pi0 > 0:
             p = self.pi0 * self.v_ref / volume          # osmotic pressure Δp
             en.osmotic = -self.pi0 * self.v_ref * np.log(volume / self.v_ref)
-        if self.needs_face_pass:
+        if self.needs_face_pass or area_weights is not None:
             if dbl is not None:
                 add_area_volume_gradient_cached(X, t.faces, normals, dbl, w, -1.0, p, out)
             else:
                 add_area_volume_gradient(X, t.faces, w, -1.0, p, out)
-        if self.body_force is not None and include_body_force:
-            out += A[:, None] * self.body_force.density(X)
         return en
 
     def total_mean_curvature(self, X: np.ndarray) -> float:
