@@ -44,8 +44,8 @@ from solver.mesh.mesh import Mesh
 from solver.mesh.topology import Topology, build_topology
 from solver.physics.flows import CallableFlow
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
+from solver.physics.term import term_from_config
 from solver.scene import Scene
-from solver.stepping.dt_history import DtHistory
 
 FORMAT = "cellenv-checkpoint"
 VERSION = 2
@@ -115,6 +115,8 @@ HEADER = sch.Obj({
     "stabilizer_reference": sch.Obj({"gamma": sch.Num(ge=0), "dt": sch.Num(gt=0),
                                      "first_iterations": sch.Int(ge=0, nullable=True),
                                      "excess_iterations": sch.Int(ge=0)}, nullable=True),
+    # the configs of the user terms (Simulation(terms=...)); rebuilt from the term registry
+    "terms": sch.List(sch.Obj({"type": sch.Str(max_len=64)}, extra=sch.AnyJSON(max_items=10_000)), max_len=64),
 }, extra=sch.AnyJSON(max_items=100_000))   # state a newer field adds: plain JSON (give it a node above)
 _V2_KEYS = ("package_version", "fingerprint", "arrays", "dt_summary", "halfedge", "topology_saved")
 
@@ -156,14 +158,6 @@ def _make_tension(meta, arrays):
     return VertexTension(np.array(arrays["tension_values"]))
 
 
-def _current_halfedge(sim):
-    """The remesher's half-edge structure if the next pass would reuse it, else None."""
-    rem = getattr(sim, "_remesher", None)
-    if rem is None or rem._he is None or rem._faces is not sim.mesh.faces:
-        return None
-    return rem
-
-
 def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     """Write ``sim`` (and optionally ``rng``'s state) to ``path`` (``.npz`` is appended if missing).
 
@@ -183,58 +177,18 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     if reg is not None and reg.added is not None:
         raise CheckpointError("cannot checkpoint a simulation with an added tension pattern (a Python object): "
                               "allowed is set_added_tension(None)")
-    hist = sim._dt_history
-    arrays = {"vertices": np.asarray(sim._x, dtype=np.float64),
-              "faces": np.asarray(sim.mesh.faces, dtype=np.int64),
-              "dt_history": hist.array()}
-    for k in TOPOLOGY_ARRAYS:
-        arrays["topo_" + k] = np.asarray(getattr(sim.topology, k), dtype=np.int64)
-    stab = sim._stabilizer
-    optional = {"v_prev": sim._v_prev, "v_prev2": sim._v_prev2, "w_prev": sim._w_prev,
-                "stab_x": None if stab is None else stab._x,
-                "stab_x_prev": None if stab is None else stab._x_prev,
-                "regulator_amount": None if reg is None else reg.n}
-    for j, v in enumerate(sim._v_older):                   # v_prev3, v_prev4, ... (warm start)
-        optional[f"v_prev{j + 3}"] = v
-    ref = None if stab is None else stab.reference
-    if ref is not None:
-        for k in STABILIZER_REFERENCE_ARRAYS:
-            optional["stab_ref_" + k] = ref[k]
-    for k, v in optional.items():
-        if v is not None:
-            arrays[k] = np.asarray(v, dtype=np.float64)
-    rem = _current_halfedge(sim)
-    if rem is not None:
-        for k in HALFEDGE_ARRAYS:
-            arrays["he_" + k] = np.asarray(getattr(rem._he, k))
-    mon = sim.monitor
+    try:
+        state = sim.state_dict()
+    except ValueError as e:                # a user term without config(): it would be lost on resume
+        raise CheckpointError(f"cannot checkpoint this simulation to {path!r}: {e}") from None
+    arrays = state["arrays"]
     scene_dict = sim.scene.to_dict()
     tension = None if reg is not None else _tension_state(sim.tension, arrays)
-    v_ref = float(sim.v_ref)
     meta = {
         "format": FORMAT, "version": VERSION, "package_version": __version__,
         "scene": scene_dict,
-        "time": sim.time, "step_count": sim.step_count, "dt": sim.dt, "dt_stability": sim.dt_stability,
-        "dt_max": sim._dt_max, "dt_prev": sim._dt_prev, "length_scale": sim._length_scale,
-        "v_ref": v_ref if np.isfinite(v_ref) else None, "pi0": sim.pi0,
+        **state["meta"],
         "tension": tension,
-        "dt_regulator": sim.dt_regulator, "regulator_pending": sim._regulator_pending,
-        "tension_on": bool(sim.force_model.tension_on),
-        "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
-                                             "last_energy": mon._last_energy},
-        "remesh_trigger": None if sim._remesh_trigger is None else
-        {"steps": sim._remesh_trigger.steps, "displacement": sim._remesh_trigger.displacement},
-        "dt_tracker": None if sim._dt_tracker is None else
-        {k: getattr(sim._dt_tracker, k) for k in ("omega0", "c", "age", "full_estimates")},
-        "l_d": getattr(sim, "l_d", None),
-        "remesh_passes": len(sim.remesh_history),
-        "halfedge": None if rem is None else {"dirty": bool(rem._he.dirty), "stamp": int(rem._stamp),
-                                              "passes": int(rem.passes)},
-        "topology_saved": True,
-        "stabilizer_reference": None if ref is None else {
-            "gamma": ref["gamma"], "dt": ref["dt"], "first_iterations": stab.first_iterations,
-            "excess_iterations": stab.excess_iterations},
-        "dt_summary": hist.state(),
         "rng": None if rng is None else rng.bit_generator.state,
         "rng_kind": None if rng is None else type(rng.bit_generator).__name__,
     }
@@ -522,6 +476,12 @@ def constructor_arguments(meta, arrays, path="checkpoint") -> dict:
     except ValueError as e:            # MeshError: the saved mesh is not a valid surface
         raise CheckpointError(f"{path!r}: arrays.vertices/faces are not a valid mesh: {e}") from None
     tension = None if scene.regulator else _make_tension(meta["tension"], arrays)
+    terms = []
+    for j, config in enumerate(meta.get("terms", [])):
+        try:
+            terms.append(term_from_config(config))
+        except ValueError as e:             # not registered here: never resume without the term
+            raise CheckpointError(f"{path!r}: header.terms[{j}]: {e}") from None
     restore = {k: meta[k] for k in ("length_scale", "v_ref", "pi0", "dt_stability", "dt", "dt_max", "l_d")}
     if restore["v_ref"] is None:
         restore["v_ref"] = float("nan")
@@ -529,73 +489,18 @@ def constructor_arguments(meta, arrays, path="checkpoint") -> dict:
     summ = meta.get("dt_summary")
     limit = summ["limit"] if summ is not None else None
     return dict(scene=scene, mesh=mesh, tension=tension if override else None, check_stability=False,
-                dt_history_limit=limit, _restore=restore)
+                dt_history_limit=limit, terms=terms, _restore=restore)
 
 
 def restore_state(sim, meta, arrays, path="checkpoint") -> None:
     """Put the saved time, step history, warm starts and controller memories into ``sim``, a
-    simulation built from :func:`constructor_arguments`."""
-    if sim._regulator is not None:
-        sim._regulator.set_amounts(np.array(arrays["regulator_amount"]), sim._A)
-        sim.dt_regulator = meta["dt_regulator"]
-        sim._regulator_pending = meta["regulator_pending"]
-    else:
+    simulation built from :func:`constructor_arguments` (:meth:`Simulation.load_state_dict`)."""
+    if sim._regulator is None:
         sim.tension = _make_tension(meta["tension"], arrays)
-    sim.time, sim.step_count = meta["time"], meta["step_count"]
-    sim._dt_prev = meta["dt_prev"]
-    sim._v_prev = _optional(arrays, "v_prev")
-    sim._v_prev2 = _optional(arrays, "v_prev2")
-    older = []
-    for j in range(3, 3 + OLDER_VELOCITIES_MAX):
-        v = _optional(arrays, f"v_prev{j}")
-        if v is None:
-            break
-        older.append(v)
-    sim._v_older = older[:max(sim._warm_start_order - 2, 0)]
-    sim._w_prev = _optional(arrays, "w_prev")
-    if sim._stabilizer is not None:
-        if "stab_x" in arrays:
-            sim._stabilizer._x[:] = arrays["stab_x"]
-        sim._stabilizer._x_prev = _optional(arrays, "stab_x_prev")
-        ref = meta.get("stabilizer_reference")
-        # rebuilt from what the saving run built it from: the same factor, the same iterates
-        if ref is None:
-            sim._stabilizer.set_reference(None)
-        else:
-            sim._stabilizer.set_reference(
-                dict(gamma=ref["gamma"], dt=ref["dt"],
-                     **{k: np.array(arrays["stab_ref_" + k]) for k in STABILIZER_REFERENCE_ARRAYS}),
-                first_iterations=ref["first_iterations"], excess_iterations=ref["excess_iterations"])
-    summ = meta.get("dt_summary")
-    if summ is None:                    # version 1: every step's dt was saved
-        rows = np.asarray(arrays["dt_history"])
-        h = DtHistory(None)
-        for t, dt in rows.tolist():
-            h.append(t, dt)
-    else:
-        h = DtHistory.from_state(summ, arrays["dt_history"])
-    sim._dt_history = h
-    mon = meta["monitor"]
-    if sim.monitor is not None and mon is not None:
-        sim.monitor.passive = mon["passive"]
-        sim.monitor._flicker_run = mon["flicker_run"]
-        sim.monitor._last_energy = mon["last_energy"]
-    if meta["remesh_trigger"] is not None and sim._remesh_trigger is not None:
-        sim._remesh_trigger.steps = meta["remesh_trigger"]["steps"]
-        sim._remesh_trigger.displacement = meta["remesh_trigger"]["displacement"]
-    if meta["dt_tracker"] is not None and sim._dt_tracker is not None:
-        for k, v in meta["dt_tracker"].items():
-            setattr(sim._dt_tracker, k, v)
-    if meta.get("halfedge") is not None:
-        try:
-            he = _saved_halfedge(meta, arrays, sim.mesh.faces, sim.mesh.n_vertices)
-        except sch.SchemaError as e:
-            raise CheckpointError(f"{path!r}: {e}") from None
-        if sim._remesher is None:
-            sim._setup_remesh()
-        rem = sim._remesher
-        rem._he, rem._faces = he, sim.mesh.faces
-        rem._stamp, rem.passes = meta["halfedge"]["stamp"], meta["halfedge"]["passes"]
+    try:
+        sim.load_state_dict({"meta": meta, "arrays": arrays})
+    except sch.SchemaError as e:
+        raise CheckpointError(f"{path!r}: {e}") from None
 
 
 def saved_rng(meta) -> np.random.Generator | None:
@@ -611,7 +516,3 @@ def saved_rng(meta) -> np.random.Generator | None:
     except (TypeError, ValueError, KeyError) as e:
         raise CheckpointError(f"header.rng is not a valid {meta['rng_kind']} state: {e}") from None
     return np.random.Generator(bitgen)
-
-
-def _optional(arrays, key):
-    return np.array(arrays[key]) if key in arrays else None

@@ -46,7 +46,8 @@ def compute(sim) -> dict:
     """Diagnostics dictionary of ``sim``'s current state.
 
     Keys: time, step, n_vertices, volume, area, total_mean_curvature, energy (total) and its
-    parts energy_osmotic / energy_tension / energy_bending, centroid (volume centroid; the area
+    parts energy_<name> for every entry of ``sim.energies`` (energy_osmotic / energy_tension /
+    energy_bending always, then one per :class:`~solver.physics.term.Term`), centroid (volume centroid; the area
     centroid for a periodic patch), angular_velocity, max_speed, net_friction_force and
     net_friction_torque (Σ ξA_i(v_i − u_e), Σ ξA_i x_i × (v_i − u_e); zero to round-off),
     solve_iterations, dt (the current step [τ]; the whole history is ``sim.dt_history``), stepper,
@@ -67,8 +68,7 @@ def compute(sim) -> dict:
     out = {
         "time": sim.time, "step": sim.step_count, "n_vertices": int(x.shape[0]),
         "volume": g["volume"], "area": g["area"], "total_mean_curvature": float(mt),
-        "energy": en.total, "energy_osmotic": en.osmotic, "energy_tension": en.tension,
-        "energy_bending": en.bending, "centroid": np.asarray(g["centroid"]).tolist(),
+        "energy": en.total, **{"energy_" + k: e for k, e in en.items()}, "centroid": np.asarray(g["centroid"]).tolist(),
         "angular_velocity": angular_velocity(x, v, A).tolist() if not sim.mesh.is_periodic else [0.0] * 3,
         "max_speed": float(np.sqrt(np.einsum("ij,ij->i", v, v).max())),
         "net_friction_force": rel.sum(axis=0).tolist(),

@@ -726,7 +726,7 @@ class Simulation:
             raise ValueError("remeshing is implemented for closed (sphere-like) meshes only")
         self.l_d = float(s.l_d) if s.l_d is not None else (self._restored_l_d or self._length_scale)
         self._remesher = Remesher(RemeshParams.from_scene(s, self.l_d), kappa=s.kappa, pi0=self.pi0,
-                                  v_ref=self.v_ref)
+                                  v_ref=self.v_ref, terms=self.terms.conservative)
         if s.remesh:                     # a manual remesh() of a scene without remeshing adds no trigger
             self._remesh_trigger = RemeshTrigger(s.remesh_every, s.remesh_displacement, self.l_d)
         if s.dt is None:
@@ -786,6 +786,7 @@ class Simulation:
             cols.append(self._regulator.c[:, None])
             vcol = k
         fields = np.hstack(cols) if cols else None
+        self._remesher.time = self.time
         res = self._remesher.run(self._x, self.faces, self.topology, self._remesh_gamma(vcol), fields,
                                  measure=False)
         self._install_remeshed(res, vcol)
@@ -871,11 +872,158 @@ class Simulation:
             tr.calibrate(self.dt_stability, omega)
         else:
             self.dt_stability = tr.estimate(omega)
+            rate = self._stiffness_rate()            # the terms' normal stiffness on the new mesh
+            if rate > 0:
+                self.dt_stability = min(self.dt_stability, 2.0 / rate)
         factor = SEMI_IMPLICIT_DT_FACTOR if self._stabilizer is not None else 1.0
         self.dt = factor * self.scene.dt_safety * self.dt_stability
         if self.dt_regulator is not None:
             self.dt = min(self.dt, self.scene.dt_safety * self.dt_regulator)
         self._dt_max = self.dt
+
+    # -- state ---------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The run's state beyond its scene, tension field and flow: ``{"meta": {...}, "arrays": {...}}``.
+
+        ``meta`` is plain JSON (time, step count, dt and its estimate and cap, V_ref, Π₀, the
+        controllers' memories, the user terms' configs), ``arrays`` float64/int64 numpy arrays
+        (positions, faces and their edge tables, the velocity history of the warm starts, the
+        semi-implicit stabilizer's iterates and lagged-factor reference, the regulator's amounts,
+        the remesher's half-edge structure, the dt history).  :meth:`load_state_dict` puts it back
+        into a simulation of the same scene and mesh; :mod:`solver.checkpoint` writes it to disk.
+        Raises ``ValueError`` naming a user term without :meth:`~solver.Term.config`.
+        """
+        from solver.checkpoint import HALFEDGE_ARRAYS, STABILIZER_REFERENCE_ARRAYS, TOPOLOGY_ARRAYS
+        hist = self._dt_history
+        arrays = {"vertices": np.asarray(self._x, dtype=np.float64),
+                  "faces": np.asarray(self.mesh.faces, dtype=np.int64),
+                  "dt_history": hist.array()}
+        for k in TOPOLOGY_ARRAYS:
+            arrays["topo_" + k] = np.asarray(getattr(self.topology, k), dtype=np.int64)
+        stab, reg = self._stabilizer, self._regulator
+        optional = {"v_prev": self._v_prev, "v_prev2": self._v_prev2, "w_prev": self._w_prev,
+                    "stab_x": None if stab is None else stab._x,
+                    "stab_x_prev": None if stab is None else stab._x_prev,
+                    "regulator_amount": None if reg is None else reg.n}
+        for j, v in enumerate(self._v_older):                   # v_prev3, v_prev4, ... (warm start)
+            optional[f"v_prev{j + 3}"] = v
+        ref = None if stab is None else stab.reference
+        if ref is not None:
+            for k in STABILIZER_REFERENCE_ARRAYS:
+                optional["stab_ref_" + k] = ref[k]
+        for k, v in optional.items():
+            if v is not None:
+                arrays[k] = np.asarray(v, dtype=np.float64)
+        rem = self._reusable_halfedge()
+        if rem is not None:
+            for k in HALFEDGE_ARRAYS:
+                arrays["he_" + k] = np.asarray(getattr(rem._he, k))
+        mon = self.monitor
+        v_ref = float(self.v_ref)
+        meta = {
+            "time": self.time, "step_count": self.step_count, "dt": self.dt, "dt_stability": self.dt_stability,
+            "dt_max": self._dt_max, "dt_prev": self._dt_prev, "length_scale": self._length_scale,
+            "v_ref": v_ref if np.isfinite(v_ref) else None, "pi0": self.pi0,
+            "dt_regulator": self.dt_regulator, "regulator_pending": self._regulator_pending,
+            "tension_on": bool(self.force_model.tension_on),
+            "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
+                                                 "last_energy": mon._last_energy},
+            "remesh_trigger": None if self._remesh_trigger is None else
+            {"steps": self._remesh_trigger.steps, "displacement": self._remesh_trigger.displacement},
+            "dt_tracker": None if self._dt_tracker is None else
+            {k: getattr(self._dt_tracker, k) for k in ("omega0", "c", "age", "full_estimates")},
+            "l_d": getattr(self, "l_d", None),
+            "remesh_passes": len(self.remesh_history),
+            "halfedge": None if rem is None else {"dirty": bool(rem._he.dirty), "stamp": int(rem._stamp),
+                                                  "passes": int(rem.passes)},
+            "topology_saved": True,
+            "stabilizer_reference": None if ref is None else {
+                "gamma": ref["gamma"], "dt": ref["dt"], "first_iterations": stab.first_iterations,
+                "excess_iterations": stab.excess_iterations},
+            "dt_summary": hist.state(),
+        }
+        configs = self.terms.user_configs()
+        if configs:
+            meta["terms"] = configs
+        return {"meta": meta, "arrays": arrays}
+
+    def _reusable_halfedge(self):
+        """The remesher if its half-edge structure would be reused by the next pass, else None."""
+        rem = self._remesher
+        if rem is None or rem._he is None or rem._faces is not self.mesh.faces:
+            return None
+        return rem
+
+    def load_state_dict(self, state: dict) -> None:
+        """Put a :meth:`state_dict` back: time, step history, warm starts, controller memories,
+        stabilizer, regulator amounts and the remesher's half-edge structure.  ``self`` must have
+        been built with the same scene and mesh (:func:`solver.checkpoint.constructor_arguments`
+        does that); the arrays are taken as valid (:func:`solver.checkpoint.read` checks them).
+        Positions, faces, V_ref, Π₀, dt and its estimate are construction-time values
+        (``constructor_arguments``) and are not set here."""
+        from solver.checkpoint import OLDER_VELOCITIES_MAX, STABILIZER_REFERENCE_ARRAYS, _saved_halfedge
+        meta, arrays = state["meta"], state["arrays"]
+
+        def optional(key):
+            return np.array(arrays[key]) if key in arrays else None
+
+        if self._regulator is not None:
+            self._regulator.set_amounts(np.array(arrays["regulator_amount"]), self._A)
+            self.dt_regulator = meta["dt_regulator"]
+            self._regulator_pending = meta["regulator_pending"]
+        self.time, self.step_count = meta["time"], meta["step_count"]
+        self._dt_prev = meta["dt_prev"]
+        self._v_prev = optional("v_prev")
+        self._v_prev2 = optional("v_prev2")
+        older = []
+        for j in range(3, 3 + OLDER_VELOCITIES_MAX):
+            v = optional(f"v_prev{j}")
+            if v is None:
+                break
+            older.append(v)
+        self._v_older = older[:max(self._warm_start_order - 2, 0)]
+        self._w_prev = optional("w_prev")
+        if self._stabilizer is not None:
+            if "stab_x" in arrays:
+                self._stabilizer._x[:] = arrays["stab_x"]
+            self._stabilizer._x_prev = optional("stab_x_prev")
+            ref = meta.get("stabilizer_reference")
+            # rebuilt from what the saving run built it from: the same factor, the same iterates
+            if ref is None:
+                self._stabilizer.set_reference(None)
+            else:
+                self._stabilizer.set_reference(
+                    dict(gamma=ref["gamma"], dt=ref["dt"],
+                         **{k: np.array(arrays["stab_ref_" + k]) for k in STABILIZER_REFERENCE_ARRAYS}),
+                    first_iterations=ref["first_iterations"], excess_iterations=ref["excess_iterations"])
+        summ = meta.get("dt_summary")
+        if summ is None:                    # checkpoint version 1: every step's dt was saved
+            h = DtHistory(None)
+            for t, dt in np.asarray(arrays["dt_history"]).tolist():
+                h.append(t, dt)
+        else:
+            h = DtHistory.from_state(summ, arrays["dt_history"])
+        self._dt_history = h
+        mon = meta["monitor"]
+        if self.monitor is not None and mon is not None:
+            self.monitor.passive = mon["passive"]
+            self.monitor._flicker_run = mon["flicker_run"]
+            self.monitor._last_energy = mon["last_energy"]
+        if meta["remesh_trigger"] is not None and self._remesh_trigger is not None:
+            self._remesh_trigger.steps = meta["remesh_trigger"]["steps"]
+            self._remesh_trigger.displacement = meta["remesh_trigger"]["displacement"]
+        if meta["dt_tracker"] is not None and self._dt_tracker is not None:
+            for k, v in meta["dt_tracker"].items():
+                setattr(self._dt_tracker, k, v)
+        if meta.get("halfedge") is not None:
+            he = _saved_halfedge(meta, arrays, self.mesh.faces, self.mesh.n_vertices)
+            if self._remesher is None:
+                self._setup_remesh()
+            rem = self._remesher
+            rem._he, rem._faces = he, self.mesh.faces
+            rem._stamp, rem.passes = meta["halfedge"]["stamp"], meta["halfedge"]["passes"]
+        self._v = None
+        self._tg = self._zeta = None
 
     # -- checkpoints -----------------------------------------------------------------------------
     def save_checkpoint(self, path, *, rng=None) -> str:

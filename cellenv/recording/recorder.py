@@ -262,8 +262,7 @@ class Recorder:
             return False
         if diagnostics is None:
             en = sim.energies
-            diagnostics = {"energy": en.total, "energy_osmotic": en.osmotic, "energy_tension": en.tension,
-                           "energy_bending": en.bending}
+            diagnostics = {"energy": en.total, **{"energy_" + k: e for k, e in en.items()}}
         elif sim.mesh.is_periodic and any(k in diagnostics for k in PERIODIC_UNDEFINED):
             diagnostics = {k: (None if k in PERIODIC_UNDEFINED and isinstance(v, float) and math.isnan(v) else v)
                            for k, v in diagnostics.items()}

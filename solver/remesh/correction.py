@@ -293,12 +293,19 @@ class ConstraintModel:
     ----------
     faces, edges, edge_opposite : the dense mesh tables (:class:`solver.mesh.topology.Topology`).
     kappa, pi0, v_ref : the scene's energy parameters (``pi0 = 0``: no osmotic term).
+    terms : the conservative :class:`solver.Term` objects of the model (their energies enter U, their
+        forces and area weights ∇U), already for this topology; ``topology`` and ``time`` are
+        handed to them in their :class:`~solver.physics.term.TermGeometry`.
     """
 
-    def __init__(self, faces, edges, edge_opposite, n_vertices, kappa, pi0, v_ref):
+    def __init__(self, faces, edges, edge_opposite, n_vertices, kappa, pi0, v_ref, terms=(), topology=None,
+                 time=0.0):
         self.F, self.E, self.O = faces, edges, edge_opposite
         self.n = int(n_vertices)
         self.kappa, self.pi0, self.v_ref = float(kappa), float(pi0), float(v_ref)
+        self.terms, self.topology, self.time = tuple(terms), topology, float(time)
+        self._term_forces = np.empty((self.n, 3)) if self.terms else None
+        self._term_weights = None
         ne = edges.shape[0]
         self.A = np.empty(self.n)
         self._theta = np.empty(ne)
@@ -308,12 +315,31 @@ class ConstraintModel:
         self._wb = np.empty(self.n)
         self._dummy = np.zeros((1, N_CONSTRAINTS, 3))
 
-    def _energy(self, V, gamma):
+    def _energy(self, X, V, gamma):
         en = float(gamma @ self.A) if gamma is not None else 0.0
         if self.kappa > 0:
             en += 2.0 * self.kappa * float(self.M @ (self.M / self.A))
         if self.pi0 > 0:
             en += -self.pi0 * self.v_ref * math.log(V / self.v_ref)
+        if self.terms:
+            en += self._term_energy(X, gamma)
+        return en
+
+    def _term_energy(self, X, gamma):
+        """Σ of the terms' energies at X; their forces into ``_term_forces`` and area weights into
+        ``_term_weights`` (for ∇U)."""
+        from solver.physics.term import geometry_of
+        geom = geometry_of(X, self.F, self.topology, time=self.time, gamma=gamma, A=self.A)
+        out = self._term_forces
+        out[:] = 0.0
+        w = None
+        en = 0.0
+        for t in self.terms:
+            a = t.area_weights(geom)
+            if a is not None:
+                w = np.array(a, dtype=np.float64) if w is None else w + a
+            en += float(t.add_forces(geom, out))
+        self._term_weights = w
         return en
 
     def _geometry(self, X, origin, gamma_fn, fields):
@@ -322,7 +348,7 @@ class ConstraintModel:
                                                self._theta, self._len, self.M, self.A)
         centroid = np.array([o[0] + sx / vol, o[1] + sy / vol, o[2] + sz / vol])
         gamma, dgamma = gamma_fn(X, self.F, fields, centroid)
-        vals = np.array([vol, area, mt, self._energy(vol, gamma), sx, sy, sz])
+        vals = np.array([vol, area, mt, self._energy(X, vol, gamma), sx, sy, sz])
         return vals, gamma, dgamma
 
     def values(self, X, gamma_fn, fields, origin):
@@ -354,11 +380,15 @@ class ConstraintModel:
             else:
                 wb[:] = 0.0
             _edge_gradients(X, self.E, self.O, self._theta, self._len, wb, G)
+            if self.terms and self._term_weights is not None:
+                w += self._term_weights
         p = self.pi0 * self.v_ref / vals[0] if self.pi0 > 0 else 0.0
         _face_pass(X, self.F, self.A, float(lam), w, p, float(o[0]), float(o[1]), float(o[2]), with_grad,
                    d, VN, G if with_grad else self._dummy)
         if with_grad and dgamma is not None:
             G[:, 3] += self.A[:, None] * dgamma
+        if with_grad and self.terms:
+            G[:, 3] -= self._term_forces             # ∇U of the terms = −their forces
         return vals
 
 

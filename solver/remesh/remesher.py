@@ -218,24 +218,33 @@ class Remesher:
     ----------
     params : RemeshParams
     kappa, pi0, v_ref : energy parameters of the scene (for the U gap and ∇U).
+    terms : the model's conservative :class:`solver.Term` objects (their energies are part of U);
+        settable, with :attr:`time` (handed to them), between passes.
     """
 
-    def __init__(self, params: RemeshParams, *, kappa: float = 0.0, pi0: float = 0.0, v_ref: float = 1.0):
+    def __init__(self, params: RemeshParams, *, kappa: float = 0.0, pi0: float = 0.0, v_ref: float = 1.0,
+                 terms=()):
         self.params = params
         self.kappa, self.pi0, self.v_ref = float(kappa), float(pi0), float(v_ref)
+        self.terms = tuple(terms)
+        self.time = 0.0
         self._he = None
         self._faces = None
         self._model = None
         self._model_faces = None
+        self._model_terms = None
         self._stamp = 0
         self.passes = 0
 
     # -- internals ---------------------------------------------------------------------------
     def _constraints(self, faces, topology, n):
-        if self._model is None or self._model_faces is not faces:
+        if self._model is None or self._model_faces is not faces or self._model_terms is not self.terms:
             self._model = ConstraintModel(faces, topology.edges, topology.edge_opposite, n,
-                                          self.kappa, self.pi0, self.v_ref)
+                                          self.kappa, self.pi0, self.v_ref,
+                                          terms=[t.for_topology(topology) for t in self.terms], topology=topology)
             self._model_faces = faces
+            self._model_terms = self.terms
+        self._model.time = self.time
         return self._model
 
     def _halfedge(self, X, faces, fields, labels):

@@ -1,0 +1,195 @@
+"""solver.Term: a user term enters every consumer of the model (forces, energies, dt limit, stabilizer,
+remeshing, checkpoints) without a change to the solver (docs/theory/terms.md)."""
+import numpy as np
+import pytest
+
+import solver
+from solver.checkpoint import CheckpointError
+
+
+# -- the new term: a harmonic trap on the vertices, U = k/2 Σ_i |x_i − c|² ------------------------------
+@solver.register_term("test_trap")
+class Trap(solver.Term):
+    name = "trap"
+
+    def __init__(self, k=0.02, center=(2.0, 0.0, 0.0)):
+        self.k, self.center = float(k), np.asarray(center, dtype=np.float64)
+
+    def add_forces(self, g, out):
+        d = g.X - self.center
+        out -= self.k * d
+        return 0.5 * self.k * float(np.einsum("ij,ij->", d, d))
+
+    def normal_stiffness(self, g):
+        return np.full(g.n_vertices, self.k)
+
+    def config(self):
+        return {"type": "test_trap", "k": self.k, "center": self.center.tolist()}
+
+
+def _fd_check(sim):
+    x = np.array(sim.vertices)
+    d = np.random.default_rng(1).standard_normal(x.shape)
+    h = 1e-5 * float(np.abs(x).max())
+    fd = (sim.energy_at(x + h * d).total - sim.energy_at(x - h * d).total) / (2 * h)
+    assert fd == pytest.approx(-float(np.sum(sim.force_at(x) * d)), rel=1e-6)
+
+
+@pytest.mark.parametrize("stepper", ["explicit", "semi-implicit"])
+def test_trap_term_shows_up_passes_fd_and_pulls_the_cell(stepper):
+    sim = solver.Simulation(solver.Scene(level=2, stepper=stepper), terms=[Trap()])
+    en = sim.energies
+    assert set(en) == {"osmotic", "tension", "bending", "trap"} and en.total == pytest.approx(sum(en.values()))
+    _fd_check(sim)
+    c0 = sim.centroid
+    sim.run(steps=20)
+    assert sim.centroid[0] - c0[0] > 0 and abs(sim.centroid[1] - c0[1]) < 1e-9    # towards the trap on x
+    assert sim.energies["trap"] < en["trap"]
+# ------------------------------------------------------------------------------------------------------
+
+
+def test_trap_term_survives_lagrangian_remeshing():
+    scene = solver.Scene(level=2, remesh=True, remesh_every=10**6, mesh_motion="lagrangian")
+    sim = solver.Simulation(scene, terms=[Trap(k=0.05)])
+    c0 = sim.centroid
+    for _ in range(8):
+        sim.run(steps=5)
+        u = sim.energies.total
+        rep = sim.remesh()
+        assert rep.before["energy"] == pytest.approx(u, rel=1e-12)     # the remesher's U holds the trap
+        if rep.n_operations == 0:                                      # relaxation only: projected
+            assert abs(sim.last_remesh.gaps["energy"]) < 1e-5
+    assert any(r.topology_changed for r in sim.remesh_history) and "trap" in sim.energies
+    assert sim.centroid[0] > c0[0]
+    _fd_check(sim)
+
+
+def test_checkpoint_resumes_a_registered_term_bitwise_and_refuses_an_unregistered_one(tmp_path):
+    scene = solver.Scene(level=2, remesh=True, remesh_every=4)
+    a = solver.Simulation(scene, terms=[Trap()])
+    a.run(steps=6)
+    b = solver.Simulation.from_checkpoint(a.save_checkpoint(tmp_path / "c.npz"))
+    assert isinstance(b.terms.terms[0], Trap) and b.terms.terms[0].center.tolist() == [2.0, 0.0, 0.0]
+    a.run(steps=6)
+    b.run(steps=6)
+    assert np.array_equal(a.vertices, b.vertices) and a.energies == b.energies
+
+    class Unsaved(solver.Term):
+        name = "unsaved_trap"
+        add_forces = Trap.add_forces
+        k, center = 0.01, np.zeros(3)
+
+    c = solver.Simulation(scene, terms=[Unsaved()])
+    with pytest.raises(CheckpointError, match="unsaved_trap"):
+        c.save_checkpoint(tmp_path / "d.npz")
+    assert not (tmp_path / "d.npz").exists()
+
+
+def test_checkpoint_with_a_term_type_that_is_not_registered_is_refused(tmp_path, monkeypatch):
+    from solver.physics import term
+    path = solver.Simulation(solver.Scene(level=1), terms=[Trap()]).save_checkpoint(tmp_path / "c.npz")
+    monkeypatch.delitem(term._REGISTRY, "test_trap")
+    with pytest.raises(CheckpointError, match="test_trap"):
+        solver.Simulation.from_checkpoint(path)
+
+
+def test_energies_is_a_mapping_with_the_old_attributes():
+    sim = solver.Simulation(solver.preset("migration", level=2))
+    en = sim.energies
+    assert list(en) == ["osmotic", "tension", "bending"]
+    assert en["bending"] == en.bending and en["tension"] == en.tension and en["osmotic"] == en.osmotic
+    assert en.total == en.osmotic + en.tension + en.bending and np.isfinite(en.total_mean_curvature)
+    d = sim.diagnostics()
+    assert all(d["energy_" + k] == v for k, v in en.items())
+    with pytest.raises(KeyError):
+        en["trap"]
+
+
+def test_body_force_is_a_term():
+    sim = solver.Simulation(solver.preset("poiseuille"), check_stability=False)
+    assert sim.terms.names == ("body_force",) and sim.energies["body_force"] == 0.0
+    assert sim.terms.terms[0].config()["type"] == "counterflow_slabs"
+    x = np.array(sim.vertices)
+    assert np.abs(sim.force_at(x)).max() == 0.0          # a given force: not part of −∂U/∂x
+    assert np.abs(sim.velocities[:, 0]).max() > 0
+
+
+class _Friction(solver.Term):
+    name = "drag"
+
+    def add_forces(self, g, out):
+        return 0.0
+
+    def friction(self, g):
+        return np.full(g.n_vertices, 3.0)
+
+
+def test_added_friction_divides_the_explicit_velocity():
+    scene = solver.preset("migration", level=2, mesh_motion="lagrangian")
+    v0 = solver.Simulation(scene).velocities
+    v1 = solver.Simulation(scene, terms=[_Friction()]).velocities
+    assert np.allclose(v1 * (scene.xi + 3.0), v0 * scene.xi, rtol=1e-12, atol=1e-14)
+
+
+class _AreaWeights(solver.Term):
+    """U = c Σ_i A_i through the core's face pass: the same forces as a tension Γ₀ + c."""
+    name = "extra_tension"
+
+    def __init__(self, c):
+        self.c = c
+
+    def add_forces(self, g, out):
+        return self.c * float(g.A.sum())
+
+    def area_weights(self, g):
+        return np.full(g.n_vertices, self.c)
+
+
+def test_area_weights_enter_the_fused_face_pass():
+    scene = solver.Scene(level=2, gamma0=1.0)
+    sim = solver.Simulation(scene, terms=[_AreaWeights(0.5)])
+    ref = solver.Simulation(scene.replace(gamma0=1.5, pi0=sim.pi0))
+    x = np.array(sim.vertices)
+    assert np.allclose(sim.force_at(x), ref.force_at(x), rtol=0, atol=1e-12 * np.abs(ref.force_at(x)).max())
+    assert sim.energies.total == pytest.approx(ref.energies.total, rel=1e-12)
+    _fd_check(sim)
+
+
+class _HalfStep(solver.Term):
+    name = "guard"
+
+    def add_forces(self, g, out):
+        return 0.0
+
+    def max_step_fraction(self, g, displacement):
+        return 0.5
+
+
+def test_max_step_fraction_shortens_the_recorded_step():
+    scene = solver.Scene(level=2, dt=0.01)
+    sim = solver.Simulation(scene, terms=[_HalfStep()])
+    ref = solver.Simulation(scene)
+    v = sim.velocities
+    x0 = np.array(sim.vertices)
+    sim.step(1)
+    ref.step(1)
+    assert sim.dt_history[-1, 1] == 0.005 and sim.time == 0.005
+    assert np.allclose(np.array(sim.vertices), x0 + 0.005 * v, rtol=0, atol=1e-15)
+
+
+def test_stiffness_bounds_the_explicit_limit():
+    scene = solver.Scene(level=2)
+    free = solver.Simulation(scene).stability_limit()
+    stiff = Trap(k=1e3)
+    sim = solver.Simulation(scene, terms=[stiff])
+    zeta = scene.xi * sim.vertex_areas
+    assert sim.stability_limit() <= 2.0 * zeta.min() / stiff.k * (1 + 1e-12) < free
+
+
+def test_bad_terms_are_refused_naming_the_problem():
+    with pytest.raises(TypeError, match="solver.Term"):
+        solver.Simulation(solver.Scene(level=1), terms=[object()])
+    with pytest.raises(ValueError, match="'bending'"):
+        solver.Simulation(solver.Scene(level=1), terms=[type("B", (Trap,), {"name": "bending"})()])
+    with pytest.raises(ValueError, match="'trap'"):
+        solver.Simulation(solver.Scene(level=1), terms=[Trap(), Trap()])
