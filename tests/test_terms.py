@@ -193,3 +193,22 @@ def test_bad_terms_are_refused_naming_the_problem():
         solver.Simulation(solver.Scene(level=1), terms=[type("B", (Trap,), {"name": "bending"})()])
     with pytest.raises(ValueError, match="'trap'"):
         solver.Simulation(solver.Scene(level=1), terms=[Trap(), Trap()])
+
+
+class _ForceOnly(Trap):
+    """The trap without its stiffness bound (the bench reference takes forces and area weights only)."""
+    name = "trap_forces"
+    normal_stiffness = solver.Term.normal_stiffness
+
+
+def test_bench_reference_iterates_the_same_terms():
+    from cellenv.bench.reference_step import ReferenceStep
+    scene = solver.preset("migration", level=2)
+    sim = solver.Simulation(scene, terms=[_ForceOnly(), _AreaWeights(0.3)])
+    ref = ReferenceStep.from_simulation(sim)
+    v = sim.velocities
+    assert np.abs(ref.velocity() - v).max() <= 1e-10 * np.abs(v).max()
+    assert all(ref.energies[k] == pytest.approx(e, rel=1e-10, abs=1e-10 * sim.energies.total)
+               for k, e in sim.energies.items())
+    with pytest.raises(ValueError, match="'trap'.*normal_stiffness"):
+        ReferenceStep.from_simulation(solver.Simulation(scene, terms=[Trap()]))

@@ -20,7 +20,11 @@ Python loop over vertices), so the ratio "reference ms / solver ms" measures wha
 * mesh motion as in the scene: Lagrangian x += dt·v, or ALE x += dt·w with
   w = v_n n + (I − nnᵀ)U (the rigid-drift fit of :mod:`solver.stepping.mesh_motion`).
 
-What it reuses from ``solver``: nothing per step (the formulas follow solver/terms.py,
+Terms beside the core (:class:`solver.Term`, the simulation's list: ``ReferenceStep.from_simulation``
+hands it over) add their forces and energies, and their area weights to the face pass, as in the solver;
+terms with friction, normal stiffness or a step guard are not supported here.
+
+What it reuses from ``solver``: nothing per step but the terms' own ``add_forces`` (the formulas follow solver/terms.py,
 solver/geometry.py, solver/tension.py, solver/dissipation.py, solver/semi_implicit.py and
 solver/mesh_motion.py; the code is separate).  The initial positions, faces, ``dt``, Π₀ and
 V_ref are taken from a :class:`~solver.Simulation` by :meth:`ReferenceStep.from_simulation` (so
@@ -77,6 +81,11 @@ def _cross(a, b):
     return out
 
 
+def _term_base():
+    from solver.physics.term import Term
+    return Term
+
+
 def _scatter_matrix(index: np.ndarray, n: int) -> sp.csr_matrix:
     """Sparse (n, len(index)) 0/1 matrix S with (S @ c)[i] = Σ_{k: index[k] = i} c[k]."""
     m = index.shape[0]
@@ -93,9 +102,12 @@ class ReferenceStep:
     dt : time step [τ]
     pi0, v_ref : osmotic modulus [Γ₀/l] and reference volume [l³] (as the solver resolved them)
     rtol : CG relative residual (default ``scene.solve_rtol``)
+    terms : :class:`solver.Term` objects beside the core (forces, energies, area weights), default none
+    topology : the :class:`~solver.mesh.topology.Topology` the terms see (their ``geometry.topology``)
     """
 
-    def __init__(self, scene, vertices, faces, *, dt: float, pi0: float, v_ref: float, rtol: float | None = None):
+    def __init__(self, scene, vertices, faces, *, dt: float, pi0: float, v_ref: float, rtol: float | None = None,
+                 terms=(), topology=None):
         if scene.geometry != "sphere":
             raise ValueError(f"ReferenceStep: Scene.geometry = {scene.geometry!r} is not supported: allowed is 'sphere'")
         if scene.body_force or scene.remesh:
@@ -146,12 +158,19 @@ class ReferenceStep:
         self.last_cg_iterations = 0
         self.last_semi_iterations = 0
         self.energies = {}
+        self.terms = tuple(terms)
+        self.topology = topology
+        for t in self.terms:
+            for method in ("friction", "normal_stiffness", "max_step_fraction"):
+                if getattr(type(t), method) is not getattr(_term_base(), method):
+                    raise ValueError(f"ReferenceStep: the term {t.name!r} has {method}(): not supported here "
+                                     f"(allowed: terms with add_forces and area_weights only)")
 
     @classmethod
     def from_simulation(cls, sim, rtol: float | None = None) -> "ReferenceStep":
         """A reference stepper starting from ``sim``'s current state, dt, Π₀ and V_ref."""
         return cls(sim.scene, np.asarray(sim.vertices), sim.faces, dt=sim.dt, pi0=sim.pi0, v_ref=sim.v_ref,
-                   rtol=rtol)
+                   rtol=rtol, terms=sim.terms.terms, topology=sim.topology)
 
     # -- geometry and forces --------------------------------------------------------------------
     def geometry(self, x):
@@ -190,6 +209,9 @@ class ReferenceStep:
             u += 2.0 * s.kappa * float(M @ (M / g["A"]))
         if self.pi0 > 0:
             u += -self.pi0 * self.v_ref * np.log(g["volume"] / self.v_ref)
+        if self.terms:
+            tg = self._term_geometry(x, g)
+            u += sum(float(t.add_forces(tg, np.zeros_like(x))) for t in self.terms)
         return u
 
     def forces(self, x, g=None):
@@ -226,11 +248,18 @@ class ReferenceStep:
             dj = s1 * ga + s2 * gb + gl
             out -= self._edge_scatter @ np.concatenate([di, dj, -ga, -gb])
             w -= 2.0 * s.kappa * h * h                            # ∂U_b/∂A_i = −2κ H_i²
+        tg = None
+        if self.terms:
+            tg = self._term_geometry(x, g)
+            for t in self.terms:
+                aw = t.area_weights(tg)
+                if aw is not None:
+                    w += aw
         pressure = 0.0
         if self.pi0 > 0:
             pressure = self.pi0 * self.v_ref / g["volume"]
             en["osmotic"] = -self.pi0 * self.v_ref * np.log(g["volume"] / self.v_ref)
-        if s.has_tension or s.kappa > 0 or self.pi0 > 0:
+        if s.has_tension or s.kappa > 0 or self.pi0 > 0 or tg is not None:
             p0, p1, p2 = g["p"]
             nrm = g["normal"]
             wbar = (np.take(w, self._fc[0]) + np.take(w, self._fc[1]) + np.take(w, self._fc[2])) / 3.0
@@ -238,8 +267,21 @@ class ReferenceStep:
             vol = (pressure / 6.0) * nrm                          # Δp ∂V/∂x_a (per corner)
             corner = np.concatenate([_cross(u, p2 - p1), _cross(u, p0 - p2), _cross(u, p1 - p0)])
             out += self._face_scatter @ (np.tile(vol, (3, 1)) - corner)
+        for t in self.terms:
+            en[t.name] = float(t.add_forces(tg, out))
         self.energies = en
         return out
+
+    def _term_geometry(self, x, g):
+        """The terms' view of this pass (:class:`solver.TermGeometry`)."""
+        from solver.physics.term import TermGeometry
+        nrm, dbl = g["normal"], g["dbl"]
+        unit = nrm / dbl[:, None]
+        vs = self._face_scatter @ np.tile(nrm, (3, 1))
+        vn = vs / np.sqrt(_rows_dot(vs, vs))[:, None]
+        gamma = self.tension(x, g["centroid"]) if self.scene.has_tension else None
+        return TermGeometry(x, g["A"], vn, unit, dbl, g["volume"], g["centroid"], self.faces, self.topology,
+                            self.time, gamma)
 
     # -- velocity --------------------------------------------------------------------------------
     def flow(self, x):
