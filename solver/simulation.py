@@ -416,7 +416,7 @@ class Simulation:
         fm = self.force_model
         if fm.tension_on:
             self.tension.evaluate(x, centroid, self._gamma)
-        if not self.terms:
+        if not self.terms.terms:
             if x is self._x and not self.mesh.is_periodic:      # the current state: its face pass is cached
                 return fm.evaluate(x, A, volume, self._gamma, out, normals=self._normals, dbl=self._dbl)
             return fm.evaluate(x, A, volume, self._gamma, out)
@@ -445,7 +445,7 @@ class Simulation:
         s, x, A = self.scene, self._x, self._A
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
-        zeta = self._zeta = self._friction_diagonal()
+        zeta = self._zeta = self._friction_diagonal() if self.terms.with_friction else None
         if self._viscous is None:
             v = np.empty_like(self._forces)
             if zeta is None:
