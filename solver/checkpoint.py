@@ -4,7 +4,9 @@ This module takes a simulation's state and gives back the pieces to rebuild one;
 :mod:`solver.simulation` (:meth:`Simulation.from_checkpoint` assembles them).
 
 What is saved is everything the future of the run depends on, so a resumed run is bitwise
-identical to an uninterrupted one: the scene, the current mesh (positions and faces) with its
+identical to an uninterrupted one: the scene, :meth:`Simulation.state_dict` (gathered and put back
+by the simulation itself), the configs of the user terms (rebuilt from the term registry,
+:func:`solver.register_term`; a term without one is refused by name, never dropped), the current mesh (positions and faces) with its
 edge tables in the order the force kernels sum over them, time, step count, dt and its stability
 estimate and cap, the reference volume and Π₀, the velocity history that warm-starts the solves
 (and the semi-implicit correction's), the adaptive-dt controller's memory, the tension field

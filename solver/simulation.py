@@ -3,10 +3,15 @@
 One explicit Euler step (docs/theory/model.md §2.4–2.5)::
 
     Γ_i   = tension field at the current geometry (frame-attached, then frozen)
-    F     = −∂U/∂x |_Γ  (+ body force)
+    F     = −∂U/∂x |_Γ of the core + Σ_t the terms' forces (body force, user terms)
     v     = u_e + F / (ξ A_i)                    (no viscosity: diagonal)
     (ξM + K_v) v = F + ξ M u_e                   (viscosity: sparse SPD, warm-started CG)
     x    += dt · v
+
+The model is the fused core plus a term list (docs/theory/terms.md): the scene's terms and
+``Simulation(scene, terms=[...])``, rebuilt for every topology by :meth:`Simulation._build_model`;
+terms may add friction ξ_i (ξ A_i → ζ_i above), a normal stiffness (dt limit, stabilizer) and a
+step guard (the step shortened).  The run's state is :meth:`Simulation.state_dict`.
 
 With ``Scene.stepper = "semi-implicit"`` the normal component of v is replaced by the solution of
 the linearly implicit system of :mod:`solver.stepping.semi_implicit` before the move; with

@@ -1,3 +1,4 @@
-"""The model's terms: energies and their forces (osmotic volume, tension, bending, body force), tension
-patterns, external flows, and the dissipation (friction and the membrane-viscosity operator with its
-velocity solver).  Builds on :mod:`solver.mesh`."""
+"""The model: the fused core (osmotic volume, tension, bending), the :class:`~solver.physics.term.Term`
+extension point and the term list (the A1 body force, user terms), tension patterns, external flows, and
+the dissipation (friction and the membrane-viscosity operator with its velocity solver).  Builds on
+:mod:`solver.mesh`."""
