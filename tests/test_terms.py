@@ -124,11 +124,18 @@ class _Friction(solver.Term):
         return np.full(g.n_vertices, 3.0)
 
 
-def test_added_friction_divides_the_explicit_velocity():
-    scene = solver.preset("migration", level=2, mesh_motion="lagrangian")
-    v0 = solver.Simulation(scene).velocities
-    v1 = solver.Simulation(scene, terms=[_Friction()]).velocities
-    assert np.allclose(v1 * (scene.xi + 3.0), v0 * scene.xi, rtol=1e-12, atol=1e-14)
+@pytest.mark.parametrize("over", [{}, {"stepper": "semi-implicit"}, {"eta_s": 1.0, "zeta_s": 1.0}])
+def test_added_friction_is_the_scene_friction_raised(over):
+    """A term adding ξ_i = 3 everywhere gives the velocities of a scene with ξ + 3 (no flow)."""
+    scene = solver.preset("migration", level=2, mesh_motion="lagrangian", **over)
+    sim = solver.Simulation(scene, terms=[_Friction()])
+    ref = solver.Simulation(scene.replace(xi=scene.xi + 3.0, dt=sim.dt, pi0=sim.pi0))
+    for _ in range(3):
+        v, w = sim.velocities, ref.velocities
+        assert np.allclose(v, w, rtol=0, atol=1e-8 * np.abs(w).max())
+        sim.step(1)
+        ref.step(1)
+    assert np.allclose(sim.vertices, ref.vertices, rtol=0, atol=1e-10 * scene.radius)
 
 
 class _AreaWeights(solver.Term):
