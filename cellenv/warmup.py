@@ -67,7 +67,7 @@ def warm_up(verbose: bool = True) -> float:
         op = ViscousOperator(m.topology, 1.0, 1.0)
         op.assemble_from_vertices(m.vertices)
         a = op.vertex_areas()
-        VelocitySolver(op, preconditioner="mg").solve(a[:, None] * m.vertices ** 2, a, 0.5)
+        VelocitySolver(op, preconditioner="mg").solve(a[:, None] * m.vertices ** 2, 0.5 * a)
         import gymnasium as gym
         import cellenv  # noqa: F401  (registers the env)
         for preset in ("fast", "accurate"):

@@ -105,7 +105,7 @@ def main():
                 b = A[:, None] * (mono @ coef.T)
                 h = hist[k]
                 w = None if h[0] is None else (h[0] if h[1] is None else 2 * h[0] - h[1])
-                r = solvers[k].solve(b, A, a.xi, w, gauge=gauge, positions=x)
+                r = solvers[k].solve(b, a.xi * A, w, areas=A, gauge=gauge, positions=x)
                 t1 = time.thread_time()
                 assert r.converged, (k, r.iterations, r.rel_residual)
                 h[1], h[0] = h[0], r.v.copy()

@@ -399,22 +399,23 @@ class Simulation:
         s, x, A = self.scene, self._x, self._A
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
+        zeta = s.xi * A                                     # per-vertex friction diagonal ζ_i = ξA_i
         if self._viscous is None:
             v = np.empty_like(self._forces)
-            geo.friction_velocity(self._forces, A, s.xi, v)     # v = F / (ξA_i)
+            geo.friction_velocity(self._forces, zeta, v)        # v = F / ζ_i
             if ue is not None:
                 v += ue
         else:
             rhs = self._forces.copy()
             if ue is not None:
-                rhs += s.xi * A[:, None] * ue
+                rhs += zeta[:, None] * ue
             self._viscous.assemble_from_vertices(x, self.mesh.face_shifts)
             # polynomial extrapolation in time of the last k velocities (solver.physics.dissipation.
             # extrapolate_velocity): the warm start misses v by O(dt^k) instead of O(dt)
             x0 = self._v_prev
             if self._v_prev2 is not None:
                 x0 = self._extrapolate([self._v_prev, self._v_prev2, *self._v_older])
-            result = self._velocity_solver.solve(rhs, A, s.xi, x0, gauge=self._gauge, positions=x)
+            result = self._velocity_solver.solve(rhs, zeta, x0, areas=A, gauge=self._gauge, positions=x)
             v = result.v
             self.last_solve_iterations = result.iterations
             if not result.converged:
@@ -529,7 +530,7 @@ class Simulation:
         s = self.scene
         n = self._vertex_normals
         normalise_sums(self._vsum, n)             # the current face pass's vertex normal sums
-        d = s.xi * self._A
+        d = s.xi * self._A                        # the friction diagonal ζ_i = ξA_i
         if self._viscous is not None:
             # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
@@ -838,7 +839,8 @@ class Simulation:
             z = rhs / (s.xi * self._A[:, None])
             return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
         self._viscous.assemble_from_vertices(self._x, self.mesh.face_shifts)
-        z = self._velocity_solver.solve(rhs, self._A, s.xi, None, gauge=self._gauge, positions=self._x).v
+        z = self._velocity_solver.solve(rhs, s.xi * self._A, None, areas=self._A, gauge=self._gauge,
+                                        positions=self._x).v
         a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
         return z, float(a_inner)
 

@@ -205,15 +205,15 @@ def test_pcg_matches_direct_solve_and_warm_start(pre):
     solver = VelocitySolver(op, preconditioner=pre)
     for xi in (0.5, 5.0, 0.01):
         ref = spla.spsolve((xi * mass(areas) + op.to_scipy()).tocsc(), b.ravel()).reshape(-1, 3)
-        res = solver.solve(b, areas, xi)
+        res = solver.solve(b, xi * areas, areas=areas)
         assert res.converged and res.rel_residual <= 1e-10
         assert np.linalg.norm(res.v - ref) <= 1e-9 * np.linalg.norm(ref)
-        warm = solver.solve(b, areas, xi, x0=ref)
+        warm = solver.solve(b, xi * areas, areas=areas, x0=ref)
         assert warm.iterations <= 1
         assert np.linalg.norm(warm.v - ref) <= 1e-9 * np.linalg.norm(ref)
     # in-place output, warm start from the previous answer
     out = res.v.copy()
-    again = solver.solve(b, areas, 0.01, x0=out, out=out)
+    again = solver.solve(b, 0.01 * areas, areas=areas, x0=out, out=out)
     assert again.v is out and again.iterations <= 1
 
 
@@ -225,7 +225,7 @@ def test_pcg_on_periodic_patch(pre):
     op.assemble(p.corner_positions())
     areas = op.vertex_areas()
     b = rng.standard_normal((p.n_vertices, 3))
-    res = VelocitySolver(op, preconditioner=pre).solve(b, areas, 0.3)
+    res = VelocitySolver(op, preconditioner=pre).solve(b, 0.3 * areas, areas=areas)
     ref = spla.spsolve((0.3 * mass(areas) + op.to_scipy()).tocsc(), b.ravel()).reshape(-1, 3)
     assert res.converged
     assert np.linalg.norm(res.v - ref) <= 1e-9 * np.linalg.norm(ref)
@@ -245,7 +245,7 @@ def test_rigid_gauge_is_the_zero_friction_limit(pre):
     rng = np.random.default_rng(12)
     b = rng.standard_normal(3 * m.n_vertices)
     b -= basis @ np.linalg.solve(basis.T @ basis, basis.T @ b)    # zero net force and torque
-    res = VelocitySolver(op, preconditioner=pre).solve(b.reshape(-1, 3), areas, 0.0,
+    res = VelocitySolver(op, preconditioner=pre).solve(b.reshape(-1, 3), 0.0 * areas, areas=areas,
                                                        gauge="rigid", positions=x)
     assert res.converged
     v = res.v
@@ -269,7 +269,7 @@ def test_rigid_gauge_is_the_zero_friction_limit(pre):
     assert np.linalg.norm(extrap - v.ravel()) <= 1e-8 * np.linalg.norm(v)
     # an inconsistent b (net force) is projected onto the range first
     b_bad = b.reshape(-1, 3) + np.array([1.0, -2.0, 0.5])
-    res2 = VelocitySolver(op, preconditioner=pre).solve(b_bad, areas, 0.0, gauge="rigid", positions=x)
+    res2 = VelocitySolver(op, preconditioner=pre).solve(b_bad, 0.0 * areas, areas=areas, gauge="rigid", positions=x)
     assert res2.converged
     assert np.linalg.norm(res2.v - v) <= 1e-8 * np.linalg.norm(v)
 
@@ -287,7 +287,7 @@ def test_planar_gauge(pre):
     b = rng.standard_normal((p.n_vertices, 3))
     b[:, 2] = 0.0
     b[:, :2] -= b[:, :2].mean(axis=0)
-    res = VelocitySolver(op, preconditioner=pre).solve(b, areas, 0.0, gauge="planar")
+    res = VelocitySolver(op, preconditioner=pre).solve(b, 0.0 * areas, areas=areas, gauge="planar")
     assert res.converged
     v = res.v
     assert np.all(v[:, 2] == 0.0)
@@ -303,28 +303,28 @@ def test_non_convergence_is_reported_and_bad_input_rejected():
     areas = op.vertex_areas()
     b = areas[:, None] * np.random.default_rng(15).standard_normal((m.n_vertices, 3))
     solver = VelocitySolver(op)
-    res = solver.solve(b, areas, 0.5, maxiter=2)
+    res = solver.solve(b, 0.5 * areas, areas=areas, maxiter=2)
     assert not res.converged and res.iterations == 2 and res.rel_residual > 1e-10
     with pytest.raises(CGConvergenceError) as info:
-        solver.solve(b, areas, 0.5, maxiter=2, raise_on_failure=True)
+        solver.solve(b, 0.5 * areas, areas=areas, maxiter=2, raise_on_failure=True)
     assert info.value.result.iterations == 2
     # NaN input: reported, and the reused buffers do not poison the next solve
     bad = b.copy()
     bad[3, 1] = np.nan
-    assert not solver.solve(bad, areas, 0.5).converged
-    good = solver.solve(b, areas, 0.5)
+    assert not solver.solve(bad, 0.5 * areas, areas=areas).converged
+    good = solver.solve(b, 0.5 * areas, areas=areas)
     ref = spla.spsolve((0.5 * mass(areas) + op.to_scipy()).tocsc(), b.ravel()).reshape(-1, 3)
     assert good.converged and np.linalg.norm(good.v - ref) <= 1e-9 * np.linalg.norm(ref)
     # zero right-hand side
-    zero = solver.solve(np.zeros_like(b), areas, 0.5, x0=ref)
+    zero = solver.solve(np.zeros_like(b), 0.5 * areas, areas=areas, x0=ref)
     assert zero.converged and np.all(zero.v == 0.0)
     with pytest.raises(ValueError):
-        solver.solve(b, areas, 0.0)                                  # xi = 0 needs a gauge
+        solver.solve(b, 0.0 * areas, areas=areas)                     # xi = 0 needs a gauge
     with pytest.raises(ValueError):
-        solver.solve(b, areas, 0.0, gauge="rigid")                   # ... and positions
+        solver.solve(b, 0.0 * areas, areas=areas, gauge="rigid")      # ... and positions
     op0 = assembled(m, x, 1.0, 0.0)
     with pytest.raises(ValueError):
-        VelocitySolver(op0).solve(b, areas, 0.0, gauge="rigid", positions=x)
+        VelocitySolver(op0).solve(b, 0.0 * areas, areas=areas, gauge="rigid", positions=x)
     with pytest.raises(ValueError):
         ViscousOperator(m.topology, -1.0, 1.0)
 
@@ -370,10 +370,10 @@ def test_rcm_ordering_gives_the_same_operator_and_velocities_within_the_solve_to
     b = areas[:, None] * rng.standard_normal((m.n_vertices, 3))
     rtol = 1e-10
     kw = dict(gauge=gauge, positions=x) if gauge else {}
-    r_nat = VelocitySolver(nat, rtol=rtol).solve(b, areas, xi, **kw)
+    r_nat = VelocitySolver(nat, rtol=rtol).solve(b, xi * areas, areas=areas, **kw)
     x0 = r_nat.v + 1e-3 * rng.standard_normal(b.shape)
     out = np.empty_like(b)
-    r_rcm = VelocitySolver(rcm, rtol=rtol).solve(b, areas, xi, x0=x0, out=out, **kw)
+    r_rcm = VelocitySolver(rcm, rtol=rtol).solve(b, xi * areas, areas=areas, x0=x0, out=out, **kw)
     assert r_nat.converged and r_rcm.converged and r_rcm.v is out
     # both meet the tolerance in the natural-order system, and differ by less than it allows
     A = xi * mass(areas) + K
@@ -399,8 +399,8 @@ def test_rcm_ordering_on_a_periodic_patch():
     assert abs(rcm.to_scipy().tocsr() - nat.to_scipy().tocsr()).max() <= 1e-13 * abs(nat.to_scipy()).max()
     areas = nat.vertex_areas()
     b = rng.standard_normal((p.n_vertices, 3))
-    v_nat = VelocitySolver(nat).solve(b, areas, 0.3).v
-    v_rcm = VelocitySolver(rcm).solve(b, areas, 0.3).v
+    v_nat = VelocitySolver(nat).solve(b, 0.3 * areas, areas=areas).v
+    v_rcm = VelocitySolver(rcm).solve(b, 0.3 * areas, areas=areas).v
     assert np.linalg.norm(v_rcm - v_nat) <= 1e-9 * np.linalg.norm(v_nat)
 
 

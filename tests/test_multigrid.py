@@ -63,9 +63,9 @@ def test_no_hierarchy_for_other_topologies():
     m, x, op, a, b = _setup(4, noise=0.0)
     assert MG_MIN_VERTICES_XI0 <= op.n_vertices < MG_MIN_VERTICES
     s = VelocitySolver(op)
-    s.solve(b, a, 0.5)
+    s.solve(b, 0.5 * a, areas=a)
     assert s.last_preconditioner == "ssor"
-    s.solve(b, a, 0.0, gauge="rigid", positions=x)
+    s.solve(b, 0.0 * a, areas=a, gauge="rigid", positions=x)
     assert s.last_preconditioner == "mg"
     assert MG_MIN_VERTICES <= 40962
 
@@ -120,8 +120,8 @@ def test_multigrid_velocities_equal_the_ssor_solver_within_the_solve_tolerance(l
     # docstring), so that case uses a small one
     m, x, op, a, b = _setup(level, noise=1e-3 if xi > 0 else 1e-5)
     rtol = 1e-10
-    rs = VelocitySolver(op, rtol=rtol, preconditioner="ssor").solve(b, a, xi, gauge=gauge, positions=x)
-    rm = VelocitySolver(op, rtol=rtol, preconditioner="mg").solve(b, a, xi, gauge=gauge, positions=x)
+    rs = VelocitySolver(op, rtol=rtol, preconditioner="ssor").solve(b, xi * a, areas=a, gauge=gauge, positions=x)
+    rm = VelocitySolver(op, rtol=rtol, preconditioner="mg").solve(b, xi * a, areas=a, gauge=gauge, positions=x)
     assert rs.converged and rm.converged
     assert rm.rel_residual <= rtol
     assert rm.iterations < rs.iterations
@@ -129,7 +129,7 @@ def test_multigrid_velocities_equal_the_ssor_solver_within_the_solve_tolerance(l
     assert np.abs(rm.v - rs.v).max() <= 1e3 * rtol * scale         # both within rtol of the exact answer
     # warm start from the answer: no iterations; from a perturbed answer: a few
     s = VelocitySolver(op, rtol=rtol, preconditioner="mg")
-    assert s.solve(b, a, xi, rm.v, gauge=gauge, positions=x).iterations <= 1
+    assert s.solve(b, xi * a, rm.v, areas=a, gauge=gauge, positions=x).iterations <= 1
     if gauge == "rigid":                                             # the gauge holds exactly
         from solver.physics.dissipation import rigid_motion_basis
         nb = rigid_motion_basis(x, a)
@@ -145,7 +145,7 @@ def test_multigrid_iterations_are_mesh_independent(xi, gauge):
     its = {}
     for level in (4, 5, 6):
         m, x, op, a, b = _setup(level, noise=1e-4 if xi > 0 else 1e-5)
-        r = VelocitySolver(op, preconditioner="mg").solve(b, a, xi, gauge=gauge, positions=x)
+        r = VelocitySolver(op, preconditioner="mg").solve(b, xi * a, areas=a, gauge=gauge, positions=x)
         assert r.converged
         its[level] = r.iterations
     assert its[6] <= 1.5 * its[4], its

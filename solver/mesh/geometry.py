@@ -396,10 +396,14 @@ def bending_weights(M, A, kappa, w, wb):
 
 
 @njit(cache=True)
-def friction_velocity(F, A, xi, out):
-    """out = F_i / (ξ A_i), (N, 3): the velocity without membrane viscosity or external flow."""
+def friction_velocity(F, zeta, out):
+    """out = F_i / ζ_i, (N, 3): the velocity without membrane viscosity or external flow.
+
+    F : (N, 3) forces [force]; zeta : (N,) the per-vertex friction diagonal ζ_i = ξ_i A_i
+    [force·time/length] (the scene's ``xi * A`` plus what terms add), every ζ_i > 0.
+    """
     for i in range(F.shape[0]):
-        c = 1.0 / (xi * A[i])
+        c = 1.0 / zeta[i]
         out[i, 0] = F[i, 0] * c
         out[i, 1] = F[i, 1] * c
         out[i, 2] = F[i, 2] * c

@@ -993,7 +993,8 @@ class CGConvergenceError(RuntimeError):
 
 
 class VelocitySolver:
-    """Solve ``(xi M + K) v = b`` by preconditioned CG in numba, warm-started.
+    """Solve ``(Z + K) v = b`` (``Z = diag(zeta_i) ⊗ I3``, per-vertex friction; ``xi M`` for a
+    uniform ``xi``) by preconditioned CG in numba, warm-started.
 
     Work buffers (residuals, search directions, preconditioner blocks, ...) are allocated once
     (N is fixed until the topology changes; build a new solver after remeshing).
@@ -1102,7 +1103,7 @@ class VelocitySolver:
             np.multiply(areas, alpha, out=self._zzs)                  # P_N of the z modes
             zzs = self._zzs
         else:
-            raise ValueError(f'xi = 0 needs gauge="rigid" (closed surface) or "planar" '
+            raise ValueError(f'zeta = 0 (xi = 0) needs gauge="rigid" (closed surface) or "planar" '
                              f'(flat periodic patch), got {gauge!r}')
         k = basis.shape[2]
         nf = basis.reshape(3 * n, k)
@@ -1129,25 +1130,29 @@ class VelocitySolver:
         return it, rel, ok
 
     # -- solve ---------------------------------------------------------------------------
-    def solve(self, b: np.ndarray, areas: np.ndarray, xi: float, x0: np.ndarray | None = None, *,
-              gauge: str | None = None, positions: np.ndarray | None = None,
+    def solve(self, b: np.ndarray, zeta: np.ndarray, x0: np.ndarray | None = None, *,
+              areas: np.ndarray | None = None, gauge: str | None = None, positions: np.ndarray | None = None,
               rtol: float | None = None, maxiter: int | None = None,
               out: np.ndarray | None = None, raise_on_failure: bool = False) -> SolveResult:
-        """Solve ``(xi M + K) v = b`` for the velocity.
+        """Solve ``(Z + K) v = b`` for the velocity, ``Z = diag(zeta_i) ⊗ I3``.
 
         Parameters
         ----------
         b : (N, 3) float64
-            Right-hand side [force], e.g. ``-∇U + xi M u_e``.
-        areas : (N,) float64
-            Barycentric vertex areas A_i [L²] (``M = diag(A_i) ⊗ I3``), e.g.
-            :meth:`ViscousOperator.vertex_areas`.
-        xi : float >= 0
-            Friction [force·time/length³].  ``xi = 0`` requires ``gauge``.
+            Right-hand side [force], e.g. ``-∇U + Z u_e``.
+        zeta : (N,) float64, every entry finite and >= 0
+            Per-vertex friction diagonal ``zeta_i = xi_i A_i`` [force·time/length] (a scene's
+            uniform ``xi`` gives ``xi * A``, i.e. ``Z = xi M``).  All zero (frictionless)
+            requires ``gauge``; any positive entry makes the system SPD without one (unless every
+            frictional vertex lies on one line, which leaves a rotation free).
         x0 : (N, 3) or None
             Warm start, normally the previous step's velocity; zeros if None.
+        areas : (N,) float64 or None
+            Barycentric vertex areas A_i [L²] (``M = diag(A_i) ⊗ I3``): read only when ``zeta``
+            is all zero (the gauge's M-projection and the multigrid's shift); None takes
+            :meth:`ViscousOperator.vertex_areas` of the last assemble.
         gauge : {"rigid", "planar"} or None
-            Used only when ``xi == 0`` (module docstring); ignored for ``xi > 0``.
+            Used only when ``zeta`` is all zero (module docstring); ignored otherwise.
         positions : (N, 3)
             Current vertex positions (the ones K was assembled from), needed for
             ``gauge="rigid"`` (rotations about the area centroid).
@@ -1167,13 +1172,18 @@ class VelocitySolver:
         n = self.n_vertices
         if not op.assembled:
             raise RuntimeError("ViscousOperator.assemble(corners) must be called before solve")
-        xi = float(xi)
-        if not (np.isfinite(xi) and xi >= 0):
-            raise ValueError(f"xi must be finite and >= 0, got {xi!r}")
         b = np.asarray(b, dtype=np.float64)
-        areas = np.asarray(areas, dtype=np.float64)
-        if b.shape != (n, 3) or areas.shape != (n,):
-            raise ValueError(f"b must be ({n}, 3) and areas ({n},), got {b.shape}, {areas.shape}")
+        zeta = np.asarray(zeta, dtype=np.float64)
+        if b.shape != (n, 3) or zeta.shape != (n,):
+            raise ValueError(f"b must be ({n}, 3) and zeta ({n},), got {b.shape}, {zeta.shape}")
+        if not (np.isfinite(zeta).all() and (zeta >= 0.0).all()):
+            bad = int(np.flatnonzero(~(np.isfinite(zeta) & (zeta >= 0.0)))[0])
+            raise ValueError(f"zeta must be finite and >= 0 at every vertex, got zeta[{bad}] = {float(zeta[bad])!r}")
+        frictional = bool(zeta.any())
+        if not frictional:
+            areas = self.op.vertex_areas() if areas is None else np.asarray(areas, dtype=np.float64)
+            if areas.shape != (n,):
+                raise ValueError(f"areas must have shape ({n},), got {areas.shape}")
         rtol = self.rtol if rtol is None else float(rtol)
         maxiter = self.maxiter if maxiter is None else int(maxiter)
 
@@ -1186,9 +1196,11 @@ class VelocitySolver:
                 raise ValueError(f"out must be a C-contiguous float64 array of shape ({n}, 3)")
             perm = op.perm
             b = _gather_rows(np.ascontiguousarray(b), perm, np.empty((n, 3)))
-            areas = _gather_rows(np.ascontiguousarray(areas).reshape(n, 1), perm, np.empty((n, 1))).reshape(n)
-            if positions is not None and xi == 0.0:                  # only the rigid gauge reads them
-                positions = np.asarray(positions, dtype=np.float64)[perm]
+            zeta = _gather_rows(np.ascontiguousarray(zeta).reshape(n, 1), perm, np.empty((n, 1))).reshape(n)
+            if not frictional:                                        # only the gauge reads them
+                areas = _gather_rows(np.ascontiguousarray(areas).reshape(n, 1), perm, np.empty((n, 1))).reshape(n)
+                if positions is not None:
+                    positions = np.asarray(positions, dtype=np.float64)[perm]
             x = np.zeros((n, 3))                                      # the internal-order iterate
             if x0 is not None:
                 _gather_rows(np.ascontiguousarray(x0, dtype=np.float64), perm, x)
@@ -1207,26 +1219,26 @@ class VelocitySolver:
             elif x0 is not x:
                 x[...] = x0
 
-        np.multiply(areas, xi, out=self._xia)
-        if xi > 0.0:
+        self._xia[...] = zeta
+        if frictional:
             u, zzs, alpha, q = self._u0, self._zzs0, 0.0, None
             rhs = b if b.flags.c_contiguous else np.ascontiguousarray(b)
         else:
             if op.eta_s <= 0.0:
-                raise ValueError("xi = 0 needs eta_s > 0 (otherwise K has a huge null space)")
+                raise ValueError("zeta = 0 (xi = 0) needs eta_s > 0 (otherwise K has a huge null space)")
             if gauge == "rigid" and op.zeta_s <= 0.0:
-                raise ValueError('xi = 0 with zeta_s = 0 leaves uniform scaling undetermined '
+                raise ValueError('zeta = 0 (xi = 0) with zeta_s = 0 leaves uniform scaling undetermined '
                                  '(a 7th null mode); gauge="rigid" needs zeta_s > 0')
             u, zzs, alpha, q = self._gauge_terms(gauge, areas, positions, b)
             rhs = self._b
         self.last_alpha = alpha
-        use_mg = self._mg is not None and not (self._mg_auto_xi0_only and (xi > 0.0 or gauge != "rigid"))
+        use_mg = self._mg is not None and not (self._mg_auto_xi0_only and (frictional or gauge != "rigid"))
         if use_mg and callable(self._mg):
             self._mg = self._mg()                       # lazy set-up (None: not an icosphere)
             use_mg = self._mg is not None
         self.last_preconditioner = "mg" if use_mg else self.preconditioner
         if use_mg:
-            if xi > 0.0 or gauge != "rigid":
+            if frictional or gauge != "rigid":
                 pxia = self._xia
             else:
                 # V-cycle on K + delta M (sparse, SPD): equal to K + alpha P_N off the rigid modes
@@ -1248,5 +1260,5 @@ class VelocitySolver:
         if raise_on_failure and not ok:
             raise CGConvergenceError(
                 f"{self.last_preconditioner}-preconditioned CG did not reach rtol={rtol:g} in {it} "
-                f"iterations (relative residual {rel:.3e}, xi={xi:g}, gauge={gauge!r})", res)
+                f"iterations (relative residual {rel:.3e}, max zeta={float(zeta.max()):g}, gauge={gauge!r})", res)
         return res

@@ -381,14 +381,16 @@ def _deflation_rhs(n, d, G, a):
 
 
 @njit(cache=True)
-def _right_hand_side(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, v, ae, pa, t1, w, q, b):
-    """The deflation G⁻¹ (into ``G``), a_e = v·n (into ``ae``) and b = d∘a_e − (d + dt S') a_e = −dt S' a_e."""
+def _right_hand_side(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, v, d0, ae, pa, t1, w, q, b):
+    """The deflation G⁻¹ (into ``G``), a_e = v·n (into ``ae``) and b = d0∘a_e − (d + dt S') a_e: with the
+    dissipation diagonal d0 and d = d0 + dt k (k the extra stiffness; d is d0 itself without one),
+    b = −dt (S' + diag(k)) a_e."""
     _deflation(n, d, G)
     _normal_component(v, n, ae)
     c0, c1, c2 = _deflation_rhs(n, d, G, ae)
     _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, ae, c0, c1, c2, pa, t1, w, q)
     for i in range(ae.shape[0]):
-        b[i] = d[i] * ae[i] - q[i]
+        b[i] = d0[i] * ae[i] - q[i]
 
 
 @njit(cache=True)
@@ -675,7 +677,8 @@ class NormalStabilizer:
         self.reference = ref
         self.factor_builds += 1
 
-    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None, dbl=None) -> np.ndarray:
+    def correct(self, x, faces, A, v, d, gamma_s: float, dt: float, normals=None, dbl=None,
+                extra_stiffness=None) -> np.ndarray:
         """Semi-implicit step velocity from the explicit velocity ``v``.
 
         x : (N, 3) positions; faces : (F, 3); A : (N,) vertex areas [l²];
@@ -683,7 +686,15 @@ class NormalStabilizer:
         gamma_s : stabilizing tension Γ_s ≥ 0; dt : step [τ];
         normals : (N, 3) unit vertex normals of ``x`` if the caller has them (else computed here);
         dbl : (F,) twice the face areas of ``x`` if the caller has them (the cotangents then need no
-        cross products).
+        cross products);
+        extra_stiffness : (N,) per-vertex normal stiffness k_i ≥ 0 [Γ₀/l] (force/length, e.g. the
+        terms' :meth:`solver.Term.normal_stiffness` bounds) or None (= 0, today's bits exactly).
+        It is not deflated (a wall resists translations too): the system becomes
+        ``(d + dt (Π'ᵀ S̃ Π' + diag(k))) a = d a_e``, where the translation deflation Π' is weighted by
+        d' = d + dt k instead of d, so the operator is ``d' + dt Π'ᵀ S̃ Π'`` and keeps its block structure
+        (the lagged factor stays an exact inverse when current).  The factor and the Jacobi diagonal are
+        built from d' like from the geometry: the factor is lagged (its :attr:`reference` ``d`` is the
+        d' it was built from) and refreshed by the usual rebuild schedule when k changes.
         Returns a new (N, 3) array v + n δa.
         """
         t = self.topology
@@ -700,6 +711,14 @@ class NormalStabilizer:
             _assemble_with_areas(x, t.edges, t.edge_opposite, t.edge_faces, dbl, n, self._ij, self._ji, self._dg,
                                  self._data, lh)
         gamma = gamma_s if self.tension_on else 0.0
+        d0 = d
+        if extra_stiffness is not None:
+            k = np.asarray(extra_stiffness, dtype=np.float64)
+            if k.shape != d.shape or not (np.isfinite(k).all() and (k >= 0.0).all()):
+                raise ValueError(f"extra_stiffness must be a finite (N,) = {d.shape} array with every k_i >= 0 "
+                                 f"[force/length], got shape {k.shape}"
+                                 + ("" if k.shape != d.shape else f", min {float(np.nanmin(k))!r}"))
+            d = d + dt * k                       # d' = d + dt k: the operator d' + dt Π'ᵀ S̃ Π'
         r, zp, p, q, pa, t1, t2 = self._work1
         if self.preconditioner == "factor" and self._factor is None:
             self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
@@ -708,7 +727,7 @@ class NormalStabilizer:
             _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
         args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
-        _right_hand_side(*args, v, self._ae, pa, t1, t2, q, self._b)     # b = −dt S' a_e
+        _right_hand_side(*args, v, d0, self._ae, pa, t1, t2, q, self._b)     # b = −dt (S' + k) a_e
         if self.extrapolate:
             if self._x_prev is None:
                 self._x_prev = self._x.copy()
