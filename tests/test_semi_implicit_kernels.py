@@ -34,11 +34,12 @@ def test_scalar_operator_and_diagonal_equal_the_field_form(kappa, gamma):
     a = np.random.default_rng(1).standard_normal(N)
     w = [np.empty(N) for _ in range(3)]
     field = np.empty(N)
-    si._operator(st._ptr, st._idx, st._data, n, rho, A, d, st._G, gamma, kappa, dt, a, *w, np.empty((N, 3)),
-                 np.empty((N, 3)), field)
+    fs = si.FieldSystem(st._ptr, st._idx, st._data, n, rho, A, d, st._G, gamma, kappa, dt)
+    si._operator(fs, a, si.FieldWork(*[np.empty(N) for _ in range(4)], *w, np.empty((N, 3)), np.empty((N, 3))),
+                 field)
     scalar = np.empty(N)
-    aq = si._apply_scalar(st._ptr, st._idx, st._lh, n, A, d, st._G, gamma, kappa, dt, a,
-                          *si._deflation_rhs(n, d, st._G, a), *w, scalar)
+    ns = si.NormalSystem(st._ptr, st._idx, st._lh, n, A, d, st._G, gamma, kappa, dt)
+    aq = si._apply_scalar(ns, a, *si._deflation_rhs(n, d, st._G, a), *w, scalar)
     np.testing.assert_allclose(scalar, field, rtol=0, atol=1e-13 * np.abs(field).max())
     assert aq == pytest.approx(a @ field, rel=1e-12)
     diag_field = np.empty(N)
@@ -59,9 +60,11 @@ def test_scalar_cg_takes_the_same_iterates_as_the_field_cg():
     si._scalar_diagonal(st._ptr, st._idx, st._lh, A, 1.5, 1.0, d, dt, diag)
     b = d * np.random.default_rng(2).standard_normal(N)
     x_field, x_scalar = np.zeros(N), np.zeros(N)
-    it_f, rel_f = si._pcg(st._ptr, st._idx, st._data, n, rho, A, d, st._G, 1.5, 1.0, dt, diag, b, x_field,
-                          *[np.empty(N) for _ in range(7)], np.empty((N, 3)), np.empty((N, 3)), 1e-8, 2000)
-    it_s, rel_s = si._pcg_scalar(st._ptr, st._idx, st._lh, n, A, d, st._G, 1.5, 1.0, dt, diag, b, x_scalar,
-                                 *[np.empty(N) for _ in range(7)], 1e-8, 2000)
+    fs = si.FieldSystem(st._ptr, st._idx, st._data, n, rho, A, d, st._G, 1.5, 1.0, dt)
+    it_f, rel_f = si._pcg(fs, diag, b, x_field,
+                          si.FieldWork(*[np.empty(N) for _ in range(7)], np.empty((N, 3)), np.empty((N, 3))), 1e-8, 2000)
+    ns = si.NormalSystem(st._ptr, st._idx, st._lh, n, A, d, st._G, 1.5, 1.0, dt)
+    it_s, rel_s = si._pcg_normal(ns, False, st._no_factor, diag, b, x_scalar,
+                                 si.NormalWork(*[np.empty(N) for _ in range(9)]), 1e-8, 2000)
     assert it_s == it_f and rel_s <= 1e-8 and rel_f <= 1e-8
     np.testing.assert_allclose(x_scalar, x_field, rtol=0, atol=1e-10 * np.abs(x_field).max())

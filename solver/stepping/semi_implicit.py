@@ -36,6 +36,7 @@ for reference and tests); it is 2–3× cheaper per iteration at the same iterat
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -228,32 +229,67 @@ def _lhat(ptr, idx, data, n, rho, a, u, z, out):
         out[i] = n[i, 0] * z[i, 0] + n[i, 1] * z[i, 1] + n[i, 2] * z[i, 2] - rho[i] * a[i]
 
 
+class FieldSystem(NamedTuple):
+    """The stabilized normal system in field form (L applied to n a, three components per product):
+    CSR ``ptr``/``idx``/``data`` of the cotangent L, unit normals ``n`` (N, 3), ``rho`` (N,) = n·(L n),
+    vertex areas ``A``, the diagonal ``d`` (N,), the deflation ``G`` (6,), Γ, κ, Δt.  The reference
+    form of :class:`NormalSystem` (tests)."""
+    ptr: np.ndarray
+    idx: np.ndarray
+    data: np.ndarray
+    n: np.ndarray
+    rho: np.ndarray
+    A: np.ndarray
+    d: np.ndarray
+    G: np.ndarray
+    gamma: float
+    kappa: float
+    dt: float
+
+
+class FieldWork(NamedTuple):
+    """Work arrays of the field-form CG: r, zp, p, q, pa, t1, t2 (N,) and u, z (N, 3)."""
+    r: np.ndarray
+    zp: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+    pa: np.ndarray
+    t1: np.ndarray
+    t2: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+
+
 @njit(cache=True)
-def _operator(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, a, pa, t1, t2, u, z, out):
-    """out = d∘a + dt Πᵀ S Π a,  S = γ L̂ + κ L̂ D⁻¹ L̂;  pa, t1, t2 (N,) and u, z (N, 3) are work arrays."""
+def _operator(fs, a, w, out):
+    """out = d∘a + dt Πᵀ S Π a,  S = γ L̂ + κ L̂ D⁻¹ L̂ for the :class:`FieldSystem` ``fs``; ``w`` a
+    :class:`FieldWork` (its pa, t1, t2, u, z are used)."""
+    n, d, A = fs.n, fs.d, fs.A
+    pa, t1, t2 = w.pa, w.t1, w.t2
     m = n.shape[0]
-    _project_out(n, d, G, a, pa)
-    _lhat(ptr, idx, data, n, rho, pa, u, z, t1)
-    if kappa > 0.0:
+    _project_out(n, d, fs.G, a, pa)
+    _lhat(fs.ptr, fs.idx, fs.data, n, fs.rho, pa, w.u, w.z, t1)
+    if fs.kappa > 0.0:
         for i in range(m):
             pa[i] = t1[i] / A[i]
-        _lhat(ptr, idx, data, n, rho, pa, u, z, t2)
+        _lhat(fs.ptr, fs.idx, fs.data, n, fs.rho, pa, w.u, w.z, t2)
         for i in range(m):
-            t1[i] = gamma * t1[i] + kappa * t2[i]
+            t1[i] = fs.gamma * t1[i] + fs.kappa * t2[i]
     else:
         for i in range(m):
-            t1[i] *= gamma
-    _project_out_transposed(n, d, G, t1, out)
+            t1[i] *= fs.gamma
+    _project_out_transposed(n, d, fs.G, t1, out)
     for i in range(m):
-        out[i] = d[i] * a[i] + dt * out[i]
+        out[i] = d[i] * a[i] + fs.dt * out[i]
 
 
 @njit(cache=True)
-def _pcg(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p, q, pa, t1, t2, u, z,
-         rtol, maxiter):
-    """Jacobi-preconditioned CG for the stabilized normal system; returns (iterations, rel. residual)."""
-    m = n.shape[0]
-    _operator(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, x, pa, t1, t2, u, z, q)
+def _pcg(fs, diag, b, x, w, rtol, maxiter):
+    """Jacobi-preconditioned CG for the stabilized normal system in field form (:class:`FieldSystem`,
+    work :class:`FieldWork`); returns (iterations, rel. residual)."""
+    r, zp, p, q = w.r, w.zp, w.p, w.q
+    m = fs.n.shape[0]
+    _operator(fs, x, w, q)
     bn = 0.0
     for i in range(m):
         r[i] = b[i] - q[i]
@@ -271,7 +307,7 @@ def _pcg(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p
         rn += r[i] * r[i]
     it = 0
     while math.sqrt(rn) > rtol * bn and it < maxiter:
-        _operator(ptr, idx, data, n, rho, A, d, G, gamma, kappa, dt, p, pa, t1, t2, u, z, q)
+        _operator(fs, p, w, q)
         pq = 0.0
         for i in range(m):
             pq += p[i] * q[i]
@@ -332,12 +368,56 @@ def _translation_coefficients(n, G, r0, r1, r2):
             G[2] * r0 + G[4] * r1 + G[5] * r2)
 
 
+class NormalSystem(NamedTuple):
+    """The stabilized normal system ``d∘a + dt Πᵀ S Π a`` on the scalar L̂: its CSR ``ptr``/``idx``/``lh``
+    (L̂, :func:`_normal_laplacian_scalar`), unit normals ``n`` (N, 3), vertex areas ``A`` (N,), the
+    diagonal ``d`` (N,) (with an extra stiffness k: d + dt k), the deflation ``G`` (6,, G⁻¹ of
+    :func:`_deflation`), Γ, κ and Δt (floats)."""
+    ptr: np.ndarray
+    idx: np.ndarray
+    lh: np.ndarray
+    n: np.ndarray
+    A: np.ndarray
+    d: np.ndarray
+    G: np.ndarray
+    gamma: float
+    kappa: float
+    dt: float
+
+
+class NormalWork(NamedTuple):
+    """Work arrays (N,) of the stabilizer's CG: r, zp, p, q (CG vectors), pa, t1, w (operator), u, y
+    (factor solve)."""
+    r: np.ndarray
+    zp: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+    pa: np.ndarray
+    t1: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+
+
+class LaggedFactor(NamedTuple):
+    """The lagged factor of :func:`build_factor`: strictly lower L̃ in CSR (``ptr``, ``idx``, ``val``) of
+    the permuted index space, its diagonal D (``diag``, (N,)) and ``perm`` (N,)."""
+    ptr: np.ndarray
+    idx: np.ndarray
+    val: np.ndarray
+    diag: np.ndarray
+    perm: np.ndarray
+
+
 @njit(cache=True)
-def _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, a, c0, c1, c2, pa, t1, w, out):
-    """out = d∘a + dt Πᵀ S Π a with the scalar L̂ (same operator as :func:`_operator`); returns a·out.
+def _apply_scalar(ns, a, c0, c1, c2, pa, t1, w, out):
+    """out = d∘a + dt Πᵀ S Π a for the :class:`NormalSystem` ``ns`` (the operator of :func:`_operator`);
+    returns a·out.
 
     (c0, c1, c2) = G⁻¹ Tᵀ(d∘a) must be given (the callers get it for free from a previous pass);
     pa, t1, w are (N,) work arrays."""
+    ptr, idx, lh, n, A, d, G = ns.ptr, ns.idx, ns.lh, ns.n, ns.A, ns.d, ns.G
+    gamma, kappa, dt = ns.gamma, ns.kappa, ns.dt
     m = n.shape[0]
     for i in range(m):
         pa[i] = a[i] - (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
@@ -381,14 +461,16 @@ def _deflation_rhs(n, d, G, a):
 
 
 @njit(cache=True)
-def _right_hand_side(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, v, d0, ae, pa, t1, w, q, b):
-    """The deflation G⁻¹ (into ``G``), a_e = v·n (into ``ae``) and b = d0∘a_e − (d + dt S') a_e: with the
+def _right_hand_side(ns, v, d0, ae, w, b):
+    """The deflation G⁻¹ (into ``ns.G``), a_e = v·n (into ``ae``) and b = d0∘a_e − (d + dt S') a_e: with the
     dissipation diagonal d0 and d = d0 + dt k (k the extra stiffness; d is d0 itself without one),
-    b = −dt (S' + diag(k)) a_e."""
+    b = −dt (S' + diag(k)) a_e.  ``w``: a :class:`NormalWork` (its pa, t1, w, q are used)."""
+    n, d, G = ns.n, ns.d, ns.G
     _deflation(n, d, G)
     _normal_component(v, n, ae)
     c0, c1, c2 = _deflation_rhs(n, d, G, ae)
-    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, ae, c0, c1, c2, pa, t1, w, q)
+    _apply_scalar(ns, ae, c0, c1, c2, w.pa, w.t1, w.w, w.q)
+    q = w.q
     for i in range(ae.shape[0]):
         b[i] = d0[i] * ae[i] - q[i]
 
@@ -400,64 +482,6 @@ def _extrapolate(x, x_prev):
         t = x[i]
         x[i] = 2.0 * t - x_prev[i]
         x_prev[i] = t
-
-
-@njit(cache=True)
-def _pcg_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, diag, b, x, r, zp, p, q, pa, t1, w, rtol, maxiter):
-    """Jacobi-preconditioned CG for the stabilized normal system on the scalar L̂ (the system of
-    :func:`_pcg`, about a third of its memory traffic per iteration); returns (iterations, rel. residual)."""
-    m = n.shape[0]
-    c0, c1, c2 = _deflation_rhs(n, d, G, x)
-    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, x, c0, c1, c2, pa, t1, w, q)
-    bn = 0.0
-    rz = 0.0
-    rn = 0.0
-    r0 = r1 = r2 = 0.0
-    for i in range(m):
-        bn += b[i] * b[i]
-        ri = b[i] - q[i]
-        r[i] = ri
-        z = ri / diag[i]
-        zp[i] = z
-        p[i] = z
-        rz += ri * z
-        rn += ri * ri
-        u = d[i] * z
-        r0 += u * n[i, 0]
-        r1 += u * n[i, 1]
-        r2 += u * n[i, 2]
-    bn = math.sqrt(bn)
-    if bn == 0.0:
-        x[:] = 0.0
-        return 0, 0.0
-    c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
-    it = 0
-    while math.sqrt(rn) > rtol * bn and it < maxiter:
-        pq = _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, p, c0, c1, c2, pa, t1, w, q)
-        alpha = rz / pq
-        rz_new = 0.0
-        rn = 0.0
-        for i in range(m):
-            x[i] += alpha * p[i]
-            ri = r[i] - alpha * q[i]
-            r[i] = ri
-            z = ri / diag[i]
-            zp[i] = z
-            rz_new += ri * z
-            rn += ri * ri
-        beta = rz_new / rz
-        rz = rz_new
-        r0 = r1 = r2 = 0.0
-        for i in range(m):
-            pi = zp[i] + beta * p[i]
-            p[i] = pi
-            u = d[i] * pi
-            r0 += u * n[i, 0]
-            r1 += u * n[i, 1]
-            r2 += u * n[i, 2]
-        c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
-        it += 1
-    return it, math.sqrt(rn) / bn
 
 
 #: preconditioners of the stabilizer's CG: the lagged sparse factor (default) or Jacobi
@@ -476,8 +500,9 @@ def build_factor(ptr, idx, lh, A, d, gamma, kappa, dt, drop_tol=FACTOR_DROP_TOL)
 
     SuperLU (minimum degree on MᵀM + M, no pivoting: M is SPD, so L U = L D Lᵀ) factors M; entries of the
     unit lower L with |L_ij| √(D_j/D_i) ≤ ``drop_tol`` are dropped, which keeps L̃ D L̃ᵀ SPD.  Deterministic
-    in its inputs.  Returns (ptr, idx, val, diag, perm): the strictly lower L̃ in CSR (int64, float64) of
-    the permuted index space, D (N,), and perm (N,): row i of M is row perm[i] of the factored matrix."""
+    in its inputs.  Returns a :class:`LaggedFactor` (ptr, idx, val, diag, perm): the strictly lower L̃ in CSR
+    (int64, float64) of the permuted index space, D (N,), and perm (N,): row i of M is row perm[i] of the
+    factored matrix."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import splu
     N = ptr.shape[0] - 1
@@ -494,13 +519,16 @@ def build_factor(ptr, idx, lh, A, d, gamma, kappa, dt, drop_tol=FACTOR_DROP_TOL)
     keep = np.abs(L.data) * np.sqrt(D[L.col] / D[L.row]) > drop_tol
     Lk = sp.csr_matrix((L.data[keep], (L.row[keep], L.col[keep])), shape=(N, N))
     Lk.sort_indices()
-    return (np.ascontiguousarray(Lk.indptr, dtype=np.int64), np.ascontiguousarray(Lk.indices, dtype=np.int64),
-            np.ascontiguousarray(Lk.data, dtype=np.float64), D, np.ascontiguousarray(lu.perm_c, dtype=np.int64))
+    return LaggedFactor(np.ascontiguousarray(Lk.indptr, dtype=np.int64),
+                        np.ascontiguousarray(Lk.indices, dtype=np.int64),
+                        np.ascontiguousarray(Lk.data, dtype=np.float64), D,
+                        np.ascontiguousarray(lu.perm_c, dtype=np.int64))
 
 
 @njit(cache=True)
-def _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out):
-    """out = (P L̃ D L̃ᵀ Pᵀ)⁻¹ u for the factor of :func:`build_factor`; y: (N,) work array."""
+def _factor_solve(f, u, y, out):
+    """out = (P L̃ D L̃ᵀ Pᵀ)⁻¹ u for the :class:`LaggedFactor` ``f``; y: (N,) work array."""
+    fptr, fidx, fval, fdiag, perm = f.ptr, f.idx, f.val, f.diag, f.perm
     m = u.shape[0]
     for i in range(m):
         y[perm[i]] = u[i]
@@ -520,9 +548,10 @@ def _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out):
 
 
 @njit(cache=True)
-def _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, out):
-    """out = T G⁻¹ Tᵀ r + Π M⁻¹ Πᵀ r (M the lagged factor; exact inverse of the deflated system when M is
-    current: that system is block diagonal in range(T) ⊕ its d-orthogonal complement); u, y: (N,) work."""
+def _precondition(ns, f, r, u, y, out):
+    """out = T G⁻¹ Tᵀ r + Π M⁻¹ Πᵀ r (M the lagged factor ``f``; exact inverse of the deflated system when M
+    is current: that system is block diagonal in range(T) ⊕ its d-orthogonal complement); u, y: (N,) work."""
+    n, d, G = ns.n, ns.d, ns.G
     m = n.shape[0]
     r0 = r1 = r2 = 0.0
     for i in range(m):
@@ -532,20 +561,40 @@ def _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, out):
     c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
     for i in range(m):
         u[i] = r[i] - d[i] * (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
-    _factor_solve(fptr, fidx, fval, fdiag, perm, u, y, out)
+    _factor_solve(f, u, y, out)
     e0, e1, e2 = _deflation_rhs(n, d, G, out)
     for i in range(m):
         out[i] += n[i, 0] * (c0 - e0) + n[i, 1] * (c1 - e1) + n[i, 2] * (c2 - e2)
 
 
+@njit(cache=True, inline="always")
+def _apply_preconditioner(ns, use_factor, f, diag, r, w, zp):
+    """zp = the preconditioned residual: the lagged factor (:func:`_precondition`) or Jacobi (r / diag);
+    returns r·zp."""
+    if use_factor:
+        _precondition(ns, f, r, w.u, w.y, zp)
+    else:
+        for i in range(r.shape[0]):
+            zp[i] = r[i] / diag[i]
+    rz = 0.0
+    for i in range(r.shape[0]):
+        rz += r[i] * zp[i]
+    return rz
+
+
 @njit(cache=True)
-def _pcg_factor(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, fptr, fidx, fval, fdiag, perm, b, x, r, zp, p, q,
-                pa, t1, w, u, y, rtol, maxiter):
-    """CG for the stabilized normal system (:func:`_pcg_scalar`'s) preconditioned by the lagged factor
-    (:func:`_precondition`); returns (iterations, rel. residual)."""
+def _pcg_normal(ns, use_factor, f, diag, b, x, w, rtol, maxiter):
+    """CG for the stabilized normal system :class:`NormalSystem` ``ns``, warm-started from ``x``,
+    preconditioned by the lagged factor ``f`` (``use_factor``) or by Jacobi with ``diag``
+    (:func:`_scalar_diagonal`; the other argument is not read).  ``w``: a :class:`NormalWork`.
+    An iteration costs one :func:`_apply_scalar` (two scalar sparse products) and four vector passes;
+    the deflation's 3-vector is carried from the search-direction update.  Returns (iterations, rel.
+    residual)."""
+    n, d, G = ns.n, ns.d, ns.G
+    r, zp, p, q = w.r, w.zp, w.p, w.q
     m = n.shape[0]
     c0, c1, c2 = _deflation_rhs(n, d, G, x)
-    _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, x, c0, c1, c2, pa, t1, w, q)
+    _apply_scalar(ns, x, c0, c1, c2, w.pa, w.t1, w.w, q)
     bn = 0.0
     rn = 0.0
     for i in range(m):
@@ -560,14 +609,12 @@ def _pcg_factor(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, fptr, fidx, fval, fd
     it = 0
     if math.sqrt(rn) <= rtol * bn:
         return it, math.sqrt(rn) / bn
-    _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, zp)
-    rz = 0.0
+    rz = _apply_preconditioner(ns, use_factor, f, diag, r, w, zp)
     for i in range(m):
         p[i] = zp[i]
-        rz += r[i] * zp[i]
     c0, c1, c2 = _deflation_rhs(n, d, G, p)
     while math.sqrt(rn) > rtol * bn and it < maxiter:
-        pq = _apply_scalar(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, p, c0, c1, c2, pa, t1, w, q)
+        pq = _apply_scalar(ns, p, c0, c1, c2, w.pa, w.t1, w.w, q)
         alpha = rz / pq
         rn = 0.0
         for i in range(m):
@@ -578,10 +625,7 @@ def _pcg_factor(ptr, idx, lh, n, A, d, G, gamma, kappa, dt, fptr, fidx, fval, fd
         it += 1
         if math.sqrt(rn) <= rtol * bn:
             break
-        _precondition(n, d, G, fptr, fidx, fval, fdiag, perm, r, u, y, zp)
-        rz_new = 0.0
-        for i in range(m):
-            rz_new += r[i] * zp[i]
+        rz_new = _apply_preconditioner(ns, use_factor, f, diag, r, w, zp)
         beta = rz_new / rz
         rz = rz_new
         r0 = r1 = r2 = 0.0
@@ -634,19 +678,19 @@ class NormalStabilizer:
         self._x_prev = None                      # the previous step's
         self._rho = np.empty(n)
         self._lhat_diag = np.empty(n)
-        self._work1 = [np.empty(n) for _ in range(7)]
-        self._work3 = [np.empty((n, 3)) for _ in range(2)]
+        self._work = NormalWork(*(np.empty(n) for _ in range(9)))
         self.last_iterations = 0
         self.last_residual = 0.0
         self.extrapolate = True
         self.rebuild_excess = FACTOR_REBUILD_EXCESS
         self.drop_tol = FACTOR_DROP_TOL
         self.factor_builds = 0                   # how many times the lagged factor was built
-        self._factor = None                      # (ptr, idx, val, diag, perm) of build_factor
+        self._factor = None                      # the LaggedFactor of build_factor
         self.reference = None                    # what the factor was built from (checkpointed)
         self.first_iterations = None             # iterations of the factor's first solve (checkpointed)
         self.excess_iterations = 0               # iterations beyond those since the build (checkpointed)
-        self._work_f = [np.empty(n) for _ in range(2)]
+        self._no_factor = LaggedFactor(np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0),
+                                       np.zeros(0, np.int64))       # the factor argument of a Jacobi solve
         self._ae = np.empty(n)
 
     def set_reference(self, reference, first_iterations=None, excess_iterations=0) -> None:
@@ -719,15 +763,14 @@ class NormalStabilizer:
                                  f"[force/length], got shape {k.shape}"
                                  + ("" if k.shape != d.shape else f", min {float(np.nanmin(k))!r}"))
             d = d + dt * k                       # d' = d + dt k: the operator d' + dt Π'ᵀ S̃ Π'
-        r, zp, p, q, pa, t1, t2 = self._work1
         if self.preconditioner == "factor" and self._factor is None:
             self.set_reference(dict(x=x, normals=n, A=A, d=d, gamma=gamma, dt=dt))
         factor = self.preconditioner == "factor"
         if not factor:
             _scalar_diagonal(self._ptr, self._idx, lh, A, gamma, self.kappa, d, dt, self._diag)
         # (d + dt S') a = d a_e  ⇔  (d + dt S') δa = −dt S' a_e, with a = a_e + δa
-        args = (self._ptr, self._idx, lh, n, A, d, self._G, gamma, self.kappa, dt)
-        _right_hand_side(*args, v, d0, self._ae, pa, t1, t2, q, self._b)     # b = −dt (S' + k) a_e
+        ns = NormalSystem(self._ptr, self._idx, lh, n, A, d, self._G, float(gamma), self.kappa, float(dt))
+        _right_hand_side(ns, v, d0, self._ae, self._work, self._b)     # b = −dt (S' + k) a_e
         if self.extrapolate:
             if self._x_prev is None:
                 self._x_prev = self._x.copy()
@@ -735,12 +778,8 @@ class NormalStabilizer:
                 # linear extrapolation in time of the correction (as the viscous solve's warm start)
                 _extrapolate(self._x, self._x_prev)
         maxiter = max(200, 2 * n.shape[0])
-        if factor:
-            it, rel = _pcg_factor(*args, *self._factor, self._b, self._x, r, zp, p, q, pa, t1, t2,
-                                  *self._work_f, self.rtol, maxiter)
-        else:
-            it, rel = _pcg_scalar(*args, self._diag, self._b, self._x, r, zp, p, q, pa, t1, t2, self.rtol,
-                                  maxiter)
+        it, rel = _pcg_normal(ns, factor, self._factor if factor else self._no_factor, self._diag, self._b,
+                              self._x, self._work, self.rtol, maxiter)
         self.last_iterations = int(it)
         self.last_residual = float(rel)
         if factor:
