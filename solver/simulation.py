@@ -451,27 +451,29 @@ class Simulation:
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
         zeta = self._zeta = self._friction_diagonal() if self.terms.with_friction else None
+        if zeta is None:
+            zeta = flow_weight = s.xi * A                   # per-vertex friction diagonal ζ_i = ξA_i
+        else:
+            flow_weight = s.xi * A                          # ζ_i = (ξ + Σ_t ξ_t,i) A_i; the flow drags by ξ
         if self._viscous is None:
             v = np.empty_like(self._forces)
-            if zeta is None:
-                geo.friction_velocity(self._forces, A, s.xi, v)     # v = F / (ξA_i)
-                if ue is not None:
+            geo.friction_velocity(self._forces, zeta, v)        # v = F / ζ_i
+            if ue is not None:
+                if flow_weight is zeta:
                     v += ue
-            else:                                                  # v = (F + ξA_i u_e) / ζ_i
-                np.divide(self._forces, zeta[:, None], out=v)
-                if ue is not None:
-                    v += (s.xi * A / zeta)[:, None] * ue
+                else:                                           # v = (F + ξA_i u_e) / ζ_i
+                    v += (flow_weight / zeta)[:, None] * ue
         else:
             rhs = self._forces.copy()
             if ue is not None:
-                rhs += s.xi * A[:, None] * ue
+                rhs += flow_weight[:, None] * ue
             self._viscous.assemble_from_vertices(x, self.mesh.face_shifts)
             # polynomial extrapolation in time of the last k velocities (solver.physics.dissipation.
             # extrapolate_velocity): the warm start misses v by O(dt^k) instead of O(dt)
             x0 = self._v_prev
             if self._v_prev2 is not None:
                 x0 = self._extrapolate([self._v_prev, self._v_prev2, *self._v_older])
-            result = self._velocity_solver.solve(rhs, A, s.xi, x0, gauge=self._gauge, positions=x)
+            result = self._velocity_solver.solve(rhs, zeta, x0, areas=A, gauge=self._gauge, positions=x)
             v = result.v
             self.last_solve_iterations = result.iterations
             if not result.converged:
@@ -601,7 +603,7 @@ class Simulation:
         n = self._vertex_normals
         normalise_sums(self._vsum, n)             # the current face pass's vertex normal sums
         zeta = self._state_friction()
-        d = s.xi * self._A if zeta is None else zeta
+        d = s.xi * self._A if zeta is None else zeta   # the friction diagonal ζ_i (ξA_i without terms)
         if self._viscous is not None:
             # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
@@ -1090,10 +1092,11 @@ class Simulation:
             return rhs / zeta[:, None], float(np.einsum("i,ij,ij->", zeta, inner, inner))
         self._viscous.assemble_from_vertices(self._x, self.mesh.face_shifts)
         if zeta is None:
-            z = self._velocity_solver.solve(rhs, self._A, s.xi, None, gauge=self._gauge, positions=self._x).v
+            z = self._velocity_solver.solve(rhs, s.xi * self._A, None, areas=self._A, gauge=self._gauge,
+                                            positions=self._x).v
             a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
         else:
-            z = self._velocity_solver.solve(rhs, zeta, None, gauge=self._gauge, positions=self._x).v
+            z = self._velocity_solver.solve(rhs, zeta, None, areas=self._A, gauge=self._gauge, positions=self._x).v
             a_inner = np.einsum("i,ij,ij->", zeta, inner, inner) + 2.0 * self._viscous.dissipation(inner)
         return z, float(a_inner)
 

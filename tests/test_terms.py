@@ -37,7 +37,7 @@ def _fd_check(sim):
 
 @pytest.mark.parametrize("stepper", ["explicit", "semi-implicit"])
 def test_trap_term_shows_up_passes_fd_and_pulls_the_cell(stepper):
-    sim = solver.Simulation(solver.Scene(level=2, stepper=stepper), terms=[Trap()])
+    sim = solver.Simulation(solver.Scene(level=2, stepper=stepper), terms=[Trap(k=0.005)])
     en = sim.energies
     assert set(en) == {"osmotic", "tension", "bending", "trap"} and en.total == pytest.approx(sum(en.values()))
     _fd_check(sim)
