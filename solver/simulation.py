@@ -260,6 +260,7 @@ class Simulation:
         self._mesh_velocity = np.empty((n, 3))
         self._dbl = np.empty(nf)                 # |N_T| of the current geometry (face_pass)
         self._vsum = np.empty((n, 3))            # Σ_{T∋i} N_T of the current geometry (ALE normals)
+        self._zeta_scene = np.empty(n)           # ξA_i of the explicit velocity
 
     def _make_regulator(self, c, tension):
         from solver.physics.regulator import Regulator, smooth_noise
@@ -451,8 +452,9 @@ class Simulation:
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
         zeta = self._zeta = self._friction_diagonal() if self.terms.with_friction else None
-        if zeta is None:
-            zeta = flow_weight = s.xi * A                   # per-vertex friction diagonal ζ_i = ξA_i
+        if zeta is None:                                    # per-vertex friction diagonal ζ_i = ξA_i
+            zeta = flow_weight = (s.xi * A if self._viscous is not None
+                                  else np.multiply(A, s.xi, out=self._zeta_scene))
         else:
             flow_weight = s.xi * A                          # ζ_i = (ξ + Σ_t ξ_t,i) A_i; the flow drags by ξ
         if self._viscous is None:
