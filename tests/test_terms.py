@@ -219,3 +219,42 @@ def test_bench_reference_iterates_the_same_terms():
                for k, e in sim.energies.items())
     with pytest.raises(ValueError, match="'trap'.*normal_stiffness"):
         ReferenceStep.from_simulation(solver.Simulation(scene, terms=[Trap()]))
+
+
+class _Shell(solver.Term):
+    """U = k/2 Σ_i (|x_i| − R)²: stiff along the normals of a sphere about the origin."""
+    name = "shell"
+
+    def __init__(self, k, R):
+        self.k, self.R = k, R
+
+    def add_forces(self, g, out):
+        r = np.sqrt(np.einsum("ij,ij->i", g.X, g.X))
+        out -= (self.k * (r - self.R) / r)[:, None] * g.X
+        return 0.5 * self.k * float((r - self.R) @ (r - self.R))
+
+    def normal_stiffness(self, g):
+        return np.full(g.n_vertices, self.k)
+
+
+class _UndeclaredShell(_Shell):
+    normal_stiffness = solver.Term.normal_stiffness
+
+
+def test_declared_stiffness_is_treated_implicitly_by_the_stabilizer():
+    """At 20× the term's explicit limit 2ζ/k the semi-implicit step is stable only if the term
+    declares its normal stiffness (then it relaxes to the shell), and the explicit dt respects it."""
+    scene = solver.Scene(level=2)
+    k = 50.0
+    dt = 20 * 2 * scene.xi * solver.Simulation(scene).vertex_areas.min() / k
+    semi = scene.replace(stepper="semi-implicit", dt=dt)
+    sim = solver.Simulation(semi, terms=[_Shell(k, 10.1)], check_stability=False)
+    sim.run(steps=40)
+    r = np.linalg.norm(np.asarray(sim.vertices), axis=1)
+    assert np.abs(r - 10.1).max() < 0.01
+    with pytest.raises(solver.SolverError):
+        solver.Simulation(semi, terms=[_UndeclaredShell(k, 10.1)], check_stability=False).run(steps=40)
+    explicit = solver.Simulation(scene, terms=[_Shell(k, 10.1)])
+    assert explicit.dt <= scene.dt_safety * dt / 20 * (1 + 1e-12)
+    explicit.run(steps=40)
+    assert np.isfinite(explicit.energies.total)
