@@ -184,13 +184,10 @@ def save(sim, path, *, rng: np.random.Generator | None = None) -> str:
     except ValueError as e:                # a user term without config(): it would be lost on resume
         raise CheckpointError(f"cannot checkpoint this simulation to {path!r}: {e}") from None
     arrays = state["arrays"]
-    scene_dict = sim.scene.to_dict()
-    tension = None if reg is not None else _tension_state(sim.tension, arrays)
+    scene_dict, tension = state["meta"]["scene"], state["meta"]["tension"]
     meta = {
         "format": FORMAT, "version": VERSION, "package_version": __version__,
-        "scene": scene_dict,
         **state["meta"],
-        "tension": tension,
         "rng": None if rng is None else rng.bit_generator.state,
         "rng_kind": None if rng is None else type(rng.bit_generator).__name__,
     }

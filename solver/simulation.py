@@ -496,12 +496,8 @@ class Simulation:
         """ζ_i = (ξ + Σ_terms ξ_i) A_i (N,) of the current state, or None when no term adds friction."""
         if not self.terms.with_friction:
             return None
-        extra = self.terms.friction(self._tg)
-        if extra is None:
-            return None
-        if not (np.isfinite(extra).all() and (extra >= 0).all()):
-            raise ValueError("a term's friction() returned a negative or non-finite ξ_i: allowed is ξ_i >= 0")
-        return (self.scene.xi + extra) * self._A
+        extra = self.terms.friction(self._tg)               # checked: finite, >= 0 (names the term)
+        return None if extra is None else (self.scene.xi + extra) * self._A
 
     def _short_diag(self) -> dict:
         g = self._geom
@@ -892,17 +888,20 @@ class Simulation:
 
     # -- state ---------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        """The run's state beyond its scene, tension field and flow: ``{"meta": {...}, "arrays": {...}}``.
+        """Everything the future of the run depends on, as ``{"meta": {...}, "arrays": {...}}`` (copies).
 
-        ``meta`` is plain JSON (time, step count, dt and its estimate and cap, V_ref, Π₀, the
-        controllers' memories, the user terms' configs), ``arrays`` float64/int64 numpy arrays
-        (positions, faces and their edge tables, the velocity history of the warm starts, the
-        semi-implicit stabilizer's iterates and lagged-factor reference, the regulator's amounts,
-        the remesher's half-edge structure, the dt history).  :meth:`load_state_dict` puts it back
-        into a simulation of the same scene and mesh; :mod:`solver.checkpoint` writes it to disk.
-        Raises ``ValueError`` naming a user term without :meth:`~solver.Term.config`.
+        ``meta`` is plain JSON: the scene (``Scene.to_dict``), the tension state, time, step count,
+        dt and its estimate and cap, V_ref, Π₀, the controllers' memories and the user terms'
+        configs; ``arrays`` are float64/int64 numpy arrays: positions, faces and their edge tables,
+        the velocity history of the warm starts, the semi-implicit stabilizer's iterates and
+        lagged-factor reference, the regulator's amounts, the remesher's half-edge structure and
+        the dt history.  :meth:`from_state_dict` rebuilds the run (continuing it is bitwise
+        identical) and :mod:`solver.checkpoint` writes it to disk with a checked header.  Raises
+        ``ValueError`` (:class:`solver.checkpoint.CheckpointError` for a tension field of one's own)
+        naming what cannot be captured, such as a user term without :meth:`~solver.Term.config`.
         """
-        from solver.checkpoint import HALFEDGE_ARRAYS, STABILIZER_REFERENCE_ARRAYS, TOPOLOGY_ARRAYS
+        from solver.checkpoint import (HALFEDGE_ARRAYS, STABILIZER_REFERENCE_ARRAYS, TOPOLOGY_ARRAYS,
+                                       _tension_state)
         hist = self._dt_history
         arrays = {"vertices": np.asarray(self._x, dtype=np.float64),
                   "faces": np.asarray(self.mesh.faces, dtype=np.int64),
@@ -930,6 +929,8 @@ class Simulation:
         mon = self.monitor
         v_ref = float(self.v_ref)
         meta = {
+            "scene": self.scene.to_dict(),
+            "tension": None if reg is not None else _tension_state(self.tension, arrays),
             "time": self.time, "step_count": self.step_count, "dt": self.dt, "dt_stability": self.dt_stability,
             "dt_max": self._dt_max, "dt_prev": self._dt_prev, "length_scale": self._length_scale,
             "v_ref": v_ref if np.isfinite(v_ref) else None, "pi0": self.pi0,
@@ -954,7 +955,17 @@ class Simulation:
         configs = self.terms.user_configs()
         if configs:
             meta["terms"] = configs
-        return {"meta": meta, "arrays": arrays}
+        return {"meta": meta, "arrays": {k: np.array(a) for k, a in arrays.items()}}
+
+    @classmethod
+    def from_state_dict(cls, state: dict, *, detect_blowup: bool = True) -> "Simulation":
+        """The run :meth:`state_dict` captured (its scene, mesh, tension, terms and state); continuing
+        it is bitwise identical.  The state is trusted as given (a file goes through
+        :func:`solver.checkpoint.read`, which checks it, in :meth:`from_checkpoint`)."""
+        meta, arrays = state["meta"], state["arrays"]
+        sim = cls(**checkpoint.constructor_arguments(meta, arrays, "state_dict"), detect_blowup=detect_blowup)
+        checkpoint.restore_state(sim, meta, arrays, "state_dict")
+        return sim
 
     def _reusable_halfedge(self):
         """The remesher if its half-edge structure would be reused by the next pass, else None."""
@@ -966,10 +977,10 @@ class Simulation:
     def load_state_dict(self, state: dict) -> None:
         """Put a :meth:`state_dict` back: time, step history, warm starts, controller memories,
         stabilizer, regulator amounts and the remesher's half-edge structure.  ``self`` must have
-        been built with the same scene and mesh (:func:`solver.checkpoint.constructor_arguments`
-        does that); the arrays are taken as valid (:func:`solver.checkpoint.read` checks them).
-        Positions, faces, V_ref, Π₀, dt and its estimate are construction-time values
-        (``constructor_arguments``) and are not set here."""
+        been built with the same scene, mesh, tension and terms
+        (:func:`solver.checkpoint.constructor_arguments` gives the arguments; :meth:`from_state_dict`
+        does both); the arrays are taken as valid.  Positions, faces, V_ref, Π₀, dt and its
+        estimate are construction-time values and are not set here."""
         from solver.checkpoint import OLDER_VELOCITIES_MAX, STABILIZER_REFERENCE_ARRAYS, _saved_halfedge
         meta, arrays = state["meta"], state["arrays"]
 

@@ -258,3 +258,9 @@ def test_declared_stiffness_is_treated_implicitly_by_the_stabilizer():
     assert explicit.dt <= scene.dt_safety * dt / 20 * (1 + 1e-12)
     explicit.run(steps=40)
     assert np.isfinite(explicit.energies.total)
+
+
+def test_negative_friction_is_refused_naming_the_term():
+    bad = type("Bad", (_Friction,), {"friction": lambda self, g: np.full(g.n_vertices, -1.0)})()
+    with pytest.raises(ValueError, match="'drag'.*friction.*-1.0 at vertex 0"):
+        solver.Simulation(solver.Scene(level=1), terms=[bad]).velocities

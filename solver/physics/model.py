@@ -77,7 +77,7 @@ class TermList:
 
     # -- sums over the list ---------------------------------------------------------------------------
     @staticmethod
-    def _sum(terms, method, geometry) -> np.ndarray | None:
+    def _sum(terms, method, geometry, nonnegative=False) -> np.ndarray | None:
         total = None
         for x in terms:
             a = getattr(x, method)(geometry)
@@ -87,6 +87,10 @@ class TermList:
             if a.shape != (geometry.n_vertices,):
                 raise ValueError(f"term {x.name!r}: {method}() returned shape {a.shape}: allowed is "
                                  f"({geometry.n_vertices},) or None")
+            if nonnegative and not (np.isfinite(a).all() and (a >= 0).all()):
+                bad = int(np.flatnonzero(~(np.isfinite(a) & (a >= 0)))[0])
+                raise ValueError(f"term {x.name!r}: {method}() is {float(a[bad])!r} at vertex {bad}: allowed are "
+                                 f"finite values >= 0")
             total = a.copy() if total is None else total + a
         return total
 
@@ -97,11 +101,11 @@ class TermList:
 
     def friction(self, geometry: TermGeometry):
         """Σ of the terms' added ξ_i (N,), or None."""
-        return self._sum(self.with_friction, "friction", geometry) if self.with_friction else None
+        return self._sum(self.with_friction, "friction", geometry, True) if self.with_friction else None
 
     def stiffness(self, geometry: TermGeometry):
         """Σ of the terms' normal stiffness k_i (N,), or None."""
-        return self._sum(self.with_stiffness, "normal_stiffness", geometry) if self.with_stiffness else None
+        return self._sum(self.with_stiffness, "normal_stiffness", geometry, True) if self.with_stiffness else None
 
     def step_fraction(self, geometry: TermGeometry, displacement: np.ndarray) -> float:
         """The smallest :meth:`Term.max_step_fraction` of the list (1.0 without guards)."""
