@@ -264,3 +264,27 @@ def test_negative_friction_is_refused_naming_the_term():
     bad = type("Bad", (_Friction,), {"friction": lambda self, g: np.full(g.n_vertices, -1.0)})()
     with pytest.raises(ValueError, match="'drag'.*friction.*-1.0 at vertex 0"):
         solver.Simulation(solver.Scene(level=1), terms=[bad]).velocities
+
+
+class _Buffered(solver.Term):
+    """A term with a per-vertex buffer, rebuilt for every topology."""
+    name = "buffered"
+
+    def __init__(self, n=None):
+        self.buf = None if n is None else np.zeros(n)
+
+    def add_forces(self, g, out):
+        assert self.buf.shape == (g.n_vertices,) == (g.topology.n_vertices,)
+        return 0.0
+
+    def for_topology(self, topology):
+        return _Buffered(topology.n_vertices)
+
+
+def test_for_topology_rebuilds_a_term_for_every_new_mesh():
+    m = solver.icosphere(2, 10.0)
+    l_d = 0.7 * float(m.edge_lengths(m.vertices).mean())       # finer than the mesh: the passes split
+    sim = solver.Simulation(solver.Scene(level=2, remesh=True, remesh_every=2, l_d=l_d), terms=[_Buffered()])
+    sim.run(steps=6)
+    assert sim.remesh_history[0].topology_changed and sim.mesh.n_vertices > m.n_vertices
+    assert sim.terms.terms[0].buf.shape == (sim.mesh.n_vertices,)
