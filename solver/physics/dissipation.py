@@ -109,8 +109,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from solver.mesh.sym3 import sym3_cofactors
-from solver.physics.block_matvec import block_apply, lowrank_coef
+from solver.physics.block_matvec import (BlockSystem, block_apply, invert_block, lowrank_add, lowrank_coef,
+                                         mat3_vec, row_add, row_sub, store_sym3)
 
 # fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
 _FM = {"nsz", "arcp", "contract", "reassoc"}
@@ -325,20 +325,31 @@ def _scatter_vertex_areas(faces, face_area, out):
 # numba kernels: linear algebra
 # ------------------------------------------------------------------------------------------
 
+class BlockPreconditioner(NamedTuple):
+    """The diagonal blocks of the system (:func:`_diag_blocks`): ``dmat`` (N, 3, 3) D' (plus ``dshift``
+    I, normally 0), ``dinv`` (N, 3, 3) D'⁻¹, ``dshift`` (N,)."""
+    dmat: np.ndarray
+    dinv: np.ndarray
+    dshift: np.ndarray
+
+
+class BlockWork(NamedTuple):
+    """(N, 3) work vectors of the block CG: r (residual), rh (transformed residual, ssor), z, p, t, w, q."""
+    r: np.ndarray
+    rh: np.ndarray
+    z: np.ndarray
+    p: np.ndarray
+    t: np.ndarray
+    w: np.ndarray
+    q: np.ndarray
+
+
 @njit(cache=True, fastmath=_FM)
 def _bsr_matvec(ptr, idx, blocks, v, out):
     """out = K v for the block matrix; returns v·out."""
     vkv = 0.0
     for i in range(ptr.shape[0] - 1):
-        y0 = 0.0
-        y1 = 0.0
-        y2 = 0.0
-        for k in range(ptr[i], ptr[i + 1]):
-            j = idx[k]
-            w0, w1, w2 = v[j, 0], v[j, 1], v[j, 2]
-            y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
+        y0, y1, y2 = row_add(blocks, idx, ptr[i], ptr[i + 1], 1, v, 0.0, 0.0, 0.0)
         out[i, 0] = y0
         out[i, 1] = y1
         out[i, 2] = y2
@@ -347,16 +358,19 @@ def _bsr_matvec(ptr, idx, blocks, v, out):
 
 
 @njit(cache=True)
-def _diag_blocks(blocks, diag, xia, zzs, U, alpha, with_lowrank, dmat, dinv, dshift):
-    """Diagonal 3×3 blocks of the system matrix and their inverses.
+def _diag_blocks(bs, with_lowrank, pre):
+    """Diagonal 3×3 blocks of the system matrix ``bs`` and their inverses, into ``pre``
+    (:class:`BlockPreconditioner`).
 
-    ``dmat[i] = K_ii + xi A_i I + zzs_i e_z e_zᵀ (+ alpha U_i U_iᵀ if with_lowrank) + dshift_i I``
+    ``dmat[i] = K_ii + zeta_i I + zzs_i e_z e_zᵀ (+ alpha U_i U_iᵀ if with_lowrank) + dshift_i I``
     where ``dshift_i`` is 0 unless the block is numerically singular (a flat vertex star with
-    xi = 0), in which case a tiny multiple of its trace keeps the preconditioner SPD.
+    zeta = 0), in which case a tiny multiple of its trace keeps the preconditioner SPD
+    (:func:`solver.physics.block_matvec.invert_block`).
     """
+    blocks, xia, zzs, U, alpha = bs.blocks, bs.xia, bs.zzs, bs.U, bs.alpha
     nk = U.shape[2]
-    for i in range(diag.shape[0]):
-        s = diag[i]
+    for i in range(bs.diag.shape[0]):
+        s = bs.diag[i]
         a00 = blocks[s, 0, 0] + xia[i]
         a11 = blocks[s, 1, 1] + xia[i]
         a22 = blocks[s, 2, 2] + xia[i] + zzs[i]
@@ -372,34 +386,10 @@ def _diag_blocks(blocks, diag, xia, zzs, U, alpha, with_lowrank, dmat, dinv, dsh
                 a01 += alpha * u0 * u1
                 a02 += alpha * u0 * u2
                 a12 += alpha * u1 * u2
-        sh = 0.0
-        for attempt in range(2):
-            b00, b11, b22 = a00 + sh, a11 + sh, a22 + sh
-            c00, c01, c02, c11, c12, c22, det = sym3_cofactors(b00, a01, a02, b11, a12, b22)
-            m3 = (a00 + a11 + a22) / 3.0
-            if det > 1e-12 * m3 * m3 * m3 or attempt == 1:
-                break
-            sh = 1e-6 * m3
-        dshift[i] = sh
-        dmat[i, 0, 0] = b00
-        dmat[i, 0, 1] = a01
-        dmat[i, 0, 2] = a02
-        dmat[i, 1, 0] = a01
-        dmat[i, 1, 1] = b11
-        dmat[i, 1, 2] = a12
-        dmat[i, 2, 0] = a02
-        dmat[i, 2, 1] = a12
-        dmat[i, 2, 2] = b22
-        inv = 1.0 / det
-        dinv[i, 0, 0] = c00 * inv
-        dinv[i, 0, 1] = c01 * inv
-        dinv[i, 0, 2] = c02 * inv
-        dinv[i, 1, 0] = c01 * inv
-        dinv[i, 1, 1] = c11 * inv
-        dinv[i, 1, 2] = c12 * inv
-        dinv[i, 2, 0] = c02 * inv
-        dinv[i, 2, 1] = c12 * inv
-        dinv[i, 2, 2] = c22 * inv
+        sh, i00, i01, i02, i11, i12, i22 = invert_block(a00, a01, a02, a11, a12, a22)
+        pre.dshift[i] = sh
+        store_sym3(pre.dmat, i, a00 + sh, a01, a02, a11 + sh, a12, a22 + sh)
+        store_sym3(pre.dinv, i, i00, i01, i02, i11, i12, i22)
 
 
 @njit(cache=True, fastmath=_FM)
@@ -409,9 +399,7 @@ def _precondition(dinv, r, z):
     rr = 0.0
     for i in range(r.shape[0]):
         r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
-        z0 = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
-        z1 = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
-        z2 = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
+        z0, z1, z2 = mat3_vec(dinv, i, r0, r1, r2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
@@ -421,10 +409,10 @@ def _precondition(dinv, r, z):
 
 
 @njit(cache=True, fastmath=_FM)
-def _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q):
+def _true_residual(bs, c, b, x, r, q):
     """r = b - A x; returns r·r."""
-    lowrank_coef(U, x, c)
-    block_apply(ptr, idx, blocks, xia, zzs, U, alpha, c, x, q)
+    lowrank_coef(bs.U, x, c)
+    block_apply(bs, c, x, q)
     rr = 0.0
     for i in range(b.shape[0]):
         for d in range(3):
@@ -435,145 +423,23 @@ def _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q):
 
 
 @njit(cache=True, fastmath=_FM)
-def _pcg_jacobi(ptr, idx, blocks, xia, zzs, U, alpha, dinv, b, x, r, z, p, q, c, rtol, maxiter):
-    """Block-Jacobi preconditioned CG on (xi M + K + gauge) x = b, warm-started from x.
-
-    Two fused passes per iteration: (1) ``w = A z`` row by row, immediately folded into
-    ``p = z + beta p`` and ``q = A p = w + beta q`` (so no separate matvec of p), with the
-    dot ``p·q``; (2) ``x += a p``, ``r -= a q``, ``z = Dinv r`` with ``r·z``, ``r·r`` and
-    ``c = Uᵀ z``.  Stops when the *true* residual satisfies ``||b - A x|| <= rtol ||b||``
-    (the recursive residual is re-verified; CG restarts from the true residual if they
-    disagree).  Returns ``(iterations, rel_res, ok)``.
-    """
-    n = b.shape[0]
-    nk = U.shape[2]
-    bb = 0.0
-    for i in range(n):
-        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
-    bnorm = np.sqrt(bb)
-    if bnorm == 0.0:
-        x[:, :] = 0.0
-        return 0, 0.0, True
-    tol = rtol * bnorm
-    rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
-    if np.sqrt(rr) <= tol:
-        return 0, np.sqrt(rr) / bnorm, True
-    rz, rr = _precondition(dinv, r, z)
-    lowrank_coef(U, z, c)
-    beta = 0.0
-    first = True                       # first iteration: p = z, q = A z
-    it = 0
-    ok = False
-    while it < maxiter:
-        # pass 1: w = A z; p = z + beta p; q = w + beta q; pq = p·q
-        pq = 0.0
-        for i in range(n):
-            w = xia[i]
-            y0 = w * z[i, 0]
-            y1 = w * z[i, 1]
-            y2 = (w + zzs[i]) * z[i, 2]
-            for k in range(ptr[i], ptr[i + 1]):
-                j = idx[k]
-                w0, w1, w2 = z[j, 0], z[j, 1], z[j, 2]
-                y0 += blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-                y1 += blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-                y2 += blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-            for m in range(nk):
-                am = alpha * c[m]
-                y0 += am * U[i, 0, m]
-                y1 += am * U[i, 1, m]
-                y2 += am * U[i, 2, m]
-            if first:                  # explicit, so stale NaN in reused buffers cannot leak
-                p0, p1, p2 = z[i, 0], z[i, 1], z[i, 2]
-                q0, q1, q2 = y0, y1, y2
-            else:
-                p0 = z[i, 0] + beta * p[i, 0]
-                p1 = z[i, 1] + beta * p[i, 1]
-                p2 = z[i, 2] + beta * p[i, 2]
-                q0 = y0 + beta * q[i, 0]
-                q1 = y1 + beta * q[i, 1]
-                q2 = y2 + beta * q[i, 2]
-            p[i, 0] = p0
-            p[i, 1] = p1
-            p[i, 2] = p2
-            q[i, 0] = q0
-            q[i, 1] = q1
-            q[i, 2] = q2
-            pq += p0 * q0 + p1 * q1 + p2 * q2
-        if not (pq > 0.0) or not (rz > 0.0):       # breakdown, non-SPD or NaN
-            break
-        a = rz / pq
-        # pass 2: x += a p; r -= a q; z = Dinv r; c = Uᵀ z
-        rz_new = 0.0
-        rr = 0.0
-        for m in range(nk):
-            c[m] = 0.0
-        for i in range(n):
-            x[i, 0] += a * p[i, 0]
-            x[i, 1] += a * p[i, 1]
-            x[i, 2] += a * p[i, 2]
-            r0 = r[i, 0] - a * q[i, 0]
-            r1 = r[i, 1] - a * q[i, 1]
-            r2 = r[i, 2] - a * q[i, 2]
-            r[i, 0] = r0
-            r[i, 1] = r1
-            r[i, 2] = r2
-            z0 = dinv[i, 0, 0] * r0 + dinv[i, 0, 1] * r1 + dinv[i, 0, 2] * r2
-            z1 = dinv[i, 1, 0] * r0 + dinv[i, 1, 1] * r1 + dinv[i, 1, 2] * r2
-            z2 = dinv[i, 2, 0] * r0 + dinv[i, 2, 1] * r1 + dinv[i, 2, 2] * r2
-            z[i, 0] = z0
-            z[i, 1] = z1
-            z[i, 2] = z2
-            rz_new += r0 * z0 + r1 * z1 + r2 * z2
-            rr += r0 * r0 + r1 * r1 + r2 * r2
-            for m in range(nk):
-                c[m] += U[i, 0, m] * z0 + U[i, 1, m] * z1 + U[i, 2, m] * z2
-        it += 1
-        if np.sqrt(rr) <= tol:
-            rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
-            if np.sqrt(rr) <= tol:
-                ok = True
-                break
-            # recursive residual drifted from the true one: restart from the true residual
-            rz, rr = _precondition(dinv, r, z)
-            lowrank_coef(U, z, c)
-            first = True
-            continue
-        beta = rz_new / rz
-        rz = rz_new
-        first = False
-    if not ok:
-        rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
-    return it, np.sqrt(rr) / bnorm, ok
-
-
-@njit(cache=True, fastmath=_FM)
-def _forward_sweep(ptr, idx, diag, blocks, dinv, r, out):
+def _forward_sweep(bs, dinv, r, out):
     """out = (D + L)⁻¹ r (block forward substitution; L = strictly lower blocks)."""
+    ptr, diag = bs.ptr, bs.diag
     for i in range(r.shape[0]):
-        s0, s1, s2 = r[i, 0], r[i, 1], r[i, 2]
-        for k in range(ptr[i], diag[i]):
-            j = idx[k]
-            w0, w1, w2 = out[j, 0], out[j, 1], out[j, 2]
-            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        out[i, 0] = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
-        out[i, 1] = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
-        out[i, 2] = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+        s0, s1, s2 = row_sub(bs.blocks, bs.idx, ptr[i], diag[i], 1, out, r[i, 0], r[i, 1], r[i, 2])
+        out[i, 0], out[i, 1], out[i, 2] = mat3_vec(dinv, i, s0, s1, s2)
 
 
 @njit(cache=True, fastmath=_FM)
-def _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z):
+def _ssor_restart(bs, pre, r, rh, z):
     """rh = (D + L)⁻¹ r, z = D rh; returns (rh·z, z·z)."""
-    _forward_sweep(ptr, idx, diag, blocks, dinv, r, rh)
+    _forward_sweep(bs, pre.dinv, r, rh)
     rz = 0.0
     zz = 0.0
     for i in range(r.shape[0]):
         h0, h1, h2 = rh[i, 0], rh[i, 1], rh[i, 2]
-        z0 = dmat[i, 0, 0] * h0 + dmat[i, 0, 1] * h1 + dmat[i, 0, 2] * h2
-        z1 = dmat[i, 1, 0] * h0 + dmat[i, 1, 1] * h1 + dmat[i, 1, 2] * h2
-        z2 = dmat[i, 2, 0] * h0 + dmat[i, 2, 1] * h1 + dmat[i, 2, 2] * h2
+        z0, z1, z2 = mat3_vec(pre.dmat, i, h0, h1, h2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
@@ -582,22 +448,180 @@ def _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z):
     return rz, zz
 
 
-@njit(cache=True, fastmath=_FM)
-def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b, x,
-              r, rh, z, p, t, w, q, c, rtol, maxiter):
-    """CG with the symmetric block Gauss–Seidel preconditioner ``M = (D'+L) D'⁻¹ (D'+Lᵀ)``.
+@njit(cache=True, inline="always")
+def _jacobi_direction(bs, wk, c, beta, first):
+    """Block Jacobi, one fused pass: w = A z row by row, folded into p = z + beta p and
+    q = A p = w + beta q (no separate matvec of p); returns p·q."""
+    ptr, xia, zzs = bs.ptr, bs.xia, bs.zzs
+    z, p, q = wk.z, wk.p, wk.q
+    pq = 0.0
+    for i in range(z.shape[0]):
+        w = xia[i]
+        y0, y1, y2 = row_add(bs.blocks, bs.idx, ptr[i], ptr[i + 1], 1, z,
+                             w * z[i, 0], w * z[i, 1], (w + zzs[i]) * z[i, 2])
+        y0, y1, y2 = lowrank_add(bs.U, bs.alpha, c, i, y0, y1, y2)
+        if first:                      # explicit, so stale NaN in reused buffers cannot leak
+            p0, p1, p2 = z[i, 0], z[i, 1], z[i, 2]
+            q0, q1, q2 = y0, y1, y2
+        else:
+            p0 = z[i, 0] + beta * p[i, 0]
+            p1 = z[i, 1] + beta * p[i, 1]
+            p2 = z[i, 2] + beta * p[i, 2]
+            q0 = y0 + beta * q[i, 0]
+            q1 = y1 + beta * q[i, 1]
+            q2 = y2 + beta * q[i, 2]
+        p[i, 0] = p0
+        p[i, 1] = p1
+        p[i, 2] = p2
+        q[i, 0] = q0
+        q[i, 1] = q1
+        q[i, 2] = q2
+        pq += p0 * q0 + p1 * q1 + p2 * q2
+    return pq
 
-    ``D' = dmat`` are the diagonal blocks (``+ dshift I``, normally 0), ``L`` the strictly lower
-    blocks.  Eisenstat's trick: CG runs on ``Â = (D'+L)⁻¹ A (D'+Lᵀ)⁻¹`` with preconditioner
-    ``D'``, where ``Â p = t + (D'+L)⁻¹ (p - D' t - dshift t + alpha U Uᵀ t)``, ``t = (D'+Lᵀ)⁻¹ p``;
-    one iteration is one backward and one forward block sweep (about one matvec) and ``x`` is
-    updated with ``t`` directly.  The transformed residual ``rh = (D'+L)⁻¹ (b - A x)`` drives
-    the iteration; ``||D' rh||`` times the last measured ratio ``||r|| / ||D' rh||`` predicts the
-    true residual, which is then computed exactly: converged if ``||b - A x|| <= rtol ||b||``,
-    otherwise restart from it.  Returns ``(iterations, rel_res, ok)``.
+
+@njit(cache=True, inline="always")
+def _jacobi_update(bs, pre, wk, x, c, a):
+    """x += a p; r -= a q; z = Dinv r; c = Uᵀ z; returns (r·z, ||r||)."""
+    U = bs.U
+    nk = U.shape[2]
+    r, z, p, q, dinv = wk.r, wk.z, wk.p, wk.q, pre.dinv
+    rz_new = 0.0
+    rr = 0.0
+    for m in range(nk):
+        c[m] = 0.0
+    for i in range(r.shape[0]):
+        x[i, 0] += a * p[i, 0]
+        x[i, 1] += a * p[i, 1]
+        x[i, 2] += a * p[i, 2]
+        r0 = r[i, 0] - a * q[i, 0]
+        r1 = r[i, 1] - a * q[i, 1]
+        r2 = r[i, 2] - a * q[i, 2]
+        r[i, 0] = r0
+        r[i, 1] = r1
+        r[i, 2] = r2
+        z0, z1, z2 = mat3_vec(dinv, i, r0, r1, r2)
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rz_new += r0 * z0 + r1 * z1 + r2 * z2
+        rr += r0 * r0 + r1 * r1 + r2 * r2
+        for m in range(nk):
+            c[m] += U[i, 0, m] * z0 + U[i, 1, m] * z1 + U[i, 2, m] * z2
+    return rz_new, np.sqrt(rr)
+
+
+@njit(cache=True, inline="always")
+def _ssor_direction(bs, pre, wk, c, beta, first):
+    """Block SSOR with Eisenstat's trick, a backward and a forward sweep: p = z + beta p,
+    t = (D' + Lᵀ)⁻¹ p, c = Uᵀ t; w = (D' + L)⁻¹ (p − D' t − dshift t + alpha U c), q = t + w = Â p.
+    Returns p·q."""
+    ptr, idx, diag, blocks, U = bs.ptr, bs.idx, bs.diag, bs.blocks, bs.U
+    dmat, dinv, dshift = pre.dmat, pre.dinv, pre.dshift
+    z, p, t, w, q = wk.z, wk.p, wk.t, wk.w, wk.q
+    n = z.shape[0]
+    nk = U.shape[2]
+    for m in range(nk):
+        c[m] = 0.0
+    for i in range(n - 1, -1, -1):
+        if first:                      # explicit, so stale NaN in reused buffers cannot leak
+            p0, p1, p2 = z[i, 0], z[i, 1], z[i, 2]
+        else:
+            p0 = z[i, 0] + beta * p[i, 0]
+            p1 = z[i, 1] + beta * p[i, 1]
+            p2 = z[i, 2] + beta * p[i, 2]
+        p[i, 0] = p0
+        p[i, 1] = p1
+        p[i, 2] = p2
+        # descending, as i: one backward stream
+        p0, p1, p2 = row_sub(blocks, idx, ptr[i + 1] - 1, diag[i], -1, t, p0, p1, p2)
+        t0, t1, t2 = mat3_vec(dinv, i, p0, p1, p2)
+        t[i, 0] = t0
+        t[i, 1] = t1
+        t[i, 2] = t2
+        for m in range(nk):
+            c[m] += U[i, 0, m] * t0 + U[i, 1, m] * t1 + U[i, 2, m] * t2
+    pq = 0.0
+    for i in range(n):
+        t0, t1, t2 = t[i, 0], t[i, 1], t[i, 2]
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        sh = dshift[i]
+        d0, d1, d2 = mat3_vec(dmat, i, t0, t1, t2)
+        s0, s1, s2 = lowrank_add(U, bs.alpha, c, i, p0 - sh * t0 - d0, p1 - sh * t1 - d1, p2 - sh * t2 - d2)
+        s0, s1, s2 = row_sub(blocks, idx, ptr[i], diag[i], 1, w, s0, s1, s2)
+        w0, w1, w2 = mat3_vec(dinv, i, s0, s1, s2)
+        w[i, 0] = w0
+        w[i, 1] = w1
+        w[i, 2] = w2
+        q0, q1, q2 = t0 + w0, t1 + w1, t2 + w2
+        q[i, 0] = q0
+        q[i, 1] = q1
+        q[i, 2] = q2
+        pq += p0 * q0 + p1 * q1 + p2 * q2
+    return pq
+
+
+@njit(cache=True, inline="always")
+def _ssor_update(pre, wk, x, a):
+    """x += a t; rh -= a q; z = D' rh; returns (rh·z, ||z||)."""
+    rh, z, t, q, dmat = wk.rh, wk.z, wk.t, wk.q, pre.dmat
+    rz_new = 0.0
+    zz = 0.0
+    for i in range(rh.shape[0]):
+        x[i, 0] += a * t[i, 0]
+        x[i, 1] += a * t[i, 1]
+        x[i, 2] += a * t[i, 2]
+        h0 = rh[i, 0] - a * q[i, 0]
+        h1 = rh[i, 1] - a * q[i, 1]
+        h2 = rh[i, 2] - a * q[i, 2]
+        rh[i, 0] = h0
+        rh[i, 1] = h1
+        rh[i, 2] = h2
+        z0, z1, z2 = mat3_vec(dmat, i, h0, h1, h2)
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rz_new += h0 * z0 + h1 * z1 + h2 * z2
+        zz += z0 * z0 + z1 * z1 + z2 * z2
+    return rz_new, np.sqrt(zz)
+
+
+@njit(cache=True, inline="always")
+def _restart(bs, ssor, pre, wk, c, rr):
+    """Preconditioned residual from the true residual ``wk.r`` (r·r = ``rr``): ssor, rh = (D'+L)⁻¹ r and
+    z = D' rh; Jacobi, z = D'⁻¹ r and c = Uᵀ z.  Returns (r·z, ratio) with ``ratio`` the factor that turns
+    the iteration's residual norm into an estimate of ||r|| (1 for Jacobi, ||r|| / ||D' rh|| for ssor)."""
+    if ssor:
+        rz, zz = _ssor_restart(bs, pre, wk.r, wk.rh, wk.z)
+        return rz, (np.sqrt(rr / zz) if zz > 0.0 else 1.0)
+    rz, _ = _precondition(pre.dinv, wk.r, wk.z)
+    lowrank_coef(bs.U, wk.z, c)
+    return rz, 1.0
+
+
+@njit(cache=True, fastmath=_FM)
+def _pcg_block(bs, ssor, pre, b, x, wk, c, rtol, maxiter):
+    """Preconditioned CG on the :class:`BlockSystem` ``bs`` (``(Z + K + gauge) x = b``), warm-started
+    from x, with the diagonal blocks ``pre`` (:class:`BlockPreconditioner`, :func:`_diag_blocks`) and the
+    work vectors ``wk`` (:class:`BlockWork`); ``c`` (max(k, 1),) holds Uᵀ of a vector.
+
+    ``ssor`` False — block Jacobi: two fused passes per iteration, (1) ``w = A z`` row by row folded
+    into ``p = z + beta p`` and ``q = A p = w + beta q`` with ``p·q``, (2) ``x += a p``, ``r -= a q``,
+    ``z = D⁻¹ r`` with ``r·z``, ``r·r`` and ``c = Uᵀ z``.
+
+    ``ssor`` True — the symmetric block Gauss–Seidel preconditioner ``M = (D'+L) D'⁻¹ (D'+Lᵀ)``
+    (``D' = dmat``, the diagonal blocks + ``dshift I``, normally 0; ``L`` the strictly lower blocks)
+    with Eisenstat's trick: CG runs on ``Â = (D'+L)⁻¹ A (D'+Lᵀ)⁻¹`` with preconditioner ``D'``, where
+    ``Â p = t + (D'+L)⁻¹ (p - D' t - dshift t + alpha U Uᵀ t)``, ``t = (D'+Lᵀ)⁻¹ p``; one iteration is
+    one backward and one forward block sweep (about one matvec) and ``x`` is updated with ``t``
+    directly.  The transformed residual ``rh = (D'+L)⁻¹ (b - A x)`` drives the iteration; ``||D' rh||``
+    times the last measured ratio ``||r|| / ||D' rh||`` predicts the true residual.
+
+    Both stop when the *true* residual satisfies ``||b - A x|| <= rtol ||b||`` (the predicted one is
+    re-verified; CG restarts from the true residual if they disagree).  Returns
+    ``(iterations, rel_res, ok)``.
     """
     n = b.shape[0]
-    nk = U.shape[2]
     bb = 0.0
     for i in range(n):
         bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
@@ -606,115 +630,43 @@ def _pcg_ssor(ptr, idx, diag, blocks, xia, zzs, U, alpha, dmat, dinv, dshift, b,
         x[:, :] = 0.0
         return 0, 0.0, True
     tol = rtol * bnorm
-    rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+    rr = _true_residual(bs, c, b, x, wk.r, wk.q)
     if np.sqrt(rr) <= tol:
         return 0, np.sqrt(rr) / bnorm, True
-    rz, zz = _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z)
-    ratio = np.sqrt(rr / zz) if zz > 0.0 else 1.0
+    rz, ratio = _restart(bs, ssor, pre, wk, c, rr)
     beta = 0.0
-    first = True
+    first = True                       # first iteration: p = z
     it = 0
     ok = False
     while it < maxiter:
-        # pass 1 (backward): p = z + beta p; t = (D' + Lᵀ)⁻¹ p; c = Uᵀ t
-        for m in range(nk):
-            c[m] = 0.0
-        for i in range(n - 1, -1, -1):
-            if first:                  # explicit, so stale NaN in reused buffers cannot leak
-                p0, p1, p2 = z[i, 0], z[i, 1], z[i, 2]
-            else:
-                p0 = z[i, 0] + beta * p[i, 0]
-                p1 = z[i, 1] + beta * p[i, 1]
-                p2 = z[i, 2] + beta * p[i, 2]
-            p[i, 0] = p0
-            p[i, 1] = p1
-            p[i, 2] = p2
-            for k in range(ptr[i + 1] - 1, diag[i], -1):      # descending, as i: one backward stream
-                j = idx[k]
-                w0, w1, w2 = t[j, 0], t[j, 1], t[j, 2]
-                p0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-                p1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-                p2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-            t0 = dinv[i, 0, 0] * p0 + dinv[i, 0, 1] * p1 + dinv[i, 0, 2] * p2
-            t1 = dinv[i, 1, 0] * p0 + dinv[i, 1, 1] * p1 + dinv[i, 1, 2] * p2
-            t2 = dinv[i, 2, 0] * p0 + dinv[i, 2, 1] * p1 + dinv[i, 2, 2] * p2
-            t[i, 0] = t0
-            t[i, 1] = t1
-            t[i, 2] = t2
-            for m in range(nk):
-                c[m] += U[i, 0, m] * t0 + U[i, 1, m] * t1 + U[i, 2, m] * t2
-        # pass 2 (forward): w = (D' + L)⁻¹ (p - D' t - dshift t + alpha U c); q = t + w = Â p
-        pq = 0.0
-        for i in range(n):
-            t0, t1, t2 = t[i, 0], t[i, 1], t[i, 2]
-            p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
-            sh = dshift[i]
-            s0 = p0 - sh * t0 - (dmat[i, 0, 0] * t0 + dmat[i, 0, 1] * t1 + dmat[i, 0, 2] * t2)
-            s1 = p1 - sh * t1 - (dmat[i, 1, 0] * t0 + dmat[i, 1, 1] * t1 + dmat[i, 1, 2] * t2)
-            s2 = p2 - sh * t2 - (dmat[i, 2, 0] * t0 + dmat[i, 2, 1] * t1 + dmat[i, 2, 2] * t2)
-            for m in range(nk):
-                am = alpha * c[m]
-                s0 += am * U[i, 0, m]
-                s1 += am * U[i, 1, m]
-                s2 += am * U[i, 2, m]
-            for k in range(ptr[i], diag[i]):
-                j = idx[k]
-                w0, w1, w2 = w[j, 0], w[j, 1], w[j, 2]
-                s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-                s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-                s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-            w0 = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
-            w1 = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
-            w2 = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
-            w[i, 0] = w0
-            w[i, 1] = w1
-            w[i, 2] = w2
-            q0, q1, q2 = t0 + w0, t1 + w1, t2 + w2
-            q[i, 0] = q0
-            q[i, 1] = q1
-            q[i, 2] = q2
-            pq += p0 * q0 + p1 * q1 + p2 * q2
+        if ssor:
+            pq = _ssor_direction(bs, pre, wk, c, beta, first)
+        else:
+            pq = _jacobi_direction(bs, wk, c, beta, first)
         if not (pq > 0.0) or not (rz > 0.0):       # breakdown, non-SPD or NaN
             break
         a = rz / pq
-        # pass 3: x += a t; rh -= a q; z = D' rh
-        rz_new = 0.0
-        zz = 0.0
-        for i in range(n):
-            x[i, 0] += a * t[i, 0]
-            x[i, 1] += a * t[i, 1]
-            x[i, 2] += a * t[i, 2]
-            h0 = rh[i, 0] - a * q[i, 0]
-            h1 = rh[i, 1] - a * q[i, 1]
-            h2 = rh[i, 2] - a * q[i, 2]
-            rh[i, 0] = h0
-            rh[i, 1] = h1
-            rh[i, 2] = h2
-            z0 = dmat[i, 0, 0] * h0 + dmat[i, 0, 1] * h1 + dmat[i, 0, 2] * h2
-            z1 = dmat[i, 1, 0] * h0 + dmat[i, 1, 1] * h1 + dmat[i, 1, 2] * h2
-            z2 = dmat[i, 2, 0] * h0 + dmat[i, 2, 1] * h1 + dmat[i, 2, 2] * h2
-            z[i, 0] = z0
-            z[i, 1] = z1
-            z[i, 2] = z2
-            rz_new += h0 * z0 + h1 * z1 + h2 * z2
-            zz += z0 * z0 + z1 * z1 + z2 * z2
+        if ssor:
+            rz_new, res = _ssor_update(pre, wk, x, a)
+        else:
+            rz_new, res = _jacobi_update(bs, pre, wk, x, c, a)
         it += 1
-        if not (zz == zz):             # NaN
+        if not (res == res):           # NaN
             break
-        if np.sqrt(zz) * ratio <= tol:
-            rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+        if res * ratio <= tol:
+            rr = _true_residual(bs, c, b, x, wk.r, wk.q)
             if np.sqrt(rr) <= tol:
                 ok = True
                 break
-            rz, zz = _ssor_restart(ptr, idx, diag, blocks, dmat, dinv, r, rh, z)
-            ratio = np.sqrt(rr / zz) if zz > 0.0 else 1.0
+            # the predicted residual drifted from the true one: restart from the true residual
+            rz, ratio = _restart(bs, ssor, pre, wk, c, rr)
             first = True
             continue
         beta = rz_new / rz
         rz = rz_new
         first = False
     if not ok:
-        rr = _true_residual(ptr, idx, blocks, xia, zzs, U, alpha, c, b, x, r, q)
+        rr = _true_residual(bs, c, b, x, wk.r, wk.q)
     return it, np.sqrt(rr) / bnorm, ok
 
 
@@ -1058,11 +1010,9 @@ class VelocitySolver:
         self.n_vertices = n
         self.rtol = float(rtol)
         self.maxiter = int(maxiter) if maxiter is not None else max(200, 3 * n)
-        self._vec = np.zeros((7, n, 3))            # r, rh, z, p, t, w, q
+        self._work = BlockWork(*np.zeros((7, n, 3)))     # r, rh, z, p, t, w, q
         self._b = np.zeros((n, 3))
-        self._dmat = np.zeros((n, 3, 3))
-        self._dinv = np.zeros((n, 3, 3))
-        self._dshift = np.zeros(n)
+        self._pre = BlockPreconditioner(np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros(n))
         self._xia = np.zeros(n)
         self._zzs = np.zeros(n)
         self._zzs0 = np.zeros(n)
@@ -1115,19 +1065,10 @@ class VelocitySolver:
 
     def _solve_single_level(self, rhs, x, zzs, u, alpha, rtol, maxiter):
         op = self.op
-        c = self._c
-        r, rh, z, p, t, w, qv = self._vec
+        bs = BlockSystem(op.ptr, op.idx, op.diag_slots, op.blocks, self._xia, zzs, u, float(alpha))
         jac = self.last_preconditioner == "jacobi"
-        _diag_blocks(op.blocks, op.diag_slots, self._xia, zzs, u, alpha, jac,
-                     self._dmat, self._dinv, self._dshift)
-        if jac:
-            it, rel, ok = _pcg_jacobi(op.ptr, op.idx, op.blocks, self._xia, zzs, u, alpha, self._dinv,
-                                      rhs, x, r, z, p, qv, c, rtol, maxiter)
-        else:
-            it, rel, ok = _pcg_ssor(op.ptr, op.idx, op.diag_slots, op.blocks, self._xia, zzs, u, alpha,
-                                    self._dmat, self._dinv, self._dshift, rhs, x,
-                                    r, rh, z, p, t, w, qv, c, rtol, maxiter)
-        return it, rel, ok
+        _diag_blocks(bs, jac, self._pre)
+        return _pcg_block(bs, not jac, self._pre, rhs, x, self._work, self._c, rtol, maxiter)
 
     # -- solve ---------------------------------------------------------------------------
     def solve(self, b: np.ndarray, zeta: np.ndarray, x0: np.ndarray | None = None, *,

@@ -28,8 +28,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from solver.mesh.sym3 import sym3_cofactors
-from solver.physics.block_matvec import block_apply, lowrank_coef
+from solver.physics.block_matvec import (BlockSystem, block_apply, invert_block, lowrank_coef, mat3_vec, row_sub,
+                                         store_sym3)
 
 _FM = {"nsz", "arcp", "contract", "reassoc"}
 
@@ -159,32 +159,17 @@ def _galerkin_fine(blocks, rowof, diag, xia, zzs, c_src, c_slot, c_w, out):
 
 @njit(cache=True)
 def _invert_diag(blocks, diag, xia, zzs, dinv):
+    """dinv[i] = (K_ii + xia_i I + zzs_i e_z e_zᵀ)⁻¹ (shifted when singular, :func:`invert_block`)."""
     for i in range(diag.shape[0]):
         s = diag[i]
-        a00 = blocks[s, 0, 0] + xia[i]
-        a11 = blocks[s, 1, 1] + xia[i]
-        a22 = blocks[s, 2, 2] + xia[i] + zzs[i]
-        c00, c01, c02, c11, c12, c22, det = sym3_cofactors(a00, blocks[s, 0, 1], blocks[s, 0, 2],
-                                                           a11, blocks[s, 1, 2], a22)
-        m3 = (a00 + a11 + a22) / 3.0
-        if not (det > 1e-12 * m3 * m3 * m3):
-            sh = 1e-6 * m3
-            c00, c01, c02, c11, c12, c22, det = sym3_cofactors(a00 + sh, blocks[s, 0, 1], blocks[s, 0, 2],
-                                                               a11 + sh, blocks[s, 1, 2], a22 + sh)
-        inv = 1.0 / det
-        dinv[i, 0, 0] = c00 * inv
-        dinv[i, 0, 1] = c01 * inv
-        dinv[i, 0, 2] = c02 * inv
-        dinv[i, 1, 0] = c01 * inv
-        dinv[i, 1, 1] = c11 * inv
-        dinv[i, 1, 2] = c12 * inv
-        dinv[i, 2, 0] = c02 * inv
-        dinv[i, 2, 1] = c12 * inv
-        dinv[i, 2, 2] = c22 * inv
+        _, i00, i01, i02, i11, i12, i22 = invert_block(blocks[s, 0, 0] + xia[i], blocks[s, 0, 1], blocks[s, 0, 2],
+                                                       blocks[s, 1, 1] + xia[i], blocks[s, 1, 2],
+                                                       blocks[s, 2, 2] + xia[i] + zzs[i])
+        store_sym3(dinv, i, i00, i01, i02, i11, i12, i22)
 
 
 @njit(cache=True, fastmath=_FM)
-def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
+def _smooth_down(ptr, idx, diag, blocks, dinv, b, x, res):
     """x = (D+U)⁻¹ b (backward block Gauss–Seidel from zero) and res = b − A x = −L x, in one
     pass over the upper blocks (A symmetric: row i's upper block A_ij is A_jiᵀ of the lower part).
 
@@ -198,16 +183,8 @@ def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
     res[:, :] = 0.0
     for ii in range(n):
         i = n - 1 - ii
-        s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
-        for k in range(ptr[i + 1] - 1, diag[i], -1):
-            j = idx[k]
-            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
-            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        x0 = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
-        x1 = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
-        x2 = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+        s0, s1, s2 = row_sub(blocks, idx, ptr[i + 1] - 1, diag[i], -1, x, b[i, 0], b[i, 1], b[i, 2])
+        x0, x1, x2 = mat3_vec(dinv, i, s0, s1, s2)
         x[i, 0] = x0
         x[i, 1] = x1
         x[i, 2] = x2
@@ -219,25 +196,12 @@ def _smooth_down(ptr, idx, diag, blocks, xia, zzs, dinv, b, x, res):
 
 
 @njit(cache=True, fastmath=_FM)
-def _smooth_up(ptr, idx, diag, blocks, xia, zzs, dinv, b, x):
+def _smooth_up(ptr, idx, diag, blocks, dinv, b, x):
     """One forward block Gauss–Seidel sweep on A x = b (A = blocks + diag terms, in dinv)."""
     for i in range(b.shape[0]):
-        s0, s1, s2 = b[i, 0], b[i, 1], b[i, 2]
-        for k in range(ptr[i], diag[i]):
-            j = idx[k]
-            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
-            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        for k in range(diag[i] + 1, ptr[i + 1]):
-            j = idx[k]
-            w0, w1, w2 = x[j, 0], x[j, 1], x[j, 2]
-            s0 -= blocks[k, 0, 0] * w0 + blocks[k, 0, 1] * w1 + blocks[k, 0, 2] * w2
-            s1 -= blocks[k, 1, 0] * w0 + blocks[k, 1, 1] * w1 + blocks[k, 1, 2] * w2
-            s2 -= blocks[k, 2, 0] * w0 + blocks[k, 2, 1] * w1 + blocks[k, 2, 2] * w2
-        x[i, 0] = dinv[i, 0, 0] * s0 + dinv[i, 0, 1] * s1 + dinv[i, 0, 2] * s2
-        x[i, 1] = dinv[i, 1, 0] * s0 + dinv[i, 1, 1] * s1 + dinv[i, 1, 2] * s2
-        x[i, 2] = dinv[i, 2, 0] * s0 + dinv[i, 2, 1] * s1 + dinv[i, 2, 2] * s2
+        s0, s1, s2 = row_sub(blocks, idx, ptr[i], diag[i], 1, x, b[i, 0], b[i, 1], b[i, 2])
+        s0, s1, s2 = row_sub(blocks, idx, diag[i] + 1, ptr[i + 1], 1, x, s0, s1, s2)
+        x[i, 0], x[i, 1], x[i, 2] = mat3_vec(dinv, i, s0, s1, s2)
 
 
 @njit(cache=True, fastmath=_FM)
@@ -283,24 +247,53 @@ def _dense_from_blocks(ptr, idx, blocks, out):
                     out[3 * i + a, 3 * j + b] = blocks[k, a, b]
 
 
+class CoarseLevels(NamedTuple):
+    """The coarse levels of a :class:`MultigridPreconditioner`, concatenated: per-level block CSR
+    ``ptr`` (offsets ``ptro`` into it), ``idx``, ``diag``, ``blocks`` and smoother inverses ``dinv``
+    (vertex offsets ``vo``, block offsets ``bo``); the prolongations' parents ``par`` (offsets
+    ``paro``, level 0 = fine → first coarse); ``chol`` the dense Cholesky factor of the coarsest level."""
+    ptr: np.ndarray
+    ptro: np.ndarray
+    idx: np.ndarray
+    diag: np.ndarray
+    blocks: np.ndarray
+    dinv: np.ndarray
+    vo: np.ndarray
+    bo: np.ndarray
+    par: np.ndarray
+    paro: np.ndarray
+    chol: np.ndarray
+
+
+class MGWork(NamedTuple):
+    """Work vectors of the multigrid CG: r, z, p, q (N, 3) and the level buffers bufb, bufx, bufr."""
+    r: np.ndarray
+    z: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+    bufb: np.ndarray
+    bufx: np.ndarray
+    bufr: np.ndarray
+
+
 @njit(cache=True, fastmath=_FM)
-def _vcycle(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv,
-           c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv, vo, bo,
-           par, paro, chol, r, z, bufb, bufx, bufr, nz0):
-    """z = V-cycle(r).  Level 0 = fine (f_*), levels 1.. coarse (c_*, concatenated, offsets vo
-    (vertices) / bo (blocks) / c_ptro (ptr entries)); par concatenated with paro; the coarsest
-    level (not in c_* smoothing) is solved with the dense Cholesky factor ``chol``."""
+def _vcycle(fs, f_dinv, cl, r, z, bufb, bufx, bufr):
+    """z = V-cycle(r).  Level 0 = fine (the block CSR of :class:`BlockSystem` ``fs``, smoother inverses
+    ``f_dinv``), levels 1.. coarse (:class:`CoarseLevels` ``cl``); the coarsest level (not in the coarse
+    smoothing) is solved with the dense Cholesky factor ``cl.chol``."""
+    c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv = cl.ptr, cl.ptro, cl.idx, cl.diag, cl.blocks, cl.dinv
+    vo, bo, par, paro, chol = cl.vo, cl.bo, cl.par, cl.paro, cl.chol
     nlev = vo.shape[0] - 1                       # number of coarse levels
     n0 = r.shape[0]
     # ---- down: fine level
-    _smooth_down(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv, r, z, bufr[:n0])
+    _smooth_down(fs.ptr, fs.idx, fs.diag, fs.blocks, f_dinv, r, z, bufr[:n0])
     _restrict(par[paro[0]:paro[1]], bufr[:n0], bufb[vo[0]:vo[1]])
     # ---- down: coarse levels except the coarsest
     for l in range(nlev - 1):
         v0, v1 = vo[l], vo[l + 1]
         p0, p1 = c_ptro[l], c_ptro[l + 1]
         b0, b1 = bo[l], bo[l + 1]
-        _smooth_down(c_ptr[p0:p1], c_idx[b0:b1], c_diag[v0:v1], c_blocks[b0:b1], nz0, nz0,
+        _smooth_down(c_ptr[p0:p1], c_idx[b0:b1], c_diag[v0:v1], c_blocks[b0:b1],
                      c_dinv[v0:v1], bufb[v0:v1], bufx[v0:v1], bufr[v0:v1])
         _restrict(par[paro[l + 1]:paro[l + 2]], bufr[v0:v1], bufb[vo[l + 1]:vo[l + 2]])
     # ---- coarsest: dense Cholesky solve
@@ -330,30 +323,29 @@ def _vcycle(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv,
         p0, p1 = c_ptro[l], c_ptro[l + 1]
         b0, b1 = bo[l], bo[l + 1]
         _prolong_add(par[paro[l + 1]:paro[l + 2]], bufx[vo[l + 1]:vo[l + 2]], bufx[v0:v1])
-        _smooth_up(c_ptr[p0:p1], c_idx[b0:b1], c_diag[v0:v1], c_blocks[b0:b1], nz0, nz0,
+        _smooth_up(c_ptr[p0:p1], c_idx[b0:b1], c_diag[v0:v1], c_blocks[b0:b1],
                    c_dinv[v0:v1], bufb[v0:v1], bufx[v0:v1])
     # ---- up: fine level
     _prolong_add(par[paro[0]:paro[1]], bufx[vo[0]:vo[1]], z)
-    _smooth_up(f_ptr, f_idx, f_diag, f_blocks, f_xia, f_zzs, f_dinv, r, z)
-
-
-
-@njit(cache=True, fastmath=_FM)
-def _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, v, out):
-    """out = (xi M + K + zz shift + alpha U Uᵀ) v; returns v·out."""
-    c = np.zeros(max(U.shape[2], 1))
-    lowrank_coef(U, v, c)
-    return block_apply(ptr, idx, blocks, xia, zzs, U, alpha, c, v, out)
+    _smooth_up(fs.ptr, fs.idx, fs.diag, fs.blocks, f_dinv, r, z)
 
 
 @njit(cache=True, fastmath=_FM)
-def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
-            c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv, vo, bo, par, paro, chol,
-            b, x, r, z, p, q, bufb, bufx, bufr, nz0, rtol, maxiter):
-    """CG on (xi M + K + gauge) x = b with the multigrid V-cycle as preconditioner (built on the
-    sparse matrix with ``pxia`` in place of ``xia``).  Stops on the true residual
-    ``||b − A x|| <= rtol ||b||`` (re-verified; restart from it if the recursion drifted).
+def _apply_lr(bs, v, out):
+    """out = (Z + K + zz shift + alpha U Uᵀ) v for the :class:`BlockSystem` ``bs``; returns v·out."""
+    c = np.zeros(max(bs.U.shape[2], 1))
+    lowrank_coef(bs.U, v, c)
+    return block_apply(bs, c, v, out)
+
+
+@njit(cache=True, fastmath=_FM)
+def _pcg_mg(bs, f_dinv, cl, b, x, wk, rtol, maxiter):
+    """CG on the :class:`BlockSystem` ``bs`` (``(Z + K + gauge) x = b``) with the multigrid V-cycle as
+    preconditioner (its fine smoother inverses ``f_dinv`` and the coarse levels ``cl`` built by
+    :meth:`MultigridPreconditioner.build`); work vectors ``wk`` (:class:`MGWork`).  Stops on the true
+    residual ``||b − A x|| <= rtol ||b||`` (re-verified; restart from it if the recursion drifted).
     Returns ``(iterations, rel_res, ok)``."""
+    r, z, p, q = wk.r, wk.z, wk.p, wk.q
     n = b.shape[0]
     bb = 0.0
     for i in range(n):
@@ -363,7 +355,7 @@ def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
         x[:, :] = 0.0
         return 0, 0.0, True
     tol = rtol * bnorm
-    _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, x, q)
+    _apply_lr(bs, x, q)
     rr = 0.0
     for i in range(n):
         for d in range(3):
@@ -377,8 +369,7 @@ def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
     first = True
     rz = 0.0
     while it < maxiter:
-        _vcycle(ptr, idx, diag, blocks, pxia, zzs, f_dinv, c_ptr, c_ptro, c_idx, c_diag, c_blocks, c_dinv,
-                vo, bo, par, paro, chol, r, z, bufb, bufx, bufr, nz0)
+        _vcycle(bs, f_dinv, cl, r, z, wk.bufb, wk.bufx, wk.bufr)
         rz_new = 0.0
         for i in range(n):
             rz_new += r[i, 0] * z[i, 0] + r[i, 1] * z[i, 1] + r[i, 2] * z[i, 2]
@@ -393,7 +384,7 @@ def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
                 for d in range(3):
                     p[i, d] = z[i, d] + beta * p[i, d]
         rz = rz_new
-        pq = _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, p, q)
+        pq = _apply_lr(bs, p, q)
         if not (pq > 0.0):
             break
         a = rz / pq
@@ -408,7 +399,7 @@ def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
         if not (rr == rr):
             break
         if np.sqrt(rr) <= tol:
-            _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, x, q)
+            _apply_lr(bs, x, q)
             rr = 0.0
             for i in range(n):
                 for d in range(3):
@@ -420,7 +411,7 @@ def _pcg_mg(ptr, idx, diag, blocks, xia, zzs, U, alpha, pxia, f_dinv,
                 break
             first = True
     if not ok:
-        _apply_lr(ptr, idx, blocks, xia, zzs, U, alpha, x, q)
+        _apply_lr(bs, x, q)
         rr = 0.0
         for i in range(n):
             for d in range(3):
@@ -526,8 +517,9 @@ class MultigridPreconditioner:
         self.chol = np.zeros((3 * sizes[-1], 3 * sizes[-1]))
         self._dense = np.zeros_like(self.chol)
         self._nz0 = np.zeros(max(sizes))
-        self._buf = np.zeros((3, max(int(self.vo[-1]), n), 3))
-        self._vec = np.zeros((4, n, 3))
+        self._coarse = CoarseLevels(self.c_ptr, self.c_ptro, self.c_idx, self.c_diag, self.c_blocks,
+                                    self.c_dinv, self.vo, self.bo, self.par, self.paro, self.chol)
+        self._work = MGWork(*np.zeros((4, n, 3)), *np.zeros((3, max(int(self.vo[-1]), n), 3)))
 
     def level_blocks(self, level: int):
         """(ptr, idx, blocks) of coarse level ``level`` (1 = the first coarse level), views."""
@@ -562,9 +554,5 @@ class MultigridPreconditioner:
         V-cycle of ``K + diag(pxia I + zzs e_z e_zᵀ)``; ``x`` is the warm start, updated in place."""
         self.build(pxia, zzs)
         op = self.op
-        r, z, p, q = self._vec
-        bb, bx, br = self._buf
-        return _pcg_mg(op.ptr, op.idx, op.diag_slots, op.blocks, xia, zzs, U, alpha, pxia, self.f_dinv,
-                       self.c_ptr, self.c_ptro, self.c_idx, self.c_diag, self.c_blocks, self.c_dinv,
-                       self.vo, self.bo, self.par, self.paro, self.chol,
-                       b, x, r, z, p, q, bb, bx, br, self._nz0, rtol, maxiter)
+        bs = BlockSystem(op.ptr, op.idx, op.diag_slots, op.blocks, xia, zzs, U, float(alpha))
+        return _pcg_mg(bs, self.f_dinv, self._coarse, b, x, self._work, rtol, maxiter)
