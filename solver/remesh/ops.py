@@ -48,6 +48,7 @@ Locks a, b, c, d.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -58,6 +59,56 @@ STAT_NAMES = ("split", "collapse", "flip", "forced_collapse", "forced_flip", "fl
               "collapse_rejected", "flip_rejected", "locked_skips")
 N_STATS = len(STAT_NAMES)
 S_SPLIT, S_COLLAPSE, S_FLIP, S_FCOLLAPSE, S_FFLIP, S_FGAP, S_CCHECK, S_FCHECK, S_LOCK = range(N_STATS)
+
+
+class HalfEdgeArrays(NamedTuple):
+    """The arrays of a :class:`solver.mesh.halfedge.HalfEdgeMesh` the sweeps read and write (the same
+    objects, not copies; rebuild the bundle after ``ensure_capacity`` grows them): ``hv``, ``hn``, ``hf``
+    (per half-edge: vertex, next, face), ``vh`` (per vertex: a half-edge), ``val`` (valences), ``fh`` (per
+    face: a half-edge), ``X`` (cap_v, 3) positions, ``fields`` (cap_v, k), ``labels`` (cap_v,), ``cnt``
+    (the live / high-water counters) and ``mark`` (cap_v,) scratch."""
+    hv: np.ndarray
+    hn: np.ndarray
+    hf: np.ndarray
+    vh: np.ndarray
+    val: np.ndarray
+    fh: np.ndarray
+    X: np.ndarray
+    fields: np.ndarray
+    labels: np.ndarray
+    cnt: np.ndarray
+    mark: np.ndarray
+
+
+def halfedge_arrays(he) -> HalfEdgeArrays:
+    """The :class:`HalfEdgeArrays` of the half-edge mesh ``he`` (its current arrays)."""
+    return HalfEdgeArrays(he.hv, he.hn, he.hf, he.vh, he.val, he.fh, he.X, he.fields, he.labels, he.cnt, he.mark)
+
+
+class FlipCriteria(NamedTuple):
+    """When a flip is wanted and allowed (module docstring): ``quality`` (the minimum-angle floor
+    [rad] below which a Delaunay-violating pair is forced), ``delaunay_tol`` [rad], ``cos_fold``,
+    ``cos_coplanar`` (normal cosines), ``lam_acc`` (the gap threshold as a fraction of the mean area)."""
+    quality: float
+    delaunay_tol: float
+    cos_fold: float
+    cos_coplanar: float
+    lam_acc: float
+
+
+class CollapseCriteria(NamedTuple):
+    """When a collapse is wanted and allowed (module docstring): edge lengths ``lo``, ``hi``,
+    ``short_hard``, ``hi_forced`` [L]; the bad-face ``floor`` [rad] and ``area_floor`` [L²]; ``cos_fold``;
+    ``correct_volume`` (move the kept vertex to restore V) and ``use_labels`` (same label required)."""
+    lo: float
+    hi: float
+    short_hard: float
+    hi_forced: float
+    floor: float
+    area_floor: float
+    cos_fold: float
+    correct_volume: bool
+    use_labels: bool
 
 
 # ------------------------------------------------------------------------------------------
@@ -289,9 +340,9 @@ def _split(hv, hn, hf, vh, val, fh, X, fields, labels, cnt, e):
 
 
 @njit(cache=True)
-def split_sweep(hv, hn, hf, vh, val, fh, X, fields, labels, cnt, lock, elock, stamp, hi,
-                quality, delaunay_tol, cos_fold, cos_coplanar, lam_acc, stats):
-    """Split every unlocked edge longer than ``hi``, longest first.  Returns the count.
+def split_sweep(mesh, lock, elock, stamp, hi, fc, stats):
+    """Split every unlocked edge longer than ``hi``, longest first, on the :class:`HalfEdgeArrays` ``mesh``
+    (flips judged by the :class:`FlipCriteria` ``fc``).  Returns the count.
 
     The two halves of every split edge get ``elock = stamp`` (the collapse sweep of the same
     pass leaves them alone, so a split is not undone at once; the new edges to the opposite
@@ -302,6 +353,8 @@ def split_sweep(hv, hn, hf, vh, val, fh, X, fields, labels, cnt, lock, elock, st
     flip is allowed (:func:`_flip_ok`): splitting it would leave a very short edge from the new
     vertex to the obtuse corner.
     """
+    hv, hn, hf, vh, val, fh, X, fields, labels, cnt = mesh[:10]
+    quality, delaunay_tol, cos_fold, cos_coplanar, lam_acc = fc
     ne_hw = cnt[2]
     hi2 = hi * hi
     n = 0
@@ -555,15 +608,17 @@ def _collapse(hv, hn, hf, vh, val, fh, cnt, h0):
 
 
 @njit(cache=True)
-def collapse_sweep(hv, hn, hf, vh, val, fh, X, fields, labels, cnt, lock, elock, split_stamp, mark, stamp,
-                   lo, hi, short_hard, hi_forced, floor, area_floor, cos_fold, correct_volume, use_labels,
-                   bad, fnorm, stats):
-    """Collapse unlocked short edges (and shortest edges of bad faces), shortest first.
+def collapse_sweep(mesh, lock, elock, split_stamp, stamp, cc, bad, fnorm, stats):
+    """Collapse unlocked short edges (and shortest edges of bad faces), shortest first, on the
+    :class:`HalfEdgeArrays` ``mesh`` by the :class:`CollapseCriteria` ``cc``.
 
     Forced collapses (shortest edge of a bad face, or an edge shorter than ``short_hard``) may
     create edges up to ``hi_forced`` (a later pass splits them) and relax the valence limits.
     ``bad`` (cap_f,) bool and ``fnorm`` (cap_f,) float scratch, filled by :func:`face_flags`.
     """
+    hv, hn, hf, vh, val, fh, X, fields, labels, cnt = mesh[:10]
+    mark = mesh.mark
+    lo, hi, short_hard, hi_forced, floor, area_floor, cos_fold, correct_volume, use_labels = cc
     face_flags(hv, hn, fh, X, cnt, floor, area_floor, bad, fnorm)
     g_floor = _g(floor)
     ne_hw = cnt[2]
@@ -850,12 +905,16 @@ def _flip_ok(hv, hn, vh, val, X, e, k, quality, delaunay_tol, cos_fold, cos_copl
 
 
 @njit(cache=True)
-def flip_sweep(hv, hn, hf, vh, val, fh, X, cnt, lock, stamp, floor, area_floor, quality,
-               delaunay_tol, cos_fold, cos_coplanar, lam_acc, bad, fnorm, flags_fresh, stats):
-    """Flip unlocked edges that are forced, non-Delaunay or valence-improving (by priority).
+def flip_sweep(mesh, lock, stamp, floor, area_floor, fc, bad, fnorm, flags_fresh, stats):
+    """Flip unlocked edges that are forced, non-Delaunay or valence-improving (by priority), on the
+    :class:`HalfEdgeArrays` ``mesh`` by the :class:`FlipCriteria` ``fc``; ``floor``, ``area_floor``
+    define bad faces (:func:`face_flags`).
 
     ``flags_fresh``: ``bad``/``fnorm`` already describe the current mesh (else recomputed).
     """
+    hv, hn, hf, vh, val, fh, X = mesh[:7]
+    cnt = mesh.cnt
+    quality, delaunay_tol, cos_fold, cos_coplanar, lam_acc = fc
     if not flags_fresh:
         face_flags(hv, hn, fh, X, cnt, floor, area_floor, bad, fnorm)
     g_quality = _g(quality)

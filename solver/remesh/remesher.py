@@ -57,7 +57,8 @@ from solver.mesh.geometry import cot_weight
 from solver.mesh.halfedge import HalfEdgeMesh
 from solver.remesh.correction import (N_CONSTRAINTS, ConstraintModel, correct_step, fold_and_angles, resample_fields,
                                 solve_constraints)
-from solver.remesh.ops import N_STATS, STAT_NAMES, collapse_sweep, count_long_edges, flip_sweep, split_sweep
+from solver.remesh.ops import (N_STATS, STAT_NAMES, CollapseCriteria, FlipCriteria, collapse_sweep, count_long_edges,
+                               flip_sweep, halfedge_arrays, split_sweep)
 from solver.mesh.sym3 import sym3_cofactors
 
 CORRECTIONS = ("full", "project", "off")
@@ -301,12 +302,13 @@ class Remesher:
         bad = np.empty(cap_f, dtype=np.bool_)
         fnorm = np.empty(cap_f)
 
+        mesh = halfedge_arrays(he)
+        fc = FlipCriteria(quality, p.delaunay_tol, cos_fold, cos_cop, p.lam_acc)
+
         def flips(fresh):
             """Flip sweeps until one finds nothing (at most flip_sweeps); True if the last was idle."""
             for _ in range(p.flip_sweeps):
-                if not flip_sweep(he.hv, he.hn, he.hf, he.vh, he.val, he.fh, he.X, he.cnt, lock,
-                                  self._next_stamp(lock), floor, area_floor, quality, p.delaunay_tol,
-                                  cos_fold, cos_cop, p.lam_acc, bad, fnorm, fresh, stats):
+                if not flip_sweep(mesh, lock, self._next_stamp(lock), floor, area_floor, fc, bad, fnorm, fresh, stats):
                     return True
                 fresh = False
             return False
@@ -315,14 +317,11 @@ class Remesher:
         # the collapse sweep
         split_stamp = self._next_stamp(lock)
         if n_long:
-            split_sweep(he.hv, he.hn, he.hf, he.vh, he.val, he.fh, he.X, he.fields, he.labels,
-                        he.cnt, lock, elock, split_stamp, hi, quality, p.delaunay_tol, cos_fold, cos_cop,
-                        p.lam_acc, stats)
+            split_sweep(mesh, lock, elock, split_stamp, hi, fc, stats)
         # 2. collapses
-        n_col = collapse_sweep(he.hv, he.hn, he.hf, he.vh, he.val, he.fh, he.X, he.fields, he.labels,
-                               he.cnt, lock, elock, split_stamp, he.mark, self._next_stamp(lock), lo, hi,
-                               p.short_hard_ratio * l_d, p.forced_long_ratio * l_d, floor, area_floor,
-                               cos_fold, p.correction != "off", use_labels, bad, fnorm, stats)
+        cc = CollapseCriteria(lo, hi, p.short_hard_ratio * l_d, p.forced_long_ratio * l_d, floor, area_floor,
+                              cos_fold, p.correction != "off", use_labels)
+        n_col = collapse_sweep(mesh, lock, elock, split_stamp, self._next_stamp(lock), cc, bad, fnorm, stats)
         # 3. flips (the collapse sweep's face flags are still valid if it changed nothing)
         flips(n_col == 0)
         changed = bool(stats[0] or stats[1] or stats[2])
