@@ -481,34 +481,32 @@ def _jacobi_direction(bs, wk, c, beta, first):
 
 
 @njit(cache=True, inline="always")
-def _jacobi_update(bs, pre, wk, x, c, a):
-    """x += a p; r -= a q; z = Dinv r; c = Uᵀ z; returns (r·z, ||r||)."""
-    U = bs.U
-    nk = U.shape[2]
-    r, z, p, q, dinv = wk.r, wk.z, wk.p, wk.q, pre.dinv
+def _cg_step(x, dirn, res, q, m, z, a, z_norm):
+    """x += a dirn; res -= a q; z = m res (m (N, 3, 3) blocks); returns (res·z, ||z||) if ``z_norm``
+    else (res·z, ||res||): the update of both preconditioners (Jacobi: dirn = p, res = r, m = D'⁻¹;
+    ssor: dirn = t, res = rh, m = D')."""
     rz_new = 0.0
-    rr = 0.0
-    for m in range(nk):
-        c[m] = 0.0
-    for i in range(r.shape[0]):
-        x[i, 0] += a * p[i, 0]
-        x[i, 1] += a * p[i, 1]
-        x[i, 2] += a * p[i, 2]
-        r0 = r[i, 0] - a * q[i, 0]
-        r1 = r[i, 1] - a * q[i, 1]
-        r2 = r[i, 2] - a * q[i, 2]
-        r[i, 0] = r0
-        r[i, 1] = r1
-        r[i, 2] = r2
-        z0, z1, z2 = mat3_vec(dinv, i, r0, r1, r2)
+    nn = 0.0
+    for i in range(res.shape[0]):
+        x[i, 0] += a * dirn[i, 0]
+        x[i, 1] += a * dirn[i, 1]
+        x[i, 2] += a * dirn[i, 2]
+        h0 = res[i, 0] - a * q[i, 0]
+        h1 = res[i, 1] - a * q[i, 1]
+        h2 = res[i, 2] - a * q[i, 2]
+        res[i, 0] = h0
+        res[i, 1] = h1
+        res[i, 2] = h2
+        z0, z1, z2 = mat3_vec(m, i, h0, h1, h2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
-        rz_new += r0 * z0 + r1 * z1 + r2 * z2
-        rr += r0 * r0 + r1 * r1 + r2 * r2
-        for m in range(nk):
-            c[m] += U[i, 0, m] * z0 + U[i, 1, m] * z1 + U[i, 2, m] * z2
-    return rz_new, np.sqrt(rr)
+        rz_new += h0 * z0 + h1 * z1 + h2 * z2
+        if z_norm:
+            nn += z0 * z0 + z1 * z1 + z2 * z2
+        else:
+            nn += h0 * h0 + h1 * h1 + h2 * h2
+    return rz_new, np.sqrt(nn)
 
 
 @njit(cache=True, inline="always")
@@ -559,31 +557,6 @@ def _ssor_direction(bs, pre, wk, c, beta, first):
         q[i, 2] = q2
         pq += p0 * q0 + p1 * q1 + p2 * q2
     return pq
-
-
-@njit(cache=True, inline="always")
-def _ssor_update(pre, wk, x, a):
-    """x += a t; rh -= a q; z = D' rh; returns (rh·z, ||z||)."""
-    rh, z, t, q, dmat = wk.rh, wk.z, wk.t, wk.q, pre.dmat
-    rz_new = 0.0
-    zz = 0.0
-    for i in range(rh.shape[0]):
-        x[i, 0] += a * t[i, 0]
-        x[i, 1] += a * t[i, 1]
-        x[i, 2] += a * t[i, 2]
-        h0 = rh[i, 0] - a * q[i, 0]
-        h1 = rh[i, 1] - a * q[i, 1]
-        h2 = rh[i, 2] - a * q[i, 2]
-        rh[i, 0] = h0
-        rh[i, 1] = h1
-        rh[i, 2] = h2
-        z0, z1, z2 = mat3_vec(dmat, i, h0, h1, h2)
-        z[i, 0] = z0
-        z[i, 1] = z1
-        z[i, 2] = z2
-        rz_new += h0 * z0 + h1 * z1 + h2 * z2
-        zz += z0 * z0 + z1 * z1 + z2 * z2
-    return rz_new, np.sqrt(zz)
 
 
 @njit(cache=True, inline="always")
@@ -647,9 +620,10 @@ def _pcg_block(bs, ssor, pre, b, x, wk, c, rtol, maxiter):
             break
         a = rz / pq
         if ssor:
-            rz_new, res = _ssor_update(pre, wk, x, a)
+            rz_new, res = _cg_step(x, wk.t, wk.rh, wk.q, pre.dmat, wk.z, a, True)
         else:
-            rz_new, res = _jacobi_update(bs, pre, wk, x, c, a)
+            rz_new, res = _cg_step(x, wk.p, wk.r, wk.q, pre.dinv, wk.z, a, False)
+            lowrank_coef(bs.U, wk.z, c)
         it += 1
         if not (res == res):           # NaN
             break

@@ -189,30 +189,27 @@ def _deflation(n, d, G):
 @njit(cache=True)
 def _project_out(n, weight, G, a, out):
     """out = a − T G⁻¹ Tᵀ (weight ∘ a), T_i = n_iᵀ (removes the normal parts of translations)."""
-    r0 = r1 = r2 = 0.0
-    for i in range(n.shape[0]):
-        w = weight[i] * a[i]
-        r0 += w * n[i, 0]
-        r1 += w * n[i, 1]
-        r2 += w * n[i, 2]
-    c0 = G[0] * r0 + G[1] * r1 + G[2] * r2
-    c1 = G[1] * r0 + G[3] * r1 + G[4] * r2
-    c2 = G[2] * r0 + G[4] * r1 + G[5] * r2
+    c0, c1, c2 = _deflation_rhs(n, weight, G, a)
     for i in range(n.shape[0]):
         out[i] = a[i] - (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
 
 
-@njit(cache=True)
-def _project_out_transposed(n, weight, G, y, out):
-    """out = y − weight ∘ (T G⁻¹ Tᵀ y): the transpose of :func:`_project_out`."""
+@njit(cache=True, inline="always")
+def _normal_moment(n, y):
+    """Tᵀ y = Σ_i y_i n_i as three numbers."""
     r0 = r1 = r2 = 0.0
     for i in range(n.shape[0]):
         r0 += y[i] * n[i, 0]
         r1 += y[i] * n[i, 1]
         r2 += y[i] * n[i, 2]
-    c0 = G[0] * r0 + G[1] * r1 + G[2] * r2
-    c1 = G[1] * r0 + G[3] * r1 + G[4] * r2
-    c2 = G[2] * r0 + G[4] * r1 + G[5] * r2
+    return r0, r1, r2
+
+
+@njit(cache=True)
+def _project_out_transposed(n, weight, G, y, out):
+    """out = y − weight ∘ (T G⁻¹ Tᵀ y): the transpose of :func:`_project_out`."""
+    r0, r1, r2 = _normal_moment(n, y)
+    c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
     for i in range(n.shape[0]):
         out[i] = y[i] - weight[i] * (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
 
@@ -553,11 +550,7 @@ def _precondition(ns, f, r, u, y, out):
     is current: that system is block diagonal in range(T) ⊕ its d-orthogonal complement); u, y: (N,) work."""
     n, d, G = ns.n, ns.d, ns.G
     m = n.shape[0]
-    r0 = r1 = r2 = 0.0
-    for i in range(m):
-        r0 += r[i] * n[i, 0]
-        r1 += r[i] * n[i, 1]
-        r2 += r[i] * n[i, 2]
+    r0, r1, r2 = _normal_moment(n, r)
     c0, c1, c2 = _translation_coefficients(n, G, r0, r1, r2)
     for i in range(m):
         u[i] = r[i] - d[i] * (n[i, 0] * c0 + n[i, 1] * c1 + n[i, 2] * c2)
