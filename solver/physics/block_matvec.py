@@ -133,3 +133,26 @@ def block_apply(bs, c, v, out):
         out[i, 2] = y2
         vav += v[i, 0] * y0 + v[i, 1] * y1 + v[i, 2] * y2
     return vav
+
+
+@njit(cache=True, fastmath=_FM)
+def residual(bs, c, b, x, r, q):
+    """r = b − A x for the :class:`BlockSystem` ``bs`` (q = A x and c = Uᵀ x are work); returns r·r."""
+    lowrank_coef(bs.U, x, c)
+    block_apply(bs, c, x, q)
+    rr = 0.0
+    for i in range(b.shape[0]):
+        for d in range(3):
+            t = b[i, d] - q[i, d]
+            r[i, d] = t
+            rr += t * t
+    return rr
+
+
+@njit(cache=True, inline="always")
+def norm3(b):
+    """The Euclidean norm of b (N, 3)."""
+    bb = 0.0
+    for i in range(b.shape[0]):
+        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
+    return np.sqrt(bb)

@@ -109,8 +109,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from solver.physics.block_matvec import (BlockSystem, block_apply, invert_block, lowrank_add, lowrank_coef,
-                                         mat3_vec, row_add, row_sub, store_sym3)
+from solver.physics.block_matvec import (BlockSystem, invert_block, lowrank_add, lowrank_coef, mat3_vec, norm3,
+                                         residual, row_add, row_sub, store_sym3)
 
 # fastmath without nnan/ninf, so NaN checks survive; allows FMA contraction and reassociation
 _FM = {"nsz", "arcp", "contract", "reassoc"}
@@ -409,20 +409,6 @@ def _precondition(dinv, r, z):
 
 
 @njit(cache=True, fastmath=_FM)
-def _true_residual(bs, c, b, x, r, q):
-    """r = b - A x; returns r·r."""
-    lowrank_coef(bs.U, x, c)
-    block_apply(bs, c, x, q)
-    rr = 0.0
-    for i in range(b.shape[0]):
-        for d in range(3):
-            t = b[i, d] - q[i, d]
-            r[i, d] = t
-            rr += t * t
-    return rr
-
-
-@njit(cache=True, fastmath=_FM)
 def _forward_sweep(bs, dinv, r, out):
     """out = (D + L)⁻¹ r (block forward substitution; L = strictly lower blocks)."""
     ptr, diag = bs.ptr, bs.diag
@@ -594,16 +580,12 @@ def _pcg_block(bs, ssor, pre, b, x, wk, c, rtol, maxiter):
     re-verified; CG restarts from the true residual if they disagree).  Returns
     ``(iterations, rel_res, ok)``.
     """
-    n = b.shape[0]
-    bb = 0.0
-    for i in range(n):
-        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
-    bnorm = np.sqrt(bb)
+    bnorm = norm3(b)
     if bnorm == 0.0:
         x[:, :] = 0.0
         return 0, 0.0, True
     tol = rtol * bnorm
-    rr = _true_residual(bs, c, b, x, wk.r, wk.q)
+    rr = residual(bs, c, b, x, wk.r, wk.q)
     if np.sqrt(rr) <= tol:
         return 0, np.sqrt(rr) / bnorm, True
     rz, ratio = _restart(bs, ssor, pre, wk, c, rr)
@@ -628,7 +610,7 @@ def _pcg_block(bs, ssor, pre, b, x, wk, c, rtol, maxiter):
         if not (res == res):           # NaN
             break
         if res * ratio <= tol:
-            rr = _true_residual(bs, c, b, x, wk.r, wk.q)
+            rr = residual(bs, c, b, x, wk.r, wk.q)
             if np.sqrt(rr) <= tol:
                 ok = True
                 break
@@ -640,7 +622,7 @@ def _pcg_block(bs, ssor, pre, b, x, wk, c, rtol, maxiter):
         rz = rz_new
         first = False
     if not ok:
-        rr = _true_residual(bs, c, b, x, wk.r, wk.q)
+        rr = residual(bs, c, b, x, wk.r, wk.q)
     return it, np.sqrt(rr) / bnorm, ok
 
 

@@ -28,8 +28,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from solver.physics.block_matvec import (BlockSystem, block_apply, invert_block, lowrank_coef, mat3_vec, row_sub,
-                                         store_sym3)
+from solver.physics.block_matvec import (BlockSystem, block_apply, invert_block, lowrank_coef, mat3_vec, norm3,
+                                         residual, row_sub, store_sym3)
 
 _FM = {"nsz", "arcp", "contract", "reassoc"}
 
@@ -347,21 +347,13 @@ def _pcg_mg(bs, f_dinv, cl, b, x, wk, rtol, maxiter):
     Returns ``(iterations, rel_res, ok)``."""
     r, z, p, q = wk.r, wk.z, wk.p, wk.q
     n = b.shape[0]
-    bb = 0.0
-    for i in range(n):
-        bb += b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2]
-    bnorm = np.sqrt(bb)
+    bnorm = norm3(b)
     if bnorm == 0.0:
         x[:, :] = 0.0
         return 0, 0.0, True
     tol = rtol * bnorm
-    _apply_lr(bs, x, q)
-    rr = 0.0
-    for i in range(n):
-        for d in range(3):
-            t = b[i, d] - q[i, d]
-            r[i, d] = t
-            rr += t * t
+    c = np.zeros(max(bs.U.shape[2], 1))
+    rr = residual(bs, c, b, x, r, q)
     if np.sqrt(rr) <= tol:
         return 0, np.sqrt(rr) / bnorm, True
     it = 0
@@ -399,24 +391,13 @@ def _pcg_mg(bs, f_dinv, cl, b, x, wk, rtol, maxiter):
         if not (rr == rr):
             break
         if np.sqrt(rr) <= tol:
-            _apply_lr(bs, x, q)
-            rr = 0.0
-            for i in range(n):
-                for d in range(3):
-                    t = b[i, d] - q[i, d]
-                    r[i, d] = t
-                    rr += t * t
+            rr = residual(bs, c, b, x, r, q)
             if np.sqrt(rr) <= tol:
                 ok = True
                 break
             first = True
     if not ok:
-        _apply_lr(bs, x, q)
-        rr = 0.0
-        for i in range(n):
-            for d in range(3):
-                t = b[i, d] - q[i, d]
-                rr += t * t
+        rr = residual(bs, c, b, x, r, q)
     return it, np.sqrt(rr) / bnorm, ok
 
 
