@@ -21,7 +21,7 @@ def _representative_kernels():
     from solver.mesh import geometry
     from solver.physics import dissipation
     from solver.stepping import semi_implicit
-    return [geometry.face_pass, geometry.dihedral_pass, dissipation._pcg_ssor, semi_implicit._pcg_normal]
+    return [geometry.face_pass, geometry.dihedral_pass, dissipation._pcg_block, semi_implicit._pcg_normal]
 
 
 def cache_is_cold() -> bool | None:
