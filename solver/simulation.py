@@ -3,10 +3,15 @@
 One explicit Euler step (docs/theory/model.md §2.4–2.5)::
 
     Γ_i   = tension field at the current geometry (frame-attached, then frozen)
-    F     = −∂U/∂x |_Γ  (+ body force)
+    F     = −∂U/∂x |_Γ of the core + Σ_t the terms' forces (body force, user terms)
     v     = u_e + F / (ξ A_i)                    (no viscosity: diagonal)
     (ξM + K_v) v = F + ξ M u_e                   (viscosity: sparse SPD, warm-started CG)
     x    += dt · v
+
+The model is the fused core plus a term list (docs/theory/terms.md): the scene's terms and
+``Simulation(scene, terms=[...])``, rebuilt for every topology by :meth:`Simulation._build_model`;
+terms may add friction ξ_i (ξ A_i → ζ_i above), a normal stiffness (dt limit, stabilizer) and a
+step guard (the step shortened).  The run's state is :meth:`Simulation.state_dict`.
 
 With ``Scene.stepper = "semi-implicit"`` the normal component of v is replaced by the solution of
 the linearly implicit system of :mod:`solver.stepping.semi_implicit` before the move; with
@@ -45,7 +50,9 @@ from solver.mesh.mesh import Mesh, icosphere, periodic_patch
 from solver.stepping.mesh_motion import ale_mesh_velocity, normalise_sums
 from solver.scene import Scene
 from solver.physics.tension import PolarizedTension, UniformTension
-from solver.physics.terms import CounterflowSlabs, Energies, ForceModel, virial_pi0
+from solver.physics.model import TermList, scene_terms
+from solver.physics.term import Energies, TermGeometry
+from solver.physics.terms import ForceModel, virial_pi0
 
 #: With ``stepper="semi-implicit"`` and ``dt=None`` the step is this many times the explicit default.
 SEMI_IMPLICIT_DT_FACTOR = 10.0
@@ -84,6 +91,9 @@ class Simulation:
     regulator : array (N,), optional
         Initial regulator concentration c per vertex (needs ``scene.regulator``); default: 1 plus
         the scene's seeded smooth noise (:func:`solver.physics.regulator.smooth_noise`).
+    terms : sequence of :class:`solver.Term`, optional
+        Terms added to the scene's (docs/theory/terms.md): their forces, energies (``energies[name]``),
+        friction, stiffness and step guards enter every part of the step, remeshing and checkpoints.
 
     To save a run and continue it later (bitwise identical), see :mod:`solver.checkpoint`
     (:meth:`save_checkpoint`, :meth:`from_checkpoint`).
@@ -91,7 +101,7 @@ class Simulation:
 
     def __init__(self, scene: Scene, mesh=None, *, tension=None, flow=None,
                  check_stability: bool = True, detect_blowup: bool = True, regulator=None,
-                 dt_history_limit: int | None = DEFAULT_LIMIT, _restore: dict | None = None):
+                 dt_history_limit: int | None = DEFAULT_LIMIT, terms=(), _restore: dict | None = None):
         if not isinstance(scene, Scene):
             raise TypeError(f"scene must be a solver.Scene, got {type(scene).__name__}")
         self.scene = scene
@@ -139,9 +149,12 @@ class Simulation:
             self.pi0 = scene.pi0 if scene.pi0 is not None else virial_pi0(scene.gamma0, self._geom["area"], self.v_ref)
         else:
             self.pi0 = 0.0
-        body = CounterflowSlabs(scene.body_force, scene.box[1]) if scene.body_force else None
-        self.force_model = ForceModel(self.topology, kappa=scene.kappa, pi0=self.pi0, v_ref=self.v_ref,
-                                      tension_on=scene.has_tension or tension is not None, body_force=body)
+        self._tension_on = scene.has_tension or tension is not None
+        user = TermList(terms if terms is not None else ())
+        self.terms = TermList([*scene_terms(scene), *user.terms], user.names)
+        self._tg = None                 # TermGeometry of the current state's force pass (with terms)
+        self._zeta = None               # per-vertex friction ξA_i + Σ ξ_term,i A_i (with friction terms)
+        self._build_model(self.topology)
         user_tension = tension
         if tension is None:
             tension = (PolarizedTension(scene.gamma0, scene.gamma1, scene.polarity) if scene.gamma1
@@ -173,7 +186,7 @@ class Simulation:
         self.last_solve_iterations = 0
 
         passive = (getattr(self.tension, "is_uniform", False) and (self.flow.is_zero or scene.xi == 0)
-                   and body is None)
+                   and len(self.terms.conservative) == len(self.terms))
         self.monitor = BlowupMonitor(passive=passive) if detect_blowup else None
         self.dt_stability = None
         self.remesh_history = []         # RemeshReport of every pass
@@ -223,6 +236,18 @@ class Simulation:
             self._setup_remesh()
 
     # -- construction helpers ------------------------------------------------------------------
+    def _build_model(self, topology):
+        """The force model of ``topology``: the fused core and the term list (at construction and
+        after every remesh that changes the connectivity)."""
+        s = self.scene
+        self.force_model = ForceModel(topology, kappa=s.kappa, pi0=self.pi0, v_ref=self.v_ref,
+                                      tension_on=self._tension_on)
+        self.terms = self.terms.for_topology(topology)
+        if getattr(self, "_remesher", None) is not None:
+            self._remesher.terms = self.terms.conservative
+        self._tg = None
+        self._zeta = None
+
     def _allocate_buffers(self, mesh):
         """Per-vertex and per-face work arrays for ``mesh`` (again after a remesh)."""
         n, nf = mesh.n_vertices, mesh.n_faces
@@ -235,6 +260,7 @@ class Simulation:
         self._mesh_velocity = np.empty((n, 3))
         self._dbl = np.empty(nf)                 # |N_T| of the current geometry (face_pass)
         self._vsum = np.empty((n, 3))            # Σ_{T∋i} N_T of the current geometry (ALE normals)
+        self._zeta_scene = np.empty(n)           # ξA_i of the explicit velocity
 
     def _make_regulator(self, c, tension):
         from solver.physics.regulator import Regulator, smooth_noise
@@ -329,6 +355,9 @@ class Simulation:
 
     @property
     def energies(self) -> Energies:
+        """Energies of the current state [Γ₀ l²]: a mapping name → energy (``energies["bending"]``,
+        one entry per term) with ``.total``; ``.osmotic``, ``.tension``, ``.bending`` and
+        ``.total_mean_curvature`` as attributes."""
         self._velocity()
         return self._energies
 
@@ -368,6 +397,7 @@ class Simulation:
                              f"{type(pattern).__name__}")
         self._regulator.added = pattern
         self._v = None
+        self._tg = self._zeta = None
         if self.monitor is not None:
             self.monitor.passive = False
 
@@ -382,16 +412,38 @@ class Simulation:
             raise ValueError("set_tension is invalid with Scene.regulator = True: the regulator sets the tension")
         self.tension = tension
         self._v = None
+        self._tg = self._zeta = None
         if self.monitor is not None:
             self.monitor.passive = False
 
     # -- the physics ---------------------------------------------------------------------------
     def _internal_forces(self, x, A, volume, centroid, out):
-        if self.force_model.tension_on:
+        """Forces of the current state ``x`` (``self._x``): the core, then every term."""
+        fm = self.force_model
+        if fm.tension_on:
             self.tension.evaluate(x, centroid, self._gamma)
-        if x is self._x and not self.mesh.is_periodic:      # the current state: its face pass is cached
-            return self.force_model.evaluate(x, A, volume, self._gamma, out, normals=self._normals, dbl=self._dbl)
-        return self.force_model.evaluate(x, A, volume, self._gamma, out)
+        if not self.terms.terms:
+            if x is self._x and not self.mesh.is_periodic:      # the current state: its face pass is cached
+                return fm.evaluate(x, A, volume, self._gamma, out, normals=self._normals, dbl=self._dbl)
+            return fm.evaluate(x, A, volume, self._gamma, out)
+        tg = self._tg = self._term_geometry(x, A, self._normals, self._dbl, self._vsum, self._vertex_normals,
+                                            volume, centroid)
+        periodic = self.mesh.is_periodic
+        en = fm.evaluate(x, A, volume, self._gamma, out, normals=None if periodic else self._normals,
+                         dbl=None if periodic else self._dbl, area_weights=self.terms.area_weights(tg))
+        self.terms.add_forces(tg, out, en)
+        return en
+
+    def _term_geometry(self, x, A, normals, dbl, vsum, vertex_normals, volume, centroid) -> TermGeometry:
+        """The :class:`TermGeometry` of a pass whose face pass filled ``A``, ``normals``, ``dbl``
+        and ``vsum``; the unit vertex normals go into ``vertex_normals``."""
+        if self.mesh.is_periodic:
+            vsum = np.zeros_like(x)
+            for c in range(3):
+                np.add.at(vsum, self.mesh.faces[:, c], normals * dbl[:, None])
+        normalise_sums(vsum, vertex_normals)
+        return TermGeometry(x, A, vertex_normals, normals, dbl, volume, centroid, self.mesh.faces, self.topology,
+                            self.time, self._gamma if self.force_model.tension_on else None)
 
     def _velocity(self) -> np.ndarray:
         if self._v is not None:
@@ -399,22 +451,31 @@ class Simulation:
         s, x, A = self.scene, self._x, self._A
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
+        zeta = self._zeta = self._friction_diagonal() if self.terms.with_friction else None
+        if zeta is None:                                    # per-vertex friction diagonal ζ_i = ξA_i
+            zeta = flow_weight = (s.xi * A if self._viscous is not None
+                                  else np.multiply(A, s.xi, out=self._zeta_scene))
+        else:
+            flow_weight = s.xi * A                          # ζ_i = (ξ + Σ_t ξ_t,i) A_i; the flow drags by ξ
         if self._viscous is None:
             v = np.empty_like(self._forces)
-            geo.friction_velocity(self._forces, A, s.xi, v)     # v = F / (ξA_i)
+            geo.friction_velocity(self._forces, zeta, v)        # v = F / ζ_i
             if ue is not None:
-                v += ue
+                if flow_weight is zeta:
+                    v += ue
+                else:                                           # v = (F + ξA_i u_e) / ζ_i
+                    v += (flow_weight / zeta)[:, None] * ue
         else:
             rhs = self._forces.copy()
             if ue is not None:
-                rhs += s.xi * A[:, None] * ue
+                rhs += flow_weight[:, None] * ue
             self._viscous.assemble_from_vertices(x, self.mesh.face_shifts)
             # polynomial extrapolation in time of the last k velocities (solver.physics.dissipation.
             # extrapolate_velocity): the warm start misses v by O(dt^k) instead of O(dt)
             x0 = self._v_prev
             if self._v_prev2 is not None:
                 x0 = self._extrapolate([self._v_prev, self._v_prev2, *self._v_older])
-            result = self._velocity_solver.solve(rhs, A, s.xi, x0, gauge=self._gauge, positions=x)
+            result = self._velocity_solver.solve(rhs, zeta, x0, areas=A, gauge=self._gauge, positions=x)
             v = result.v
             self.last_solve_iterations = result.iterations
             if not result.converged:
@@ -430,6 +491,13 @@ class Simulation:
         if self._pending_report is not None:
             self._complete_remesh_report()
         return v
+
+    def _friction_diagonal(self):
+        """ζ_i = (ξ + Σ_terms ξ_i) A_i (N,) of the current state, or None when no term adds friction."""
+        if not self.terms.with_friction:
+            return None
+        extra = self.terms.friction(self._tg)               # checked: finite, >= 0 (names the term)
+        return None if extra is None else (self.scene.xi + extra) * self._A
 
     def _short_diag(self) -> dict:
         g = self._geom
@@ -458,10 +526,12 @@ class Simulation:
             if self.scene.mesh_motion == "ale":
                 w = ale_mesh_velocity(self._x, self.mesh.faces, v_step, self._A, self._vertex_normals,
                                       self._mesh_velocity, normal_sums=self._vsum)
-                self._x += dt * w
             else:
                 w = v_step
-                self._x += dt * v_step
+            if self.terms.with_step_limit:
+                # every term's guarantee holds over the step: its displacement scaled, dt shortened
+                dt *= self.terms.step_fraction(self._state_term_geometry(), dt * w)
+            self._x += dt * w
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             regulator_advanced = False
             if self._regulator is not None:
@@ -489,6 +559,7 @@ class Simulation:
             self._v_prev2 = self._v_prev
             self._v_prev = v
             self._v = None
+            self._tg = self._zeta = None
             self._dt_history.append(self.time, dt)
             if adaptive:
                 self._w_prev = w.copy() if w is self._mesh_velocity else w
@@ -529,13 +600,18 @@ class Simulation:
         s = self.scene
         n = self._vertex_normals
         normalise_sums(self._vsum, n)             # the current face pass's vertex normal sums
-        d = s.xi * self._A
+        zeta = self._state_friction()
+        d = s.xi * self._A if zeta is None else zeta   # the friction diagonal ζ_i (ξA_i without terms)
         if self._viscous is not None:
             # normal-normal diagonal of ξM + K_v (assembled for this geometry by the velocity solve)
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
         gamma_s = max(float(self._gamma.max()), 0.0) if self.force_model.tension_on else 0.0
         dbl = None if self.mesh.is_periodic else self._dbl      # |N_T| of this geometry (its face pass)
-        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl)
+        k = self.terms.stiffness(self._state_term_geometry()) if self.terms.with_stiffness else None
+        if k is None:
+            return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl)
+        return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl,
+                                        extra_stiffness=k)
 
     def _choose_dt(self, v) -> float:
         """Next step size under ``Scene.dt_control`` (docs/theory/numerics.md §3.3).
@@ -551,6 +627,10 @@ class Simulation:
         cap = self._dt_max
         if s.stepper == "explicit" and self.dt_stability is not None and np.isfinite(self.dt_stability):
             cap = min(cap, s.dt_safety * self.dt_stability)
+        if s.stepper == "explicit" and self.terms.with_stiffness:
+            rate = self._stiffness_rate()                # the terms' stiffness at this state
+            if rate > 0:
+                cap = min(cap, s.dt_safety * 2.0 / rate)
         if self.dt_regulator is not None:
             cap = min(cap, s.dt_safety * self.dt_regulator)
         w = self._w_prev if self._w_prev is not None else v
@@ -658,7 +738,7 @@ class Simulation:
             raise ValueError("remeshing is implemented for closed (sphere-like) meshes only")
         self.l_d = float(s.l_d) if s.l_d is not None else (self._restored_l_d or self._length_scale)
         self._remesher = Remesher(RemeshParams.from_scene(s, self.l_d), kappa=s.kappa, pi0=self.pi0,
-                                  v_ref=self.v_ref)
+                                  v_ref=self.v_ref, terms=self.terms.conservative)
         if s.remesh:                     # a manual remesh() of a scene without remeshing adds no trigger
             self._remesh_trigger = RemeshTrigger(s.remesh_every, s.remesh_displacement, self.l_d)
         if s.dt is None:
@@ -718,6 +798,7 @@ class Simulation:
             cols.append(self._regulator.c[:, None])
             vcol = k
         fields = np.hstack(cols) if cols else None
+        self._remesher.time = self.time
         res = self._remesher.run(self._x, self.faces, self.topology, self._remesh_gamma(vcol), fields,
                                  measure=False)
         self._install_remeshed(res, vcol)
@@ -755,9 +836,7 @@ class Simulation:
             self.topology = res.topology
             self._x = res.vertices
             self._allocate_buffers(mesh)
-            fm = self.force_model
-            self.force_model = ForceModel(self.topology, kappa=fm.kappa, pi0=fm.pi0, v_ref=fm.v_ref,
-                                          tension_on=fm.tension_on, body_force=fm.body_force)
+            self._build_model(self.topology)
             if self._viscous is not None:
                 from solver.physics.dissipation import VelocitySolver, ViscousOperator
                 self._viscous = ViscousOperator(self.topology, s.eta_s, s.zeta_s)
@@ -777,6 +856,7 @@ class Simulation:
         elif vertex_col is not None:
             self.tension = VertexTension(fields[:, vertex_col].copy())
         self._v = None
+        self._tg = self._zeta = None
         self._length_scale = res.report.quality["edge_length_mean"]
         if self.monitor is not None:
             self.monitor.reset()
@@ -804,11 +884,173 @@ class Simulation:
             tr.calibrate(self.dt_stability, omega)
         else:
             self.dt_stability = tr.estimate(omega)
+            rate = self._stiffness_rate()            # the terms' normal stiffness on the new mesh
+            if rate > 0:
+                self.dt_stability = min(self.dt_stability, 2.0 / rate)
         factor = SEMI_IMPLICIT_DT_FACTOR if self._stabilizer is not None else 1.0
         self.dt = factor * self.scene.dt_safety * self.dt_stability
         if self.dt_regulator is not None:
             self.dt = min(self.dt, self.scene.dt_safety * self.dt_regulator)
         self._dt_max = self.dt
+
+    # -- state ---------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything the future of the run depends on, as ``{"meta": {...}, "arrays": {...}}`` (copies).
+
+        ``meta`` is plain JSON: the scene (``Scene.to_dict``), the tension state, time, step count,
+        dt and its estimate and cap, V_ref, Π₀, the controllers' memories and the user terms'
+        configs; ``arrays`` are float64/int64 numpy arrays: positions, faces and their edge tables,
+        the velocity history of the warm starts, the semi-implicit stabilizer's iterates and
+        lagged-factor reference, the regulator's amounts, the remesher's half-edge structure and
+        the dt history.  :meth:`from_state_dict` rebuilds the run (continuing it is bitwise
+        identical) and :mod:`solver.checkpoint` writes it to disk with a checked header.  Raises
+        ``ValueError`` (:class:`solver.checkpoint.CheckpointError` for a tension field of one's own)
+        naming what cannot be captured, such as a user term without :meth:`~solver.Term.config`.
+        """
+        from solver.checkpoint import (HALFEDGE_ARRAYS, STABILIZER_REFERENCE_ARRAYS, TOPOLOGY_ARRAYS,
+                                       _tension_state)
+        hist = self._dt_history
+        arrays = {"vertices": np.asarray(self._x, dtype=np.float64),
+                  "faces": np.asarray(self.mesh.faces, dtype=np.int64),
+                  "dt_history": hist.array()}
+        for k in TOPOLOGY_ARRAYS:
+            arrays["topo_" + k] = np.asarray(getattr(self.topology, k), dtype=np.int64)
+        stab, reg = self._stabilizer, self._regulator
+        optional = {"v_prev": self._v_prev, "v_prev2": self._v_prev2, "w_prev": self._w_prev,
+                    "stab_x": None if stab is None else stab._x,
+                    "stab_x_prev": None if stab is None else stab._x_prev,
+                    "regulator_amount": None if reg is None else reg.n}
+        for j, v in enumerate(self._v_older):                   # v_prev3, v_prev4, ... (warm start)
+            optional[f"v_prev{j + 3}"] = v
+        ref = None if stab is None else stab.reference
+        if ref is not None:
+            for k in STABILIZER_REFERENCE_ARRAYS:
+                optional["stab_ref_" + k] = ref[k]
+        for k, v in optional.items():
+            if v is not None:
+                arrays[k] = np.asarray(v, dtype=np.float64)
+        rem = self._reusable_halfedge()
+        if rem is not None:
+            for k in HALFEDGE_ARRAYS:
+                arrays["he_" + k] = np.asarray(getattr(rem._he, k))
+        mon = self.monitor
+        v_ref = float(self.v_ref)
+        meta = {
+            "scene": self.scene.to_dict(),
+            "tension": None if reg is not None else _tension_state(self.tension, arrays),
+            "time": self.time, "step_count": self.step_count, "dt": self.dt, "dt_stability": self.dt_stability,
+            "dt_max": self._dt_max, "dt_prev": self._dt_prev, "length_scale": self._length_scale,
+            "v_ref": v_ref if np.isfinite(v_ref) else None, "pi0": self.pi0,
+            "dt_regulator": self.dt_regulator, "regulator_pending": self._regulator_pending,
+            "tension_on": bool(self.force_model.tension_on),
+            "monitor": None if mon is None else {"passive": mon.passive, "flicker_run": mon._flicker_run,
+                                                 "last_energy": mon._last_energy},
+            "remesh_trigger": None if self._remesh_trigger is None else
+            {"steps": self._remesh_trigger.steps, "displacement": self._remesh_trigger.displacement},
+            "dt_tracker": None if self._dt_tracker is None else
+            {k: getattr(self._dt_tracker, k) for k in ("omega0", "c", "age", "full_estimates")},
+            "l_d": getattr(self, "l_d", None),
+            "remesh_passes": len(self.remesh_history),
+            "halfedge": None if rem is None else {"dirty": bool(rem._he.dirty), "stamp": int(rem._stamp),
+                                                  "passes": int(rem.passes)},
+            "topology_saved": True,
+            "stabilizer_reference": None if ref is None else {
+                "gamma": ref["gamma"], "dt": ref["dt"], "first_iterations": stab.first_iterations,
+                "excess_iterations": stab.excess_iterations},
+            "dt_summary": hist.state(),
+        }
+        configs = self.terms.user_configs()
+        if configs:
+            meta["terms"] = configs
+        return {"meta": meta, "arrays": {k: np.array(a) for k, a in arrays.items()}}
+
+    @classmethod
+    def from_state_dict(cls, state: dict, *, detect_blowup: bool = True) -> "Simulation":
+        """The run :meth:`state_dict` captured (its scene, mesh, tension, terms and state); continuing
+        it is bitwise identical.  The state is trusted as given (a file goes through
+        :func:`solver.checkpoint.read`, which checks it, in :meth:`from_checkpoint`)."""
+        meta, arrays = state["meta"], state["arrays"]
+        sim = cls(**checkpoint.constructor_arguments(meta, arrays, "state_dict"), detect_blowup=detect_blowup)
+        checkpoint.restore_state(sim, meta, arrays, "state_dict")
+        return sim
+
+    def _reusable_halfedge(self):
+        """The remesher if its half-edge structure would be reused by the next pass, else None."""
+        rem = self._remesher
+        if rem is None or rem._he is None or rem._faces is not self.mesh.faces:
+            return None
+        return rem
+
+    def load_state_dict(self, state: dict) -> None:
+        """Put a :meth:`state_dict` back: time, step history, warm starts, controller memories,
+        stabilizer, regulator amounts and the remesher's half-edge structure.  ``self`` must have
+        been built with the same scene, mesh, tension and terms
+        (:func:`solver.checkpoint.constructor_arguments` gives the arguments; :meth:`from_state_dict`
+        does both); the arrays are taken as valid.  Positions, faces, V_ref, Π₀, dt and its
+        estimate are construction-time values and are not set here."""
+        from solver.checkpoint import OLDER_VELOCITIES_MAX, STABILIZER_REFERENCE_ARRAYS, _saved_halfedge
+        meta, arrays = state["meta"], state["arrays"]
+
+        def optional(key):
+            return np.array(arrays[key]) if key in arrays else None
+
+        if self._regulator is not None:
+            self._regulator.set_amounts(np.array(arrays["regulator_amount"]), self._A)
+            self.dt_regulator = meta["dt_regulator"]
+            self._regulator_pending = meta["regulator_pending"]
+        self.time, self.step_count = meta["time"], meta["step_count"]
+        self._dt_prev = meta["dt_prev"]
+        self._v_prev = optional("v_prev")
+        self._v_prev2 = optional("v_prev2")
+        older = []
+        for j in range(3, 3 + OLDER_VELOCITIES_MAX):
+            v = optional(f"v_prev{j}")
+            if v is None:
+                break
+            older.append(v)
+        self._v_older = older[:max(self._warm_start_order - 2, 0)]
+        self._w_prev = optional("w_prev")
+        if self._stabilizer is not None:
+            if "stab_x" in arrays:
+                self._stabilizer._x[:] = arrays["stab_x"]
+            self._stabilizer._x_prev = optional("stab_x_prev")
+            ref = meta.get("stabilizer_reference")
+            # rebuilt from what the saving run built it from: the same factor, the same iterates
+            if ref is None:
+                self._stabilizer.set_reference(None)
+            else:
+                self._stabilizer.set_reference(
+                    dict(gamma=ref["gamma"], dt=ref["dt"],
+                         **{k: np.array(arrays["stab_ref_" + k]) for k in STABILIZER_REFERENCE_ARRAYS}),
+                    first_iterations=ref["first_iterations"], excess_iterations=ref["excess_iterations"])
+        summ = meta.get("dt_summary")
+        if summ is None:                    # checkpoint version 1: every step's dt was saved
+            h = DtHistory(None)
+            for t, dt in np.asarray(arrays["dt_history"]).tolist():
+                h.append(t, dt)
+        else:
+            h = DtHistory.from_state(summ, arrays["dt_history"])
+        self._dt_history = h
+        mon = meta["monitor"]
+        if self.monitor is not None and mon is not None:
+            self.monitor.passive = mon["passive"]
+            self.monitor._flicker_run = mon["flicker_run"]
+            self.monitor._last_energy = mon["last_energy"]
+        if meta["remesh_trigger"] is not None and self._remesh_trigger is not None:
+            self._remesh_trigger.steps = meta["remesh_trigger"]["steps"]
+            self._remesh_trigger.displacement = meta["remesh_trigger"]["displacement"]
+        if meta["dt_tracker"] is not None and self._dt_tracker is not None:
+            for k, v in meta["dt_tracker"].items():
+                setattr(self._dt_tracker, k, v)
+        if meta.get("halfedge") is not None:
+            he = _saved_halfedge(meta, arrays, self.mesh.faces, self.mesh.n_vertices)
+            if self._remesher is None:
+                self._setup_remesh()
+            rem = self._remesher
+            rem._he, rem._faces = he, self.mesh.faces
+            rem._stamp, rem.passes = meta["halfedge"]["stamp"], meta["halfedge"]["passes"]
+        self._v = None
+        self._tg = self._zeta = None
 
     # -- checkpoints -----------------------------------------------------------------------------
     def save_checkpoint(self, path, *, rng=None) -> str:
@@ -828,31 +1070,98 @@ class Simulation:
         return (sim, checkpoint.saved_rng(meta)) if return_rng else sim
 
     # -- analysis ------------------------------------------------------------------------------
-    def force_at(self, x: np.ndarray) -> np.ndarray:
-        """Internal forces (N, 3) at positions ``x`` with the current Γ frozen (no body force)."""
+    def _evaluate_at(self, x):
+        """(forces, energies) at positions ``x`` with the current Γ frozen: the core and every
+        conservative term (a given force such as the body force is left out)."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != self._x.shape:
+            raise ValueError(f"positions of shape {x.shape} are invalid: allowed is {self._x.shape} (the mesh's)")
         A = np.empty(x.shape[0])
         nrm = np.empty_like(self._normals)
-        g = self._geometry(x, A, nrm, check_flips=False, dbl=np.empty(nrm.shape[0]), vsum=np.empty_like(x))
+        dbl, vsum = np.empty(nrm.shape[0]), np.empty_like(x)
+        g = self._geometry(x, A, nrm, check_flips=False, dbl=dbl, vsum=vsum)
         out = np.empty_like(x)
-        if self.force_model.tension_on:
+        fm = self.force_model
+        if fm.tension_on:
             self.tension.evaluate(self._x, self._geom["centroid"], self._gamma)
-        self.force_model.evaluate(x, A, g["volume"], self._gamma, out, include_body_force=False)
-        return out
+        terms = self.terms.conservative
+        if not terms:
+            return out, fm.evaluate(x, A, g["volume"], self._gamma, out)
+        tg = self._term_geometry(x, A, nrm, dbl, vsum, np.empty_like(x), g["volume"], g["centroid"])
+        en = fm.evaluate(x, A, g["volume"], self._gamma, out, area_weights=self.terms.area_weights(tg, terms))
+        self.terms.add_forces(tg, out, en, terms)
+        return out, en
+
+    def force_at(self, x: np.ndarray) -> np.ndarray:
+        """Forces −∂U/∂x (N, 3) [Γ₀ l] at positions ``x`` with the current Γ frozen: the core and every
+        conservative term (a given force such as the A1 body force is left out)."""
+        return self._evaluate_at(x)[0]
+
+    def energy_at(self, x: np.ndarray) -> Energies:
+        """Energies [Γ₀ l²] at positions ``x`` with the current Γ frozen, as :attr:`energies`
+        (the terms of :meth:`force_at`: ``force_at(x) = −∂ energy_at(x).total / ∂x``)."""
+        return self._evaluate_at(x)[1]
 
     def _mobility_solve(self, rhs, inner):
         s = self.scene
+        zeta = self._state_friction()
         if self._viscous is None:
-            z = rhs / (s.xi * self._A[:, None])
-            return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
+            if zeta is None:
+                z = rhs / (s.xi * self._A[:, None])
+                return z, float(s.xi * np.einsum("i,ij,ij->", self._A, inner, inner))
+            return rhs / zeta[:, None], float(np.einsum("i,ij,ij->", zeta, inner, inner))
         self._viscous.assemble_from_vertices(self._x, self.mesh.face_shifts)
-        z = self._velocity_solver.solve(rhs, self._A, s.xi, None, gauge=self._gauge, positions=self._x).v
-        a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
+        if zeta is None:
+            z = self._velocity_solver.solve(rhs, s.xi * self._A, None, areas=self._A, gauge=self._gauge,
+                                            positions=self._x).v
+            a_inner = s.xi * np.einsum("i,ij,ij->", self._A, inner, inner) + 2.0 * self._viscous.dissipation(inner)
+        else:
+            z = self._velocity_solver.solve(rhs, zeta, None, areas=self._A, gauge=self._gauge, positions=self._x).v
+            a_inner = np.einsum("i,ij,ij->", zeta, inner, inner) + 2.0 * self._viscous.dissipation(inner)
         return z, float(a_inner)
 
+    def _state_term_geometry(self):
+        """The :class:`TermGeometry` of the current state (built from its face pass if no force pass
+        has run on it yet); None without terms."""
+        if not self.terms:
+            return None
+        if self._tg is None:
+            g = self._geom
+            if self.force_model.tension_on:
+                self.tension.evaluate(self._x, g["centroid"], self._gamma)
+            self._tg = self._term_geometry(self._x, self._A, self._normals, self._dbl, self._vsum,
+                                           self._vertex_normals, g["volume"], g["centroid"])
+        return self._tg
+
+    def _state_friction(self):
+        """ζ_i of the current state (None: ξA_i, no term adds friction)."""
+        if not self.terms.with_friction:
+            return None
+        if self._zeta is None:
+            self._state_term_geometry()
+            self._zeta = self._friction_diagonal()
+        return self._zeta
+
+    def _stiffness_rate(self) -> float:
+        """max_i k_i / ζ_i [1/τ] of the terms' normal stiffness at the current state (0 without)."""
+        if not self.terms.with_stiffness:
+            return 0.0
+        k = self.terms.stiffness(self._state_term_geometry())
+        if k is None:
+            return 0.0
+        zeta = self._state_friction()
+        zeta = self.scene.xi * self._A if zeta is None else zeta
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(k > 0, k / zeta, 0.0)
+        return float(r.max()) if r.size else 0.0
+
     def stability_limit(self, iterations: int = 40) -> float:
-        """Explicit-Euler stability estimate 2/λ_max(A⁻¹H) of the current mesh [τ]."""
-        return explicit_stability_limit(self.force_at, self._mobility_solve, self._x.copy(),
-                                        self._length_scale, iterations=iterations)
+        """Explicit-Euler stability estimate 2/λ_max(A⁻¹H) of the current mesh [τ], and at most
+        2 ζ_i / k_i for the terms' normal stiffness k_i (:meth:`solver.Term.normal_stiffness`)."""
+        est = explicit_stability_limit(self.force_at, self._mobility_solve, self._x.copy(),
+                                       self._length_scale, iterations=iterations)
+        rate = self._stiffness_rate()
+        return min(est, 2.0 / rate) if rate > 0 else est
 
     def diagnostics(self) -> dict:
         """Scalars describing the current state (see :func:`solver.diagnostics.compute`)."""
