@@ -564,14 +564,16 @@ def _precondition(ns, f, r, u, y, out):
 def _apply_preconditioner(ns, use_factor, f, diag, r, w, zp):
     """zp = the preconditioned residual: the lagged factor (:func:`_precondition`) or Jacobi (r / diag);
     returns r·zp."""
+    rz = 0.0
     if use_factor:
         _precondition(ns, f, r, w.u, w.y, zp)
+        for i in range(r.shape[0]):
+            rz += r[i] * zp[i]
     else:
         for i in range(r.shape[0]):
-            zp[i] = r[i] / diag[i]
-    rz = 0.0
-    for i in range(r.shape[0]):
-        rz += r[i] * zp[i]
+            z = r[i] / diag[i]
+            zp[i] = z
+            rz += r[i] * z
     return rz
 
 
@@ -610,15 +612,21 @@ def _pcg_normal(ns, use_factor, f, diag, b, x, w, rtol, maxiter):
         pq = _apply_scalar(ns, p, c0, c1, c2, w.pa, w.t1, w.w, q)
         alpha = rz / pq
         rn = 0.0
+        rz_new = 0.0
         for i in range(m):
             x[i] += alpha * p[i]
             ri = r[i] - alpha * q[i]
             r[i] = ri
             rn += ri * ri
+            if not use_factor:             # Jacobi fused into the update (the factor needs the whole r)
+                z = ri / diag[i]
+                zp[i] = z
+                rz_new += ri * z
         it += 1
         if math.sqrt(rn) <= rtol * bn:
             break
-        rz_new = _apply_preconditioner(ns, use_factor, f, diag, r, w, zp)
+        if use_factor:
+            rz_new = _apply_preconditioner(ns, use_factor, f, diag, r, w, zp)
         beta = rz_new / rz
         rz = rz_new
         r0 = r1 = r2 = 0.0
