@@ -1,0 +1,175 @@
+"""The wall contact term: U_c = Σ_k Σ_i A_i φ(d_k(x_i)) and the contact friction ξ_w s(d)
+(docs/theory/confinement.md §2–3).
+
+Exact gradient: ∂U_c/∂x_j = A_j Σ_k φ'(d_jk) ∇d_k(x_j) + Σ_i φ_i ∂A_i/∂x_j with φ_i = Σ_k φ(d_ik).
+:meth:`WallTerm.add_forces` adds the first part; the second is that of a tension Γ_i = φ_i and is
+returned by :meth:`WallTerm.area_weights` for the core's fused face pass to add.
+
+Non-penetration guarantee (:meth:`WallTerm.max_step_fraction`): a step's displacement u_i is
+scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Lipschitz bound on
+|∇d|, f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
+stays > 0 (geometrically: d_new ≥ (1 − f) d_old).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from solver.walls.distance import lipschitz, signed_distance
+from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
+from solver.walls.shapes import wall_from_config
+
+#: largest fraction of its gap a vertex may cover in one step
+GAP_FRACTION = 0.5
+
+
+@njit(cache=True)
+def _accumulate(A, g, dphi, phi, ddphi, sw, force, phi_sum, k_sum, s_sum):
+    for i in range(A.shape[0]):
+        if dphi[i] != 0.0:
+            c = A[i] * dphi[i]
+            force[i, 0] -= c * g[i, 0]
+            force[i, 1] -= c * g[i, 1]
+            force[i, 2] -= c * g[i, 2]
+        phi_sum[i] += phi[i]
+        if ddphi[i] > 0.0:
+            k_sum[i] += A[i] * ddphi[i]
+        s_sum[i] += sw[i]
+
+
+@njit(cache=True)
+def _fraction(d, u, L, f):
+    alpha = 1.0
+    for i in range(d.shape[0]):
+        m = L * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        if m > f * d[i] * alpha:
+            alpha = f * d[i] / m
+    return alpha
+
+
+class WallTerm:
+    """Contact with rigid walls (the Term interface of solver/physics/term.py).
+
+    Parameters
+    ----------
+    walls : sequence of solver.Plane / Cylinder / Sphere / Box / Grid (or their config dicts).
+    range_ : δ [l] > 0, the range of the contact law and of the friction switch.
+    adhesion : W [Γ₀] ≥ 0, the adhesion energy per area (the well depth).
+    friction : ξ_w [Γ₀ τ / l²] ≥ 0, the contact friction per area added at contact.
+    """
+
+    name = "contact"
+
+    def __init__(self, walls, range_: float, adhesion: float = 0.0, friction: float = 0.0,
+                 barrier: float = BARRIER_ENERGY):
+        self.walls = tuple(wall_from_config(w, f"walls[{k}]") for k, w in enumerate(walls))
+        self.range = float(range_)
+        self.adhesion = float(adhesion)
+        self.wall_friction = float(friction)
+        self.barrier = float(barrier)
+        self._params = [w.params() for w in self.walls]
+        self._lip = [lipschitz(w) for w in self.walls]
+        self._n = -1
+        self._X = None
+
+    # -- the evaluation pass ------------------------------------------------------------------
+    def _buffers(self, n):
+        if n != self._n:
+            k = len(self.walls)
+            self._d = np.empty((k, n))
+            self._g = np.empty((k, n, 3))
+            self._dphi = np.empty((k, n))
+            self._phi_k = np.empty((k, n))
+            self._dd = np.empty(n)
+            self._sw = np.empty(n)
+            self._phi = np.empty(n)
+            self._stiff = np.empty(n)
+            self._s = np.empty(n)
+            self._n = n
+
+    def distances(self, X: np.ndarray) -> np.ndarray:
+        """(n_walls, N) signed distances of the vertices X to each wall (a new array)."""
+        self._buffers(X.shape[0])
+        out = np.empty((len(self.walls), X.shape[0]))
+        self._X = None                       # the gradient buffers are overwritten below
+        for k, w in enumerate(self.walls):
+            signed_distance(w, X, out[k], self._g[k], self._params[k])
+        return out
+
+    def _evaluate(self, X, A, out):
+        n = X.shape[0]
+        self._buffers(n)
+        self._phi[:] = 0.0
+        self._stiff[:] = 0.0
+        self._s[:] = 0.0
+        scratch = out if out is not None else np.zeros((n, 3))
+        for k, w in enumerate(self.walls):
+            d, g = self._d[k], self._g[k]
+            signed_distance(w, X, d, g, self._params[k])
+            contact_law(d, self.range, self.adhesion, self.barrier, WELL_POSITION,
+                        self._phi_k[k], self._dphi[k], self._dd, self._sw)
+            _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, scratch,
+                        self._phi, self._stiff, self._s)
+        self._X = X
+        return float(np.dot(A, self._phi))
+
+    def add_forces(self, geometry, out) -> float:
+        """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
+        gradient is :meth:`area_weights`)."""
+        return self._evaluate(geometry.X, geometry.A, out)
+
+    def _current(self, geometry):
+        if self._X is not geometry.X or self._n != geometry.X.shape[0]:
+            self._evaluate(geometry.X, geometry.A, None)
+
+    def area_weights(self, geometry) -> np.ndarray:
+        """φ_i = Σ_k φ(d_ik) (N,): U_c's area dependence, added by the core like a tension."""
+        self._current(geometry)
+        return self._phi
+
+    def normal_stiffness(self, geometry) -> np.ndarray:
+        """(N,) A_i Σ_k max(φ''(d_ik), 0) [force/length]: the contact's normal stiffness per vertex."""
+        self._current(geometry)
+        return self._stiff
+
+    def friction(self, geometry) -> np.ndarray | None:
+        """(N,) added friction per area ξ_w Σ_k s(d_ik); None when ξ_w = 0."""
+        if self.wall_friction == 0.0:
+            return None
+        self._current(geometry)
+        return self.wall_friction * self._s
+
+    def max_step_fraction(self, geometry, displacement) -> float:
+        """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik."""
+        self._current(geometry)
+        alpha = 1.0
+        for k in range(len(self.walls)):
+            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION))
+        return alpha
+
+    def for_topology(self, topology) -> "WallTerm":
+        self._n = -1
+        self._X = None
+        return self
+
+    def config(self) -> dict:
+        return {"type": "walls", "walls": [w.config() for w in self.walls], "range": self.range,
+                "adhesion": self.adhesion, "friction": self.wall_friction}
+
+    # -- measurements --------------------------------------------------------------------------
+    def wall_forces(self, X, A) -> np.ndarray:
+        """(n_walls, 3) force the cell exerts on each wall, F_k = Σ_i A_i φ'(d_ik) ∇d_ik (the area
+        part of the gradient sums to zero over the vertices: areas are translation-invariant)."""
+        self._evaluate(X, A, None)
+        return np.einsum("i,ki,kic->kc", A, self._dphi, self._g)
+
+    def contact_area(self, X, A) -> np.ndarray:
+        """(n_walls,) membrane area within δ of each wall, Σ_i A_i [d_ik < δ] [l²]."""
+        d = self.distances(X)
+        return (d < self.range).astype(float) @ A
+
+    def min_distance(self, X) -> tuple[int, int, float]:
+        """(wall, vertex, d) of the smallest distance."""
+        d = self.distances(X)
+        k, i = np.unravel_index(int(np.argmin(d)), d.shape)
+        return int(k), int(i), float(d[k, i])

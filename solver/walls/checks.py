@@ -1,0 +1,97 @@
+"""Crossing checks: vertices inside walls, and faces that pierce convex obstacles.
+
+A wall whose free side is convex (a plane, the inside of a channel, sphere or box) cannot be
+crossed by a face whose three corners are free, so vertex checks are exact there.  A convex
+*obstacle* (a sphere, box or post with the membrane outside) can poke through a face between its
+corners: :func:`faces_piercing` tests each face against it, exactly for a sphere (the
+point–triangle distance to the centre) and on a barycentric lattice of 15 points per face for a
+box or a post.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from solver.walls.distance import signed_distance
+from solver.walls.shapes import SPHERE
+
+
+def vertices_inside(wall, X: np.ndarray) -> np.ndarray:
+    """Indices of the vertices with d ≤ 0 (on or inside ``wall``)."""
+    d = np.empty(X.shape[0])
+    signed_distance(wall, X, d, np.empty_like(X))
+    return np.flatnonzero(~(d > 0))
+
+
+@njit(cache=True)
+def _point_triangle_dist2(p, a, b, c):
+    # closest point on triangle abc to p (Ericson, Real-Time Collision Detection §5.1.5)
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = ab @ ap
+    d2 = ac @ ap
+    if d1 <= 0.0 and d2 <= 0.0:
+        q = a
+    else:
+        bp = p - b
+        d3 = ab @ bp
+        d4 = ac @ bp
+        if d3 >= 0.0 and d4 <= d3:
+            q = b
+        else:
+            vc = d1 * d4 - d3 * d2
+            if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+                q = a + (d1 / (d1 - d3)) * ab
+            else:
+                cp = p - c
+                d5 = ab @ cp
+                d6 = ac @ cp
+                if d6 >= 0.0 and d5 <= d6:
+                    q = c
+                else:
+                    vb = d5 * d2 - d1 * d6
+                    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+                        q = a + (d2 / (d2 - d6)) * ac
+                    else:
+                        va = d3 * d6 - d5 * d4
+                        if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+                            q = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
+                        else:
+                            den = 1.0 / (va + vb + vc)
+                            q = a + ab * (vb * den) + ac * (vc * den)
+    r = p - q
+    return r @ r
+
+
+@njit(cache=True)
+def _sphere_faces(X, F, center, R):
+    bad = np.zeros(F.shape[0], dtype=np.bool_)
+    for t in range(F.shape[0]):
+        if _point_triangle_dist2(center, X[F[t, 0]], X[F[t, 1]], X[F[t, 2]]) < R * R:
+            bad[t] = True
+    return bad
+
+
+_LATTICE = np.array([(i / 4, j / 4, 1 - (i + j) / 4) for i in range(5) for j in range(5 - i)])
+
+
+def faces_piercing(wall, X: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Indices of the faces that ``wall`` (a convex obstacle) pokes through; empty for other walls."""
+    if not getattr(wall, "convex_obstacle", False):
+        return np.empty(0, dtype=np.int64)
+    if wall.kind == SPHERE:
+        return np.flatnonzero(_sphere_faces(X, faces, np.array(wall.center), wall.radius))
+    P = np.einsum("sk,fkc->fsc", _LATTICE, X[faces]).reshape(-1, 3)
+    d = np.empty(P.shape[0])
+    signed_distance(wall, np.ascontiguousarray(P), d, np.empty_like(P))
+    return np.flatnonzero((~(d > 0)).reshape(len(faces), -1).any(axis=1))
+
+
+def crossings(walls, X: np.ndarray, faces: np.ndarray) -> int:
+    """Vertices inside any wall plus faces pierced by any convex obstacle (0 for a valid state)."""
+    n = 0
+    for w in walls:
+        n += len(vertices_inside(w, X)) + len(faces_piercing(w, X, faces))
+    return n
+

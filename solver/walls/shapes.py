@@ -1,0 +1,267 @@
+"""Walls as frozen, validated scene data (docs/theory/confinement.md §1).
+
+Every wall is a signed distance d(x) [l] to a rigid surface: d > 0 on the free side (where the
+membrane lives), d = 0 on the wall, d < 0 inside it.  The free side is
+
+* :class:`Plane`     the half space the unit ``normal`` points into;
+* :class:`Cylinder`  the inside of an infinite circular channel (``inside=False``: outside a post);
+* :class:`Sphere`    the outside of a ball (an obstacle); ``inside=True``: its inside (a container);
+* :class:`Box`       the outside of an axis-aligned box with edges rounded by ``rounding``
+                     (``inside=True``: the inside of that rounded box);
+* :class:`Grid`      a sampled signed distance on a regular grid (values at
+                     ``origin + spacing·(i, j, k)``), interpolated by tricubic Catmull–Rom
+                     splines: a C¹ field with a continuous gradient.  Outside the sampled box the
+                     grid is not a wall (d = +∞).
+
+Each wall has ``config()`` → a JSON-able dict ``{"type": ..., ...}`` and :func:`wall_from_config`
+rebuilds it, so walls round-trip through scene.json and checkpoints.  Bad input raises
+``ValueError`` naming the field, the value and what is allowed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _vec(owner, name, value, nonzero=False):
+    try:
+        vals = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{owner}.{name} = {value!r} is invalid: allowed is a sequence of 3 finite numbers")
+    if nonzero and math.sqrt(sum(v * v for v in vals)) == 0.0:
+        raise ValueError(f"{owner}.{name} = {value!r} is invalid: allowed is a non-zero 3-vector")
+    return vals
+
+
+def _unit(v):
+    n = math.sqrt(sum(x * x for x in v))
+    return tuple(x / n for x in v)
+
+
+def _length(owner, name, value, allow_zero=False):
+    ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+    ok = ok and math.isfinite(float(value)) and (float(value) >= 0 if allow_zero else float(value) > 0)
+    if not ok:
+        raise ValueError(f"{owner}.{name} = {value!r} is invalid: allowed is a finite number "
+                         f"{'>= 0' if allow_zero else '> 0'}")
+    return float(value)
+
+
+def _flag(owner, name, value):
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{owner}.{name} = {value!r} is invalid: allowed is True or False")
+    return bool(value)
+
+
+#: integer codes of the distance kernels (solver.walls.distance)
+PLANE, CYLINDER, SPHERE, BOX, GRID = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Half space {x : (x − point)·n̂ > 0}; ``normal`` (any non-zero length) points to the free side."""
+
+    point: tuple = (0.0, 0.0, 0.0)
+    normal: tuple = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "point", _vec("Plane", "point", self.point))
+        object.__setattr__(self, "normal", _unit(_vec("Plane", "normal", self.normal, nonzero=True)))
+
+    kind = PLANE
+    convex_obstacle = False          # the free side is convex: a face with free corners is free
+
+    def params(self) -> np.ndarray:
+        return np.array([*self.point, *self.normal], dtype=np.float64)
+
+    def config(self) -> dict:
+        return {"type": "plane", "point": list(self.point), "normal": list(self.normal)}
+
+    def translated(self, offset) -> "Plane":
+        o = _vec("Plane", "offset", offset)
+        return Plane(tuple(p + q for p, q in zip(self.point, o)), self.normal)
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Infinite circular cylinder of ``radius`` about the line through ``point`` along ``axis``.
+
+    ``inside=True`` (default): the membrane lives inside (a channel), d = radius − ρ; ``inside=False``:
+    outside (a post), d = ρ − radius, with ρ the distance to the axis."""
+
+    radius: float = 5.0
+    axis: tuple = (1.0, 0.0, 0.0)
+    point: tuple = (0.0, 0.0, 0.0)
+    inside: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "radius", _length("Cylinder", "radius", self.radius))
+        object.__setattr__(self, "axis", _unit(_vec("Cylinder", "axis", self.axis, nonzero=True)))
+        object.__setattr__(self, "point", _vec("Cylinder", "point", self.point))
+        object.__setattr__(self, "inside", _flag("Cylinder", "inside", self.inside))
+
+    kind = CYLINDER
+
+    @property
+    def convex_obstacle(self):
+        return not self.inside
+
+    def params(self) -> np.ndarray:
+        return np.array([*self.point, *self.axis, self.radius, 1.0 if self.inside else -1.0])
+
+    def config(self) -> dict:
+        return {"type": "cylinder", "radius": self.radius, "axis": list(self.axis), "point": list(self.point),
+                "inside": self.inside}
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """Ball of ``radius`` about ``center``: an obstacle (free outside), or with ``inside=True`` a container."""
+
+    center: tuple = (0.0, 0.0, 0.0)
+    radius: float = 1.0
+    inside: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", _vec("Sphere", "center", self.center))
+        object.__setattr__(self, "radius", _length("Sphere", "radius", self.radius))
+        object.__setattr__(self, "inside", _flag("Sphere", "inside", self.inside))
+
+    kind = SPHERE
+
+    @property
+    def convex_obstacle(self):
+        return not self.inside
+
+    def params(self) -> np.ndarray:
+        return np.array([*self.center, self.radius, 1.0 if self.inside else -1.0])
+
+    def config(self) -> dict:
+        return {"type": "sphere", "center": list(self.center), "radius": self.radius, "inside": self.inside}
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box [lower, upper] with edges and corners rounded by ``rounding`` [l]
+    (0 ≤ rounding ≤ half the smallest side): an obstacle, or with ``inside=True`` a container."""
+
+    lower: tuple = (-1.0, -1.0, -1.0)
+    upper: tuple = (1.0, 1.0, 1.0)
+    inside: bool = False
+    rounding: float = 0.0
+
+    def __post_init__(self):
+        lo = _vec("Box", "lower", self.lower)
+        hi = _vec("Box", "upper", self.upper)
+        if not all(h > l for l, h in zip(lo, hi)):
+            raise ValueError(f"Box.upper = {self.upper!r} is invalid: allowed is upper > lower "
+                             f"({self.lower!r}) in every coordinate")
+        r = _length("Box", "rounding", self.rounding, allow_zero=True)
+        half = min(h - l for l, h in zip(lo, hi)) / 2
+        if r > half:
+            raise ValueError(f"Box.rounding = {self.rounding!r} is invalid: allowed is 0 <= rounding <= half "
+                             f"the smallest side ({half:g})")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+        object.__setattr__(self, "rounding", r)
+        object.__setattr__(self, "inside", _flag("Box", "inside", self.inside))
+
+    kind = BOX
+
+    @property
+    def convex_obstacle(self):
+        return not self.inside
+
+    def params(self) -> np.ndarray:
+        c = [(l + h) / 2 for l, h in zip(self.lower, self.upper)]
+        e = [(h - l) / 2 for l, h in zip(self.lower, self.upper)]
+        return np.array([*c, *e, self.rounding, 1.0 if self.inside else -1.0])
+
+    def config(self) -> dict:
+        return {"type": "box", "lower": list(self.lower), "upper": list(self.upper), "inside": self.inside,
+                "rounding": self.rounding}
+
+
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """Sampled signed distance: ``values[i, j, k]`` [l] at ``origin + spacing·(i, j, k)``
+    (positive on the free side), at least 4 samples per axis, all finite; ``spacing`` > 0 (a
+    number or three).  Interpolated by tricubic Catmull–Rom splines (C¹: value and gradient
+    continuous); d = +∞ outside the sampled box."""
+
+    values: np.ndarray = field(default_factory=lambda: np.ones((4, 4, 4)))
+    origin: tuple = (0.0, 0.0, 0.0)
+    spacing: tuple = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        try:
+            v = np.array(self.values, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"Grid.values is invalid: allowed is a 3-D array of finite numbers") from None
+        if v.ndim != 3 or min(v.shape) < 4:
+            raise ValueError(f"Grid.values has shape {v.shape}: allowed is a 3-D array with at least 4 samples "
+                             f"per axis")
+        if not np.isfinite(v).all():
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(v))[0])
+            raise ValueError(f"Grid.values{list(bad)} = {v[bad]!r} is invalid: allowed are finite numbers")
+        sp = self.spacing
+        if isinstance(sp, (int, float, np.floating, np.integer)) and not isinstance(sp, bool):
+            sp = (sp, sp, sp)
+        try:
+            sp = tuple(float(s) for s in sp)
+        except (TypeError, ValueError):
+            sp = ()
+        if len(sp) != 3 or not all(math.isfinite(s) and s > 0 for s in sp):
+            raise ValueError(f"Grid.spacing = {self.spacing!r} is invalid: allowed is a finite number > 0, or "
+                             f"three of them")
+        v.flags.writeable = False
+        object.__setattr__(self, "values", v)
+        object.__setattr__(self, "origin", _vec("Grid", "origin", self.origin))
+        object.__setattr__(self, "spacing", sp)
+        # a Lipschitz bound of the interpolant (Catmull–Rom overshoots the sample slopes by ≤ 1.25×
+        # per axis), used by the step filter (docs/theory/confinement.md §3)
+        g = 0.0
+        for ax in range(3):
+            g += (np.abs(np.diff(v, axis=ax)).max() / sp[ax] * 1.25) ** 2
+        object.__setattr__(self, "lipschitz", max(1.0, math.sqrt(g)))
+
+    kind = GRID
+    convex_obstacle = False           # arbitrary geometry: vertex checks only
+
+    def __eq__(self, other):
+        return (isinstance(other, Grid) and self.origin == other.origin and self.spacing == other.spacing
+                and self.values.shape == other.values.shape and bool(np.array_equal(self.values, other.values)))
+
+    def __hash__(self):
+        return hash((self.origin, self.spacing, self.values.shape, self.values.tobytes()))
+
+    def params(self) -> np.ndarray:
+        return np.array([*self.origin, *self.spacing])
+
+    def config(self) -> dict:
+        return {"type": "grid", "values": self.values.tolist(), "origin": list(self.origin),
+                "spacing": list(self.spacing)}
+
+
+WALL_TYPES = {"plane": Plane, "cylinder": Cylinder, "sphere": Sphere, "box": Box, "grid": Grid}
+WALL_CLASSES = tuple(WALL_TYPES.values())
+
+
+def wall_from_config(cfg, where="wall") -> object:
+    """The wall a ``config()`` dict describes (a wall object is returned as it is)."""
+    if isinstance(cfg, WALL_CLASSES):
+        return cfg
+    if not isinstance(cfg, dict) or cfg.get("type") not in WALL_TYPES:
+        got = cfg.get("type") if isinstance(cfg, dict) else type(cfg).__name__
+        raise ValueError(f"{where} = {got!r} is invalid: allowed is a solver.Plane, Cylinder, Sphere, Box or Grid "
+                         f"(or its config dict with type one of {', '.join(WALL_TYPES)})")
+    cls = WALL_TYPES[cfg["type"]]
+    kw = {k: v for k, v in cfg.items() if k != "type"}
+    try:
+        return cls(**kw)
+    except TypeError as e:
+        raise ValueError(f"{where}: {e}") from None
