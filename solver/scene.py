@@ -62,16 +62,24 @@ regulator_turnover 0   k [1/τ]: relaxation of c towards 1
 regulator_gain 0     Γ_a [Γ₀]: dΓ/dc at c = 1; |Γ_a| < Γ₀ keeps Γ > 0
 regulator_noise 0.01  RMS of the seeded smooth (l = 1, 2) random initial perturbation of c = 1
 regulator_seed 0     seed of that perturbation
+walls       ()       rigid walls (solver.Plane, Cylinder, Sphere, Box, Grid, or their config dicts;
+                     docs/theory/confinement.md): a contact term U_c = Σ_k Σ_i A_i φ(d_ik)
+wall_range  1        δ [l]: range of the contact law and of the contact friction
+wall_adhesion 0      W [Γ₀]: adhesion energy per area (the well depth; 0: non-adhesive)
+wall_friction 0      ξ_w [Γ₀ τ / l²]: friction per area added within the contact range
 ==========  =======  =================================================================
 """
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import numbers
 
 import numpy as np
 from dataclasses import dataclass, field, fields
+
+from solver.walls.shapes import WALL_CLASSES, wall_from_config
 
 GEOMETRIES = ("sphere", "periodic_patch")
 FLOWS = ("none", "uniform", "shear")
@@ -159,13 +167,18 @@ class Scene:
     regulator_gain: float = 0.0
     regulator_noise: float = 0.01
     regulator_seed: int = 0
+    walls: tuple = ()
+    wall_range: float = 1.0
+    wall_adhesion: float = 0.0
+    wall_friction: float = 0.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
         # numpy scalars (np.float32(10.0), np.int64(3)) are stored as the Python numbers they equal
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, (bool, int, float, str, tuple)) or v is None or isinstance(v, np.bool_):
+            if f.name == "walls" or isinstance(v, (bool, int, float, str, tuple)) or v is None \
+                    or isinstance(v, np.bool_):
                 continue
             if isinstance(v, numbers.Integral):
                 object.__setattr__(self, f.name, int(v))
@@ -228,7 +241,24 @@ class Scene:
         _finite("remesh_displacement", self.remesh_displacement, 0, 1, lo_open=True)
         _finite("remesh_min_angle", self.remesh_min_angle, 0, 40)
         self._check_regulator()
+        self._check_walls()
         self._check_combinations()
+
+    def _check_walls(self):
+        walls = self.walls
+        if isinstance(walls, (dict, *WALL_CLASSES)):
+            walls = (walls,)
+        if isinstance(walls, (str, bytes)) or not hasattr(walls, "__iter__"):
+            raise ValueError(f"Scene.walls = {self.walls!r} is invalid: allowed is a sequence of solver.Plane, "
+                             f"Cylinder, Sphere, Box or Grid")
+        object.__setattr__(self, "walls", tuple(wall_from_config(w, f"Scene.walls[{k}]")
+                                                for k, w in enumerate(walls)))
+        _finite("wall_range", self.wall_range, 0, lo_open=True)
+        _finite("wall_adhesion", self.wall_adhesion, 0)
+        _finite("wall_friction", self.wall_friction, 0)
+        if self.walls and self.geometry != "sphere":
+            raise ValueError(f"Scene.walls is invalid for geometry {self.geometry!r}: allowed is geometry "
+                             f"'sphere' (walls confine a closed cell)")
 
     def _check_regulator(self):
         if not isinstance(self.regulator, bool):
@@ -331,6 +361,8 @@ class Scene:
             out.append("remesh")
         if self.regulator:
             out.append("regulator")
+        if self.walls:
+            out.append("walls" + ("+friction" if self.wall_friction else ""))
         return tuple(out)
 
     def replace(self, **changes) -> "Scene":
@@ -353,11 +385,20 @@ class Scene:
         return self.replace(**changes)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["walls"] = [w.config() for w in self.walls]
+        return d
 
 
 def _parse_value(key, raw, current):
     low = raw.lower()
+    if key == "walls":
+        try:
+            value = json.loads(raw)
+        except ValueError:
+            raise ValueError(f"--set walls={raw}: allowed is a JSON list of wall configs, e.g. "
+                             f'[{{"type": "plane", "point": [0, 0, -10.5], "normal": [0, 0, 1]}}]') from None
+        return tuple(value) if isinstance(value, list) else value
     if isinstance(current, bool):
         if low in ("true", "1", "yes", "on"):
             return True
