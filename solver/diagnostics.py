@@ -51,7 +51,8 @@ def compute(sim) -> dict:
     net_friction_torque (Σ ξA_i(v_i − u_e), Σ ξA_i x_i × (v_i − u_e); zero to round-off),
     solve_iterations, dt (the current step [τ]; the whole history is ``sim.dt_history``), stepper,
     stabilizer_iterations (semi-implicit CG), regulator_total / _min / _max (∫c dA, min and max c;
-    only with ``Scene.regulator``), and the mesh-quality figures of :func:`mesh_quality`.
+    only with ``Scene.regulator``), wall_forces (n_walls × 3, the force on each wall [Γ₀ l]) and
+    contact_area (n_walls, [l²]) only with ``Scene.walls``, and the mesh-quality figures of :func:`mesh_quality`.
     """
     v = sim.velocities
     x = np.asarray(sim.vertices)
@@ -81,5 +82,7 @@ def compute(sim) -> dict:
     if reg is not None:
         out.update(regulator_total=float(reg.n.sum()), regulator_min=float(reg.c.min()),
                    regulator_max=float(reg.c.max()))
+    if s.walls:
+        out.update(wall_forces=sim.wall_forces().tolist(), contact_area=sim.contact_area().tolist())
     out.update(mesh_quality(sim))
     return out

@@ -150,6 +150,8 @@ class Simulation:
         self._tg = None                 # TermGeometry of the current state's force pass (with terms)
         self._zeta = None               # per-vertex friction ξA_i + Σ ξ_term,i A_i (with friction terms)
         self._build_model(self.topology)
+        if scene.walls:
+            self._check_wall_placement(self._wall_term(), "Scene.walls")
         user_tension = tension
         if tension is None:
             tension = (PolarizedTension(scene.gamma0, scene.gamma1, scene.polarity) if scene.gamma1
@@ -986,6 +988,64 @@ class Simulation:
                                        self._length_scale, iterations=iterations)
         rate = self._stiffness_rate()
         return min(est, 2.0 / rate) if rate > 0 else est
+
+    # -- walls ---------------------------------------------------------------------------------
+    def _wall_term(self):
+        from solver.physics.walls import WallTerm
+        for t in self.terms:
+            if isinstance(t, WallTerm) and t.name == "contact":
+                return t
+        return None
+
+    def _check_wall_placement(self, term, where):
+        k, i, d = term.min_distance(self._x)
+        if not d > 0:
+            raise ValueError(f"{where}[{k}] = {term.walls[k]!r} is invalid: vertex {i} of the cell lies "
+                             f"{'on' if d == 0 else 'inside'} it (signed distance {d:.4g}); allowed is a wall "
+                             f"that leaves every vertex on its free side (d > 0)")
+
+    def set_walls(self, walls) -> None:
+        """Replace the scene's walls between steps (moving plates, a compression assay): a sequence of
+        solver.Plane / Cylinder / Sphere / Box / Grid with the scene's contact law (wall_range,
+        wall_adhesion, wall_friction).  Refuses (``ValueError`` naming the wall and the vertex) a
+        placement that leaves a vertex on or inside a wall; ``sim.scene.walls`` follows."""
+        from solver.physics.walls import WallTerm
+        from solver.walls.shapes import WALL_CLASSES
+        if isinstance(walls, (dict, *WALL_CLASSES)):
+            walls = (walls,)
+        scene = self.scene.replace(walls=tuple(walls))          # validates every wall
+        old = self._wall_term()
+        new = WallTerm.from_scene(scene) if scene.walls else None
+        if new is not None:
+            self._check_wall_placement(new, "set_walls: walls")
+        kept = [t for t in self.terms if t is not old]
+        self.terms = TermList(kept + ([new] if new is not None else []), self.terms.user)
+        if getattr(self, "_remesher", None) is not None:
+            self._remesher.terms = self.terms.conservative
+        self.scene = scene
+        self._v = None
+        self._tg = self._zeta = None
+        if self.monitor is not None:
+            self.monitor.reset()                 # moved walls do work on the cell: not a blow-up
+
+    def wall_forces(self) -> np.ndarray:
+        """(n_walls, 3) force [Γ₀ l] the cell exerts on each wall at the current state."""
+        t = self._wall_term()
+        if t is None:
+            return np.zeros((0, 3))
+        return t.wall_forces(self._x, self._A)
+
+    def contact_area(self) -> np.ndarray:
+        """(n_walls,) membrane area [l²] within the contact range δ of each wall."""
+        t = self._wall_term()
+        if t is None:
+            return np.zeros(0)
+        return t.contact_area(self._x, self._A)
+
+    def wall_crossings(self) -> int:
+        """Vertices on or inside a wall plus faces pierced by a convex obstacle (0 in a valid state)."""
+        from solver.walls.checks import crossings
+        return crossings(self.scene.walls, self._x, self.mesh.faces)
 
     def diagnostics(self) -> dict:
         """Scalars describing the current state (see :func:`solver.diagnostics.compute`)."""

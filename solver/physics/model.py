@@ -20,6 +20,9 @@ def scene_terms(scene) -> list:
     out = []
     if scene.body_force:
         out.append(CounterflowSlabs(scene.body_force, scene.box[1]))
+    if scene.walls:
+        from solver.physics.walls import WallTerm
+        out.append(WallTerm.from_scene(scene))
     return out
 
 

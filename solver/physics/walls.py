@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from solver.physics.term import Term, register_term
 from solver.walls.distance import lipschitz, signed_distance
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
 from solver.walls.shapes import wall_from_config
@@ -47,30 +48,45 @@ def _fraction(d, u, L, f):
     return alpha
 
 
-class WallTerm:
-    """Contact with rigid walls (the Term interface of solver/physics/term.py).
+@register_term("walls")
+class WallTerm(Term):
+    """Contact with rigid walls (a :class:`~solver.physics.term.Term`).
 
     Parameters
     ----------
     walls : sequence of solver.Plane / Cylinder / Sphere / Box / Grid (or their config dicts).
-    range_ : δ [l] > 0, the range of the contact law and of the friction switch.
+    range : δ [l] > 0, the range of the contact law and of the friction switch.
     adhesion : W [Γ₀] ≥ 0, the adhesion energy per area (the well depth).
     friction : ξ_w [Γ₀ τ / l²] ≥ 0, the contact friction per area added at contact.
     """
 
     name = "contact"
 
-    def __init__(self, walls, range_: float, adhesion: float = 0.0, friction: float = 0.0,
+    def __init__(self, walls, range: float = 1.0, adhesion: float = 0.0, friction: float = 0.0,
                  barrier: float = BARRIER_ENERGY):
         self.walls = tuple(wall_from_config(w, f"walls[{k}]") for k, w in enumerate(walls))
-        self.range = float(range_)
+        for name, value, lo_open in (("range", range, True), ("adhesion", adhesion, False),
+                                     ("friction", friction, False), ("barrier", barrier, True)):
+            v = float(value)
+            if not (np.isfinite(v) and (v > 0 if lo_open else v >= 0)):
+                raise ValueError(f"WallTerm.{name} = {value!r} is invalid: allowed is a finite number "
+                                 f"{'> 0' if lo_open else '>= 0'}")
+        self.range = float(range)
         self.adhesion = float(adhesion)
         self.wall_friction = float(friction)
         self.barrier = float(barrier)
         self._params = [w.params() for w in self.walls]
         self._lip = [lipschitz(w) for w in self.walls]
         self._n = -1
-        self._X = None
+        self._geo = None             # the TermGeometry the buffers describe
+
+    @classmethod
+    def from_scene(cls, scene) -> "WallTerm":
+        return cls(scene.walls, scene.wall_range, scene.wall_adhesion, scene.wall_friction)
+
+    def with_walls(self, walls) -> "WallTerm":
+        """The same law with other walls (moving plates)."""
+        return type(self)(walls, self.range, self.adhesion, self.wall_friction, self.barrier)
 
     # -- the evaluation pass ------------------------------------------------------------------
     def _buffers(self, n):
@@ -91,36 +107,40 @@ class WallTerm:
         """(n_walls, N) signed distances of the vertices X to each wall (a new array)."""
         self._buffers(X.shape[0])
         out = np.empty((len(self.walls), X.shape[0]))
-        self._X = None                       # the gradient buffers are overwritten below
+        self._geo = None                     # the gradient buffers are overwritten below
         for k, w in enumerate(self.walls):
             signed_distance(w, X, out[k], self._g[k], self._params[k])
         return out
 
-    def _evaluate(self, X, A, out):
+    def _evaluate(self, X, A, geometry=None):
+        """d, ∇d, φ, φ', the stiffness and the switch of every vertex and wall at X; the force
+        −A_i Σ_k φ'_ik ∇d_ik into ``self._force``."""
         n = X.shape[0]
         self._buffers(n)
         self._phi[:] = 0.0
         self._stiff[:] = 0.0
         self._s[:] = 0.0
-        scratch = out if out is not None else np.zeros((n, 3))
+        self._force = np.zeros((n, 3))
         for k, w in enumerate(self.walls):
             d, g = self._d[k], self._g[k]
             signed_distance(w, X, d, g, self._params[k])
             contact_law(d, self.range, self.adhesion, self.barrier, WELL_POSITION,
                         self._phi_k[k], self._dphi[k], self._dd, self._sw)
-            _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, scratch,
+            _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, self._force,
                         self._phi, self._stiff, self._s)
-        self._X = X
-        return float(np.dot(A, self._phi))
+        self._energy = float(np.dot(A, self._phi))
+        self._geo = geometry
+
+    def _current(self, geometry):
+        if geometry is not self._geo or self._n != geometry.X.shape[0]:
+            self._evaluate(geometry.X, geometry.A, geometry)
 
     def add_forces(self, geometry, out) -> float:
         """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
         gradient is :meth:`area_weights`)."""
-        return self._evaluate(geometry.X, geometry.A, out)
-
-    def _current(self, geometry):
-        if self._X is not geometry.X or self._n != geometry.X.shape[0]:
-            self._evaluate(geometry.X, geometry.A, None)
+        self._current(geometry)
+        out += self._force
+        return self._energy
 
     def area_weights(self, geometry) -> np.ndarray:
         """φ_i = Σ_k φ(d_ik) (N,): U_c's area dependence, added by the core like a tension."""
@@ -149,7 +169,7 @@ class WallTerm:
 
     def for_topology(self, topology) -> "WallTerm":
         self._n = -1
-        self._X = None
+        self._geo = None
         return self
 
     def config(self) -> dict:
@@ -160,7 +180,7 @@ class WallTerm:
     def wall_forces(self, X, A) -> np.ndarray:
         """(n_walls, 3) force the cell exerts on each wall, F_k = Σ_i A_i φ'(d_ik) ∇d_ik (the area
         part of the gradient sums to zero over the vertices: areas are translation-invariant)."""
-        self._evaluate(X, A, None)
+        self._evaluate(X, A)
         return np.einsum("i,ki,kic->kc", A, self._dphi, self._g)
 
     def contact_area(self, X, A) -> np.ndarray:

@@ -52,7 +52,7 @@ def contact_law(d, delta, W, eps, x0, phi, dphi, ddphi, sw):
             om = 1.0 - y
             b = -om * om * ly
             db = 2.0 * om * ly - om * om / y
-            ddb = -2.0 * ly - 4.0 * om / y + om * om / (y * y)
+            ddb = -2.0 * ly + 4.0 * om / y + om * om / (y * y)
             s = 1.0 / (x0 * delta)
             phi[i] = -W + eps * b
             dphi[i] = eps * db * s
