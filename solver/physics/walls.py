@@ -22,6 +22,10 @@ from solver.walls.shapes import wall_from_config
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
+#: largest step of a vertex that can reach the contact range, as a fraction of δ (resolves the law)
+RANGE_FRACTION = 0.1
+#: max over t ∈ [0, 1] of −S''(t) (the adhesion well's largest positive curvature is this × W/((1 − x₀)δ)²)
+_WELL_CURVATURE = 60.0 * 0.2113248654051871 * 0.7886751345948129 * 0.5773502691896258
 
 
 @njit(cache=True)
@@ -39,13 +43,29 @@ def _accumulate(A, g, dphi, phi, ddphi, sw, force, phi_sum, k_sum, s_sum):
 
 
 @njit(cache=True)
-def _fraction(d, u, L, f):
+def _fraction(d, u, L, f, delta, r):
     alpha = 1.0
     for i in range(d.shape[0]):
         m = L * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-        if m > f * d[i] * alpha:
+        if m > f * d[i] * alpha:                       # the guarantee: never cover more than f of the gap
             alpha = f * d[i] / m
+        if d[i] - m * alpha < delta and m * alpha > r * delta:   # can reach the range: resolve the law
+            alpha = r * delta / m
     return alpha
+
+
+@njit(cache=True)
+def _stiffness_bound(A, d, delta, W, eps, x0, f, r, well, k_sum, lo, phi, dphi, ddphi, sw):
+    # the law's curvature at the nearest distance a step can reach, max(d − rδ, (1 − f) d)
+    for i in range(d.shape[0]):
+        lo[i] = max(d[i] - r * delta, (1.0 - f) * d[i])
+    contact_law(lo, delta, W, eps, x0, phi, dphi, ddphi, sw)
+    for i in range(d.shape[0]):
+        if lo[i] < delta:
+            k = max(ddphi[i], 0.0)
+            if d[i] + r * delta > x0 * delta:
+                k = max(k, well)
+            k_sum[i] += A[i] * k
 
 
 @register_term("walls")
@@ -101,6 +121,8 @@ class WallTerm(Term):
             self._phi = np.empty(n)
             self._stiff = np.empty(n)
             self._s = np.empty(n)
+            self._lo = np.empty(n)
+            self._tmp = np.empty((4, n))
             self._n = n
 
     def distances(self, X: np.ndarray) -> np.ndarray:
@@ -130,6 +152,7 @@ class WallTerm(Term):
                         self._phi, self._stiff, self._s)
         self._energy = float(np.dot(A, self._phi))
         self._geo = geometry
+        self._stiff_A = None
 
     def _current(self, geometry):
         if geometry is not self._geo or self._n != geometry.X.shape[0]:
@@ -148,9 +171,21 @@ class WallTerm(Term):
         return self._phi
 
     def normal_stiffness(self, geometry) -> np.ndarray:
-        """(N,) A_i Σ_k max(φ''(d_ik), 0) [force/length]: the contact's normal stiffness per vertex."""
+        """(N,) bound on the contact's normal stiffness per vertex [force/length] over the distances one
+        guarded step can reach: A_i Σ_k max φ''⁺ on [max(d − rδ, (1 − f)d), d + rδ] (r = RANGE_FRACTION,
+        f = GAP_FRACTION; the barrier's φ'' falls with d, the well's largest curvature is taken
+        where the interval meets it)."""
         self._current(geometry)
-        return self._stiff
+        if self._stiff_A is None:
+            k = self._stiff
+            k[:] = 0.0
+            well = _WELL_CURVATURE * self.adhesion / ((1.0 - WELL_POSITION) * self.range) ** 2
+            t = self._tmp
+            for j in range(len(self.walls)):
+                _stiffness_bound(geometry.A, self._d[j], self.range, self.adhesion, self.barrier, WELL_POSITION,
+                                 GAP_FRACTION, RANGE_FRACTION, well, k, self._lo, t[0], t[1], t[2], t[3])
+            self._stiff_A = k
+        return self._stiff_A
 
     def friction(self, geometry) -> np.ndarray | None:
         """(N,) added friction per area ξ_w Σ_k s(d_ik); None when ξ_w = 0."""
@@ -160,11 +195,13 @@ class WallTerm(Term):
         return self.wall_friction * self._s
 
     def max_step_fraction(self, geometry, displacement) -> float:
-        """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik."""
+        """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
+        guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
         self._current(geometry)
         alpha = 1.0
         for k in range(len(self.walls)):
-            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION))
+            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION, self.range,
+                                         RANGE_FRACTION))
         return alpha
 
     def for_topology(self, topology) -> "WallTerm":

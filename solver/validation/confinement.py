@@ -34,8 +34,8 @@ from solver.walls.shapes import Cylinder, Plane
 def plates_scene(level=3, radius=10.0, wall_range=0.5, kappa=0.1, **kw) -> Scene:
     """A cell between two plates at the edge of the barrier's range (z = ±(R + x₀δ)); non-adhesive."""
     z = radius + WELL_POSITION * wall_range
-    return Scene(name="plates", radius=radius, level=level, kappa=kappa, xi=0.5, gamma0=1.0,
-                 dt_control="displacement", wall_range=wall_range,
+    kw = {"dt_control": "displacement", "xi": 0.5, **kw}
+    return Scene(name="plates", radius=radius, level=level, kappa=kappa, gamma0=1.0, wall_range=wall_range,
                  walls=(Plane((0, 0, -z), (0, 0, 1)), Plane((0, 0, z), (0, 0, -1))), **kw)
 
 
@@ -103,4 +103,115 @@ def case_plates(levels=None, overrides=(), gaps=(16.0, 13.0), relax=100.0, dh=0.
             res.add(L, n, f"force_vs_-dE/dh h={h:g}", st["force"], -(energies[0] - energies[1]) / (2 * dh),
                     tolerance=0.03)
             res.series.setdefault("states", []).append({**st, "level": L, "cmc": cmc})
+    return res
+
+
+def adhesion_scene(adhesion, level=3, radius=10.0, wall_range=0.5, kappa=0.1, **kw) -> Scene:
+    """A cell resting on an adhesive plane, its lowest vertex at the bottom of the well (d = x₀δ)."""
+    from solver.mesh.mesh import icosphere
+    zmin = float(icosphere(level, radius).vertices[:, 2].min())
+    kw = {"dt_control": "displacement", "xi": 0.5, **kw}
+    return Scene(name="adhesion", radius=radius, level=level, kappa=kappa, gamma0=1.0,
+                 wall_range=wall_range, wall_adhesion=adhesion,
+                 walls=(Plane((0, 0, zmin - WELL_POSITION * wall_range), (0, 0, 1)),), **kw)
+
+
+def _cap_state(sim):
+    x = np.asarray(sim.vertices)
+    s = sim.scene
+    dp = sim.pi0 * sim.v_ref / sim.volume
+    d0 = equilibrium_distance(dp, s.wall_range, s.wall_adhesion)
+    base = s.walls[0].point[2] + d0
+    height = float(x[:, 2].max()) - base
+    cos = cap_cos_angle(height, sim.volume)
+    return dict(height=height, volume=sim.volume, cos=cos, angle_deg=math.degrees(math.acos(max(-1, min(1, cos)))),
+                contact_area=float(sim.contact_area()[0]), crossings=sim.wall_crossings())
+
+
+def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.8), t_end=150.0):
+    """(b) contact angle of a spread cell vs Young–Dupré cos θ = W/Γ − 1 at two adhesion energies."""
+    levels = levels or [3]
+    res = CaseResult("adhesion")
+    for L in levels:
+        for W in adhesions:
+            scene = adhesion_scene(W, level=L).with_overrides(list(overrides))
+            sim = Simulation(scene)
+            sim.run(t_end=t_end)
+            st = _cap_state(sim)
+            expected = math.degrees(math.acos(young_dupre_cos(scene.wall_adhesion, scene.gamma0)))
+            n = sim.mesh.n_vertices
+            res.add(L, n, f"contact_angle_deg W={W:g}", st["angle_deg"], expected, tolerance=2.0,
+                    error_kind="absolute")
+            res.add(L, n, f"wall_crossings W={W:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
+            res.series.setdefault("states", []).append({**st, "level": L, "adhesion": W, "expected_deg": expected})
+    return res
+
+
+def channel_scene(channel_radius=8.0, level=3, radius=10.0, wall_range=0.5, wall_friction=0.5, gamma1=0.4,
+                  **kw) -> Scene:
+    """A polarized cell (p̂ = x̂) in a cylindrical channel along x; the channel starts at the cell's
+    radius + x₀δ and :func:`narrow` brings it to ``channel_radius``."""
+    kw = {"dt_control": "displacement", "xi": 0.5, "mesh_motion": "ale", **kw}
+    return Scene(name="channel", radius=radius, level=level, gamma1=gamma1, polarity=(1.0, 0.0, 0.0),
+                 wall_range=wall_range, wall_friction=wall_friction,
+                 walls=(Cylinder(radius + WELL_POSITION * wall_range, (1, 0, 0)),), **kw)
+
+
+def narrow(sim: Simulation, channel_radius: float, rate: float = 0.2, chunk: int = 5) -> None:
+    """Shrink the channel of ``sim`` to ``channel_radius`` at ``rate`` [l/τ] (each move at most a third
+    of the smallest vertex–wall gap)."""
+    wall = sim.scene.walls[0]
+    r = wall.radius
+    while r > channel_radius + 1e-12:
+        t0 = sim.time
+        sim.step(chunk)
+        gap = float(sim._wall_term().distances(np.asarray(sim.vertices)).min())
+        r = max(channel_radius, r - min(rate * (sim.time - t0), gap / 3.0))
+        sim.set_walls((Cylinder(r, wall.axis, wall.point, wall.inside),))
+
+
+def channel_speed(scene, channel_radius, t_settle=30.0, t_measure=20.0):
+    """(speed along x̂ [l/τ], force-balance figures, sim) of a cell migrating in a channel."""
+    sim = Simulation(scene)
+    narrow(sim, channel_radius)
+    sim.run(t_end=sim.time + t_settle)
+    c0, t0 = sim.centroid, sim.time
+    sim.run(t_end=sim.time + t_measure)
+    speed = float((sim.centroid - c0)[0] / (sim.time - t0))
+    v = sim.velocities
+    zeta = sim._state_friction()
+    zeta = scene.xi * sim.vertex_areas if zeta is None else zeta
+    fr = zeta[:, None] * v                          # friction force of each vertex (no flow)
+    scale = float(np.linalg.norm(fr, axis=1).sum())
+    net = fr.sum(axis=0)
+    return speed, dict(net_axial=abs(float(net[0])) / scale, net=float(np.linalg.norm(net)) / scale,
+                       contact_area=float(sim.contact_area()[0]), crossings=sim.wall_crossings()), sim
+
+
+def case_channel(levels=None, overrides=(), radii=(8.0, 9.0), frictions=(0.0, 0.5, 2.0)):
+    """(d) force-free migration in a channel; (e) speed vs channel radius and ξ_w/ξ (module docstring)."""
+    from solver.validation import analytic
+    levels = levels or [3]
+    res = CaseResult("channel")
+    for L in levels:
+        base = channel_scene(level=L).with_overrides(list(overrides))
+        free = analytic.migration_speed(base.gamma1, base.xi, base.radius, base.zeta_s)
+        rows = []
+        for rc in radii:
+            for xw in frictions:
+                scene = base.replace(wall_friction=xw)
+                speed, bal, sim = channel_speed(scene, rc)
+                n = sim.mesh.n_vertices
+                tag = f"R_c={rc:g} xi_w/xi={xw / base.xi:g}"
+                res.add(L, n, f"net_axial_friction {tag}", bal["net_axial"], 0.0, tolerance=1e-9,
+                        error_kind="absolute")
+                res.add(L, n, f"wall_crossings {tag}", bal["crossings"], 0, tolerance=0, error_kind="absolute")
+                res.add(L, n, f"speed/free {tag}", speed / free, 1.0)
+                rows.append(dict(channel_radius=rc, xi_w=xw, speed=speed, **bal))
+        # a channel wider than the cell: the free cell's closed form
+        wide = base.replace(walls=(Cylinder(base.radius + 3.0, (1, 0, 0)),))
+        speed, bal, sim = channel_speed(wide, base.radius + 3.0, t_settle=5.0)
+        res.add(L, sim.mesh.n_vertices, "speed wide channel (no contact)", speed, free, tolerance=0.02)
+        res.series.setdefault("runs", []).extend(rows)
+        res.series["free_speed"] = free
     return res
