@@ -8,7 +8,9 @@ returned by :meth:`WallTerm.area_weights` for the core's fused face pass to add.
 Non-penetration guarantee (:meth:`WallTerm.max_step_fraction`): a step's displacement u_i is
 scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Lipschitz bound on
 |∇d|, f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
-stays > 0 (geometrically: d_new ≥ (1 − f) d_old).
+stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
+face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
+vertices only, so such a ball stalls the faces that approach it rather than passing through).
 """
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ from numba import njit
 from solver.physics.term import Term, register_term
 from solver.walls.distance import lipschitz, signed_distance
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
-from solver.walls.shapes import wall_from_config
+from solver.walls.checks import sphere_face_gaps
+from solver.walls.shapes import SPHERE, wall_from_config
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
@@ -47,10 +50,23 @@ def _fraction(d, u, L, f, delta, r):
     alpha = 1.0
     for i in range(d.shape[0]):
         m = L * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-        if m > f * d[i] * alpha:                       # the guarantee: never cover more than f of the gap
+        if m * alpha > f * d[i]:                       # the guarantee: never cover more than f of the gap
             alpha = f * d[i] / m
         if d[i] - m * alpha < delta and m * alpha > r * delta:   # can reach the range: resolve the law
             alpha = r * delta / m
+    return alpha
+
+
+@njit(cache=True)
+def _face_fraction(gap, F, u, f, alpha):
+    # a face's distance to a ball moves by at most the largest displacement of its corners
+    for t in range(F.shape[0]):
+        m = 0.0
+        for c in range(3):
+            i = F[t, c]
+            m = max(m, np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2]))
+        if m * alpha > f * gap[t]:
+            alpha = f * gap[t] / m
     return alpha
 
 
@@ -202,6 +218,12 @@ class WallTerm(Term):
         for k in range(len(self.walls)):
             alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION, self.range,
                                          RANGE_FRACTION))
+            w = self.walls[k]
+            if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
+                faces = geometry.faces
+                gap = np.empty(faces.shape[0])
+                sphere_face_gaps(geometry.X, faces, np.array(w.center), w.radius, gap)
+                alpha = _face_fraction(gap, faces, displacement, GAP_FRACTION, alpha)
         return alpha
 
     def for_topology(self, topology) -> "WallTerm":
