@@ -69,8 +69,9 @@ def _plate_state(sim):
                 crossings=sim.wall_crossings())
 
 
-def case_plates(levels=None, overrides=(), gaps=(16.0, 13.0), relax=100.0, dh=0.25):
-    """(a) plate force and equator radius vs the CMC squeeze; (c) F vs −dE/dh (module docstring)."""
+def case_plates(levels=None, overrides=(), gaps=(16.0, 13.0), relax=40.0, dh=0.25, energy_check=True):
+    """(a) plate force, equator radius and pressure vs the CMC squeeze at each gap; (c) the force vs
+    −dE/dh from the relaxed energies at h ∓ dh (the same cell squeezed on, then let out)."""
     levels = levels or [3]
     res = CaseResult("plates")
     for L in levels:
@@ -84,26 +85,41 @@ def case_plates(levels=None, overrides=(), gaps=(16.0, 13.0), relax=100.0, dh=0.
             res.add(L, n, f"plate_force h={h:g}", st["force"], cmc["force"], tolerance=0.05)
             res.add(L, n, f"equator_radius h={h:g}", st["r_m"], cmc["r_m"], tolerance=0.01)
             res.add(L, n, f"pressure h={h:g}", st["pressure"], cmc["pressure"], tolerance=0.01)
-            res.add(L, n, f"wall_crossings h={h:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
-            # (c) −dE/dh by central differences of the relaxed energies at h ± dh
-            energies = []
-            for hh in (h + dh, h - dh):
-                s2 = Simulation(base)
-                s2._x[:] = sim.vertices          # start from the relaxed state at h
-                s2._geom = s2._geometry(s2._x, s2._A, s2._normals, check_flips=False)
-                s2._v = None
-                s2.set_walls(plate_walls(h))
-                squeeze_to = hh
-                if hh > h:
-                    s2.set_walls(plate_walls(hh))
-                    s2.run(t_end=relax / 2)
-                else:
-                    squeeze(s2, squeeze_to, relax=relax / 2)
-                energies.append(s2.energies.total)
-            res.add(L, n, f"force_vs_-dE/dh h={h:g}", st["force"], -(energies[0] - energies[1]) / (2 * dh),
-                    tolerance=0.03)
+            crossings = st["crossings"]
+            if energy_check:
+                squeeze(sim, h - dh, relax=relax)
+                e_in = sim.energies.total
+                crossings += sim.wall_crossings()
+                sim.set_walls(plate_walls(h + dh))          # letting the plates out is always allowed
+                sim.run(t_end=sim.time + relax)
+                e_out = sim.energies.total
+                crossings += sim.wall_crossings()
+                res.add(L, n, f"force_vs_-dE/dh h={h:g}", st["force"], -(e_out - e_in) / (2 * dh), tolerance=0.02)
+            res.add(L, n, f"wall_crossings h={h:g}", crossings, 0, tolerance=0, error_kind="absolute")
             res.series.setdefault("states", []).append({**st, "level": L, "cmc": cmc})
     return res
+
+
+def case_confinement_fast(levels=None, overrides=()):
+    """The fast rows of the default ``cellenv validate``: one plate gap (CMC force, radius, pressure,
+    crossings) at level 3."""
+    res = case_plates(levels, overrides, gaps=(14.0,), energy_check=False)
+    res.case = "confinement-fast"
+    for r in res.rows:
+        r["case"] = res.case
+    return res
+
+
+def case_confinement(levels=None, overrides=()):
+    """``cellenv validate confinement``: plates (a, c), adhesion (b), channel (d, e)."""
+    out = CaseResult("confinement")
+    for part in (case_plates(levels, overrides), case_adhesion(levels, overrides), case_channel(levels, overrides)):
+        for r in part.rows:
+            r["case"] = "confinement"
+            r["quantity"] = f"{part.case}: {r['quantity']}"
+        out.rows.extend(part.rows)
+        out.series[part.case] = part.series
+    return out
 
 
 def adhesion_scene(adhesion, level=3, radius=10.0, wall_range=0.5, kappa=0.1, **kw) -> Scene:

@@ -15,6 +15,10 @@ Cases (``CASES``):
                   level 3 (ALE; Lagrangian + remeshing), thresholds, Y_lm diffusion, the numerical
                   diffusivity of the ALE flux (:mod:`solver.validation.polarization`).
 
+* ``confinement-fast``  a cell squeezed between plates (one gap, level 3): plate force, equator radius
+                  and pressure vs the constant-mean-curvature closed form; wall crossings = 0
+                  (:mod:`solver.validation.confinement`).
+
 Slow cases (``SLOW_CASES``, run only when named, e.g. ``cellenv validate remesh-gaps``; each takes
 one to three minutes on one core):
 
@@ -33,6 +37,9 @@ one to three minutes on one core):
                       ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
                       semi-implicit steps, env truncation, recordings of failing runs; ``--set
                       rows=NAME,NAME`` selects rows.
+* ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (contact
+                      angle vs Young–Dupré at two W), channel migration (force-free, speed vs channel
+                      radius and ξ_w/ξ) (:mod:`solver.validation.confinement`; several minutes).
 """
 from __future__ import annotations
 
@@ -40,6 +47,7 @@ import warnings
 
 from solver.validation.cases import (case_migration, case_migration_long, case_poiseuille, case_relaxation,
                                      case_remesh_gaps, case_shear, case_sphere)
+from solver.validation.confinement import case_confinement, case_confinement_fast
 from solver.validation.extremes import case_extremes
 from solver.validation.polarization import case_polarization, case_polarization_linear
 
@@ -52,6 +60,7 @@ CASES = {
     "shear": case_shear,
     "shear-viscous": lambda levels=None, overrides=(): case_shear(levels, overrides, viscous=True),
     "polarization-linear": case_polarization_linear,
+    "confinement-fast": case_confinement_fast,
 }
 
 #: cases that take minutes; run only when named (``run_cases(None)`` and a bare
@@ -61,6 +70,7 @@ SLOW_CASES = {
     "migration-long": case_migration_long,
     "extremes": case_extremes,
     "polarization": case_polarization,
+    "confinement": case_confinement,
 }
 
 
