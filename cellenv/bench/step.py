@@ -62,6 +62,10 @@ WARMUP_STEPS = 8
 #: membrane regulator c instead of the imposed Γ₁ pattern); its "reference" is the ``friction`` scene's
 #: Simulation at the same level, so the ratio is the regulator's overhead
 REGULATOR_SCENE = "regulator"
+#: wall scenes, timed like the regulator against the friction scene at the same dt: ``walls`` adds two
+#: analytic plates touching the cell (z = ±(R + δ/2)), ``walls-grid`` the same plates as one sampled
+#: :class:`solver.Grid` (spacing 1 l); the ratio is the contact term's overhead
+WALL_SCENES = ("walls", "walls-grid")
 
 #: semi-implicit rows run at this multiple of the explicit stability estimate
 SEMI_IMPLICIT_DT_MULTIPLE = 8.0
@@ -178,6 +182,60 @@ def time_regulator_pair(level: int, repeats: int, budget_s: float = 6.0, warmup:
     return row
 
 
+def wall_scene(name: str, level: int) -> solver.Scene:
+    """The friction scene with the plates of :data:`WALL_SCENES` (its dt left to the caller)."""
+    from solver.walls import Grid, Plane
+    base = bench_scene("friction", level)
+    z = base.radius + 0.25
+    if name == "walls":
+        walls = (Plane((0, 0, -z), (0, 0, 1)), Plane((0, 0, z), (0, 0, -1)))
+    else:
+        n, lo = 26, -13.0
+        ax = lo + np.arange(n)
+        zz = np.broadcast_to(ax[None, None, :], (n, n, n))
+        walls = (Grid(np.minimum(zz + z, z - zz), (lo, lo, lo), 1.0),)
+    return base.replace(walls=walls, wall_range=0.5)
+
+
+def time_walls_pair(name: str, level: int, repeats: int, budget_s: float = 6.0, warmup: int = 5) -> dict:
+    """Alternate single steps of a wall scene and the friction scene (same dt, one process, the order
+    swapped every pair); ``overhead`` = median wall ms / median friction ms − 1."""
+    fric = solver.Simulation(bench_scene("friction", level))
+    walls = solver.Simulation(wall_scene(name, level).replace(dt=fric.dt), check_stability=False)
+    return _time_overhead(walls, fric, repeats, budget_s, warmup)
+
+
+def _time_overhead(a, b, repeats, budget_s, warmup):
+    a.step(warmup)
+    b.step(warmup)
+    ts, tr, cs, cr = [], [], [], []
+    spent = 0.0
+    for k in range(int(repeats)):
+        for which in ((0, 1) if k % 2 == 0 else (1, 0)):
+            c0, t0 = time.thread_time(), time.perf_counter()
+            (a if which == 0 else b).step(1)
+            (ts if which == 0 else tr).append(time.perf_counter() - t0)
+            (cs if which == 0 else cr).append(time.thread_time() - c0)
+            spent += ts[-1] if which == 0 else 0.0
+        if spent > budget_s and k >= 10:
+            break
+    ts, tr = np.array(ts), np.array(tr)
+    n = a.mesh.n_vertices
+    row = {"n_vertices": int(n), **_stats(ts), "repeats": int(ts.size), "dt": float(a.dt),
+           "solve_iterations": 0, "reference_cg_iterations": 0}
+    row["vertex_steps_per_s"] = float(n / (row["median_ms"] * 1e-3))
+    row.update({f"reference_{k}": v for k, v in _stats(tr).items()})
+    row["ratio"] = float(row["reference_median_ms"] / row["median_ms"])
+    row["ratio_min"] = float(row["reference_min_ms"] / row["min_ms"])
+    row["cpu_median_ms"] = float(np.median(cs) * 1e3)
+    row["reference_cpu_median_ms"] = float(np.median(cr) * 1e3)
+    row["ratio_cpu"] = float(np.median(cr) / np.median(cs))
+    row["overhead"] = float(row["median_ms"] / row["reference_median_ms"] - 1.0)
+    row["overhead_cpu"] = float(np.median(cs) / np.median(cr) - 1.0)
+    row["max_position_difference"] = 0.0
+    return row
+
+
 def _stats(times: np.ndarray) -> dict:
     return {"median_ms": float(np.median(times) * 1e3), "min_ms": float(times.min() * 1e3),
             "p90_ms": float(np.quantile(times, 0.9) * 1e3)}
@@ -251,9 +309,9 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
     """
     stream = sys.stdout if stream is None else stream
     for name in scenes:
-        if name not in VARIANTS and name != REGULATOR_SCENE:
+        if name not in VARIANTS and name != REGULATOR_SCENE and name not in WALL_SCENES:
             raise ValueError(f"unknown bench variant {name!r}: allowed are {', '.join(VARIANTS)}, "
-                             f"{REGULATOR_SCENE}")
+                             f"{REGULATOR_SCENE}, {', '.join(WALL_SCENES)}")
     steppers = resolve_steppers(steppers)
     levels = [int(L) for L in levels]
     for L in levels:
@@ -273,9 +331,18 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
         rows = []
         for st in steppers:
             st_rows = []
-            if name == REGULATOR_SCENE and st != "explicit":
+            if (name == REGULATOR_SCENE or name in WALL_SCENES) and st != "explicit":
                 continue
             for L in levels:
+                if name in WALL_SCENES:
+                    r = {"scene": name, "stepper": st, "level": L, **time_walls_pair(name, L, repeats, budget_s)}
+                    st_rows.append(r)
+                    if verbose:
+                        print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
+                              f"(min {r['min_ms']:.3f}); friction scene {r['reference_median_ms']:8.3f} ms; "
+                              f"wall overhead {100 * r['overhead']:+.1f} % (CPU time {100 * r['overhead_cpu']:+.1f} %)",
+                              file=stream, flush=True)
+                    continue
                 if name == REGULATOR_SCENE:
                     r = {"scene": name, "stepper": st, "level": L, **time_regulator_pair(L, repeats, budget_s)}
                     st_rows.append(r)

@@ -158,10 +158,13 @@ class WallTerm(Term):
         self._phi[:] = 0.0
         self._stiff[:] = 0.0
         self._s[:] = 0.0
-        self._force = np.zeros((n, 3))
+        if getattr(self, "_force", None) is None or self._force.shape[0] != n:
+            self._force = np.zeros((n, 3))
+        else:
+            self._force[:] = 0.0
         for k, w in enumerate(self.walls):
             d, g = self._d[k], self._g[k]
-            signed_distance(w, X, d, g, self._params[k])
+            signed_distance(w, X, d, g, self._params[k], far=self.range)
             contact_law(d, self.range, self.adhesion, self.barrier, WELL_POSITION,
                         self._phi_k[k], self._dphi[k], self._dd, self._sw)
             _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, self._force,

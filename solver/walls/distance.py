@@ -98,7 +98,7 @@ def _cr(t, w, dw):
 
 
 @njit(cache=True)
-def _grid(X, p, V, d, g):
+def _grid(X, p, V, lower, far, d, g):
     n0, n1, n2 = V.shape
     wx, wy, wz = np.empty(4), np.empty(4), np.empty(4)
     dx, dy, dz = np.empty(4), np.empty(4), np.empty(4)
@@ -113,6 +113,14 @@ def _grid(X, p, V, d, g):
                 inside = False
         if not inside:
             d[i] = np.inf
+            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
+            continue
+        c0 = min(int(math.floor(u[0])), n0 - 2)
+        c1 = min(int(math.floor(u[1])), n1 - 2)
+        c2 = min(int(math.floor(u[2])), n2 - 2)
+        lb = lower[c0, c1, c2]
+        if lb >= far:                     # the interpolant is ≥ lb here: beyond the range, skip it
+            d[i] = lb
             g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
             continue
         for k in range(3):
@@ -139,8 +147,10 @@ def _grid(X, p, V, d, g):
         g[i, 0], g[i, 1], g[i, 2] = gx / p[3], gy / p[4], gz / p[5]
 
 
-def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: np.ndarray | None = None) -> None:
-    """d (N,) and ∇d (N, 3) of ``wall`` at the points X (N, 3), written in place."""
+def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: np.ndarray | None = None,
+                    far: float = np.inf) -> None:
+    """d (N,) and ∇d (N, 3) of ``wall`` at the points X (N, 3), written in place.  For a Grid, points whose
+    cell's lower bound of the interpolant is ≥ ``far`` get that bound as d and ∇d = 0 (not interpolated)."""
     p = wall.params() if params is None else params
     k = wall.kind
     if k == PLANE:
@@ -152,7 +162,7 @@ def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: n
     elif k == BOX:
         _box(X, p, d, g)
     elif k == GRID:
-        _grid(X, p, wall.values, d, g)
+        _grid(X, p, wall.values, wall.cell_lower_bound, far, d, g)
     else:
         raise ValueError(f"unknown wall kind {k!r}")
 

@@ -45,7 +45,7 @@ def contact_law(d, delta, W, eps, x0, phi, dphi, ddphi, sw):
             sw[i] = 1.0
             continue
         x2 = x * x
-        sw[i] = 1.0 - x2 * x * (10.0 - 15.0 * x + 6.0 * x2)
+        sw[i] = max(0.0, 1.0 - x2 * x * (10.0 - 15.0 * x + 6.0 * x2))
         if x < x0:
             y = x / x0
             ly = math.log(y)

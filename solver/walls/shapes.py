@@ -228,6 +228,22 @@ class Grid:
         for ax in range(3):
             g += (np.abs(np.diff(v, axis=ax)).max() / sp[ax] * 1.25) ** 2
         object.__setattr__(self, "lipschitz", max(1.0, math.sqrt(g)))
+        # per cell (the 4×4×4 samples its interpolant reads): a lower bound of the interpolant there.
+        # The Catmull–Rom weights sum to 1 and their absolute values to at most 1.25 per axis (1.953 in
+        # 3-D), so the interpolant ≥ min − (1.953 − 1)/2 · (max − min) of the cell's samples.
+        n = v.shape
+        pad = np.pad(v, 1, mode="edge")
+        lo = np.full((n[0] - 1, n[1] - 1, n[2] - 1), np.inf)
+        hi = np.full_like(lo, -np.inf)
+        for a in range(4):
+            for b in range(4):
+                for c in range(4):
+                    blk = pad[a:a + n[0] - 1, b:b + n[1] - 1, c:c + n[2] - 1]
+                    lo = np.minimum(lo, blk)
+                    hi = np.maximum(hi, blk)
+        low = lo - 0.4765625 * (hi - lo)
+        low.flags.writeable = False
+        object.__setattr__(self, "cell_lower_bound", np.ascontiguousarray(low))
 
     kind = GRID
     convex_obstacle = False           # arbitrary geometry: vertex checks only
