@@ -453,7 +453,31 @@ def _presets() -> dict[str, Scene]:
                         "(Γ = Γ₀ + Γ_a tanh(c − 1)) and is carried by the flow it drives; Γ_a = 0.8 is 1.6× the "
                         "threshold Γ_a* = (2D/R² + k)ξR²/6 = 0.5 (docs/theory/regulator.md §2). From 5 % "
                         "noise it polarizes in ~150 τ and migrates at a steady ≈ 0.18 l/τ."),
+        "adhesion": Scene(
+            name="adhesion", radius=10.0, level=3, gamma0=1.0, kappa=0.5, xi=0.5, dt_control="displacement",
+            walls=(_plane_below(10.0, 0.5),), wall_range=0.5, wall_adhesion=0.4, duration=200.0,
+            description="A cell spreading on an adhesive plane (W = 0.4 Γ₀, range δ = 0.5): Young–Dupré "
+                        "cos θ = W/Γ − 1 gives the contact angle θ = 126.9° (docs/theory/confinement.md §5). "
+                        "Lagrangian vertices; the spread cell's triangles stretch (no remeshing)."),
+        "channel": Scene(
+            name="channel", radius=10.0, level=3, gamma0=1.0, gamma1=0.4, kappa=1.0, xi=0.5, mesh_motion="ale",
+            dt_control="displacement", walls=(_channel(10.25),), wall_range=0.5, wall_friction=0.5,
+            duration=150.0,
+            description="A polarized cell (p̂ = x̂) migrating along a cylindrical channel as wide as itself "
+                        "(R_c = R + δ/2), with contact friction ξ_w = ξ at the walls. A channel narrower than "
+                        "the cell: solver.validation.confinement.narrow(sim, R_c) (docs/theory/confinement.md §6)."),
     }
+
+
+def _plane_below(radius, wall_range):
+    from solver.walls.shapes import Plane
+    # the icosphere's lowest vertex (z = −R) at the bottom of the adhesion well, d = δ/2
+    return Plane((0.0, 0.0, -radius - 0.5 * wall_range), (0.0, 0.0, 1.0))
+
+
+def _channel(radius):
+    from solver.walls.shapes import Cylinder
+    return Cylinder(radius, (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
 PRESETS: dict[str, Scene] = _presets()

@@ -193,6 +193,32 @@ def _polarization(res, path):
     plt.close(fig)
 
 
+def channel_speed_plot(runs, free_speed, path) -> None:
+    """Migration speed in a channel against the channel radius, one line per ξ_w/ξ (the runs of
+    :func:`solver.validation.confinement.case_channel`: dicts with channel_radius, xi_w, xi, speed)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    groups = {}
+    for r in runs:
+        xi = r.get("xi", 0.5)
+        key = ("∞ (ξ = 0, viscous)" if xi == 0 else f"{r['xi_w'] / xi:g}") + (" viscous" if r.get("visc") and xi else "")
+        groups.setdefault(key, []).append((r["channel_radius"], r["speed"]))
+    for key in sorted(groups):
+        pts = sorted(groups[key])
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"ξ_w/ξ = {key}")
+    ax.axhline(free_speed, color="k", ls="--", lw=1, label="free cell 2Γ₁R/(ξR² + 6ζ_s)")
+    ax.set_xlabel("channel radius R_c [l] (cell radius R = 10)")
+    ax.set_ylabel("migration speed [l/τ]")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    ax.set_title("A polarized cell in a channel (Γ₁ = 0.4, ξ = 0.5, level 3)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def write_plots(results, out_dir) -> list[str]:
     """One PNG per case into ``out_dir``; returns the paths."""
     out = Path(out_dir)
@@ -214,6 +240,9 @@ def write_plots(results, out_dir) -> list[str]:
             _shear(res, path)
         elif res.case.startswith("polarization"):
             _polarization(res, path)
+        elif res.case == "confinement" and res.series.get("channel", {}).get("runs"):
+            ch = res.series["channel"]
+            channel_speed_plot(ch["runs"], ch["free_speed"], path)
         else:
             continue
         paths.append(str(path))

@@ -178,6 +178,8 @@ def narrow(sim: Simulation, channel_radius: float, rate: float = 0.2, chunk: int
     of the smallest vertex–wall gap)."""
     wall = sim.scene.walls[0]
     r = wall.radius
+    if channel_radius > r:                       # widening is always allowed
+        sim.set_walls((Cylinder(channel_radius, wall.axis, wall.point, wall.inside),))
     while r > channel_radius + 1e-12:
         t0 = sim.time
         sim.step(chunk)
