@@ -18,11 +18,13 @@ from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic
 from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
+from solver.walls import Box, Cylinder, Grid, Plane, Sphere
 from solver.physics.term import Energies, Term, TermGeometry, register_term
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Box", "Cylinder", "Grid", "Plane", "Sphere",
     "CallableFlow", "Energies", "EnergyIncreaseError", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",
     "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",
     "Simulation", "SolverError", "StabilityWarning", "Term", "TermGeometry", "UniformFlow", "UniformTension", "VertexTension",

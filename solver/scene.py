@@ -167,7 +167,7 @@ class Scene:
     regulator_gain: float = 0.0
     regulator_noise: float = 0.01
     regulator_seed: int = 0
-    walls: tuple = ()
+    walls: tuple[object, ...] = ()       # solver.Plane, Cylinder, Sphere, Box, Grid (solver/walls/shapes.py)
     wall_range: float = 1.0
     wall_adhesion: float = 0.0
     wall_friction: float = 0.0

@@ -78,6 +78,9 @@ SCALAR_FIELDS = {
     "regulator_turnover": (False, True, None),
     "regulator_gain": (True, True, None),     # |Γ_a| < Γ₀ is checked only with regulator = True
     "regulator_noise": (False, True, 1.0),
+    "wall_range": (False, False, None),
+    "wall_adhesion": (False, True, None),
+    "wall_friction": (False, True, None),
 }
 # name -> (smallest allowed, largest allowed or None)
 INT_FIELDS = {"level": (0, 6), "patch_nx": (3, None), "remesh_every": (0, None), "regulator_seed": (0, None)}
