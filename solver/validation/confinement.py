@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from solver.errors import SolverError
 from solver.scene import Scene
 from solver.simulation import Simulation
 from solver.validation.confinement_analytic import cap_cos_angle, plate_squeeze, young_dupre_cos
@@ -150,12 +151,19 @@ def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.8), t_end=150.0):
     res = CaseResult("adhesion")
     for L in levels:
         for W in adhesions:
-            scene = adhesion_scene(W, level=L).with_overrides(list(overrides))
+            scene = adhesion_scene(W, level=L, kappa=0.5).with_overrides(list(overrides))
             sim = Simulation(scene)
-            sim.run(t_end=t_end)
-            st = _cap_state(sim)
             expected = math.degrees(math.acos(young_dupre_cos(scene.wall_adhesion, scene.gamma0)))
             n = sim.mesh.n_vertices
+            try:
+                sim.run(t_end=t_end)
+            except SolverError as e:            # a row that failed, not a crashed case
+                res.add(L, n, f"contact_angle_deg W={W:g}", float("nan"), expected, tolerance=2.0,
+                        error_kind="absolute")
+                res.rows[-1]["passed"] = False
+                res.rows[-1]["note"] = f"W={W:g}: {type(e).__name__} at t = {sim.time:.3g}"
+                continue
+            st = _cap_state(sim)
             res.add(L, n, f"contact_angle_deg W={W:g}", st["angle_deg"], expected, tolerance=2.0,
                     error_kind="absolute")
             res.add(L, n, f"wall_crossings W={W:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
