@@ -104,8 +104,8 @@ def _grid(X, p, V, lower, far, d, g):
     dx, dy, dz = np.empty(4), np.empty(4), np.empty(4)
     idx = np.empty((3, 4), dtype=np.int64)
     nn = (n0, n1, n2)
+    u = np.empty(3)
     for i in range(X.shape[0]):
-        u = np.empty(3)
         inside = True
         for k in range(3):
             u[k] = (X[i, k] - p[k]) / p[3 + k]
