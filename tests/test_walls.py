@@ -245,3 +245,15 @@ def test_no_crossing_over_a_long_channel_migration():
     counts = []
     sim.run(t_end=sim.time + 100.0, observer=lambda s: counts.append(s.wall_crossings()), every=10)
     assert sum(counts) == 0 and len(counts) > 50
+
+
+def test_a_grid_container_holds_a_migrating_cell_without_crossings():
+    """A sampled signed distance (a spherical container sampled on a 1 l grid) in a dynamic run: the
+    polarized cell pushes against it, the guard keeps every vertex inside, the wall takes the force."""
+    scene = solver.Scene(level=2, kappa=0.5, gamma1=0.4, walls=(_grid_sphere(radius=10.6),), wall_range=1.0,
+                         dt_control="displacement")
+    sim = solver.Simulation(scene)
+    counts = []
+    sim.run(t_end=30.0, observer=lambda s: counts.append(s.wall_crossings()), every=5)
+    assert sum(counts) == 0 and len(counts) > 10
+    assert sim.wall_forces()[0, 0] > 0                     # pushed along p̂ = x̂
