@@ -81,6 +81,7 @@ from dataclasses import dataclass, field, fields
 
 from solver.walls.shapes import WALL_CLASSES, wall_from_config
 
+
 def regulator_ill_posedness(gain: float, xi: float, diffusion: float, eta_s: float, zeta_s: float) -> str | None:
     """Why the regulator model with these parameters is ill posed, or None when it is well posed.
 
