@@ -91,7 +91,7 @@ def test_rrd_has_a_blueprint_and_the_documented_entities(recorded):
     from rerun.chunk import RrdReader
     _, rrd, _ = recorded
     reader = RrdReader(str(rrd))
-    assert len(reader.blueprints()) == 2           # at the start (a killed run has a layout) and at close
+    assert len(reader.blueprints()) == 1           # one layout, sent at close (see test_recording_blueprint.py)
     entities = {c.entity_path for c in reader.stream().collect().stream()}
     assert {"/world/cell", "/world/cell/velocity", "/world/centroid", "/world/path", "/world/cell_frame",
             "/metrics/volume", "/metrics/volume_change", "/cellenv/legend",

@@ -145,8 +145,9 @@ def test_foxglove_scene_has_target_arrows_and_the_same_colours(rl_episode):
         sph = ent["target"].spheres[0]
         assert [sph.pose.position.x, sph.pose.position.y, sph.pose.position.z] == list(facts["target"])
         assert sph.size.x == sph.size.y == sph.size.z == 2 * facts["target_radius"]
-        pin = [(q.x, q.y, q.z) for q in ent["target"].lines[0].points]      # seen from outside the cell
-        assert np.array_equal(np.array(pin), [facts["target"], facts["target"] + [0, 0, 1.5 * R]])
+        label = ent["target"].texts[0]                                        # on the target, no pin above it
+        assert label.text == "target" and not ent["target"].lines
+        assert [label.pose.position.x, label.pose.position.y, label.pose.position.z] == list(facts["target"])
         colors = np.array([(k.r, k.g, k.b) for k in ent["membrane"].triangles[0].colors])
         levels = np.clip((st.tension - lo) * (255 / (hi - lo)) + 0.5, 0, 255).astype(int)
         assert np.array_equal(colors, table[levels])

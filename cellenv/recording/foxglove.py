@@ -8,9 +8,10 @@ Scene layout written per frame (all in frame ``world``): entity ``membrane`` (a 
 coloured by tension, the colour map of :mod:`.colormap`), entity ``velocity`` (one
 ``ArrowPrimitive`` with a head per sampled vertex, lengths as in :mod:`.arrows`), entity ``path``
 (the centroid's path as a line strip), entity ``centroid`` (a small sphere) and, when the
-recording knows one, entity ``target`` (a green sphere of the target's radius, and a pin standing
-1.5 R above it with a ball on top: the target mostly lies inside the membrane), entity ``flow``
-(teal arrows of the external flow around the cell, when the run has one); a transform
+recording knows one, entity ``target`` (a green sphere of the target's radius labelled "target",
+a billboard text on the target itself), entity ``flow``
+(teal arrows of the external flow around the cell, when the run has one), entity ``target_shape`` (a
+translucent violet ghost of ShapeControl-v0's target shape, in frame ``cell``); a transform
 ``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.
 """
 from __future__ import annotations
@@ -84,14 +85,17 @@ def _color(r, g, b, a=1.0) -> bytes:
     return b"".join(pw.field_double(i + 1, c) for i, c in enumerate((r, g, b, a)) if c)
 
 
-def _entity(entity_id: str, ts: bytes, primitive_field: int, primitive: bytes) -> bytes:
-    body = (pw.field_len(1, ts) + pw.field_string(2, "world") + pw.field_string(3, entity_id)
-            + pw.field_varint(5, 1))                                  # frame_locked
-    return pw.field_len(2, body + pw.tag(primitive_field, pw.LEN) + pw.varint(len(primitive)) + primitive)
+def _entity(entity_id: str, ts: bytes, primitive_field: int, primitive: bytes, frame_id: str = "world") -> bytes:
+    body = (pw.field_len(1, ts) + pw.field_string(2, frame_id) + pw.field_string(3, entity_id)
+            + pw.field_varint(5, 1)                                   # frame_locked
+            + pw.tag(primitive_field, pw.LEN) + pw.varint(len(primitive)))
+    return b"".join((pw.tag(2, pw.LEN), pw.varint(len(body) + len(primitive)), body, primitive))   # one copy
 
 
-def triangle_list(X: np.ndarray, faces_u4: np.ndarray, colors: bytes | None, color=(0.6, 0.7, 0.9)) -> bytes:
-    idx = faces_u4.tobytes()
+def triangle_list(X: np.ndarray, faces_u4, colors: bytes | None, color=(0.6, 0.7, 0.9, 1.0)) -> bytes:
+    """``TriangleListPrimitive``; ``faces_u4`` (F, 3) uint32 indices, or their bytes (kept per topology
+    by the caller, so that an unchanged triangle list is not laid out again every frame)."""
+    idx = faces_u4 if isinstance(faces_u4, bytes) else np.ascontiguousarray(faces_u4, "<u4").tobytes()
     return b"".join([pw.field_len(1, _POSE),                           # pose = 1
                      _points(2, X),
                      pw.field_len(3, _color(*color)) if colors is None else colors,
@@ -168,6 +172,13 @@ def sphere_primitive(center, diameter: float, color) -> bytes:
     return pw.field_len(9, body)
 
 
+def text_primitive(position, text: str, color, font_size: float = 14.0) -> bytes:
+    """``TextPrimitive`` (field 13 of an entity) at ``position``: a billboard ``font_size`` pixels high."""
+    body = (pw.field_len(1, _pose(position)) + pw.field_varint(2, 1) + pw.field_double(3, font_size)
+            + pw.field_varint(4, 1) + pw.field_len(5, _color(*color)) + pw.field_string(6, text))
+    return pw.field_len(13, body)
+
+
 def _entity_raw(entity_id: str, ts: bytes, primitives: bytes) -> bytes:
     body = (pw.field_len(1, ts) + pw.field_string(2, "world") + pw.field_string(3, entity_id)
             + pw.field_varint(5, 1))
@@ -177,10 +188,11 @@ def _entity_raw(entity_id: str, ts: bytes, primitives: bytes) -> bytes:
 def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_colors: bytes | None,
                  arrows: tuple[np.ndarray, np.ndarray] | None, path: np.ndarray | None, *,
                  centroid=None, target=None, target_radius: float = 1.0, radius: float = 1.0,
-                 flow: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+                 flow: tuple[np.ndarray, np.ndarray] | None = None, ghost: bytes | None = None) -> bytes:
     """One ``SceneUpdate``: the membrane, its velocity arrows, the centroid path, the centroid, the
     target and the external flow's arrows (``flow``: origins, vectors); ``radius`` (R [l]) sizes the
-    arrows' shafts and the centroid's sphere."""
+    arrows' shafts and the centroid's sphere; ``ghost`` a :func:`ghost_primitive` (entity ``target_shape``,
+    in frame ``cell``: it follows the centroid)."""
     ts = _timestamp(log_time_ns)
     out = [_entity("membrane", ts, 12, triangle_list(X, faces_u4, vertex_colors))]
     if arrows is not None and len(arrows[0]):
@@ -197,11 +209,16 @@ def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_c
         out.append(_entity_raw("centroid", ts, sphere_primitive(centroid, 0.16 * radius, (1.0, 0.9, 0.0))))
     if target is not None:
         green = (0.16, 0.78, 0.27, 1.0)
-        top = np.asarray(target, dtype=float) + [0.0, 0.0, 1.5 * radius]
-        pin = pw.field_len(11, line_primitive(0, np.array([target, top], dtype=float), green, 2.0))
         out.append(_entity_raw("target", ts, sphere_primitive(target, 2.0 * target_radius, green)
-                               + sphere_primitive(top, 0.12 * radius, green) + pin))
+                               + text_primitive(target, "target", green)))
+    if ghost is not None:
+        out.append(_entity("target_shape", ts, 12, ghost, frame_id="cell"))
     return b"".join(out)
+
+
+def ghost_primitive(vertices: np.ndarray, faces: np.ndarray, color=(0.59, 0.43, 0.9, 0.3)) -> bytes:
+    """A translucent ``TriangleListPrimitive`` of a fixed shape (the target shape), laid out once."""
+    return triangle_list(np.asarray(vertices, dtype=float), np.ascontiguousarray(faces, "<u4"), None, color)
 
 
 def frame_transform(log_time_ns: int, translation) -> bytes:

@@ -7,7 +7,8 @@ Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
 * ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension (or the regulator),
   velocity arrows (``ArrowPrimitive``), the flow's arrows (entity ``flow``), centroid path and
   centroid, the target (frame ``world``);
-* ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid);
+* ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid); a target shape (ShapeControl-v0)
+  shows as the translucent entity ``target_shape`` in frame ``cell``;
 * ``/cell/metrics``  JSON (schema ``cellenv.Metrics``): volume, area, energy, speed, reward, ...
 
 Metadata records: ``cellenv`` (written first: format, version, scene, dt, ...),
@@ -32,6 +33,29 @@ METRICS_SCHEMA = {"title": "cellenv.Metrics", "type": "object",
                   "additionalProperties": {"type": ["number", "null"]}}
 
 
+#: zstd level of the chunks: level 1 compresses this data (float64 arrays, repeated face lists and
+#: colour rows) about twice as fast as the library's default 3, for files a few per cent larger
+ZSTD_LEVEL = 1
+
+
+class _Zstd:
+    """What ``mcap.writer`` calls as ``zstandard.compress``, at :data:`ZSTD_LEVEL`."""
+
+    def __init__(self, level: int):
+        import zstandard
+        self._compress, self.level = zstandard.compress, level
+
+    def compress(self, data) -> bytes:
+        return self._compress(data, self.level)       # a compressor per call: safe across threads
+
+
+def _use_zstd_level(level: int) -> None:
+    """Make the mcap library's chunk compression use ``level`` (it offers no option for it)."""
+    import mcap.writer
+    if not isinstance(mcap.writer.zstandard, _Zstd) and mcap.writer.zstandard is not None:
+        mcap.writer.zstandard = _Zstd(level)
+
+
 def time_ns(t: float) -> int:
     return max(int(round(float(t) * 1e9)), 0)
 
@@ -48,7 +72,7 @@ class McapSink:
     suffix = ".mcap"
 
     def __init__(self, path, metadata: dict, *, compression: str = "zstd", chunk_size: int = 1 << 20,
-                 target=None, target_radius: float | None = None, fsync: bool = False):
+                 target=None, target_radius: float | None = None, target_shape=None, fsync: bool = False):
         from mcap.writer import CompressionType, Writer
         from mcap.well_known import MessageEncoding, SchemaEncoding
         self.path = Path(path)
@@ -56,9 +80,13 @@ class McapSink:
         self.target = None if target is None else np.asarray(target, dtype=float).reshape(3)
         self.target_radius = float(target_radius) if target_radius else 1.0
         self.radius = 1.0                   # R [l], from the legend
+        self._target_shape = target_shape
+        self._ghost = None                  # its TriangleListPrimitive, laid out once R is known
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in comp:
             raise ValueError(f"mcap compression {compression!r} is invalid: allowed are {', '.join(comp)}")
+        if compression == "zstd":
+            _use_zstd_level(ZSTD_LEVEL)
         self._file = open(self.path, "wb")
         w = Writer(self._file, chunk_size=chunk_size, compression=comp[compression],
                    enable_data_crcs=True)            # the metadata records lie outside the CRC'd chunks
@@ -97,15 +125,19 @@ class McapSink:
         w.add_message(self.state, t, raw, t, seq)
         w.add_message(self.metrics, t, json.dumps(_finite_or_none(metrics)).encode(), t, seq)
         if topology_changed or self._faces_u4 is None:
-            self._faces_u4 = np.ascontiguousarray(faces, dtype="<u4")
+            self._faces_u4 = np.ascontiguousarray(faces, dtype="<u4").tobytes()     # laid out once per topology
         if not preview:
             return
         X = frame.vertices
         vc = self.colors.encode(levels) if levels is not None and self.colors is not None else None
+        if self._target_shape is not None and self._ghost is None:
+            self._ghost = foxglove.ghost_primitive(np.asarray(self._target_shape["vertices"]) * self.radius,
+                                                   self._target_shape["faces"])
         w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, vc, arrows, path, centroid=centroid,
                                                           target=self.target, target_radius=self.target_radius,
                                                           radius=self.radius,
-                                                          flow=None if flow_arrows is None else flow_arrows[:2]),
+                                                          flow=None if flow_arrows is None else flow_arrows[:2],
+                                                          ghost=self._ghost),
                       t, seq)
         w.add_message(self.tf, t, foxglove.frame_transform(t, centroid), t, seq)
 

@@ -23,18 +23,24 @@ import numpy as np
 from .frame import Frame
 
 
-def mesh_geometry(X: np.ndarray, faces: np.ndarray) -> tuple[float, float, np.ndarray]:
+def mesh_geometry(X: np.ndarray, faces: np.ndarray, vertex_areas_out: np.ndarray | None = None
+                  ) -> tuple[float, float, np.ndarray]:
     """Enclosed volume, area and volume centroid of a closed triangle mesh (the vertex mean
     when the enclosed volume is not positive, e.g. an open or periodic patch).
 
-    Uses the solver's compiled face loop (tens of microseconds at 2562 vertices)."""
+    Uses the solver's compiled face loop (tens of microseconds at 2562 vertices); the same pass
+    writes the (N,) barycentric vertex areas into ``vertex_areas_out`` when one is given."""
     from solver.mesh.geometry import face_pass
     X = np.ascontiguousarray(X, dtype=np.float64)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
+    F = faces if (isinstance(faces, np.ndarray) and faces.dtype == np.int64 and faces.flags.c_contiguous) \
+        else np.ascontiguousarray(faces, dtype=np.int64)
     if not len(F):
+        if vertex_areas_out is not None:
+            vertex_areas_out[:] = 0.0
         return 0.0, 0.0, X.mean(axis=0) if len(X) else np.zeros(3)
     normals = np.empty((len(F), 3))
-    area, vol, cx, cy, cz, _, _ = face_pass(X, F, np.empty(len(X)), normals, normals, False,
+    A = np.empty(len(X)) if vertex_areas_out is None else vertex_areas_out
+    area, vol, cx, cy, cz, _, _ = face_pass(X, F, A, normals, normals, False,
                                             np.empty(len(normals)), np.empty((len(X), 3)))
     if vol > 0 and np.isfinite(vol):
         return float(vol), float(area), np.array([cx, cy, cz])
@@ -49,12 +55,13 @@ def vertex_areas(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.bincount(F[:, 0], a, n) + np.bincount(F[:, 1], a, n) + np.bincount(F[:, 2], a, n)
 
 
-def polarities(X, faces, centroid, tension=None, regulator=None) -> dict:
-    """``tension_polarity`` and ``regulator_polarity`` (see the module docstring) of one frame."""
+def polarities(X, faces, centroid, tension=None, regulator=None, areas=None) -> dict:
+    """``tension_polarity`` and ``regulator_polarity`` (see the module docstring) of one frame;
+    ``areas`` (N,) the vertex areas when already known (else computed)."""
     out = {}
     if tension is None and regulator is None:
         return out
-    w = vertex_areas(X, faces)
+    w = vertex_areas(X, faces) if areas is None else areas
     r = X - centroid
     r /= np.maximum(np.linalg.norm(r, axis=1), 1e-300)[:, None]
     total = w.sum()
@@ -92,6 +99,7 @@ class MetricsTracker:
         m: dict = {"time": float(frame.time), "step": int(frame.step), "frame": int(frame.index),
                    "n_vertices": frame.n_vertices, "n_faces": int(len(faces))}
         centroid = frame.centroid
+        areas = None
         if centroid is None and "centroid" in d:
             centroid = np.asarray(d["centroid"], dtype=float)
         if centroid is None and not geometry:
@@ -99,9 +107,10 @@ class MetricsTracker:
         elif not self.closed:
             if centroid is None:
                 centroid = frame.vertices.mean(axis=0) if frame.n_vertices else np.zeros(3)
-        elif centroid is None or "volume" not in d or "area" not in d:
-            vol, area, c = mesh_geometry(frame.vertices, faces)
-            m["volume"], m["area"] = vol, area
+        elif centroid is None or "volume" not in d or "area" not in d or self._wants_areas(frame):
+            areas = np.empty(frame.n_vertices)
+            vol, area, c = mesh_geometry(frame.vertices, faces, areas)
+            m["volume"], m["area"] = vol, area            # the producer's diagnostics override below
             if centroid is None:
                 centroid = c
         for k, v in d.items():
@@ -125,7 +134,8 @@ class MetricsTracker:
             return m, None
         centroid = np.asarray(centroid, dtype=float).reshape(3)
         if self.closed and len(faces):
-            m.update(polarities(frame.vertices, faces, centroid, frame.tension, getattr(frame, "regulator", None)))
+            m.update(polarities(frame.vertices, faces, centroid, frame.tension, getattr(frame, "regulator", None),
+                                areas))
         if self.target is not None:
             m["distance_to_target"] = float(np.linalg.norm(self.target - centroid))
         speed = math.nan
@@ -141,6 +151,10 @@ class MetricsTracker:
                 self._path_stride *= 2
         self._count += 1
         return m, centroid
+
+    def _wants_areas(self, frame) -> bool:
+        """Whether the polarities will need the vertex areas (computed in the same face pass)."""
+        return self.closed and (frame.tension is not None or getattr(frame, "regulator", None) is not None)
 
     def path_points(self) -> np.ndarray:
         """The centroid path so far, thinned to at most ``path_limit + 1`` points, ending at the

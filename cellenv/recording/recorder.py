@@ -62,6 +62,27 @@ def output_paths(rrd, mcap) -> dict:
     return {k: str(v) for k, v in paths.items()}
 
 
+def checked_target_shape(shape):
+    """``{"vertices": [[x, y, z], ...], "faces": [[i, j, k], ...]}`` (JSON-able) of a target shape given as
+    such a dict or a ``(vertices (K, 3), faces (M, 3))`` pair, or None; a ValueError names what is wrong."""
+    if shape is None:
+        return None
+    try:
+        V, F = (shape["vertices"], shape["faces"]) if isinstance(shape, dict) else shape
+        V = np.asarray(V, dtype=float)
+        F = np.asarray(F)
+    except (TypeError, ValueError, KeyError):
+        raise ValueError(f"target_shape of type {type(shape).__name__} is invalid: allowed is (vertices (K, 3), "
+                         f"faces (M, 3)) or a dict with those keys, or None") from None
+    if V.ndim != 2 or V.shape[1:] != (3,) or not len(V) or not np.isfinite(V).all():
+        raise ValueError(f"target_shape vertices of shape {V.shape} are invalid: allowed is (K, 3) finite numbers")
+    if (F.ndim != 2 or F.shape[1:] != (3,) or F.dtype.kind not in "iu" or not len(F)
+            or F.min() < 0 or F.max() >= len(V)):
+        raise ValueError(f"target_shape faces of shape {F.shape} are invalid: allowed is (M, 3) integer indices "
+                         f"of its {len(V)} vertices")
+    return {"vertices": V.tolist(), "faces": F.astype(int).tolist()}
+
+
 def base_metadata(scene=None, extra: dict | None = None) -> dict:
     import solver
     meta = {"version": solver.__version__,
@@ -114,6 +135,8 @@ class Recorder:
         :class:`RecordTrajectory` passes the span of SelfPolarizingCell-v0's steady profile.
     target, target_radius : an (x, y, z) point [l] and its radius [l], drawn in both viewers and
         plotted as ``distance_to_target``.
+    target_shape : (vertices (K, 3), faces (M, 3)) of a shape to hold, in units of the scene's radius R
+        and centred on 0 (ShapeControl-v0's target): drawn as a translucent ghost around the centroid.
     transport : a transport shared between recordings (see :func:`.transport.make_transport`);
         it is not shut down by :meth:`close`.
     """
@@ -123,7 +146,7 @@ class Recorder:
                  preview_every: int = 1, store_velocities: bool = True, viewer: bool = False, mcap_compression: str = "zstd", max_arrows: int = 128,
                  arrow_fraction: float = DEFAULT_FRACTION, tension_range=None, color_by: str = "tension",
                  regulator_range=None,
-                 target=None, target_radius: float | None = None, recording_id: str | None = None,
+                 target=None, target_radius: float | None = None, target_shape=None, recording_id: str | None = None,
                  fsync: bool = False, transport=None):
         if rrd is None and mcap is None:
             raise ValueError("Recorder needs at least one output: rrd=PATH and/or mcap=PATH")
@@ -154,6 +177,7 @@ class Recorder:
         if target_radius is not None and not (isinstance(target_radius, numbers.Real)
                                               and math.isfinite(target_radius) and target_radius > 0):
             raise ValueError(f"target_radius {target_radius!r} is invalid: allowed is a number > 0 [l], or None")
+        target_shape = checked_target_shape(target_shape)
         paths = output_paths(rrd, mcap)
         self.paths = {k: Path(v) for k, v in paths.items()}
         self.stride = stride
@@ -163,7 +187,7 @@ class Recorder:
         view = {"tension_range": None if tension_range is None else list(tension_range), "color_by": color_by,
                 "regulator_range": None if regulator_range is None else list(regulator_range),
                 "target": target, "target_radius": None if target_radius is None else float(target_radius),
-                "arrow_fraction": float(arrow_fraction)}
+                "arrow_fraction": float(arrow_fraction), "target_shape": target_shape}
         self.metadata = base_metadata(scene, {"recording_id": self.recording_id, "stride": self.stride,
                                               "view": view, **(metadata or {})})
         config = {**paths, "metadata": self.metadata, "recording_id": self.recording_id,
@@ -172,6 +196,7 @@ class Recorder:
                   "mcap_compression": mcap_compression, "max_arrows": int(max_arrows),
                   "arrow_fraction": float(arrow_fraction), "fsync": bool(fsync), "color_by": color_by,
                   "target": target, "target_radius": None if target_radius is None else float(target_radius),
+                  "target_shape": target_shape,
                   "tension_range": None if tension_range is None else list(tension_range),
                   "regulator_range": None if regulator_range is None else list(regulator_range)}
         self._own_transport = transport is None

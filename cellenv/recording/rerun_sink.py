@@ -15,9 +15,10 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
 * ``world/cell_frame``     ``Transform3D`` to the centroid: the 3D view's origin, so the camera
   follows the cell while the path and target stay in the world frame;
 * ``world/centroid``       ``Points3D``; ``world/path`` the centroid's path (``LineStrips3D``);
-* ``world/target``         ``Ellipsoids3D`` (static): the target and its radius, when known, with a
-  pin (``world/target/pin``, ``world/target/head``) standing 1.5 R above it, visible when the
-  target lies inside the membrane (as it mostly does: targets are 8–12 l away, R = 10);
+* ``world/target``         ``Ellipsoids3D`` (static): the target and its radius, when known, labelled
+  "target" on the target itself; the label is drawn over the scene, so it stays visible when the
+  target lies inside the membrane (as it mostly does: targets are 8–12 l away, R = 10), while the
+  sphere is then hidden by the opaque membrane;
 * ``metrics/<name>``       ``Scalars``: volume, area, energy, speed, max_speed, reward, and what the
   plots show (volume_change, area_change, energy_change [%], tension_polarity,
   regulator_polarity, distance_to_target, return = the cumulative reward); ``action`` one series
@@ -44,7 +45,7 @@ from .frame import Frame
 from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum, text_checksum, time_ns
 
 METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward", "return", "volume_change", "area_change",
-           "energy_change", "tension_polarity", "regulator_polarity", "distance_to_target")
+           "energy_change", "tension_polarity", "regulator_polarity", "distance_to_target", "shape_error")
 METADATA_ENTITY = "cellenv/metadata"
 LEGEND_ENTITY = "cellenv/legend"
 CELL_FRAME = "world/cell_frame"
@@ -55,10 +56,35 @@ MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
 PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("area ΔA/A₀ [%]", ("metrics/area_change",), "percent"),
          ("energy ΔE/|E₀| [%]", ("metrics/energy_change",), "percent"),
-         ("speed [l/τ]: centroid, fastest vertex", ("metrics/speed", "metrics/max_speed"), "positive"),
-         ("control: tension polarity |P| [Γ], regulator polarity, action, return",
-          ("metrics/tension_polarity", "metrics/regulator_polarity", "action", "metrics/return"), "signed"),
-         ("distance to the target [l]", ("metrics/distance_to_target",), "positive"))
+         ("speed [l/τ]", ("metrics/speed", "metrics/max_speed"), "positive"),
+         ("polarity", ("metrics/tension_polarity", "metrics/regulator_polarity"), "positive"),
+         ("action components", ("action",), "signed"),
+         ("return (cumulative reward)", ("metrics/return",), "signed"),
+         ("distance to the target [l]", ("metrics/distance_to_target",), "positive"),
+         ("shape error ‖q − q*‖ (l = 2 coefficients)", ("metrics/shape_error",), "positive"))
+#: legend name and colour (RGBA) of each plotted series; the action's components take ACTION_COLORS
+SERIES = {"metrics/volume_change": ("ΔV/V₀", (31, 119, 180, 255)),
+          "metrics/area_change": ("ΔA/A₀", (44, 160, 44, 255)),
+          "metrics/energy_change": ("ΔE/|E₀|", (214, 39, 40, 255)),
+          "metrics/speed": ("centroid", (200, 0, 200, 255)),
+          "metrics/max_speed": ("fastest vertex", (255, 170, 30, 255)),
+          "metrics/tension_polarity": ("tension |P| [Γ]", (214, 39, 40, 255)),
+          "metrics/regulator_polarity": ("regulator |Σ c A r̂| / Σ c A", (68, 1, 84, 255)),
+          "metrics/return": ("return", (31, 119, 180, 255)),
+          "metrics/distance_to_target": ("distance", (40, 200, 70, 255)),
+          "metrics/shape_error": ("‖q − q*‖", (148, 103, 189, 255))}
+#: matplotlib's tab10, one colour per action component (cycled beyond 10)
+ACTION_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+                 (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+#: share of a plot's height kept free above the data for its legend (plots with several series)
+LEGEND_HEADROOM = 0.45
+GHOST_ENTITY = CELL_FRAME + "/target_shape"
+GHOST_COLOR = (150, 110, 230, 70)          # translucent violet: the target shape
+
+
+def action_names(dim: int) -> list[str]:
+    """Legend names of an action's components: ``a[0]`` ... ``a[dim-1]``."""
+    return [f"a[{i}]" for i in range(dim)]
 
 
 def eye_direction(towards=None) -> np.ndarray:
@@ -76,13 +102,14 @@ def eye_direction(towards=None) -> np.ndarray:
 
 
 def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
-              eye=None):
+              eye=None, legends=()):
     """The layout: the 3D view following the cell, and the plots on separate axes.
 
     ``ranges`` maps a plot's name to its y range; ``logged`` (entity names) drops empty plots;
-    ``radius`` (R [l]) places the camera 3.5 R from the centroid along ``eye`` (a direction,
-    default :func:`eye_direction`); ``duration`` [τ] sets the
-    playback speed so that the run plays in about 20 s on the ``sim_time`` timeline."""
+    ``legends`` names the plots that show a legend (those with several series: it sits in the top
+    left corner, over the headroom :func:`y_range` leaves); ``radius`` (R [l]) places the camera
+    3.5 R from the centroid along ``eye`` (a direction, default :func:`eye_direction`); ``duration``
+    [τ] sets the playback speed so that the run plays in about 20 s on the ``sim_time`` timeline."""
     import rerun.blueprint as rrb
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
@@ -92,8 +119,9 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
             continue
         rng = (ranges or {}).get(name)
         axis = rrb.ScalarAxis(range=rng, zoom_lock=False) if rng is not None else None
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=name in legends)
         plots.append(rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities], axis_y=axis,
-                                        axis_x=whole))
+                                        axis_x=whole, plot_legend=legend))
     e = (3.5 * radius * (eye_direction() if eye is None else np.asarray(eye, dtype=float))).tolist()
     eye = rrb.EyeControls3D(position=e, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])
     speed = max(float(duration) / 20.0, 1.0) if duration else 10.0
@@ -109,8 +137,9 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
     )
 
 
-def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
-    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %."""
+def y_range(values: np.ndarray, kind: str, legend: bool = False) -> tuple[float, float] | None:
+    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %;
+    ``legend``: :data:`LEGEND_HEADROOM` of the height left free above the data for the legend."""
     v = values[np.isfinite(values)]
     if not v.size:
         return None
@@ -120,7 +149,10 @@ def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
     if hi <= lo:
         hi = lo + 1.0
     pad = 0.05 * (hi - lo)
-    return (lo - pad if lo < 0 else lo), hi + pad
+    top = hi + pad
+    if legend:
+        top = lo + (top - lo) / (1.0 - LEGEND_HEADROOM)
+    return (lo - pad if lo < 0 else lo), top
 
 
 def compact_rrd(path) -> bool:
@@ -163,7 +195,7 @@ class RerunSink:
     suffix = ".rrd"
 
     def __init__(self, path, metadata: dict, *, recording_id: str | None = None, viewer: bool = False,
-                 target=None, target_radius: float | None = None, path_every: int = 10,
+                 target=None, target_radius: float | None = None, target_shape=None, path_every: int = 10,
                  chunk_bytes: int = 8 << 20, compact: bool = True):
         import rerun as rr
         self.rr = rr
@@ -172,6 +204,7 @@ class RerunSink:
         self.chunk_bytes = int(chunk_bytes)
         self.compact = bool(compact)
         self._previews = 0
+        self._sends = 0
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
@@ -179,37 +212,55 @@ class RerunSink:
         scene_radius = (metadata.get("scene") or {}).get("radius")
         self._radius = float(scene_radius) if isinstance(scene_radius, (int, float)) and scene_radius > 0 else None
         self._eye = None
+        self._has_target = target is not None
         if target is not None:
             start = (metadata.get("source") or {}).get("start")
             self._eye = eye_direction(np.asarray(target, dtype=float) - np.asarray(start if start is not None
                                                                                     else np.zeros(3)))
         rec = rr.RecordingStream("cellenv", recording_id=recording_id)
-        # until the closing blueprint (empty plots dropped, y ranges set) arrives: no target plot without a target
-        expected = {e for _, entities, _ in PLOTS for e in entities}
-        if target is None:
-            expected.discard("metrics/distance_to_target")
-        bp = blueprint(logged=expected, radius=self._radius or 10.0, eye=self._eye)
+        # One blueprint per file, sent at close (empty plots dropped, y ranges set): a file holding two
+        # blueprint stores opens with either of them, depending on the order compaction leaves.
         if viewer:
             rec.spawn(connect=False)
-            rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(), default_blueprint=bp)
+            rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink())
+            self._live_layout(rr, recording_id)
         else:
-            rec.save(str(self.path), default_blueprint=bp)
+            rec.save(str(self.path))
         self.rec = rec
         text = json.dumps(metadata, default=str)
         rec.log(METADATA_ENTITY, rr.TextDocument(text, media_type="text/plain"),
                 rr.AnyValues(**{CHECKSUM: float(text_checksum(text))}), static=True)
         if target is not None:
             r = float(target_radius) if target_radius else 1.0
+            # the label sits on the target itself; it is drawn over the 3D scene, so it stays visible when the
+            # target lies inside the membrane (as it mostly does: targets are 8–12 l away, R = 10)
             rec.log("world/target", rr.Ellipsoids3D(centers=[target], half_sizes=[[r, r, r]], colors=[40, 200, 70],
-                                                    fill_mode="solid"), static=True)
-            # the target usually lies within a radius of the centroid, inside the membrane: a pin
-            # standing 1.5 R above it shows where it is from outside
-            R = self._radius or 10.0
-            top = np.asarray(target, dtype=float) + [0.0, 0.0, 1.5 * R]
-            rec.log("world/target/pin", rr.LineStrips3D([[target, top]], radii=0.015 * R, colors=[40, 200, 70]),
+                                                    fill_mode="solid", labels=["target"], show_labels=True),
                     static=True)
-            rec.log("world/target/head", rr.Points3D([top], radii=0.06 * R, colors=[40, 200, 70], labels=["target"],
-                                                     show_labels=True), static=True)
+        if target_shape is not None:
+            self._log_target_shape(target_shape)
+
+    def _log_target_shape(self, shape) -> None:
+        """The target shape (unit radius, centred) × R as a translucent mesh that follows the centroid."""
+        R = self._radius or 10.0
+        V = np.asarray(shape["vertices"], dtype=np.float32) * np.float32(R)
+        self.rec.log(GHOST_ENTITY, self.rr.Mesh3D(vertex_positions=V, triangle_indices=np.asarray(shape["faces"],
+                                                                                                 np.uint32),
+                                                  albedo_factor=GHOST_COLOR), static=True)
+
+    def _live_layout(self, rr, recording_id) -> None:
+        """The initial layout for a live viewer only (a blueprint-only stream, not in the file)."""
+        expected = {e for _, entities, _ in PLOTS for e in entities}
+        if not self._has_target:
+            expected.discard("metrics/distance_to_target")
+        try:
+            live = rr.RecordingStream("cellenv", recording_id=recording_id)
+            live.connect_grpc(default_blueprint=blueprint(logged=expected, radius=self._radius or 10.0,
+                                                          eye=self._eye))
+            live.flush()
+            live.disconnect()
+        except Exception:            # the viewer then starts with its own layout until the close
+            pass
 
     def write_legend(self, legend: dict) -> None:
         """The colour map, its fixed range and the arrow scale (static, once)."""
@@ -354,7 +405,32 @@ class RerunSink:
         offsets = pa.array(np.concatenate([[0], np.cumsum([len(v) for _, v in items])]).astype(np.int32))
         return self.rr.AnyBatchValue.column(name, pa.ListArray.from_arrays(offsets, t))
 
+    def _series_style(self, entity, value) -> None:
+        """Static legend names and colours of a series, logged with its first value."""
+        rr = self.rr
+        if entity == "action":
+            n = int(np.size(value))
+            cols = [ACTION_COLORS[i % len(ACTION_COLORS)] + (255,) for i in range(n)]
+            style = rr.SeriesLines(names=action_names(n), colors=cols)
+        elif entity in SERIES:
+            name, colour = SERIES[entity]
+            style = rr.SeriesLines(names=[name], colors=[colour])
+        else:
+            return
+        self.rec.log(entity, style, static=True)
+
+    def legend_plots(self) -> set:
+        """Names of the plots with several series (these show a legend)."""
+        out = set()
+        for name, entities, _ in PLOTS:
+            n = sum(int(np.size(self._series[e][0])) for e in entities if self._series.get(e))
+            if n > 1:
+                out.add(name)
+        return out
+
     def _push(self, entity, frame, value):
+        if entity not in self._scalars:
+            self._series_style(entity, value)
         cols = self._scalars.setdefault(entity, ([], [], [], []))
         cols[0].append(frame.index)
         cols[1].append(frame.step)
@@ -379,16 +455,19 @@ class RerunSink:
                 c.clear()
 
     def _send(self):
+        if self._bytes or any(c[0] for c in self._scalars.values()):
+            self._sends += 1                      # each send adds about one chunk per entity
         self._send_frames()
         self._send_scalars()
 
     def plot_ranges(self) -> dict:
         """{plot name: (lo, hi)} for the plots that have data."""
-        out = {}
+        out, legends = {}, self.legend_plots()
         for name, entities, kind in PLOTS:
-            vals = [np.ravel(np.asarray(self._series[e], dtype=float)) for e in entities if self._series.get(e)]
+            vals = [np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in self._series[e]])
+                    for e in entities if self._series.get(e)]
             if vals:
-                rng = y_range(np.concatenate(vals), kind)
+                rng = y_range(np.concatenate(vals), kind, legend=name in legends)
                 if rng is not None:
                     out[name] = rng
         return out
@@ -406,8 +485,9 @@ class RerunSink:
         duration = None if self._t_first is None else self._t_last - self._t_first
         plotted = {e for e, v in self._series.items() if len(v) >= 2}       # a single point is no plot
         self.rec.send_blueprint(blueprint(self.plot_ranges(), logged=plotted, radius=self._radius or 10.0,
-                                          duration=duration, eye=self._eye), make_active=True, make_default=True)
+                                          duration=duration, eye=self._eye, legends=self.legend_plots()),
+                                make_active=True, make_default=True)
         self.rec.flush()
         self.rec.disconnect()
-        if self.compact:
+        if self.compact and self._sends > 2:      # one or two sends: already about one chunk per entity
             compact_rrd(self.path)

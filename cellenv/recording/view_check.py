@@ -70,6 +70,39 @@ def blueprint_view_origins(path) -> dict[str, list[str]]:
     return out
 
 
+def blueprint_layout(path) -> dict:
+    """The layout a viewer opens, read back from the file: ``{"stores": number of blueprint stores,
+    "views": {display name: {"class", "origin", "contents", "y_range"}}}`` of the last blueprint
+    store (the recorder writes exactly one, at close; ``y_range`` (lo, hi) or None)."""
+    from rerun.chunk import RrdReader
+    reader = RrdReader(str(path))
+    stores = reader.blueprints()
+    views: dict[str, dict] = {}
+    if not stores:
+        return {"stores": 0, "views": views}
+    found: dict[str, dict] = {}
+    for ch in reader.stream(store=stores[-1]):
+        parts = ch.entity_path.strip("/").split("/")
+        if parts[0] != "view" or len(parts) < 2:
+            continue
+        v = found.setdefault(parts[1], {"class": None, "name": None, "origin": None, "contents": None,
+                                        "y_range": None})
+        rb = ch.to_record_batch()
+        col = lambda name: rb.column(name).to_pylist()[-1] if name in rb.schema.names else None   # noqa: E731
+        if len(parts) == 2:
+            v["class"] = (col("ViewBlueprint:class_identifier") or [None])[0]
+            v["name"] = (col("ViewBlueprint:display_name") or [None])[0]
+            v["origin"] = (col("ViewBlueprint:space_origin") or [None])[0]
+        elif parts[2] == "ViewContents":
+            v["contents"] = col("ViewContents:query")
+        elif parts[2] == "ScalarAxis":
+            rng = col("ScalarAxis:range")
+            v["y_range"] = None if not rng else tuple(float(x) for x in rng[0])
+    for v in found.values():
+        views[v.pop("name")] = v
+    return {"stores": len(stores), "views": views}
+
+
 def view_summary(path) -> dict:
     """A dict describing what the rerun viewer shows of recording ``path`` (see the module doc)."""
     from rerun.chunk import RrdReader

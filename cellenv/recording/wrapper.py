@@ -52,6 +52,42 @@ def regulator_colour_range(u, c) -> tuple[float, float]:
     return lo, max(hi, lo + 0.1)
 
 
+#: scalars of an env's info plotted with every frame (when the env gives them)
+TASK_SCALARS = ("shape_error",)
+
+
+def frame_diagnostics(info: dict, sim) -> dict | None:
+    """The info's ``diagnostics`` plus, on the steps where the env leaves them out, the energies of the
+    simulation's current state (``sim.energies``: its force evaluation is cached, and reused by the
+    next step's velocity) and the task's scalars (:data:`TASK_SCALARS`), so that every frame has them."""
+    d = dict(info.get("diagnostics") or {})
+    for k in TASK_SCALARS:
+        v = info.get(k)
+        if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and k not in d:
+            d[k] = float(v)
+    if "energy" not in d and sim is not None and hasattr(sim, "energies"):
+        try:
+            with np.errstate(all="ignore"):
+                en = sim.energies
+            d.update(energy=float(en.total), energy_osmotic=float(en.osmotic), energy_tension=float(en.tension),
+                     energy_bending=float(en.bending))
+        except Exception:                 # a broken state (the step's failure is recorded): no energy
+            pass
+    return d or None
+
+
+def target_shape_mesh(axis, amplitude: float, level: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of r(d) = 1 + s P₂(n̂·d) on an icosphere (ShapeControl-v0's target shape, in
+    units of the mean radius, centred on 0)."""
+    from solver.mesh.mesh import icosphere
+    m = icosphere(level)
+    d = np.asarray(m.vertices, dtype=float)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    n = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    u = d @ n
+    return d * (1.0 + float(amplitude) * 0.5 * (3.0 * u * u - 1.0))[:, None], np.asarray(m.faces)
+
+
 def _jsonable(value):
     try:
         return json.loads(json.dumps(value, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
@@ -111,12 +147,13 @@ class RecordTrajectory(gym.Wrapper):
                            f"(needed: {', '.join(REQUIRED_INFO)})")
         sim = getattr(self.env.unwrapped, "sim", None)
         flow = linear_flow_params(getattr(sim, "flow", None), strict=False)
+        diagnostics = frame_diagnostics(info, sim)
         try:
             self.recorder.record(time=info["time"], step=info["sim_step"], vertices=info["vertices"],
                                  faces=info["faces"], tension=info.get("tension"),
                                  velocities=info.get("velocities"), centroid=info.get("centroid"),
                                  action=None if action is None else self._flat(action), reward=reward,
-                                 diagnostics=info.get("diagnostics"), force=force,
+                                 diagnostics=diagnostics, force=force,
                                  regulator=info.get("regulator"), flow=flow)
         except NonFiniteFrameError as e:
             refused = e.as_failure()
@@ -172,7 +209,10 @@ class RecordTrajectory(gym.Wrapper):
             profile = getattr(base, "profile", None)       # SelfPolarizingCell: the steady regulator profile
             if profile is not None and getattr(scene, "regulator", False):
                 opts.setdefault("regulator_range", regulator_colour_range(*profile))
-            if getattr(base, "target", None) is not None:
+            shape_axis, shape_amp = getattr(base, "target_axis", None), getattr(base, "target_amplitude", None)
+            if shape_axis is not None and shape_amp is not None:   # ShapeControl: the shape is the target
+                opts.setdefault("target_shape", target_shape_mesh(shape_axis, shape_amp))
+            elif getattr(base, "target", None) is not None:
                 opts.setdefault("target", np.asarray(base.target, dtype=float))
                 if getattr(base, "target_radius", None) is not None:
                     opts.setdefault("target_radius", float(base.target_radius))

@@ -28,7 +28,8 @@ class FrameWriter:
                                                                         if v is not None}}
         self.config = config
         target = config.get("target")
-        common = {"target": target, "target_radius": config.get("target_radius")}
+        common = {"target": target, "target_radius": config.get("target_radius"),
+                  "target_shape": config.get("target_shape")}
         try:
             if config.get("mcap"):
                 from .mcap_sink import McapSink
