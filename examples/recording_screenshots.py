@@ -1,17 +1,23 @@
-"""Record the main job and one RL episode, and screenshot both in rerun's web viewer.
+"""Record the main job and one episode of each of the four envs, and screenshot them in rerun's web viewer.
 
-    python examples/recording_screenshots.py [--out runs/screenshots] [--docs docs]
-        [--t-end 250] [--max-steps 120] [--screenshot-tool rrd-screenshot] [--wait 40]
+    python examples/recording_screenshots.py [--out runs/screenshots] [--recordings runs/screenshots/rec]
+        [--t-end 250] [--max-steps 120] [--only main rl flow shape selfpol] [--screenshot-tool rrd-screenshot]
+        [--wait 40]
 
-1. the main job, ``cellenv run migration`` (to ``OUT/demo/run.rrd``, ``run.mcap``);
-2. one episode of ``cellenv/CellMigration-v0`` (seed 0) steered by the scripted polarity
-   controller and recorded by ``RecordTrajectory`` (to ``OUT/rl/``), cut at ``--max-steps``
-   actions (default 120 = 24 τ, about half the way: the viewer opens on the last frame, and at the
-   end of a full episode the target lies inside the cell);
+1. the main job, ``cellenv run migration`` (to ``REC/demo/run.rrd``, ``run.mcap``);
+2. one episode (seed 0) of each env, steered by its scripted baseline controller and recorded by
+   ``RecordTrajectory`` (to ``REC/<name>/``), cut at ``--max-steps`` actions: ``rl``
+   CellMigration-v0 (polarity controller; 120 actions = 24 τ, about half the way: the viewer opens on
+   the last frame, and at the end of a full episode the target lies inside the cell), ``flow``
+   FlowNavigation-v0 (drift-compensating controller, flow arrows), ``shape`` ShapeControl-v0 (PI shape
+   controller, the translucent target shape and the shape error), ``selfpol`` SelfPolarizingCell-v0
+   (steering controller, coloured by the regulator);
 3. with an ``rrd-screenshot`` tool (``FILE.rrd OUT_PREFIX SECONDS``: opens a recording in rerun's
-   web viewer in headless Chromium and saves a PNG), both recordings as a user sees them:
-   ``DOCS/recording-main.png`` and ``DOCS/recording-rl.png``.  Without the tool the screenshots
-   are skipped (said so on stdout).
+   web viewer in headless Chromium and saves a PNG), each recording as a user sees it:
+   ``OUT/recording-<name>.png``.  Without the tool the screenshots are skipped (said so on stdout).
+
+The PNGs go under ``runs/`` by default; ``--out docs`` regenerates the committed
+``docs/recording-*.png`` (the recordings stay under ``runs/`` either way).
 
 Prints, per recording, what a viewer will show: the colour map and its range, the share of
 vertices at an end colour on the last frame, the target, the longest arrow / R and the chunk
@@ -31,9 +37,10 @@ import gymnasium as gym  # noqa: E402
 
 import cellenv  # noqa: E402,F401  (registers the env)
 from cellenv.cli.run import run_scene  # noqa: E402
-from cellenv.envs.baseline import PolarityController  # noqa: E402
 from cellenv.recording import RecordTrajectory  # noqa: E402
 from cellenv.recording.view_check import view_summary  # noqa: E402
+
+NAMES = ("main", "rl", "flow", "shape", "selfpol")
 
 
 def record_main_job(out: Path, t_end: float | None) -> Path:
@@ -41,11 +48,33 @@ def record_main_job(out: Path, t_end: float | None) -> Path:
     return out / "demo" / "run.rrd"
 
 
-def record_rl_episode(out: Path, max_steps: int, seed: int = 0) -> Path:
-    env = RecordTrajectory(gym.make("cellenv/CellMigration-v0", max_episode_steps=max_steps), out / "rl",
-                           instance="screenshot")
-    controller = PolarityController()
+def controller_for(name: str, env):
+    """(env id, controller, RecordTrajectory options) of an env's scripted baseline."""
+    base = env.unwrapped
+    if name == "rl":
+        from cellenv.envs.baseline import PolarityController
+        return PolarityController(), {}
+    if name == "flow":
+        from cellenv.envs.flow_baseline import DriftCompensatingController
+        return DriftCompensatingController(base.top_speed), {}
+    if name == "shape":
+        from cellenv.envs.shape_baseline import ShapeController
+        return ShapeController(dim=env.action_space.shape[0], radius=base.radius), {}
+    from cellenv.envs.selfpol_baseline import SteerController
+    return SteerController(base.shape_descriptor.directions), {"color_by": "regulator"}
+
+
+ENV_IDS = {"rl": "cellenv/CellMigration-v0", "flow": "cellenv/FlowNavigation-v0",
+           "shape": "cellenv/ShapeControl-v0", "selfpol": "cellenv/SelfPolarizingCell-v0"}
+
+
+def record_episode(name: str, out: Path, max_steps: int, seed: int = 0) -> Path:
+    env = gym.make(ENV_IDS[name], max_episode_steps=max_steps)
+    controller, options = controller_for(name, env)
+    env = RecordTrajectory(env, out / name, instance="screenshot", **options)
     try:
+        if hasattr(controller, "reset"):
+            controller.reset(seed)
         obs, _ = env.reset(seed=seed)
         done = False
         while not done:
@@ -69,19 +98,25 @@ def screenshot(tool: str, rrd: Path, png: Path, wait: float) -> bool:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="runs/screenshots", help="recordings go here (default runs/screenshots)")
-    p.add_argument("--docs", default="docs", help="the PNGs go here (default docs)")
+    p.add_argument("--out", default="runs/screenshots", help="the PNGs go here (default runs/screenshots; "
+                   "--out docs regenerates the committed screenshots)")
+    p.add_argument("--recordings", default="runs/screenshots/rec", help="the recordings go here "
+                   "(default runs/screenshots/rec)")
     p.add_argument("--t-end", type=float, default=None, help="main job's simulated time [τ] (default: the "
                    "preset's 250)")
-    p.add_argument("--max-steps", type=int, default=120, help="RL episode's action limit (default 120)")
+    p.add_argument("--max-steps", type=int, default=120, help="each episode's action limit (default 120)")
+    p.add_argument("--only", nargs="+", choices=NAMES, default=list(NAMES), help="which recordings (default all)")
     p.add_argument("--screenshot-tool", default="rrd-screenshot", help="the rrd-screenshot command (default: "
                    "rrd-screenshot on PATH); 'none' skips the screenshots")
     p.add_argument("--wait", type=float, default=40.0, help="seconds the viewer plays before the screenshot")
     a = p.parse_args(argv)
     if a.max_steps < 1:
         p.error(f"--max-steps {a.max_steps} is invalid: allowed is an integer >= 1")
-    out, docs = Path(a.out), Path(a.docs)
-    recordings = {"main": record_main_job(out, a.t_end), "rl": record_rl_episode(out, a.max_steps)}
+    out = Path(a.out)
+    rec = Path(a.recordings)
+    recordings = {}
+    for name in a.only:
+        recordings[name] = record_main_job(rec, a.t_end) if name == "main" else record_episode(name, rec, a.max_steps)
     for name, rrd in recordings.items():
         s = view_summary(rrd)
         print(f"{name}: {rrd}: {s['frames']} frames; colour {s['field']} on {s['colormap']} over "
@@ -93,9 +128,9 @@ def main(argv=None):
     if tool is None:
         print("screenshots skipped: no rrd-screenshot tool")
         return
-    docs.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     for name, rrd in recordings.items():
-        png = docs / f"recording-{name}.png"
+        png = out / f"recording-{name}.png"
         if screenshot(tool, rrd, png, a.wait):
             print(f"screenshot: {png}")
 

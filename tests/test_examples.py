@@ -338,16 +338,21 @@ def test_bench_remesh_reports_pass_costs(tmp_path):
     assert r["idle_in_force_evals"] == pytest.approx(r["idle_pass_ms"] / r["force_ms"])
 
 
-def test_recording_screenshots_records_both_and_reports_the_view(tmp_path):
+def test_recording_screenshots_records_all_five_and_reports_the_view(tmp_path):
     # the screenshot step needs Chromium: left out here ("none"), the recordings and the report are not
-    text = ok(run_example("recording_screenshots.py", "--out", tmp_path / "rec", "--docs", tmp_path / "docs",
-                          "--t-end", 2, "--max-steps", 6, "--screenshot-tool", "none", cwd=tmp_path))
+    text = ok(run_example("recording_screenshots.py", "--out", tmp_path / "png", "--recordings", tmp_path / "rec",
+                          "--t-end", 2, "--max-steps", 4, "--screenshot-tool", "none", cwd=tmp_path))
     lines = {l.split(":")[0]: l for l in text.splitlines()}
     assert "colour tension on RdBu_r over [0.6, 1.4]" in lines["main"]
     assert "colour tension on RdBu_r over [0.5, 1.5]" in lines["rl"] and "target shown" in lines["rl"]
+    assert "target none" in lines["shape"]                 # the target shape instead (a ghost surface)
+    assert "colour regulator on viridis" in lines["selfpol"]
+    for name in ("main", "rl", "flow", "shape", "selfpol"):
+        assert "['world/cell_frame']" in lines[name]
     for name in ("main", "rl"):
-        assert "longest arrow 0.300 R (limit 0.3 R)" in lines[name] and "['world/cell_frame']" in lines[name]
-    assert "screenshots skipped" in text and not (tmp_path / "docs").exists()
+        assert "longest arrow 0.300 R (limit 0.3 R)" in lines[name]
+    assert "screenshots skipped" in text and not (tmp_path / "png").exists() and not (tmp_path / "docs").exists()
+    assert not (tmp_path / "runs").exists()                # nothing under the working folder's runs/ either
 
 
 def test_readme_figure_is_rendered_from_a_real_episode(tmp_path):

@@ -411,6 +411,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         check_metadata(p, meta)
     if not meta and not rows:
         raise RecordingFormatError(p, "is a rerun recording but not a cellenv one (no cellenv/metadata, no world/cell)")
+    if meta_text is None:                      # the recorder logs it before any frame: a corrupt chunk lost it
+        raise RecordingFormatError(p, "holds frames but no cellenv/metadata document: the file is corrupt")
     order = sorted(k for k, r in rows.items() if "vertices" in r)
     if not order:
         raise RecordingFormatError(p, "holds no mesh frames (world/cell)")

@@ -33,9 +33,9 @@ METRICS_SCHEMA = {"title": "cellenv.Metrics", "type": "object",
                   "additionalProperties": {"type": ["number", "null"]}}
 
 
-#: zstd level of the chunks: level 1 compresses this data (float64 arrays, repeated face lists and
-#: colour rows) about twice as fast as the library's default 3, for files a few per cent larger
-ZSTD_LEVEL = 1
+#: zstd level of the chunks: the fast level −1 compresses this data (float64 arrays, repeated face lists and
+#: colour rows) about three times as fast as the library's default 3, for files about 10 % larger
+ZSTD_LEVEL = -1
 
 
 class _Zstd:

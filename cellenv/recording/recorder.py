@@ -26,6 +26,7 @@ from .arrows import DEFAULT_FRACTION, linear_flow_params
 from .colormap import COLOR_BY, checked_range
 from .errors import NonFiniteFrameError, RecordingError
 from .frame import Frame, as_faces, as_vertex_array, non_finite
+from .preview import PREVIEW_INTERVAL, PreviewSchedule, checked_interval
 from .transport import make_transport
 
 #: diagnostics that are undefined (NaN) for a periodic patch; recorded as None (null) there
@@ -111,10 +112,12 @@ class Recorder:
         Seconds between flushes of the files (bounds what a crash loses).
     queue_size : int
         Frames the writer may fall behind before :meth:`record` blocks.
-    preview_every : int
-        Draw the 3D previews (Foxglove scene, rerun mesh, arrows, centroid) for every
-        ``preview_every``-th recorded frame (and whenever the topology changes); the exact
-        state and the scalar metrics are stored for every recorded frame regardless.
+    preview_every, preview_interval : int, float [τ]
+        Draw the 3D previews (Foxglove scene, rerun mesh, arrows, centroid) for a recorded frame
+        whose index is a multiple of ``preview_every`` once ``preview_interval`` of simulated time
+        (default 0.02 τ) has passed since the last preview, and whenever the topology changes
+        (:mod:`.preview`); the exact state and the scalar metrics are stored for every recorded
+        frame regardless.
     store_velocities : bool
         Store the per-vertex velocities of every frame (default); ``False`` keeps them only on
         preview frames, where the velocity arrows need them (about 40 % less data per frame).
@@ -143,7 +146,7 @@ class Recorder:
 
     def __init__(self, rrd=None, mcap=None, *, scene=None, metadata: dict | None = None, stride: int = 1,
                  flush_interval: float = 1.0, queue_size: int = 64, backend: str = "process",
-                 preview_every: int = 1, store_velocities: bool = True, viewer: bool = False, mcap_compression: str = "zstd", max_arrows: int = 128,
+                 preview_every: int = 1, preview_interval: float = PREVIEW_INTERVAL, store_velocities: bool = True, viewer: bool = False, mcap_compression: str = "zstd", max_arrows: int = 128,
                  arrow_fraction: float = DEFAULT_FRACTION, tension_range=None, color_by: str = "tension",
                  regulator_range=None,
                  target=None, target_radius: float | None = None, target_shape=None, recording_id: str | None = None,
@@ -156,6 +159,7 @@ class Recorder:
             raise ValueError(f"flush_interval {flush_interval!r} is invalid: allowed is a finite number of "
                              f"seconds > 0")
         preview_every = positive_int("preview_every", preview_every)
+        preview_interval = checked_interval(preview_interval)
         queue_size = positive_int("queue_size", queue_size)
         if mcap_compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"mcap_compression {mcap_compression!r} is invalid: allowed are zstd, lz4, none")
@@ -182,17 +186,19 @@ class Recorder:
         self.paths = {k: Path(v) for k, v in paths.items()}
         self.stride = stride
         self.preview_every = preview_every
+        self._previews = PreviewSchedule(preview_every, preview_interval)
         self.store_velocities = bool(store_velocities)
         self.recording_id = recording_id or str(uuid.uuid4())
         view = {"tension_range": None if tension_range is None else list(tension_range), "color_by": color_by,
                 "regulator_range": None if regulator_range is None else list(regulator_range),
                 "target": target, "target_radius": None if target_radius is None else float(target_radius),
-                "arrow_fraction": float(arrow_fraction), "target_shape": target_shape}
+                "arrow_fraction": float(arrow_fraction), "target_shape": target_shape,
+                "preview_every": preview_every, "preview_interval": preview_interval}
         self.metadata = base_metadata(scene, {"recording_id": self.recording_id, "stride": self.stride,
                                               "view": view, **(metadata or {})})
         config = {**paths, "metadata": self.metadata, "recording_id": self.recording_id,
                   "flush_interval": float(flush_interval), "viewer": bool(viewer),
-                  "preview_every": int(preview_every),
+                  "preview_every": int(preview_every), "preview_interval": preview_interval,
                   "mcap_compression": mcap_compression, "max_arrows": int(max_arrows),
                   "arrow_fraction": float(arrow_fraction), "fsync": bool(fsync), "color_by": color_by,
                   "target": target, "target_radius": None if target_radius is None else float(target_radius),
@@ -261,8 +267,8 @@ class Recorder:
             self._faces = np.array(as_faces(F, n), copy=True)
             self._faces_given = F.copy()
             self._topology_id += 1
-        if velocities is not None and not self.store_velocities and not changed \
-                and self.frames % self.preview_every:
+        preview = self._previews.take(self.frames, time, changed)        # the writer's rule, the same times
+        if velocities is not None and not self.store_velocities and not preview:
             velocities = None                         # not a preview frame: no arrows to draw
         frame = Frame(time=time, step=step, vertices=X, faces=self._faces, tension=tension, velocities=velocities,
                       centroid=centroid, action=action, reward=reward,
@@ -292,7 +298,7 @@ class Recorder:
         elif sim.mesh.is_periodic and any(k in diagnostics for k in PERIODIC_UNDEFINED):
             diagnostics = {k: (None if k in PERIODIC_UNDEFINED and isinstance(v, float) and math.isnan(v) else v)
                            for k, v in diagnostics.items()}
-        preview = self.frames % self.preview_every == 0
+        preview = self._previews.due(self.frames, float(sim.time), False)
         return self.record(time=sim.time, step=sim.step_count, vertices=sim.vertices, faces=sim.faces,
                            tension=sim.tension_values,
                            velocities=sim.velocities if self.store_velocities or preview else None, action=action,

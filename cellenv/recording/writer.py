@@ -13,6 +13,7 @@ from . import colormap
 from .arrows import DEFAULT_FRACTION, ArrowScale, FlowArrows
 from .errors import RecordingError
 from .metrics import MetricsTracker
+from .preview import PREVIEW_INTERVAL, PreviewSchedule
 
 
 class FrameWriter:
@@ -56,6 +57,7 @@ class FrameWriter:
         self.flushed_frames = 0
         self.flush_interval = float(config.get("flush_interval", 1.0))
         self.preview_every = max(int(config.get("preview_every", 1)), 1)
+        self.previews = PreviewSchedule(self.preview_every, float(config.get("preview_interval", PREVIEW_INTERVAL)))
         self.last_flush = time.monotonic()
 
     def write(self, raw) -> None:
@@ -66,7 +68,7 @@ class FrameWriter:
             self.topology_id = frame.topology_id
         elif self.faces is None:
             raise RecordingError("the first frame of a recording must carry its faces")
-        preview = changed or frame.index % self.preview_every == 0
+        preview = self.previews.take(frame.index, float(frame.time), changed)
         if self.arrows.radius is None:
             self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
         metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)

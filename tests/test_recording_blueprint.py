@@ -1,0 +1,73 @@
+"""One blueprint per recording: the layout a viewer opens, read back from fresh ``.rrd`` files.
+
+A file holding two blueprint stores opens with either of them, depending on the order the
+compaction leaves; the recorder writes one, at close, with the plots' y ranges set (relative
+changes at least ±``MIN_PERCENT`` %)."""
+import numpy as np
+import pytest
+
+import solver
+from cellenv.recording import Recorder
+from cellenv.recording.rerun_sink import CELL_FRAME, MIN_PERCENT
+from cellenv.recording.view_check import blueprint_layout
+
+RUNS = 10
+
+
+def record(path, sim_states, flush_every=4):
+    """Record the frames with a flush every few frames, so that the file is compacted at close."""
+    rec = Recorder(rrd=path, backend="thread", target=(12.0, 0.0, 0.0), target_radius=1.0)
+    for k, (t, X, F, g, v) in enumerate(sim_states):
+        rec.record(time=t, step=k, vertices=X, faces=F, tension=g, velocities=v,
+                   action=np.array([0.1 * k, -0.2, 0.3]), reward=0.01 * k,
+                   diagnostics={"energy": 100.0 - k})
+        if k % flush_every == flush_every - 1:
+            rec.flush()
+    rec.close()
+
+
+@pytest.fixture(scope="module")
+def states():
+    sim = solver.Simulation(solver.preset("migration", level=2))
+    out = []
+    for _ in range(16):
+        out.append((sim.time, np.array(sim.vertices), np.array(sim.faces), np.array(sim.tension_values),
+                    np.array(sim.velocities)))
+        sim.step(1)
+    return out
+
+
+def test_ten_fresh_runs_open_the_same_single_blueprint(tmp_path, states):
+    layouts = []
+    for i in range(RUNS):
+        path = tmp_path / f"run{i}.rrd"
+        record(path, states)
+        layout = blueprint_layout(path)
+        assert layout["stores"] == 1, f"run {i}: {layout['stores']} blueprint stores"
+        layouts.append(layout["views"])
+    assert all(v == layouts[0] for v in layouts[1:])
+    views = layouts[0]
+    assert views["cell (camera follows the centroid)"]["origin"] == CELL_FRAME
+    for name, v in views.items():
+        if v["class"] != "TimeSeries":
+            continue
+        assert v["contents"], name                       # no empty plot
+        lo, hi = v["y_range"]
+        assert lo <= 0.0 <= hi, name                     # every plot's range includes 0
+        if name.endswith("[%]"):
+            assert lo <= -MIN_PERCENT and hi >= MIN_PERCENT, name
+    assert "action components" in views and "return (cumulative reward)" in views
+    assert "distance to the target [l]" in views
+
+
+def test_action_components_have_their_own_colours_and_names(tmp_path, states):
+    from rerun.chunk import RrdReader
+    path = tmp_path / "a.rrd"
+    record(path, states)
+    styles = {}
+    for ch in RrdReader(str(path)).stream():
+        if ch.entity_path == "/action" and ch.is_static:
+            rb = ch.to_record_batch()
+            styles = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names if n.startswith("SeriesLines:")}
+    assert styles["SeriesLines:names"] == ["a[0]", "a[1]", "a[2]"]
+    assert len(set(styles["SeriesLines:colors"])) == 3
