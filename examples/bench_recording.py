@@ -1,6 +1,6 @@
 """Recording overhead and file sizes: every step of a 2562-vertex migration run recorded.
 
-    python examples/bench_recording.py [--level 4] [--steps 400] [--repeats 3] [--json]
+    python examples/bench_recording.py [--level 4] [--steps 400] [--repeats 3] [--json] [--writer-cpu]
 
 For each configuration (MCAP only, rerun only, both; default options and "lean" ones) the run
 is timed end to end, closing the files included (the writer's queue drained), against the
@@ -11,7 +11,9 @@ time, the writer process's CPU time per frame (its start-up excluded; it must st
 step time for the writer to keep up on a free core) and bytes per frame.  "main thread only"
 encodes every frame and discards it: the cost no background writer can hide.  A control row times un-recorded steps beside a busy pure-Python
 process: on a 2-vCPU machine whose vCPUs share a physical core, any CPU-bound neighbour (a
-background writer included) slows the solver by itself.
+background writer included) slows the solver by itself.  ``--writer-cpu`` reports instead the
+writer's CPU time per frame against the solver's per step, both measured in this process,
+alternating (:func:`writer_cpu_in_process`): the writer keeps up when the ratio is below 1.
 """
 from __future__ import annotations
 
@@ -127,6 +129,62 @@ CONFIGS = {                      # name: (sinks, Recorder options)
 }
 
 
+class CaptureTransport(DiscardTransport):
+    """Keeps the encoded frames (for :func:`writer_cpu_in_process`)."""
+
+    def __init__(self):
+        self.msgs, self.config = [], None
+
+    def open(self, config):
+        self.config = config
+        return {}
+
+    def send(self, parts):
+        self.msgs.append(b"".join(bytes(p) for p in parts))
+
+
+def writer_cpu_in_process(scene, steps, out: Path, sinks, **opts):
+    """(solver CPU s per step, writer CPU s per frame): the same frames encoded once, then written by a
+    :class:`~cellenv.recording.writer.FrameWriter` in this process (its rerun threads included, the
+    compaction subprocess too), alternating with as many un-recorded steps: CPU time of one core,
+    less sensitive to machine load than wall time."""
+    import resource
+
+    from cellenv.recording.writer import FrameWriter
+
+    def cpu():
+        s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+    sim = solver.Simulation(scene)
+    sim.step(2)
+    cap = CaptureTransport()
+    paths = {k: out / f"cpu.{k}" for k in sinks}
+    rec = Recorder(rrd=paths.get("rrd"), mcap=paths.get("mcap"), scene=scene, transport=cap, **opts)
+    obs = RecordingObserver(rec)
+    for _ in range(steps):
+        obs(sim)
+        sim.step(1)
+    rec.close()
+    plain = solver.Simulation(scene)
+    plain.step(2)
+    w = FrameWriter(cap.config)
+    step_cpu = write_cpu = 0.0
+    for i in range(0, len(cap.msgs), 20):
+        c0 = cpu()
+        plain.step(20)
+        c1 = cpu()
+        for m in cap.msgs[i:i + 20]:
+            w.write(m)
+            if w.flush_due():
+                w.flush()
+        write_cpu += cpu() - c1
+        step_cpu += c1 - c0
+    c0 = cpu()
+    w.close({})
+    write_cpu += cpu() - c0
+    return step_cpu / (20 * -(-len(cap.msgs) // 20)), write_cpu / len(cap.msgs)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--level", type=int, default=4)
@@ -135,9 +193,22 @@ def main(argv=None):
     ap.add_argument("--backend", default="process", choices=["process", "thread"])
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--writer-cpu", action="store_true", help="instead: the writer's CPU per frame against the "
+                    "solver's CPU per step, both in this process (mcap, rrd, both; default options)")
     a = ap.parse_args(argv)
     scene = solver.preset("migration", level=a.level)
     timed_plain(scene, 20)                    # compile / warm caches
+    if a.writer_cpu:
+        with tempfile.TemporaryDirectory() as tmp:
+            print(f"migration level {a.level} ({10 * 4 ** a.level + 2} vertices), {a.steps} frames (every step), "
+                  f"CPU time in one process, median of {a.repeats}")
+            print(f"{'configuration':16s} {'solver cpu ms/step':>18s} {'writer cpu ms/frame':>19s} {'ratio':>6s}")
+            for cfg in ("mcap", "rrd", "mcap+rrd"):
+                sinks, opts = CONFIGS[cfg]
+                res = [writer_cpu_in_process(scene, a.steps, Path(tmp), sinks, **opts) for _ in range(a.repeats)]
+                st, wr = statistics.median(r[0] for r in res), statistics.median(r[1] for r in res)
+                print(f"{cfg:16s} {1e3 * st:18.3f} {1e3 * wr:19.3f} {wr / st:6.2f}")
+        return 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for cfg in a.configs:
