@@ -132,7 +132,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
             rrb.Vertical(*plots),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(timeline="sim_time", playback_speed=speed),
+        rrb.TimePanel(timeline="sim_time", playback_speed=speed, state="collapsed"),   # the plots get the height
         collapse_panels=True,
     )
 
