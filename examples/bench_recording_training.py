@@ -3,7 +3,7 @@
     python examples/bench_recording_training.py [--env cellenv/CellMigration-v0] [--timesteps 1024]
         [--episode-steps 64] [--repeats 3] [--formats rrd mcap] [--json]
 
-Trains PPO (``MlpPolicy``, ``n_steps`` 256, one in-process env of the ``fast`` preset) for
+Trains PPO (``MlpPolicy``, ``n_steps`` 256, one in-process env, ``fast`` preset, flat observations) for
 ``--timesteps`` env steps twice per repeat, alternating: on the bare env, and on the same env
 wrapped by :class:`cellenv.recording.RecordTrajectory` (every episode recorded to both files,
 default options, the background writer process; episodes cut at ``--episode-steps`` actions so
@@ -35,7 +35,7 @@ def train(env_id: str, timesteps: int, episode_steps: int, seed: int, record_dir
     import torch
     from stable_baselines3 import PPO
     torch.set_num_threads(1)
-    env = gym.make(env_id, max_episode_steps=episode_steps)
+    env = gym.make(env_id, max_episode_steps=episode_steps, preset="fast", observation_mode="flat")
     if record_dir is not None:
         env = RecordTrajectory(env, record_dir, formats=tuple(formats), instance=f"s{seed}")
     model = PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=2, seed=seed, verbose=0, device="cpu")

@@ -76,8 +76,9 @@ SERIES = {"metrics/volume_change": ("ΔV/V₀", (31, 119, 180, 255)),
 #: matplotlib's tab10, one colour per action component (cycled beyond 10)
 ACTION_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                  (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
-#: share of a plot's height kept free above the data for its legend (plots with several series)
-LEGEND_HEADROOM = 0.45
+#: a plot with several series runs its time axis this share of the run's duration past the last frame:
+#: its legend (top right) sits in that empty strip, beside the data, whatever the number of series
+LEGEND_MARGIN = 0.3
 GHOST_ENTITY = CELL_FRAME + "/target_shape"
 GHOST_COLOR = (150, 110, 230, 70)          # translucent violet: the target shape
 
@@ -102,12 +103,13 @@ def eye_direction(towards=None) -> np.ndarray:
 
 
 def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
-              eye=None, legends=()):
+              eye=None, legends=(), time_span=None):
     """The layout: the 3D view following the cell, and the plots on separate axes.
 
     ``ranges`` maps a plot's name to its y range; ``logged`` (entity names) drops empty plots;
     ``legends`` names the plots that show a legend (those with several series: it sits in the top
-    left corner, over the headroom :func:`y_range` leaves); ``radius`` (R [l]) places the camera
+    right corner, in the strip :data:`LEGEND_MARGIN` of the run's ``time_span`` (first, last [τ]) past
+    its end, so that it covers no data); ``radius`` (R [l]) places the camera
     3.5 R from the centroid along ``eye`` (a direction, default :func:`eye_direction`); ``duration``
     [τ] sets the playback speed so that the run plays in about 20 s on the ``sim_time`` timeline."""
     import rerun.blueprint as rrb
@@ -119,9 +121,15 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
             continue
         rng = (ranges or {}).get(name)
         axis = rrb.ScalarAxis(range=rng, zoom_lock=False) if rng is not None else None
-        legend = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=name in legends)
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=name in legends)
+        axis_x = whole
+        if name in legends and time_span is not None and time_span[1] > time_span[0]:
+            t0, t1 = (float(t) for t in time_span)
+            axis_x = rrb.TimeAxis(view_range=rrb.TimeRange(
+                start=rrb.TimeRangeBoundary.infinite(),
+                end=rrb.TimeRangeBoundary.absolute(seconds=t1 + LEGEND_MARGIN * (t1 - t0))))
         plots.append(rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities], axis_y=axis,
-                                        axis_x=whole, plot_legend=legend))
+                                        axis_x=axis_x, plot_legend=legend))
     e = (3.5 * radius * (eye_direction() if eye is None else np.asarray(eye, dtype=float))).tolist()
     eye = rrb.EyeControls3D(position=e, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])
     speed = max(float(duration) / 20.0, 1.0) if duration else 10.0
@@ -137,9 +145,8 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
     )
 
 
-def y_range(values: np.ndarray, kind: str, legend: bool = False) -> tuple[float, float] | None:
-    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %;
-    ``legend``: :data:`LEGEND_HEADROOM` of the height left free above the data for the legend."""
+def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
+    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %."""
     v = values[np.isfinite(values)]
     if not v.size:
         return None
@@ -149,10 +156,7 @@ def y_range(values: np.ndarray, kind: str, legend: bool = False) -> tuple[float,
     if hi <= lo:
         hi = lo + 1.0
     pad = 0.05 * (hi - lo)
-    top = hi + pad
-    if legend:
-        top = lo + (top - lo) / (1.0 - LEGEND_HEADROOM)
-    return (lo - pad if lo < 0 else lo), top
+    return (lo - pad if lo < 0 else lo), hi + pad
 
 
 def compact_rrd(path) -> bool:
@@ -462,12 +466,12 @@ class RerunSink:
 
     def plot_ranges(self) -> dict:
         """{plot name: (lo, hi)} for the plots that have data."""
-        out, legends = {}, self.legend_plots()
+        out = {}
         for name, entities, kind in PLOTS:
             vals = [np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in self._series[e]])
                     for e in entities if self._series.get(e)]
             if vals:
-                rng = y_range(np.concatenate(vals), kind, legend=name in legends)
+                rng = y_range(np.concatenate(vals), kind)
                 if rng is not None:
                     out[name] = rng
         return out
@@ -485,7 +489,8 @@ class RerunSink:
         duration = None if self._t_first is None else self._t_last - self._t_first
         plotted = {e for e, v in self._series.items() if len(v) >= 2}       # a single point is no plot
         self.rec.send_blueprint(blueprint(self.plot_ranges(), logged=plotted, radius=self._radius or 10.0,
-                                          duration=duration, eye=self._eye, legends=self.legend_plots()),
+                                          duration=duration, eye=self._eye, legends=self.legend_plots(),
+                                          time_span=None if self._t_first is None else (self._t_first, self._t_last)),
                                 make_active=True, make_default=True)
         self.rec.flush()
         self.rec.disconnect()
