@@ -8,7 +8,7 @@ Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
   velocity arrows (``ArrowPrimitive``), the flow's arrows (entity ``flow``), centroid path and
   centroid, the target (frame ``world``);
 * ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid); a target shape (ShapeControl-v0)
-  shows as the translucent entity ``target_shape`` in frame ``cell``;
+  shows as the translucent entity ``target_shape`` in frame ``cell``, beside the cell;
 * ``/cell/metrics``  JSON (schema ``cellenv.Metrics``): volume, area, energy, speed, reward, ...
 
 Metadata records: ``cellenv`` (written first: format, version, scene, dt, ...),
@@ -131,7 +131,8 @@ class McapSink:
         X = frame.vertices
         vc = self.colors.encode(levels) if levels is not None and self.colors is not None else None
         if self._target_shape is not None and self._ghost is None:
-            self._ghost = foxglove.ghost_primitive(np.asarray(self._target_shape["vertices"]) * self.radius,
+            from .rerun_sink import ghost_vertices
+            self._ghost = foxglove.ghost_primitive(ghost_vertices(self._target_shape, self.radius),
                                                    self._target_shape["faces"])
         w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, vc, arrows, path, centroid=centroid,
                                                           target=self.target, target_radius=self.target_radius,

@@ -80,7 +80,20 @@ ACTION_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (
 #: its legend (top right) sits in that empty strip, beside the data, whatever the number of series
 LEGEND_MARGIN = 0.3
 GHOST_ENTITY = CELL_FRAME + "/target_shape"
-GHOST_COLOR = (150, 110, 230, 70)          # translucent violet: the target shape
+GHOST_COLOR = (150, 110, 230, 140)         # translucent violet: the target shape
+GHOST_SCALE, GHOST_OFFSET = 0.6, 1.9       # drawn at 0.6 × size, 1.9 R to the camera's right of the centroid
+
+
+def ghost_vertices(shape: dict, radius: float, eye=None) -> np.ndarray:
+    """(K, 3) float32 vertices of a target shape (unit mean radius, centred) as drawn in the cell's frame:
+    ``GHOST_SCALE`` × ``radius`` in size, ``GHOST_OFFSET`` × ``radius`` to the right of the centroid as
+    the camera (``eye``, default :func:`eye_direction`) sees it.  Beside the cell, not around it: a shape
+    the cell holds would coincide with its membrane and flicker through it."""
+    e = eye_direction() if eye is None else np.asarray(eye, dtype=float)
+    right = np.cross(-e, [0.0, 0.0, 1.0])
+    right = right / np.linalg.norm(right) if np.linalg.norm(right) > 0 else np.array([1.0, 0.0, 0.0])
+    V = np.asarray(shape["vertices"], dtype=float) * (GHOST_SCALE * radius) + GHOST_OFFSET * radius * right
+    return V.astype(np.float32)
 
 
 def action_names(dim: int) -> list[str]:
@@ -245,12 +258,14 @@ class RerunSink:
             self._log_target_shape(target_shape)
 
     def _log_target_shape(self, shape) -> None:
-        """The target shape (unit radius, centred) × R as a translucent mesh that follows the centroid."""
-        R = self._radius or 10.0
-        V = np.asarray(shape["vertices"], dtype=np.float32) * np.float32(R)
-        self.rec.log(GHOST_ENTITY, self.rr.Mesh3D(vertex_positions=V, triangle_indices=np.asarray(shape["faces"],
-                                                                                                 np.uint32),
-                                                  albedo_factor=GHOST_COLOR), static=True)
+        """The target shape as a translucent mesh beside the cell that follows the centroid (:func:`ghost_vertices`)."""
+        V = ghost_vertices(shape, self._radius or 10.0, self._eye)
+        rr = self.rr
+        self.rec.log(GHOST_ENTITY, rr.Mesh3D(vertex_positions=V, triangle_indices=np.asarray(shape["faces"], np.uint32),
+                                             albedo_factor=GHOST_COLOR), static=True)
+        top = V[np.argmax(V[:, 2])]
+        self.rec.log(GHOST_ENTITY + "/label", rr.Points3D([top], radii=0.0, labels=["target shape"], show_labels=True,
+                                                          colors=[GHOST_COLOR[:3]]), static=True)
 
     def _live_layout(self, rr, recording_id) -> None:
         """The initial layout for a live viewer only (a blueprint-only stream, not in the file)."""
