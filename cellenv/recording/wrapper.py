@@ -16,7 +16,10 @@ the simulation (``env.unwrapped.sim.flow``: FlowNavigation-v0's drift + shear, a
 reset seed, which is what ``cellenv replay --verify`` needs.  Unless given, the colour range is
 what any action can reach (the env's tension bounds ``env.unwrapped.codec.bounds``, widened by
 the regulator's gain Γ_a for a regulator scene) and the target (``env.unwrapped.target``,
-``target_radius``) is drawn in both viewers, the flow as teal arrows around the cell.
+``target_radius``) is drawn in both viewers, the flow as teal arrows around the cell; a ShapeControl
+env's target shape (``target_axis``, ``target_amplitude``) replaces the target: drawn as a ghost
+beside the cell, with ``info["shape_error"]`` plotted every frame.  Every frame carries the energies:
+on the steps whose ``info`` has no ``diagnostics`` they come from ``sim.energies`` (:func:`frame_diagnostics`).
 ``color_by="regulator"`` colours the membrane by the regulator c instead of the tension
 (SelfPolarizingCell-v0: the field that polarizes the cell), over a range from the env's steady
 profile (``env.unwrapped.profile``, :func:`regulator_colour_range`).
