@@ -81,18 +81,23 @@ ACTION_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (
 LEGEND_MARGIN = 0.3
 GHOST_ENTITY = CELL_FRAME + "/target_shape"
 GHOST_COLOR = (150, 110, 230, 140)         # translucent violet: the target shape
-GHOST_SCALE, GHOST_OFFSET = 0.6, 1.9       # drawn at 0.6 × size, 1.9 R to the camera's right of the centroid
+#: drawn at 0.4 × the cell's size, 1.2 R to the right of and 1.3 R above the centroid as the camera sees it
+GHOST_SCALE, GHOST_RIGHT, GHOST_UP = 0.4, 1.2, 1.3
 
 
 def ghost_vertices(shape: dict, radius: float, eye=None) -> np.ndarray:
     """(K, 3) float32 vertices of a target shape (unit mean radius, centred) as drawn in the cell's frame:
-    ``GHOST_SCALE`` × ``radius`` in size, ``GHOST_OFFSET`` × ``radius`` to the right of the centroid as
-    the camera (``eye``, default :func:`eye_direction`) sees it.  Beside the cell, not around it: a shape
-    the cell holds would coincide with its membrane and flicker through it."""
+    ``GHOST_SCALE`` × ``radius`` in size, in the top right corner of the view beside the cell (``GHOST_RIGHT``,
+    ``GHOST_UP`` × ``radius`` from the centroid, in the plane facing the camera ``eye``, default
+    :func:`eye_direction`).  Beside the cell, not around it: a shape the cell holds would coincide with
+    its membrane and flicker through it."""
     e = eye_direction() if eye is None else np.asarray(eye, dtype=float)
-    right = np.cross(-e, [0.0, 0.0, 1.0])
+    f = -e / np.linalg.norm(e)                              # the view direction
+    right = np.cross(f, [0.0, 0.0, 1.0])
     right = right / np.linalg.norm(right) if np.linalg.norm(right) > 0 else np.array([1.0, 0.0, 0.0])
-    V = np.asarray(shape["vertices"], dtype=float) * (GHOST_SCALE * radius) + GHOST_OFFSET * radius * right
+    up = np.cross(right, f)
+    V = np.asarray(shape["vertices"], dtype=float) * (GHOST_SCALE * radius) \
+        + radius * (GHOST_RIGHT * right + GHOST_UP * up)
     return V.astype(np.float32)
 
 
