@@ -69,7 +69,7 @@ SERIES = {"metrics/volume_change": ("ΔV/V₀", (31, 119, 180, 255)),
           "metrics/speed": ("centroid", (200, 0, 200, 255)),
           "metrics/max_speed": ("fastest vertex", (255, 170, 30, 255)),
           "metrics/tension_polarity": ("tension |P| [Γ]", (214, 39, 40, 255)),
-          "metrics/regulator_polarity": ("regulator |Σ c A r̂| / Σ c A", (68, 1, 84, 255)),
+          "metrics/regulator_polarity": ("regulator", (68, 1, 84, 255)),
           "metrics/return": ("return", (31, 119, 180, 255)),
           "metrics/distance_to_target": ("distance", (40, 200, 70, 255)),
           "metrics/shape_error": ("‖q − q*‖", (148, 103, 189, 255))}
