@@ -13,6 +13,7 @@ from . import colormap
 from .arrows import DEFAULT_FRACTION, ArrowScale, FlowArrows
 from .errors import RecordingError
 from .metrics import MetricsTracker
+from .preview import PREVIEW_INTERVAL, PreviewSchedule
 
 
 class FrameWriter:
@@ -30,7 +31,8 @@ class FrameWriter:
         config = {**view, **{k: v for k, v in config.items() if v is not None}}
         self.config = config
         target = config.get("target")
-        common = {"target": target, "target_radius": config.get("target_radius")}
+        common = {"target": target, "target_radius": config.get("target_radius"),
+                  "target_shape": config.get("target_shape")}
         try:
             if config.get("mcap"):
                 from .mcap_sink import McapSink
@@ -57,6 +59,7 @@ class FrameWriter:
         self.flushed_frames = 0
         self.flush_interval = float(config.get("flush_interval", 1.0))
         self.preview_every = max(int(config.get("preview_every", 1)), 1)
+        self.previews = PreviewSchedule(self.preview_every, float(config.get("preview_interval", PREVIEW_INTERVAL)))
         self.last_flush = time.monotonic()
 
     def write(self, raw) -> None:
@@ -67,7 +70,7 @@ class FrameWriter:
             self.topology_id = frame.topology_id
         elif self.faces is None:
             raise RecordingError("the first frame of a recording must carry its faces")
-        preview = changed or frame.index % self.preview_every == 0
+        preview = self.previews.take(frame.index, float(frame.time), changed)
         if self.arrows.radius is None:
             self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
         metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
