@@ -136,10 +136,12 @@ class Recorder:
     regulator_range : (lo, hi), optional
         Fixed colour range of the regulator c (default (0, 3), :data:`.colormap.REGULATOR_RANGE`);
         :class:`RecordTrajectory` passes the span of SelfPolarizingCell-v0's steady profile.
-    target, target_radius : an (x, y, z) point [l] and its radius [l], drawn in both viewers and
-        plotted as ``distance_to_target``.
-    target_shape : (vertices (K, 3), faces (M, 3)) of a shape to hold, in units of the scene's radius R
-        and centred on 0 (ShapeControl-v0's target): drawn as a translucent ghost around the centroid.
+    target, target_radius : (3,) array and float, optional
+        The target's position (x, y, z) [l] and its radius [l], drawn in both viewers and plotted as
+        ``distance_to_target``.
+    target_shape : tuple of two arrays, optional
+        ``(vertices (K, 3), faces (M, 3))`` of a shape to hold, in units of the scene's radius R and
+        centred on 0 (ShapeControl-v0's target): drawn as a translucent ghost beside the cell.
     transport : a transport shared between recordings (see :func:`.transport.make_transport`);
         it is not shut down by :meth:`close`.
     """
