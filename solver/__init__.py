@@ -17,13 +17,14 @@ from solver.stepping.integrate import StabilityWarning
 from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
 from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
+from solver.population import CellError, Population
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 from solver.physics.term import Energies, Term, TermGeometry, register_term
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "CallableFlow", "Energies", "EnergyIncreaseError", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",
+    "CallableFlow", "CellError", "Population", "Energies", "EnergyIncreaseError", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",
     "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",
     "Simulation", "SolverError", "StabilityWarning", "Term", "TermGeometry", "UniformFlow", "UniformTension", "VertexTension",
     "VolumeCollapseError", "build_mesh", "icosphere", "icosphere_by_edge_length", "periodic_patch", "preset", "register_term",
