@@ -172,6 +172,7 @@ class CellContactTerm(Term):
         self.field = field
         self.index = int(index)
         self._key = None
+        self._geometry = None
         self._view = None
 
     def _get(self, geometry):
@@ -181,10 +182,11 @@ class CellContactTerm(Term):
         cell = f.cells[self.index]
         if geometry.X.base is cell._x or geometry.X is cell._x:
             return f.state_view(self.index)
-        key = (id(geometry.X), f._current_stamp())
-        if self._key != key or self._view is None:
+        key = f._current_stamp()             # the pass is cached for this geometry object (held, so that
+        if self._geometry is not geometry or self._key != key or self._view is None:   # no id is reused)
             self._view = f.cell_view(self.index, np.asarray(geometry.X), geometry.faces, np.asarray(geometry.A))
             self._key = key
+            self._geometry = geometry
         return self._view
 
     def add_forces(self, geometry, out) -> float:

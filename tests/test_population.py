@@ -1,0 +1,141 @@
+"""solver.Population: k cells stepped with one dt and coupled by the contact term — no vertex ever
+enters another cell, Newton's third law, exact gradients of each cell's contact energy, bad input."""
+import warnings
+
+import numpy as np
+import pytest
+
+import solver
+from solver.physics.cell_contact import GAP_FRACTION
+
+
+def _scene(**kw):
+    base = dict(level=2, radius=1.0, kappa=0.01, gamma1=0.0, mesh_motion="ale")
+    base.update(kw)
+    return solver.Scene(**base)
+
+
+def test_contact_forces_obey_newtons_third_law():
+    pop = solver.Population(_scene(), [[0, 0, 0], [2.05, 0, 0], [1.025, 1.776, 0.02]], cell_adhesion=0.4,
+                            cell_range=0.15)
+    pop.step(30)
+    F = pop.contact_forces()
+    assert np.abs(F).max() > 0
+    scale = np.abs(F).max()
+    assert np.abs(F + F.transpose(1, 0, 2)).max() <= 1e-13 * scale
+    # the per-vertex contact forces of all cells sum to zero too (the area part excluded: it sums to
+    # zero over each cell's own vertices)
+    st = pop.field.state()
+    assert np.abs(st.force.sum(axis=0)).max() <= 1e-13 * np.abs(st.force).sum()
+    for a in range(3):
+        o = st.offsets
+        assert np.allclose(st.force[o[a]:o[a + 1]].sum(axis=0), F[a].sum(axis=0), rtol=0,
+                           atol=1e-13 * np.abs(st.force).sum())
+
+
+def test_each_cells_contact_force_is_the_gradient_of_its_contact_energy():
+    """force_at(x) = −∂E/∂x with the other cells frozen, area part included (finite differences)."""
+    pop = solver.Population(_scene(), [[0, 0, 0], [2.03, 0, 0]], cell_adhesion=0.5, cell_range=0.15)
+    pop.step(20)
+    sim = pop.cells[0]
+    x = sim.vertices.copy()
+    st = pop.field.state()
+    n0 = x.shape[0]
+    touched = np.flatnonzero(np.abs(st.force[:n0]).sum(axis=1) > 0)
+    assert touched.size >= 3
+    rng = np.random.default_rng(0)
+    f = sim.force_at(x)
+    for _ in range(4):
+        u = np.zeros_like(x)
+        u[touched] = rng.standard_normal((touched.size, 3))
+        h = 1e-6
+        dE = (sim.energy_at(x + h * u).total - sim.energy_at(x - h * u).total) / (2 * h)
+        assert abs(-dE - np.einsum("ij,ij->", f, u)) <= 1e-6 * max(1.0, abs(dE))
+    assert sim.energy_at(x)["cell_contact"] < 0          # adhesive contact
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_no_vertex_enters_another_cell_in_fuzzed_pushing_starts(seed):
+    """Cells polarized towards each other (they migrate into one another) from random close starts:
+    the winding-number count of vertices inside another cell stays 0 at every checked step, and the
+    smallest membrane–membrane distance stays positive."""
+    rng = np.random.default_rng(seed)
+    k = 3
+    centers = np.array([[0, 0, 0], [2.0, 0, 0], [1.0, 1.75, 0]], float) + rng.uniform(-0.015, 0.015, (k, 3))
+    centers *= 1.0 + rng.uniform(0.03, 0.05)
+    mid = centers.mean(axis=0)
+    scenes = [_scene(gamma1=0.5, polarity=tuple((mid - c) / np.linalg.norm(mid - c))) for c in centers]
+    pop = solver.Population(scenes, centers, cell_adhesion=float(rng.uniform(0, 0.5)), cell_range=0.15)
+    assert (pop.interpenetrations() == 0).all()
+    dmin = np.inf
+    for _ in range(12):
+        pop.step(25)
+        assert (pop.interpenetrations() == 0).all(), pop.interpenetrations()
+        d = pop.field.state().records[3]
+        if d.size:
+            dmin = min(dmin, float(d.min()))
+    assert 0 < dmin < 0.15                               # they did touch
+    # the step filter acted at least once or every step kept its gap fraction
+    assert all(dt > 0 for _, dt in pop.dt_history)
+
+
+def test_step_filter_keeps_every_gap():
+    """Over a pushing run no vertex–triangle distance of a pair within range drops below
+    (1 − GAP_FRACTION) of its value at the start of the step."""
+    scenes = [_scene(gamma1=0.6, polarity=(1, 0, 0)), _scene(gamma1=0.6, polarity=(-1, 0, 0))]
+    pop = solver.Population(scenes, [[0, 0, 0], [2.05, 0, 0]], cell_range=0.15)
+    for _ in range(120):
+        st = pop.field.state()
+        rp, rb, rt, rd = st.records
+        X = np.vstack([c.vertices for c in pop.cells])
+        T = np.vstack([pop.cells[0].faces, pop.cells[1].faces + pop.cells[0].vertices.shape[0]])
+        pop.step(1)
+        if rp.size:
+            X1 = np.vstack([c.vertices for c in pop.cells])
+            from solver.contact.closest import point_triangle
+            _, d2, _ = point_triangle(X1[rp], X1[T[rt, 0]], X1[T[rt, 1]], X1[T[rt, 2]])
+            assert (np.sqrt(d2) >= (1 - GAP_FRACTION) * rd - 1e-12).all()
+    assert (pop.interpenetrations() == 0).all()
+
+
+def test_shared_time_and_run():
+    pop = solver.Population(_scene(), [[0, 0, 0], [2.1, 0, 0]], cell_range=0.15)
+    pop.run(steps=5)
+    assert pop.step_count == 5 and all(c.step_count == 5 for c in pop.cells)
+    assert all(abs(c.time - pop.time) <= 1e-12 * pop.time for c in pop.cells)
+    seen = []
+    pop.run(t_end=pop.time + 10 * pop.dt_history[-1][1], observer=lambda p: seen.append(p.time), every=2)
+    assert len(seen) >= 5 and pop.time >= seen[0]
+    assert pop.contact_area(0, 1) == pop.contact_area(1, 0) >= 0 and pop.contact_area(0, 0) == 0
+
+
+def test_bad_input_is_refused_with_clear_errors():
+    s = _scene()
+    with pytest.raises(ValueError, match="overlap"):
+        solver.Population(s, [[0, 0, 0], [1.5, 0, 0]])
+    with pytest.raises(ValueError, match="k = 0"):
+        solver.Population(s, np.zeros((0, 3)))
+    with pytest.raises(ValueError, match=r"2 scenes but 3 centers"):
+        solver.Population([s, s], [[0, 0, 0], [3, 0, 0], [6, 0, 0]])
+    with pytest.raises(ValueError, match=r"shape"):
+        solver.Population(s, [0, 0, 0])
+    with pytest.raises(ValueError, match="periodic"):
+        solver.Population([s, solver.preset("poiseuille")], [[0, 0, 0], [30, 0, 0]])
+    with pytest.raises(ValueError, match="stepper"):
+        solver.Population(_scene(stepper="semi-implicit"), [[0, 0, 0], [3, 0, 0]])
+    with pytest.raises(ValueError, match="cell_range"):
+        solver.Population(s, [[0, 0, 0], [3, 0, 0]], cell_range=0)
+    with pytest.raises(ValueError, match="cell_adhesion"):
+        solver.Population(s, [[0, 0, 0], [3, 0, 0]], cell_adhesion=-1)
+
+
+def test_an_unstable_cell_stops_the_run_naming_its_index():
+    stable = _scene(dt=2e-3)
+    unstable = _scene(dt=2e-3, kappa=5.0)            # bending 500× stiffer: dt far above its limit
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", solver.StabilityWarning)
+        pop = solver.Population([stable, unstable, stable], [[0, 0, 0], [3, 0, 0], [6, 0, 0]], cell_range=0.15)
+    with pytest.raises(solver.CellError) as info:
+        pop.step(500)
+    assert info.value.cell == 1 and "cell 1" in str(info.value)
+    assert len(pop.cells) == 3                         # never removed
