@@ -197,6 +197,7 @@ class Population:
                     current = a
                     c._velocity()
                 dt = self._choose_dt()
+                self.field.frozen = True
                 for a, c in enumerate(self.cells):
                     current = a
                     c.dt = dt
@@ -209,6 +210,8 @@ class Population:
                 if isinstance(e, CellError):
                     raise
                 raise CellError(current, e) from e
+            finally:
+                self.field.frozen = False
             self.dt_history.append((self.time, dt))
             self.time += dt
             self.step_count += 1

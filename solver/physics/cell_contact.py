@@ -53,6 +53,9 @@ class ContactField:
         self._state = None
         self._faces_ids = None
         self._cap_buffers = 0
+        #: True while a population step runs: the pass of the step's start serves every cell (cells
+        #: that already moved do not change the others' forces or caps within the step)
+        self.frozen = False
 
     # -- the pass ---------------------------------------------------------------------------------
     def _owners(self, faces_list, sizes):
@@ -116,6 +119,8 @@ class ContactField:
 
     def state(self) -> _Result:
         """The pass at the cells' current positions (recomputed only after a cell moved)."""
+        if self.frozen and self._state is not None:
+            return self._state
         stamp = self._current_stamp()
         if self._state is None or stamp != self._stamp:
             faces = [c.mesh.faces for c in self.cells]
@@ -181,7 +186,10 @@ class CellContactTerm(Term):
             return None
         cell = f.cells[self.index]
         if geometry.X.base is cell._x or geometry.X is cell._x:
-            return f.state_view(self.index)
+            if not (f.frozen and f._state is not None
+                    and f._stamp[self.index][:2] != (id(cell._x), id(cell.mesh.faces))):
+                return f.state_view(self.index)
+            # (remeshed within a frozen step: this cell against the others' current positions)
         key = f._current_stamp()             # the pass is cached for this geometry object (held, so that
         if self._geometry is not geometry or self._key != key or self._view is None:   # no id is reused)
             self._view = f.cell_view(self.index, np.asarray(geometry.X), geometry.faces, np.asarray(geometry.A))
