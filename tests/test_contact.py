@@ -216,3 +216,26 @@ def test_contact_step_cap_bounds_every_pair():
     for q in range(3):
         assert (r.cap[T[t, q]] <= d + 1e-15).all()
     assert (r.cap[p] <= d + 1e-15).all()
+
+
+def test_broad_phase_hashed_grid_on_a_sparse_domain():
+    """Two clusters 500 apart: the dense grid would be huge, so buckets are hashed; same pairs."""
+    from solver.contact.grid import TriangleGrid
+    rng = np.random.default_rng(9)
+    V = rng.random((300, 3))
+    V[150:] += 500.0
+    T = np.vstack([rng.integers(0, 150, (100, 3)), rng.integers(150, 300, (100, 3))])
+    po = rng.integers(0, 3, 300)
+    to = rng.integers(0, 3, 200)
+    delta = 0.08
+    assert not TriangleGrid(V, T, delta).dims.any()          # hashed
+    p, t, d = pairs_within(V, V, T, delta, po, to)
+    ii, tt = np.meshgrid(np.arange(300), np.arange(200), indexing="ij")
+    ii, tt = ii.ravel(), tt.ravel()
+    dd = brute_force_distance(V[ii], V[T[tt, 0]], V[T[tt, 1]], V[T[tt, 2]])
+    keep = (dd < delta) & (po[ii] != to[tt])
+    assert set(zip(p.tolist(), t.tolist())) == set(zip(ii[keep].tolist(), tt[keep].tolist())) and len(p) == keep.sum()
+    assert keep.sum() > 20
+    # and a point query outside the grid finds nothing
+    p2, _, _ = pairs_within(np.array([[-50.0, 0, 0]]), V, T, delta)
+    assert p2.size == 0

@@ -5,6 +5,7 @@ Every triangle is entered in each grid cell that its box, widened by δ on every
 the cell size is the largest widened box extent, so a triangle enters at most 2×2×2 cells.  A point
 then looks only at the bucket of the one cell it lies in.  Any point within δ of a triangle lies in
 the triangle's widened box, hence in one of its cells: no pair within δ is missed.  Buckets are
+the cells of a dense grid when the domain is compact (at most 4 × the number of entries), else
 found by hashing the integer cell coordinates into a table of a power-of-two size ≥ 2 × the number
 of entries (collisions only add candidates, which the exact distance rejects; a triangle seen twice
 through a collision is skipped by a per-point stamp).  Build and query cost O(F + N); no loop runs
@@ -24,6 +25,17 @@ from solver.contact.closest import closest_point
 def _hash(ix, iy, iz, mask):
     h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791)
     return h & mask
+
+
+@njit(cache=True, inline="always")
+def cell_key(ix, iy, iz, mask, dims):
+    """Bucket of grid cell (ix, iy, iz): its linear index in a dense grid of ``dims`` (3,) cells
+    (dims[0] > 0), −1 outside it; else the hash & ``mask``."""
+    if dims[0] > 0:
+        if ix < 0 or iy < 0 or iz < 0 or ix >= dims[0] or iy >= dims[1] or iz >= dims[2]:
+            return -1
+        return (ix * dims[1] + iy) * dims[2] + iz
+    return _hash(ix, iy, iz, mask)
 
 
 @njit(cache=True)
@@ -53,13 +65,13 @@ def _ranges(V, T, delta, origin, h, lo, hi):
 
 
 @njit(cache=True)
-def _fill(lo, hi, mask, start, entries):
+def _fill(lo, hi, mask, dims, start, entries):
     count = np.zeros(mask + 2, dtype=np.int64)
     for t in range(lo.shape[0]):
         for ix in range(lo[t, 0], hi[t, 0] + 1):
             for iy in range(lo[t, 1], hi[t, 1] + 1):
                 for iz in range(lo[t, 2], hi[t, 2] + 1):
-                    count[_hash(ix, iy, iz, mask) + 1] += 1
+                    count[cell_key(ix, iy, iz, mask, dims) + 1] += 1
     start[0] = 0
     for k in range(mask + 1):
         start[k + 1] = start[k] + count[k + 1]
@@ -68,7 +80,7 @@ def _fill(lo, hi, mask, start, entries):
         for ix in range(lo[t, 0], hi[t, 0] + 1):
             for iy in range(lo[t, 1], hi[t, 1] + 1):
                 for iz in range(lo[t, 2], hi[t, 2] + 1):
-                    k = _hash(ix, iy, iz, mask)
+                    k = cell_key(ix, iy, iz, mask, dims)
                     entries[start[k] + count[k + 1]] = t
                     count[k + 1] += 1
 
@@ -76,8 +88,8 @@ def _fill(lo, hi, mask, start, entries):
 class TriangleGrid:
     """The grid of triangles ``T`` (F, 3) over vertices ``V`` (N, 3) for range ``delta`` [l] > 0.
 
-    Attributes used by the query kernels: ``origin`` (3,), ``h`` (cell size), ``mask``
-    (table size − 1), ``start`` (table + 1,) and ``entries`` (bucket contents: triangle ids).
+    Attributes used by the query kernels: ``origin`` (3,), ``h`` (cell size), ``dims`` (3,) (a
+    dense grid of that many cells when the domain is compact, else zeros: hashed), ``mask`` (table size − 1), ``start`` (table + 1,) and ``entries`` (bucket contents: triangle ids).
     """
 
     def __init__(self, V, T, delta):
@@ -91,18 +103,25 @@ class TriangleGrid:
         lo = np.empty((T.shape[0], 3), dtype=np.int64)
         hi = np.empty((T.shape[0], 3), dtype=np.int64)
         n = int(_ranges(V, T, self.delta, self.origin, self.h, lo, hi))
-        size = 1
-        while size < 2 * max(n, 1):
-            size *= 2
+        top = V.max(axis=0) + self.delta if V.shape[0] else np.zeros(3)
+        dims = np.floor((top - self.origin) / self.h).astype(np.int64) + 1
+        if float(np.prod(dims.astype(float))) <= 4.0 * max(n, 1) + 4096:
+            self.dims = dims                      # a compact domain: a dense grid (neighbours stay near in memory)
+            size = int(np.prod(dims))
+        else:
+            self.dims = np.zeros(3, dtype=np.int64)
+            size = 1
+            while size < 2 * max(n, 1):
+                size *= 2
         self.mask = size - 1
         self.start = np.empty(size + 1, dtype=np.int64)
         self.entries = np.empty(n, dtype=np.int64)
-        _fill(lo, hi, self.mask, self.start, self.entries)
+        _fill(lo, hi, self.mask, self.dims, self.start, self.entries)
         self.n_entries = n
 
 
 @njit(cache=True)
-def _pairs_within(P, V, T, delta, origin, h, mask, start, entries, p_owner, t_owner, out_p, out_t, out_d):
+def _pairs_within(P, V, T, delta, origin, h, mask, dims, start, entries, p_owner, t_owner, out_p, out_t, out_d):
     seen = np.full(T.shape[0], -1, dtype=np.int64)
     w = np.empty(3)
     n = 0
@@ -110,7 +129,9 @@ def _pairs_within(P, V, T, delta, origin, h, mask, start, entries, p_owner, t_ow
         ix = int(math.floor((P[p, 0] - origin[0]) / h))
         iy = int(math.floor((P[p, 1] - origin[1]) / h))
         iz = int(math.floor((P[p, 2] - origin[2]) / h))
-        k = _hash(ix, iy, iz, mask)
+        k = cell_key(ix, iy, iz, mask, dims)
+        if k < 0:
+            continue
         for e in range(start[k], start[k + 1]):
             t = entries[e]
             if seen[t] == p or t_owner[t] == p_owner[p]:
@@ -139,7 +160,7 @@ def pairs_within(P, V, T, delta, p_owner=None, t_owner=None):
     cap = max(16, 4 * P.shape[0])
     while True:
         op, ot, od = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
-        n = _pairs_within(P, V, T, g.delta, g.origin, g.h, g.mask, g.start, g.entries, po, to, op, ot, od)
+        n = _pairs_within(P, V, T, g.delta, g.origin, g.h, g.mask, g.dims, g.start, g.entries, po, to, op, ot, od)
         if n <= cap:
             return op[:n], ot[:n], od[:n]
         cap = n

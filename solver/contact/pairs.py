@@ -27,14 +27,14 @@ import numpy as np
 from numba import njit
 
 from solver.contact.closest import closest_point
-from solver.contact.grid import _hash
+from solver.contact.grid import cell_key
 
 #: most neighbouring cells a vertex can be within δ of at once
 MAX_NEIGHBOURS = 16
 
 
 @njit(cache=True)
-def contact_records(X, T, owner_v, owner_t, delta, origin, h, mask, start, entries,
+def contact_records(X, T, owner_v, owner_t, delta, origin, h, mask, dims, start, entries, entry_owner,
                     rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, cap, only):
     """Narrow phase over the grid buckets: for every vertex p and every other cell b within δ
     (``only`` ≥ 0: only the pairs in which cell ``only`` takes part), one record (p, b, the closest triangle t, d, β (3,), n (3,)); ``cap`` (N,) lowered to the
@@ -49,20 +49,35 @@ def contact_records(X, T, owner_v, owner_t, delta, origin, h, mask, start, entri
     bw = np.empty((MAX_NEIGHBOURS, 3))
     n = 0
     d2max = delta * delta
+    # widened boxes: a cheap test before the exact distance (most bucket neighbours are far)
+    box = np.empty((F, 6))
+    for t in range(F):
+        for ax in range(3):
+            a0, a1, a2 = X[T[t, 0], ax], X[T[t, 1], ax], X[T[t, 2], ax]
+            box[t, ax] = min(a0, a1, a2) - delta
+            box[t, 3 + ax] = max(a0, a1, a2) + delta
     for p in range(X.shape[0]):
+        px, py, pz = X[p, 0], X[p, 1], X[p, 2]
         ix = int(math.floor((X[p, 0] - origin[0]) / h))
         iy = int(math.floor((X[p, 1] - origin[1]) / h))
         iz = int(math.floor((X[p, 2] - origin[2]) / h))
-        k = _hash(ix, iy, iz, mask)
+        k = cell_key(ix, iy, iz, mask, dims)
         m = 0
+        if k < 0:
+            continue
         op = owner_v[p]
         for e in range(start[k], start[k + 1]):
+            b = entry_owner[e]
+            if b == op:
+                continue
             t = entries[e]
-            if seen[t] == p or owner_t[t] == op:
+            if seen[t] == p:
                 continue
             seen[t] = p
-            b = owner_t[t]
             if only >= 0 and op != only and b != only:
+                continue
+            if (px < box[t, 0] or py < box[t, 1] or pz < box[t, 2] or px > box[t, 3] or py > box[t, 4]
+                    or pz > box[t, 5]):
                 continue
             d2, _ = closest_point(X[p], X[T[t, 0]], X[T[t, 1]], X[T[t, 2]], w)
             if d2 >= d2max:

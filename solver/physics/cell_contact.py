@@ -78,14 +78,15 @@ class ContactField:
         delta = self.range
         cap = np.full(n, delta)
         grid = TriangleGrid(X, T, delta)
+        entry_owner = owner_t[grid.entries]
         size = max(64, self._cap_buffers, n // 4)
         while True:
             rp, rb, rt = (np.empty(size, np.int64) for _ in range(3))
             rd = np.empty(size)
             rw, rn = np.empty((size, 3)), np.empty((size, 3))
             cap[:] = delta
-            m = contact_records(X, T, owner_v, owner_t, delta, grid.origin, grid.h, grid.mask, grid.start,
-                                grid.entries, rp, rb, rt, rd, rw, rn, cap, int(only))
+            m = contact_records(X, T, owner_v, owner_t, delta, grid.origin, grid.h, grid.mask, grid.dims, grid.start,
+                                grid.entries, entry_owner, rp, rb, rt, rd, rw, rn, cap, int(only))
             if m < 0:
                 raise ValueError("a vertex is within the contact range of more than 16 other cells")
             if m <= size:
