@@ -69,6 +69,8 @@ class Population:
     cell_adhesion : W ≥ 0 [Γ₀], adhesion energy per contact area.
     cell_range : δ > 0 [l], range of the contact law (the barrier acts within δ/2).
     cell_friction : ξ_c ≥ 0 [Γ₀ τ/l²], friction per area added to membrane within δ of another cell.
+    walls : optional sequence of walls (solver.Plane, Cylinder, Sphere, Box, Grid) shared by every cell;
+        each cell's Scene gets them (with its own wall_range, wall_adhesion, wall_friction).
     meshes : optional sequence of k :class:`Mesh` (or (vertices, faces)), used instead of the scenes'
         icospheres and *not* moved by ``centers`` when given.
     terms : optional sequence of k sequences of extra :class:`solver.Term` per cell.
@@ -106,8 +108,14 @@ class Population:
                 raise ValueError(f"Population scenes[{i}].dt_control = {s.dt_control!r}: allowed is 'fixed' (the "
                                  f"population chooses one dt for all cells)")
         if walls:
-            raise NotImplementedError("Population(walls=...) is not implemented yet: give the walls to each "
-                                      "cell's Scene (Scene.walls)")
+            import dataclasses
+            for i, s in enumerate(scenes):
+                if s.walls:
+                    raise ValueError(f"Population(walls=...) and scenes[{i}].walls are both set: allowed is one "
+                                     f"of them (Population's walls are shared by every cell)")
+            # every cell's scene carries the shared walls (its wall_range, wall_adhesion, wall_friction)
+            scenes = [dataclasses.replace(s, walls=tuple(walls) if not isinstance(walls, tuple) else walls)
+                      for s in scenes]
         self.cell_adhesion = _check_positive("cell_adhesion", cell_adhesion, True)
         self.cell_range = _check_positive("cell_range", cell_range, False)
         self.cell_friction = _check_positive("cell_friction", cell_friction, True)
@@ -182,8 +190,8 @@ class Population:
                                       normal_sums=c._vsum)
             else:
                 w = v
-            term = c.terms.terms[0]
-            alpha = min(alpha, term.max_step_fraction(c._state_term_geometry(), dt * w))
+            # every guard of the cell (the contact's caps, the walls' gaps) on the displacement it would take
+            alpha = min(alpha, c.terms.step_fraction(c._state_term_geometry(), dt * w))
         if alpha < 1.0:
             dt *= alpha * (1.0 - 1e-9)        # every cell's own guard then passes the step whole
         return dt

@@ -1,5 +1,6 @@
 """solver.Population: k cells stepped with one dt and coupled by the contact term — no vertex ever
 enters another cell, Newton's third law, exact gradients of each cell's contact energy, bad input."""
+import dataclasses
 import warnings
 
 import numpy as np
@@ -139,3 +140,22 @@ def test_an_unstable_cell_stops_the_run_naming_its_index():
         pop.step(500)
     assert info.value.cell == 1 and "cell 1" in str(info.value)
     assert len(pop.cells) == 3                         # never removed
+
+
+def test_shared_walls_hold_every_cell_and_the_cells_each_other():
+    """Two cells polarized down into a shared plane and towards each other: no vertex crosses the
+    wall, none enters the other cell."""
+    from solver.walls import Plane
+    wall = Plane(point=(0, 0, -1.06), normal=(0, 0, 1))
+    scenes = [_scene(gamma1=0.5, polarity=(0.6, 0, -0.8), wall_range=0.15, wall_adhesion=0.2),
+              _scene(gamma1=0.5, polarity=(-0.6, 0, -0.8), wall_range=0.15, wall_adhesion=0.2)]
+    plain = [dataclasses.replace(s, walls=()) for s in scenes]
+    pop = solver.Population(plain, [[0, 0, 0], [2.06, 0, 0]], cell_adhesion=0.3, cell_range=0.15, walls=[wall])
+    for _ in range(8):
+        pop.step(30)
+        assert (pop.interpenetrations() == 0).all()
+        assert all(c.wall_crossings() == 0 for c in pop.cells)
+    assert all(c.contact_area()[0] > 0 for c in pop.cells)      # both reached the wall
+    with pytest.raises(ValueError, match="both set"):
+        solver.Population(dataclasses.replace(scenes[0], walls=(wall,)), [[0, 0, 0], [3, 0, 0]], walls=[wall],
+                          cell_range=0.15)
