@@ -159,3 +159,19 @@ def test_shared_walls_hold_every_cell_and_the_cells_each_other():
     with pytest.raises(ValueError, match="both set"):
         solver.Population(dataclasses.replace(scenes[0], walls=(wall,)), [[0, 0, 0], [3, 0, 0]], walls=[wall],
                           cell_range=0.15)
+
+
+def test_contact_friction_acts_on_the_relative_velocity():
+    """A pair carried by a uniform flow: contact friction ξ_c does not slow cells that move together
+    (it acts on the velocity relative to the other membrane), while each cell's own friction carries it."""
+    def drift(xi_c):
+        s = _scene(flow="uniform", flow_velocity=(0.0, 0.5, 0.0))
+        pop = solver.Population(s, [[0, 0, 0], [2.04, 0, 0]], cell_adhesion=0.3, cell_range=0.15,
+                                cell_friction=xi_c)
+        c0 = pop.centroids.copy()
+        pop.step(150)
+        assert (pop.interpenetrations() == 0).all()
+        return (pop.centroids - c0)[:, 1] / pop.time
+    free, rubbing = drift(0.0), drift(5.0)
+    assert np.allclose(free, 0.5, rtol=2e-2)
+    assert np.allclose(rubbing, free, rtol=5e-4)        # friction on the absolute velocity: 2.4e-3 slower

@@ -148,3 +148,20 @@ def accumulate(rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, T, owner_v, A, phi, dph
         for q in range(3):
             stiffness[T[t, q]] += rec_w[r, q] * kk
         switch[p] += sw[r]
+
+
+@njit(cache=True)
+def lagged_friction(rec_p, rec_t, rec_w, sw, T, A, V, xi_c, out):
+    """out (N, 3) += ξ_c s(d) A_p Σ_k β_k V[t_k] for every record: the drive of the contact friction
+    by the other membrane's velocity V (N, 3) at the closest point (the previous step's), so that the
+    friction −ξ_c s A_p (v_p − v_c) acts on the relative velocity (its −ξ_c s A_p v_p part is in the
+    friction diagonal)."""
+    for r in range(rec_p.shape[0]):
+        p = rec_p[r]
+        t = rec_t[r]
+        c = xi_c * sw[r] * A[p]
+        if c == 0.0:
+            continue
+        for ax in range(3):
+            out[p, ax] += c * (rec_w[r, 0] * V[T[t, 0], ax] + rec_w[r, 1] * V[T[t, 1], ax]
+                               + rec_w[r, 2] * V[T[t, 2], ax])

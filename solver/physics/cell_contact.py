@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from solver.contact.grid import TriangleGrid
-from solver.contact.pairs import accumulate, contact_records
+from solver.contact.pairs import accumulate, contact_records, lagged_friction
 from solver.physics.term import Term
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
 
@@ -34,7 +34,7 @@ class _Result:
     """One contact pass over a set of cells: per-vertex arrays (concatenated) and per-pair sums."""
 
     __slots__ = ("force", "weights", "stiffness", "switch", "cap", "pair_force", "pair_energy", "records",
-                 "offsets", "area_in_range")
+                 "offsets", "area_in_range", "friction_drive", "sw", "rw", "T", "A")
 
 
 class ContactField:
@@ -109,6 +109,8 @@ class ContactField:
         r.cap = cap
         r.offsets = offsets
         r.records = (rp, rb, rt, rd)
+        r.sw, r.rw, r.T, r.A = sw, rw, T, A
+        r.friction_drive = None
         area = np.zeros((k, k))
         np.add.at(area, (owner_v[rp], rb), A[rp])
         r.area_in_range = area
@@ -129,9 +131,16 @@ class ContactField:
             if fid != self._faces_ids:
                 self._topology = self._owners(faces, [c._x.shape[0] for c in self.cells])
                 self._faces_ids = fid
-            self._state = self.evaluate([c._x for c in self.cells], faces, [c._A for c in self.cells],
-                                        topology=self._topology)
+            self._state = st = self.evaluate([c._x for c in self.cells], faces, [c._A for c in self.cells],
+                                             topology=self._topology)
             self._stamp = stamp
+            if self.contact_friction > 0 and st.records[0].size:
+                # relative-velocity friction: the other membrane's velocity of the previous step drives it
+                V = np.concatenate([c._v_prev if c._v_prev is not None and c._v_prev.shape == c._x.shape
+                                    else np.zeros_like(c._x) for c in self.cells])
+                st.friction_drive = np.zeros_like(V)
+                lagged_friction(st.records[0], st.records[2], st.rw, st.sw, st.T, st.A, V, self.contact_friction,
+                                st.friction_drive)
         return self._state
 
     def invalidate(self) -> None:
@@ -165,7 +174,12 @@ class ContactField:
 
     def state_view(self, a: int) -> dict:
         c = self.cells[a]
-        return self._view(self.state(), a, c._x.shape[0])
+        st = self.state()
+        v = self._view(st, a, c._x.shape[0])
+        if st.friction_drive is not None:
+            o = int(st.offsets[a])
+            v["drive"] = st.friction_drive[o:o + c._x.shape[0]]
+        return v
 
 
 class CellContactTerm(Term):
@@ -205,6 +219,8 @@ class CellContactTerm(Term):
         if v is None:
             return 0.0
         out += v["force"]
+        if "drive" in v:                       # the state's relative-velocity friction (not conservative)
+            out += v["drive"]
         return v["energy"]
 
     def area_weights(self, geometry):
@@ -217,7 +233,9 @@ class CellContactTerm(Term):
         return None if v is None else v["stiffness"]
 
     def friction(self, geometry):
-        """(N,) ξ_c Σ_b s(d_i^b): the contact friction of membrane within δ of another cell."""
+        """(N,) ξ_c Σ_b s(d_i^b): the contact friction of membrane within δ of another cell, on the
+        velocity relative to the other membrane's (of the previous step) at the closest point: the
+        diagonal here, the other's velocity as a force in :meth:`add_forces` (at the current state)."""
         if self.field.contact_friction == 0.0:
             return None
         v = self._get(geometry)
