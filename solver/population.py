@@ -18,9 +18,13 @@ removed).
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence
+import json
+import os
+from typing import Callable
 
 import numpy as np
+
+from solver import checkpoint
 
 from solver.contact.winding import interpenetrations
 from solver.errors import SolverError
@@ -28,6 +32,10 @@ from solver.mesh.mesh import Mesh
 from solver.physics.cell_contact import GAP_FRACTION, CellContactTerm, ContactField
 from solver.scene import Scene
 from solver.simulation import Simulation, build_mesh
+
+#: the population header's format name and version (population.json beside one checkpoint per cell)
+FORMAT = "cellenv-population"
+VERSION = 1
 from solver.stepping.mesh_motion import ale_mesh_velocity
 
 
@@ -247,6 +255,68 @@ class Population:
                 bar.update(1)
         if bar is not None:
             bar.close()
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def save_checkpoint(self, folder) -> str:
+        """Write the population to ``folder`` (created if missing): ``population.json`` and one
+        :mod:`solver.checkpoint` file per cell (``cell_000.npz``, ...).  :meth:`from_checkpoint` resumes
+        it bitwise.  Returns the folder."""
+        folder = os.fspath(folder)
+        os.makedirs(folder, exist_ok=True)
+        for a, c in enumerate(self.cells):
+            checkpoint.save(c, os.path.join(folder, f"cell_{a:03d}.npz"))
+        head = {"format": FORMAT, "version": VERSION, "k": self.k, "cell_adhesion": self.cell_adhesion,
+                "cell_range": self.cell_range, "cell_friction": self.cell_friction, "time": self.time,
+                "step_count": self.step_count, "base_dt": list(self._base_dt),
+                "dt_history": [list(x) for x in self.dt_history]}
+        tmp = os.path.join(folder, ".population.json.tmp")
+        with open(tmp, "w") as f:
+            json.dump(head, f)
+        os.replace(tmp, os.path.join(folder, "population.json"))
+        return folder
+
+    @classmethod
+    def from_checkpoint(cls, folder) -> "Population":
+        """The population saved in ``folder`` by :meth:`save_checkpoint`, ready to continue."""
+        folder = os.fspath(folder)
+        path = os.path.join(folder, "population.json")
+        try:
+            with open(path) as f:
+                head = json.load(f)
+        except FileNotFoundError:
+            raise checkpoint.CheckpointError(f"{path!r} does not exist: allowed is a folder written by "
+                                             f"Population.save_checkpoint") from None
+        except (OSError, ValueError) as e:
+            raise checkpoint.CheckpointError(f"{path!r} is not a readable population header: {e}") from None
+        if not isinstance(head, dict) or head.get("format") != FORMAT or head.get("version") != VERSION:
+            raise checkpoint.CheckpointError(f"{path!r}: header.format/version are not {FORMAT!r}/{VERSION}")
+        k = head["k"]
+        if not (isinstance(k, int) and k >= 1 and len(head["base_dt"]) == k):
+            raise checkpoint.CheckpointError(f"{path!r}: header.k = {k!r} is invalid: allowed is an int >= 1 "
+                                             f"matching base_dt")
+        self = cls.__new__(cls)
+        self.cell_adhesion = _check_positive("cell_adhesion", head["cell_adhesion"], True)
+        self.cell_range = _check_positive("cell_range", head["cell_range"], False)
+        self.cell_friction = _check_positive("cell_friction", head["cell_friction"], True)
+        self.field = ContactField(self.cell_range, self.cell_adhesion, self.cell_friction)
+        cells = []
+        for a in range(k):
+            p = os.path.join(folder, f"cell_{a:03d}.npz")
+            meta, arrays = checkpoint.read(p)
+            meta = dict(meta, terms=[t for t in meta.get("terms", []) if t.get("type") != "cell_contact"])
+            kw = checkpoint.constructor_arguments(meta, arrays, p)
+            kw["terms"] = [CellContactTerm(self.field, a), *kw["terms"]]
+            sim = Simulation(**kw)
+            checkpoint.restore_state(sim, meta, arrays, p)
+            cells.append(sim)
+        self.field.cells = cells
+        self.cells = tuple(cells)
+        self.k = k
+        self.time = float(head["time"])
+        self.step_count = int(head["step_count"])
+        self.dt_history = [tuple(x) for x in head["dt_history"]]
+        self._base_dt = [float(x) for x in head["base_dt"]]
+        return self
 
     # -- measurements ---------------------------------------------------------------------------
     def contact_forces(self) -> np.ndarray:

@@ -175,3 +175,35 @@ def test_contact_friction_acts_on_the_relative_velocity():
     free, rubbing = drift(0.0), drift(5.0)
     assert np.allclose(free, 0.5, rtol=2e-2)
     assert np.allclose(rubbing, free, rtol=5e-4)        # friction on the absolute velocity: 2.4e-3 slower
+
+
+def test_checkpoint_resumes_bitwise(tmp_path):
+    scenes = [_scene(gamma1=0.4, polarity=(1, 0, 0)), _scene(gamma1=0.4, polarity=(-1, 0, 0))]
+    a = solver.Population(scenes, [[0, 0, 0], [2.05, 0, 0]], cell_adhesion=0.3, cell_range=0.15, cell_friction=1.0)
+    a.step(20)
+    a.save_checkpoint(tmp_path / "pop")
+    b = solver.Population.from_checkpoint(tmp_path / "pop")
+    a.step(25)
+    b.step(25)
+    assert a.time == b.time and a.step_count == b.step_count
+    for ca, cb in zip(a.cells, b.cells):
+        assert np.array_equal(ca.vertices, cb.vertices)
+    assert np.array_equal(a.contact_forces(), b.contact_forces())
+    with pytest.raises(solver.checkpoint.CheckpointError, match="does not exist"):
+        solver.Population.from_checkpoint(tmp_path / "nothing")
+
+
+@pytest.mark.slow
+def test_no_interpenetration_in_a_long_run_of_a_seven_cell_cluster():
+    """Six cells around a seventh, all polarized towards the middle and adhering, 2,000 steps: the
+    count of vertices inside another cell is 0 at every check."""
+    ring = [[2.06 * np.cos(t), 2.06 * np.sin(t), 0.0] for t in np.arange(6) * np.pi / 3]
+    centers = np.array([[0.0, 0.0, 0.0], *ring])
+    scenes = [_scene()] + [_scene(gamma1=0.5, polarity=tuple(-c / np.linalg.norm(c))) for c in centers[1:]]
+    pop = solver.Population(scenes, centers, cell_adhesion=0.3, cell_range=0.15)
+    counts = []
+    for _ in range(20):
+        pop.step(100)
+        counts.append(int(pop.interpenetrations().sum()))
+    assert counts == [0] * 20
+    assert pop.contact_area(0, 1) > 0

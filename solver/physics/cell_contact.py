@@ -241,6 +241,11 @@ class CellContactTerm(Term):
         v = self._get(geometry)
         return None if v is None else self.field.contact_friction * v["switch"]
 
+    def config(self) -> dict:
+        """``{"type": "cell_contact", "index": i}``: a population's checkpoint rebuilds the term itself
+        (:meth:`solver.Population.from_checkpoint`); a single cell's checkpoint cannot resume it."""
+        return {"type": "cell_contact", "index": self.index}
+
     def max_step_fraction(self, geometry, displacement) -> float:
         """Largest α ≤ 1 with α |u_i| ≤ (GAP_FRACTION/2) cap_i for every vertex."""
         v = self._get(geometry)
