@@ -207,3 +207,20 @@ def test_no_interpenetration_in_a_long_run_of_a_seven_cell_cluster():
         counts.append(int(pop.interpenetrations().sum()))
     assert counts == [0] * 20
     assert pop.contact_area(0, 1) > 0
+
+
+def test_verlet_list_pass_equals_the_grid_pass():
+    """The state's pass over the Verlet list (rebuilt after a vertex moves skin/2) gives the same records,
+    forces and caps as a fresh grid pass, step after step."""
+    scenes = [_scene(gamma1=0.5, polarity=(1, 0, 0)), _scene(gamma1=0.5, polarity=(-1, 0, 0)), _scene()]
+    pop = solver.Population(scenes, [[0, 0, 0], [2.05, 0, 0], [1.02, 1.8, 0]], cell_adhesion=0.3, cell_range=0.15)
+    f = pop.field
+    for _ in range(40):
+        pop.step(5)
+        st = f.state()
+        ref = f.evaluate([c._x for c in pop.cells], [c.mesh.faces for c in pop.cells], [c._A for c in pop.cells])
+        key = lambda r: sorted(zip(r.records[0].tolist(), r.records[1].tolist(), r.records[2].tolist()))
+        assert key(st) == key(ref)
+        assert np.array_equal(st.cap, ref.cap)
+        assert np.allclose(st.force, ref.force, rtol=0, atol=1e-14 * max(1.0, np.abs(ref.force).max()))
+    assert 1 <= f.verlet_builds < 200

@@ -165,3 +165,98 @@ def lagged_friction(rec_p, rec_t, rec_w, sw, T, A, V, xi_c, out):
         for ax in range(3):
             out[p, ax] += c * (rec_w[r, 0] * V[T[t, 0], ax] + rec_w[r, 1] * V[T[t, 1], ax]
                                + rec_w[r, 2] * V[T[t, 2], ax])
+
+
+@njit(cache=True)
+def candidate_pairs(X, T, owner_v, owner_t, reach, origin, h, mask, dims, start, entries, entry_owner,
+                    out_p, out_t):
+    """Every (vertex, triangle of another cell) pair closer than ``reach`` (the grid built for it),
+    grouped by vertex in increasing order: the Verlet list of :func:`listed_records`.  Returns the
+    number of pairs (more than the buffers hold: call again with larger ones)."""
+    F = T.shape[0]
+    seen = np.full(F, -1, dtype=np.int64)
+    w = np.empty(3)
+    r2 = reach * reach
+    n = 0
+    for p in range(X.shape[0]):
+        px, py, pz = X[p, 0], X[p, 1], X[p, 2]
+        ix = int(math.floor((px - origin[0]) / h))
+        iy = int(math.floor((py - origin[1]) / h))
+        iz = int(math.floor((pz - origin[2]) / h))
+        k = cell_key(ix, iy, iz, mask, dims)
+        if k < 0:
+            continue
+        op = owner_v[p]
+        for e in range(start[k], start[k + 1]):
+            if entry_owner[e] == op:
+                continue
+            t = entries[e]
+            if seen[t] == p:
+                continue
+            seen[t] = p
+            d2, _ = closest_point(X[p], X[T[t, 0]], X[T[t, 1]], X[T[t, 2]], w)
+            if d2 < r2:
+                if n < out_p.shape[0]:
+                    out_p[n] = p
+                    out_t[n] = t
+                n += 1
+    return n
+
+
+@njit(cache=True)
+def listed_records(X, T, owner_t, delta, cand_p, cand_t, rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, cap):
+    """:func:`contact_records` over a Verlet list (``cand_p`` grouped by vertex) instead of the grid:
+    the same records and caps whenever the list holds every pair closer than δ."""
+    w = np.empty(3)
+    bo = np.empty(MAX_NEIGHBOURS, dtype=np.int64)
+    bd = np.empty(MAX_NEIGHBOURS)
+    bt = np.empty(MAX_NEIGHBOURS, dtype=np.int64)
+    bw = np.empty((MAX_NEIGHBOURS, 3))
+    n = 0
+    d2max = delta * delta
+    i = 0
+    L = cand_p.shape[0]
+    while i < L:
+        p = cand_p[i]
+        m = 0
+        while i < L and cand_p[i] == p:
+            t = cand_t[i]
+            i += 1
+            d2, _ = closest_point(X[p], X[T[t, 0]], X[T[t, 1]], X[T[t, 2]], w)
+            if d2 >= d2max:
+                continue
+            d = math.sqrt(d2)
+            if d < cap[p]:
+                cap[p] = d
+            for q in range(3):
+                if d < cap[T[t, q]]:
+                    cap[T[t, q]] = d
+            b = owner_t[t]
+            j = 0
+            while j < m and bo[j] != b:
+                j += 1
+            if j == m:
+                if m == MAX_NEIGHBOURS:
+                    return -1
+                bo[m] = b
+                bd[m] = np.inf
+                m += 1
+            if d < bd[j]:
+                bd[j] = d
+                bt[j] = t
+                bw[j, 0], bw[j, 1], bw[j, 2] = w[0], w[1], w[2]
+        for j in range(m):
+            if n < rec_p.shape[0]:
+                t = bt[j]
+                rec_p[n] = p
+                rec_b[n] = bo[j]
+                rec_t[n] = t
+                rec_d[n] = bd[j]
+                for q in range(3):
+                    rec_w[n, q] = bw[j, q]
+                d = bd[j]
+                for ax in range(3):
+                    c = bw[j, 0] * X[T[t, 0], ax] + bw[j, 1] * X[T[t, 1], ax] + bw[j, 2] * X[T[t, 2], ax]
+                    rec_n[n, ax] = (X[p, ax] - c) / d if d > 0.0 else 0.0
+            n += 1
+    return n

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from solver.contact.grid import TriangleGrid
-from solver.contact.pairs import accumulate, contact_records, lagged_friction
+from solver.contact.pairs import accumulate, candidate_pairs, contact_records, lagged_friction, listed_records
 from solver.physics.term import Term
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
 
@@ -56,6 +56,10 @@ class ContactField:
         #: True while a population step runs: the pass of the step's start serves every cell (cells
         #: that already moved do not change the others' forces or caps within the step)
         self.frozen = False
+        #: the state's pass uses a Verlet list (skin δ) instead of a grid query every step
+        self.verlet = True
+        self.verlet_builds = 0
+        self._verlet = None
 
     # -- the pass ---------------------------------------------------------------------------------
     def _owners(self, faces_list, sizes):
@@ -66,9 +70,10 @@ class ContactField:
         owner_t = np.repeat(np.arange(len(sizes), dtype=np.int64), [f.shape[0] for f in faces_list])
         return offsets, T, owner_v, owner_t
 
-    def evaluate(self, X_list, faces_list, A_list, only: int = -1, topology=None) -> _Result:
+    def evaluate(self, X_list, faces_list, A_list, only: int = -1, topology=None, listed=False) -> _Result:
         """One pass over cells with positions ``X_list``, faces and vertex areas (``only`` ≥ 0: only the
-        pairs cell ``only`` takes part in); ``topology``: (offsets, T, owner_v, owner_t) if known."""
+        pairs cell ``only`` takes part in); ``topology``: (offsets, T, owner_v, owner_t) if known;
+        ``listed``: use (and refresh when needed) the Verlet list of the population's state."""
         sizes = [x.shape[0] for x in X_list]
         k = len(sizes)
         offsets, T, owner_v, owner_t = topology if topology is not None else self._owners(faces_list, sizes)
@@ -77,16 +82,22 @@ class ContactField:
         n = X.shape[0]
         delta = self.range
         cap = np.full(n, delta)
-        grid = TriangleGrid(X, T, delta)
-        entry_owner = owner_t[grid.entries]
+        if listed:
+            cand_p, cand_t = self._verlet_list(X, T, owner_v, owner_t)
+        else:
+            grid = TriangleGrid(X, T, delta)
+            entry_owner = owner_t[grid.entries]
         size = max(64, self._cap_buffers, n // 4)
         while True:
             rp, rb, rt = (np.empty(size, np.int64) for _ in range(3))
             rd = np.empty(size)
             rw, rn = np.empty((size, 3)), np.empty((size, 3))
             cap[:] = delta
-            m = contact_records(X, T, owner_v, owner_t, delta, grid.origin, grid.h, grid.mask, grid.dims, grid.start,
-                                grid.entries, entry_owner, rp, rb, rt, rd, rw, rn, cap, int(only))
+            if listed:
+                m = listed_records(X, T, owner_t, delta, cand_p, cand_t, rp, rb, rt, rd, rw, rn, cap)
+            else:
+                m = contact_records(X, T, owner_v, owner_t, delta, grid.origin, grid.h, grid.mask, grid.dims,
+                                    grid.start, grid.entries, entry_owner, rp, rb, rt, rd, rw, rn, cap, int(only))
             if m < 0:
                 raise ValueError("a vertex is within the contact range of more than 16 other cells")
             if m <= size:
@@ -116,6 +127,30 @@ class ContactField:
         r.area_in_range = area
         return r
 
+    def _verlet_list(self, X, T, owner_v, owner_t):
+        """The (vertex, triangle) pairs closer than δ + skin at the last build (skin = δ), rebuilt when
+        the connectivity changed or a vertex moved more than skin/2 since: then every pair closer
+        than δ now is in it (a pair's distance changes by at most the two displacements)."""
+        skin = self.range
+        v = self._verlet
+        if (v is not None and v["T"] is T and v["X"].shape == X.shape
+                and float(np.einsum("ij,ij->i", X - v["X"], X - v["X"]).max()) <= (0.5 * skin) ** 2):
+            return v["p"], v["t"]
+        reach = self.range + skin
+        grid = TriangleGrid(X, T, reach)
+        entry_owner = owner_t[grid.entries]
+        size = max(64, X.shape[0] // 2)
+        while True:
+            cp, ct = np.empty(size, np.int64), np.empty(size, np.int64)
+            m = candidate_pairs(X, T, owner_v, owner_t, reach, grid.origin, grid.h, grid.mask, grid.dims,
+                                grid.start, grid.entries, entry_owner, cp, ct)
+            if m <= size:
+                break
+            size = m
+        self._verlet = {"X": X.copy(), "T": T, "p": cp[:m], "t": ct[:m]}
+        self.verlet_builds += 1
+        return self._verlet["p"], self._verlet["t"]
+
     # -- the population's current state -------------------------------------------------------------
     def _current_stamp(self):
         return tuple((id(c._x), id(c.mesh.faces), c.step_count, c.time) for c in self.cells)
@@ -132,7 +167,7 @@ class ContactField:
                 self._topology = self._owners(faces, [c._x.shape[0] for c in self.cells])
                 self._faces_ids = fid
             self._state = st = self.evaluate([c._x for c in self.cells], faces, [c._A for c in self.cells],
-                                             topology=self._topology)
+                                             topology=self._topology, listed=self.verlet)
             self._stamp = stamp
             if self.contact_friction > 0 and st.records[0].size:
                 # relative-velocity friction: the other membrane's velocity of the previous step drives it
