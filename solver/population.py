@@ -207,13 +207,15 @@ class Population:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` shared steps."""
         for _ in range(int(n)):
+            self.field.frozen = False
+            self.field.state()                  # the pass at the step's start serves the whole step
+            self.field.frozen = True
             try:
                 current = None
                 for a, c in enumerate(self.cells):
                     current = a
                     c._velocity()
                 dt = self._choose_dt()
-                self.field.frozen = True
                 for a, c in enumerate(self.cells):
                     current = a
                     c.dt = dt

@@ -224,3 +224,20 @@ def test_verlet_list_pass_equals_the_grid_pass():
         assert np.array_equal(st.cap, ref.cap)
         assert np.allclose(st.force, ref.force, rtol=0, atol=1e-14 * max(1.0, np.abs(ref.force).max()))
     assert 1 <= f.verlet_builds < 200
+
+
+def test_bench_population_example_reports_its_rows(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONPATH=str(repo))
+    out = subprocess.run([sys.executable, str(repo / "examples" / "bench_population.py"), "--cells", "1", "8",
+                          "--level", "2", "--rounds", "1", "--steps", "3", "--json"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout.strip().splitlines()[-1])
+    assert [r["cells"] for r in rows] == [1, 8] and all(r["ms_per_step_per_cell"] > 0 for r in rows)
+    assert rows[0]["ratio"] == 1.0 and rows[1]["contact_pairs"] > 0 and all(r["inside"] == 0 for r in rows)
