@@ -228,6 +228,8 @@ class Population:
                 if isinstance(e, CellError):
                     raise
                 raise CellError(current, e) from e
+            except (ValueError, FloatingPointError) as e:     # a term's contract broken inside a cell's step
+                raise type(e)(f"Population cell {current}: {e}") from e
             finally:
                 self.field.frozen = False
             self.dt_history.append((self.time, dt))

@@ -239,3 +239,15 @@ def test_broad_phase_hashed_grid_on_a_sparse_domain():
     # and a point query outside the grid finds nothing
     p2, _, _ = pairs_within(np.array([[-50.0, 0, 0]]), V, T, delta)
     assert p2.size == 0
+
+
+def test_friction_switch_is_never_negative_just_inside_the_range():
+    """The law's switch S(x) rounds to −1e-16 just inside δ; the summed switch stays ≥ 0."""
+    delta = 0.1
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    d = delta * (1 - np.logspace(-15, -1, 400))
+    P = np.c_[np.full_like(d, 0.2), np.full_like(d, 0.2), d]
+    field = ContactField(delta, adhesion=0.5, friction=1.0)
+    r = field.evaluate([P, tri], [np.zeros((0, 3), np.int64), np.array([[0, 1, 2]])], [np.ones(len(P)), np.ones(3)])
+    assert r.records[0].size == len(P)
+    assert (r.switch >= 0).all()

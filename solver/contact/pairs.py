@@ -147,7 +147,8 @@ def accumulate(rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, T, owner_v, A, phi, dph
         stiffness[p] += kk
         for q in range(3):
             stiffness[T[t, q]] += rec_w[r, q] * kk
-        switch[p] += sw[r]
+        if sw[r] > 0.0:                        # (the law's S(x) rounds to −1e-16 just inside δ)
+            switch[p] += sw[r]
 
 
 @njit(cache=True)
@@ -160,7 +161,7 @@ def lagged_friction(rec_p, rec_t, rec_w, sw, T, A, V, xi_c, out):
         p = rec_p[r]
         t = rec_t[r]
         c = xi_c * sw[r] * A[p]
-        if c == 0.0:
+        if c <= 0.0:
             continue
         for ax in range(3):
             out[p, ax] += c * (rec_w[r, 0] * V[T[t, 0], ax] + rec_w[r, 1] * V[T[t, 1], ax]
