@@ -26,7 +26,7 @@ import numpy as np
 
 from solver import checkpoint
 
-from solver.contact.winding import interpenetrations
+from solver.contact.winding import edge_crossings, interpenetrations
 from solver.errors import SolverError
 from solver.mesh.mesh import Mesh
 from solver.physics.cell_contact import GAP_FRACTION, CellContactTerm, ContactField
@@ -182,6 +182,10 @@ class Population:
     def interpenetrations(self) -> np.ndarray:
         """(k, k) int: [a, b] the number of vertices of cell a inside cell b (winding number)."""
         return interpenetrations([(c._x, c.mesh.faces) for c in self.cells])
+
+    def edge_crossings(self) -> np.ndarray:
+        """(k, k) int: [a, b] the number of edges of cell a that pierce a triangle of cell b."""
+        return edge_crossings([(c._x, c.mesh.faces) for c in self.cells])
 
     # -- stepping -------------------------------------------------------------------------------
     def _choose_dt(self):

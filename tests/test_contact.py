@@ -6,7 +6,7 @@ import pytest
 
 from solver.contact.closest import EDGE_AB, EDGE_BC, EDGE_CA, FACE, VERTEX_A, VERTEX_B, VERTEX_C, point_triangle
 from solver.contact.grid import pairs_within
-from solver.contact.winding import inside, interpenetrations
+from solver.contact.winding import edge_crossings, inside, interpenetrations
 from solver.mesh.mesh import icosphere
 from solver.physics.cell_contact import ContactField
 
@@ -251,3 +251,19 @@ def test_friction_switch_is_never_negative_just_inside_the_range():
     r = field.evaluate([P, tri], [np.zeros((0, 3), np.int64), np.array([[0, 1, 2]])], [np.ones(len(P)), np.ones(3)])
     assert r.records[0].size == len(P)
     assert (r.switch >= 0).all()
+
+
+def test_edge_crossing_count():
+    m = icosphere(2, 1.0)
+    near = [(m.vertices, m.faces), (m.vertices + [2.05, 0, 0], m.faces)]
+    assert (edge_crossings(near) == 0).all()
+    over = [(m.vertices, m.faces), (m.vertices + [1.8, 0, 0], m.faces)]
+    c = edge_crossings(over)
+    assert c[0, 1] > 0 and c[1, 0] > 0 and c[0, 0] == 0
+    # a single edge through a single triangle, and one that stops short of it
+    V = np.array([[0, 0, -1.0], [0.2, 0.2, 1.0]])
+    tri = np.array([[-1, -1, 0.0], [2, -1, 0], [-1, 2, 0]])
+    F = np.array([[0, 1, 2]])
+    assert edge_crossings([(V, np.array([[0, 1, 1]])), (tri, F)])[0, 1] == 1
+    V2 = np.array([[0, 0, -1.0], [0.2, 0.2, -0.01]])
+    assert edge_crossings([(V2, np.array([[0, 1, 1]])), (tri, F)])[0, 1] == 0

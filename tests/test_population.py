@@ -72,6 +72,7 @@ def test_no_vertex_enters_another_cell_in_fuzzed_pushing_starts(seed):
     for _ in range(12):
         pop.step(25)
         assert (pop.interpenetrations() == 0).all(), pop.interpenetrations()
+        assert (pop.edge_crossings() == 0).all(), pop.edge_crossings()
         d = pop.field.state().records[3]
         if d.size:
             dmin = min(dmin, float(d.min()))
@@ -204,7 +205,7 @@ def test_no_interpenetration_in_a_long_run_of_a_seven_cell_cluster():
     counts = []
     for _ in range(20):
         pop.step(100)
-        counts.append(int(pop.interpenetrations().sum()))
+        counts.append(int(pop.interpenetrations().sum() + pop.edge_crossings().sum()))
     assert counts == [0] * 20
     assert pop.contact_area(0, 1) > 0
 

@@ -57,3 +57,63 @@ def interpenetrations(meshes) -> np.ndarray:
                 continue
             out[a, b] = int(inside(meshes[a][0], *meshes[b]).sum())
     return out
+
+
+@njit(cache=True)
+def _segment_hits(V, E, W, F):
+    """Number of segments (V[E[e,0]], V[E[e,1]]) that cross a triangle of (W, F) (Möller–Trumbore,
+    both ends strictly on opposite sides within the triangle)."""
+    hits = 0
+    for e in range(E.shape[0]):
+        ox, oy, oz = V[E[e, 0], 0], V[E[e, 0], 1], V[E[e, 0], 2]
+        dx, dy, dz = V[E[e, 1], 0] - ox, V[E[e, 1], 1] - oy, V[E[e, 1], 2] - oz
+        lo0, hi0 = min(ox, ox + dx), max(ox, ox + dx)
+        lo1, hi1 = min(oy, oy + dy), max(oy, oy + dy)
+        lo2, hi2 = min(oz, oz + dz), max(oz, oz + dz)
+        for f in range(F.shape[0]):
+            a, b, c = F[f, 0], F[f, 1], F[f, 2]
+            if (max(W[a, 0], W[b, 0], W[c, 0]) < lo0 or min(W[a, 0], W[b, 0], W[c, 0]) > hi0
+                    or max(W[a, 1], W[b, 1], W[c, 1]) < lo1 or min(W[a, 1], W[b, 1], W[c, 1]) > hi1
+                    or max(W[a, 2], W[b, 2], W[c, 2]) < lo2 or min(W[a, 2], W[b, 2], W[c, 2]) > hi2):
+                continue
+            e1x, e1y, e1z = W[b, 0] - W[a, 0], W[b, 1] - W[a, 1], W[b, 2] - W[a, 2]
+            e2x, e2y, e2z = W[c, 0] - W[a, 0], W[c, 1] - W[a, 1], W[c, 2] - W[a, 2]
+            px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+            det = e1x * px + e1y * py + e1z * pz
+            if det == 0.0:
+                continue
+            inv = 1.0 / det
+            tx, ty, tz = ox - W[a, 0], oy - W[a, 1], oz - W[a, 2]
+            u = (tx * px + ty * py + tz * pz) * inv
+            if u < 0.0 or u > 1.0:
+                continue
+            qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
+            v = (dx * qx + dy * qy + dz * qz) * inv
+            if v < 0.0 or u + v > 1.0:
+                continue
+            s = (e2x * qx + e2y * qy + e2z * qz) * inv
+            if 0.0 < s < 1.0:
+                hits += 1
+    return hits
+
+
+def edge_crossings(meshes) -> np.ndarray:
+    """(k, k) int: [a, b] counts the (edge of mesh a, triangle of mesh b) pairs that intersect — the
+    check that membranes do not pass through each other between vertices (§5); ``meshes`` a sequence
+    of (vertices, faces).  Only pairs whose bounding boxes overlap are tested (all edge–triangle
+    pairs of those: for tests, not for the step)."""
+    k = len(meshes)
+    out = np.zeros((k, k), dtype=np.int64)
+    boxes = [(np.min(v, axis=0), np.max(v, axis=0)) for v, _ in meshes]
+    edges = []
+    for v, f in meshes:
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        edges.append(np.ascontiguousarray(np.unique(e, axis=0), dtype=np.int64))
+    for a in range(k):
+        for b in range(k):
+            if a == b or np.any(boxes[a][1] < boxes[b][0]) or np.any(boxes[b][1] < boxes[a][0]):
+                continue
+            out[a, b] = _segment_hits(np.ascontiguousarray(meshes[a][0], dtype=np.float64), edges[a],
+                                      np.ascontiguousarray(meshes[b][0], dtype=np.float64),
+                                      np.ascontiguousarray(meshes[b][1], dtype=np.int64))
+    return out
