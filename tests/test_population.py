@@ -242,3 +242,17 @@ def test_bench_population_example_reports_its_rows(tmp_path):
     rows = json.loads(out.stdout.strip().splitlines()[-1])
     assert [r["cells"] for r in rows] == [1, 8] and all(r["ms_per_step_per_cell"] > 0 for r in rows)
     assert rows[0]["ratio"] == 1.0 and rows[1]["contact_pairs"] > 0 and all(r["inside"] == 0 for r in rows)
+
+
+def test_remeshing_cells_in_contact():
+    """Cells that remesh while pressed together (the topology changes inside a shared step): the run
+    goes on, and no vertex is inside the other cell and no edge pierces it."""
+    scenes = [_scene(gamma1=0.5, polarity=p, remesh=True, remesh_every=20) for p in [(1, 0, 0), (-1, 0, 0)]]
+    pop = solver.Population(scenes, [[0, 0, 0], [2.05, 0, 0]], cell_adhesion=0.3, cell_range=0.15)
+    sizes = set()
+    for _ in range(5):
+        pop.step(100)
+        sizes |= {c.vertices.shape[0] for c in pop.cells}
+        assert (pop.interpenetrations() == 0).all() and (pop.edge_crossings() == 0).all()
+    assert all(len(c.remesh_history) >= 10 for c in pop.cells)
+    assert pop.contact_area(0, 1) > 0
