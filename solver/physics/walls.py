@@ -8,7 +8,9 @@ returned by :meth:`WallTerm.area_weights` for the core's fused face pass to add.
 Non-penetration guarantee (:meth:`WallTerm.max_step_fraction`): a step's displacement u_i is
 scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Lipschitz bound on
 |∇d|, f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
-stays > 0 (geometrically: d_new ≥ (1 − f) d_old).
+stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
+face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
+vertices only, so such a ball stalls the faces that approach it rather than passing through).
 """
 from __future__ import annotations
 
@@ -18,10 +20,15 @@ from numba import njit
 from solver.physics.term import Term, register_term
 from solver.walls.distance import lipschitz, signed_distance
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
-from solver.walls.shapes import wall_from_config
+from solver.walls.checks import sphere_face_gaps
+from solver.walls.shapes import SPHERE, wall_from_config
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
+#: largest step of a vertex that can reach the contact range, as a fraction of δ (resolves the law)
+RANGE_FRACTION = 0.1
+#: max over t ∈ [0, 1] of −S''(t) (the adhesion well's largest positive curvature is this × W/((1 − x₀)δ)²)
+_WELL_CURVATURE = 60.0 * 0.2113248654051871 * 0.7886751345948129 * 0.5773502691896258
 
 
 @njit(cache=True)
@@ -39,13 +46,42 @@ def _accumulate(A, g, dphi, phi, ddphi, sw, force, phi_sum, k_sum, s_sum):
 
 
 @njit(cache=True)
-def _fraction(d, u, L, f):
+def _fraction(d, u, L, f, delta, r):
     alpha = 1.0
     for i in range(d.shape[0]):
         m = L * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-        if m > f * d[i] * alpha:
+        if m * alpha > f * d[i]:                       # the guarantee: never cover more than f of the gap
             alpha = f * d[i] / m
+        if d[i] - m * alpha < delta and m * alpha > r * delta:   # can reach the range: resolve the law
+            alpha = r * delta / m
     return alpha
+
+
+@njit(cache=True)
+def _face_fraction(gap, F, u, f, alpha):
+    # a face's distance to a ball moves by at most the largest displacement of its corners
+    for t in range(F.shape[0]):
+        m = 0.0
+        for c in range(3):
+            i = F[t, c]
+            m = max(m, np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2]))
+        if m * alpha > f * gap[t]:
+            alpha = f * gap[t] / m
+    return alpha
+
+
+@njit(cache=True)
+def _stiffness_bound(A, d, delta, W, eps, x0, f, r, well, k_sum, lo, phi, dphi, ddphi, sw):
+    # the law's curvature at the nearest distance a step can reach, max(d − rδ, (1 − f) d)
+    for i in range(d.shape[0]):
+        lo[i] = max(d[i] - r * delta, (1.0 - f) * d[i])
+    contact_law(lo, delta, W, eps, x0, phi, dphi, ddphi, sw)
+    for i in range(d.shape[0]):
+        if lo[i] < delta:
+            k = max(ddphi[i], 0.0)
+            if d[i] + r * delta > x0 * delta:
+                k = max(k, well)
+            k_sum[i] += A[i] * k
 
 
 @register_term("walls")
@@ -101,6 +137,8 @@ class WallTerm(Term):
             self._phi = np.empty(n)
             self._stiff = np.empty(n)
             self._s = np.empty(n)
+            self._lo = np.empty(n)
+            self._tmp = np.empty((4, n))
             self._n = n
 
     def distances(self, X: np.ndarray) -> np.ndarray:
@@ -120,16 +158,20 @@ class WallTerm(Term):
         self._phi[:] = 0.0
         self._stiff[:] = 0.0
         self._s[:] = 0.0
-        self._force = np.zeros((n, 3))
+        if getattr(self, "_force", None) is None or self._force.shape[0] != n:
+            self._force = np.zeros((n, 3))
+        else:
+            self._force[:] = 0.0
         for k, w in enumerate(self.walls):
             d, g = self._d[k], self._g[k]
-            signed_distance(w, X, d, g, self._params[k])
+            signed_distance(w, X, d, g, self._params[k], far=self.range)
             contact_law(d, self.range, self.adhesion, self.barrier, WELL_POSITION,
                         self._phi_k[k], self._dphi[k], self._dd, self._sw)
             _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, self._force,
                         self._phi, self._stiff, self._s)
         self._energy = float(np.dot(A, self._phi))
         self._geo = geometry
+        self._stiff_A = None
 
     def _current(self, geometry):
         if geometry is not self._geo or self._n != geometry.X.shape[0]:
@@ -148,9 +190,21 @@ class WallTerm(Term):
         return self._phi
 
     def normal_stiffness(self, geometry) -> np.ndarray:
-        """(N,) A_i Σ_k max(φ''(d_ik), 0) [force/length]: the contact's normal stiffness per vertex."""
+        """(N,) bound on the contact's normal stiffness per vertex [force/length] over the distances one
+        guarded step can reach: A_i Σ_k max φ''⁺ on [max(d − rδ, (1 − f)d), d + rδ] (r = RANGE_FRACTION,
+        f = GAP_FRACTION; the barrier's φ'' falls with d, the well's largest curvature is taken
+        where the interval meets it)."""
         self._current(geometry)
-        return self._stiff
+        if self._stiff_A is None:
+            k = self._stiff
+            k[:] = 0.0
+            well = _WELL_CURVATURE * self.adhesion / ((1.0 - WELL_POSITION) * self.range) ** 2
+            t = self._tmp
+            for j in range(len(self.walls)):
+                _stiffness_bound(geometry.A, self._d[j], self.range, self.adhesion, self.barrier, WELL_POSITION,
+                                 GAP_FRACTION, RANGE_FRACTION, well, k, self._lo, t[0], t[1], t[2], t[3])
+            self._stiff_A = k
+        return self._stiff_A
 
     def friction(self, geometry) -> np.ndarray | None:
         """(N,) added friction per area ξ_w Σ_k s(d_ik); None when ξ_w = 0."""
@@ -160,11 +214,19 @@ class WallTerm(Term):
         return self.wall_friction * self._s
 
     def max_step_fraction(self, geometry, displacement) -> float:
-        """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik."""
+        """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
+        guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
         self._current(geometry)
         alpha = 1.0
         for k in range(len(self.walls)):
-            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION))
+            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION, self.range,
+                                         RANGE_FRACTION))
+            w = self.walls[k]
+            if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
+                faces = geometry.faces
+                gap = np.empty(faces.shape[0])
+                sphere_face_gaps(geometry.X, faces, np.array(w.center), w.radius, gap)
+                alpha = _face_fraction(gap, faces, displacement, GAP_FRACTION, alpha)
         return alpha
 
     def for_topology(self, topology) -> "WallTerm":
