@@ -27,7 +27,7 @@ TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "
                     "shape_study.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
            "bench_step.py", "bench_viscous_mg.py", "bench_semi_implicit.py", "bench_env.py", "bench_recording.py", "bench_remesh.py",
-           "readme_figure.py", "recording_screenshots.py", "bench_population.py",
+           "readme_figure.py", "recording_screenshots.py", "bench_population.py", "population_doublet.py",
            "self_polarization.py"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

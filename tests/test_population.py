@@ -256,3 +256,18 @@ def test_remeshing_cells_in_contact():
         assert (pop.interpenetrations() == 0).all() and (pop.edge_crossings() == 0).all()
     assert all(len(c.remesh_history) >= 10 for c in pop.cells)
     assert pop.contact_area(0, 1) > 0
+
+
+def test_population_doublet_example_prints_its_measurement(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONPATH=str(repo))
+    out = subprocess.run([sys.executable, str(repo / "examples" / "population_doublet.py"), "--level", "2",
+                          "--range", "0.2", "--t-end", "0.01", "--every", "20"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    line = out.stdout.strip().splitlines()[-1]
+    assert "cos_phi=" in line and "inside=0" in line
