@@ -17,6 +17,7 @@ from solver.stepping.integrate import StabilityWarning
 from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
 from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
+from solver.population import CellError, Population
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 from solver.walls import Box, Cylinder, Grid, Plane, Sphere
 from solver.physics.term import Energies, Term, TermGeometry, register_term
@@ -25,7 +26,8 @@ __version__ = "0.2.0"
 
 __all__ = [
     "Box", "Cylinder", "Grid", "Plane", "Sphere",
-    "CallableFlow", "Energies", "EnergyIncreaseError", "IllPosedWarning", "InvertedFaceError", "LinearSolveError", "Mesh", "MeshError",
+    "CallableFlow", "CellError", "Population", "Energies", "EnergyIncreaseError", "IllPosedWarning", "InvertedFaceError",
+    "LinearSolveError", "Mesh", "MeshError",
     "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",
     "Simulation", "SolverError", "StabilityWarning", "Term", "TermGeometry", "UniformFlow", "UniformTension", "VertexTension",
     "VolumeCollapseError", "build_mesh", "icosphere", "icosphere_by_edge_length", "periodic_patch", "preset", "register_term",
