@@ -26,7 +26,8 @@ EXAMPLES = REPO / "examples"
 TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "train_ppo_selfpol.py",
                     "shape_study.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
-           "bench_step.py", "bench_viscous_mg.py", "bench_semi_implicit.py", "bench_env.py", "bench_recording.py", "bench_remesh.py",
+           "bench_step.py", "bench_viscous_mg.py", "bench_semi_implicit.py", "bench_env.py", "bench_recording.py", "bench_recording_training.py",
+           "bench_remesh.py",
            "readme_figure.py", "recording_screenshots.py", "bench_population.py", "population_doublet.py",
            "self_polarization.py"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -330,6 +331,17 @@ def test_bench_recording_reports_sizes_and_overheads(tmp_path):
         assert math.isfinite(r["writer_cpu_ms_per_frame"]) and math.isfinite(r["overhead_percent"])
         assert _positive(r["plain_ms_per_step"]) and _positive(r["recorded_ms_per_step"])
     assert by["main thread only"]["bytes_per_frame"] == {} and by["main thread only"]["writer_cpu_ms_per_frame"] is None
+
+
+def test_bench_recording_training_records_every_episode(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    row = json.loads(ok(run_example("bench_recording_training.py", "--timesteps", 256, "--episode-steps", 16,
+                                    "--repeats", 1, "--formats", "mcap", "--json", cwd=tmp_path, timeout=600)))
+    assert row["timesteps"] == 256 and row["formats"] == ["mcap"]
+    assert _positive(row["plain_steps_per_s"]) and _positive(row["recorded_steps_per_s"])
+    # episodes cut at 16 actions: PPO's 256 steps (its n_steps) make at least 256 / 16 recorded episodes
+    assert row["episodes_recorded"] >= 256 // 16 and row["bytes_per_run"] > 0
+    assert math.isclose(row["kept_percent"], 100 * row["recorded_steps_per_s"] / row["plain_steps_per_s"])
 
 
 def test_bench_remesh_reports_pass_costs(tmp_path):

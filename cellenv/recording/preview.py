@@ -5,6 +5,8 @@ most of a writer's work (a 2562-vertex Foxglove scene is about 230 kB before com
 for a frame when
 
 * its topology changed (or it is the first frame), or
+* its time is not after the last preview's (a state recorded again at the same time: the last valid
+  state a failed run records after its error, which the viewer must show), or
 * its index is a multiple of ``every`` **and** at least ``interval`` [τ] of simulated time passed
   since the last preview.
 
@@ -43,7 +45,7 @@ class PreviewSchedule:
 
     def due(self, index: int, time: float, changed: bool) -> bool:
         """Whether frame ``index`` at ``time`` is previewed (no state changes)."""
-        if changed or self.last_time is None:
+        if changed or self.last_time is None or time <= self.last_time:
             return True
         return index % self.every == 0 and time - self.last_time >= self.interval
 
