@@ -146,23 +146,38 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
     return model, cb.episodes, stats
 
 
-def plot_learning_curve(episodes, path: Path, title: str = "PPO on FlowNavigation-v0") -> Path:
+def learning_curve_figure(episodes, title: str = "PPO on FlowNavigation-v0"):
+    """The learning curve as a matplotlib figure of two panels sharing the timesteps axis: the episode
+    return (points) above, the success rate (a trailing mean) below, each on its own labelled axis."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, (ax_r, ax_s) = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
     if episodes:
         x = [e["timesteps"] for e in episodes]
-        ax.plot(x, [e["return"] for e in episodes], ".", alpha=0.4, label="episode return")
+        ax_r.plot(x, [e["return"] for e in episodes], ".", ms=3, alpha=0.4, color="tab:blue")
         k = max(1, len(episodes) // 20)
         # a trailing mean over full windows only (zero padding at the ends would read as a drop)
         succ = np.convolve([float(e["success"]) for e in episodes], np.ones(k) / k, mode="valid")
-        ax.plot(x[k - 1:], succ, "-", label=f"success (mean of the last {k} episodes)")
-        ax.legend(loc="lower right")
-    ax.set_xlabel("timesteps")
-    ax.set_title(title)
+        ax_s.plot(x[k - 1:], succ, "-", color="tab:green", label=f"mean of the last {k} episodes")
+        ax_s.legend(loc="lower right")
+    ax_r.set_ylabel("episode return")
+    ax_s.set_ylabel("success rate")
+    ax_s.set_ylim(-0.05, 1.05)
+    ax_s.set_xlabel("timesteps (env steps = actions)")
+    ax_r.set_title(title)
+    for ax in (ax_r, ax_s):
+        ax.grid(alpha=0.3)
     fig.tight_layout()
+    return fig
+
+
+def plot_learning_curve(episodes, path: Path, title: str = "PPO on FlowNavigation-v0") -> Path:
+    """:func:`learning_curve_figure` saved as a PNG at ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig = learning_curve_figure(episodes, title)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -73,3 +73,19 @@ def test_documented_budget_reaches_every_target(tp, tmp_path):
     assert report["training"]["timesteps"] >= tp.DEFAULT_TIMESTEPS
     assert report["ppo"]["success_rate"] >= 0.9
     assert report["ppo"]["success_rate"] > report["random"]["success_rate"] + 0.5
+
+
+def test_learning_curve_puts_return_and_success_on_their_own_labelled_axes(tp):
+    episodes = [{"timesteps": 100 * i, "return": -1.0 + 0.01 * i, "success": i % 3 == 0} for i in range(1, 61)]
+    fig = tp.learning_curve_figure(episodes, "PPO on X")
+    ax_r, ax_s = fig.axes
+    assert ax_r.get_ylabel() == "episode return" and ax_s.get_ylabel() == "success rate"
+    assert ax_s.get_xlabel().startswith("timesteps") and ax_r.get_title() == "PPO on X"
+    (returns,) = ax_r.get_lines()
+    (success,) = ax_s.get_lines()
+    assert np.allclose(returns.get_ydata(), [e["return"] for e in episodes])
+    k = len(episodes) // 20                                   # the trailing mean over full windows
+    expect = np.convolve([float(e["success"]) for e in episodes], np.ones(k) / k, mode="valid")
+    assert np.allclose(success.get_ydata(), expect) and 0.0 <= success.get_ydata().min() <= 1.0
+    import matplotlib.pyplot as plt
+    plt.close(fig)
