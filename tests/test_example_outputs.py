@@ -13,8 +13,6 @@ from test_examples import EXAMPLES, REPO, is_png, ok, run_example
 
 #: a default output path that points into the repository's docs/ (the tracked pictures live there)
 DOCS_DEFAULT = re.compile(r"""default\s*=\s*(?:os\.path\.join\([^)]*["']docs["']|["'](?:\.\./)*docs(?:/[^"']*)?["'])""")
-#: examples whose default output directory belongs to another change (#24: the screenshots' folder)
-PENDING = {"recording_screenshots.py": "the screenshots' default folder is changed with issue #24"}
 
 
 def _status() -> str | None:
@@ -25,9 +23,7 @@ def _status() -> str | None:
     return r.stdout if r.returncode == 0 else None
 
 
-@pytest.mark.parametrize("script", [
-    pytest.param(n, marks=pytest.mark.xfail(reason=PENDING[n], strict=False)) if n in PENDING else n
-    for n in sorted(p.name for p in EXAMPLES.glob("*.py"))])
+@pytest.mark.parametrize("script", sorted(p.name for p in EXAMPLES.glob("*.py")))
 def test_no_example_defaults_to_writing_into_docs(script):
     text = (EXAMPLES / script).read_text(encoding="utf-8")
     hits = [m.group(0) for m in DOCS_DEFAULT.finditer(text)]
