@@ -33,6 +33,54 @@ from solver.contact.grid import cell_key
 MAX_NEIGHBOURS = 16
 
 
+@njit(cache=True, inline="always")
+def _keep_nearest(p, t, b, d, w, T, cap, bo, bd, bt, bw, m):
+    """Vertex ``p`` is at distance ``d`` < δ from triangle ``t`` of cell ``b`` (closest point's
+    barycentric weights ``w``): lower the caps of p and of t's vertices to d, and keep t in the slots
+    (bo, bd, bt, bw)[:m] of p's neighbouring cells if it is the nearest of cell b so far.  Returns the
+    new slot count, or −1 when p has more than :data:`MAX_NEIGHBOURS` neighbouring cells."""
+    if d < cap[p]:
+        cap[p] = d
+    for q in range(3):
+        if d < cap[T[t, q]]:
+            cap[T[t, q]] = d
+    j = 0
+    while j < m and bo[j] != b:
+        j += 1
+    if j == m:
+        if m == MAX_NEIGHBOURS:
+            return -1
+        bo[m] = b
+        bd[m] = np.inf
+        m += 1
+    if d < bd[j]:
+        bd[j] = d
+        bt[j] = t
+        bw[j, 0], bw[j, 1], bw[j, 2] = w[0], w[1], w[2]
+    return m
+
+
+@njit(cache=True, inline="always")
+def _emit_records(p, m, X, T, bo, bd, bt, bw, rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, n):
+    """Write vertex ``p``'s ``m`` kept pairs as records from index ``n`` on (those past the buffers'
+    end are counted, not written); returns the new record count."""
+    for j in range(m):
+        if n < rec_p.shape[0]:
+            t = bt[j]
+            rec_p[n] = p
+            rec_b[n] = bo[j]
+            rec_t[n] = t
+            rec_d[n] = bd[j]
+            for q in range(3):
+                rec_w[n, q] = bw[j, q]
+            d = bd[j]
+            for ax in range(3):
+                c = bw[j, 0] * X[T[t, 0], ax] + bw[j, 1] * X[T[t, 1], ax] + bw[j, 2] * X[T[t, 2], ax]
+                rec_n[n, ax] = (X[p, ax] - c) / d if d > 0.0 else 0.0
+        n += 1
+    return n
+
+
 @njit(cache=True)
 def contact_records(X, T, owner_v, owner_t, delta, origin, h, mask, dims, start, entries, entry_owner,
                     rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, cap, only):
@@ -82,39 +130,10 @@ def contact_records(X, T, owner_v, owner_t, delta, origin, h, mask, dims, start,
             d2, _ = closest_point(X[p], X[T[t, 0]], X[T[t, 1]], X[T[t, 2]], w)
             if d2 >= d2max:
                 continue
-            d = math.sqrt(d2)
-            if d < cap[p]:
-                cap[p] = d
-            for q in range(3):
-                if d < cap[T[t, q]]:
-                    cap[T[t, q]] = d
-            j = 0
-            while j < m and bo[j] != b:
-                j += 1
-            if j == m:
-                if m == MAX_NEIGHBOURS:
-                    return -1
-                bo[m] = b
-                bd[m] = np.inf
-                m += 1
-            if d < bd[j]:
-                bd[j] = d
-                bt[j] = t
-                bw[j, 0], bw[j, 1], bw[j, 2] = w[0], w[1], w[2]
-        for j in range(m):
-            if n < rec_p.shape[0]:
-                t = bt[j]
-                rec_p[n] = p
-                rec_b[n] = bo[j]
-                rec_t[n] = t
-                rec_d[n] = bd[j]
-                for q in range(3):
-                    rec_w[n, q] = bw[j, q]
-                d = bd[j]
-                for ax in range(3):
-                    c = bw[j, 0] * X[T[t, 0], ax] + bw[j, 1] * X[T[t, 1], ax] + bw[j, 2] * X[T[t, 2], ax]
-                    rec_n[n, ax] = (X[p, ax] - c) / d if d > 0.0 else 0.0
-            n += 1
+            m = _keep_nearest(p, t, b, math.sqrt(d2), w, T, cap, bo, bd, bt, bw, m)
+            if m < 0:
+                return -1
+        n = _emit_records(p, m, X, T, bo, bd, bt, bw, rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, n)
     return n
 
 
@@ -226,38 +245,8 @@ def listed_records(X, T, owner_t, delta, cand_p, cand_t, rec_p, rec_b, rec_t, re
             d2, _ = closest_point(X[p], X[T[t, 0]], X[T[t, 1]], X[T[t, 2]], w)
             if d2 >= d2max:
                 continue
-            d = math.sqrt(d2)
-            if d < cap[p]:
-                cap[p] = d
-            for q in range(3):
-                if d < cap[T[t, q]]:
-                    cap[T[t, q]] = d
-            b = owner_t[t]
-            j = 0
-            while j < m and bo[j] != b:
-                j += 1
-            if j == m:
-                if m == MAX_NEIGHBOURS:
-                    return -1
-                bo[m] = b
-                bd[m] = np.inf
-                m += 1
-            if d < bd[j]:
-                bd[j] = d
-                bt[j] = t
-                bw[j, 0], bw[j, 1], bw[j, 2] = w[0], w[1], w[2]
-        for j in range(m):
-            if n < rec_p.shape[0]:
-                t = bt[j]
-                rec_p[n] = p
-                rec_b[n] = bo[j]
-                rec_t[n] = t
-                rec_d[n] = bd[j]
-                for q in range(3):
-                    rec_w[n, q] = bw[j, q]
-                d = bd[j]
-                for ax in range(3):
-                    c = bw[j, 0] * X[T[t, 0], ax] + bw[j, 1] * X[T[t, 1], ax] + bw[j, 2] * X[T[t, 2], ax]
-                    rec_n[n, ax] = (X[p, ax] - c) / d if d > 0.0 else 0.0
-            n += 1
+            m = _keep_nearest(p, t, owner_t[t], math.sqrt(d2), w, T, cap, bo, bd, bt, bw, m)
+            if m < 0:
+                return -1
+        n = _emit_records(p, m, X, T, bo, bd, bt, bw, rec_p, rec_b, rec_t, rec_d, rec_w, rec_n, n)
     return n
