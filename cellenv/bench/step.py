@@ -152,34 +152,7 @@ def time_regulator_pair(level: int, repeats: int, budget_s: float = 6.0, warmup:
     process, the order swapped every pair); ``overhead`` = median regulator ms / median friction ms − 1."""
     reg = solver.Simulation(solver.preset("self-polarization", level=int(level)))
     fric = solver.Simulation(bench_scene("friction", level))
-    reg.step(warmup)
-    fric.step(warmup)
-    ts, tr, cs, cr = [], [], [], []
-    spent = 0.0
-    for k in range(int(repeats)):
-        for which in ((0, 1) if k % 2 == 0 else (1, 0)):
-            c0, t0 = time.thread_time(), time.perf_counter()
-            (reg if which == 0 else fric).step(1)
-            (ts if which == 0 else tr).append(time.perf_counter() - t0)
-            (cs if which == 0 else cr).append(time.thread_time() - c0)
-            spent += ts[-1] if which == 0 else 0.0
-        if spent > budget_s and k >= 10:
-            break
-    ts, tr = np.array(ts), np.array(tr)
-    n = reg.mesh.n_vertices
-    row = {"n_vertices": int(n), **_stats(ts), "repeats": int(ts.size), "dt": float(reg.dt),
-           "solve_iterations": 0, "reference_cg_iterations": 0}
-    row["vertex_steps_per_s"] = float(n / (row["median_ms"] * 1e-3))
-    row.update({f"reference_{k}": v for k, v in _stats(tr).items()})
-    row["ratio"] = float(row["reference_median_ms"] / row["median_ms"])
-    row["ratio_min"] = float(row["reference_min_ms"] / row["min_ms"])
-    row["cpu_median_ms"] = float(np.median(cs) * 1e3)
-    row["reference_cpu_median_ms"] = float(np.median(cr) * 1e3)
-    row["ratio_cpu"] = float(np.median(cr) / np.median(cs))
-    row["overhead"] = float(row["median_ms"] / row["reference_median_ms"] - 1.0)
-    row["overhead_cpu"] = float(np.median(cs) / np.median(cr) - 1.0)
-    row["max_position_difference"] = 0.0
-    return row
+    return _time_overhead(reg, fric, repeats, budget_s, warmup)
 
 
 def wall_scene(name: str, level: int) -> solver.Scene:
@@ -206,6 +179,8 @@ def time_walls_pair(name: str, level: int, repeats: int, budget_s: float = 6.0, 
 
 
 def _time_overhead(a, b, repeats, budget_s, warmup):
+    """Alternate single steps of simulations ``a`` and ``b`` (the order swapped every pair) until
+    ``repeats`` pairs or ``budget_s`` of ``a``'s time; the row of ``a`` with ``b`` as its reference."""
     a.step(warmup)
     b.step(warmup)
     ts, tr, cs, cr = [], [], [], []
