@@ -17,6 +17,7 @@ import fnmatch
 import os
 import stat
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 #: the name of the lock file in a run directory
@@ -57,27 +58,36 @@ def _renamed(e: OSError, target) -> OSError:
     return type(e)(e.errno, e.strerror or str(e), os.fspath(target))
 
 
-def atomic_write_text(path, text: str) -> None:
-    """Write ``text`` to ``path`` through an exclusive temporary file in its folder, then rename.
-
-    On failure the temporary file is removed and the old ``path`` is left as it was."""
-    path = Path(path)
-    tmp = temp_path(path)
+@contextmanager
+def removed_on_failure(tmp, target):
+    """The block writes the temporary file ``tmp`` (and renames it onto ``target``); if it raises,
+    ``tmp`` is removed and the error re-raised, an ``OSError`` naming ``target`` (the file the caller
+    asked for) instead of ``tmp``."""
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC | getattr(os, "O_NOFOLLOW", 0))
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        yield tmp
     except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
         if isinstance(e, OSError) and e.errno is not None:
-            raise _renamed(e, path) from None
+            raise _renamed(e, target) from None
         raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Write ``text`` to ``path`` through an exclusive temporary file in its folder, then rename.
+
+    On failure the temporary file is removed and the old ``path`` is left as it was."""
+    path = Path(path)
+    tmp = temp_path(path)
+    with removed_on_failure(tmp, path):
+        fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC | getattr(os, "O_NOFOLLOW", 0))
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
 
 
 def rewrite_in_place(path, text: str) -> None:

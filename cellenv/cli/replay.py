@@ -59,7 +59,7 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
     or the whole new one."""
     from mcap.reader import make_reader
 
-    from cellenv.files import temp_path
+    from cellenv.files import removed_on_failure, temp_path
     from cellenv.recording.mcap_sink import STATE_TOPIC
     from cellenv.recording.writer import FrameWriter
     if str(out).strip() == "":
@@ -80,35 +80,30 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
         raise ValueError(f"--to-rerun {out} is invalid: its folder {out.parent} {what}")
     tmp = temp_path(out, suffix=".rrd")
     try:
-        # the whole configuration is written here: rrd = the temporary file, no MCAP, no viewer
-        writer = FrameWriter({"rrd": str(tmp), "mcap": None, "viewer": False, "metadata": traj.metadata,
-                              "recording_id": traj.metadata.get("recording_id")})
-        try:
-            with open(src, "rb") as f:
-                for _, _, msg in make_reader(f).iter_messages(topics=[STATE_TOPIC]):
-                    writer.write(msg.data)
-        finally:
-            result = writer.close(traj.summary)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        try:                                          # rerun writes from its own thread: check it did
-            written = len(load_trajectory(tmp))
-        except RecordingFormatError as e:
-            raise OSError(errno.EIO, f"the rerun file written is incomplete ({e.problem})", str(out)) from None
-        if written != result["frames"]:
-            raise OSError(errno.EIO, f"the rerun file written holds {written} of {result['frames']} frames "
-                                     f"(disk full?)", str(out))
-        os.replace(tmp, out)
-    except BaseException as e:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(e, OSError) and e.errno is not None:
-            raise OSError(e.errno, e.strerror or str(e), str(out)) from None      # the file asked for, not tmp
-        if isinstance(e, RuntimeError) and not isinstance(e, RecordingError):   # rerun's writer (e.g. disk full)
-            raise RecordingError(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
-        raise
+        with removed_on_failure(tmp, out):
+            # the whole configuration is written here: rrd = the temporary file, no MCAP, no viewer
+            writer = FrameWriter({"rrd": str(tmp), "mcap": None, "viewer": False, "metadata": traj.metadata,
+                                  "recording_id": traj.metadata.get("recording_id")})
+            try:
+                with open(src, "rb") as f:
+                    for _, _, msg in make_reader(f).iter_messages(topics=[STATE_TOPIC]):
+                        writer.write(msg.data)
+            finally:
+                result = writer.close(traj.summary)
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            try:                                          # rerun writes from its own thread: check it did
+                written = len(load_trajectory(tmp))
+            except RecordingFormatError as e:
+                raise OSError(errno.EIO, f"the rerun file written is incomplete ({e.problem})", str(out)) from None
+            if written != result["frames"]:
+                raise OSError(errno.EIO, f"the rerun file written holds {written} of {result['frames']} frames "
+                                         f"(disk full?)", str(out))
+            os.replace(tmp, out)
+    except RuntimeError as e:                     # rerun's writer (e.g. disk full)
+        if isinstance(e, RecordingError):
+            raise
+        raise RecordingError(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
     return {"out": str(out), "frames": result["frames"]}
 
 

@@ -57,16 +57,11 @@ def write_mesh(path, vertices, faces, point_data: dict | None = None, file_forma
         if a.shape[:1] != (len(X),) or a.ndim > 2:
             raise ValueError(f"point_data[{k!r}] has shape {a.shape}: allowed is ({len(X)},) or ({len(X)}, k)")
         data[k] = a
-    from cellenv.files import temp_path
+    from cellenv.files import removed_on_failure, temp_path
     p = Path(path)
     tmp = temp_path(p, suffix=p.suffix)         # exclusive, never through a planted symlink
-    try:
+    with removed_on_failure(tmp, p):
         meshio.write(tmp, meshio.Mesh(X, [("triangle", F.astype(np.int64))], point_data=data),
                      file_format=file_format)
         tmp.replace(p)
-    except BaseException as e:
-        tmp.unlink(missing_ok=True)
-        if isinstance(e, OSError) and e.errno is not None:
-            raise OSError(e.errno, e.strerror or str(e), str(p)) from None       # the file asked for, not tmp
-        raise
     return p
