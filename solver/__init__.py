@@ -11,7 +11,7 @@ Quick start::
     sim.vertices, sim.faces, sim.velocities, sim.diagnostics()
 """
 from solver.errors import (EnergyIncreaseError, IllPosedWarning, InvertedFaceError, LinearSolveError, MeshError, NonFiniteError,
-                     OscillationError, RegulatorError, SolverError, VolumeCollapseError)
+                     OscillationError, RegulatorError, SolverError, VolumeCollapseError, WallSqueezeError)
 from solver.physics.flows import CallableFlow, NoFlow, ShearFlow, UniformFlow
 from solver.stepping.integrate import StabilityWarning
 from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic_patch
@@ -19,16 +19,16 @@ from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
 from solver.population import CellError, Population
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
-from solver.walls import Box, Cylinder, Grid, Plane, Sphere
+from solver.walls import Box, Cylinder, Grid, Plane, Sphere, WallMotion
 from solver.physics.term import Energies, Term, TermGeometry, register_term
 
 __version__ = "0.2.0"
 
 __all__ = [
-    "Box", "Cylinder", "Grid", "Plane", "Sphere",
+    "Box", "Cylinder", "Grid", "Plane", "Sphere", "WallMotion",
     "CallableFlow", "CellError", "Population", "Energies", "EnergyIncreaseError", "IllPosedWarning", "InvertedFaceError",
     "LinearSolveError", "Mesh", "MeshError",
     "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",
     "Simulation", "SolverError", "StabilityWarning", "Term", "TermGeometry", "UniformFlow", "UniformTension", "VertexTension",
-    "VolumeCollapseError", "build_mesh", "icosphere", "icosphere_by_edge_length", "periodic_patch", "preset", "register_term",
+    "VolumeCollapseError", "WallSqueezeError", "build_mesh", "icosphere", "icosphere_by_edge_length", "periodic_patch", "preset", "register_term",
 ]

@@ -86,6 +86,21 @@ class RegulatorError(SolverError):
     reason = "regulator"
 
 
+class WallSqueezeError(SolverError):
+    """Walls moving in time (Scene.wall_motion) press the membrane against a wall faster than it can get
+    out of the way: a vertex came within :data:`solver.walls.motion.SQUEEZE_FRACTION` of the contact
+    range of a wall while a wall moves (an impossible squeeze: a gap the cell cannot fit in, plates that
+    meet, a wall driven through the cell).  The run stops at the last valid state, no vertex crossed.
+    ``wall``, ``vertex``, ``gap`` (that vertex's distance [l]) and ``wall_gap`` (the smallest distance
+    between two opposed parallel planes [l], None without such a pair) say where."""
+
+    reason = "wall_squeeze"
+
+    def __init__(self, message, *, step, time, diagnostics=None, wall=None, vertex=None, gap=None, wall_gap=None):
+        self.wall, self.vertex, self.gap, self.wall_gap = wall, vertex, gap, wall_gap
+        super().__init__(message, step=step, time=time, diagnostics=diagnostics)
+
+
 class IllPosedWarning(UserWarning):
     """The scene's model has no continuum limit (short wavelengths grow without bound), so its result
     depends on the mesh: the regulator with friction only and Γ_a > ξD (docs/theory/regulator.md §2).

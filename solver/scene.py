@@ -67,6 +67,9 @@ walls       ()       rigid walls (solver.Plane, Cylinder, Sphere, Box, Grid, or 
 wall_range  1        δ [l]: range of the contact law and of the contact friction
 wall_adhesion 0      W [Γ₀]: adhesion energy per area (the well depth; 0: non-adhesive)
 wall_friction 0      ξ_w [Γ₀ τ / l²]: friction per area added within the contact range
+wall_motion ()       walls that move in time (solver.WallMotion or its config dict, at most one per wall):
+                     Scene.walls[k] translated by a piecewise-linear offset o(t) (solver/walls/motion.py);
+                     Scene.walls is the placement at o = 0, sim.walls the placement now
 ==========  =======  =================================================================
 """
 from __future__ import annotations
@@ -200,13 +203,14 @@ class Scene:
     wall_range: float = 1.0
     wall_adhesion: float = 0.0
     wall_friction: float = 0.0
+    wall_motion: tuple[object, ...] = ()  # solver.WallMotion (solver/walls/motion.py)
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
         # numpy scalars (np.float32(10.0), np.int64(3)) are stored as the Python numbers they equal
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "walls" or isinstance(v, (bool, int, float, str, tuple)) or v is None \
+            if f.name in ("walls", "wall_motion") or isinstance(v, (bool, int, float, str, tuple)) or v is None \
                     or isinstance(v, np.bool_):
                 continue
             if isinstance(v, numbers.Integral):
@@ -285,9 +289,41 @@ class Scene:
         _finite("wall_range", self.wall_range, 0, lo_open=True)
         _finite("wall_adhesion", self.wall_adhesion, 0)
         _finite("wall_friction", self.wall_friction, 0)
+        self._check_wall_motion()
         if self.walls and self.geometry != "sphere":
             raise ValueError(f"Scene.walls is invalid for geometry {self.geometry!r}: allowed is geometry "
                              f"'sphere' (walls confine a closed cell)")
+
+    def _check_wall_motion(self):
+        from solver.walls.motion import WallMotion, motion_from_config
+        motion = self.wall_motion
+        if isinstance(motion, (dict, WallMotion)):
+            motion = (motion,)
+        if isinstance(motion, (str, bytes)) or not hasattr(motion, "__iter__"):
+            raise ValueError(f"Scene.wall_motion = {self.wall_motion!r} is invalid: allowed is a sequence of "
+                             f"solver.WallMotion")
+        motion = tuple(motion_from_config(m, f"Scene.wall_motion[{j}]") for j, m in enumerate(motion))
+        seen = set()
+        for j, m in enumerate(motion):
+            if m.wall >= len(self.walls):
+                raise ValueError(f"Scene.wall_motion[{j}].wall = {m.wall} is invalid: allowed is an index into "
+                                 f"Scene.walls (0 to {len(self.walls) - 1})" if self.walls else
+                                 f"Scene.wall_motion[{j}] is invalid: Scene.walls is empty (allowed: no motion)")
+            if m.wall in seen:
+                raise ValueError(f"Scene.wall_motion[{j}].wall = {m.wall} is invalid: wall {m.wall} already has a "
+                                 f"motion (allowed: at most one WallMotion per wall)")
+            seen.add(m.wall)
+        object.__setattr__(self, "wall_motion", motion)
+
+    def walls_at(self, time: float) -> tuple:
+        """The placement of the walls at ``time`` [τ]: each wall translated by its motion's offset."""
+        if not self.wall_motion:
+            return self.walls
+        from solver.walls.motion import translated
+        walls = list(self.walls)
+        for m in self.wall_motion:
+            walls[m.wall] = translated(walls[m.wall], m.offset(time))
+        return tuple(walls)
 
     def _check_regulator(self):
         if not isinstance(self.regulator, bool):
@@ -398,6 +434,8 @@ class Scene:
             out.append("regulator")
         if self.walls:
             out.append("walls" + ("+friction" if self.wall_friction else ""))
+        if self.wall_motion:
+            out.append("wall_motion")
         return tuple(out)
 
     def replace(self, **changes) -> "Scene":
@@ -422,11 +460,19 @@ class Scene:
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["walls"] = [w.config() for w in self.walls]
+        d["wall_motion"] = [m.config() for m in self.wall_motion]
         return d
 
 
 def _parse_value(key, raw, current):
     low = raw.lower()
+    if key == "wall_motion":
+        try:
+            value = json.loads(raw)
+        except ValueError:
+            raise ValueError(f"--set wall_motion={raw}: allowed is a JSON list of motion configs, e.g. "
+                             f'[{{"wall": 0, "times": [0, 10], "offsets": [[0, 0, 0], [0, 0, 2]]}}]') from None
+        return tuple(value) if isinstance(value, list) else value
     if key == "walls":
         try:
             value = json.loads(raw)
@@ -501,7 +547,25 @@ def _presets() -> dict[str, Scene]:
             description="A polarized cell (p̂ = x̂) migrating along a cylindrical channel as wide as itself "
                         "(R_c = R + δ/2), with contact friction ξ_w = ξ at the walls. A channel narrower than "
                         "the cell: solver.validation.confinement.narrow(sim, R_c) (docs/theory/confinement.md §6)."),
+        "plates": Scene(
+            name="plates", radius=10.0, level=3, gamma0=1.0, kappa=0.1, xi=0.5, dt_control="displacement",
+            wall_range=0.5, **_plates(10.0, 0.5, gap=14.0, speed=0.2), duration=60.0,
+            description="A cell squeezed between two plates moved in over time: from touching the cell "
+                        "(z = ±(R + δ/2)) at 0.2 l/τ each to the gap h = 0.7·2R = 14 (t = 16.25 τ), then held; the "
+                        "plate force relaxes to the constant-mean-curvature squeeze at that gap "
+                        "(docs/theory/confinement.md §4, §7)."),
     }
+
+
+def _plates(radius, wall_range, gap, speed):
+    """walls and wall_motion of two plates z = ±(R + δ/2) driven symmetrically to ``gap`` at ``speed``."""
+    from solver.walls.motion import WallMotion
+    from solver.walls.shapes import Plane
+    z = radius + 0.5 * wall_range
+    t = (z - gap / 2) / speed
+    return dict(walls=(Plane((0.0, 0.0, -z), (0.0, 0.0, 1.0)), Plane((0.0, 0.0, z), (0.0, 0.0, -1.0))),
+                wall_motion=(WallMotion.linear(0, (0.0, 0.0, speed), 0.0, t),
+                             WallMotion.linear(1, (0.0, 0.0, -speed), 0.0, t)))
 
 
 def _plane_below(radius, wall_range):

@@ -155,7 +155,10 @@ class Simulation:
         self._tg = None                 # TermGeometry of the current state's force pass (with terms)
         self._zeta = None               # per-vertex friction ξA_i + Σ ξ_term,i A_i (with friction terms)
         self._build_model(self.topology)
-        if scene.walls:
+        self._wall_motion = scene.wall_motion
+        if self._wall_motion:
+            self._place_walls()                  # the placement at t = 0 (a restored run: at its time, below)
+        if scene.walls and not (_restore is not None and self._wall_motion):
             self._check_wall_placement(self._wall_term(), "Scene.walls")
         user_tension = tension
         if tension is None:
@@ -188,7 +191,7 @@ class Simulation:
         self.last_solve_iterations = 0
 
         passive = (getattr(self.tension, "is_uniform", False) and (self.flow.is_zero or scene.xi == 0)
-                   and len(self.terms.conservative) == len(self.terms))
+                   and len(self.terms.conservative) == len(self.terms) and not scene.wall_motion)
         self.monitor = BlowupMonitor(passive=passive) if detect_blowup else None
         self.dt_stability = None
         self.remesh_history = []         # RemeshReport of every pass
@@ -452,6 +455,10 @@ class Simulation:
             return self._v
         s, x, A = self.scene, self._x, self._A
         self._energies = self._internal_forces(x, A, self._geom["volume"], self._geom["centroid"], self._forces)
+        if self._wall_motion and s.wall_friction:          # the contact friction is relative to a moving wall
+            drag = self._wall_term().drag(self._tg, self._wall_velocities())
+            if drag is not None:
+                self._forces += drag
         ue = None if (self.flow.is_zero or s.xi == 0) else self.flow.velocity(x)
         zeta = self._zeta = self._friction_diagonal() if self.terms.with_friction else None
         if zeta is None:                                    # per-vertex friction diagonal ζ_i = ξA_i
@@ -510,11 +517,26 @@ class Simulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps of ``Scene.stepper`` (explicit Euler, or semi-implicit: the normal
         velocity corrected by :mod:`solver.stepping.semi_implicit`), each of size ``self.dt`` (chosen per step
-        under ``Scene.dt_control``), remeshing when the trigger fires."""
+        under ``Scene.dt_control``), remeshing when the trigger fires.  With walls moving in time
+        (``Scene.wall_motion``) a failure while a wall moves is a :class:`solver.WallSqueezeError`
+        (the failure it met is its ``__cause__`` and is named in its message)."""
+        if not self._wall_motion:
+            return self._steps(n)
+        from solver.errors import SolverError, WallSqueezeError
+        try:
+            self._steps(n)
+        except SolverError as e:
+            if isinstance(e, WallSqueezeError) or not self._walls_moving():
+                raise
+            raise self._squeeze_error(f"the squeeze failed: {type(e).__name__}: {e}") from e
+
+    def _steps(self, n: int) -> None:
         mon = self.monitor
         adaptive = self.scene.dt_control != "fixed"
         for _ in range(int(n)):
             v = self._velocity()
+            if self._wall_motion:
+                self._check_squeeze()
             if adaptive:
                 self.dt = self._choose_dt(v)
             dt = self.dt
@@ -525,14 +547,27 @@ class Simulation:
             v_step = v if self._stabilizer is None else self._semi_implicit_velocity(v, dt)
             x_old = self._x.copy()
             self._normals_prev, self._normals = self._normals, self._normals_prev
-            if self.scene.mesh_motion == "ale":
-                w = ale_mesh_velocity(self._x, self.mesh.faces, v_step, self._A, self._vertex_normals,
-                                      self._mesh_velocity, normal_sums=self._vsum)
-            else:
-                w = v_step
+            w = self._step_mesh_velocity(v_step)
             if self.terms.with_step_limit:
                 # every term's guarantee holds over the step: its displacement scaled, dt shortened
-                dt *= self.terms.step_fraction(self._state_term_geometry(), dt * w)
+                # (relative to the walls moving over it)
+                moving = bool(self._wall_motion)
+                if moving:
+                    dt = min(dt, self._wall_travel_limit())
+                try:
+                    for attempt in range(3):
+                        if moving:
+                            self._begin_wall_step(dt)
+                        a = self.terms.step_fraction(self._state_term_geometry(), dt * w)
+                        dt *= a
+                        if a == 1.0 or self._stabilizer is None or attempt == 2:
+                            break
+                        # semi-implicit: the velocity of the shortened step (less damped), guarded again
+                        v_step = self._semi_implicit_velocity(v, dt)
+                        w = self._step_mesh_velocity(v_step)
+                finally:
+                    if moving:
+                        self._wall_term().set_wall_step(None)
             self._x += dt * w
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             regulator_advanced = False
@@ -568,8 +603,17 @@ class Simulation:
                 self._dt_prev = dt
             self.time += dt
             self.step_count += 1
+            if self._wall_motion:
+                self._place_walls()
             if self._remesh_trigger is not None and self._remesh_trigger.advance(self._x, w, self._A, dt):
                 self.remesh()
+
+    def _step_mesh_velocity(self, v_step):
+        """The vertices' velocity of a step whose membrane velocity is ``v_step`` (ALE or Lagrangian)."""
+        if self.scene.mesh_motion == "ale":
+            return ale_mesh_velocity(self._x, self.mesh.faces, v_step, self._A, self._vertex_normals,
+                                     self._mesh_velocity, normal_sums=self._vsum)
+        return v_step
 
     def _advance_regulator(self, x_old, v, w, dt):
         """The regulator's step (:meth:`Regulator.advance`; ``v``, ``w`` the material and mesh velocities
@@ -609,6 +653,12 @@ class Simulation:
             d = d + np.einsum("ia,iab,ib->i", n, self._viscous.diagonal_blocks(), n)
         gamma_s = max(float(self._gamma.max()), 0.0) if self.force_model.tension_on else 0.0
         dbl = None if self.mesh.is_periodic else self._dbl      # |N_T| of this geometry (its face pass)
+        if self._wall_motion:
+            # walls moving during the step: the implicit contact force is taken at their new place,
+            # (d + dt k) a = d a_e + dt Σ_k k_k (V_k · n): a_e shifted by dt Σ_k k_k V_k·n / d
+            src = self._wall_term().approach_stiffness(self._state_term_geometry(), self._wall_velocities(), n)
+            if src is not None:
+                v = v + n * (dt * src / d)[:, None]
         k = self.terms.stiffness(self._state_term_geometry()) if self.terms.with_stiffness else None
         if k is None:
             return self._stabilizer.correct(self._x, self.mesh.faces, self._A, v, d, gamma_s, dt, normals=n, dbl=dbl)
@@ -619,7 +669,7 @@ class Simulation:
         """Next step size under ``Scene.dt_control`` (docs/theory/numerics.md §3.3).
 
         displacement: dt ≤ dt_displacement · l̄ / max|w|, with w the previous step's mesh velocity
-        (the current explicit velocity on the first step).  error: also the embedded Euler/Heun
+        (the current explicit velocity on the first step) and the speeds of walls moving now.  error: also the embedded Euler/Heun
         estimate — the local error of a step h is (h²/2)|ẅ| ≈ (h²/2) max|w_n − w_{n−1}| / dt_{n−1} —
         kept ≤ dt_tolerance · l̄ with a 0.9 safety factor and growth ≤ 2× per step.  Never above the
         first step, and (explicit stepper) never above dt_safety × the stability estimate.
@@ -637,6 +687,8 @@ class Simulation:
             cap = min(cap, s.dt_safety * self.dt_regulator)
         w = self._w_prev if self._w_prev is not None else v
         wmax = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
+        if self._wall_motion:                 # a moving wall's own displacement counts like a vertex's
+            wmax = max(wmax, max(float(np.linalg.norm(m.velocity(self.time))) for m in self._wall_motion))
         dt = cap if wmax == 0 else min(cap, s.dt_displacement * ell / wmax)
         if s.dt_control == "error" and self._dt_prev is not None:
             dw = self._current_step_velocity(v) - self._w_prev
@@ -1001,6 +1053,9 @@ class Simulation:
             self.dt_regulator = meta["dt_regulator"]
             self._regulator_pending = meta["regulator_pending"]
         self.time, self.step_count = meta["time"], meta["step_count"]
+        if self._wall_motion:                    # the walls where they stood at the saved time
+            self._place_walls()
+            self._check_wall_placement(self._wall_term(), f"walls at t = {self.time:.6g}: walls")
         self._dt_prev = meta["dt_prev"]
         self._v_prev = optional("v_prev")
         self._v_prev2 = optional("v_prev2")
@@ -1184,9 +1239,13 @@ class Simulation:
         """Replace the scene's walls between steps (moving plates, a compression assay): a sequence of
         solver.Plane / Cylinder / Sphere / Box / Grid with the scene's contact law (wall_range,
         wall_adhesion, wall_friction).  Refuses (``ValueError`` naming the wall and the vertex) a
-        placement that leaves a vertex on or inside a wall; ``sim.scene.walls`` follows."""
+        placement that leaves a vertex on or inside a wall; ``sim.scene.walls`` follows.  Refused
+        (``ValueError``) for a scene whose walls move in time (``Scene.wall_motion``)."""
         from solver.physics.walls import WallTerm
         from solver.walls.shapes import WALL_CLASSES
+        if self._wall_motion:
+            raise ValueError("set_walls is invalid for a scene with Scene.wall_motion (its walls move on their "
+                             "schedule): allowed is a scene without wall_motion, or the motion in the scene")
         if isinstance(walls, (dict, *WALL_CLASSES)):
             walls = (walls,)
         scene = self.scene.replace(walls=tuple(walls))          # validates every wall
@@ -1221,7 +1280,94 @@ class Simulation:
     def wall_crossings(self) -> int:
         """Vertices on or inside a wall plus faces pierced by a convex obstacle (0 in a valid state)."""
         from solver.walls.checks import crossings
-        return crossings(self.scene.walls, self._x, self.mesh.faces)
+        return crossings(self.walls, self._x, self.mesh.faces)
+
+    @property
+    def walls(self) -> tuple:
+        """The walls where they stand now: ``Scene.walls`` moved by ``Scene.wall_motion`` to the current
+        time (``Scene.walls`` itself without motion)."""
+        t = self._wall_term()
+        return () if t is None else t.walls
+
+    def _place_walls(self) -> None:
+        """Put the walls where their motion has them at the current time."""
+        self._wall_term().place(self.scene.walls_at(self.time))
+        self._tg = self._zeta = None
+        self._v = None
+
+    def _wall_velocities(self) -> np.ndarray:
+        """(n_walls, 3) velocity of each wall now [l/τ] (0 for a wall at rest)."""
+        V = np.zeros((len(self.scene.walls), 3))
+        for m in self._wall_motion:
+            V[m.wall] = m.velocity(self.time)
+        return V
+
+    def _wall_travel_limit(self) -> float:
+        """The longest step [τ] over which no moving wall travels more than WALL_TRAVEL_FRACTION of the
+        cell's extent along its velocity (a squeeze compresses the cell by at most that per step)."""
+        from solver.walls.motion import WALL_TRAVEL_FRACTION
+        limit = np.inf
+        for m in self._wall_motion:
+            V = np.asarray(m.velocity(self.time))
+            speed = float(np.linalg.norm(V))
+            if speed > 0:
+                proj = self._x @ (V / speed)
+                limit = min(limit, WALL_TRAVEL_FRACTION * float(proj.max() - proj.min()) / speed)
+        return limit
+
+    def _begin_wall_step(self, dt) -> None:
+        """Tell the contact term how the walls move over [time, time + dt] (its step guard takes the
+        displacement relative to them)."""
+        steps = [None] * len(self.scene.walls)
+        for m in self._wall_motion:
+            disp, linear, speed = m.step(self.time, self.time + dt)
+            if speed > 0 or np.any(disp):
+                steps[m.wall] = (disp, linear, dt * speed)
+        self._wall_term().set_wall_step(steps)
+
+    def _walls_moving(self) -> bool:
+        return any(np.any(m.velocity(self.time)) for m in self._wall_motion)
+
+    def _check_squeeze(self) -> None:
+        """Raise :class:`WallSqueezeError` when, while a wall moves, a vertex has come within
+        SQUEEZE_FRACTION·δ of a wall, or two opposed plates within 2 x₀ δ of each other: the membrane
+        cannot get out of the moving walls' way."""
+        from solver.walls.law import WELL_POSITION
+        from solver.walls.motion import SQUEEZE_FRACTION, opposed_plane_gap
+        if not self._walls_moving():
+            return
+        term = self._wall_term()
+        k, i, d = term.nearest(self._state_term_geometry())
+        floor = SQUEEZE_FRACTION * self.scene.wall_range
+        gap = opposed_plane_gap(term.walls)
+        thinnest = 2.0 * WELL_POSITION * self.scene.wall_range
+        if d < floor:
+            raise self._squeeze_error(f"vertex {i} is {d:.3g} l from wall {k} ({type(term.walls[k]).__name__}), "
+                                      f"below {SQUEEZE_FRACTION:g} × wall_range = {floor:.3g} l", k, i, d, gap)
+        if gap is not None and gap < thinnest:
+            raise self._squeeze_error(f"the gap between opposed plates is {gap:.4g} l, below the two barriers' "
+                                      f"range 2 x₀ δ = {thinnest:.3g} l (the membrane's two layers cannot both stay "
+                                      f"off both plates)", k, i, d, gap)
+
+    def _squeeze_error(self, what, k=None, i=None, d=None, gap=None):
+        """The :class:`WallSqueezeError` of the current state: ``what`` happened, with the moving walls,
+        the nearest vertex and the smallest gaps."""
+        from solver.errors import WallSqueezeError
+        from solver.walls.motion import opposed_plane_gap
+        term = self._wall_term()
+        if k is None:
+            k, i, d = term.min_distance(self._x)
+            gap = opposed_plane_gap(term.walls)
+        V = self._wall_velocities()
+        moving = [j for j in range(len(V)) if np.any(V[j])]
+        return WallSqueezeError(
+            f"impossible squeeze: {what}; while wall(s) {moving} move (velocity {[V[j].tolist() for j in moving]} "
+            f"l/τ); nearest: vertex {i}, {d:.3g} l from wall {k} ({type(term.walls[k]).__name__})"
+            + ("" if gap is None else f"; smallest gap between opposed plates {gap:.4g} l")
+            + ". The membrane cannot get out of the moving walls' way (a gap the cell cannot fit in, plates that "
+              "meet, or a wall driven through the cell); the run stops at the last valid state, no vertex crossed",
+            step=self.step_count, time=self.time, diagnostics=self._short_diag(), wall=k, vertex=i, gap=d,
+            wall_gap=gap)
 
     def diagnostics(self) -> dict:
         """Scalars describing the current state (see :func:`solver.diagnostics.compute`)."""

@@ -115,6 +115,7 @@ class WallTerm(Term):
         self._lip = [lipschitz(w) for w in self.walls]
         self._n = -1
         self._geo = None             # the TermGeometry the buffers describe
+        self._wall_step = None       # walls moving in time: each wall's motion over the step being guarded
 
     @classmethod
     def from_scene(cls, scene) -> "WallTerm":
@@ -123,6 +124,20 @@ class WallTerm(Term):
     def with_walls(self, walls) -> "WallTerm":
         """The same law with other walls (moving plates)."""
         return type(self)(walls, self.range, self.adhesion, self.wall_friction, self.barrier)
+
+    def place(self, walls) -> None:
+        """Move the walls in place to ``walls`` (translates of the current ones, same order and kinds:
+        walls moving in time, solver/walls/motion.py); the law, buffers and Lipschitz bounds are kept."""
+        self.walls = tuple(walls)
+        self._params = [w.params() for w in self.walls]
+        self._geo = None
+
+    def set_wall_step(self, steps) -> None:
+        """The walls' motion over the step about to be guarded (None: the walls are at rest): one
+        ``(displacement (3,), linear, reach)`` per wall, ``linear`` when the wall's displacement over a
+        fraction α of the step is α × ``displacement``, else ``reach`` bounds it [l]
+        (:meth:`solver.walls.motion.WallMotion.step`)."""
+        self._wall_step = steps
 
     # -- the evaluation pass ------------------------------------------------------------------
     def _buffers(self, n):
@@ -219,15 +234,68 @@ class WallTerm(Term):
         self._current(geometry)
         alpha = 1.0
         for k in range(len(self.walls)):
-            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION, self.range,
+            u = displacement
+            step = None if self._wall_step is None else self._wall_step[k]
+            if step is not None and step[1] and np.any(step[0]):
+                u = displacement - step[0]          # a moving wall: the displacement relative to it
+            elif step is not None and step[2] > 0:  # a breakpoint inside the step: |u_i| + the wall's reach
+                u = np.zeros_like(displacement)
+                u[:, 0] = np.sqrt(np.einsum("ij,ij->i", displacement, displacement)) + step[2]
+            alpha = min(alpha, _fraction(self._d[k], u, self._lip[k], GAP_FRACTION, self.range,
                                          RANGE_FRACTION))
             w = self.walls[k]
             if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
                 faces = geometry.faces
                 gap = np.empty(faces.shape[0])
                 sphere_face_gaps(geometry.X, faces, np.array(w.center), w.radius, gap)
-                alpha = _face_fraction(gap, faces, displacement, GAP_FRACTION, alpha)
+                alpha = _face_fraction(gap, faces, u, GAP_FRACTION, alpha)
         return alpha
+
+    def drag(self, geometry, velocities) -> np.ndarray | None:
+        """(N, 3) force of the contact friction of walls moving at ``velocities`` (n_walls, 3) [l/τ]:
+        ξ_w A_i Σ_k s(d_ik) V_k (the friction is relative to the wall); None when it is zero."""
+        if self.wall_friction == 0.0 or not np.any(velocities):
+            return None
+        self._current(geometry)
+        n = geometry.X.shape[0]
+        out = np.zeros((n, 3))
+        t = np.empty((4, n))
+        for k, V in enumerate(np.asarray(velocities, dtype=np.float64)):
+            if not V.any():
+                continue
+            contact_law(self._d[k], self.range, self.adhesion, self.barrier, WELL_POSITION, t[0], t[1], t[2], t[3])
+            out += (self.wall_friction * geometry.A * t[3])[:, None] * V
+        return out
+
+    def approach_stiffness(self, geometry, velocities, normals) -> np.ndarray | None:
+        """(N,) Σ_k k_ik (V_k · n_i) [Γ₀/τ]: the normal stiffness bound of each wall (as
+        :meth:`normal_stiffness`) times the speed at which it moves along the vertex normal n_i
+        (``velocities`` (n_walls, 3) [l/τ], ``normals`` (N, 3) unit): the source a linearly implicit
+        step adds for walls that move during it; None when no wall moves."""
+        V = np.asarray(velocities, dtype=np.float64)
+        if not np.any(V):
+            return None
+        self._current(geometry)
+        n = geometry.X.shape[0]
+        well = _WELL_CURVATURE * self.adhesion / ((1.0 - WELL_POSITION) * self.range) ** 2
+        out = np.zeros(n)
+        k = np.empty(n)
+        t = np.empty((5, n))
+        for j in range(len(self.walls)):
+            if not V[j].any():
+                continue
+            k[:] = 0.0
+            _stiffness_bound(geometry.A, self._d[j], self.range, self.adhesion, self.barrier, WELL_POSITION,
+                             GAP_FRACTION, RANGE_FRACTION, well, k, t[4], t[0], t[1], t[2], t[3])
+            out += k * (normals @ V[j])
+        return out
+
+    def nearest(self, geometry) -> tuple[int, int, float]:
+        """(wall, vertex, d) of the smallest distance at ``geometry``'s positions."""
+        self._current(geometry)
+        d = self._d[:len(self.walls)]
+        k, i = np.unravel_index(int(np.argmin(d)), d.shape)
+        return int(k), int(i), float(d[k, i])
 
     def for_topology(self, topology) -> "WallTerm":
         self._n = -1
