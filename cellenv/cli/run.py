@@ -182,9 +182,12 @@ def _run_scene(name, out_dir, *, steps, t_end, overrides, every, progress, resum
             sim = solver.Simulation(scene)      # may still reject the scene: before anything is written
         for w in caught:
             warnings.warn(w.message, w.category, stacklevel=3)
+    run_to = None
     if steps is None:
         target = t_end if t_end is not None else max(scene.duration, sim.time)
-        steps = int(np.ceil((target - sim.time) / sim.dt - 1e-9))
+        steps = int(np.ceil((target - sim.time) / sim.dt - 1e-9))      # (an estimate under adaptive dt)
+        if scene.dt_control != "fixed":
+            run_to = target                   # adaptive dt: run to the time (the last step lands on it)
     _make_dir(out)
     lock = RunLock(out)                       # this run owns out/ (and out/.partial) from here on
     try:
@@ -194,7 +197,7 @@ def _run_scene(name, out_dir, *, steps, t_end, overrides, every, progress, resum
             src = Path(resume).resolve().parent
             if src == out.resolve() or not RunLock.held(src):         # never under a live run's feet
                 clean_stale_temps(src)
-        return _record(sim, scene, out, steps=steps, every=every, progress=progress, resume=resume,
+        return _record(sim, scene, out, steps=steps, run_to=run_to, every=every, progress=progress, resume=resume,
                        checkpoint_every=checkpoint_every, paraview=paraview, pending=pending,
                        load_trajectory=load_trajectory, record_simulation_run=record_simulation_run,
                        RecordingError=RecordingError, **recorder_options)
@@ -202,7 +205,7 @@ def _run_scene(name, out_dir, *, steps, t_end, overrides, every, progress, resum
         lock.release()
 
 
-def _record(sim, scene, out, *, steps, every, progress, resume, checkpoint_every, paraview, pending,
+def _record(sim, scene, out, *, steps, run_to=None, every, progress, resume, checkpoint_every, paraview, pending,
             load_trajectory, record_simulation_run, RecordingError, **recorder_options) -> dict:
     replacing = bool(existing_run(out))
     work = out / ".partial" if replacing else out
@@ -258,7 +261,8 @@ def _record(sim, scene, out, *, steps, every, progress, resume, checkpoint_every
         recorder_options.setdefault("color_by", "regulator")
     status, interrupted = "finished", None
     try:
-        res = record_simulation_run(sim, work / "run", steps=steps, every=every, progress=progress,
+        res = record_simulation_run(sim, work / "run", steps=None if run_to is not None else steps,
+                                    t_end=run_to, every=every, progress=progress,
                                     diagnostics_every=1, on_frame=on_frame, metadata=extra, **recorder_options)
         failure = res["failure"]
     except RunInterrupted as e:

@@ -557,7 +557,7 @@ class CellMigrationEnv(gym.Env):
         return render_cell(np.asarray(self.sim.vertices), self._faces, self.sim.tension_values,
                            tension_range=self.codec.bounds, target=self.target, start=self.start,
                            path=np.asarray(self._path), centroid=self._centroid, radius=self.radius,
-                           size=self.render_size)
+                           size=self.render_size, walls=self.sim.walls)
 
     def close(self):
         self.sim = None

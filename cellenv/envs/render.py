@@ -7,7 +7,10 @@ coloured by Γ through matplotlib's diverging ``RdBu_r`` (blue low, white at the
 ``tension_range``, red high: the same table as the recordings, :mod:`cellenv.recording.colormap`)
 and Lambert shaded.  Markers are drawn over it: the target (green), the start (grey) — a disc when in front
 of the membrane, a ring when hidden by it — the centroid's path (dark line) and the centroid
-(black dot).
+(black dot).  Walls (``walls=``: solver.Plane, Cylinder, Sphere, Box, Grid, e.g. ``sim.walls``) are
+drawn as translucent slate surfaces clipped to the framed box, found by sphere tracing their signed
+distance along each pixel's ray (the two nearest surfaces of each wall, Lambert shaded, composited
+back to front over the cell and the background).
 """
 from __future__ import annotations
 
@@ -126,12 +129,155 @@ def _polyline(img, pts, color, width):
                             img[py, px, ch] = color[ch]
 
 
+_WALL_COLOR = np.array([0.36, 0.42, 0.52])
+_WALL_ALPHA = 0.45
+_WALL_BLOCK = 2
+
+
+def _quadratic_hits(a, b, c):
+    """The two roots t₁ ≥ t₂ of a t² + b t + c = 0 (NaN where none is real; a > 0)."""
+    disc = b * b - 4 * a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.sqrt(disc)
+        t1, t2 = (-b + r) / (2 * a), (-b - r) / (2 * a)
+    bad = ~(disc >= 0)
+    t1[bad] = np.nan
+    t2[bad] = np.nan
+    return t1, t2
+
+
+def _analytic_hits(wall, base, back):
+    """The ray parameters t (descending: nearest the camera first) where base + t·back meets the
+    surface of a Plane, Sphere or Cylinder (closed forms), or None for another kind."""
+    from solver.walls.shapes import CYLINDER, PLANE, SPHERE
+    if wall.kind == PLANE:
+        n = np.asarray(wall.normal)
+        nb = float(n @ back)
+        t = np.full(base.shape[0], np.nan)
+        if abs(nb) > 1e-12:
+            t = -((base - np.asarray(wall.point)) @ n) / nb
+        return [t]
+    if wall.kind == SPHERE:
+        r = base - np.asarray(wall.center)
+        return list(_quadratic_hits(np.full(len(r), 1.0), 2 * (r @ back), np.einsum("ij,ij->i", r, r) - wall.radius ** 2))
+    if wall.kind == CYLINDER:
+        ax = np.asarray(wall.axis)
+        r = base - np.asarray(wall.point)
+        r = r - np.outer(r @ ax, ax)
+        bp = back - (back @ ax) * ax
+        a = float(bp @ bp)
+        if a < 1e-12:
+            return [np.full(base.shape[0], np.nan)]
+        return list(_quadratic_hits(np.full(len(r), a), 2 * (r @ bp), np.einsum("ij,ij->i", r, r) - wall.radius ** 2))
+    return None
+
+
+def _traced_hits(wall, base, back, reach, hits=2, iterations=160):
+    """Sphere tracing of the surface d = 0 of any wall along base + t·back, t from +reach down: steps of
+    |d|/L (L the wall's Lipschitz bound), clipped to [reach/96, reach/8]; a sign change between two
+    samples is a crossing (placed by linear interpolation).  The first ``hits`` crossings per ray."""
+    from solver.walls.distance import lipschitz, signed_distance
+    L = lipschitz(wall)
+    m = base.shape[0]
+    out = [np.full(m, np.nan) for _ in range(hits)]
+    count = np.zeros(m, dtype=np.int64)
+    t = np.full(m, reach)
+    prev_t = t.copy()
+    prev_d = np.full(m, np.nan)
+    act = np.arange(m)
+    for _ in range(iterations):
+        if act.size == 0:
+            break
+        P = np.ascontiguousarray(base[act] + t[act, None] * back)
+        d, g = np.empty(act.size), np.empty((act.size, 3))
+        signed_distance(wall, P, d, g)
+        fin = np.isfinite(d)                              # a Grid is no wall outside its box
+        d = np.where(fin, d, np.nan)
+        pd = prev_d[act]
+        cross = fin & np.isfinite(pd) & (np.sign(pd) != np.sign(d))
+        if cross.any():
+            ix = act[cross]
+            s = pd[cross] / (pd[cross] - d[cross])
+            tc = prev_t[ix] + s * (t[ix] - prev_t[ix])
+            for k in range(hits):
+                put = count[ix] == k
+                out[k][ix[put]] = tc[put]
+            count[ix] += 1
+        prev_d[act] = d
+        prev_t[act] = t[act]
+        t[act] -= np.where(fin, np.clip(np.abs(d) / L, reach / 96, reach / 8), reach / 96)
+        act = act[(t[act] > -reach) & (count[act] < hits)]
+    return out
+
+
+def _wall_hits(wall, base, back, reach, lo, hi):
+    """[(depth (M,), normal (M, 3))]: the crossings of the rays base + t·back with the surface of
+    ``wall`` (at most two per ray), kept only inside the box [lo, hi]; depth NaN where none."""
+    from solver.walls.distance import signed_distance
+    ts = _analytic_hits(wall, base, back)
+    if ts is None:
+        ts = _traced_hits(wall, base, back, reach)
+    out = []
+    for t in ts:
+        ok = np.isfinite(t)
+        P = base + np.where(ok, t, 0.0)[:, None] * back
+        ok &= np.all((P >= lo) & (P <= hi), axis=1)
+        depth = np.where(ok, t, np.nan)
+        normal = np.zeros_like(P)
+        if ok.any():
+            d, g = np.empty(int(ok.sum())), np.empty((int(ok.sum()), 3))
+            signed_distance(wall, np.ascontiguousarray(P[ok]), d, g)
+            normal[ok] = g
+        out.append((depth, normal))
+    return out
+
+
+def _draw_walls(img, zbuf, walls, center, extent, right, up, back, scale, light):
+    """Blend the walls' surfaces into ``img`` (H, W, 3), in front of the cell where their depth is
+    greater than ``zbuf``'s (closer to the camera), back to front."""
+    h, w = zbuf.shape
+    b = _WALL_BLOCK                        # the walls are found on blocks of b × b pixels (smooth surfaces)
+    hb, wb = -(-h // b), -(-w // b)
+    px = (b * np.arange(wb) + 0.5 * b - w / 2) / scale
+    py = -(b * np.arange(hb) + 0.5 * b - h / 2) / scale
+    base = (center + px[None, :, None] * right + py[:, None, None] * up).reshape(-1, 3)
+    reach = float(np.sqrt(3.0) * extent)
+    lo, hi = center - extent, center + extent
+    depths, shades = [], []
+    for wall in walls:
+        for depth, normal in _wall_hits(wall, base, back, reach, lo, hi):
+            if np.isfinite(depth).any():
+                depths.append(depth)
+                shades.append(0.55 + 0.45 * np.abs(normal @ light))
+    if not depths:
+        return
+
+    def full(a):                           # (hb·wb,) → (h·w,) by repeating each block
+        return np.repeat(np.repeat(a.reshape(hb, wb), b, axis=0), b, axis=1)[:h, :w].reshape(-1)
+
+    D = np.stack([full(d) for d in depths])                    # (k, H·W)
+    S = np.stack([full(s) for s in shades])
+    flat = img.reshape(-1, 3)
+    ok_all = np.isfinite(D) & (D > zbuf.reshape(-1))           # in front of the cell
+    order = np.argsort(np.where(ok_all, D, -np.inf), axis=0)   # farthest first
+    cols = np.arange(D.shape[1])
+    for rank in range(D.shape[0]):
+        idx = order[rank]
+        ok = ok_all[idx, cols]
+        if not ok.any():
+            continue
+        shade = S[idx[ok], cols[ok]]
+        flat[ok] = (1 - _WALL_ALPHA) * flat[ok] + _WALL_ALPHA * _WALL_COLOR * shade[:, None]
+
+
 def render_cell(vertices, faces, tension, *, tension_range=(0.5, 1.5), target=None, start=None, path=None,
-                centroid=None, radius=10.0, size=(256, 256), view=_VIEW, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+                centroid=None, radius=10.0, size=(256, 256), view=_VIEW, background=(1.0, 1.0, 1.0),
+                walls=()) -> np.ndarray:
     """An (H, W, 3) uint8 image of the mesh coloured by ``tension``.
 
     ``target``, ``start`` (3,) and ``path`` (T, 3) are drawn when given; ``centroid`` defaults to
     the vertex mean.  The camera frames the cell (``radius``) together with the start and target.
+    ``walls`` (solver wall objects, e.g. ``sim.walls``) are drawn translucent, clipped to the frame.
     """
     X = np.ascontiguousarray(vertices, dtype=np.float64)
     F = np.ascontiguousarray(faces, dtype=np.int64)
@@ -171,6 +317,8 @@ def render_cell(vertices, faces, tension, *, tension_range=(0.5, 1.5), target=No
     img *= (0.92 + 0.08 * np.linspace(1.0, 0.0, h))[:, None, None]
     zbuf = np.full((h, w), -np.inf)
     _rasterise(P, depth, shade, value, F, _LUT, img, zbuf)
+    if walls:
+        _draw_walls(img, zbuf, tuple(walls), center, extent, right, up, back, scale, light)
 
     def visible(q):
         p, z = project(np.asarray(q, dtype=np.float64))
