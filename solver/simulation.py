@@ -1344,10 +1344,32 @@ class Simulation:
         if d < floor:
             raise self._squeeze_error(f"vertex {i} is {d:.3g} l from wall {k} ({type(term.walls[k]).__name__}), "
                                       f"below {SQUEEZE_FRACTION:g} × wall_range = {floor:.3g} l", k, i, d, gap)
+        fk, ft, fgap = self._ball_face_gap()
+        if fgap < floor:
+            raise self._squeeze_error(f"face {ft} is {fgap:.3g} l from the ball obstacle wall {fk}, below "
+                                      f"{SQUEEZE_FRACTION:g} × wall_range = {floor:.3g} l (the contact acts on "
+                                      f"vertices: the ball would pass through the membrane between them)",
+                                      k, i, d, gap)
         if gap is not None and gap < thinnest:
             raise self._squeeze_error(f"the gap between opposed plates is {gap:.4g} l, below the two barriers' "
                                       f"range 2 x₀ δ = {thinnest:.3g} l (the membrane's two layers cannot both stay "
                                       f"off both plates)", k, i, d, gap)
+
+    def _ball_face_gap(self):
+        """(wall, face, gap) of the face nearest a moving ball obstacle (gap ∞ without one)."""
+        from solver.walls.checks import sphere_face_gaps
+        from solver.walls.shapes import SPHERE
+        best = (None, None, np.inf)
+        walls = self._wall_term().walls
+        for m in self._wall_motion:
+            w = walls[m.wall]
+            if w.kind == SPHERE and w.convex_obstacle and np.any(m.velocity(self.time)):
+                g = np.empty(self.mesh.n_faces)
+                sphere_face_gaps(self._x, self.mesh.faces, np.array(w.center), w.radius, g)
+                t = int(np.argmin(g))
+                if g[t] < best[2]:
+                    best = (m.wall, t, float(g[t]))
+        return best
 
     def _squeeze_error(self, what, k=None, i=None, d=None, gap=None):
         """The :class:`WallSqueezeError` of the current state: ``what`` happened, with the moving walls,
