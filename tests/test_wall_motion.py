@@ -272,3 +272,13 @@ def test_render_draws_the_walls():
     tint = walled[changed].astype(float).mean(axis=0)
     assert tint[2] > tint[0]                                     # the slate tint (more blue than red)
     assert not changed.all()                                     # clipped: not the whole frame
+
+
+@pytest.mark.slow
+def test_the_moved_in_plates_relax_to_the_cmc_squeeze():
+    """The ``plates`` preset (plates moved in over time to h = 14, then held): the relaxed plate force,
+    equator radius and pressure match the constant-mean-curvature squeeze at the final gap (the
+    ``plates-moving`` validation rows, tolerances 5 %, 1 %, 1 %), crossings counted every step: 0."""
+    from solver.validation.confinement import case_plates_moving
+    res = case_plates_moving()
+    assert res.rows and all(r["passed"] for r in res.rows), res.rows

@@ -7,6 +7,9 @@ Rows:
                  volume and the effective gap h − 2d₀ (d₀ the barrier's resting distance under the
                  measured pressure); (c) the plate force against −dE/dh from the energies at the
                  neighbouring gaps h ± Δh; zero wall crossings.
+* ``plates-moving``  the ``plates`` preset: plates moved in over time (Scene.wall_motion) to the gap
+                 h = 0.7·2R and held; the relaxed plate force, equator radius and pressure against the
+                 same CMC squeeze at the final gap; zero wall crossings, counted every step.
 * ``adhesion``   (b) a cell spreading on an adhesive plane at two adhesion energies W: the contact
                  angle from the cap's height and volume against Young–Dupré cos θ = W/Γ − 1.
 * ``channel``    (d) a polarized cell migrating in a channel narrower than itself: the summed force
@@ -63,7 +66,7 @@ def _plate_state(sim):
     F = sim.wall_forces()
     s = sim.scene
     dp = sim.pi0 * sim.v_ref / sim.volume
-    h = s.walls[1].point[2] - s.walls[0].point[2]
+    h = sim.walls[1].point[2] - sim.walls[0].point[2]       # where the plates stand now (moving walls)
     d0 = equilibrium_distance(dp, s.wall_range, s.wall_adhesion)
     return dict(force=0.5 * (F[1, 2] - F[0, 2]), r_m=float(np.sqrt(x[:, 0] ** 2 + x[:, 1] ** 2).max()),
                 volume=sim.volume, pressure=dp, h=h, h_eff=h - 2 * d0, energy=sim.energies.total,
@@ -114,7 +117,8 @@ def case_confinement_fast(levels=None, overrides=()):
 def case_confinement(levels=None, overrides=()):
     """``cellenv validate confinement``: plates (a, c), adhesion (b), channel (d, e)."""
     out = CaseResult("confinement")
-    for part in (case_plates(levels, overrides), case_adhesion(levels, overrides), case_channel(levels, overrides)):
+    for part in (case_plates(levels, overrides), case_plates_moving(levels, overrides),
+                 case_adhesion(levels, overrides), case_channel(levels, overrides)):
         for r in part.rows:
             r["case"] = "confinement"
             r["quantity"] = f"{part.case}: {r['quantity']}"
@@ -240,4 +244,33 @@ def case_channel(levels=None, overrides=(), radii=(8.0, 9.0), frictions=(0.0, 0.
         res.add(L, sim.mesh.n_vertices, "speed wide channel (no contact)", speed, free, tolerance=0.02)
         res.series.setdefault("runs", []).extend(rows)
         res.series["free_speed"] = free
+    return res
+
+
+def case_plates_moving(levels=None, overrides=(), t_end=40.0):
+    """The ``plates`` preset (plates driven in to h = 0.7·2R by Scene.wall_motion, then held) relaxed
+    to ``t_end``: plate force, equator radius and pressure vs the CMC squeeze at the final gap and
+    the measured volume; wall crossings counted at every step (0)."""
+    from solver.scene import preset
+    levels = levels or [3]
+    res = CaseResult("plates-moving")
+    for L in levels:
+        scene = preset("plates", level=L).with_overrides(list(overrides))
+        sim = Simulation(scene)
+        crossings = [0]
+
+        def count(s):
+            crossings[0] += s.wall_crossings()
+
+        sim.run(t_end=t_end, observer=count, every=1)
+        st = _plate_state(sim)
+        cmc = plate_squeeze(st["h_eff"], st["volume"], scene.gamma0)
+        n = sim.mesh.n_vertices
+        h = st["h"]
+        res.add(L, n, f"plate_force h={h:g} (moved in)", st["force"], cmc["force"], tolerance=0.05)
+        res.add(L, n, f"equator_radius h={h:g} (moved in)", st["r_m"], cmc["r_m"], tolerance=0.01)
+        res.add(L, n, f"pressure h={h:g} (moved in)", st["pressure"], cmc["pressure"], tolerance=0.01)
+        res.add(L, n, f"wall_crossings h={h:g} (moved in, every step)", crossings[0], 0, tolerance=0,
+                error_kind="absolute")
+        res.series.setdefault("states", []).append({**st, "level": L, "cmc": cmc, "steps": sim.step_count})
     return res

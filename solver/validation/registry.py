@@ -40,6 +40,9 @@ one to three minutes on one core):
 * ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (contact
                       angle vs Young–Dupré at two W), channel migration (force-free, speed vs channel
                       radius and ξ_w/ξ) (:mod:`solver.validation.confinement`; several minutes).
+* ``plates-moving``   the ``plates`` preset: plates moved in over time to h = 0.7·2R and held; the relaxed
+                      plate force, equator radius and pressure vs the CMC squeeze at that gap, crossings
+                      counted every step (part of ``confinement``; about half a minute).
 """
 from __future__ import annotations
 
@@ -47,7 +50,7 @@ import warnings
 
 from solver.validation.cases import (case_migration, case_migration_long, case_poiseuille, case_relaxation,
                                      case_remesh_gaps, case_shear, case_sphere)
-from solver.validation.confinement import case_confinement, case_confinement_fast
+from solver.validation.confinement import case_confinement, case_confinement_fast, case_plates_moving
 from solver.validation.extremes import case_extremes
 from solver.validation.polarization import case_polarization, case_polarization_linear
 
@@ -71,6 +74,7 @@ SLOW_CASES = {
     "extremes": case_extremes,
     "polarization": case_polarization,
     "confinement": case_confinement,
+    "plates-moving": case_plates_moving,
 }
 
 
