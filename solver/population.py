@@ -115,6 +115,9 @@ class Population:
             if s.dt_control != "fixed":
                 raise ValueError(f"Population scenes[{i}].dt_control = {s.dt_control!r}: allowed is 'fixed' (the "
                                  f"population chooses one dt for all cells)")
+            if s.wall_motion:
+                raise ValueError(f"Population scenes[{i}].wall_motion is set: allowed is () (the shared step "
+                                 f"guards walls at rest only)")
         if walls:
             import dataclasses
             for i, s in enumerate(scenes):

@@ -38,6 +38,8 @@ def _plates_scene(gap, speed, level=1, **kw):
     (lambda: solver.Scene(wall_motion=(WallMotion.linear(0, (0, 0, 1), 0, 1),)), r"Scene.wall_motion\[0\]"),
     (lambda: solver.Scene(walls=(Plane((0, 0, -11), (0, 0, 1)),), wall_motion=({"wall": 0},)),
      r"Scene.wall_motion\[0\]"),
+    (lambda: solver.Population([_plates_scene(14.0, 0.2, dt_control="fixed")], [(0, 0, 0)]),
+     r"Population scenes\[0\].wall_motion"),
 ])
 def test_bad_motion_names_the_field(make, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
