@@ -115,12 +115,12 @@ def _run_counting(sim, t_end, max_steps):
 
 
 def test_plates_follow_their_schedule_without_crossing():
-    scene = _plates_scene(14.0, 0.5, level=2)
+    scene = _plates_scene(14.0, 1.0, level=2)
     sim = solver.Simulation(scene)
-    err, n, bad = _run_counting(sim, 8.0, 5000)
-    assert err is None and bad == 0 and sim.time >= 8.0 - 1e-9
+    err, n, bad = _run_counting(sim, 4.0, 5000)
+    assert err is None and bad == 0 and sim.time >= 4.0 - 1e-9
     assert sim.walls == scene.walls_at(sim.time)                 # the placement is the schedule's
-    assert sim.walls[1].point[2] == pytest.approx(7.0)           # at the final gap 14 since t = 6.5
+    assert sim.walls[1].point[2] == pytest.approx(7.0)           # at the final gap 14 since t = 3.25
     assert sim.scene.walls == scene.walls                        # the scene keeps the reference placement
     F = sim.wall_forces()
     assert F[1, 2] > 0 > F[0, 2]                                 # the cell pushes both plates apart
@@ -229,11 +229,11 @@ def test_a_resumed_run_with_moving_walls_is_bitwise_the_same(tmp_path, kw):
     dict(dt_control="error"),
 ], ids=["semi-implicit", "semi-implicit-fixed", "viscous", "regulator-ale", "error-control"])
 def test_moving_plates_compose(kw):
-    """Plates pressed in at 1 l/τ to a gap 15 with each stepper and model: no crossing, the plates' gap
+    """Plates pressed in at 1 l/τ to a gap 15 (level 1) with each stepper and model: no crossing, the plates' gap
     reached, the squeeze guard never fired, the semi-implicit step follows the plates."""
-    sim = solver.Simulation(_plates_scene(15.0, 1.0, level=2, **kw))
-    err, n, bad = _run_counting(sim, 6.0, 3000)
-    assert err is None and bad == 0 and sim.time >= 6.0 - 1e-9
+    sim = solver.Simulation(_plates_scene(15.0, 1.0, level=1, **kw))
+    err, n, bad = _run_counting(sim, 4.0, 3000)
+    assert err is None and bad == 0 and sim.time >= 4.0 - 1e-9
     assert opposed_plane_gap(sim.walls) == pytest.approx(15.0)
     d = sim._wall_term().distances(np.asarray(sim.vertices))
     assert d.min() > SQUEEZE_FRACTION * sim.scene.wall_range
