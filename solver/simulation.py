@@ -438,13 +438,19 @@ class Simulation:
 
     def _term_geometry(self, x, A, normals, dbl, vsum, vertex_normals, volume, centroid) -> TermGeometry:
         """The :class:`TermGeometry` of a pass whose face pass filled ``A``, ``normals``, ``dbl``
-        and ``vsum``; the unit vertex normals go into ``vertex_normals``."""
-        if self.mesh.is_periodic:
-            vsum = np.zeros_like(x)
-            for c in range(3):
-                np.add.at(vsum, self.mesh.faces[:, c], normals * dbl[:, None])
-        normalise_sums(vsum, vertex_normals)
-        return TermGeometry(x, A, vertex_normals, normals, dbl, volume, centroid, self.mesh.faces, self.topology,
+        and ``vsum``; the unit vertex normals go into ``vertex_normals`` when a term first reads them."""
+        faces = self.mesh.faces
+
+        def unit_vertex_normals():
+            sums = vsum
+            if self.mesh.is_periodic:
+                sums = np.zeros_like(x)
+                for c in range(3):
+                    np.add.at(sums, faces[:, c], normals * dbl[:, None])
+            normalise_sums(sums, vertex_normals)
+            return vertex_normals
+
+        return TermGeometry(x, A, unit_vertex_normals, normals, dbl, volume, centroid, faces, self.topology,
                             self.time, self._gamma if self.force_model.tension_on else None)
 
     def _velocity(self) -> np.ndarray:

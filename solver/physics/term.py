@@ -27,7 +27,9 @@ class TermGeometry:
     ----------
     X : (N, 3) positions [l]
     A : (N,) vertex areas (barycentric: a third of every incident face) [l²]
-    vertex_normals : (N, 3) unit vertex normals (area-weighted mean of the incident face normals)
+    vertex_normals : (N, 3) unit vertex normals (area-weighted mean of the incident face normals),
+        computed on first access when the pass was given a function for them (a term that never
+        reads them costs nothing)
     face_normals : (F, 3) unit face normals (outward for a counter-clockwise face)
     face_dbl : (F,) twice the face areas [l²]
     volume : enclosed volume [l³] (NaN for a periodic patch)
@@ -38,14 +40,15 @@ class TermGeometry:
     gamma : (N,) the frozen tension Γ_i [Γ₀] of the pass, or None (tension off)
     """
 
-    __slots__ = ("X", "A", "vertex_normals", "face_normals", "face_dbl", "volume", "centroid", "faces",
+    __slots__ = ("X", "A", "_vertex_normals", "face_normals", "face_dbl", "volume", "centroid", "faces",
                  "topology", "time", "gamma")
 
     def __init__(self, X, A, vertex_normals, face_normals, face_dbl, volume, centroid, faces, topology,
                  time=0.0, gamma=None):
+        """``vertex_normals``: the (N, 3) array, or a function of no arguments that returns it."""
         self.X = _read_only(X)
         self.A = _read_only(A)
-        self.vertex_normals = _read_only(vertex_normals)
+        self._vertex_normals = vertex_normals if callable(vertex_normals) else _read_only(vertex_normals)
         self.face_normals = _read_only(face_normals)
         self.face_dbl = _read_only(face_dbl)
         self.volume = float(volume)
@@ -54,6 +57,13 @@ class TermGeometry:
         self.topology = topology
         self.time = float(time)
         self.gamma = None if gamma is None else _read_only(gamma)
+
+    @property
+    def vertex_normals(self) -> np.ndarray:
+        vn = self._vertex_normals
+        if callable(vn):
+            vn = self._vertex_normals = _read_only(vn())
+        return vn
 
     @property
     def n_vertices(self) -> int:

@@ -18,10 +18,10 @@ import numpy as np
 from numba import njit
 
 from solver.physics.term import Term, register_term
-from solver.walls.distance import lipschitz, signed_distance
-from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
+from solver.walls.distance import GridMemory, lipschitz, signed_distance
+from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law, law_point
 from solver.walls.checks import sphere_face_gaps
-from solver.walls.shapes import SPHERE, wall_from_config
+from solver.walls.shapes import GRID, SPHERE, wall_from_config
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
@@ -29,27 +29,53 @@ GAP_FRACTION = 0.5
 RANGE_FRACTION = 0.1
 #: max over t ∈ [0, 1] of −S''(t) (the adhesion well's largest positive curvature is this × W/((1 − x₀)δ)²)
 _WELL_CURVATURE = 60.0 * 0.2113248654051871 * 0.7886751345948129 * 0.5773502691896258
+#: a Grid's distances are interpolated only below this multiple of δ (a vertex farther away gets a
+#: lower bound ≥ it): ≥ 1 + RANGE_FRACTION, so that neither the law nor :meth:`WallTerm.normal_stiffness`
+#: sees such a vertex (the step guard takes the bound, which only shortens a step)
+GRID_FAR = 1.5
 
 
 @njit(cache=True)
-def _accumulate(A, g, dphi, phi, ddphi, sw, force, phi_sum, k_sum, s_sum):
+def _contact_pass(A, d, g, delta, W, eps, x0, force, phi_sum, s_sum, dphi):
+    # every wall k at every vertex i: the law at d[k, i], force_i = −Σ_k A_i φ'_ik ∇d_ik,
+    # φ_i = Σ_k φ_ik, s_i = Σ_k s_ik (written, not added), φ'_ik into dphi
     for i in range(A.shape[0]):
-        if dphi[i] != 0.0:
-            c = A[i] * dphi[i]
-            force[i, 0] -= c * g[i, 0]
-            force[i, 1] -= c * g[i, 1]
-            force[i, 2] -= c * g[i, 2]
-        phi_sum[i] += phi[i]
-        if ddphi[i] > 0.0:
-            k_sum[i] += A[i] * ddphi[i]
-        s_sum[i] += sw[i]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        ps = 0.0
+        ss = 0.0
+        for k in range(d.shape[0]):
+            phi, dp, ddp, sw = law_point(d[k, i], delta, W, eps, x0)
+            dphi[k, i] = dp
+            if dp != 0.0:
+                c = A[i] * dp
+                fx -= c * g[k, i, 0]
+                fy -= c * g[k, i, 1]
+                fz -= c * g[k, i, 2]
+            ps += phi
+            ss += sw
+        force[i, 0] = fx
+        force[i, 1] = fy
+        force[i, 2] = fz
+        phi_sum[i] = ps
+        s_sum[i] = ss
 
 
 @njit(cache=True)
-def _fraction(d, u, L, f, delta, r):
+def _norms(u, out):
+    # |u_i| (N,) of a displacement (N, 3), once for every wall's guard
+    for i in range(u.shape[0]):
+        out[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+    return out
+
+
+@njit(cache=True)
+def _fraction_of_norms(d, un, L, f, delta, r):
+    # the guard of one wall, given the displacement norms un = |u_i| (:func:`_norms`)
     alpha = 1.0
     for i in range(d.shape[0]):
-        m = L * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        m = L * un[i]
         if m * alpha > f * d[i]:                       # the guarantee: never cover more than f of the gap
             alpha = f * d[i] / m
         if d[i] - m * alpha < delta and m * alpha > r * delta:   # can reach the range: resolve the law
@@ -115,6 +141,7 @@ class WallTerm(Term):
         self._lip = [lipschitz(w) for w in self.walls]
         self._n = -1
         self._geo = None             # the TermGeometry the buffers describe
+        self._memory = {}            # wall index -> GridMemory (Grid walls: skips far vertices)
 
     @classmethod
     def from_scene(cls, scene) -> "WallTerm":
@@ -131,10 +158,9 @@ class WallTerm(Term):
             self._d = np.empty((k, n))
             self._g = np.empty((k, n, 3))
             self._dphi = np.empty((k, n))
-            self._phi_k = np.empty((k, n))
-            self._dd = np.empty(n)
-            self._sw = np.empty(n)
+            self._force = np.empty((n, 3))
             self._phi = np.empty(n)
+            self._un = np.empty(n)
             self._stiff = np.empty(n)
             self._s = np.empty(n)
             self._lo = np.empty(n)
@@ -150,25 +176,26 @@ class WallTerm(Term):
             signed_distance(w, X, out[k], self._g[k], self._params[k])
         return out
 
+    def _grid_memory(self, k, wall, n):
+        """The GridMemory of wall k for n vertices (None for an analytic wall)."""
+        if wall.kind != GRID:
+            return None
+        m = self._memory.get(k)
+        if m is None or not m.fits(wall, n):
+            m = self._memory[k] = GridMemory(wall, n)
+        return m
+
     def _evaluate(self, X, A, geometry=None):
-        """d, ∇d, φ, φ', the stiffness and the switch of every vertex and wall at X; the force
-        −A_i Σ_k φ'_ik ∇d_ik into ``self._force``."""
+        """d, ∇d, φ, φ' and the switch of every vertex and wall at X (one distance kernel per wall,
+        then one fused pass of the law); the force −A_i Σ_k φ'_ik ∇d_ik into ``self._force``."""
         n = X.shape[0]
         self._buffers(n)
-        self._phi[:] = 0.0
-        self._stiff[:] = 0.0
-        self._s[:] = 0.0
-        if getattr(self, "_force", None) is None or self._force.shape[0] != n:
-            self._force = np.zeros((n, 3))
-        else:
-            self._force[:] = 0.0
+        far = GRID_FAR * self.range
         for k, w in enumerate(self.walls):
-            d, g = self._d[k], self._g[k]
-            signed_distance(w, X, d, g, self._params[k], far=self.range)
-            contact_law(d, self.range, self.adhesion, self.barrier, WELL_POSITION,
-                        self._phi_k[k], self._dphi[k], self._dd, self._sw)
-            _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, self._force,
-                        self._phi, self._stiff, self._s)
+            signed_distance(w, X, self._d[k], self._g[k], self._params[k], far=far,
+                            memory=self._grid_memory(k, w, n))
+        _contact_pass(A, self._d, self._g, self.range, self.adhesion, self.barrier, WELL_POSITION,
+                      self._force, self._phi, self._s, self._dphi)
         self._energy = float(np.dot(A, self._phi))
         self._geo = geometry
         self._stiff_A = None
@@ -217,10 +244,11 @@ class WallTerm(Term):
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
         self._current(geometry)
+        un = _norms(displacement, self._un)
         alpha = 1.0
         for k in range(len(self.walls)):
-            alpha = min(alpha, _fraction(self._d[k], displacement, self._lip[k], GAP_FRACTION, self.range,
-                                         RANGE_FRACTION))
+            alpha = min(alpha, _fraction_of_norms(self._d[k], un, self._lip[k], GAP_FRACTION, self.range,
+                                                  RANGE_FRACTION))
             w = self.walls[k]
             if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
                 faces = geometry.faces
@@ -232,6 +260,7 @@ class WallTerm(Term):
     def for_topology(self, topology) -> "WallTerm":
         self._n = -1
         self._geo = None
+        self._memory = {}                # vertex indices change meaning
         return self
 
     def config(self) -> dict:

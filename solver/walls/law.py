@@ -26,47 +26,41 @@ WELL_POSITION = 0.5
 BARRIER_ENERGY = 1.0
 
 
+@njit(cache=True, inline="always")
+def law_point(d, delta, W, eps, x0):
+    """(φ, φ', φ'', s) at one distance d (the scalar body of :func:`contact_law`, inlined by the
+    fused wall kernels; the same expressions, so the same bits)."""
+    x = d / delta
+    if x >= 1.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if x <= 0.0:
+        return np.inf, -np.inf, np.inf, 1.0
+    x2 = x * x
+    sw = max(0.0, 1.0 - x2 * x * (10.0 - 15.0 * x + 6.0 * x2))
+    if x < x0:
+        y = x / x0
+        ly = math.log(y)
+        om = 1.0 - y
+        b = -om * om * ly
+        db = 2.0 * om * ly - om * om / y
+        ddb = -2.0 * ly + 4.0 * om / y + om * om / (y * y)
+        s = 1.0 / (x0 * delta)
+        return -W + eps * b, eps * db * s, eps * ddb * s * s, sw
+    t = (x - x0) / (1.0 - x0)
+    t2 = t * t
+    S = 1.0 - t2 * t * (10.0 - 15.0 * t + 6.0 * t2)
+    dS = -30.0 * t2 * (1.0 - t) * (1.0 - t)
+    ddS = -60.0 * t * (1.0 - t) * (1.0 - 2.0 * t)
+    s = 1.0 / ((1.0 - x0) * delta)
+    return -W * S, -W * dS * s, -W * ddS * s * s, sw
+
+
 @njit(cache=True)
 def contact_law(d, delta, W, eps, x0, phi, dphi, ddphi, sw):
     """φ, φ', φ'' [per area, per l, per l²] and the friction switch s at distances d (N,);
     d ≤ 0 gives φ = +∞ (a vertex inside a wall)."""
     for i in range(d.shape[0]):
-        x = d[i] / delta
-        if x >= 1.0:
-            phi[i] = 0.0
-            dphi[i] = 0.0
-            ddphi[i] = 0.0
-            sw[i] = 0.0
-            continue
-        if x <= 0.0:
-            phi[i] = np.inf
-            dphi[i] = -np.inf
-            ddphi[i] = np.inf
-            sw[i] = 1.0
-            continue
-        x2 = x * x
-        sw[i] = max(0.0, 1.0 - x2 * x * (10.0 - 15.0 * x + 6.0 * x2))
-        if x < x0:
-            y = x / x0
-            ly = math.log(y)
-            om = 1.0 - y
-            b = -om * om * ly
-            db = 2.0 * om * ly - om * om / y
-            ddb = -2.0 * ly + 4.0 * om / y + om * om / (y * y)
-            s = 1.0 / (x0 * delta)
-            phi[i] = -W + eps * b
-            dphi[i] = eps * db * s
-            ddphi[i] = eps * ddb * s * s
-        else:
-            t = (x - x0) / (1.0 - x0)
-            t2 = t * t
-            S = 1.0 - t2 * t * (10.0 - 15.0 * t + 6.0 * t2)
-            dS = -30.0 * t2 * (1.0 - t) * (1.0 - t)
-            ddS = -60.0 * t * (1.0 - t) * (1.0 - 2.0 * t)
-            s = 1.0 / ((1.0 - x0) * delta)
-            phi[i] = -W * S
-            dphi[i] = -W * dS * s
-            ddphi[i] = -W * ddS * s * s
+        phi[i], dphi[i], ddphi[i], sw[i] = law_point(d[i], delta, W, eps, x0)
 
 
 def evaluate(d, delta, W, eps=BARRIER_ENERGY, x0=WELL_POSITION):
