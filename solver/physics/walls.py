@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from solver.physics.term import Term, register_term
-from solver.walls.distance import GridMemory, lipschitz, signed_distance
+from solver.walls.distance import POINT_KINDS, GridMemory, lipschitz, point_distance, signed_distance
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law, law_point
 from solver.walls.checks import sphere_face_gaps
 from solver.walls.shapes import GRID, SPHERE, wall_from_config
@@ -36,23 +36,29 @@ GRID_FAR = 1.5
 
 
 @njit(cache=True)
-def _contact_pass(A, d, g, delta, W, eps, x0, force, phi_sum, s_sum, dphi):
-    # every wall k at every vertex i: the law at d[k, i], force_i = −Σ_k A_i φ'_ik ∇d_ik,
-    # φ_i = Σ_k φ_ik, s_i = Σ_k s_ik (written, not added), φ'_ik into dphi
+def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, force, phi_sum, s_sum):
+    # every wall k at every vertex i: d_ik (kinds[k] ≥ 0: from point_distance with parameters P[k],
+    # written into d; kinds[k] < 0: d[k], g[k] given), the law at d_ik, and
+    # force_i = −Σ_k A_i φ'_ik ∇d_ik, φ_i = Σ_k φ_ik, s_i = Σ_k s_ik (written, not added)
     for i in range(A.shape[0]):
+        x, y, z = X[i, 0], X[i, 1], X[i, 2]
         fx = 0.0
         fy = 0.0
         fz = 0.0
         ps = 0.0
         ss = 0.0
         for k in range(d.shape[0]):
-            phi, dp, ddp, sw = law_point(d[k, i], delta, W, eps, x0)
-            dphi[k, i] = dp
+            if kinds[k] >= 0:
+                dk, gx, gy, gz = point_distance(kinds[k], x, y, z, P[k])
+                d[k, i] = dk
+            else:
+                dk, gx, gy, gz = d[k, i], g[k, i, 0], g[k, i, 1], g[k, i, 2]
+            phi, dp, ddp, sw = law_point(dk, delta, W, eps, x0)
             if dp != 0.0:
                 c = A[i] * dp
-                fx -= c * g[k, i, 0]
-                fy -= c * g[k, i, 1]
-                fz -= c * g[k, i, 2]
+                fx -= c * gx
+                fy -= c * gy
+                fz -= c * gz
             ps += phi
             ss += sw
         force[i, 0] = fx
@@ -63,24 +69,46 @@ def _contact_pass(A, d, g, delta, W, eps, x0, force, phi_sum, s_sum, dphi):
 
 
 @njit(cache=True)
-def _norms(u, out):
-    # |u_i| (N,) of a displacement (N, 3), once for every wall's guard
+def _guard(d, u, L, shift, reach, f, delta, r, alpha):
+    # every wall's step fraction alpha[k] (from 1, vertex by vertex): the bound on the change of d_ik is
+    # m = L_k (|u_i − shift_k| + reach_k) (shift_k, reach_k: the wall's own motion over the step, 0 at rest)
+    nk = d.shape[0]
+    for k in range(nk):
+        alpha[k] = 1.0
+    # the common case first: if even the largest move, against the smallest gap, triggers neither
+    # rule below (with a margin for the rounding of the products), every alpha stays 1
+    moving = False
+    lmax = 0.0
+    for k in range(nk):
+        moving = moving or shift[k, 0] != 0.0 or shift[k, 1] != 0.0 or shift[k, 2] != 0.0 or reach[k] != 0.0
+        lmax = max(lmax, L[k])
+    if not moving:
+        u2 = 0.0
+        for i in range(u.shape[0]):
+            u2 = max(u2, u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        dmin = np.inf
+        for k in range(nk):
+            for i in range(d.shape[1]):
+                dmin = min(dmin, d[k, i])
+        cap = min(f * dmin, r * delta) * (1.0 - 1e-9)
+        if dmin > 0.0 and lmax * lmax * u2 <= cap * cap:
+            return
     for i in range(u.shape[0]):
-        out[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-    return out
-
-
-@njit(cache=True)
-def _fraction_of_norms(d, un, L, f, delta, r):
-    # the guard of one wall, given the displacement norms un = |u_i| (:func:`_norms`)
-    alpha = 1.0
-    for i in range(d.shape[0]):
-        m = L * un[i]
-        if m * alpha > f * d[i]:                       # the guarantee: never cover more than f of the gap
-            alpha = f * d[i] / m
-        if d[i] - m * alpha < delta and m * alpha > r * delta:   # can reach the range: resolve the law
-            alpha = r * delta / m
-    return alpha
+        un = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        for k in range(d.shape[0]):
+            mk = un
+            if shift[k, 0] != 0.0 or shift[k, 1] != 0.0 or shift[k, 2] != 0.0:
+                ex, ey, ez = u[i, 0] - shift[k, 0], u[i, 1] - shift[k, 1], u[i, 2] - shift[k, 2]
+                mk = np.sqrt(ex * ex + ey * ey + ez * ez)
+            if reach[k] != 0.0:
+                mk += reach[k]
+            m = L[k] * mk
+            a = alpha[k]
+            if m * a > f * d[k, i]:                    # the guarantee: never cover more than f of the gap
+                a = f * d[k, i] / m
+            if d[k, i] - m * a < delta and m * a > r * delta:   # can reach the range: resolve the law
+                a = r * delta / m
+            alpha[k] = a
 
 
 @njit(cache=True)
@@ -156,11 +184,9 @@ class WallTerm(Term):
         if n != self._n:
             k = len(self.walls)
             self._d = np.empty((k, n))
-            self._g = np.empty((k, n, 3))
-            self._dphi = np.empty((k, n))
+            self._g = np.empty((k, n, 3))         # filled for walls without a point kernel only
             self._force = np.empty((n, 3))
             self._phi = np.empty(n)
-            self._un = np.empty(n)
             self._stiff = np.empty(n)
             self._s = np.empty(n)
             self._lo = np.empty(n)
@@ -169,33 +195,52 @@ class WallTerm(Term):
 
     def distances(self, X: np.ndarray) -> np.ndarray:
         """(n_walls, N) signed distances of the vertices X to each wall (a new array)."""
-        self._buffers(X.shape[0])
         out = np.empty((len(self.walls), X.shape[0]))
-        self._geo = None                     # the gradient buffers are overwritten below
+        g = np.empty((X.shape[0], 3))
         for k, w in enumerate(self.walls):
-            signed_distance(w, X, out[k], self._g[k], self._params[k])
+            signed_distance(w, X, out[k], g, self._params[k])
         return out
 
-    def _grid_memory(self, k, wall, n):
+    def _packed(self):
+        """(kinds (k,) int64: the kind for a wall with a point kernel, −1 for the others;
+        parameters (k, width)), rebuilt when the walls are replaced."""
+        if getattr(self, "_packed_walls", None) is not self.walls:
+            k = len(self.walls)
+            width = max([len(p) for p in self._params] + [1])
+            P = np.zeros((k, width))
+            for j, p in enumerate(self._params):
+                P[j, :len(p)] = p
+            kinds = np.array([w.kind if w.kind in POINT_KINDS else -1 for w in self.walls], dtype=np.int64)
+            self._kinds, self._P = kinds, P
+            self._L = np.array(self._lip, dtype=np.float64)
+            self._shift, self._reach = np.zeros((k, 3)), np.zeros(k)
+            self._alpha = np.empty(k)
+            self._packed_walls = self.walls
+        return self._kinds, self._P
+
+    def _grid_memory(self, k, wall, n, far):
         """The GridMemory of wall k for n vertices (None for an analytic wall)."""
         if wall.kind != GRID:
             return None
         m = self._memory.get(k)
-        if m is None or not m.fits(wall, n):
-            m = self._memory[k] = GridMemory(wall, n)
+        if m is None or not m.fits(wall, n, far):
+            m = self._memory[k] = GridMemory(wall, n, far)
         return m
 
     def _evaluate(self, X, A, geometry=None):
-        """d, ∇d, φ, φ' and the switch of every vertex and wall at X (one distance kernel per wall,
-        then one fused pass of the law); the force −A_i Σ_k φ'_ik ∇d_ik into ``self._force``."""
+        """d, φ and the switch of every vertex and wall at X, in one fused pass (a wall without a point
+        kernel, e.g. a Grid, gets its distance kernel first); the force −A_i Σ_k φ'_ik ∇d_ik into
+        ``self._force``."""
         n = X.shape[0]
         self._buffers(n)
+        kinds, P = self._packed()
         far = GRID_FAR * self.range
         for k, w in enumerate(self.walls):
-            signed_distance(w, X, self._d[k], self._g[k], self._params[k], far=far,
-                            memory=self._grid_memory(k, w, n))
-        _contact_pass(A, self._d, self._g, self.range, self.adhesion, self.barrier, WELL_POSITION,
-                      self._force, self._phi, self._s, self._dphi)
+            if kinds[k] < 0:
+                signed_distance(w, X, self._d[k], self._g[k], self._params[k], far=far,
+                                memory=self._grid_memory(k, w, n, far))
+        _contact_pass(X, A, kinds, P, self._d, self._g, self.range, self.adhesion, self.barrier, WELL_POSITION,
+                      self._force, self._phi, self._s)
         self._energy = float(np.dot(A, self._phi))
         self._geo = geometry
         self._stiff_A = None
@@ -244,11 +289,12 @@ class WallTerm(Term):
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
         self._current(geometry)
-        un = _norms(displacement, self._un)
+        self._packed()
+        _guard(self._d, displacement, self._L, self._shift, self._reach, GAP_FRACTION, self.range, RANGE_FRACTION,
+               self._alpha)
         alpha = 1.0
         for k in range(len(self.walls)):
-            alpha = min(alpha, _fraction_of_norms(self._d[k], un, self._lip[k], GAP_FRACTION, self.range,
-                                                  RANGE_FRACTION))
+            alpha = min(alpha, float(self._alpha[k]))
             w = self.walls[k]
             if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
                 faces = geometry.faces
@@ -271,8 +317,12 @@ class WallTerm(Term):
     def wall_forces(self, X, A) -> np.ndarray:
         """(n_walls, 3) force the cell exerts on each wall, F_k = Σ_i A_i φ'(d_ik) ∇d_ik (the area
         part of the gradient sums to zero over the vertices: areas are translation-invariant)."""
-        self._evaluate(X, A)
-        return np.einsum("i,ki,kic->kc", A, self._dphi, self._g)
+        n, k = X.shape[0], len(self.walls)
+        d, g, dphi, t = np.empty((k, n)), np.empty((k, n, 3)), np.empty((k, n)), np.empty((3, n))
+        for j, w in enumerate(self.walls):
+            signed_distance(w, X, d[j], g[j], self._params[j])
+            contact_law(d[j], self.range, self.adhesion, self.barrier, WELL_POSITION, t[0], dphi[j], t[1], t[2])
+        return np.einsum("i,ki,kic->kc", A, dphi, g)
 
     def contact_area(self, X, A) -> np.ndarray:
         """(n_walls,) membrane area within δ of each wall, Σ_i A_i [d_ik < δ] [l²]."""

@@ -14,73 +14,113 @@ from numba import njit
 from solver.walls.shapes import BOX, CYLINDER, GRID, PLANE, SPHERE
 
 
+@njit(cache=True, inline="always")
+def _plane_point(x, y, z, p):
+    nx, ny, nz = p[3], p[4], p[5]
+    return (x - p[0]) * nx + (y - p[1]) * ny + (z - p[2]) * nz, nx, ny, nz
+
+
+@njit(cache=True, inline="always")
+def _cylinder_point(x, y, z, p):
+    ax, ay, az, R, s = p[3], p[4], p[5], p[6], p[7]     # s = +1: inside (channel), −1: outside (post)
+    rx, ry, rz = x - p[0], y - p[1], z - p[2]
+    t = rx * ax + ry * ay + rz * az
+    rx -= t * ax
+    ry -= t * ay
+    rz -= t * az
+    rho = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rho > 0.0:
+        return s * (R - rho), -s * rx / rho, -s * ry / rho, -s * rz / rho
+    return s * (R - rho), 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _sphere_point(x, y, z, p):
+    R, s = p[3], p[4]                                     # s = +1: container, −1: obstacle
+    rx, ry, rz = x - p[0], y - p[1], z - p[2]
+    r = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if r > 0.0:
+        return s * (R - r), -s * rx / r, -s * ry / r, -s * rz / r
+    return s * (R - r), 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _box_point(x, y, z, p):
+    r, s = p[6], p[7]                                     # s = +1: container, −1: obstacle
+    u0, u1, u2 = x - p[0], y - p[1], z - p[2]
+    s0 = 1.0 if u0 >= 0.0 else -1.0
+    s1 = 1.0 if u1 >= 0.0 else -1.0
+    s2 = 1.0 if u2 >= 0.0 else -1.0
+    q0 = abs(u0) - (p[3] - r)
+    q1 = abs(u1) - (p[4] - r)
+    q2 = abs(u2) - (p[5] - r)
+    out2 = 0.0
+    qmax = -1e300
+    kmax = 0
+    if q0 > 0.0:
+        out2 += q0 * q0
+    if q0 > qmax:
+        qmax = q0
+    if q1 > 0.0:
+        out2 += q1 * q1
+    if q1 > qmax:
+        qmax = q1
+        kmax = 1
+    if q2 > 0.0:
+        out2 += q2 * q2
+    if q2 > qmax:
+        qmax = q2
+        kmax = 2
+    if out2 > 0.0:
+        o = math.sqrt(out2)
+        return (-s * (o - r), -s * s0 * max(q0, 0.0) / o, -s * s1 * max(q1, 0.0) / o,
+                -s * s2 * max(q2, 0.0) / o)
+    g0 = -s * s0 if kmax == 0 else 0.0
+    g1 = -s * s1 if kmax == 1 else 0.0
+    g2 = -s * s2 if kmax == 2 else 0.0
+    return -s * (qmax - r), g0, g1, g2
+
+
+#: wall kinds with a point kernel (:func:`point_distance`), which the wall term evaluates inside its
+#: fused pass; a kind without one goes through :func:`signed_distance` first (same results)
+POINT_KINDS = (PLANE, CYLINDER, SPHERE, BOX)
+
+
+@njit(cache=True, inline="always")
+def point_distance(kind, x, y, z, p):
+    """(d, ∂d/∂x, ∂d/∂y, ∂d/∂z) of one point for a wall of kind ``kind`` in :data:`POINT_KINDS`
+    with parameters ``p`` (``wall.params()``)."""
+    if kind == PLANE:
+        return _plane_point(x, y, z, p)
+    if kind == CYLINDER:
+        return _cylinder_point(x, y, z, p)
+    if kind == SPHERE:
+        return _sphere_point(x, y, z, p)
+    return _box_point(x, y, z, p)
+
+
 @njit(cache=True)
 def _plane(X, p, d, g):
-    nx, ny, nz = p[3], p[4], p[5]
     for i in range(X.shape[0]):
-        d[i] = (X[i, 0] - p[0]) * nx + (X[i, 1] - p[1]) * ny + (X[i, 2] - p[2]) * nz
-        g[i, 0], g[i, 1], g[i, 2] = nx, ny, nz
+        d[i], g[i, 0], g[i, 1], g[i, 2] = _plane_point(X[i, 0], X[i, 1], X[i, 2], p)
 
 
 @njit(cache=True)
 def _cylinder(X, p, d, g):
-    ax, ay, az, R, s = p[3], p[4], p[5], p[6], p[7]     # s = +1: inside (channel), −1: outside (post)
     for i in range(X.shape[0]):
-        rx, ry, rz = X[i, 0] - p[0], X[i, 1] - p[1], X[i, 2] - p[2]
-        t = rx * ax + ry * ay + rz * az
-        rx -= t * ax
-        ry -= t * ay
-        rz -= t * az
-        rho = math.sqrt(rx * rx + ry * ry + rz * rz)
-        d[i] = s * (R - rho)
-        if rho > 0.0:
-            g[i, 0], g[i, 1], g[i, 2] = -s * rx / rho, -s * ry / rho, -s * rz / rho
-        else:
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
+        d[i], g[i, 0], g[i, 1], g[i, 2] = _cylinder_point(X[i, 0], X[i, 1], X[i, 2], p)
 
 
 @njit(cache=True)
 def _sphere(X, p, d, g):
-    R, s = p[3], p[4]                                     # s = +1: container, −1: obstacle
     for i in range(X.shape[0]):
-        rx, ry, rz = X[i, 0] - p[0], X[i, 1] - p[1], X[i, 2] - p[2]
-        r = math.sqrt(rx * rx + ry * ry + rz * rz)
-        d[i] = s * (R - r)
-        if r > 0.0:
-            g[i, 0], g[i, 1], g[i, 2] = -s * rx / r, -s * ry / r, -s * rz / r
-        else:
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
+        d[i], g[i, 0], g[i, 1], g[i, 2] = _sphere_point(X[i, 0], X[i, 1], X[i, 2], p)
 
 
 @njit(cache=True)
 def _box(X, p, d, g):
-    r, s = p[6], p[7]                                     # s = +1: container, −1: obstacle
-    q = np.empty(3)
-    sg = np.empty(3)
     for i in range(X.shape[0]):
-        out2 = 0.0
-        qmax = -1e300
-        kmax = 0
-        for k in range(3):
-            u = X[i, k] - p[k]
-            sg[k] = 1.0 if u >= 0.0 else -1.0
-            q[k] = abs(u) - (p[3 + k] - r)
-            if q[k] > 0.0:
-                out2 += q[k] * q[k]
-            if q[k] > qmax:
-                qmax = q[k]
-                kmax = k
-        if out2 > 0.0:
-            o = math.sqrt(out2)
-            sdf = o - r
-            for k in range(3):
-                g[i, k] = -s * sg[k] * max(q[k], 0.0) / o
-        else:
-            sdf = qmax - r
-            for k in range(3):
-                g[i, k] = 0.0
-            g[i, kmax] = -s * sg[kmax]
-        d[i] = -s * sdf
+        d[i], g[i, 0], g[i, 1], g[i, 2] = _box_point(X[i, 0], X[i, 1], X[i, 2], p)
 
 
 @njit(cache=True, inline="always")
@@ -158,17 +198,32 @@ def _grid(X, p, V, lower, far, d, g):
         g[i, 0], g[i, 1], g[i, 2] = gx / p[3], gy / p[4], gz / p[5]
 
 
+@njit(cache=True, inline="always")
+def _cell_room(x, lo, h, c, eps):
+    # how far x may move along one axis and stay strictly inside cell c (with a margin eps for the
+    # rounding of (x − lo)/h); ≤ 0: on or near a cell face
+    return min(x - (lo + c * h + eps), (lo + (c + 1) * h - eps) - x)
+
+
 @njit(cache=True)
-def _grid_anchored(X, p, V, lower, far, L, P, B, d, g):
-    # _grid with a per-point memory: B[i] ≤ d(P[i]) (the last interpolated value and where), so
-    # d(X[i]) ≥ B[i] − L|X[i] − P[i]| (L bounds |∇d| of the interpolant); a point whose bound is
-    # ≥ far is not interpolated.  What is written depends on X[i] only: d if d < far, else
-    # max(lower bound of the cell, far), with ∇d = 0.
+def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, S, d, g):
+    # _grid with a per-point memory: within sqrt(R2[i]) of P[i] the point stays in the same cell and
+    # its distance is certainly ≥ far, so it gets S[i] = max(the cell's lower bound, far) without
+    # interpolating.  Certified from the last interpolation at P[i] (d(x) ≥ d(P) − L|x − P|, L a
+    # bound on |∇d|, tol a margin for the rounding of the interpolation) or from the cell's bound.  What is written depends on X[i] only: d if d < far,
+    # else max(the cell's lower bound, far), with ∇d = 0.
     n0, n1, n2 = V.shape
     wx, wy, wz = np.empty(4), np.empty(4), np.empty(4)
     dx, dy, dz = np.empty(4), np.empty(4), np.empty(4)
     idx = np.empty((3, 4), dtype=np.int64)
+    eps0, eps1, eps2 = 1e-9 * p[3], 1e-9 * p[4], 1e-9 * p[5]
     for i in range(X.shape[0]):
+        ex, ey, ez = X[i, 0] - P[i, 0], X[i, 1] - P[i, 1], X[i, 2] - P[i, 2]
+        if ex * ex + ey * ey + ez * ez < R2[i]:
+            d[i] = S[i]
+            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
+            continue
+        R2[i] = -1.0
         inside, c0, c1, c2, u0, u1, u2 = _grid_cell(X, i, p, n0, n1, n2)
         if not inside:
             d[i] = np.inf
@@ -178,21 +233,22 @@ def _grid_anchored(X, p, V, lower, far, L, P, B, d, g):
         if lb >= far:
             d[i] = lb
             g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
-            continue
-        ex, ey, ez = X[i, 0] - P[i, 0], X[i, 1] - P[i, 1], X[i, 2] - P[i, 2]
-        if B[i] - L * math.sqrt(ex * ex + ey * ey + ez * ez) >= far:
-            d[i] = far
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
-            continue
-        val, gx, gy, gz = _grid_interpolate(V, c0, c1, c2, u0, u1, u2, wx, wy, wz, dx, dy, dz, idx)
-        B[i] = val
-        P[i, 0], P[i, 1], P[i, 2] = X[i, 0], X[i, 1], X[i, 2]
-        if val >= far:
-            d[i] = far
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
+            room = np.inf
         else:
-            d[i] = val
-            g[i, 0], g[i, 1], g[i, 2] = gx / p[3], gy / p[4], gz / p[5]
+            val, gx, gy, gz = _grid_interpolate(V, c0, c1, c2, u0, u1, u2, wx, wy, wz, dx, dy, dz, idx)
+            if val < far:
+                d[i] = val
+                g[i, 0], g[i, 1], g[i, 2] = gx / p[3], gy / p[4], gz / p[5]
+                continue
+            d[i] = far
+            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
+            room = (val - far - tol) / L * (1.0 - 1e-9)
+        room = min(room, _cell_room(X[i, 0], p[0], p[3], c0, eps0), _cell_room(X[i, 1], p[1], p[4], c1, eps1),
+                   _cell_room(X[i, 2], p[2], p[5], c2, eps2))
+        if room > 0.0:
+            P[i, 0], P[i, 1], P[i, 2] = X[i, 0], X[i, 1], X[i, 2]
+            R2[i] = room * room
+            S[i] = d[i]
 
 
 def grid_gradient_bound(wall) -> float:
@@ -208,21 +264,22 @@ def grid_gradient_bound(wall) -> float:
 
 
 class GridMemory:
-    """The per-point memory of :func:`signed_distance` for one Grid and N points (``memory=``): the
-    last interpolated value and its position per point, used to skip points that cannot be
-    within ``far``.  Valid for this wall only; :meth:`reset` after the points change identity."""
+    """The per-point memory of :func:`signed_distance` for one Grid, N points and one ``far``
+    (``memory=``): per point a position, a radius around it within which the point stays in its
+    cell and beyond ``far`` of the wall, and the value written there, so that such points are not
+    interpolated again.  Valid for this wall, N and far only (:meth:`fits`)."""
 
-    def __init__(self, wall, n: int):
+    def __init__(self, wall, n: int, far: float):
         self.wall = wall
+        self.far = float(far)
         self.bound = grid_gradient_bound(wall)
+        self.tol = 1e-9 * (float(np.abs(wall.values).max()) + abs(self.far) + 1.0)
         self.positions = np.zeros((n, 3))
-        self.values = np.full(n, -np.inf)
+        self.radius2 = np.full(n, -1.0)
+        self.values = np.zeros(n)
 
-    def fits(self, wall, n: int) -> bool:
-        return wall is self.wall and self.values.shape[0] == n
-
-    def reset(self) -> None:
-        self.values[:] = -np.inf
+    def fits(self, wall, n: int, far: float) -> bool:
+        return wall is self.wall and self.radius2.shape[0] == n and float(far) == self.far
 
 
 def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: np.ndarray | None = None,
@@ -235,8 +292,11 @@ def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: n
     p = wall.params() if params is None else params
     k = wall.kind
     if memory is not None and k == GRID:
-        _grid_anchored(X, p, wall.values, wall.cell_lower_bound, far, memory.bound, memory.positions,
-                       memory.values, d, g)
+        if not memory.fits(wall, X.shape[0], far):
+            raise ValueError(f"signed_distance: memory is invalid: allowed is a GridMemory of this wall, "
+                             f"{X.shape[0]} points and far = {far!r}")
+        _grid_remembered(X, p, wall.values, wall.cell_lower_bound, far, memory.bound, memory.tol, memory.positions,
+                         memory.radius2, memory.values, d, g)
         return
     if k == PLANE:
         _plane(X, p, d, g)

@@ -30,6 +30,8 @@ BARRIER_ENERGY = 1.0
 def law_point(d, delta, W, eps, x0):
     """(φ, φ', φ'', s) at one distance d (the scalar body of :func:`contact_law`, inlined by the
     fused wall kernels; the same expressions, so the same bits)."""
+    if d >= delta:                        # x ≥ 1 (what d/δ would give; saves the division)
+        return 0.0, 0.0, 0.0, 0.0
     x = d / delta
     if x >= 1.0:
         return 0.0, 0.0, 0.0, 0.0
