@@ -81,7 +81,9 @@ class TermList:
     # -- sums over the list ---------------------------------------------------------------------------
     @staticmethod
     def _sum(terms, method, geometry, nonnegative=False) -> np.ndarray | None:
+        # one contributing term: its own array, as a read-only view (no copy); several: a new array
         total = None
+        own = False
         for x in terms:
             a = getattr(x, method)(geometry)
             if a is None:
@@ -94,7 +96,13 @@ class TermList:
                 bad = int(np.flatnonzero(~(np.isfinite(a) & (a >= 0)))[0])
                 raise ValueError(f"term {x.name!r}: {method}() is {float(a[bad])!r} at vertex {bad}: allowed are "
                                  f"finite values >= 0")
-            total = a.copy() if total is None else total + a
+            if total is None:
+                total, own = a, True
+            else:
+                total, own = total + a, False
+        if own:
+            total = total.view()
+            total.flags.writeable = False
         return total
 
     def area_weights(self, geometry: TermGeometry, terms=None):

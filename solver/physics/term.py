@@ -20,6 +20,30 @@ from typing import Callable
 import numpy as np
 
 
+class _ReadOnly:
+    """An array attribute of :class:`TermGeometry`: a read-only view of the pass's array (float64 for
+    ``centroid``; a function is called first), made on first access and kept."""
+
+    def __set_name__(self, owner, name):
+        self.slot = getattr(owner, "_" + name)          # the slot's own descriptor
+        self.as_float = name == "centroid"
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        a = self.slot.__get__(obj, cls)
+        if a is None or (type(a) is np.ndarray and not a.flags.writeable
+                         and not (self.as_float and a.dtype != np.float64)):
+            return a
+        if callable(a):
+            a = a()
+        if self.as_float:
+            a = np.asarray(a, dtype=np.float64)
+        a = _read_only(a)
+        self.slot.__set__(obj, a)
+        return a
+
+
 class TermGeometry:
     """A read-only view of one evaluation pass (no array may be written).
 
@@ -40,30 +64,33 @@ class TermGeometry:
     gamma : (N,) the frozen tension Γ_i [Γ₀] of the pass, or None (tension off)
     """
 
-    __slots__ = ("X", "A", "_vertex_normals", "face_normals", "face_dbl", "volume", "centroid", "faces",
-                 "topology", "time", "gamma")
+    __slots__ = ("_X", "_A", "_vertex_normals", "_face_normals", "_face_dbl", "volume", "_centroid", "_faces",
+                 "topology", "time", "_gamma")
 
     def __init__(self, X, A, vertex_normals, face_normals, face_dbl, volume, centroid, faces, topology,
                  time=0.0, gamma=None):
-        """``vertex_normals``: the (N, 3) array, or a function of no arguments that returns it."""
-        self.X = _read_only(X)
-        self.A = _read_only(A)
-        self._vertex_normals = vertex_normals if callable(vertex_normals) else _read_only(vertex_normals)
-        self.face_normals = _read_only(face_normals)
-        self.face_dbl = _read_only(face_dbl)
+        """``vertex_normals``: the (N, 3) array, or a function of no arguments that returns it.  The
+        arrays are handed out as read-only views, each made when first read."""
+        self._X = X
+        self._A = A
+        self._vertex_normals = vertex_normals
+        self._face_normals = face_normals
+        self._face_dbl = face_dbl
         self.volume = float(volume)
-        self.centroid = _read_only(np.asarray(centroid, dtype=np.float64))
-        self.faces = _read_only(faces)
+        self._centroid = centroid
+        self._faces = faces
         self.topology = topology
         self.time = float(time)
-        self.gamma = None if gamma is None else _read_only(gamma)
+        self._gamma = gamma
 
-    @property
-    def vertex_normals(self) -> np.ndarray:
-        vn = self._vertex_normals
-        if callable(vn):
-            vn = self._vertex_normals = _read_only(vn())
-        return vn
+    X = _ReadOnly()
+    A = _ReadOnly()
+    vertex_normals = _ReadOnly()
+    face_normals = _ReadOnly()
+    face_dbl = _ReadOnly()
+    centroid = _ReadOnly()
+    faces = _ReadOnly()
+    gamma = _ReadOnly()
 
     @property
     def n_vertices(self) -> int:

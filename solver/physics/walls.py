@@ -36,21 +36,36 @@ GRID_FAR = 1.5
 
 
 @njit(cache=True)
-def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, force, phi_sum, s_sum):
-    # every wall k at every vertex i: d_ik (kinds[k] ≥ 0: from point_distance with parameters P[k],
-    # written into d; kinds[k] < 0: d[k], g[k] given), the law at d_ik, and
-    # force_i = −Σ_k A_i φ'_ik ∇d_ik, φ_i = Σ_k φ_ik, s_i = Σ_k s_ik (written, not added)
+def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, active, force, n_prev):
+    # every wall k at every vertex i: d_ik (kinds[k] ≥ 0: from point_distance with parameters P[k];
+    # kinds[k] < 0: d[k], g[k] given), the law at d_ik, and for the vertices within δ of a wall (the
+    # m "active" ones, listed in active[:m]): φ_i = Σ_k φ_ik, s_i = Σ_k s_ik into the dense
+    # phi_sum, s_sum (whose other entries stay 0: the previous pass's n_prev active entries are reset)
+    # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  Returns (m, the smallest d_ik).
+    for j in range(n_prev):
+        phi_sum[active[j]] = 0.0
+        s_sum[active[j]] = 0.0
+    m = 0
+    dmin = np.inf
     for i in range(A.shape[0]):
         x, y, z = X[i, 0], X[i, 1], X[i, 2]
+        near = False
+        for k in range(kinds.shape[0]):
+            dk = point_distance(kinds[k], x, y, z, P[k])[0] if kinds[k] >= 0 else d[k, i]
+            if dk < dmin:
+                dmin = dk
+            if not dk >= delta:
+                near = True
+        if not near:                     # the law is 0 at every wall: φ_i = s_i = 0, no force
+            continue
         fx = 0.0
         fy = 0.0
         fz = 0.0
         ps = 0.0
         ss = 0.0
-        for k in range(d.shape[0]):
+        for k in range(kinds.shape[0]):
             if kinds[k] >= 0:
                 dk, gx, gy, gz = point_distance(kinds[k], x, y, z, P[k])
-                d[k, i] = dk
             else:
                 dk, gx, gy, gz = d[k, i], g[k, i, 0], g[k, i, 1], g[k, i, 2]
             phi, dp, ddp, sw = law_point(dk, delta, W, eps, x0)
@@ -61,11 +76,31 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, force, phi_sum, s_sum
                 fz -= c * gz
             ps += phi
             ss += sw
-        force[i, 0] = fx
-        force[i, 1] = fy
-        force[i, 2] = fz
         phi_sum[i] = ps
         s_sum[i] = ss
+        active[m] = i
+        force[m, 0] = fx
+        force[m, 1] = fy
+        force[m, 2] = fz
+        m += 1
+    return m, dmin
+
+
+@njit(cache=True)
+def _add_active(out, active, force, m):
+    for j in range(m):
+        i = active[j]
+        out[i, 0] += force[j, 0]
+        out[i, 1] += force[j, 1]
+        out[i, 2] += force[j, 2]
+
+
+@njit(cache=True)
+def _largest_norm2(u):
+    u2 = 0.0
+    for i in range(u.shape[0]):
+        u2 = max(u2, u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+    return u2
 
 
 @njit(cache=True)
@@ -75,24 +110,6 @@ def _guard(d, u, L, shift, reach, f, delta, r, alpha):
     nk = d.shape[0]
     for k in range(nk):
         alpha[k] = 1.0
-    # the common case first: if even the largest move, against the smallest gap, triggers neither
-    # rule below (with a margin for the rounding of the products), every alpha stays 1
-    moving = False
-    lmax = 0.0
-    for k in range(nk):
-        moving = moving or shift[k, 0] != 0.0 or shift[k, 1] != 0.0 or shift[k, 2] != 0.0 or reach[k] != 0.0
-        lmax = max(lmax, L[k])
-    if not moving:
-        u2 = 0.0
-        for i in range(u.shape[0]):
-            u2 = max(u2, u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-        dmin = np.inf
-        for k in range(nk):
-            for i in range(d.shape[1]):
-                dmin = min(dmin, d[k, i])
-        cap = min(f * dmin, r * delta) * (1.0 - 1e-9)
-        if dmin > 0.0 and lmax * lmax * u2 <= cap * cap:
-            return
     for i in range(u.shape[0]):
         un = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
         for k in range(d.shape[0]):
@@ -183,12 +200,14 @@ class WallTerm(Term):
     def _buffers(self, n):
         if n != self._n:
             k = len(self.walls)
-            self._d = np.empty((k, n))
-            self._g = np.empty((k, n, 3))         # filled for walls without a point kernel only
-            self._force = np.empty((n, 3))
-            self._phi = np.empty(n)
+            self._dbuf = np.empty((k, n))         # rows of walls without a point kernel: filled every pass
+            self._g = np.empty((k, n, 3))         # (the others: when read, :attr:`_d`)
+            self._force = np.empty((n, 3))        # rows [:m]: the active vertices' forces
+            self._active = np.empty(n, dtype=np.int64)
+            self._m = 0
+            self._phi = np.zeros(n)
             self._stiff = np.empty(n)
-            self._s = np.empty(n)
+            self._s = np.zeros(n)
             self._lo = np.empty(n)
             self._tmp = np.empty((4, n))
             self._n = n
@@ -213,8 +232,12 @@ class WallTerm(Term):
             kinds = np.array([w.kind if w.kind in POINT_KINDS else -1 for w in self.walls], dtype=np.int64)
             self._kinds, self._P = kinds, P
             self._L = np.array(self._lip, dtype=np.float64)
-            self._shift, self._reach = np.zeros((k, 3)), np.zeros(k)
+            self._L2max = float(self._L.max()) ** 2 if k else 0.0
+            # each wall's motion over the step being guarded (_guard); _at_rest: all zero
+            self._shift, self._reach, self._at_rest = np.zeros((k, 3)), np.zeros(k), True
             self._alpha = np.empty(k)
+            self._batch = [j for j in range(k) if kinds[j] < 0]       # walls without a point kernel
+            self._balls = [j for j, w in enumerate(self.walls) if w.kind == SPHERE and w.convex_obstacle]
             self._packed_walls = self.walls
         return self._kinds, self._P
 
@@ -235,15 +258,29 @@ class WallTerm(Term):
         self._buffers(n)
         kinds, P = self._packed()
         far = GRID_FAR * self.range
-        for k, w in enumerate(self.walls):
-            if kinds[k] < 0:
-                signed_distance(w, X, self._d[k], self._g[k], self._params[k], far=far,
-                                memory=self._grid_memory(k, w, n, far))
-        _contact_pass(X, A, kinds, P, self._d, self._g, self.range, self.adhesion, self.barrier, WELL_POSITION,
-                      self._force, self._phi, self._s)
+        for k in self._batch:
+            w = self.walls[k]
+            signed_distance(w, X, self._dbuf[k], self._g[k], self._params[k], far=far,
+                            memory=self._grid_memory(k, w, n, far))
+        self._m, self._dmin = _contact_pass(X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion,
+                                            self.barrier, WELL_POSITION, self._phi, self._s, self._active,
+                                            self._force, self._m)
         self._energy = float(np.dot(A, self._phi))
+        self._X = X
+        self._d_filled = False
         self._geo = geometry
         self._stiff_A = None
+
+    @property
+    def _d(self) -> np.ndarray:
+        """(n_walls, N) distances of the current pass (the analytic walls' rows computed when first read)."""
+        if not self._d_filled:
+            kinds, _ = self._packed()
+            for k, w in enumerate(self.walls):
+                if kinds[k] >= 0:
+                    signed_distance(w, self._X, self._dbuf[k], self._g[k], self._params[k])
+            self._d_filled = True
+        return self._dbuf
 
     def _current(self, geometry):
         if geometry is not self._geo or self._n != geometry.X.shape[0]:
@@ -253,7 +290,7 @@ class WallTerm(Term):
         """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
         gradient is :meth:`area_weights`)."""
         self._current(geometry)
-        out += self._force
+        _add_active(out, self._active, self._force, self._m)
         return self._energy
 
     def area_weights(self, geometry) -> np.ndarray:
@@ -290,13 +327,21 @@ class WallTerm(Term):
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
         self._current(geometry)
         self._packed()
-        _guard(self._d, displacement, self._L, self._shift, self._reach, GAP_FRACTION, self.range, RANGE_FRACTION,
-               self._alpha)
+        a = self._alpha
+        cap = min(GAP_FRACTION * self._dmin, RANGE_FRACTION * self.range) * (1.0 - 1e-9)
+        if self._at_rest and self._dmin > 0.0 and self._L2max * _largest_norm2(displacement) <= cap * cap:
+            # even the largest move, against the smallest gap, triggers no rule of _guard: every α_k = 1
+            if not self._balls:
+                return 1.0
+            a[:] = 1.0
+        else:
+            _guard(self._d, displacement, self._L, self._shift, self._reach, GAP_FRACTION, self.range,
+                   RANGE_FRACTION, a)
         alpha = 1.0
         for k in range(len(self.walls)):
-            alpha = min(alpha, float(self._alpha[k]))
-            w = self.walls[k]
-            if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
+            alpha = min(alpha, float(a[k]))
+            if self._balls and k in self._balls:            # faces must not swallow a small ball either
+                w = self.walls[k]
                 faces = geometry.faces
                 gap = np.empty(faces.shape[0])
                 sphere_face_gaps(geometry.X, faces, np.array(w.center), w.radius, gap)
