@@ -66,6 +66,8 @@ REGULATOR_SCENE = "regulator"
 #: analytic plates touching the cell (z = ±(R + δ/2)), ``walls-grid`` the same plates as one sampled
 #: :class:`solver.Grid` (spacing 1 l); the ratio is the contact term's overhead
 WALL_SCENES = ("walls", "walls-grid")
+#: the contact term's budget at 2562 vertices (issue #21 item 8): overhead over the friction step
+WALL_BUDGET = {"walls": 0.15, "walls-grid": 0.30}
 
 #: semi-implicit rows run at this multiple of the explicit stability estimate
 SEMI_IMPLICIT_DT_MULTIPLE = 8.0
@@ -315,8 +317,9 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
                     if verbose:
                         print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
                               f"(min {r['min_ms']:.3f}); friction scene {r['reference_median_ms']:8.3f} ms; "
-                              f"wall overhead {100 * r['overhead']:+.1f} % (CPU time {100 * r['overhead_cpu']:+.1f} %)",
-                              file=stream, flush=True)
+                              f"wall overhead {100 * r['overhead']:+.1f} % (CPU time {100 * r['overhead_cpu']:+.1f} %; "
+                              f"walls / friction ×{1 + r['overhead']:.3f}; budget {100 * WALL_BUDGET[name]:+.0f} % "
+                              f"at 2562 vertices)", file=stream, flush=True)
                     continue
                 if name == REGULATOR_SCENE:
                     r = {"scene": name, "stepper": st, "level": L, **time_regulator_pair(L, repeats, budget_s)}
@@ -363,15 +366,18 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
 def step_table(result: dict) -> str:
     """The results as a markdown table (one row per scene, stepper and N)."""
     lines = ["| scene | stepper | N | cellenv ms/step (median / min) | vertex-steps/s | reference ms/step (median / min) "
-             "| ratio: medians / minima / CPU-time medians | growth N→4N (cellenv / reference) |",
+             "| ratio: medians / minima / CPU-time medians (regulator and wall rows: the overhead over the "
+             "friction scene, wall time / CPU time) | growth N→4N (cellenv / reference) |",
              "|---|---|---|---|---|---|---|---|"]
     for name, rows in result["results"].items():
         for r in rows:
             g = r.get("growth_from_previous")
             growth = "" if g is None else f"×{g:.2f} / ×{r['reference_growth_from_previous']:.2f}"
+            ratio = (f"overhead {100 * r['overhead']:+.1f} % / {100 * r['overhead_cpu']:+.1f} %" if "overhead" in r
+                     else f"×{r['ratio']:.2f} / ×{r['ratio_min']:.2f} / ×{r['ratio_cpu']:.2f}")
             lines.append(f"| {name} | {r['stepper']} | {r['n_vertices']} | {r['median_ms']:.3f} / {r['min_ms']:.3f} | "
                          f"{r['vertex_steps_per_s'] / 1e6:.2f} M | {r['reference_median_ms']:.3f} / {r['reference_min_ms']:.3f} "
-                         f"| ×{r['ratio']:.2f} / ×{r['ratio_min']:.2f} / ×{r['ratio_cpu']:.2f} | {growth} |")
+                         f"| {ratio} | {growth} |")
     return "\n".join(lines)
 
 

@@ -201,6 +201,7 @@ class WallTerm(Term):
         if n != self._n:
             k = len(self.walls)
             self._dbuf = np.empty((k, n))         # rows of walls without a point kernel: filled every pass
+            self._rows = [self._dbuf[j] for j in range(k)]   # one view per row (a GridMemory keeps its d)
             self._g = np.empty((k, n, 3))         # (the others: when read, :attr:`_d`)
             self._force = np.empty((n, 3))        # rows [:m]: the active vertices' forces
             self._active = np.empty(n, dtype=np.int64)
@@ -260,7 +261,7 @@ class WallTerm(Term):
         far = GRID_FAR * self.range
         for k in self._batch:
             w = self.walls[k]
-            signed_distance(w, X, self._dbuf[k], self._g[k], self._params[k], far=far,
+            signed_distance(w, X, self._rows[k], self._g[k], self._params[k], far=far,
                             memory=self._grid_memory(k, w, n, far))
         self._m, self._dmin = _contact_pass(X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion,
                                             self.barrier, WELL_POSITION, self._phi, self._s, self._active,

@@ -206,12 +206,13 @@ def _cell_room(x, lo, h, c, eps):
 
 
 @njit(cache=True)
-def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, S, d, g):
+def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, d, g):
     # _grid with a per-point memory: within sqrt(R2[i]) of P[i] the point stays in the same cell and
-    # its distance is certainly ≥ far, so it gets S[i] = max(the cell's lower bound, far) without
-    # interpolating.  Certified from the last interpolation at P[i] (d(x) ≥ d(P) − L|x − P|, L a
-    # bound on |∇d|, tol a margin for the rounding of the interpolation) or from the cell's bound.  What is written depends on X[i] only: d if d < far,
-    # else max(the cell's lower bound, far), with ∇d = 0.
+    # its distance is certainly ≥ far, so d[i] keeps what the pass that set R2[i] wrote there
+    # (max(the cell's lower bound, far)) and the point is not interpolated.  Certified from the last
+    # interpolation at P[i] (d(x) ≥ d(P) − L|x − P|, L a bound on |∇d|, tol a margin for the
+    # rounding of the interpolation) or from the cell's bound.  What d holds depends on X[i] only:
+    # d if d < far, else max(the cell's lower bound, far); g is written only where d < far.
     n0, n1, n2 = V.shape
     wx, wy, wz = np.empty(4), np.empty(4), np.empty(4)
     dx, dy, dz = np.empty(4), np.empty(4), np.empty(4)
@@ -220,19 +221,15 @@ def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, S, d, g):
     for i in range(X.shape[0]):
         ex, ey, ez = X[i, 0] - P[i, 0], X[i, 1] - P[i, 1], X[i, 2] - P[i, 2]
         if ex * ex + ey * ey + ez * ez < R2[i]:
-            d[i] = S[i]
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
             continue
         R2[i] = -1.0
         inside, c0, c1, c2, u0, u1, u2 = _grid_cell(X, i, p, n0, n1, n2)
         if not inside:
             d[i] = np.inf
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
             continue
         lb = lower[c0, c1, c2]
         if lb >= far:
             d[i] = lb
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
             room = np.inf
         else:
             val, gx, gy, gz = _grid_interpolate(V, c0, c1, c2, u0, u1, u2, wx, wy, wz, dx, dy, dz, idx)
@@ -241,14 +238,12 @@ def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, S, d, g):
                 g[i, 0], g[i, 1], g[i, 2] = gx / p[3], gy / p[4], gz / p[5]
                 continue
             d[i] = far
-            g[i, 0], g[i, 1], g[i, 2] = 0.0, 0.0, 0.0
             room = (val - far - tol) / L * (1.0 - 1e-9)
         room = min(room, _cell_room(X[i, 0], p[0], p[3], c0, eps0), _cell_room(X[i, 1], p[1], p[4], c1, eps1),
                    _cell_room(X[i, 2], p[2], p[5], c2, eps2))
         if room > 0.0:
             P[i, 0], P[i, 1], P[i, 2] = X[i, 0], X[i, 1], X[i, 2]
             R2[i] = room * room
-            S[i] = d[i]
 
 
 def grid_gradient_bound(wall) -> float:
@@ -264,10 +259,11 @@ def grid_gradient_bound(wall) -> float:
 
 
 class GridMemory:
-    """The per-point memory of :func:`signed_distance` for one Grid, N points and one ``far``
-    (``memory=``): per point a position, a radius around it within which the point stays in its
-    cell and beyond ``far`` of the wall, and the value written there, so that such points are not
-    interpolated again.  Valid for this wall, N and far only (:meth:`fits`)."""
+    """The per-point memory of :func:`signed_distance` for one Grid, N points, one ``far`` and one
+    output array d (``memory=``): per point a position and a radius around it within which the
+    point stays in its cell and beyond ``far`` of the wall, so that such a point is not
+    interpolated again and its entry of d is kept.  Valid for this wall, N and far only
+    (:meth:`fits`); a call with another d forgets every point."""
 
     def __init__(self, wall, n: int, far: float):
         self.wall = wall
@@ -276,7 +272,7 @@ class GridMemory:
         self.tol = 1e-9 * (float(np.abs(wall.values).max()) + abs(self.far) + 1.0)
         self.positions = np.zeros((n, 3))
         self.radius2 = np.full(n, -1.0)
-        self.values = np.zeros(n)
+        self.out = None               # the d array the kept entries are in
 
     def fits(self, wall, n: int, far: float) -> bool:
         return wall is self.wall and self.radius2.shape[0] == n and float(far) == self.far
@@ -287,16 +283,19 @@ def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: n
     """d (N,) and ∇d (N, 3) of ``wall`` at the points X (N, 3), written in place.  For a Grid, points whose
     cell's lower bound of the interpolant is ≥ ``far`` get that bound as d and ∇d = 0 (not interpolated).
     With a :class:`GridMemory` of this Grid and these N points, a point whose distance is ≥ ``far``
-    gets max(its cell's lower bound, ``far``) and ∇d = 0, and a point the memory shows to be that far
-    is not interpolated (the value written depends on the point only, not on the memory)."""
+    gets max(its cell's lower bound, ``far``) and its ∇d is not written, and a point the memory shows
+    to be that far is not interpolated (what d holds depends on the point only, not on the memory)."""
     p = wall.params() if params is None else params
     k = wall.kind
     if memory is not None and k == GRID:
         if not memory.fits(wall, X.shape[0], far):
             raise ValueError(f"signed_distance: memory is invalid: allowed is a GridMemory of this wall, "
                              f"{X.shape[0]} points and far = {far!r}")
+        if memory.out is not d:
+            memory.radius2[:] = -1.0
+            memory.out = d
         _grid_remembered(X, p, wall.values, wall.cell_lower_bound, far, memory.bound, memory.tol, memory.positions,
-                         memory.radius2, memory.values, d, g)
+                         memory.radius2, d, g)
         return
     if k == PLANE:
         _plane(X, p, d, g)

@@ -1,0 +1,162 @@
+"""The wall term's fast paths give what the plain evaluation gives: the fused per-point pass (forces, φ, s,
+energy) against signed_distance + the contact law wall by wall; a Grid's per-vertex memory against a fresh
+interpolation along a random walk; the gradient bound the memory relies on; the step guard's shortcut
+against its rules; the lazily made vertex normals; the bench rows that measure the cost."""
+import numpy as np
+import pytest
+
+from solver.physics.term import TermGeometry
+from solver.physics.walls import GAP_FRACTION, GRID_FAR, RANGE_FRACTION, WallTerm
+from solver.walls import Box, Cylinder, Grid, Plane, Sphere
+from solver.walls.distance import GridMemory, _grid, grid_gradient_bound, signed_distance
+from solver.walls.law import evaluate
+
+
+def _grid_sphere(radius=10.6, n=29, lo=-14.0):
+    x = np.linspace(lo, -lo, n)
+    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
+    return Grid(radius - np.sqrt(X ** 2 + Y ** 2 + Z ** 2), (lo, lo, lo), x[1] - x[0])
+
+
+WALLS = (Plane((0, 0, -10.6), (0, 0.1, 1)), Cylinder(10.5, (1, 0, 0)), Sphere((11.0, 0, 0), 0.5),
+         Sphere((0, 0, 0), 10.6, inside=True), Box((10.3, -2, -2), (14, 2, 2), rounding=0.5),
+         Box((-10.6, -10.6, -10.6), (10.6, 10.6, 10.6), inside=True, rounding=3.0), _grid_sphere())
+
+
+def _points(n=600, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(n, 3))
+    return u / np.linalg.norm(u, axis=1)[:, None] * rng.uniform(9.0, 10.3, size=(n, 1))
+
+
+def _geometry(X, A):
+    F = np.array([[0, 1, 2]])
+    return TermGeometry(X, A, np.zeros_like(X), np.zeros((1, 3)), np.ones(1), 1.0, np.zeros(3), F, None)
+
+
+def test_the_fused_pass_gives_the_per_wall_evaluation_bit_for_bit():
+    X = _points()
+    A = np.random.default_rng(1).uniform(0.1, 0.3, size=X.shape[0])
+    delta, W, xi_w = 0.8, 0.3, 0.7
+    term = WallTerm(WALLS, range=delta, adhesion=W, friction=xi_w)
+    geo = _geometry(X, A)
+    out = np.zeros_like(X)
+    energy = term.add_forces(geo, out)
+    force, phi, s = np.zeros_like(X), np.zeros(X.shape[0]), np.zeros(X.shape[0])
+    d_all = []
+    for w in WALLS:
+        d, g = np.empty(X.shape[0]), np.empty_like(X)
+        signed_distance(w, X, d, g)
+        p, dp, _, sw = evaluate(d, delta, W)
+        near = d < GRID_FAR * delta                    # a Grid reports a bound beyond 1.5 δ, with φ = φ' = s = 0
+        force -= np.where(near & (dp != 0), A * dp, 0.0)[:, None] * g
+        phi += p
+        s += sw
+        d_all.append(np.where(near, d, np.nan))
+    assert np.array_equal(out, force) and np.array_equal(term.area_weights(geo), phi)
+    assert np.array_equal(term.friction(geo), xi_w * s) and energy == float(np.dot(A, phi))
+    assert (phi != 0).sum() > 50                       # the points do meet the walls
+    d_term = term._d
+    ok = ~np.isnan(np.array(d_all))
+    assert np.array_equal(d_term[ok], np.array(d_all)[ok])   # the distances read later (stiffness, guard)
+    assert np.all(d_term[-1][~ok[-1]] >= GRID_FAR * delta)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "zigzag"])
+def test_a_grid_memory_gives_what_a_fresh_interpolation_gives_along_a_random_walk(kind):
+    rng = np.random.default_rng(7)
+    if kind == "sphere":
+        wall, far = _grid_sphere(), 0.75
+        X = _points(500, seed=2)
+    else:                                              # rough data: the gradient bound matters
+        wall, far = Grid(rng.uniform(-1.0, 3.0, size=(9, 8, 10)), (0.0, 0.0, 0.0), (0.5, 0.6, 0.4)), 0.5
+        X = rng.uniform(0.0, 3.5, size=(500, 3))
+    n = X.shape[0]
+    mem = GridMemory(wall, n, far)
+    d_mem, g_mem = np.empty(n), np.empty((n, 3))
+    remembered = 0
+    for step in range(40):
+        X = X + rng.normal(size=X.shape) * (0.3 if step % 10 == 9 else 0.01)
+        signed_distance(wall, X, d_mem, g_mem, far=far, memory=mem)
+        remembered += int((mem.radius2 > 0).sum())
+        d, g = np.empty(n), np.empty((n, 3))
+        _grid(X, wall.params(), wall.values, wall.cell_lower_bound, np.inf, d, g)     # every point interpolated
+        within = d < far
+        assert np.array_equal(d_mem[within], d[within]) and np.array_equal(g_mem[within], g[within])
+        lb = np.empty(n)
+        _grid(X, wall.params(), wall.values, wall.cell_lower_bound, -np.inf, lb, np.empty((n, 3)))  # cell bounds
+        beyond = ~within & np.isfinite(d)
+        assert np.array_equal(d_mem[beyond], np.maximum(lb[beyond], far))
+        assert np.array_equal(np.isinf(d_mem), np.isinf(d))
+    assert remembered > 0
+
+
+def test_the_grid_gradient_bound_holds_on_rough_data():
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for trial in range(6):
+        V = rng.normal(size=(6, 7, 6)) if trial % 2 else np.indices((6, 7, 6)).sum(axis=0) % 2 * 2.0 - 1.0
+        wall = Grid(V, (0.0, 0.0, 0.0), (0.7, 0.5, 0.9))
+        P = rng.uniform(0.0, 1.0, size=(4000, 3)) * (np.array(V.shape) - 1) * np.array(wall.spacing)
+        d, g = np.empty(P.shape[0]), np.empty_like(P)
+        signed_distance(wall, P, d, g)
+        ratio = np.linalg.norm(g, axis=1).max() / grid_gradient_bound(wall)
+        assert ratio <= 1.0
+        worst = max(worst, ratio)
+    assert worst > 0.3                                 # the bound is not vacuous
+
+
+def _guard_rules(d, u, L, f, delta, r):
+    """The step guard's two rules, vertex by vertex (the specification of WallTerm.max_step_fraction)."""
+    alpha = 1.0
+    for dk, Lk in zip(d, L):
+        a = 1.0
+        for i in range(u.shape[0]):
+            m = Lk * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+            if m * a > f * dk[i]:
+                a = f * dk[i] / m
+            if dk[i] - m * a < delta and m * a > r * delta:
+                a = r * delta / m
+        alpha = min(alpha, a)
+    return alpha
+
+
+@pytest.mark.parametrize("scale", [1e-5, 1e-2, 0.3, 3.0])
+def test_the_step_guard_gives_its_rules_for_small_and_large_steps(scale):
+    walls = (WALLS[0], WALLS[1], WALLS[3], WALLS[6])
+    X = _points(300, seed=3)
+    A = np.full(X.shape[0], 0.2)
+    term = WallTerm(walls, range=0.8)
+    geo = _geometry(X, A)
+    u = np.random.default_rng(4).normal(size=X.shape) * scale
+    got = term.max_step_fraction(geo, u)
+    want = _guard_rules(term._d, u, [w.lipschitz if hasattr(w, "lipschitz") else 1.0 for w in walls], GAP_FRACTION,
+                        0.8, RANGE_FRACTION)
+    assert got == want
+    assert (got == 1.0) if scale == 1e-5 else (scale < 0.3 or got < 1.0)
+
+
+def test_vertex_normals_are_made_when_first_read():
+    calls = []
+
+    def normals():
+        calls.append(1)
+        return np.tile([0.0, 0.0, 1.0], (3, 1))
+
+    X = np.eye(3)
+    geo = TermGeometry(X, np.ones(3), normals, np.zeros((1, 3)), np.ones(1), 1.0, [0, 0, 0], np.array([[0, 1, 2]]), None)
+    assert not calls and geo.X.base is X and not geo.X.flags.writeable
+    n = geo.vertex_normals
+    assert calls == [1] and geo.vertex_normals is n and not n.flags.writeable
+    assert geo.centroid.dtype == np.float64
+
+
+def test_bench_step_has_wall_rows_with_their_overhead():
+    from cellenv.bench.step import bench_step, step_table
+    out = bench_step(levels=(1,), repeats=3, scenes=("walls", "walls-grid"), steppers=("explicit",), verbose=False,
+                     budget_s=0.2)
+    for name in ("walls", "walls-grid"):
+        (row,) = out["results"][name]
+        assert row["overhead"] == pytest.approx(row["median_ms"] / row["reference_median_ms"] - 1.0)
+        assert f"| {name} | explicit | {row['n_vertices']} |" in step_table(out)
+    assert "overhead" in step_table(out)
