@@ -161,18 +161,30 @@ def _grid_interpolate(V, c0, c1, c2, u0, u1, u2, wx, wy, wz, dx, dy, dz, idx):
     _cr(u0 - c0, wx, dx)
     _cr(u1 - c1, wy, dy)
     _cr(u2 - c2, wz, dz)
+    # contracted axis by axis (z, then y, then x): the same polynomial as Σ_abc w_a w_b w_c v_abc, in
+    # 190 instead of 640 multiply-adds
     val = 0.0
     gx = 0.0
     gy = 0.0
     gz = 0.0
     for a in range(4):
+        sa = 0.0                          # Σ_bc w_b w_c v
+        sya = 0.0                         # Σ_bc w'_b w_c v
+        sza = 0.0                         # Σ_bc w_b w'_c v
         for b in range(4):
+            sb = 0.0
+            szb = 0.0
             for c in range(4):
                 v = V[idx[0, a], idx[1, b], idx[2, c]]
-                val += wx[a] * wy[b] * wz[c] * v
-                gx += dx[a] * wy[b] * wz[c] * v
-                gy += wx[a] * dy[b] * wz[c] * v
-                gz += wx[a] * wy[b] * dz[c] * v
+                sb += wz[c] * v
+                szb += dz[c] * v
+            sa += wy[b] * sb
+            sya += dy[b] * sb
+            sza += wy[b] * szb
+        val += wx[a] * sa
+        gx += dx[a] * sa
+        gy += wx[a] * sya
+        gz += wx[a] * sza
     return val, gx, gy, gz
 
 
