@@ -536,10 +536,15 @@ class Simulation:
                                       self._mesh_velocity, normal_sums=self._vsum)
             else:
                 w = v_step
+            disp = None
             if self.terms.with_step_limit:
                 # every term's guarantee holds over the step: its displacement scaled, dt shortened
-                dt *= self.terms.step_fraction(self._state_term_geometry(), dt * w)
-            self._x += dt * w
+                disp = dt * w
+                fraction = self.terms.step_fraction(self._state_term_geometry(), disp)
+                if fraction != 1.0:
+                    dt *= fraction
+                    disp = None
+            self._x += dt * w if disp is None else disp       # the guarded displacement, when whole
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             regulator_advanced = False
             if self._regulator is not None:
