@@ -11,6 +11,14 @@ scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Li
 stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
 face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
 vertices only, so such a ball stalls the faces that approach it rather than passing through).
+
+One evaluation per pass (a :class:`~solver.physics.term.TermGeometry`), shared by every hook: a
+single numba loop computes each vertex's distance to each analytic wall, the law and the sums, and
+writes only the vertices within δ of a wall (the others have φ = s = 0 and no force); a Grid's
+distances come first from its kernel with a per-vertex :class:`~solver.walls.distance.GridMemory`
+(vertices certified beyond 1.5 δ are not interpolated).  The analytic walls' distances are stored
+only when a hook reads them (the stiffness, the step guard's full rules); the guard's common case
+compares the largest displacement with the smallest gap of the pass.
 """
 from __future__ import annotations
 
@@ -187,6 +195,7 @@ class WallTerm(Term):
         self._n = -1
         self._geo = None             # the TermGeometry the buffers describe
         self._memory = {}            # wall index -> GridMemory (Grid walls: skips far vertices)
+        self._packed_walls = None    # the walls the packed kernel arguments describe (_packed)
 
     @classmethod
     def from_scene(cls, scene) -> "WallTerm":
@@ -224,7 +233,7 @@ class WallTerm(Term):
     def _packed(self):
         """(kinds (k,) int64: the kind for a wall with a point kernel, −1 for the others;
         parameters (k, width)), rebuilt when the walls are replaced."""
-        if getattr(self, "_packed_walls", None) is not self.walls:
+        if self._packed_walls is not self.walls:
             k = len(self.walls)
             width = max([len(p) for p in self._params] + [1])
             P = np.zeros((k, width))
@@ -256,8 +265,9 @@ class WallTerm(Term):
         kernel, e.g. a Grid, gets its distance kernel first); the force −A_i Σ_k φ'_ik ∇d_ik into
         ``self._force``."""
         n = X.shape[0]
-        self._buffers(n)
-        kinds, P = self._packed()
+        if n != self._n:
+            self._buffers(n)
+        kinds, P = self._packed() if self._packed_walls is not self.walls else (self._kinds, self._P)
         far = GRID_FAR * self.range
         for k in self._batch:
             w = self.walls[k]
@@ -284,7 +294,7 @@ class WallTerm(Term):
         return self._dbuf
 
     def _current(self, geometry):
-        if geometry is not self._geo or self._n != geometry.X.shape[0]:
+        if geometry is not self._geo:          # a new pass (the buffers follow its vertex count)
             self._evaluate(geometry.X, geometry.A, geometry)
 
     def add_forces(self, geometry, out) -> float:
@@ -326,8 +336,7 @@ class WallTerm(Term):
     def max_step_fraction(self, geometry, displacement) -> float:
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
-        self._current(geometry)
-        self._packed()
+        self._current(geometry)                 # (its pass packed the walls)
         a = self._alpha
         cap = min(GAP_FRACTION * self._dmin, RANGE_FRACTION * self.range) * (1.0 - 1e-9)
         if self._at_rest and self._dmin > 0.0 and self._L2max * _largest_norm2(displacement) <= cap * cap:
