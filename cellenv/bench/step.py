@@ -317,7 +317,8 @@ def bench_step(levels=(3, 4, 5, 6), repeats=200, scenes=("friction", "viscous", 
                     if verbose:
                         print(f"{name:8s} {st:13s} N = {r['n_vertices']:6d}: {r['median_ms']:8.3f} ms/step "
                               f"(min {r['min_ms']:.3f}); friction scene {r['reference_median_ms']:8.3f} ms; "
-                              f"wall overhead {100 * r['overhead']:+.1f} % (CPU time {100 * r['overhead_cpu']:+.1f} %; "
+                              f"wall overhead {100 * r['overhead']:+.1f} % (CPU time {100 * r['overhead_cpu']:+.1f} %, "
+                              f"minima {100 * (1 / r['ratio_min'] - 1):+.1f} %; "
                               f"walls / friction ×{1 + r['overhead']:.3f}; budget {100 * WALL_BUDGET[name]:+.0f} % "
                               f"at 2562 vertices)", file=stream, flush=True)
                     continue
