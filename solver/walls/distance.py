@@ -3,6 +3,11 @@
 ``signed_distance(wall, X, d, g)`` writes d (N,) [l] (> 0 on the free side) and g (N, 3) = ∇d
 (unit length for the analytic walls; the exact gradient of the interpolant for a
 :class:`~solver.walls.shapes.Grid`).  Shapes and conventions: solver/walls/shapes.py.
+
+The analytic walls (:data:`POINT_KINDS`) also have a per-point kernel, :func:`point_distance`, which the
+wall term's fused pass calls (the batch kernels loop over the same functions, so both give the same
+bits); a kind without one is evaluated by its batch kernel first.  A :class:`GridMemory` lets a Grid
+skip the points it has certified to lie beyond a distance ``far``.
 """
 from __future__ import annotations
 
