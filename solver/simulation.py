@@ -441,13 +441,19 @@ class Simulation:
 
     def _term_geometry(self, x, A, normals, dbl, vsum, vertex_normals, volume, centroid) -> TermGeometry:
         """The :class:`TermGeometry` of a pass whose face pass filled ``A``, ``normals``, ``dbl``
-        and ``vsum``; the unit vertex normals go into ``vertex_normals``."""
-        if self.mesh.is_periodic:
-            vsum = np.zeros_like(x)
-            for c in range(3):
-                np.add.at(vsum, self.mesh.faces[:, c], normals * dbl[:, None])
-        normalise_sums(vsum, vertex_normals)
-        return TermGeometry(x, A, vertex_normals, normals, dbl, volume, centroid, self.mesh.faces, self.topology,
+        and ``vsum``; the unit vertex normals go into ``vertex_normals`` when a term first reads them."""
+        faces = self.mesh.faces
+
+        def unit_vertex_normals():
+            sums = vsum
+            if self.mesh.is_periodic:
+                sums = np.zeros_like(x)
+                for c in range(3):
+                    np.add.at(sums, faces[:, c], normals * dbl[:, None])
+            normalise_sums(sums, vertex_normals)
+            return vertex_normals
+
+        return TermGeometry(x, A, unit_vertex_normals, normals, dbl, volume, centroid, faces, self.topology,
                             self.time, self._gamma if self.force_model.tension_on else None)
 
     def _velocity(self) -> np.ndarray:
@@ -548,6 +554,7 @@ class Simulation:
             x_old = self._x.copy()
             self._normals_prev, self._normals = self._normals, self._normals_prev
             w = self._step_mesh_velocity(v_step)
+            disp = None
             if self.terms.with_step_limit:
                 # every term's guarantee holds over the step: its displacement scaled, dt shortened
                 # (relative to the walls moving over it)
@@ -558,8 +565,11 @@ class Simulation:
                     for attempt in range(3):
                         if moving:
                             self._begin_wall_step(dt)
-                        a = self.terms.step_fraction(self._state_term_geometry(), dt * w)
-                        dt *= a
+                        disp = dt * w
+                        a = self.terms.step_fraction(self._state_term_geometry(), disp)
+                        if a != 1.0:
+                            dt *= a
+                            disp = None
                         if a == 1.0 or self._stabilizer is None or attempt == 2:
                             break
                         # semi-implicit: the velocity of the shortened step (less damped), guarded again
@@ -568,7 +578,7 @@ class Simulation:
                 finally:
                     if moving:
                         self._wall_term().set_wall_step(None)
-            self._x += dt * w
+            self._x += dt * w if disp is None else disp       # the guarded displacement, when whole
             geom = self._geometry(self._x, self._A, self._normals, check_flips=mon is not None)
             regulator_advanced = False
             if self._regulator is not None:

@@ -11,6 +11,14 @@ scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Li
 stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
 face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
 vertices only, so such a ball stalls the faces that approach it rather than passing through).
+
+One evaluation per pass (a :class:`~solver.physics.term.TermGeometry`), shared by every hook: a
+single numba loop computes each vertex's distance to each analytic wall, the law and the sums, and
+writes only the vertices within δ of a wall (the others have φ = s = 0 and no force); a Grid's
+distances come first from its kernel with a per-vertex :class:`~solver.walls.distance.GridMemory`
+(vertices certified beyond 1.5 δ are not interpolated).  The analytic walls' distances are stored
+only when a hook reads them (the stiffness, the step guard's full rules); the guard's common case
+compares the largest displacement with the smallest gap of the pass.
 """
 from __future__ import annotations
 
@@ -18,10 +26,10 @@ import numpy as np
 from numba import njit
 
 from solver.physics.term import Term, register_term
-from solver.walls.distance import lipschitz, signed_distance
-from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law
+from solver.walls.distance import POINT_KINDS, GridMemory, lipschitz, point_distance, signed_distance
+from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law, law_point
 from solver.walls.checks import sphere_face_gaps
-from solver.walls.shapes import SPHERE, wall_from_config
+from solver.walls.shapes import GRID, SPHERE, wall_from_config
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
@@ -29,32 +37,103 @@ GAP_FRACTION = 0.5
 RANGE_FRACTION = 0.1
 #: max over t ∈ [0, 1] of −S''(t) (the adhesion well's largest positive curvature is this × W/((1 − x₀)δ)²)
 _WELL_CURVATURE = 60.0 * 0.2113248654051871 * 0.7886751345948129 * 0.5773502691896258
+#: a Grid's distances are interpolated only below this multiple of δ (a vertex farther away gets a
+#: lower bound ≥ it): ≥ 1 + RANGE_FRACTION, so that neither the law nor :meth:`WallTerm.normal_stiffness`
+#: sees such a vertex (the step guard takes the bound, which only shortens a step)
+GRID_FAR = 1.5
 
 
 @njit(cache=True)
-def _accumulate(A, g, dphi, phi, ddphi, sw, force, phi_sum, k_sum, s_sum):
+def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, active, force, n_prev):
+    # every wall k at every vertex i: d_ik (kinds[k] ≥ 0: from point_distance with parameters P[k];
+    # kinds[k] < 0: d[k], g[k] given), the law at d_ik, and for the vertices within δ of a wall (the
+    # m "active" ones, listed in active[:m]): φ_i = Σ_k φ_ik, s_i = Σ_k s_ik into the dense
+    # phi_sum, s_sum (whose other entries stay 0: the previous pass's n_prev active entries are reset)
+    # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  Returns (m, the smallest d_ik).
+    for j in range(n_prev):
+        phi_sum[active[j]] = 0.0
+        s_sum[active[j]] = 0.0
+    m = 0
+    dmin = np.inf
     for i in range(A.shape[0]):
-        if dphi[i] != 0.0:
-            c = A[i] * dphi[i]
-            force[i, 0] -= c * g[i, 0]
-            force[i, 1] -= c * g[i, 1]
-            force[i, 2] -= c * g[i, 2]
-        phi_sum[i] += phi[i]
-        if ddphi[i] > 0.0:
-            k_sum[i] += A[i] * ddphi[i]
-        s_sum[i] += sw[i]
+        x, y, z = X[i, 0], X[i, 1], X[i, 2]
+        near = False
+        for k in range(kinds.shape[0]):
+            dk = point_distance(kinds[k], x, y, z, P[k])[0] if kinds[k] >= 0 else d[k, i]
+            if dk < dmin:
+                dmin = dk
+            if not dk >= delta:
+                near = True
+        if not near:                     # the law is 0 at every wall: φ_i = s_i = 0, no force
+            continue
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        ps = 0.0
+        ss = 0.0
+        for k in range(kinds.shape[0]):
+            if kinds[k] >= 0:
+                dk, gx, gy, gz = point_distance(kinds[k], x, y, z, P[k])
+            else:
+                dk, gx, gy, gz = d[k, i], g[k, i, 0], g[k, i, 1], g[k, i, 2]
+            phi, dp, ddp, sw = law_point(dk, delta, W, eps, x0)
+            if dp != 0.0:
+                c = A[i] * dp
+                fx -= c * gx
+                fy -= c * gy
+                fz -= c * gz
+            ps += phi
+            ss += sw
+        phi_sum[i] = ps
+        s_sum[i] = ss
+        active[m] = i
+        force[m, 0] = fx
+        force[m, 1] = fy
+        force[m, 2] = fz
+        m += 1
+    return m, dmin
 
 
 @njit(cache=True)
-def _fraction(d, u, L, f, delta, r):
-    alpha = 1.0
-    for i in range(d.shape[0]):
-        m = L * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-        if m * alpha > f * d[i]:                       # the guarantee: never cover more than f of the gap
-            alpha = f * d[i] / m
-        if d[i] - m * alpha < delta and m * alpha > r * delta:   # can reach the range: resolve the law
-            alpha = r * delta / m
-    return alpha
+def _add_active(out, active, force, m):
+    for j in range(m):
+        i = active[j]
+        out[i, 0] += force[j, 0]
+        out[i, 1] += force[j, 1]
+        out[i, 2] += force[j, 2]
+
+
+@njit(cache=True)
+def _largest_norm2(u):
+    u2 = 0.0
+    for i in range(u.shape[0]):
+        u2 = max(u2, u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+    return u2
+
+
+@njit(cache=True)
+def _guard(d, u, L, shift, reach, f, delta, r, alpha):
+    # every wall's step fraction alpha[k] (from 1, vertex by vertex): the bound on the change of d_ik is
+    # m = L_k (|u_i − shift_k| + reach_k) (shift_k, reach_k: the wall's own motion over the step, 0 at rest)
+    nk = d.shape[0]
+    for k in range(nk):
+        alpha[k] = 1.0
+    for i in range(u.shape[0]):
+        un = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        for k in range(d.shape[0]):
+            mk = un
+            if shift[k, 0] != 0.0 or shift[k, 1] != 0.0 or shift[k, 2] != 0.0:
+                ex, ey, ez = u[i, 0] - shift[k, 0], u[i, 1] - shift[k, 1], u[i, 2] - shift[k, 2]
+                mk = np.sqrt(ex * ex + ey * ey + ez * ez)
+            if reach[k] != 0.0:
+                mk += reach[k]
+            m = L[k] * mk
+            a = alpha[k]
+            if m * a > f * d[k, i]:                    # the guarantee: never cover more than f of the gap
+                a = f * d[k, i] / m
+            if d[k, i] - m * a < delta and m * a > r * delta:   # can reach the range: resolve the law
+                a = r * delta / m
+            alpha[k] = a
 
 
 @njit(cache=True)
@@ -116,6 +195,8 @@ class WallTerm(Term):
         self._n = -1
         self._geo = None             # the TermGeometry the buffers describe
         self._wall_step = None       # walls moving in time: each wall's motion over the step being guarded
+        self._memory = {}            # wall index -> GridMemory (Grid walls: skips far vertices)
+        self._packed_walls = None    # the walls the packed kernel arguments describe (_packed)
 
     @classmethod
     def from_scene(cls, scene) -> "WallTerm":
@@ -139,64 +220,116 @@ class WallTerm(Term):
         (:meth:`solver.walls.motion.WallMotion.step`)."""
         self._wall_step = steps
 
+    def _load_wall_step(self) -> None:
+        # the packed per-wall motion of _guard (shift: a linear displacement; reach: a bound on it)
+        steps = self._wall_step
+        self._shift[:] = 0.0
+        self._reach[:] = 0.0
+        if steps is not None:
+            for k, (disp, linear, reach) in enumerate(steps):
+                if linear and np.any(disp):
+                    self._shift[k] = disp
+                elif reach > 0:
+                    self._reach[k] = reach
+        self._at_rest = not (self._shift.any() or self._reach.any())
+
     # -- the evaluation pass ------------------------------------------------------------------
     def _buffers(self, n):
         if n != self._n:
             k = len(self.walls)
-            self._d = np.empty((k, n))
-            self._g = np.empty((k, n, 3))
-            self._dphi = np.empty((k, n))
-            self._phi_k = np.empty((k, n))
-            self._dd = np.empty(n)
-            self._sw = np.empty(n)
-            self._phi = np.empty(n)
+            self._dbuf = np.empty((k, n))         # rows of walls without a point kernel: filled every pass
+            self._rows = [self._dbuf[j] for j in range(k)]   # one view per row (a GridMemory keeps its d)
+            self._g = np.empty((k, n, 3))         # (the others: when read, :attr:`_d`)
+            self._force = np.empty((n, 3))        # rows [:m]: the active vertices' forces
+            self._active = np.empty(n, dtype=np.int64)
+            self._m = 0
+            self._phi = np.zeros(n)
             self._stiff = np.empty(n)
-            self._s = np.empty(n)
+            self._s = np.zeros(n)
             self._lo = np.empty(n)
             self._tmp = np.empty((4, n))
             self._n = n
 
     def distances(self, X: np.ndarray) -> np.ndarray:
         """(n_walls, N) signed distances of the vertices X to each wall (a new array)."""
-        self._buffers(X.shape[0])
         out = np.empty((len(self.walls), X.shape[0]))
-        self._geo = None                     # the gradient buffers are overwritten below
+        g = np.empty((X.shape[0], 3))
         for k, w in enumerate(self.walls):
-            signed_distance(w, X, out[k], self._g[k], self._params[k])
+            signed_distance(w, X, out[k], g, self._params[k])
         return out
 
+    def _packed(self):
+        """(kinds (k,) int64: the kind for a wall with a point kernel, −1 for the others;
+        parameters (k, width)), rebuilt when the walls are replaced."""
+        if self._packed_walls is not self.walls:
+            k = len(self.walls)
+            width = max([len(p) for p in self._params] + [1])
+            P = np.zeros((k, width))
+            for j, p in enumerate(self._params):
+                P[j, :len(p)] = p
+            kinds = np.array([w.kind if w.kind in POINT_KINDS else -1 for w in self.walls], dtype=np.int64)
+            self._kinds, self._P = kinds, P
+            self._L = np.array(self._lip, dtype=np.float64)
+            self._L2max = float(self._L.max()) ** 2 if k else 0.0
+            # each wall's motion over the step being guarded (_guard); _at_rest: all zero
+            self._shift, self._reach, self._at_rest = np.zeros((k, 3)), np.zeros(k), True
+            self._alpha = np.empty(k)
+            self._batch = [j for j in range(k) if kinds[j] < 0]       # walls without a point kernel
+            self._balls = [j for j, w in enumerate(self.walls) if w.kind == SPHERE and w.convex_obstacle]
+            self._packed_walls = self.walls
+        return self._kinds, self._P
+
+    def _grid_memory(self, k, wall, n, far):
+        """The GridMemory of wall k for n vertices (None for an analytic wall)."""
+        if wall.kind != GRID:
+            return None
+        m = self._memory.get(k)
+        if m is None or not m.fits(wall, n, far):
+            m = self._memory[k] = GridMemory(wall, n, far)
+        return m
+
     def _evaluate(self, X, A, geometry=None):
-        """d, ∇d, φ, φ', the stiffness and the switch of every vertex and wall at X; the force
-        −A_i Σ_k φ'_ik ∇d_ik into ``self._force``."""
+        """d, φ and the switch of every vertex and wall at X, in one fused pass (a wall without a point
+        kernel, e.g. a Grid, gets its distance kernel first); the force −A_i Σ_k φ'_ik ∇d_ik into
+        ``self._force``."""
         n = X.shape[0]
-        self._buffers(n)
-        self._phi[:] = 0.0
-        self._stiff[:] = 0.0
-        self._s[:] = 0.0
-        if getattr(self, "_force", None) is None or self._force.shape[0] != n:
-            self._force = np.zeros((n, 3))
-        else:
-            self._force[:] = 0.0
-        for k, w in enumerate(self.walls):
-            d, g = self._d[k], self._g[k]
-            signed_distance(w, X, d, g, self._params[k], far=self.range)
-            contact_law(d, self.range, self.adhesion, self.barrier, WELL_POSITION,
-                        self._phi_k[k], self._dphi[k], self._dd, self._sw)
-            _accumulate(A, g, self._dphi[k], self._phi_k[k], self._dd, self._sw, self._force,
-                        self._phi, self._stiff, self._s)
+        if n != self._n:
+            self._buffers(n)
+        kinds, P = self._packed() if self._packed_walls is not self.walls else (self._kinds, self._P)
+        far = GRID_FAR * self.range
+        for k in self._batch:
+            w = self.walls[k]
+            signed_distance(w, X, self._rows[k], self._g[k], self._params[k], far=far,
+                            memory=self._grid_memory(k, w, n, far))
+        self._m, self._dmin = _contact_pass(X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion,
+                                            self.barrier, WELL_POSITION, self._phi, self._s, self._active,
+                                            self._force, self._m)
         self._energy = float(np.dot(A, self._phi))
+        self._X = X
+        self._d_filled = False
         self._geo = geometry
         self._stiff_A = None
 
+    @property
+    def _d(self) -> np.ndarray:
+        """(n_walls, N) distances of the current pass (the analytic walls' rows computed when first read)."""
+        if not self._d_filled:
+            kinds, _ = self._packed()
+            for k, w in enumerate(self.walls):
+                if kinds[k] >= 0:
+                    signed_distance(w, self._X, self._dbuf[k], self._g[k], self._params[k])
+            self._d_filled = True
+        return self._dbuf
+
     def _current(self, geometry):
-        if geometry is not self._geo or self._n != geometry.X.shape[0]:
+        if geometry is not self._geo:          # a new pass (the buffers follow its vertex count)
             self._evaluate(geometry.X, geometry.A, geometry)
 
     def add_forces(self, geometry, out) -> float:
         """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
         gradient is :meth:`area_weights`)."""
         self._current(geometry)
-        out += self._force
+        _add_active(out, self._active, self._force, self._m)
         return self._energy
 
     def area_weights(self, geometry) -> np.ndarray:
@@ -231,20 +364,29 @@ class WallTerm(Term):
     def max_step_fraction(self, geometry, displacement) -> float:
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
-        self._current(geometry)
+        self._current(geometry)                 # (its pass packed the walls)
+        self._load_wall_step()
+        a = self._alpha
+        cap = min(GAP_FRACTION * self._dmin, RANGE_FRACTION * self.range) * (1.0 - 1e-9)
+        if self._at_rest and self._dmin > 0.0 and self._L2max * _largest_norm2(displacement) <= cap * cap:
+            # even the largest move, against the smallest gap, triggers no rule of _guard: every α_k = 1
+            if not self._balls:
+                return 1.0
+            a[:] = 1.0
+        else:
+            _guard(self._d, displacement, self._L, self._shift, self._reach, GAP_FRACTION, self.range,
+                   RANGE_FRACTION, a)
         alpha = 1.0
         for k in range(len(self.walls)):
-            u = displacement
-            step = None if self._wall_step is None else self._wall_step[k]
-            if step is not None and step[1] and np.any(step[0]):
-                u = displacement - step[0]          # a moving wall: the displacement relative to it
-            elif step is not None and step[2] > 0:  # a breakpoint inside the step: |u_i| + the wall's reach
-                u = np.zeros_like(displacement)
-                u[:, 0] = np.sqrt(np.einsum("ij,ij->i", displacement, displacement)) + step[2]
-            alpha = min(alpha, _fraction(self._d[k], u, self._lip[k], GAP_FRACTION, self.range,
-                                         RANGE_FRACTION))
-            w = self.walls[k]
-            if w.kind == SPHERE and w.convex_obstacle:      # faces must not swallow a small ball either
+            alpha = min(alpha, float(a[k]))
+            if self._balls and k in self._balls:            # faces must not swallow a small ball either
+                w = self.walls[k]
+                u = displacement
+                if self._shift[k].any():                    # a moving ball: the displacement relative to it
+                    u = displacement - self._shift[k]
+                elif self._reach[k] > 0.0:                  # a breakpoint inside the step: |u_i| + its reach
+                    u = np.zeros_like(displacement)
+                    u[:, 0] = np.sqrt(np.einsum("ij,ij->i", displacement, displacement)) + self._reach[k]
                 faces = geometry.faces
                 gap = np.empty(faces.shape[0])
                 sphere_face_gaps(geometry.X, faces, np.array(w.center), w.radius, gap)
@@ -300,6 +442,7 @@ class WallTerm(Term):
     def for_topology(self, topology) -> "WallTerm":
         self._n = -1
         self._geo = None
+        self._memory = {}                # vertex indices change meaning
         return self
 
     def config(self) -> dict:
@@ -310,8 +453,12 @@ class WallTerm(Term):
     def wall_forces(self, X, A) -> np.ndarray:
         """(n_walls, 3) force the cell exerts on each wall, F_k = Σ_i A_i φ'(d_ik) ∇d_ik (the area
         part of the gradient sums to zero over the vertices: areas are translation-invariant)."""
-        self._evaluate(X, A)
-        return np.einsum("i,ki,kic->kc", A, self._dphi, self._g)
+        n, k = X.shape[0], len(self.walls)
+        d, g, dphi, t = np.empty((k, n)), np.empty((k, n, 3)), np.empty((k, n)), np.empty((3, n))
+        for j, w in enumerate(self.walls):
+            signed_distance(w, X, d[j], g[j], self._params[j])
+            contact_law(d[j], self.range, self.adhesion, self.barrier, WELL_POSITION, t[0], dphi[j], t[1], t[2])
+        return np.einsum("i,ki,kic->kc", A, dphi, g)
 
     def contact_area(self, X, A) -> np.ndarray:
         """(n_walls,) membrane area within δ of each wall, Σ_i A_i [d_ik < δ] [l²]."""
