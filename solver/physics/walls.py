@@ -226,7 +226,10 @@ class WallTerm(Term):
         self._shift[:] = 0.0
         self._reach[:] = 0.0
         if steps is not None:
-            for k, (disp, linear, reach) in enumerate(steps):
+            for k, step in enumerate(steps):
+                if step is None:                    # this wall is at rest over the step
+                    continue
+                disp, linear, reach = step
                 if linear and np.any(disp):
                     self._shift[k] = disp
                 elif reach > 0:
