@@ -19,13 +19,13 @@ from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
 from solver.population import CellError, Population
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
-from solver.walls import Box, Cylinder, Grid, Plane, Sphere
+from solver.walls import Box, Cylinder, Grid, Plane, Pore, Sphere
 from solver.physics.term import Energies, Term, TermGeometry, register_term
 
 __version__ = "0.2.0"
 
 __all__ = [
-    "Box", "Cylinder", "Grid", "Plane", "Sphere",
+    "Box", "Cylinder", "Grid", "Plane", "Pore", "Sphere",
     "CallableFlow", "CellError", "Population", "Energies", "EnergyIncreaseError", "IllPosedWarning", "InvertedFaceError",
     "LinearSolveError", "Mesh", "MeshError",
     "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",

@@ -1,6 +1,6 @@
 """Walls: rigid confinement as scene data (shapes), their signed distances (numba kernels), the
 contact law φ(d) and the crossing checks.  The contact *term* that acts on the membrane is
 :mod:`solver.physics.walls`; the theory is docs/theory/confinement.md."""
-from solver.walls.shapes import WALL_TYPES, Box, Cylinder, Grid, Plane, Sphere, wall_from_config
+from solver.walls.shapes import WALL_TYPES, Box, Cylinder, Grid, Plane, Pore, Sphere, wall_from_config
 
-__all__ = ["WALL_TYPES", "Box", "Cylinder", "Grid", "Plane", "Sphere", "wall_from_config"]
+__all__ = ["WALL_TYPES", "Box", "Cylinder", "Grid", "Plane", "Pore", "Sphere", "wall_from_config"]

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from solver.walls.shapes import BOX, CYLINDER, GRID, PLANE, SPHERE
+from solver.walls.shapes import BOX, CYLINDER, GRID, PLANE, PORE, SPHERE
 
 
 @njit(cache=True)
@@ -81,6 +81,71 @@ def _box(X, p, d, g):
                 g[i, k] = 0.0
             g[i, kmax] = -s * sg[kmax]
         d[i] = -s * sdf
+
+
+@njit(cache=True, inline="always")
+def _pore_closer(u, rho, qu, qr, best, bu, br):
+    e = (u - qu) * (u - qu) + (rho - qr) * (rho - qr)
+    if e < best:
+        return e, qu, qr
+    return best, bu, br
+
+
+@njit(cache=True)
+def _pore(X, p, d, g):
+    # meridian half plane (u = |z|, ρ); profile: the pore segment ρ = r_p (u ≤ h), arc A (centre
+    # (h, r_p + a), convex seen from the lumen), arc B (centre (h + L_t, R_c − a), concave), the
+    # channel ρ = R_c (u ≥ h + L_t); d = ±(distance to the nearest profile point), + inside
+    ax, ay, az = p[3], p[4], p[5]
+    rp, rc, h, lt, a, th = p[6], p[7], p[8], p[9], p[10], p[11]
+    sth, cth = math.sin(th), math.cos(th)
+    iu, ir = h + a * sth, rp + a - a * cth            # the inflection point, where the arcs meet
+    for i in range(X.shape[0]):
+        rx, ry, rz = X[i, 0] - p[0], X[i, 1] - p[1], X[i, 2] - p[2]
+        t = rx * ax + ry * ay + rz * az
+        rx -= t * ax
+        ry -= t * ay
+        rz -= t * az
+        rho = math.sqrt(rx * rx + ry * ry + rz * rz)
+        u = abs(t)
+        # the pore segment and the channel segment
+        best, bu, br = _pore_closer(u, rho, min(u, h), rp, 1e300, 0.0, 0.0)
+        best, bu, br = _pore_closer(u, rho, max(u, h + lt), rc, best, bu, br)
+        best, bu, br = _pore_closer(u, rho, iu, ir, best, bu, br)
+        # arc A: points (h + a sin φ, r_p + a − a cos φ), φ ∈ [0, θ]
+        vu, vr = u - h, rho - rp - a
+        m = math.sqrt(vu * vu + vr * vr)
+        if m > 0.0:
+            phi = math.atan2(vu, -vr)
+            if 0.0 <= phi <= th:
+                best, bu, br = _pore_closer(u, rho, h + a * vu / m, rp + a + a * vr / m, best, bu, br)
+        # arc B: points (h + L_t − a sin φ, R_c − a + a cos φ), φ ∈ [0, θ]
+        vu, vr = u - h - lt, rho - rc + a
+        m = math.sqrt(vu * vu + vr * vr)
+        if m > 0.0:
+            phi = math.atan2(-vu, vr)
+            if 0.0 <= phi <= th:
+                best, bu, br = _pore_closer(u, rho, h + lt + a * vu / m, rc - a + a * vr / m, best, bu, br)
+        # the side: inside the lumen when ρ < f(u)
+        sgap = min(max(u - h, 0.0), lt)
+        if sgap <= 0.5 * lt:
+            f = rp + a - math.sqrt(max(a * a - sgap * sgap, 0.0))
+        else:
+            f = rc - a + math.sqrt(max(a * a - (lt - sgap) * (lt - sgap), 0.0))
+        s = 1.0 if rho < f else -1.0
+        dist = math.sqrt(best)
+        d[i] = s * dist
+        if dist > 0.0:
+            gu, gr = s * (u - bu) / dist, s * (rho - br) / dist
+        else:
+            gu, gr = 0.0, 0.0
+        if t < 0.0:
+            gu = -gu
+        g[i, 0], g[i, 1], g[i, 2] = gu * ax, gu * ay, gu * az
+        if rho > 0.0:
+            g[i, 0] += gr * rx / rho
+            g[i, 1] += gr * ry / rho
+            g[i, 2] += gr * rz / rho
 
 
 @njit(cache=True, inline="always")
@@ -163,6 +228,8 @@ def signed_distance(wall, X: np.ndarray, d: np.ndarray, g: np.ndarray, params: n
         _box(X, p, d, g)
     elif k == GRID:
         _grid(X, p, wall.values, wall.cell_lower_bound, far, d, g)
+    elif k == PORE:
+        _pore(X, p, d, g)
     else:
         raise ValueError(f"unknown wall kind {k!r}")
 

@@ -8,6 +8,9 @@ membrane lives), d = 0 on the wall, d < 0 inside it.  The free side is
 * :class:`Sphere`    the outside of a ball (an obstacle); ``inside=True``: its inside (a container);
 * :class:`Box`       the outside of an axis-aligned box with edges rounded by ``rounding``
                      (``inside=True``: the inside of that rounded box);
+* :class:`Pore`      the inside of an axisymmetric channel of radius R_c that narrows, by a smooth
+                     taper of two tangent circular arcs, to a pore of radius r_p and length L_p
+                     (an exact distance: the meridian-plane distance to the profile);
 * :class:`Grid`      a sampled signed distance on a regular grid (values at
                      ``origin + spacing·(i, j, k)``), interpolated by tricubic Catmull–Rom
                      splines: a C¹ field with a continuous gradient.  Outside the sampled box the
@@ -59,6 +62,7 @@ def _flag(owner, name, value):
 
 #: integer codes of the distance kernels (solver.walls.distance)
 PLANE, CYLINDER, SPHERE, BOX, GRID = 0, 1, 2, 3, 4
+PORE = 5
 
 
 @dataclass(frozen=True)
@@ -263,7 +267,82 @@ class Grid:
                 "spacing": list(self.spacing)}
 
 
-WALL_TYPES = {"plane": Plane, "cylinder": Cylinder, "sphere": Sphere, "box": Box, "grid": Grid}
+@dataclass(frozen=True)
+class Pore:
+    """The inside of a channel of radius ``channel_radius`` (R_c) about the line through ``point``
+    along ``axis`` that narrows to a pore of radius ``pore_radius`` (r_p < R_c) and length
+    ``pore_length`` (L_p ≥ 0) centred on ``point``; on each side the radius changes from r_p to R_c over
+    ``taper_length`` (L_t ≥ R_c − r_p, so that the profile is a graph over the axis) along the axis, by two circular arcs of equal radius a that meet
+    tangentially (an S-curve, tangent to the pore and to the channel).  Lengths in [l].
+
+    The meridian profile ρ = f(|z|) (z the axial coordinate from ``point``) is C¹, so the signed
+    distance d = ±(distance in the (z, ρ) half plane to the profile), + inside, is exact with a
+    continuous unit gradient on the free side within a of the arcs (a = L_t / (2 sin θ),
+    tan(θ/2) = (R_c − r_p)/L_t: :attr:`arc_radius`)."""
+
+    axis: tuple = (1.0, 0.0, 0.0)
+    point: tuple = (0.0, 0.0, 0.0)
+    channel_radius: float = 12.0
+    pore_radius: float = 6.0
+    pore_length: float = 10.0
+    taper_length: float = 8.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "axis", _unit(_vec("Pore", "axis", self.axis, nonzero=True)))
+        object.__setattr__(self, "point", _vec("Pore", "point", self.point))
+        rc = _length("Pore", "channel_radius", self.channel_radius)
+        rp = _length("Pore", "pore_radius", self.pore_radius)
+        if not rp < rc:
+            raise ValueError(f"Pore.pore_radius = {self.pore_radius!r} is invalid: allowed is 0 < pore_radius < "
+                             f"channel_radius ({rc:g})")
+        object.__setattr__(self, "channel_radius", rc)
+        object.__setattr__(self, "pore_radius", rp)
+        object.__setattr__(self, "pore_length", _length("Pore", "pore_length", self.pore_length, allow_zero=True))
+        lt = _length("Pore", "taper_length", self.taper_length)
+        if lt < rc - rp:
+            raise ValueError(f"Pore.taper_length = {self.taper_length!r} is invalid: allowed is taper_length >= "
+                             f"channel_radius − pore_radius ({rc - rp:g}; a steeper taper would overhang)")
+        object.__setattr__(self, "taper_length", lt)
+
+    kind = PORE
+    convex_obstacle = False          # vertex checks only (the lumen is not convex; see solver.walls.checks)
+
+    @property
+    def taper_angle(self) -> float:
+        """θ [rad]: the angle each arc turns through, tan(θ/2) = (R_c − r_p)/L_t."""
+        return 2.0 * math.atan((self.channel_radius - self.pore_radius) / self.taper_length)
+
+    @property
+    def arc_radius(self) -> float:
+        """a [l]: the radius of both taper arcs, L_t = 2a sin θ."""
+        return self.taper_length / (2.0 * math.sin(self.taper_angle))
+
+    @property
+    def half_length(self) -> float:
+        """Axial distance [l] from ``point`` to where the channel reaches R_c: L_p/2 + L_t."""
+        return 0.5 * self.pore_length + self.taper_length
+
+    def radius_at(self, z) -> np.ndarray:
+        """The wall's radius f(z) [l] at axial coordinates z [l] from ``point`` (array-like)."""
+        u = np.abs(np.asarray(z, dtype=np.float64))
+        h, lt, a = 0.5 * self.pore_length, self.taper_length, self.arc_radius
+        rp, rc = self.pore_radius, self.channel_radius
+        s = np.clip(u - h, 0.0, lt)
+        first = rp + a - np.sqrt(np.maximum(a * a - s * s, 0.0))
+        second = rc - a + np.sqrt(np.maximum(a * a - (lt - s) ** 2, 0.0))
+        return np.where(s <= 0.5 * lt, first, second)
+
+    def params(self) -> np.ndarray:
+        return np.array([*self.point, *self.axis, self.pore_radius, self.channel_radius, 0.5 * self.pore_length,
+                         self.taper_length, self.arc_radius, self.taper_angle])
+
+    def config(self) -> dict:
+        return {"type": "pore", "axis": list(self.axis), "point": list(self.point),
+                "channel_radius": self.channel_radius, "pore_radius": self.pore_radius,
+                "pore_length": self.pore_length, "taper_length": self.taper_length}
+
+
+WALL_TYPES = {"plane": Plane, "cylinder": Cylinder, "sphere": Sphere, "box": Box, "grid": Grid, "pore": Pore}
 WALL_CLASSES = tuple(WALL_TYPES.values())
 
 
@@ -273,7 +352,7 @@ def wall_from_config(cfg, where="wall") -> object:
         return cfg
     if not isinstance(cfg, dict) or cfg.get("type") not in WALL_TYPES:
         got = cfg.get("type") if isinstance(cfg, dict) else type(cfg).__name__
-        raise ValueError(f"{where} = {got!r} is invalid: allowed is a solver.Plane, Cylinder, Sphere, Box or Grid "
+        raise ValueError(f"{where} = {got!r} is invalid: allowed is a solver.Plane, Cylinder, Sphere, Box, Pore or Grid "
                          f"(or its config dict with type one of {', '.join(WALL_TYPES)})")
     cls = WALL_TYPES[cfg["type"]]
     kw = {k: v for k, v in cfg.items() if k != "type"}
