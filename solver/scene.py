@@ -501,6 +501,14 @@ def _presets() -> dict[str, Scene]:
             description="A polarized cell (p̂ = x̂) migrating along a cylindrical channel as wide as itself "
                         "(R_c = R + δ/2), with contact friction ξ_w = ξ at the walls. A channel narrower than "
                         "the cell: solver.validation.confinement.narrow(sim, R_c) (docs/theory/confinement.md §6)."),
+        "pore": Scene(
+            name="pore", radius=10.0, level=3, gamma0=1.0, gamma1=0.5, kappa=1.0, xi=0.5, mesh_motion="ale",
+            dt_control="error", walls=(_pore(),), wall_range=0.5, wall_friction=0.5, duration=200.0,
+            description="A polarized cell (Γ₁ = 0.5, p̂ = x̂) driven from a channel of radius 1.1 R into a pore "
+                        "of radius 0.6 R and length 6 and out the other side (solver.Pore, a two-arc taper of "
+                        "length 8). It passes by losing volume and elongating; the Laplace argument for which "
+                        "pores a polarity can pass: docs/guide/pore-task.md. Error-controlled steps (the "
+                        "squeezed mesh is stiffer)."),
     }
 
 
@@ -513,6 +521,12 @@ def _plane_below(radius, wall_range):
 def _channel(radius):
     from solver.walls.shapes import Cylinder
     return Cylinder(radius, (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def _pore():
+    from solver.walls.shapes import Pore
+    # the taper starts 1 l ahead of the cell's front (x = R + 1), the pore's centre 8 + 3 l further
+    return Pore((1.0, 0.0, 0.0), (22.0, 0.0, 0.0), 11.0, 6.0, 6.0, 8.0)
 
 
 PRESETS: dict[str, Scene] = _presets()

@@ -9,6 +9,8 @@
   l = 2 shape near the origin (remeshing on).
 * ``cellenv/SelfPolarizingCell-v0`` — :class:`cellenv.envs.self_polarizing.SelfPolarizingCellEnv`: a
   cell that polarizes by itself (membrane-bound regulator) steered to a target by a weak added tension.
+* ``cellenv/PoreCrossing-v0`` — :class:`cellenv.envs.pore_crossing.PoreCrossingEnv`: get the cell through a
+  pore narrower than itself (a seeded :class:`solver.Pore` wall), by polarizing and elongating it.
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -40,3 +42,7 @@ def register_envs() -> None:
     if sp.ENV_ID not in gymnasium.registry:
         gymnasium.register(id=sp.ENV_ID, entry_point="cellenv.envs.self_polarizing:SelfPolarizingCellEnv",
                            max_episode_steps=sp.MAX_EPISODE_STEPS, reward_threshold=sp.REWARD_THRESHOLD)
+    from cellenv.envs import pore_crossing as pc
+    if pc.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=pc.ENV_ID, entry_point="cellenv.envs.pore_crossing:PoreCrossingEnv",
+                           max_episode_steps=pc.MAX_EPISODE_STEPS, reward_threshold=pc.REWARD_THRESHOLD)

@@ -1,0 +1,140 @@
+"""Scripted baselines for ``cellenv/PoreCrossing-v0`` and a seed-by-seed evaluator.
+
+All act through the env's harmonics codec (l = 1, 2; Y_1,−1 = y, Y_1,0 = z, Y_1,1 = x, so the
+polarity p is the action (−p_y, −p_z, −p_x, 0, …)):
+
+* :class:`~cellenv.envs.flow_baseline.RandomController` — uniform random actions in [−1, 1]⁸;
+* :class:`AimController` — a full-strength polarity at the target (Γ = Γ₀ − ΔΓ t̂·r̂), what a
+  chemotactic cell does; pushed off the pore's axis it wastes front–rear contrast on the walls;
+* :class:`LaplaceController` — the pattern of the Laplace argument (docs/guide/pore-task.md): the
+  cell advances into a pore of radius r_p only while the front cap's pressure 2Γ_front/r_p stays
+  below the rear's 2Γ_rear/R_rear, so it takes the largest front–rear contrast the bound allows
+  (Γ_front = Γ₀ − ΔΓ, Γ_rear = Γ₀ + ΔΓ: a pure l = 1 polarity) along the pore's axis, whatever the target;
+  an l = 2 term can only lower that contrast under the same bound (``elongation`` adds one, for the
+  comparison in the docs).
+
+    python -m cellenv.envs.pore_baseline --seeds 10000:10020        # random, aim, laplace: a table
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from cellenv.envs.flow_baseline import RandomController, _unit, evaluate_episodes, print_table
+from cellenv.envs.pore_crossing import AXIS, ENV_ID
+
+__all__ = ["AimController", "LaplaceController", "RandomController", "aim_action", "evaluate", "run_episode"]
+
+
+def aim_action(direction, elongation: float = 0.0, axis=None) -> np.ndarray:
+    """The harmonics action (8,) of a full-strength polarity along ``direction`` (Γ low at the front),
+    plus ``elongation`` × P₂(â·r̂) about ``axis`` (default ``direction``): > 0 raises the tension at
+    both poles, < 0 lowers it there (the codec rescales so that |Γ − Γ₀| ≤ ΔΓ)."""
+    p = _unit(np.asarray(direction, dtype=np.float64))
+    a = np.zeros(8)
+    a[0], a[1], a[2] = -p[1], -p[2], -p[0]
+    if elongation:
+        x, y, z = _unit(np.asarray(p if axis is None else axis, dtype=np.float64))
+        # P₂(â·r̂) = Σ_m c_m Y_2m with Schmidt-normalised real harmonics (order m = −2..2):
+        # Y_2,−2 = √3 xy, Y_2,−1 = √3 yz, Y_20 = (3z² − 1)/2, Y_21 = √3 xz, Y_22 = (√3/2)(x² − y²)
+        s3 = np.sqrt(3.0)
+        a[3:8] = elongation * np.array([s3 * x * y, s3 * y * z, (3 * z * z - 1) / 2, s3 * x * z,
+                                        s3 / 2 * (x * x - y * y)])
+    return np.clip(a, -1, 1).astype(np.float32)
+
+
+class AimController:
+    """Full-strength polarity at the target (dict observations)."""
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def __call__(self, obs) -> np.ndarray:
+        return aim_action(np.asarray(obs["target"], dtype=np.float64))
+
+
+class LaplaceController:
+    """Full-strength polarity along the pore's ``axis`` (the env's: +x), plus ``elongation`` × P₂."""
+
+    def __init__(self, axis=AXIS, elongation: float = 0.0):
+        self.axis = _unit(np.asarray(axis, dtype=np.float64))
+        self.elongation = float(elongation)
+        self._action = aim_action(self.axis, self.elongation)
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def __call__(self, obs) -> np.ndarray:
+        return self._action.copy()
+
+
+def run_episode(env, controller, seed: int) -> dict:
+    """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``, ``pore_radius``
+    (r_p/R), ``pore_length``, ``target_angle``, ``final_x`` − ``exit_x``, ``failure`` (reason or None),
+    ``wall_s``."""
+    t0 = time.perf_counter()
+    if hasattr(controller, "reset"):
+        controller.reset(seed)
+    obs, info = env.reset(seed=int(seed))
+    total, steps = 0.0, 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(controller(obs))
+        total += reward
+        steps += 1
+        if terminated or truncated:
+            break
+    failure = info.get("failure")
+    return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
+            "return": float(total), "pore_radius": float(info["pore_radius"]),
+            "pore_length": float(info["pore_length"]), "target_angle": float(info["target_angle"]),
+            "final_x_minus_exit": float(info["centroid"][0] - info["exit_x"]),
+            "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
+
+
+def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
+    """Run ``controller`` once per seed on ``env`` (default ``gymnasium.make(PoreCrossing-v0, **env_kwargs)``)."""
+    return evaluate_episodes(ENV_ID, run_episode, controller, seeds, env, **env_kwargs)
+
+
+CONTROLLERS = {"random": "uniform random harmonics actions (RandomController)",
+               "aim": "full-strength polarity at the target (AimController)",
+               "laplace": "full-strength polarity along the pore axis (LaplaceController)",
+               "laplace-elongate": "the same plus an l = 2 term lowering the tension at both poles "
+                                   "(LaplaceController(elongation=-0.5))",
+               "laplace-squeeze": "the same plus an l = 2 term raising the tension at both poles "
+                                  "(LaplaceController(elongation=+0.5))"}
+
+
+def make_controller(name: str, env):
+    """A fresh controller by its :data:`CONTROLLERS` name for ``env``."""
+    if name == "random":
+        return RandomController(env.action_space.shape[0])
+    if name == "aim":
+        return AimController()
+    if name == "laplace-elongate":
+        return LaplaceController(elongation=-0.5)
+    if name == "laplace-squeeze":
+        return LaplaceController(elongation=0.5)
+    return LaplaceController()
+
+
+def main(argv=None) -> int:
+    from cellenv.envs.baseline_cli import Runner, baseline_parser
+
+    p = baseline_parser("cellenv.envs.pore_baseline", "Evaluate the scripted PoreCrossing-v0 baselines.",
+                        CONTROLLERS, "random,aim,laplace")
+    a = p.parse_args(argv)
+    runner = Runner(make_controller, run_episode)
+    res = print_table(None, a.controllers, None, a.seeds, None, json_path=a.json, width=16, runner=runner,
+                      env_id=ENV_ID, env_kwargs={"preset": a.preset}, workers=a.workers)
+    for name, r in res.items():                      # which pores each controller passed
+        ok = sorted(round(e["pore_radius"], 3) for e in r["episodes"] if e["success"])
+        miss = sorted((round(e["pore_radius"], 3), round(e["target_angle"], 1)) for e in r["episodes"]
+                      if not e["success"])
+        print(f"  {name}: passed r_p/R {ok}; missed (r_p/R, target angle) {miss}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
