@@ -14,6 +14,7 @@ polarity p is the action (−p_y, −p_z, −p_x, 0, …)):
   comparison in the docs).
 
     python -m cellenv.envs.pore_baseline --seeds 10000:10020        # random, aim, laplace: a table
+    python -m cellenv.envs.pore_baseline --laplace-table             # r_p/R vs pass for three patterns
 """
 from __future__ import annotations
 
@@ -69,24 +70,43 @@ class LaplaceController:
         return self._action.copy()
 
 
-def run_episode(env, controller, seed: int) -> dict:
-    """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``, ``pore_radius``
-    (r_p/R), ``pore_length``, ``target_angle``, ``final_x`` − ``exit_x``, ``failure`` (reason or None),
+#: an episode is cut as stalled (a miss) when the centroid advanced less than STALL_ADVANCE [l] along the
+#: axis over the last STALL_ACTIONS actions (50 τ) while touching the wall: a cell held at the pore's mouth by
+#: a constant pattern sits at a steady state, and running out its time limit would only cost CPU
+STALL_ACTIONS = 250
+STALL_ADVANCE = 0.05
+
+
+def _stalled(xs: list[float], obs) -> bool:
+    return (len(xs) > STALL_ACTIONS and xs[-1] - xs[-1 - STALL_ACTIONS] < STALL_ADVANCE
+            and float(np.min(obs["wall_gap"])) < 0.05)
+
+
+def run_episode(env, controller, seed: int, options: dict | None = None) -> dict:
+    """One episode (cut early when stalled, see :data:`STALL_ACTIONS`); returns ``seed``, ``success``,
+    ``steps``, ``time`` [τ], ``return``, ``pore_radius`` (r_p/R), ``pore_length``, ``target_angle``,
+    ``final_x_minus_exit``, ``stalled``, ``volume_ratio`` (V/V₀ at the end), ``failure`` (reason or None),
     ``wall_s``."""
     t0 = time.perf_counter()
     if hasattr(controller, "reset"):
         controller.reset(seed)
-    obs, info = env.reset(seed=int(seed))
-    total, steps = 0.0, 0
+    obs, info = env.reset(seed=int(seed), options=options)
+    v0 = env.unwrapped.sim.volume
+    total, steps, xs, stalled = 0.0, 0, [], False
     while True:
         obs, reward, terminated, truncated, info = env.step(controller(obs))
         total += reward
         steps += 1
+        xs.append(float(info["centroid"][0]))
         if terminated or truncated:
+            break
+        if _stalled(xs, obs):
+            stalled = True
             break
     failure = info.get("failure")
     return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
-            "return": float(total), "pore_radius": float(info["pore_radius"]),
+            "return": float(total), "stalled": stalled, "volume_ratio": float(env.unwrapped.sim.volume / v0),
+            "pore_radius": float(info["pore_radius"]),
             "pore_length": float(info["pore_length"]), "target_angle": float(info["target_angle"]),
             "final_x_minus_exit": float(info["centroid"][0] - info["exit_x"]),
             "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
@@ -119,12 +139,50 @@ def make_controller(name: str, env):
     return LaplaceController()
 
 
+def laplace_table(radii=(0.35, 0.4, 0.45, 0.5, 0.55), patterns=("laplace", "laplace-elongate", "laplace-squeeze"),
+                  length: float = 4.0, preset: str = "fast", out=print) -> list[dict]:
+    """Which pores a pattern gets the cell through: one episode per (pattern, r_p/R) with the target on the
+    axis (α = 0) and a pore of ``length`` l, until the centroid passes the exit (pass) or the time limit
+    (stall, :data:`STALL_ACTIONS`); returns the rows (pattern, pore_radius, success, stalled, time,
+    final_x_minus_exit, volume_ratio, failure)."""
+    import gymnasium as gym
+
+    import cellenv  # noqa: F401
+    env = gym.make(ENV_ID, preset=preset)
+    rows = []
+    out(f"{'pattern':18s} {'r_p/R':>6s} {'passed':>7s} {'time [τ]':>9s} {'x − x_exit':>10s} {'V/V0':>6s}")
+    try:
+        for name in patterns:
+            ctrl = make_controller(name, env)
+            for rp in radii:
+                e = run_episode(env, ctrl, 0, {"pore_radius": rp, "pore_length": length, "target_angle": 0.0})
+                row = {"pattern": name, **{k: e[k] for k in ("pore_radius", "success", "stalled", "time",
+                                                              "final_x_minus_exit", "volume_ratio", "failure")}}
+                rows.append(row)
+                out(f"{name:18s} {rp:6.2f} {str(row['success']):>7s} {row['time']:9.1f} "
+                    f"{row['final_x_minus_exit']:10.2f} {row['volume_ratio']:6.3f}"
+                    + (f"  failure {row['failure']}" if row["failure"] else ""))
+    finally:
+        env.close()
+    return rows
+
+
 def main(argv=None) -> int:
     from cellenv.envs.baseline_cli import Runner, baseline_parser
 
     p = baseline_parser("cellenv.envs.pore_baseline", "Evaluate the scripted PoreCrossing-v0 baselines.",
                         CONTROLLERS, "random,aim,laplace")
+    p.add_argument("--laplace-table", action="store_true",
+                   help="instead: r_p/R = 0.35 ... 0.55 against pass/stall for laplace, laplace-elongate, "
+                        "laplace-squeeze (target on the axis, L_p = 4)")
     a = p.parse_args(argv)
+    if a.laplace_table:
+        import json
+        rows = laplace_table(preset=a.preset, out=lambda line: print(line, flush=True))
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(rows, f, indent=1)
+        return 0
     runner = Runner(make_controller, run_episode)
     res = print_table(None, a.controllers, None, a.seeds, None, json_path=a.json, width=16, runner=runner,
                       env_id=ENV_ID, env_kwargs={"preset": a.preset}, workers=a.workers)

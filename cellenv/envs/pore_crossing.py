@@ -71,7 +71,7 @@ class PoreCrossingEnv(CellMigrationEnv):
     **Stepping** — the preset's scene with ``dt_control="displacement"`` (the contact stiffness
     limits the step, docs/theory/confinement.md §3): each action runs ``sim.run(t_end=t +
     action_period)``, landing on the action's end exactly; the preset's dt is the largest step.
-    ``wall_range`` δ (0.5 l) and ``wall_friction`` ξ_w (0.5) are the contact law's.
+    ``wall_range`` δ (1 l: a softer contact than the scenes' 0.5 l, which halves the steps an action takes in contact) and ``wall_friction`` ξ_w (0.5) are the contact law's.
 
     ``reset(options=...)``: ``pore_radius`` (r_p/R), ``pore_length`` (L_p [l]) and ``target_angle``
     (α [deg]) fix the episode's draw.  **info** adds ``pore`` (the wall's config dict),
@@ -81,7 +81,7 @@ class PoreCrossingEnv(CellMigrationEnv):
 
     def __init__(self, preset: str = "fast", codec="harmonics", codec_options: dict | None = None, *,
                  pore_radius=(0.5, 0.8), pore_length=(2.0, 8.0), target_angle=(0.0, 60.0),
-                 channel_radius: float = 1.1, taper_length: float = 7.0, wall_range: float = 0.5,
+                 channel_radius: float = 1.1, taper_length: float = 7.0, wall_range: float = 1.0,
                  wall_friction: float = 0.5, success_bonus: float = 5.0, observation_mode: str = "dict",
                  **kwargs):
         if codec == "harmonics" and codec_options is None:
