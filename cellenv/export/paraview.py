@@ -5,6 +5,12 @@ the frame's triangles and the per-vertex arrays ``tension`` [Γ units], ``veloci
 [l/τ] and ``regulator`` when the recording has them.  The ``.pvd`` collection gives each file its
 simulated time [τ], so ParaView's time controls play the run.  The ``.pvd`` is written last (to a
 temporary name, then renamed): when it exists, every file it lists is complete.
+
+A recording with walls adds one block (``part="1"`` of each time step): ``walls_NNNNN.vtu``, the walls of
+the placement that frame NNNNN introduced (one file per placement, shared by the frames that keep it),
+drawn by :func:`solver.walls.display.display_mesh` in the box around every exported frame's cell
+widened by :data:`cellenv.recording.walls.MARGIN_R` radii, with the cell array ``wall`` (the wall's
+index).  A population recording (:func:`export_population_paraview`) has one block per cell.
 """
 from __future__ import annotations
 
@@ -38,6 +44,7 @@ def export_paraview(trajectory, out_dir, *, every: int = 1, name: str = "run") -
     frames = sorted(set(range(0, n, every)) | {n - 1})
     regulator = getattr(trajectory, "regulator", None)
     entries = []
+    walls = _wall_blocks(trajectory, frames, out, name)
     for i in frames:
         data = {}
         if trajectory.tension[i] is not None:
@@ -48,11 +55,60 @@ def export_paraview(trajectory, out_dir, *, every: int = 1, name: str = "run") -
             data["regulator"] = regulator[i]
         fname = f"{name}_{i:05d}.vtu"
         write_mesh(out / fname, trajectory.vertices[i], trajectory.faces[i], point_data=data, file_format="vtu")
-        entries.append((float(trajectory.time[i]), fname))
+        entries.append((float(trajectory.time[i]), 0, fname))
+        if walls.get(i) is not None:
+            entries.append((float(trajectory.time[i]), 1, walls[i]))
+    return write_pvd(out / f"{name}.pvd", entries)
+
+
+def write_pvd(pvd: Path, entries) -> Path:
+    """The ``.pvd`` collection of ``entries`` [(time, part, file name), ...], written atomically."""
     lines = ['<?xml version="1.0"?>',
              '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-    lines += [f'    <DataSet timestep="{t!r}" group="" part="0" file={quoteattr(f)}/>' for t, f in entries]
+    lines += [f'    <DataSet timestep="{t!r}" group="" part="{part}" file={quoteattr(f)}/>' for t, part, f in entries]
     lines += ["  </Collection>", "</VTKFile>", ""]
-    pvd = out / f"{name}.pvd"
     atomic_write_text(pvd, "\n".join(lines))
     return pvd
+
+
+def _wall_blocks(trajectory, frames, out: Path, name: str, vertices=None) -> dict:
+    """{frame: walls file name} for the exported ``frames`` of a recording with walls (files written)."""
+    walls = getattr(trajectory, "walls", None) or []
+    if not any(len(w) for w in walls):
+        return {}
+    from cellenv.recording.walls import MARGIN_R, RESOLUTION
+    from solver.walls.display import display_box, display_mesh
+    Xs = vertices if vertices is not None else [trajectory.vertices[i] for i in frames]
+    lo = np.min([x.min(axis=0) for x in Xs], axis=0)
+    hi = np.max([x.max(axis=0) for x in Xs], axis=0)
+    first = Xs[0]
+    R = float(np.max(first.max(axis=0) - first.min(axis=0))) / 2 or 1.0
+    files, last, current = {}, None, None
+    for i in frames:
+        w = walls[i]
+        if w is not last:
+            last = w
+            current = None
+            if len(w):
+                Vs, Fs, ids, off = [], [], [], 0
+                for k, wall in enumerate(w):
+                    blo, bhi = display_box(wall, lo, hi, MARGIN_R * R)
+                    V, F = display_mesh(wall, blo, bhi, resolution=RESOLUTION)
+                    Vs.append(V)
+                    Fs.append(F.astype(np.int64) + off)
+                    ids.append(np.full(len(F), k, dtype=np.int64))
+                    off += len(V)
+                current = f"walls_{i:05d}.vtu"
+                _write_walls(out / current, np.concatenate(Vs), np.concatenate(Fs), np.concatenate(ids))
+        files[i] = current
+    return files
+
+
+def _write_walls(path: Path, V, F, ids) -> None:
+    import meshio
+    from cellenv.files import removed_on_failure, temp_path
+    tmp = temp_path(path, suffix=path.suffix)
+    with removed_on_failure(tmp, path):
+        meshio.write(tmp, meshio.Mesh(V, [("triangle", F)], cell_data={"wall": [ids.astype(np.float64)]}),
+                     file_format="vtu")
+        tmp.replace(path)

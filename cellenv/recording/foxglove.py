@@ -12,7 +12,8 @@ recording knows one, entity ``target`` (a green sphere of the target's radius la
 a billboard text on the target itself), entity ``flow``
 (teal arrows of the external flow around the cell, when the run has one), entity ``target_shape`` (a
 translucent violet ghost of ShapeControl-v0's target shape, in frame ``cell``); a transform
-``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.
+``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.  Walls go on a topic of their
+own (:func:`walls_update`: entities ``wall/<i>``, written when they change).
 """
 from __future__ import annotations
 
@@ -213,6 +214,19 @@ def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_c
                                + text_primitive(target, "target", green)))
     if ghost is not None:
         out.append(_entity("target_shape", ts, 12, ghost, frame_id="cell"))
+    return b"".join(out)
+
+
+def walls_update(log_time_ns: int, meshes: dict, color) -> bytes:
+    """One ``SceneUpdate`` of the ``/walls`` topic: a deletion of every earlier entity, then entity
+    ``wall/<i>`` (a triangle list in frame ``world``, uniform ``color`` RGBA 0–1) per mesh of
+    ``meshes`` {i: (V (M, 3), F (K, 3))}.  Each message holds all the walls, so that the latest one
+    alone (what Foxglove shows after a seek) draws them."""
+    ts = _timestamp(log_time_ns)
+    out = [pw.field_len(1, pw.field_len(1, ts) + pw.field_varint(2, 1))]      # deletions: type ALL
+    for i in sorted(meshes):
+        V, F = meshes[i]
+        out.append(_entity(f"wall/{i}", ts, 12, triangle_list(np.asarray(V, dtype=float), F, None, color)))
     return b"".join(out)
 
 

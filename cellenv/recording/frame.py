@@ -18,6 +18,11 @@ class Frame:
     ``diagnostics`` (a JSON-able dict) are optional, and so is ``regulator`` (N,) float64, the
     membrane regulator concentration c of a ``Scene.regulator`` run, and ``flow`` (15,) float64,
     the external flow u_e(x) = U₀ + G (x − x₀) as [U₀, G row-major, x₀] (:mod:`.arrows`).
+    ``walls`` is the wall placement as a list of wall ``config()`` dicts (solver/walls/shapes.py) on
+    the frames where it changed (the first frame of a run with walls, after ``set_walls`` or wall
+    motion), None where it is unchanged.  ``cell_offsets`` (k + 1,) int64, on a population's frames
+    only: cell i owns ``vertices[cell_offsets[i]:cell_offsets[i + 1]]`` (and the faces whose
+    indices fall there; the faces index the concatenated vertices).
     """
 
     time: float
@@ -34,6 +39,8 @@ class Frame:
     topology_id: int = 0
     regulator: np.ndarray | None = None
     flow: np.ndarray | None = None
+    walls: list | None = None
+    cell_offsets: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:

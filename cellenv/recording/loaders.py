@@ -55,6 +55,7 @@ class Trajectory:
     frame_index: np.ndarray | None = None
     regulator: list = field(default_factory=list)  # T arrays (N_t,) or None (Scene.regulator runs; rrd: float32 values)
     flow: np.ndarray | None = None                # (T, 15) [U₀, G row-major, x₀] of u_e; NaN rows: no flow
+    walls: list = field(default_factory=list)     # T tuples of solver walls (shared while unchanged)
 
     def __post_init__(self):
         if self.flow is None:
@@ -112,6 +113,42 @@ class Trajectory:
             return solver.Scene(**d)
         except (TypeError, ValueError) as e:
             raise RecordingFormatError(self.path, f"metadata.scene is not a valid scene: {e}") from None
+
+    @property
+    def wall_forces(self) -> np.ndarray:
+        """(T, n_walls, 3) force [Γ₀ l] the cell exerted on each wall, from the frames' diagnostics (NaN
+        where a frame has none; an MCAP file holds them every frame, a ``.rrd`` file their magnitudes only,
+        see :meth:`wall_series`)."""
+        n = max((len(w) for w in self.walls), default=0)
+        out = np.full((len(self), n, 3), np.nan)
+        for i, d in enumerate(self.diagnostics):
+            f = d.get("wall_forces") if isinstance(d, dict) else None
+            if f is not None:
+                a = np.asarray(f, dtype=float).reshape(-1, 3)[:n]
+                out[i, :len(a)] = a
+        return out
+
+    def wall_series(self, name: str = "contact_area") -> np.ndarray:
+        """(T, n_walls) of ``contact_area`` [l²] or ``force`` (|F| [Γ₀ l]) per wall (NaN where missing)."""
+        if name not in ("contact_area", "force"):
+            raise ValueError(f"wall_series name {name!r} is invalid: allowed are 'contact_area', 'force'")
+        n = max((len(w) for w in self.walls), default=0)
+        out = np.full((len(self), n), np.nan)
+        for i, d in enumerate(self.diagnostics):
+            if not isinstance(d, dict):
+                continue
+            if name == "contact_area" and d.get("contact_area") is not None:
+                a = np.asarray(d["contact_area"], dtype=float).reshape(-1)[:n]
+                out[i, :len(a)] = a
+            elif name == "force" and d.get("wall_forces") is not None:
+                a = np.linalg.norm(np.asarray(d["wall_forces"], dtype=float).reshape(-1, 3), axis=1)[:n]
+                out[i, :len(a)] = a
+            else:
+                for j in range(n):
+                    key = f"wall_{'force' if name == 'force' else 'contact_area'}_{j}"
+                    if key in d:
+                        out[i, j] = d[key]
+        return out
 
     @property
     def failure(self):
@@ -245,6 +282,30 @@ def _mcap_records(p: Path, recover: bool):
         raise RecordingFormatError(p, "holds no readable MCAP records")
     _state_channels(p, channels, schemas)
     return meta, summary, states, metrics, torn
+
+
+def _walls_per_frame(p, changes, meta) -> list:
+    """T tuples of walls: the metadata scene's walls, replaced by each frame's placement change
+    (``changes``: per frame a list of wall configs, or None where unchanged)."""
+    from solver.walls.shapes import wall_from_config
+    scene = meta.get("scene") if isinstance(meta, dict) else None
+    current = (scene or {}).get("walls") if isinstance(scene, dict) else None
+    out, walls = [], None
+
+    def build(cfgs, where):
+        if not isinstance(cfgs, list):
+            raise RecordingFormatError(p, f"{where} is a {type(cfgs).__name__}: allowed is a list of wall configs")
+        try:
+            return tuple(wall_from_config(c, f"{where}[{k}]") for k, c in enumerate(cfgs))
+        except (ValueError, TypeError) as e:
+            raise RecordingFormatError(p, f"{where} is not a valid wall placement: {e}") from None
+
+    walls = build(current, "metadata.scene.walls") if current else ()
+    for i, cfg in enumerate(changes):
+        if cfg is not None:
+            walls = build(cfg, f"frame {i}: walls")
+        out.append(walls)
+    return out
 
 
 def _out_of_memory(p) -> RecordingFormatError:
@@ -401,7 +462,8 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         frame_index=np.array([fr.index for fr in frames], dtype=np.int64),
         regulator=[fr.regulator for fr in frames],
         flow=np.array([np.full(15, np.nan) if fr.flow is None else fr.flow for fr in frames],
-                      dtype=float).reshape(-1, 15))
+                      dtype=float).reshape(-1, 15),
+        walls=_walls_per_frame(p, [fr.walls for fr in frames], meta))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -429,9 +491,19 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         raise RecordingFormatError(p, "holds no mesh frames (world/cell)")
     faces, topo, tid, kept = None, [], -1, []
     out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag",
-                           "regulator", "flow")}
+                           "regulator", "flow", "walls")}
     flow = None                                # the latest flow logged (world/flow holds it from then on)
+    wall_changes = sorted(k for k, r in rows.items() if "walls_json" in r)
+    walls_at, pending_walls = [], list(wall_changes)
     for k in order:
+        cfg = None
+        while pending_walls and pending_walls[0] <= k:       # logged at a frame without a mesh: applies from here
+            w = pending_walls.pop(0)
+            try:
+                cfg = json.loads(np.asarray(rows[w]["walls_json"], dtype=np.uint8).tobytes().decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise RecordingFormatError(p, f"frame {w}: its walls_json is not JSON ({e})") from None
+        walls_at.append(cfg)
         r = rows[k]
         if "faces" in r:
             f = r["faces"]
@@ -473,6 +545,7 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
             if a is not None and not np.isfinite(a).all():
                 raise RecordingFormatError(p, f"frame {k}: {name} holds NaN or inf (the file is corrupt)")
         kept.append(k)
+        out["walls"].append(walls_at[-1])
         out["vertices"].append(X)
         out["faces"].append(faces)
         topo.append(tid)
@@ -486,6 +559,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         out["step"].append(r.get("step", -1))
         out["diag"].append({name: scalars[name] for name in ("volume", "area", "energy", "speed", "max_speed")
                             if name in scalars})
+        out["diag"][-1].update({f"wall_{n.split('/')[1]}_{n.split('/')[2]}": float(v.reshape(-1)[0])
+                                for n, v in r.items() if n.startswith("w:") and v.size})
     if not kept:
         raise RecordingFormatError(p, "holds no complete mesh frame before the tear")
     return Trajectory(path=p, format="rrd", metadata=meta, recovered=legacy or salvaged_at is not None,
@@ -494,4 +569,5 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
                       velocities=[None] * len(out["vertices"]), centroid=np.array(out["centroid"]).reshape(-1, 3),
                       action=out["action"], reward=np.array(out["reward"], dtype=float), diagnostics=out["diag"],
                       topology_id=np.array(topo), frame_index=np.array(kept, dtype=np.int64),
-                      regulator=out["regulator"], flow=np.array(out["flow"], dtype=float).reshape(-1, 15))
+                      regulator=out["regulator"], flow=np.array(out["flow"], dtype=float).reshape(-1, 15),
+                      walls=_walls_per_frame(p, out["walls"], meta))

@@ -9,6 +9,8 @@ Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
   centroid, the target (frame ``world``);
 * ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid); a target shape (ShapeControl-v0)
   shows as the translucent entity ``target_shape`` in frame ``cell``, beside the cell;
+* ``/walls``         ``foxglove.SceneUpdate``: the walls (entities ``wall/<i>``, translucent grey), a
+  message holding all of them at every frame where one was (re)drawn (:mod:`.walls`);
 * ``/cell/metrics``  JSON (schema ``cellenv.Metrics``): volume, area, energy, speed, reward, ...
 
 Metadata records: ``cellenv`` (written first: format, version, scene, dt, ...),
@@ -29,6 +31,7 @@ from .frame import Frame
 
 FORMAT = "cellenv-trajectory/1"
 STATE_TOPIC, MESH_TOPIC, TF_TOPIC, METRICS_TOPIC = "/cell/state", "/cell/mesh", "/tf", "/cell/metrics"
+WALLS_TOPIC = "/walls"
 METRICS_SCHEMA = {"title": "cellenv.Metrics", "type": "object",
                   "additionalProperties": {"type": ["number", "null"]}}
 
@@ -94,9 +97,10 @@ class McapSink:
         pb = SchemaEncoding.Protobuf
         self.state = w.register_channel(STATE_TOPIC, MessageEncoding.Protobuf,
                                         w.register_schema(rawstate.SCHEMA_NAME, pb, rawstate.schema_data()))
-        self.mesh = w.register_channel(MESH_TOPIC, MessageEncoding.Protobuf,
-                                       w.register_schema(foxglove.SCENE_UPDATE, pb,
-                                                         foxglove.schema_data(foxglove.SCENE_UPDATE)))
+        self._scene_schema = w.register_schema(foxglove.SCENE_UPDATE, pb, foxglove.schema_data(foxglove.SCENE_UPDATE))
+        self.mesh = w.register_channel(MESH_TOPIC, MessageEncoding.Protobuf, self._scene_schema)
+        self.walls = None                   # the /walls channel, registered with the first walls
+        self._wall_meshes = {}
         self.tf = w.register_channel(TF_TOPIC, MessageEncoding.Protobuf,
                                      w.register_schema(foxglove.FRAME_TRANSFORM, pb,
                                                        foxglove.schema_data(foxglove.FRAME_TRANSFORM)))
@@ -141,6 +145,25 @@ class McapSink:
                                                           ghost=self._ghost),
                       t, seq)
         w.add_message(self.tf, t, foxglove.frame_transform(t, centroid), t, seq)
+
+    def write_walls(self, frame: Frame, draw, clear, configs=None) -> None:
+        """The ``/walls`` scene (every current wall) after the meshes ``draw`` [(i, V, F)] replaced theirs and
+        the walls ``clear`` were removed.  (The placement itself is in the raw state.)"""
+        from mcap.well_known import MessageEncoding
+        from .walls import WALL_COLOR
+        for i in clear:
+            self._wall_meshes.pop(i, None)
+        for i, V, F in draw:
+            self._wall_meshes[i] = (V, F)
+        if configs is not None:
+            n = len(configs)
+            self._wall_meshes = {i: m for i, m in self._wall_meshes.items() if i < n}
+        if self.walls is None:
+            self.walls = self.writer.register_channel(WALLS_TOPIC, MessageEncoding.Protobuf, self._scene_schema)
+        t = time_ns(frame.time)
+        color = tuple(c / 255.0 for c in WALL_COLOR)
+        self.writer.add_message(self.walls, t, foxglove.walls_update(t, self._wall_meshes, color), t,
+                                int(frame.index) & 0xFFFFFFFF)
 
     def log_event(self, frame_index: int, text: str, level: str = "WARN") -> None:
         self.writer.add_metadata(f"cellenv.event.{frame_index}", {"level": level, "text": text})

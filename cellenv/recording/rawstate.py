@@ -18,6 +18,8 @@ Fields (proto3)::
     string  diagnostics_json = 15; // a JSON object
     repeated double  regulator = 16;   // N: regulator concentration c (Scene.regulator runs only)
     repeated double  flow = 17;        // 15: external flow [U₀ (3), G row-major (9), x₀ (3)], when there is one
+    string  walls_json = 18;       // the wall placement (a JSON list of wall configs), where it changed
+    repeated fixed32 cell_offsets = 19; // k + 1: a population's cells as vertex ranges (population runs)
 """
 from __future__ import annotations
 
@@ -38,7 +40,7 @@ _FIELDS = [  # name, number, type, repeated
     ("velocities", 9, "double", True), ("centroid", 10, "double", True), ("action", 11, "double", True),
     ("action_shape", 12, "fixed32", True), ("reward", 13, "double", False), ("has_reward", 14, "bool", False),
     ("diagnostics_json", 15, "string", False), ("regulator", 16, "double", True),
-    ("flow", 17, "double", True),
+    ("flow", 17, "double", True), ("walls_json", 18, "string", False), ("cell_offsets", 19, "fixed32", True),
 ]
 
 
@@ -107,6 +109,10 @@ def encode(frame: Frame, *, include_faces: bool) -> list:
         tail.append(pw.field_string(15, json.dumps(frame.diagnostics, default=_json_default, allow_nan=True)))
     if frame.flow is not None:
         tail.append(pw.field_len(17, np.asarray(frame.flow, "<f8").tobytes()))
+    if frame.walls is not None:
+        tail.append(pw.field_string(18, json.dumps(frame.walls, allow_nan=False)))
+    if frame.cell_offsets is not None:
+        tail.append(pw.field_len(19, np.asarray(frame.cell_offsets, "<u4").tobytes()))
     if tail:
         parts.append(b"".join(tail))
     return parts
@@ -191,7 +197,20 @@ def decode(buf) -> Frame:
             raise pw.WireError(f"diagnostics_json is not JSON: {e}")
         if not isinstance(diagnostics, dict):
             raise pw.WireError("diagnostics_json is not a JSON object")
+    walls = None
+    if 18 in vals:
+        try:
+            walls = json.loads(bytes(vals[18][1]).decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise pw.WireError(f"walls_json is not JSON: {e}")
+        if not isinstance(walls, list) or not all(isinstance(w, dict) for w in walls):
+            raise pw.WireError("walls_json is not a JSON list of wall configs")
+    offsets = array(19, "<u4")
+    if offsets is not None:
+        offsets = offsets.astype(np.int64)
+        if len(offsets) < 2 or offsets[0] != 0 or offsets[-1] != n or (np.diff(offsets) <= 0).any():
+            raise pw.WireError(f"cell_offsets {offsets.tolist()[:8]} are not increasing vertex ranges from 0 to {n}")
     return Frame(time=scalar(1, "double", 0.0), step=scalar(2, "int64", 0), vertices=x, faces=faces,
                  tension=tension, velocities=vel, centroid=centroid, action=action, reward=reward,
                  diagnostics=diagnostics, index=scalar(3, "uint", 0), topology_id=scalar(5, "uint", 0),
-                 regulator=regulator, flow=flow)
+                 regulator=regulator, flow=flow, walls=walls, cell_offsets=offsets)

@@ -84,6 +84,18 @@ def checked_target_shape(shape):
     return {"vertices": V.tolist(), "faces": F.astype(int).tolist()}
 
 
+def checked_walls(walls, where: str = "walls") -> list:
+    """The wall ``config()`` dicts of ``walls`` (a sequence of solver walls or their config dicts), each
+    validated (a ValueError names the wall and what is allowed)."""
+    from solver.walls.shapes import WALL_CLASSES, wall_from_config
+    if isinstance(walls, (dict, *WALL_CLASSES)):
+        walls = (walls,)
+    if isinstance(walls, (str, bytes)) or not hasattr(walls, "__iter__"):
+        raise ValueError(f"{where} = {walls!r:.80} is invalid: allowed is a sequence of solver walls (Plane, "
+                         f"Cylinder, Sphere, Box, Grid) or their config dicts")
+    return [wall_from_config(w, f"{where}[{k}]").config() for k, w in enumerate(walls)]
+
+
 def base_metadata(scene=None, extra: dict | None = None) -> dict:
     import solver
     meta = {"version": solver.__version__,
@@ -214,6 +226,8 @@ class Recorder:
         self._faces = None              # uint32, as stored
         self._faces_given = None        # a copy of the last faces as given
         self._topology_id = -1
+        self._walls_given = None        # the walls object last given (identity: the cheap per-frame check)
+        self._walls_cfg = None          # its config dicts, as last recorded
         self._closed = False
         self.result = None
         try:
@@ -227,7 +241,7 @@ class Recorder:
     # -- recording ---------------------------------------------------------------------------
     def record(self, *, time: float, step: int, vertices, faces, tension=None, velocities=None,
                centroid=None, action=None, reward=None, diagnostics: dict | None = None,
-               force: bool = False, regulator=None, flow=None) -> bool:
+               force: bool = False, regulator=None, flow=None, walls=None) -> bool:
         """Record one frame (or skip it, by the stride); returns whether it was recorded.
 
         ``force=True`` records it whatever the stride (e.g. the last frame of an episode).  A
@@ -237,7 +251,9 @@ class Recorder:
         written and the recording stays readable and usable.  ``regulator`` (N,) is the regulator
         concentration c; ``flow`` the external flow (a solver ``LinearFlow``/``UniformFlow``/
         ``ShearFlow`` or 15 numbers [U₀, G row-major, x₀], see :func:`.arrows.linear_flow_params`),
-        stored exactly and drawn as arrows around the cell."""
+        stored exactly and drawn as arrows around the cell.  ``walls`` (a sequence of solver walls or
+        their config dicts; None: unchanged) is stored on the frames where the placement changes and
+        drawn in both viewers (``world/walls/<i>``, the ``/walls`` scene)."""
         if self._closed:
             raise RecordingError("record() on a closed Recorder")
         call = self.calls
@@ -257,6 +273,11 @@ class Recorder:
         action = None if action is None else np.asarray(action, dtype=float)
         reward = None if reward is None else float(reward)
         time, step = float(time), int(step)
+        walls_cfg = None
+        if walls is not None and walls is not self._walls_given:
+            walls_cfg = checked_walls(walls)
+            if walls_cfg == self._walls_cfg:
+                walls_cfg = None                       # the same placement in a new object: nothing to store
         for name, value in (("time", time), ("vertices", X), ("tension", tension), ("velocities", velocities),
                             ("centroid", centroid), ("action", action), ("reward", reward),
                             ("diagnostics", diagnostics), ("regulator", regulator), ("flow", flow)):
@@ -275,8 +296,12 @@ class Recorder:
         frame = Frame(time=time, step=step, vertices=X, faces=self._faces, tension=tension, velocities=velocities,
                       centroid=centroid, action=action, reward=reward,
                       diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id,
-                      regulator=regulator, flow=flow)
+                      regulator=regulator, flow=flow, walls=walls_cfg)
         self.transport.send(rawstate.encode(frame, include_faces=changed))
+        if walls is not None:
+            self._walls_given = walls
+            if walls_cfg is not None:
+                self._walls_cfg = walls_cfg
         self.frames += 1
         return True
 
@@ -293,9 +318,13 @@ class Recorder:
         if not force and self.calls % self.stride:
             self.calls += 1
             return False
+        walls = sim.scene.walls
         if diagnostics is None:
             en = sim.energies
             diagnostics = {"energy": en.total, **{"energy_" + k: e for k, e in en.items()}}
+            if walls:                                  # the wall series of the plots
+                diagnostics["wall_forces"] = sim.wall_forces().tolist()
+                diagnostics["contact_area"] = sim.contact_area().tolist()
         elif sim.mesh.is_periodic and any(k in diagnostics for k in PERIODIC_UNDEFINED):
             diagnostics = {k: (None if k in PERIODIC_UNDEFINED and isinstance(v, float) and math.isnan(v) else v)
                            for k, v in diagnostics.items()}
@@ -305,7 +334,8 @@ class Recorder:
                            velocities=sim.velocities if self.store_velocities or preview else None, action=action,
                            reward=reward, diagnostics=diagnostics, force=True,
                            regulator=getattr(sim, "regulator", None),
-                           flow=linear_flow_params(getattr(sim, "flow", None), strict=False))
+                           flow=linear_flow_params(getattr(sim, "flow", None), strict=False),
+                           walls=walls if walls or self._walls_cfg else None)
 
     # -- control ------------------------------------------------------------------------------
     @property

@@ -19,6 +19,12 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
   "target" on the target itself; the label is drawn over the scene, so it stays visible when the
   target lies inside the membrane (as it mostly does: targets are 8–12 l away, R = 10), while the
   sphere is then hidden by the opaque membrane;
+* ``world/walls/<i>``      ``Mesh3D`` (translucent grey, :data:`.walls.WALL_COLOR`): wall i drawn at the
+  frame where its placement changed (or where the cell neared the side of an unbounded wall's
+  drawing box, :mod:`.walls`), with vertex normals to the free side; ``world/walls`` holds the
+  placement (``walls_json``, the wall configs as UTF-8 JSON bytes) at each change;
+* ``walls/force/<i>``, ``walls/contact_area/<i>``  ``Scalars``: |F_i| [Γ₀ l] the cell exerts on wall i and the
+  membrane area [l²] within its contact range (runs with walls);
 * ``metrics/<name>``       ``Scalars``: volume, area, energy, speed, max_speed, reward, and what the
   plots show (volume_change, area_change, energy_change [%], tension_polarity,
   regulator_polarity, distance_to_target, return = the cumulative reward); ``action`` one series
@@ -52,6 +58,7 @@ CELL_FRAME = "world/cell_frame"
 FLOW_ENTITY = "world/flow"
 FLOW_COLOR = (0, 190, 175, 255)       # teal: the flow (velocity arrows orange, target green, path magenta)
 MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
+MIN_FORCE = 1e-3             # force plots span at least [0, 0.001] Γ₀ l: round-off reads as a flat 0
 # (view name, entities, y unit); a plot is left out when none of its entities was logged
 PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("area ΔA/A₀ [%]", ("metrics/area_change",), "percent"),
@@ -62,6 +69,9 @@ PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("return (cumulative reward)", ("metrics/return",), "signed"),
          ("distance to the target [l]", ("metrics/distance_to_target",), "positive"),
          ("shape error ‖q − q*‖ (l = 2 coefficients)", ("metrics/shape_error",), "positive"))
+#: plots of a group of series, one per wall (or cell): (view name, entity root, y unit); entities ``root/<i>``
+GROUP_PLOTS = (("wall force |F| [Γ₀ l]", "walls/force", "force"),
+               ("wall contact area [l²]", "walls/contact_area", "positive"))
 #: legend name and colour (RGBA) of each plotted series; the action's components take ACTION_COLORS
 SERIES = {"metrics/volume_change": ("ΔV/V₀", (31, 119, 180, 255)),
           "metrics/area_change": ("ΔA/A₀", (44, 160, 44, 255)),
@@ -120,6 +130,27 @@ def eye_direction(towards=None) -> np.ndarray:
     return e / np.linalg.norm(e)
 
 
+def group_plots(logged) -> tuple:
+    """The :data:`GROUP_PLOTS` that have series among ``logged`` (entity names), as PLOTS-like
+    ``(name, entities, kind)`` rows, entities sorted by index."""
+    out = []
+    for name, root, kind in GROUP_PLOTS:
+        ents = [e for e in (logged or ()) if e.startswith(root + "/") and e[len(root) + 1:].isdigit()]
+        if ents:
+            out.append((name, tuple(sorted(ents, key=lambda e: int(e.rsplit("/", 1)[1]))), kind))
+    return tuple(out)
+
+
+def group_style(entity: str):
+    """(legend name, RGBA) of a group series ``root/<i>`` (tab10 by index), or None."""
+    for _, root, _ in GROUP_PLOTS:
+        if entity.startswith(root + "/") and entity[len(root) + 1:].isdigit():
+            i = int(entity[len(root) + 1:])
+            label = "wall" if root.startswith("walls") else "cell"
+            return f"{label} {i}", ACTION_COLORS[i % len(ACTION_COLORS)] + (255,)
+    return None
+
+
 def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
               eye=None, legends=(), time_span=None):
     """The layout: the 3D view following the cell, and the plots on separate axes.
@@ -134,7 +165,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
     plots = []
-    for name, entities, _ in PLOTS:
+    for name, entities, _ in PLOTS + group_plots(logged):
         if logged is not None and not any(e in logged for e in entities):
             continue
         rng = (ranges or {}).get(name)
@@ -164,13 +195,16 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
 
 
 def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
-    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %."""
+    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %, up to
+    ``MIN_FORCE`` at least for a force."""
     v = values[np.isfinite(values)]
     if not v.size:
         return None
     lo, hi = min(float(v.min()), 0.0), max(float(v.max()), 0.0)
     if kind == "percent":
         lo, hi = min(lo, -MIN_PERCENT), max(hi, MIN_PERCENT)
+    elif kind == "force":
+        hi = max(hi, MIN_FORCE)
     if hi <= lo:
         hi = lo + 1.0
     pad = 0.05 * (hi - lo)
@@ -298,6 +332,28 @@ class RerunSink:
         self._radius = legend["arrow_max_length"] / legend["arrow_fraction"] if legend["arrow_fraction"] else None
         self.rec.log(LEGEND_ENTITY, self.rr.TextDocument(text, media_type="text/plain"), static=True)
 
+    def write_walls(self, frame: Frame, draw, clear, configs=None) -> None:
+        """Wall meshes ``draw`` [(i, V, F), ...] and ``clear`` (indices) at ``frame``; ``configs`` the new
+        placement (stored as ``world/walls``'s ``walls_json``) when it changed."""
+        rr, rec = self.rr, self.rec
+        idx = self._indexes([(int(frame.index), int(frame.step), float(frame.time))])
+        from .walls import WALL_COLOR, vertex_normals
+        for i, V, F in draw:
+            ent = f"world/walls/{i}"
+            pos = rr.Mesh3D.columns(vertex_positions=V.astype(np.float32),
+                                    vertex_normals=vertex_normals(V, F).astype(np.float32)).partition([len(V)])
+            tri = rr.Mesh3D.columns(triangle_indices=F.astype(np.uint32)).partition([len(F)])
+            col = rr.Mesh3D.columns(albedo_factor=[WALL_COLOR])
+            rr.send_columns(ent, indexes=idx, columns=[*pos, *tri, *col], recording=rec)
+        for i in clear:
+            rr.send_columns(f"world/walls/{i}", indexes=idx, columns=rr.Clear.columns(is_recursive=[False]),
+                            recording=rec)
+        if configs is not None:
+            blob = np.frombuffer(json.dumps(configs).encode(), np.uint8)
+            rr.send_columns("world/walls", indexes=idx, columns=[self._list_column("walls_json", [(None, blob)])],
+                            recording=rec)
+        self._sends += 1
+
     # -- per frame --------------------------------------------------------------------------
     def write(self, frame: Frame, faces: np.ndarray, topology_changed: bool, preview: bool,
               levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None,
@@ -314,6 +370,12 @@ class RerunSink:
             if v is not None and np.isfinite(v):
                 self._push(f"metrics/{name}", frame, v)
                 scalars[name] = float(v)
+        for name, v in metrics.items():
+            if name.startswith("wall_") and v is not None and np.isfinite(v):
+                if name.startswith("wall_force_"):
+                    self._push("walls/force/" + name[len("wall_force_"):], frame, v)
+                elif name.startswith("wall_contact_area_"):
+                    self._push("walls/contact_area/" + name[len("wall_contact_area_"):], frame, v)
         if frame.action is not None:
             a = np.asarray(frame.action, dtype=float).ravel()
             if a.size:
@@ -439,6 +501,9 @@ class RerunSink:
         elif entity in SERIES:
             name, colour = SERIES[entity]
             style = rr.SeriesLines(names=[name], colors=[colour])
+        elif group_style(entity) is not None:
+            name, colour = group_style(entity)
+            style = rr.SeriesLines(names=[name], colors=[colour])
         else:
             return
         self.rec.log(entity, style, static=True)
@@ -446,7 +511,7 @@ class RerunSink:
     def legend_plots(self) -> set:
         """Names of the plots with several series (these show a legend)."""
         out = set()
-        for name, entities, _ in PLOTS:
+        for name, entities, _ in PLOTS + group_plots(self._series):
             n = sum(int(np.size(self._series[e][0])) for e in entities if self._series.get(e))
             if n > 1:
                 out.add(name)
@@ -487,7 +552,7 @@ class RerunSink:
     def plot_ranges(self) -> dict:
         """{plot name: (lo, hi)} for the plots that have data."""
         out = {}
-        for name, entities, kind in PLOTS:
+        for name, entities, kind in PLOTS + group_plots(self._series):
             vals = [np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in self._series[e]])
                     for e in entities if self._series.get(e)]
             if vals:

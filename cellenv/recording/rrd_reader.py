@@ -114,12 +114,16 @@ def _rows(path: str):
                                     ("checksum", "checksum", None), ("faces_checksum", "faces_checksum", None)):
                 if col in names:
                     put(key, _list_rows(rb.column(col), width))
+        elif ent == "/world/walls" and "walls_json" in names:
+            put("walls_json", _list_rows(rb.column("walls_json"), None))
         elif ent == "/world/flow" and "flow" in names:
             put("flow", _list_rows(rb.column("flow"), None))
         elif ent == "/world/centroid" and "Points3D:positions" in names:
             put("centroid", _list_rows(rb.column("Points3D:positions"), 3))
         elif ent.startswith("/metrics/") and "Scalars:scalars" in names:
             put("m:" + ent[len("/metrics/"):], _list_rows(rb.column("Scalars:scalars"), None))
+        elif ent.startswith("/walls/") and "Scalars:scalars" in names:
+            put("w:" + ent[1:], _list_rows(rb.column("Scalars:scalars"), None))
         elif ent == "/action" and "Scalars:scalars" in names:
             put("action", _list_rows(rb.column("Scalars:scalars"), None))
     return meta_text, meta_checksum, rows, legacy

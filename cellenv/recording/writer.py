@@ -53,6 +53,8 @@ class FrameWriter:
         self.flow_arrows = FlowArrows()
         closed = (meta.get("scene") or {}).get("geometry", "sphere") != "periodic_patch"
         self.tracker = MetricsTracker(config.get("path_limit", 128), closed=closed, target=target)
+        from .walls import WallDrawing
+        self.walls = WallDrawing()
         self.faces = None
         self.topology_id = None
         self.frames = 0
@@ -74,6 +76,15 @@ class FrameWriter:
         if self.arrows.radius is None:
             self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
         metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
+        if frame.walls is not None:
+            self.walls.set(frame.walls)
+        if self.walls.walls or self.walls.changed:
+            from .walls import wall_series
+            metrics.update(wall_series(frame.diagnostics))
+            draw, clear = self.walls.update(frame.vertices, self.arrows.radius)
+            if draw or clear or frame.walls is not None:
+                for sink in self.sinks:
+                    sink.write_walls(frame, draw, clear, frame.walls)
         flow = self.flow_arrows.arrows(frame.flow, centroid, self.arrows.radius) if preview else None
         values = self._color_values(frame)
         if self.colors is None and values is not None:
