@@ -18,6 +18,7 @@ from solver.mesh.mesh import Mesh, icosphere, icosphere_by_edge_length, periodic
 from solver.scene import PRESETS, Scene, preset
 from solver.simulation import Simulation, build_mesh
 from solver.population import CellError, Population
+from solver.population_presets import POPULATION_PRESETS, PopulationPreset, population_preset
 from solver.physics.tension import PolarizedTension, UniformTension, VertexTension
 from solver.walls import Box, Cylinder, Grid, Plane, Sphere
 from solver.physics.term import Energies, Term, TermGeometry, register_term
@@ -26,7 +27,7 @@ __version__ = "0.2.0"
 
 __all__ = [
     "Box", "Cylinder", "Grid", "Plane", "Sphere",
-    "CallableFlow", "CellError", "Population", "Energies", "EnergyIncreaseError", "IllPosedWarning", "InvertedFaceError",
+    "CallableFlow", "CellError", "Population", "POPULATION_PRESETS", "PopulationPreset", "population_preset", "Energies", "EnergyIncreaseError", "IllPosedWarning", "InvertedFaceError",
     "LinearSolveError", "Mesh", "MeshError",
     "NoFlow", "NonFiniteError", "OscillationError", "PRESETS", "RegulatorError", "PolarizedTension", "Scene", "ShearFlow",
     "Simulation", "SolverError", "StabilityWarning", "Term", "TermGeometry", "UniformFlow", "UniformTension", "VertexTension",

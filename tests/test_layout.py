@@ -11,7 +11,7 @@ SOLVER = ROOT / "solver"
 
 #: layer of each room; a module may import only from its own layer or below
 LAYERS = {"errors": 0, "scene": 0, "schema": 0, "walls": 0, "contact": 1, "mesh": 1, "physics": 2, "stepping": 2, "remesh": 2,
-          "checkpoint": 3, "diagnostics": 3, "simulation": 3, "population": 3, "__init__": 3, "validation": 4}
+          "checkpoint": 3, "diagnostics": 3, "simulation": 3, "population": 3, "population_presets": 3, "__init__": 3, "validation": 4}
 
 
 def _module_name(path: Path) -> str:
