@@ -15,6 +15,7 @@ polarity p is the action (−p_y, −p_z, −p_x, 0, …)):
 
     python -m cellenv.envs.pore_baseline --seeds 10000:10020        # random, aim, laplace: a table
     python -m cellenv.envs.pore_baseline --laplace-table             # r_p/R vs pass for three patterns
+    python -m cellenv.envs.pore_baseline --bench                     # env steps/s against CellMigration-v0
 """
 from __future__ import annotations
 
@@ -139,7 +140,7 @@ def make_controller(name: str, env):
     return LaplaceController()
 
 
-def laplace_table(radii=(0.35, 0.4, 0.45, 0.5, 0.55), patterns=("laplace", "laplace-elongate", "laplace-squeeze"),
+def laplace_table(radii=(0.4, 0.45, 0.5, 0.55, 0.6), patterns=("laplace", "laplace-elongate", "laplace-squeeze"),
                   length: float = 4.0, preset: str = "fast", out=print) -> list[dict]:
     """Which pores a pattern gets the cell through: one episode per (pattern, r_p/R) with the target on the
     axis (α = 0) and a pore of ``length`` l, until the centroid passes the exit (pass) or the time limit
@@ -167,15 +168,65 @@ def laplace_table(radii=(0.35, 0.4, 0.45, 0.5, 0.55), patterns=("laplace", "lapl
     return rows
 
 
+def bench(n_actions: int = 300, rounds: int = 3, preset: str = "fast", out=print) -> dict:
+    """Env steps/s of PoreCrossing-v0 against CellMigration-v0 (harmonics l ≤ 2, the same preset), in this
+    process, interleaved round by round: CellMigration-v0 under random actions; PoreCrossing-v0 under random
+    actions (the cell mostly stays in the wide channel) and under :class:`LaplaceController` (from the
+    start: the approach, then ``n_actions`` − 150 in contact at the pore, seed 10000).  Returns the best rate
+    of each and the median of the per-round ratios."""
+    import gymnasium as gym
+
+    import cellenv  # noqa: F401
+    mig = gym.make("cellenv/CellMigration-v0", preset=preset, codec="harmonics", codec_options={"degree": 2},
+                   max_episode_steps=10 ** 9)
+    pore = gym.make(ENV_ID, preset=preset, max_episode_steps=10 ** 9)
+    rng = np.random.default_rng(0)
+    rates = {"migration": [], "pore_random": [], "pore_laplace": []}
+
+    def timed(env, policy, seed):
+        obs, _ = env.reset(seed=seed)
+        t0 = time.perf_counter()
+        for _ in range(n_actions):
+            obs, _, term, trunc, _ = env.step(policy(obs))
+            if term or trunc:
+                obs, _ = env.reset(seed=seed)
+        return n_actions / (time.perf_counter() - t0)
+
+    def rand(obs):
+        return rng.uniform(-1, 1, 8).astype(np.float32)
+    lap = LaplaceController()
+    try:
+        for k in range(rounds):
+            rates["migration"].append(timed(mig, rand, 10000 + k))
+            rates["pore_random"].append(timed(pore, rand, 10000 + k))
+            rates["pore_laplace"].append(timed(pore, lap, 10000))
+    finally:
+        mig.close()
+        pore.close()
+    res = {k: max(v) for k, v in rates.items()}
+    for k in ("pore_random", "pore_laplace"):
+        res[f"{k}/migration"] = float(np.median(np.array(rates[k]) / np.array(rates["migration"])))
+    out(f"env steps/s ({preset}, best of {rounds} rounds of {n_actions} actions): CellMigration-v0 "
+        f"{res['migration']:.1f}; PoreCrossing-v0 random {res['pore_random']:.1f} "
+        f"({res['pore_random/migration']:.2f}×), Laplace controller {res['pore_laplace']:.1f} "
+        f"({res['pore_laplace/migration']:.2f}×)")
+    return res
+
+
 def main(argv=None) -> int:
     from cellenv.envs.baseline_cli import Runner, baseline_parser
 
     p = baseline_parser("cellenv.envs.pore_baseline", "Evaluate the scripted PoreCrossing-v0 baselines.",
                         CONTROLLERS, "random,aim,laplace")
     p.add_argument("--laplace-table", action="store_true",
-                   help="instead: r_p/R = 0.35 ... 0.55 against pass/stall for laplace, laplace-elongate, "
+                   help="instead: r_p/R = 0.4 ... 0.6 against pass/stall for laplace, laplace-elongate, "
                         "laplace-squeeze (target on the axis, L_p = 4)")
+    p.add_argument("--bench", action="store_true",
+                   help="instead: env steps/s against CellMigration-v0 (same process, interleaved)")
     a = p.parse_args(argv)
+    if a.bench:
+        bench(preset=a.preset)
+        return 0
     if a.laplace_table:
         import json
         rows = laplace_table(preset=a.preset, out=lambda line: print(line, flush=True))

@@ -109,7 +109,7 @@ class PoreCrossingEnv(CellMigrationEnv):
                                         f"a finite number >= (channel_radius − min pore_radius) R = "
                                         f"{(self.channel_radius - self.pore_radius[0]) * R:g} [l]",
                                         lambda x: math.isfinite(x)
-                                        and x >= (self.channel_radius - self.pore_radius[0]) * R)
+                                        and x >= (self.channel_radius - self.pore_radius[0]) * R * (1 - 1e-12))
         self.success_bonus = _real_kwarg("success_bonus", success_bonus, "a finite number >= 0",
                                          lambda x: math.isfinite(x) and x >= 0)
         # the contact law, and a step that adapts to the contact stiffness (largest step: the preset's dt)
@@ -147,7 +147,7 @@ class PoreCrossingEnv(CellMigrationEnv):
         lt = self.taper_length / self.radius
         checks = {"pore_radius": (f"0 < r_p/R < channel_radius ({self.channel_radius:g}) with taper_length >= "
                                   f"(R_c − r_p)", lambda x: 0 < x < self.channel_radius and
-                                  self.channel_radius - x <= lt),
+                                  self.channel_radius - x <= lt * (1 + 1e-12)),
                   "pore_length": ("a finite number >= 0 [l]", lambda x: math.isfinite(x) and x >= 0),
                   "target_angle": ("0 <= angle < 90 [deg]", lambda x: 0 <= x < 90)}
         for key, (allowed, ok) in checks.items():

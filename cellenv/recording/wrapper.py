@@ -155,13 +155,14 @@ class RecordTrajectory(gym.Wrapper):
         sim = getattr(self.env.unwrapped, "sim", None)
         flow = linear_flow_params(getattr(sim, "flow", None), strict=False)
         diagnostics = frame_diagnostics(info, sim)
+        walls = getattr(getattr(sim, "scene", None), "walls", None) or None     # the env's walls (PoreCrossing)
         try:
             self.recorder.record(time=info["time"], step=info["sim_step"], vertices=info["vertices"],
                                  faces=info["faces"], tension=info.get("tension"),
                                  velocities=info.get("velocities"), centroid=info.get("centroid"),
                                  action=None if action is None else self._flat(action), reward=reward,
                                  diagnostics=diagnostics, force=force,
-                                 regulator=info.get("regulator"), flow=flow)
+                                 regulator=info.get("regulator"), flow=flow, walls=walls)
         except NonFiniteFrameError as e:
             refused = e.as_failure()
             if self._failure is None:

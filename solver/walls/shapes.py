@@ -299,7 +299,7 @@ class Pore:
         object.__setattr__(self, "pore_radius", rp)
         object.__setattr__(self, "pore_length", _length("Pore", "pore_length", self.pore_length, allow_zero=True))
         lt = _length("Pore", "taper_length", self.taper_length)
-        if lt < rc - rp:
+        if lt < (rc - rp) * (1.0 - 1e-12):          # (round-off of a product such as 1.1 × 10 allowed)
             raise ValueError(f"Pore.taper_length = {self.taper_length!r} is invalid: allowed is taper_length >= "
                              f"channel_radius − pore_radius ({rc - rp:g}; a steeper taper would overhang)")
         object.__setattr__(self, "taper_length", lt)
