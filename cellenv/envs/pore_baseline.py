@@ -86,7 +86,7 @@ def _stalled(xs: list[float], obs) -> bool:
 def run_episode(env, controller, seed: int, options: dict | None = None) -> dict:
     """One episode (cut early when stalled, see :data:`STALL_ACTIONS`); returns ``seed``, ``success``,
     ``steps``, ``time`` [τ], ``return``, ``pore_radius`` (r_p/R), ``pore_length``, ``target_angle``,
-    ``final_x_minus_exit``, ``stalled``, ``volume_ratio`` (V/V₀ at the end), ``failure`` (reason or None),
+    ``final_x_minus_exit``, ``stalled``, ``volume_ratio`` (V/V₀ at the end), ``wall_crossings`` (at the end, 0), ``failure`` (reason or None),
     ``wall_s``."""
     t0 = time.perf_counter()
     if hasattr(controller, "reset"):
@@ -107,6 +107,7 @@ def run_episode(env, controller, seed: int, options: dict | None = None) -> dict
     failure = info.get("failure")
     return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
             "return": float(total), "stalled": stalled, "volume_ratio": float(env.unwrapped.sim.volume / v0),
+            "wall_crossings": int(env.unwrapped.sim.wall_crossings()),
             "pore_radius": float(info["pore_radius"]),
             "pore_length": float(info["pore_length"]), "target_angle": float(info["target_angle"]),
             "final_x_minus_exit": float(info["centroid"][0] - info["exit_x"]),
