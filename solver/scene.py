@@ -506,7 +506,7 @@ def _presets() -> dict[str, Scene]:
             dt=0.008, dt_control="error", walls=(_pore(),), wall_range=0.5, wall_friction=0.5, duration=200.0,
             description="A polarized cell (Γ₁ = 0.5, p̂ = x̂) driven from a channel of radius 1.1 R through a pore "
                         "of radius 0.6 R and length 6 (solver.Pore, a two-arc taper of length 8): it passes by "
-                        "losing a third of its volume and elongating, and is out of the pore by t ≈ 150 τ. "
+                        "giving up to 40 % of its volume and elongating, and is out of the pore by t ≈ 150 τ. "
                         "Error-controlled steps of at most 0.008 τ (the squeezed mesh is stiffer; `cellenv run` "
                         "takes duration/dt = 25,000 of them). Which pores a polarity can pass (the Laplace "
                         "argument): docs/guide/pore-task.md."),

@@ -86,7 +86,8 @@ def _stalled(xs: list[float], obs) -> bool:
 def run_episode(env, controller, seed: int, options: dict | None = None) -> dict:
     """One episode (cut early when stalled, see :data:`STALL_ACTIONS`); returns ``seed``, ``success``,
     ``steps``, ``time`` [τ], ``return``, ``pore_radius`` (r_p/R), ``pore_length``, ``target_angle``,
-    ``final_x_minus_exit``, ``stalled``, ``volume_ratio`` (V/V₀ at the end), ``wall_crossings`` (at the end, 0), ``failure`` (reason or None),
+    ``final_x_minus_exit``, ``stalled``, ``volume_ratio`` (V/V₀ at the end), ``wall_crossings`` (at the
+    end, 0), ``failure`` (reason or None),
     ``wall_s``."""
     t0 = time.perf_counter()
     if hasattr(controller, "reset"):

@@ -71,7 +71,8 @@ class PoreCrossingEnv(CellMigrationEnv):
     **Stepping** — the preset's scene with ``dt_control="displacement"`` (the contact stiffness
     limits the step, docs/theory/confinement.md §3): each action runs ``sim.run(t_end=t +
     action_period)``, landing on the action's end exactly; the preset's dt is the largest step.
-    ``wall_range`` δ (1 l: a softer contact than the scenes' 0.5 l, which halves the steps an action takes in contact) and ``wall_friction`` ξ_w (0.5) are the contact law's.
+    ``wall_range`` δ (1 l: a softer contact than the scenes' 0.5 l, which about halves the steps an
+    action takes in contact) and ``wall_friction`` ξ_w (0.5) are the contact law's.
 
     ``reset(options=...)``: ``pore_radius`` (r_p/R), ``pore_length`` (L_p [l]) and ``target_angle``
     (α [deg]) fix the episode's draw.  **info** adds ``pore`` (the wall's config dict),

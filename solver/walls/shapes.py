@@ -272,8 +272,9 @@ class Pore:
     """The inside of a channel of radius ``channel_radius`` (R_c) about the line through ``point``
     along ``axis`` that narrows to a pore of radius ``pore_radius`` (r_p < R_c) and length
     ``pore_length`` (L_p ≥ 0) centred on ``point``; on each side the radius changes from r_p to R_c over
-    ``taper_length`` (L_t ≥ R_c − r_p, so that the profile is a graph over the axis) along the axis, by two circular arcs of equal radius a that meet
-    tangentially (an S-curve, tangent to the pore and to the channel).  Lengths in [l].
+    ``taper_length`` (L_t ≥ R_c − r_p, so that the profile is a graph over the axis) along the axis,
+    by two circular arcs of equal radius a that meet tangentially (an S-curve, tangent to the pore
+    and to the channel).  Lengths in [l].
 
     The meridian profile ρ = f(|z|) (z the axial coordinate from ``point``) is C¹, so the signed
     distance d = ±(distance in the (z, ρ) half plane to the profile), + inside, is exact with a
@@ -352,8 +353,8 @@ def wall_from_config(cfg, where="wall") -> object:
         return cfg
     if not isinstance(cfg, dict) or cfg.get("type") not in WALL_TYPES:
         got = cfg.get("type") if isinstance(cfg, dict) else type(cfg).__name__
-        raise ValueError(f"{where} = {got!r} is invalid: allowed is a solver.Plane, Cylinder, Sphere, Box, Pore or Grid "
-                         f"(or its config dict with type one of {', '.join(WALL_TYPES)})")
+        raise ValueError(f"{where} = {got!r} is invalid: allowed is a solver.Plane, Cylinder, Sphere, Box, "
+                         f"Pore or Grid (or its config dict with type one of {', '.join(WALL_TYPES)})")
     cls = WALL_TYPES[cfg["type"]]
     kw = {k: v for k, v in cfg.items() if k != "type"}
     try:
