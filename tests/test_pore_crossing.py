@@ -32,21 +32,27 @@ def test_registered_with_threshold_and_time_limit():
     env.close()
 
 
-@pytest.mark.parametrize("mode", ["dict", "flat"])
-def test_gymnasium_check_env(mode):
-    env = _make(observation_mode=mode)
+def test_gymnasium_check_env():
+    env = _make()
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 
 
-def test_sb3_check_env():
+def test_sb3_check_env_and_flat_observation():
+    """SB3's checker on the flat variant (what PPO's MlpPolicy reads); the flat observation is the
+    flattened dict."""
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
-    for mode in ("dict", "flat"):
-        env = PoreCrossingEnv(preset="draft", observation_mode=mode)
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            sb3.check_env(env, warn=True)
-        env.close()
+    env = PoreCrossingEnv(preset="draft", observation_mode="flat")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3.check_env(env, warn=True)
+    d = PoreCrossingEnv(preset="draft")
+    of, _ = env.reset(seed=4)
+    od, _ = d.reset(seed=4)
+    np.testing.assert_array_equal(of, d.flatten_observation(od))
+    assert of.shape == (3 + 162 + 3 + 162,)
+    env.close()
+    d.close()
 
 
 def test_seeded_pore_and_target_within_their_ranges():

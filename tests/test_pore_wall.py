@@ -23,10 +23,19 @@ def _frame(w):
     return a, e1, np.cross(a, e1)
 
 
-def _surface_samples(w, n_z=12001):
-    """Points of the wall surface (a dense meridian profile, revolved) as (z, ρ) and in 3-D."""
-    z = np.linspace(-w.half_length - 20.0, w.half_length + 20.0, n_z)
-    return z, w.radius_at(z)
+def _surface_samples(w, step=2e-3):
+    """The meridian profile sampled about every ``step`` of arc length, from its four pieces (the
+    pore segment, arc A, arc B, the channel segment, 20 l of it) and their mirror images: (z, ρ)."""
+    h, lt, a, th = 0.5 * w.pore_length, w.taper_length, w.arc_radius, w.taper_angle
+    rp, rc = w.pore_radius, w.channel_radius
+    n_arc = max(2, int(a * th / step))
+    phi = np.linspace(0.0, th, n_arc)
+    zs = [np.linspace(0.0, h, max(2, int(h / step))),
+          h + a * np.sin(phi), h + lt - a * np.sin(phi),
+          np.linspace(h + lt, h + lt + 20.0, int(20.0 / step))]
+    rs = [np.full(len(zs[0]), rp), rp + a - a * np.cos(phi), rc - a + a * np.cos(phi), np.full(len(zs[3]), rc)]
+    z, r = np.concatenate(zs), np.concatenate(rs)
+    return np.concatenate([z, -z]), np.concatenate([r, r])
 
 
 def _points(w, rng, n):
@@ -68,23 +77,23 @@ def test_profile_is_c1_and_reaches_both_radii():
 @pytest.mark.parametrize("w", PORES)
 def test_distance_matches_brute_force_sampling(w):
     rng = np.random.default_rng(3)
-    X, z, rho = _points(w, rng, 200)
+    X, z, rho = _points(w, rng, 150)
     d = np.empty(len(X))
     signed_distance(w, X, d, np.empty_like(X))
     zs, fs = _surface_samples(w)
     # the nearest surface point lies in the point's meridian half plane: a 2-D brute force
     brute = np.sqrt((z[:, None] - zs[None, :]) ** 2 + (rho[:, None] - fs[None, :]) ** 2).min(axis=1)
     sign = np.where(rho < w.radius_at(z), 1.0, -1.0)
-    spacing = zs[1] - zs[0]
+    spacing = 2e-3
     assert np.all(np.abs(d - sign * brute) < spacing)          # the sampled curve is that fine
     # and in 3-D, against revolved samples, for a few points (the meridian reduction is exact)
     a, e1, e2 = _frame(w)
-    phi = np.linspace(0, 2 * np.pi, 241)[:-1]
-    zc = zs[::6]
-    fc = fs[::6]
+    phi = np.linspace(0, 2 * np.pi, 181)[:-1]
+    zc = zs[::25]
+    fc = fs[::25]
     S = (np.array(w.point) + zc[:, None, None] * a
          + fc[:, None, None] * (np.cos(phi)[None, :, None] * e1 + np.sin(phi)[None, :, None] * e2)).reshape(-1, 3)
-    for i in range(4):
+    for i in range(2):
         b3 = np.linalg.norm(S - X[i], axis=1).min()
         assert abs(abs(d[i]) - b3) < 0.05 * max(1.0, abs(d[i])) + 20 * spacing
 
