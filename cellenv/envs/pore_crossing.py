@@ -171,8 +171,11 @@ class PoreCrossingEnv(CellMigrationEnv):
                                 tension=self.codec.decode(np.zeros(self.codec.dim)), check_stability=False)
         s = self.scene
         self._tracker = StepSizeTracker(s.xi, self.codec.gamma0 + self.codec.max_delta, s.kappa)
-        self._dt_full = float(sim.dt_stability)
-        self._tracker.calibrate(self._dt_full, self._mesh_stiffness(sim))
+        if sim.dt_stability is None:             # the semi-implicit stepper (accurate): no explicit limit to track
+            self._tracker.c = None
+        else:
+            self._dt_full = float(sim.dt_stability)
+            self._tracker.calibrate(self._dt_full, self._mesh_stiffness(sim))
         return sim
 
     @staticmethod
@@ -200,7 +203,8 @@ class PoreCrossingEnv(CellMigrationEnv):
         The explicit stability limit falls as the membrane is squeezed (smaller, stiffer faces): before
         each action it is re-estimated from the mesh's Gershgorin stiffness bound ω_G
         (``StepSizeTracker``, calibrated on the episode's full estimate) and the step is capped at
-        dt_safety × min(the initial estimate, that one)."""
+        dt_safety × min(the initial estimate, that one) (explicit stepper; the semi-implicit one of
+        the accurate preset has no explicit limit)."""
         if self._tracker.usable and self._tracker.c is not None:
             self._tracker.age = 0                       # the calibration stays (one mesh, no remeshing)
             sim.dt_stability = min(self._dt_full, self._tracker.estimate(self._mesh_stiffness(sim)))
