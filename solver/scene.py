@@ -554,6 +554,14 @@ def _presets() -> dict[str, Scene]:
                         "(z = ±(R + δ/2)) at 0.2 l/τ each to the gap h = 0.7·2R = 14 (t = 16.25 τ), then held; the "
                         "plate force relaxes to the constant-mean-curvature squeeze at that gap "
                         "(docs/theory/confinement.md §4, §7)."),
+        "pore": Scene(
+            name="pore", radius=10.0, level=3, gamma0=1.0, gamma1=0.5, kappa=1.0, xi=0.5, mesh_motion="ale",
+            dt=0.008, dt_control="error", walls=(_pore(),), wall_range=0.5, wall_friction=0.5, duration=200.0,
+            description="A polarized cell (Γ₁ = 0.5, p̂ = x̂) driven from a channel of radius 1.1 R through a pore "
+                        "of radius 0.6 R and length 6 (solver.Pore, a two-arc taper of length 8): it passes by "
+                        "giving up to 40 % of its volume and elongating, and is out of the pore by t ≈ 150 τ. "
+                        "Error-controlled steps of at most 0.008 τ (the squeezed mesh is stiffer). Which pores a polarity can pass (the Laplace "
+                        "argument): docs/guide/pore-task.md."),
     }
 
 
@@ -577,6 +585,12 @@ def _plane_below(radius, wall_range):
 def _channel(radius):
     from solver.walls.shapes import Cylinder
     return Cylinder(radius, (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def _pore():
+    from solver.walls.shapes import Pore
+    # the taper starts 1 l ahead of the cell's front (x = R + 1), the pore's centre 8 + 3 l further
+    return Pore((1.0, 0.0, 0.0), (22.0, 0.0, 0.0), 11.0, 6.0, 6.0, 8.0)
 
 
 PRESETS: dict[str, Scene] = _presets()
