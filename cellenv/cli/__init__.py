@@ -275,13 +275,16 @@ def _case_help() -> str:
 
 
 def _preset_help() -> str:
+    from solver.population_presets import POPULATION_PRESETS
     from solver.scene import PRESETS
-    return "preset name (default: migration): " + ", ".join(PRESETS)
+    return ("preset name (default: migration): " + ", ".join(PRESETS) + "; populations of cells in contact: "
+            + ", ".join(POPULATION_PRESETS))
 
 
 def _steps_help() -> str:
     from solver.scene import PRESETS
-    durations = ", ".join(f"{name} {sc.duration:g} τ" for name, sc in PRESETS.items())
+    from solver.population_presets import POPULATION_PRESETS
+    durations = ", ".join(f"{name} {sc.duration:g} τ" for name, sc in (*PRESETS.items(), *POPULATION_PRESETS.items()))
     return (f"number of steps, an integer >= 1 (default: the preset's own simulated time: {durations}; "
             f"a resumed run goes on to that time)")
 

@@ -67,7 +67,7 @@ def existing_run(out: Path) -> list[str]:
     """The files of a previous run in ``out`` (empty if none; ``paraview`` counts: it belongs to a run)."""
     if not out.is_dir():
         return []
-    return [n for n in (*RUN_FILES, "failure_state.npz", "paraview") if os.path.lexists(out / n)]
+    return [n for n in (*RUN_FILES, "failure_state.npz", "paraview", "checkpoint") if os.path.lexists(out / n)]
 
 
 def check_out_dir(out_dir, *, overwrite: bool = False, inputs=()) -> Path:
@@ -135,6 +135,11 @@ def run_scene(name: str, out_dir, *, steps=None, t_end=None, overrides=(), every
             except ValueError:              # not the main thread: no handlers, periodic checkpoints only
                 break
     try:
+        from cellenv.cli.run_population import is_population_preset, run_population
+        if is_population_preset(name):       # doublet, cluster: k cells (cellenv/cli/run_population.py)
+            return run_population(name, out_dir, steps=steps, t_end=t_end, overrides=overrides, every=every,
+                                  progress=progress, resume=resume, overwrite=overwrite,
+                                  checkpoint_every=checkpoint_every, paraview=paraview, pending=pending)
         return _run_scene(name, out_dir, steps=steps, t_end=t_end, overrides=overrides, every=every,
                           progress=progress, resume=resume, overwrite=overwrite,
                           checkpoint_every=checkpoint_every, paraview=paraview, pending=pending,

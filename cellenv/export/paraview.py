@@ -81,7 +81,7 @@ def _wall_blocks(trajectory, frames, out: Path, name: str, vertices=None) -> dic
     Xs = vertices if vertices is not None else [trajectory.vertices[i] for i in frames]
     lo = np.min([x.min(axis=0) for x in Xs], axis=0)
     hi = np.max([x.max(axis=0) for x in Xs], axis=0)
-    first = Xs[0]
+    first = trajectory.cells[0].vertices[frames[0]] if hasattr(trajectory, "cells") else Xs[0]
     R = float(np.max(first.max(axis=0) - first.min(axis=0))) / 2 or 1.0
     files, last, current = {}, None, None
     for i in frames:
@@ -112,3 +112,44 @@ def _write_walls(path: Path, V, F, ids) -> None:
         meshio.write(tmp, meshio.Mesh(V, [("triangle", F)], cell_data={"wall": [ids.astype(np.float64)]}),
                      file_format="vtu")
         tmp.replace(path)
+
+
+def export_population_paraview(trajectory, out_dir, *, every: int = 1, name: str = "run") -> Path:
+    """Write frames ``0, every, ...`` (and the last) of a population recording (a
+    :class:`cellenv.recording.population_loader.PopulationTrajectory`, or a path to one) to ``out_dir``:
+    ``run.pvd`` with one block per cell (``part="i"``, files ``run_cell<i>_NNNNN.vtu`` holding that cell's
+    triangles, ``tension`` and ``velocity`` where recorded) and, with walls, the walls block
+    (``part="k"``, as :func:`export_paraview`); returns the ``.pvd`` path."""
+    if not (isinstance(every, (int, np.integer)) and not isinstance(every, bool) and every >= 1):
+        raise ValueError(f"every = {every!r} is invalid: allowed is an integer >= 1")
+    if isinstance(trajectory, (str, os.PathLike)):
+        from cellenv.recording.population_loader import load_population
+        trajectory = load_population(trajectory)
+    if not hasattr(trajectory, "cells"):
+        raise ValueError(f"export_population_paraview: a {type(trajectory).__name__} is invalid: allowed is a "
+                         f"population recording (cellenv.recording.load_population)")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"paraview output {str(out)!r} is a file: allowed is a folder (created if missing)")
+    out.mkdir(parents=True, exist_ok=True)
+    n, k = len(trajectory), trajectory.k
+    if n == 0:
+        raise ValueError(f"recording {str(trajectory.path)!r} has no frames to export")
+    frames = sorted(set(range(0, n, every)) | {n - 1})
+    allX = [np.concatenate([c.vertices[i] for c in trajectory.cells]) for i in frames]
+    walls = _wall_blocks(trajectory, frames, out, name, vertices=allX)
+    entries = []
+    for i in frames:
+        t = float(trajectory.time[i])
+        for a, cell in enumerate(trajectory.cells):
+            data = {}
+            if cell.tension[i] is not None:
+                data["tension"] = cell.tension[i]
+            if cell.velocities[i] is not None:
+                data["velocity"] = cell.velocities[i]
+            fname = f"{name}_cell{a}_{i:05d}.vtu"
+            write_mesh(out / fname, cell.vertices[i], cell.faces[i], point_data=data, file_format="vtu")
+            entries.append((t, a, fname))
+        if walls.get(i) is not None:
+            entries.append((t, k, walls[i]))
+    return write_pvd(out / f"{name}.pvd", entries)

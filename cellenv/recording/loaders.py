@@ -56,6 +56,7 @@ class Trajectory:
     regulator: list = field(default_factory=list)  # T arrays (N_t,) or None (Scene.regulator runs; rrd: float32 values)
     flow: np.ndarray | None = None                # (T, 15) [U₀, G row-major, x₀] of u_e; NaN rows: no flow
     walls: list = field(default_factory=list)     # T tuples of solver walls (shared while unchanged)
+    cell_offsets: list = field(default_factory=list)  # a population's frames: T arrays (k + 1,); else empty
 
     def __post_init__(self):
         if self.flow is None:
@@ -190,6 +191,14 @@ def sniff(path) -> str:
     if not head:
         raise RecordingFormatError(p, "is empty (0 bytes): not an MCAP or rerun .rrd recording")
     raise RecordingFormatError(p, f"is not an MCAP or rerun .rrd recording (it starts with {head!r})")
+
+
+def _not_population(p, meta, population: bool) -> None:
+    pop = meta.get("population") if isinstance(meta, dict) else None
+    if pop and not population:
+        k = pop.get("k") if isinstance(pop, dict) else "?"
+        raise RecordingFormatError(p, f"is a population recording ({k} cells): read it with "
+                                      f"cellenv.recording.load_population (a list of per-cell trajectories)")
 
 
 def load_trajectory(path, *, recover: bool = False) -> Trajectory:
@@ -418,9 +427,10 @@ def _diagnostic_centroid(p, i, value):
     return c
 
 
-def _load_mcap(p: Path, recover: bool) -> Trajectory:
+def _load_mcap(p: Path, recover: bool, population: bool = False) -> Trajectory:
     meta, summary, states, metrics, torn = _mcap_records(p, recover)
     check_metadata(p, meta, summary)
+    _not_population(p, meta, population)
     frames = []
     for i, raw in enumerate(states):
         try:
@@ -463,7 +473,8 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         regulator=[fr.regulator for fr in frames],
         flow=np.array([np.full(15, np.nan) if fr.flow is None else fr.flow for fr in frames],
                       dtype=float).reshape(-1, 15),
-        walls=_walls_per_frame(p, [fr.walls for fr in frames], meta))
+        walls=_walls_per_frame(p, [fr.walls for fr in frames], meta),
+        cell_offsets=[fr.cell_offsets for fr in frames] if population else [])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -482,6 +493,7 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         if not isinstance(meta, dict):
             raise RecordingFormatError(p, f"its metadata document is a {type(meta).__name__}, not a JSON object")
         check_metadata(p, meta)
+        _not_population(p, meta, False)
     if not meta and not rows:
         raise RecordingFormatError(p, "is a rerun recording but not a cellenv one (no cellenv/metadata, no world/cell)")
     if meta_text is None:                      # the recorder logs it before any frame: a corrupt chunk lost it

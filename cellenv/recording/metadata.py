@@ -17,7 +17,7 @@ _JSON = s.AnyJSON(max_items=200_000)
 _OBJ = s.Obj({}, extra=_JSON)
 
 SOURCE = s.Obj({}, optional={
-    "kind": s.Str(choices=("solver", "env")),
+    "kind": s.Str(choices=("solver", "env", "population")),
     "env_id": s.Str(max_len=256, nullable=True),
     "env_kwargs": s.Obj({}, extra=_JSON, nullable=True),
     "seed": s.Int(nullable=True),
@@ -50,6 +50,7 @@ METADATA = s.Obj({}, optional={
     "dt": s.Num(gt=0, nullable=True),
     "resume": s.Obj({}, extra=_JSON, nullable=True),
     "view": VIEW,
+    "population": s.Obj({}, optional={"k": s.Int(ge=1, le=100_000)}, extra=_JSON, nullable=True),
 }, extra=_JSON)
 
 SUMMARY = s.Obj({}, optional={

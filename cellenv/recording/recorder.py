@@ -241,7 +241,7 @@ class Recorder:
     # -- recording ---------------------------------------------------------------------------
     def record(self, *, time: float, step: int, vertices, faces, tension=None, velocities=None,
                centroid=None, action=None, reward=None, diagnostics: dict | None = None,
-               force: bool = False, regulator=None, flow=None, walls=None) -> bool:
+               force: bool = False, regulator=None, flow=None, walls=None, cell_offsets=None) -> bool:
         """Record one frame (or skip it, by the stride); returns whether it was recorded.
 
         ``force=True`` records it whatever the stride (e.g. the last frame of an episode).  A
@@ -253,7 +253,9 @@ class Recorder:
         ``ShearFlow`` or 15 numbers [U₀, G row-major, x₀], see :func:`.arrows.linear_flow_params`),
         stored exactly and drawn as arrows around the cell.  ``walls`` (a sequence of solver walls or
         their config dicts; None: unchanged) is stored on the frames where the placement changes and
-        drawn in both viewers (``world/walls/<i>``, the ``/walls`` scene)."""
+        drawn in both viewers (``world/walls/<i>``, the ``/walls`` scene).  ``cell_offsets`` ((k + 1,)
+        increasing integers from 0 to N) marks a population's frame: the vertices of k cells
+        concatenated (:class:`.population.PopulationRecorder` builds such frames)."""
         if self._closed:
             raise RecordingError("record() on a closed Recorder")
         call = self.calls
@@ -273,6 +275,13 @@ class Recorder:
         action = None if action is None else np.asarray(action, dtype=float)
         reward = None if reward is None else float(reward)
         time, step = float(time), int(step)
+        if cell_offsets is not None:
+            o = np.asarray(cell_offsets)
+            if (o.ndim != 1 or len(o) < 2 or o.dtype.kind not in "iu" or o[0] != 0 or o[-1] != n
+                    or (np.diff(o) <= 0).any()):
+                raise ValueError(f"cell_offsets {o.tolist()[:8]!r} are invalid: allowed are k + 1 increasing "
+                                 f"integers from 0 to the vertex count {n}")
+            cell_offsets = o.astype(np.int64)
         walls_cfg = None
         if walls is not None and walls is not self._walls_given:
             walls_cfg = checked_walls(walls)
@@ -296,7 +305,7 @@ class Recorder:
         frame = Frame(time=time, step=step, vertices=X, faces=self._faces, tension=tension, velocities=velocities,
                       centroid=centroid, action=action, reward=reward,
                       diagnostics=diagnostics or {}, index=self.frames, topology_id=self._topology_id,
-                      regulator=regulator, flow=flow, walls=walls_cfg)
+                      regulator=regulator, flow=flow, walls=walls_cfg, cell_offsets=cell_offsets)
         self.transport.send(rawstate.encode(frame, include_faces=changed))
         if walls is not None:
             self._walls_given = walls

@@ -70,8 +70,17 @@ PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("distance to the target [l]", ("metrics/distance_to_target",), "positive"),
          ("shape error ‖q − q*‖ (l = 2 coefficients)", ("metrics/shape_error",), "positive"))
 #: plots of a group of series, one per wall (or cell): (view name, entity root, y unit); entities ``root/<i>``
-GROUP_PLOTS = (("wall force |F| [Γ₀ l]", "walls/force", "force"),
+GROUP_PLOTS = (("cell speed [l/τ]", "cells/speed", "positive"),
+               ("cell volume ΔV/V₀ [%]", "cells/volume_change", "percent"),
+               ("cell–cell contact area per cell [l²]", "cells/contact_area", "positive"),
+               ("net contact force on each cell |Σ_j F_ij| [Γ₀ l]", "cells/contact_force", "force"),
+               ("wall force |F| [Γ₀ l]", "walls/force", "force"),
                ("wall contact area [l²]", "walls/contact_area", "positive"))
+#: a population frame's per-cell metric prefixes (.cell_metrics) and their entity roots
+CELL_SERIES = (("cell_speed_", "cells/speed/"), ("cell_volume_change_", "cells/volume_change/"),
+               ("cell_contact_area_", "cells/contact_area/"), ("cell_contact_force_", "cells/contact_force/"),
+               ("wall_force_", "walls/force/"), ("wall_contact_area_", "walls/contact_area/"))
+CELLS_ENTITY = "world/cells"
 #: legend name and colour (RGBA) of each plotted series; the action's components take ACTION_COLORS
 SERIES = {"metrics/volume_change": ("ΔV/V₀", (31, 119, 180, 255)),
           "metrics/area_change": ("ΔA/A₀", (44, 160, 44, 255)),
@@ -371,11 +380,11 @@ class RerunSink:
                 self._push(f"metrics/{name}", frame, v)
                 scalars[name] = float(v)
         for name, v in metrics.items():
-            if name.startswith("wall_") and v is not None and np.isfinite(v):
-                if name.startswith("wall_force_"):
-                    self._push("walls/force/" + name[len("wall_force_"):], frame, v)
-                elif name.startswith("wall_contact_area_"):
-                    self._push("walls/contact_area/" + name[len("wall_contact_area_"):], frame, v)
+            if (name.startswith("wall_") or name.startswith("cell_")) and v is not None and np.isfinite(v):
+                for prefix, root in CELL_SERIES:
+                    if name.startswith(prefix) and name[len(prefix):].isdigit():
+                        self._push(root + name[len(prefix):], frame, v)
+                        break
         if frame.action is not None:
             a = np.asarray(frame.action, dtype=float).ravel()
             if a.size:
@@ -387,8 +396,9 @@ class RerunSink:
                                             flow_arrows[0].astype(np.float32), flow_arrows[1].astype(np.float32),
                                             np.asarray(frame.flow, dtype=np.float64)))
             # what the loader will read back of this frame, so that corruption cannot load silently
-            self._batch[CHECKSUM].append(((frame.index, frame.step, float(frame.time)), float(frame_checksum(
-                frame.index, frame.step, time_ns(frame.time), frame.vertices, frame.tension, centroid, scalars, a))))
+            if frame.cell_offsets is None:
+                self._batch[CHECKSUM].append(((frame.index, frame.step, float(frame.time)), float(frame_checksum(
+                    frame.index, frame.step, time_ns(frame.time), frame.vertices, frame.tension, centroid, scalars, a))))
         if self._bytes >= self.chunk_bytes:
             self._send()
 
@@ -396,12 +406,17 @@ class RerunSink:
         b = self._batch
         X = frame.vertices
         row = (frame.index, frame.step, float(frame.time))
-        b["mesh"].append((row, X.astype(np.float32),
-                          colors[levels] if levels is not None and colors is not None else None))
-        if topology_changed:
-            b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
-        if frame.tension is not None:
-            b["tension"].append((row, frame.tension.astype(np.float32)))
+        rgba = colors[levels] if levels is not None and colors is not None else None
+        if frame.cell_offsets is not None:          # a population: each cell its own entity
+            b["cells"].append((row, X.astype(np.float32), rgba, frame.cell_offsets,
+                               faces if topology_changed else None,
+                               None if frame.tension is None else frame.tension.astype(np.float32)))
+        else:
+            b["mesh"].append((row, X.astype(np.float32), rgba))
+            if topology_changed:
+                b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
+            if frame.tension is not None:
+                b["tension"].append((row, frame.tension.astype(np.float32)))
         reg = getattr(frame, "regulator", None)
         if reg is not None:
             b["regulator"].append((row, np.asarray(reg, dtype=np.float32)))
@@ -416,7 +431,7 @@ class RerunSink:
 
     def _new_batch(self):
         self._batch = {k: [] for k in ("mesh", "faces", "tension", "regulator", "arrows", "centroid", "path",
-                                       "flow", CHECKSUM)}
+                                       "flow", "cells", CHECKSUM)}
         self._bytes = 0
 
     def _indexes(self, rows):
@@ -454,6 +469,8 @@ class RerunSink:
                             columns=[*cols.partition([len(f[1]) for f in F]),
                                      rr.AnyBatchValue.column(FACES_CHECKSUM, np.array([f[2] for f in F], np.float64))],
                             recording=rec)
+        if b["cells"]:
+            self._send_cells(b["cells"])
         if b["arrows"]:
             A = b["arrows"]
             rr.send_columns("world/cell/velocity", indexes=self._indexes([a[0] for a in A]),
@@ -482,6 +499,36 @@ class RerunSink:
             rr.send_columns("world/path", indexes=self._indexes([p[0] for p in P]),
                             columns=cols.partition([1] * len(P)), recording=rec)
         self._new_batch()
+
+    def _send_cells(self, rows) -> None:
+        """A population's preview frames: cell i's vertices (and colours, tension; triangles where the
+        topology changed) to ``world/cells/<i>``."""
+        from .cell_metrics import split_faces
+        rr, rec = self.rr, self.rec
+        k = len(rows[0][3]) - 1
+        split = None
+        for i in range(k):
+            sel = [(r, X[o[i]:o[i + 1]], None if c is None else c[o[i]:o[i + 1]],
+                    None if t is None else t[o[i]:o[i + 1]]) for r, X, c, o, _, t in rows if len(o) == k + 1]
+            if not sel:
+                continue
+            ent = f"{CELLS_ENTITY}/{i}"
+            idx = self._indexes([s_[0] for s_ in sel])
+            X = np.concatenate([s_[1] for s_ in sel])
+            if all(s_[2] is not None for s_ in sel):
+                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_colors=np.concatenate([s_[2] for s_ in sel]))
+            else:
+                cols = rr.Mesh3D.columns(vertex_positions=X)
+            cols = list(cols.partition([len(s_[1]) for s_ in sel]))
+            if all(s_[3] is not None for s_ in sel):
+                cols.append(self._list_column("tension", [(s_[0], s_[3]) for s_ in sel]))
+            rr.send_columns(ent, indexes=idx, columns=cols, recording=rec)
+        changed = [(r, F, o) for r, _, _, o, F, _ in rows if F is not None]
+        for r, F, o in changed:
+            split = split_faces(F, o)
+            for i, Fi in enumerate(split):
+                cols = rr.Mesh3D.columns(triangle_indices=Fi.astype(np.uint32)).partition([len(Fi)])
+                rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=cols, recording=rec)
 
     def _list_column(self, name, items):
         """An extra component ``name`` (one list per row, float32 or float64 as given) from

@@ -27,12 +27,13 @@ RESOLUTION = 64
 WALL_COLOR = (150, 160, 175, 90)
 
 
-def wall_series(diagnostics: dict) -> dict:
+def wall_series(diagnostics: dict, area_key: str = "contact_area") -> dict:
     """``{"wall_force_<i>": |F_i|, "wall_contact_area_<i>": A_i}`` from a frame's diagnostics (empty when
-    it has no wall series or they are malformed)."""
+    it has no wall series or they are malformed); ``area_key``: where the wall contact areas are
+    (``contact_area_walls`` in a population's frames, whose ``contact_area`` is the cells')."""
     out = {}
     f = diagnostics.get("wall_forces") if diagnostics else None
-    a = diagnostics.get("contact_area") if diagnostics else None
+    a = diagnostics.get(area_key) if diagnostics else None
     try:
         if f is not None:
             F = np.asarray(f, dtype=float).reshape(-1, 3)

@@ -55,6 +55,7 @@ class FrameWriter:
         self.tracker = MetricsTracker(config.get("path_limit", 128), closed=closed, target=target)
         from .walls import WallDrawing
         self.walls = WallDrawing()
+        self.cell_metrics = None               # a population's per-cell series (.cell_metrics)
         self.faces = None
         self.topology_id = None
         self.frames = 0
@@ -75,12 +76,20 @@ class FrameWriter:
         preview = self.previews.take(frame.index, float(frame.time), changed)
         if self.arrows.radius is None:
             self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
+        population = frame.cell_offsets is not None
         metrics, centroid = self.tracker.update(frame, self.faces, geometry=preview)
+        if population:                          # the union's polarity means nothing; each cell's series do
+            metrics.pop("tension_polarity", None)
+            metrics.pop("regulator_polarity", None)
+            if self.cell_metrics is None:
+                from .cell_metrics import CellMetrics
+                self.cell_metrics = CellMetrics()
+            metrics.update(self.cell_metrics.update(frame, self.faces)[0])
         if frame.walls is not None:
             self.walls.set(frame.walls)
         if self.walls.walls or self.walls.changed:
             from .walls import wall_series
-            metrics.update(wall_series(frame.diagnostics))
+            metrics.update(wall_series(frame.diagnostics, "contact_area_walls" if population else "contact_area"))
             draw, clear = self.walls.update(frame.vertices, self.arrows.radius)
             if draw or clear or frame.walls is not None:
                 for sink in self.sinks:
@@ -91,7 +100,7 @@ class FrameWriter:
             self._fix_colors(frame, values)
         levels = self.colors.levels(values) if values is not None and preview else None
         path = self.tracker.path_points() if preview else None
-        arrows = self.arrows.arrows(frame.vertices, frame.velocities) if preview else None
+        arrows = self.arrows.arrows(frame.vertices, frame.velocities) if preview and not population else None
         if self.mcap is not None:
             self.mcap.write(frame, raw, self.faces, changed, preview, levels, metrics, centroid, path, arrows,
                             flow_arrows=flow)
