@@ -270,6 +270,7 @@ class RerunSink:
         self.compact = bool(compact)
         self._previews = 0
         self._sends = 0
+        self._cell_faces = None              # a population's per-cell triangles in force
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
@@ -501,34 +502,39 @@ class RerunSink:
         self._new_batch()
 
     def _send_cells(self, rows) -> None:
-        """A population's preview frames: cell i's vertices (and colours, tension; triangles where the
-        topology changed) to ``world/cells/<i>``."""
+        """A population's preview frames: cell i's vertices, their normals (the cells are shaded) and
+        colours, tension, and triangles where the topology changed, to ``world/cells/<i>``."""
         from .cell_metrics import split_faces
+        from .walls import vertex_normals
         rr, rec = self.rr, self.rec
         k = len(rows[0][3]) - 1
-        split = None
+        per_row = []                                  # the per-cell faces in force at each row
+        for r, X, c, o, F, t in rows:
+            if F is not None or self._cell_faces is None:
+                if F is None:
+                    continue                          # no triangles yet (cannot happen: the first frame has them)
+                self._cell_faces = split_faces(F, o)
+                for i, Fi in enumerate(self._cell_faces):
+                    cols = rr.Mesh3D.columns(triangle_indices=Fi.astype(np.uint32)).partition([len(Fi)])
+                    rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=cols, recording=rec)
+            per_row.append((r, X, c, o, t, self._cell_faces))
         for i in range(k):
             sel = [(r, X[o[i]:o[i + 1]], None if c is None else c[o[i]:o[i + 1]],
-                    None if t is None else t[o[i]:o[i + 1]]) for r, X, c, o, _, t in rows if len(o) == k + 1]
+                    None if t is None else t[o[i]:o[i + 1]], fs[i]) for r, X, c, o, t, fs in per_row if len(o) == k + 1]
             if not sel:
                 continue
-            ent = f"{CELLS_ENTITY}/{i}"
-            idx = self._indexes([s_[0] for s_ in sel])
             X = np.concatenate([s_[1] for s_ in sel])
+            N = np.concatenate([vertex_normals(s_[1].astype(np.float64), s_[4]) for s_ in sel]).astype(np.float32)
             if all(s_[2] is not None for s_ in sel):
-                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_colors=np.concatenate([s_[2] for s_ in sel]))
+                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_normals=N,
+                                         vertex_colors=np.concatenate([s_[2] for s_ in sel]))
             else:
-                cols = rr.Mesh3D.columns(vertex_positions=X)
+                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_normals=N)
             cols = list(cols.partition([len(s_[1]) for s_ in sel]))
             if all(s_[3] is not None for s_ in sel):
                 cols.append(self._list_column("tension", [(s_[0], s_[3]) for s_ in sel]))
-            rr.send_columns(ent, indexes=idx, columns=cols, recording=rec)
-        changed = [(r, F, o) for r, _, _, o, F, _ in rows if F is not None]
-        for r, F, o in changed:
-            split = split_faces(F, o)
-            for i, Fi in enumerate(split):
-                cols = rr.Mesh3D.columns(triangle_indices=Fi.astype(np.uint32)).partition([len(Fi)])
-                rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=cols, recording=rec)
+            rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([s_[0] for s_ in sel]), columns=cols,
+                            recording=rec)
 
     def _list_column(self, name, items):
         """An extra component ``name`` (one list per row, float32 or float64 as given) from

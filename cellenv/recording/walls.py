@@ -97,8 +97,9 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """(M, 3) unit vertex normals of a drawing: the area-weighted face normals summed per vertex
     (faces point to the free side, so the normals do)."""
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    out = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(out, F[:, k], n)
+    out = np.empty_like(V)
+    idx = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    for c in range(3):
+        out[:, c] = np.bincount(idx, np.tile(n[:, c], 3), minlength=len(V))
     L = np.linalg.norm(out, axis=1)
     return out / np.where(L > 0, L, 1.0)[:, None]
