@@ -48,6 +48,23 @@ def _same_file(a, b) -> bool:
     return a.resolve() == b.resolve()
 
 
+def _loader(path):
+    """``load_population`` for a population's MCAP recording (its ``cellenv`` metadata names one), else
+    ``load_trajectory`` (which also names any problem of the file)."""
+    from cellenv.recording import load_population
+    from cellenv.recording.loaders import sniff
+    try:
+        if sniff(path) == "mcap":
+            from mcap.reader import make_reader
+            with open(path, "rb") as f:
+                for m in make_reader(f).iter_metadata():
+                    if m.name == "cellenv" and m.metadata.get("population") not in (None, "null"):
+                        return load_population
+    except Exception:                     # noqa: BLE001 - a broken file: load_trajectory says what is wrong
+        pass
+    return load_trajectory
+
+
 def to_rerun(src, out, *, overwrite: bool = False) -> dict:
     """Convert an MCAP recording ``src`` into the rerun file ``out`` (never onto ``src``; an existing
     ``out`` only with ``overwrite``).
@@ -72,7 +89,8 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
         raise ValueError(f"--to-rerun {out} is a directory: allowed is the path of an .rrd file")
     if os.path.lexists(out) and not overwrite:
         raise ValueError(f"--to-rerun {out} already exists: allowed is a new file, or --overwrite to replace it")
-    traj = load_trajectory(src)                       # validates the file, gives metadata
+    load = _loader(src)
+    traj = load(src)                                  # validates the file, gives metadata
     if traj.format != "mcap":
         raise RecordingFormatError(src, "is already a rerun recording; --to-rerun converts MCAP files")
     if not out.parent.is_dir():
@@ -93,7 +111,7 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
             with open(tmp, "rb") as f:
                 os.fsync(f.fileno())
             try:                                          # rerun writes from its own thread: check it did
-                written = len(load_trajectory(tmp))
+                written = len(load(tmp))
             except RecordingFormatError as e:
                 raise OSError(errno.EIO, f"the rerun file written is incomplete ({e.problem})", str(out)) from None
             if written != result["frames"]:
