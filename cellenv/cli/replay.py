@@ -24,6 +24,23 @@ from cellenv.recording.errors import RecordingError
 from cellenv.recording.loaders import sniff
 
 
+def summarize_population(traj) -> dict:
+    """Frames, times, k and the population centroid's travel of a population recording."""
+    c = traj.centroids
+    dur = float(traj.time[-1] - traj.time[0]) if len(traj) > 1 else 0.0
+    dist = float(np.linalg.norm(c[-1].mean(axis=0) - c[0].mean(axis=0))) if len(traj) > 1 else 0.0
+    nv = np.array([sum(len(c.vertices[t]) for c in traj.cells) for t in range(len(traj))])
+    return {"file": str(traj.path), "format": traj.format, "frames": len(traj), "k": traj.k,
+            "steps": [int(traj.step[0]), int(traj.step[-1])] if len(traj) else None,
+            "n_vertices": [int(nv.min()), int(nv.max())] if len(traj) else None,
+            "topologies": max(len({id(f) for f in c.faces}) for c in traj.cells) if len(traj) else 0,
+            "start_time": float(traj.time[0]) if len(traj) else None,
+            "end_time": float(traj.time[-1]) if len(traj) else None, "duration": dur,
+            "distance_travelled": dist, "mean_speed": dist / dur if dur > 0 else 0.0,
+            "preset": (traj.metadata.get("population") or {}).get("preset"),
+            "version": traj.metadata.get("version"), "failure": traj.failure, "recovered": traj.recovered}
+
+
 def summarize(traj) -> dict:
     dist = traj.distance_travelled()
     dur = traj.duration()
@@ -114,8 +131,9 @@ def to_rerun(src, out, *, overwrite: bool = False) -> dict:
                 written = len(load(tmp))
             except RecordingFormatError as e:
                 raise OSError(errno.EIO, f"the rerun file written is incomplete ({e.problem})", str(out)) from None
-            if written != result["frames"]:
-                raise OSError(errno.EIO, f"the rerun file written holds {written} of {result['frames']} frames "
+            drawn = writer.preview_frames                # a .rrd holds the preview frames' meshes
+            if written != drawn:
+                raise OSError(errno.EIO, f"the rerun file written holds {written} of {drawn} frames "
                                          f"(disk full?)", str(out))
             os.replace(tmp, out)
     except RuntimeError as e:                     # rerun's writer (e.g. disk full)
@@ -358,10 +376,24 @@ def main(args) -> int:
         return 2
     try:
         sniff(args.file)
+        population = _loader(args.file) is not load_trajectory
+        if population and args.verify:
+            raise ValueError("--verify is not offered for a population's recording: allowed is a single cell's "
+                             "(a population resumes bitwise from its DIR/checkpoint instead)")
+        from cellenv.recording import load_population
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            traj = load_trajectory(args.file, recover=args.recover)
-        out["summary"] = summarize(traj)
+            if population:
+                traj = load_population(args.file, recover=args.recover)
+            else:
+                try:
+                    traj = load_trajectory(args.file, recover=args.recover)
+                except RecordingFormatError as e:       # a population's .rrd (its metadata says so)
+                    if "is a population recording" not in str(e) or args.verify:
+                        raise
+                    population = True
+                    traj = load_population(args.file, recover=args.recover)
+        out["summary"] = summarize_population(traj) if population else summarize(traj)
         if args.to_rerun:
             out["to_rerun"] = to_rerun(args.file, args.to_rerun, overwrite=getattr(args, "overwrite", False))
         if args.verify:

@@ -59,6 +59,7 @@ class FrameWriter:
         self.faces = None
         self.topology_id = None
         self.frames = 0
+        self.preview_frames = 0                # frames whose mesh was drawn (what a .rrd file holds)
         self.flushed_frames = 0
         self.flush_interval = float(config.get("flush_interval", 1.0))
         self.preview_every = max(int(config.get("preview_every", 1)), 1)
@@ -74,6 +75,7 @@ class FrameWriter:
         elif self.faces is None:
             raise RecordingError("the first frame of a recording must carry its faces")
         preview = self.previews.take(frame.index, float(frame.time), changed)
+        self.preview_frames += bool(preview)
         if self.arrows.radius is None:
             self.arrows.arrows(frame.vertices, None)            # fixes R from this frame
         population = frame.cell_offsets is not None
