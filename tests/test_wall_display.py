@@ -75,14 +75,17 @@ def test_cylinder_tube_spans_the_box_along_its_axis():
     assert len(np.unique(np.round(np.arctan2(V[:, 2], V[:, 1]), 9))) == 32        # 32 segments around
 
 
-@pytest.mark.parametrize("wall", [Sphere((0, 0, 0), 10.6, inside=True), _grid_sphere(),
-                                  Box((-5, -4, -3), (5, 4, 3), rounding=1.5)], ids=["sphere", "grid", "box"])
-def test_marching_tetrahedra_is_a_closed_consistent_surface(wall):
-    V, F = marching_tetrahedra(wall, LO, HI, resolution=40)
-    h = float(np.max(HI - LO)) / 39                       # the lattice spacing
-    d, _ = _d(wall, V)
-    assert np.abs(d).max() < 0.05 * h                     # on the zero set up to a sliver's corners
-    assert np.median(np.abs(d)) < 1e-9                    # Newton-projected onto it
+@pytest.mark.parametrize("wall, r_min", [(Sphere((0, 0, 0), 10.6, inside=True), 10.6), (_grid_sphere(), 10.6),
+                                         (Box((-5, -4, -3), (5, 4, 3), rounding=1.5), 1.5)],
+                         ids=["sphere", "grid", "box"])
+def test_marching_tetrahedra_is_a_closed_consistent_surface(wall, r_min):
+    V, F = marching_tetrahedra(wall, LO, HI, resolution=30)
+    h = float(np.max(HI - LO)) / 29                       # the lattice spacing
+    d = np.abs(_d(wall, V)[0])
+    # Newton-projected onto the zero set, except the corners of slivers kept at their linear interpolation,
+    # whose error is O(h² / r) (r the smallest radius of curvature; the leading term is h²/(8r))
+    assert (d > 1e-9).mean() <= 0.02
+    assert d.max() <= h * h / (2 * r_min)
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     _, g = _d(wall, V[F].mean(axis=1))
     ok = np.linalg.norm(n, axis=1) > 0
@@ -94,9 +97,9 @@ def test_marching_tetrahedra_is_a_closed_consistent_surface(wall):
 
 def test_grid_uses_the_fallback_and_stays_in_its_samples():
     wall = _grid_sphere()
-    V, F = display_mesh(wall, LO, HI)
+    V, F = display_mesh(wall, LO, HI, resolution=16)     # no coarser than the grid's 29 samples per side
     assert len(F) and (_edge_uses(F) == 2).all()
-    assert np.abs(_d(wall, V)[0]).max() < 0.05 * 28.0 / 47
+    assert np.abs(_d(wall, V)[0]).max() < 0.05 * 28.0 / 28
     lo, hi = display_box(wall, [0, 0, 0], [1, 1, 1], 5.0)
     assert np.allclose(lo, -14.0) and np.allclose(hi, 14.0) and bounded(wall)
     assert not bounded(Plane()) and not bounded(Cylinder())

@@ -317,6 +317,23 @@ def _walls_per_frame(p, changes, meta) -> list:
     return out
 
 
+def rrd_wall_changes(p, rows, order) -> list:
+    """Per frame of ``order`` (the mesh frames of an ``.rrd`` file, sorted) the wall placement logged
+    (``world/walls``' ``walls_json``) at it or since the previous one, else None."""
+    changes = sorted(k for k, r in rows.items() if "walls_json" in r)
+    out = []
+    for k in order:
+        cfg = None
+        while changes and changes[0] <= k:           # logged at a frame without a mesh: applies from here
+            w = changes.pop(0)
+            try:
+                cfg = json.loads(np.asarray(rows[w]["walls_json"], dtype=np.uint8).tobytes().decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise RecordingFormatError(p, f"frame {w}: its walls_json is not JSON ({e})") from None
+        out.append(cfg)
+    return out
+
+
 def _out_of_memory(p) -> RecordingFormatError:
     return RecordingFormatError(p, "needs more memory than this process may use (MemoryError while reading "
                                    "it): the file is not known to be corrupt; read it with more memory")
@@ -505,17 +522,10 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
     out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag",
                            "regulator", "flow", "walls")}
     flow = None                                # the latest flow logged (world/flow holds it from then on)
-    wall_changes = sorted(k for k, r in rows.items() if "walls_json" in r)
-    walls_at, pending_walls = [], list(wall_changes)
-    for k in order:
-        cfg = None
-        while pending_walls and pending_walls[0] <= k:       # logged at a frame without a mesh: applies from here
-            w = pending_walls.pop(0)
-            try:
-                cfg = json.loads(np.asarray(rows[w]["walls_json"], dtype=np.uint8).tobytes().decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise RecordingFormatError(p, f"frame {w}: its walls_json is not JSON ({e})") from None
-        walls_at.append(cfg)
+    walls_at = rrd_wall_changes(p, rows, order)
+    carry = None                               # a placement logged at a frame skipped below
+    for n_, k in enumerate(order):
+        carry = walls_at[n_] if walls_at[n_] is not None else carry
         r = rows[k]
         if "faces" in r:
             f = r["faces"]
@@ -557,7 +567,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
             if a is not None and not np.isfinite(a).all():
                 raise RecordingFormatError(p, f"frame {k}: {name} holds NaN or inf (the file is corrupt)")
         kept.append(k)
-        out["walls"].append(walls_at[-1])
+        out["walls"].append(carry)
+        carry = None
         out["vertices"].append(X)
         out["faces"].append(faces)
         topo.append(tid)

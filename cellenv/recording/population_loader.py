@@ -9,7 +9,6 @@ file the float32 positions and tension of its preview frames (no contact matrice
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 
 from .cell_metrics import split_faces
 from .errors import RecordingFormatError
-from .loaders import Trajectory, _walls_per_frame, sniff
+from .loaders import Trajectory, _walls_per_frame, rrd_wall_changes, sniff
 from .metadata import check_metadata, parse_value
 from .metrics import mesh_geometry
 
@@ -151,16 +150,11 @@ def _from_rrd(p: Path, recover: bool) -> PopulationTrajectory:
     out = [{"X": [], "F": [], "T": [], "C": []} for _ in range(k)]
     faces = [None] * k
     kept, times, steps, wall_cfg = [], [], [], []
-    changes = sorted(f for f, r in rows.items() if "walls_json" in r)
-    for f in order:
+    walls_at = rrd_wall_changes(p, rows, order)
+    carry = None
+    for n_, f in enumerate(order):
         r = rows[f]
-        cfg = None
-        while changes and changes[0] <= f:
-            w = changes.pop(0)
-            try:
-                cfg = json.loads(np.asarray(rows[w]["walls_json"], dtype=np.uint8).tobytes().decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise RecordingFormatError(p, f"frame {w}: its walls_json is not JSON ({e})") from None
+        carry = walls_at[n_] if walls_at[n_] is not None else carry
         for i in range(k):
             if f"c{i}:faces" in r:
                 Fi = r[f"c{i}:faces"]
@@ -183,7 +177,8 @@ def _from_rrd(p: Path, recover: bool) -> PopulationTrajectory:
             out[i]["T"].append(None if t is None else t.astype(np.float64))
             out[i]["C"].append(mesh_geometry(X, faces[i])[2])
         kept.append(f)
-        wall_cfg.append(cfg)
+        wall_cfg.append(carry)
+        carry = None
         times.append(r["time_ns"] * 1e-9 if "time_ns" in r else math.nan)
         steps.append(r.get("step", -1))
     time, step = np.array(times, dtype=float), np.array(steps, dtype=np.int64)
