@@ -83,9 +83,9 @@ def test_each_loader_refuses_the_other_kind(recorded, tmp_path):
 
 def test_paraview_has_one_block_per_cell(recorded, tmp_path):
     import meshio
-    from cellenv.export import export_population_paraview
+    from cellenv.export import export_paraview
     out, truth = recorded
-    pvd = export_population_paraview(out / "run.mcap", tmp_path / "pv")
+    pvd = export_paraview(out / "run.mcap", tmp_path / "pv")       # a population's file: one block per cell
     text = pvd.read_text()
     assert text.count('part="0"') == text.count('part="1"') == len(truth) and 'part="2"' not in text
     m = meshio.read(tmp_path / "pv" / "run_cell1_00004.vtu")

@@ -66,17 +66,13 @@ def _same_file(a, b) -> bool:
 
 
 def _loader(path):
-    """``load_population`` for a population's MCAP recording (its ``cellenv`` metadata names one), else
-    ``load_trajectory`` (which also names any problem of the file)."""
+    """``load_population`` for a population's MCAP recording, else ``load_trajectory`` (which also names
+    any problem of the file; a population's ``.rrd`` is recognised when loading it)."""
     from cellenv.recording import load_population
-    from cellenv.recording.loaders import sniff
+    from cellenv.recording.loaders import is_population_recording, sniff
     try:
-        if sniff(path) == "mcap":
-            from mcap.reader import make_reader
-            with open(path, "rb") as f:
-                for m in make_reader(f).iter_metadata():
-                    if m.name == "cellenv" and m.metadata.get("population") not in (None, "null"):
-                        return load_population
+        if sniff(path) == "mcap" and is_population_recording(path):
+            return load_population
     except Exception:                     # noqa: BLE001 - a broken file: load_trajectory says what is wrong
         pass
     return load_trajectory

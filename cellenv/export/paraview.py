@@ -32,6 +32,9 @@ def export_paraview(trajectory, out_dir, *, every: int = 1, name: str = "run") -
     if not (isinstance(every, (int, np.integer)) and not isinstance(every, bool) and every >= 1):
         raise ValueError(f"every = {every!r} is invalid: allowed is an integer >= 1")
     if isinstance(trajectory, (str, os.PathLike)):
+        from cellenv.recording.loaders import is_population_recording
+        if is_population_recording(trajectory):          # k cells: one block per cell
+            return export_population_paraview(trajectory, out_dir, every=every, name=name)
         from cellenv.recording import load_trajectory
         trajectory = load_trajectory(trajectory)
     out = Path(out_dir)

@@ -193,6 +193,26 @@ def sniff(path) -> str:
     raise RecordingFormatError(p, f"is not an MCAP or rerun .rrd recording (it starts with {head!r})")
 
 
+def is_population_recording(path) -> bool:
+    """Whether ``path`` is a population's recording (:mod:`.population`): its metadata names one (an MCAP
+    file's ``cellenv`` record is read alone; an ``.rrd`` file is read whole).  False for anything else,
+    including files that are not readable recordings (their loader names the problem)."""
+    try:
+        if sniff(path) == "mcap":
+            from mcap.reader import make_reader
+            with open(path, "rb") as f:
+                for m in make_reader(f).iter_metadata():
+                    if m.name == "cellenv":
+                        return m.metadata.get("population") not in (None, "null")
+            return False
+        from .rrd_reader import read_rrd
+        text = read_rrd(path)[0][0]
+        meta = json.loads(text) if text else {}
+        return isinstance(meta, dict) and bool(meta.get("population"))
+    except Exception:                     # noqa: BLE001 - not a readable recording: not a population's
+        return False
+
+
 def _not_population(p, meta, population: bool) -> None:
     pop = meta.get("population") if isinstance(meta, dict) else None
     if pop and not population:
