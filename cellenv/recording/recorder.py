@@ -323,11 +323,14 @@ class Recorder:
         either way nothing is written.  For a periodic patch the undefined (NaN) ``volume`` and
         ``total_mean_curvature`` of ``sim.diagnostics()`` are recorded as None.  The regulator
         (``sim.regulator``) and a linear external flow (``sim.flow``: a uniform or shear scene flow,
-        a ``LinearFlow``; not a callable one) are recorded with the frame."""
+        a ``LinearFlow``; not a callable one) are recorded with the frame, and so are the walls where they
+        stand (``sim.walls`` when the simulation has it, else ``sim.scene.walls``) whenever they changed."""
         if not force and self.calls % self.stride:
             self.calls += 1
             return False
-        walls = sim.scene.walls
+        walls = getattr(sim, "walls", None)           # where the walls stand now (they may move in time)
+        if not isinstance(walls, tuple):
+            walls = sim.scene.walls
         if diagnostics is None:
             en = sim.energies
             diagnostics = {"energy": en.total, **{"energy_" + k: e for k, e in en.items()}}
