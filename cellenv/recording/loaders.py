@@ -56,6 +56,7 @@ class Trajectory:
     regulator: list = field(default_factory=list)  # T arrays (N_t,) or None (Scene.regulator runs; rrd: float32 values)
     flow: np.ndarray | None = None                # (T, 15) [U₀, G row-major, x₀] of u_e; NaN rows: no flow
     walls: list = field(default_factory=list)     # T tuples of solver walls (shared while unchanged)
+    cell_offsets: list = field(default_factory=list)  # a population's frames: T arrays (k + 1,); else empty
 
     def __post_init__(self):
         if self.flow is None:
@@ -192,6 +193,34 @@ def sniff(path) -> str:
     raise RecordingFormatError(p, f"is not an MCAP or rerun .rrd recording (it starts with {head!r})")
 
 
+def is_population_recording(path) -> bool:
+    """Whether ``path`` is a population's recording (:mod:`.population`): its metadata names one (an MCAP
+    file's ``cellenv`` record is read alone; an ``.rrd`` file is read whole).  False for anything else,
+    including files that are not readable recordings (their loader names the problem)."""
+    try:
+        if sniff(path) == "mcap":
+            from mcap.reader import make_reader
+            with open(path, "rb") as f:
+                for m in make_reader(f).iter_metadata():
+                    if m.name == "cellenv":
+                        return m.metadata.get("population") not in (None, "null")
+            return False
+        from .rrd_reader import read_rrd
+        text = read_rrd(path)[0][0]
+        meta = json.loads(text) if text else {}
+        return isinstance(meta, dict) and bool(meta.get("population"))
+    except Exception:                     # noqa: BLE001 - not a readable recording: not a population's
+        return False
+
+
+def _not_population(p, meta, population: bool) -> None:
+    pop = meta.get("population") if isinstance(meta, dict) else None
+    if pop and not population:
+        k = pop.get("k") if isinstance(pop, dict) else "?"
+        raise RecordingFormatError(p, f"is a population recording ({k} cells): read it with "
+                                      f"cellenv.recording.load_population (a list of per-cell trajectories)")
+
+
 def load_trajectory(path, *, recover: bool = False) -> Trajectory:
     """Read an ``.mcap`` or ``.rrd`` recording.
 
@@ -308,6 +337,23 @@ def _walls_per_frame(p, changes, meta) -> list:
     return out
 
 
+def rrd_wall_changes(p, rows, order) -> list:
+    """Per frame of ``order`` (the mesh frames of an ``.rrd`` file, sorted) the wall placement logged
+    (``world/walls``' ``walls_json``) at it or since the previous one, else None."""
+    changes = sorted(k for k, r in rows.items() if "walls_json" in r)
+    out = []
+    for k in order:
+        cfg = None
+        while changes and changes[0] <= k:           # logged at a frame without a mesh: applies from here
+            w = changes.pop(0)
+            try:
+                cfg = json.loads(np.asarray(rows[w]["walls_json"], dtype=np.uint8).tobytes().decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise RecordingFormatError(p, f"frame {w}: its walls_json is not JSON ({e})") from None
+        out.append(cfg)
+    return out
+
+
 def _out_of_memory(p) -> RecordingFormatError:
     return RecordingFormatError(p, "needs more memory than this process may use (MemoryError while reading "
                                    "it): the file is not known to be corrupt; read it with more memory")
@@ -418,9 +464,10 @@ def _diagnostic_centroid(p, i, value):
     return c
 
 
-def _load_mcap(p: Path, recover: bool) -> Trajectory:
+def _load_mcap(p: Path, recover: bool, population: bool = False) -> Trajectory:
     meta, summary, states, metrics, torn = _mcap_records(p, recover)
     check_metadata(p, meta, summary)
+    _not_population(p, meta, population)
     frames = []
     for i, raw in enumerate(states):
         try:
@@ -463,7 +510,8 @@ def _load_mcap(p: Path, recover: bool) -> Trajectory:
         regulator=[fr.regulator for fr in frames],
         flow=np.array([np.full(15, np.nan) if fr.flow is None else fr.flow for fr in frames],
                       dtype=float).reshape(-1, 15),
-        walls=_walls_per_frame(p, [fr.walls for fr in frames], meta))
+        walls=_walls_per_frame(p, [fr.walls for fr in frames], meta),
+        cell_offsets=[fr.cell_offsets for fr in frames] if population else [])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -482,6 +530,7 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
         if not isinstance(meta, dict):
             raise RecordingFormatError(p, f"its metadata document is a {type(meta).__name__}, not a JSON object")
         check_metadata(p, meta)
+        _not_population(p, meta, False)
     if not meta and not rows:
         raise RecordingFormatError(p, "is a rerun recording but not a cellenv one (no cellenv/metadata, no world/cell)")
     if meta_text is None:                      # the recorder logs it before any frame: a corrupt chunk lost it
@@ -493,17 +542,10 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
     out = {k: [] for k in ("vertices", "faces", "tension", "centroid", "action", "reward", "time", "step", "diag",
                            "regulator", "flow", "walls")}
     flow = None                                # the latest flow logged (world/flow holds it from then on)
-    wall_changes = sorted(k for k, r in rows.items() if "walls_json" in r)
-    walls_at, pending_walls = [], list(wall_changes)
-    for k in order:
-        cfg = None
-        while pending_walls and pending_walls[0] <= k:       # logged at a frame without a mesh: applies from here
-            w = pending_walls.pop(0)
-            try:
-                cfg = json.loads(np.asarray(rows[w]["walls_json"], dtype=np.uint8).tobytes().decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise RecordingFormatError(p, f"frame {w}: its walls_json is not JSON ({e})") from None
-        walls_at.append(cfg)
+    walls_at = rrd_wall_changes(p, rows, order)
+    carry = None                               # a placement logged at a frame skipped below
+    for n_, k in enumerate(order):
+        carry = walls_at[n_] if walls_at[n_] is not None else carry
         r = rows[k]
         if "faces" in r:
             f = r["faces"]
@@ -545,7 +587,8 @@ def _load_rrd(p: Path, recover: bool = False) -> Trajectory:
             if a is not None and not np.isfinite(a).all():
                 raise RecordingFormatError(p, f"frame {k}: {name} holds NaN or inf (the file is corrupt)")
         kept.append(k)
-        out["walls"].append(walls_at[-1])
+        out["walls"].append(carry)
+        carry = None
         out["vertices"].append(X)
         out["faces"].append(faces)
         topo.append(tid)

@@ -27,12 +27,13 @@ RESOLUTION = 64
 WALL_COLOR = (150, 160, 175, 90)
 
 
-def wall_series(diagnostics: dict) -> dict:
+def wall_series(diagnostics: dict, area_key: str = "contact_area") -> dict:
     """``{"wall_force_<i>": |F_i|, "wall_contact_area_<i>": A_i}`` from a frame's diagnostics (empty when
-    it has no wall series or they are malformed)."""
+    it has no wall series or they are malformed); ``area_key``: where the wall contact areas are
+    (``contact_area_walls`` in a population's frames, whose ``contact_area`` is the cells')."""
     out = {}
     f = diagnostics.get("wall_forces") if diagnostics else None
-    a = diagnostics.get("contact_area") if diagnostics else None
+    a = diagnostics.get(area_key) if diagnostics else None
     try:
         if f is not None:
             F = np.asarray(f, dtype=float).reshape(-1, 3)
@@ -96,8 +97,9 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """(M, 3) unit vertex normals of a drawing: the area-weighted face normals summed per vertex
     (faces point to the free side, so the normals do)."""
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    out = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(out, F[:, k], n)
+    out = np.empty_like(V)
+    idx = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    for c in range(3):
+        out[:, c] = np.bincount(idx, np.tile(n[:, c], 3), minlength=len(V))
     L = np.linalg.norm(out, axis=1)
     return out / np.where(L > 0, L, 1.0)[:, None]
