@@ -9,6 +9,8 @@
   l = 2 shape near the origin (remeshing on).
 * ``cellenv/SelfPolarizingCell-v0`` — :class:`cellenv.envs.self_polarizing.SelfPolarizingCellEnv`: a
   cell that polarizes by itself (membrane-bound regulator) steered to a target by a weak added tension.
+* ``cellenv/Maze-v0`` — :class:`cellenv.envs.maze.MazeEnv`: find the way through a seeded perfect maze
+  (``solver.Grid`` walls) seeing only the walls around the cell (range finder) and the target.
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -40,3 +42,7 @@ def register_envs() -> None:
     if sp.ENV_ID not in gymnasium.registry:
         gymnasium.register(id=sp.ENV_ID, entry_point="cellenv.envs.self_polarizing:SelfPolarizingCellEnv",
                            max_episode_steps=sp.MAX_EPISODE_STEPS, reward_threshold=sp.REWARD_THRESHOLD)
+    from cellenv.envs import maze as mz
+    if mz.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=mz.ENV_ID, entry_point="cellenv.envs.maze:MazeEnv",
+                           max_episode_steps=mz.MAX_EPISODE_STEPS, reward_threshold=mz.REWARD_THRESHOLD)
