@@ -25,11 +25,14 @@ REWARD_THRESHOLD = 1.5
 
 #: Maze-v0 presets: the CellMigration preset they start from, and what they change
 MAZE_PRESETS: dict[str, dict] = {
-    # 162 vertices; the step is adaptive (dt_control = displacement, at most 0.25 τ, shortened by the
-    # walls' step guard near a wall); an action lasts exactly 1 τ
-    "fast": {"base": "draft", "scene": {"level": 2, "dt_control": "displacement"}, "dt": 0.25},
-    # 642 vertices, the same adaptive explicit step under 0.5 × the stability estimate
-    "accurate": {"base": "fast", "scene": {"level": 3, "dt_control": "displacement"}, "dt_safety": 0.5},
+    # 162 vertices, the semi-implicit stepper (the contact stiffness in its stabilizer: a cell pressed on a
+    # wall keeps its step), adaptive dt of at most 0.5 τ and 0.1 mean edge lengths per step, shortened by
+    # the walls' non-penetration guard; an action lasts exactly 1 τ
+    "fast": {"base": "draft", "scene": {"level": 2, "stepper": "semi-implicit", "dt_control": "displacement",
+                                        "dt_displacement": 0.1}, "dt": 0.75},
+    # 642 vertices, the same stepper with steps of at most 0.2 τ and 0.05 mean edge lengths
+    "accurate": {"base": "fast", "scene": {"level": 3, "stepper": "semi-implicit", "dt_control": "displacement",
+                                           "dt_displacement": 0.05}, "dt": 0.25},
 }
 
 # the walls of a maze layout are a pure function of the layout and the geometry: a few per process
@@ -126,9 +129,9 @@ class MazeEnv(CellMigrationEnv):
 
     def __init__(self, preset: str = "fast", codec="polarity", codec_options: dict | None = None, *,
                  rows: int = 3, cols: int = 3, corridor: float = 2.5, wall_half_thickness: float = 0.5,
-                 grid_spacing: float = 1.0, path_length=(2, 3), n_rays: int = 16, ray_range: float = 6.0,
+                 grid_spacing: float = 1.0, path_length=(3, 5), n_rays: int = 16, ray_range: float = 6.0,
                  target_radius: float | None = None, success_bonus: float = 1.0, max_delta: float = 0.8,
-                 action_cost: float = 0.0002, action_period: float = 1.0, observation_mode: str = "dict",
+                 action_cost: float = 0.0002, action_period: float = 1.5, observation_mode: str = "dict",
                  scene=None, dt=None, dt_safety=None, **kwargs):
         if preset not in MAZE_PRESETS:
             raise ValueError(f"preset = {preset!r} is invalid: allowed are {', '.join(MAZE_PRESETS)}")
@@ -160,12 +163,13 @@ class MazeEnv(CellMigrationEnv):
         self.n_rays = _int_kwarg("n_rays", n_rays, 1)
         self.ray_range = _real_kwarg("ray_range", ray_range, "a number > 0 [R]",
                                      lambda x: math.isfinite(x) and x > 0)
-        self.target_radius = R if target_radius is None else _real_kwarg(
+        self._target_radius_arg = None if target_radius is None else _real_kwarg(
             "target_radius", target_radius, "a number > 0 [l]", lambda x: math.isfinite(x) and x > 0)
         self.success_bonus = _real_kwarg("success_bonus", success_bonus, "a finite number >= 0",
                                          lambda x: math.isfinite(x) and x >= 0)
         w = self.wall_half_thickness * R
         self.pitch = 2.0 * R * self.corridor + 2.0 * w
+        self.target_radius = 0.5 * self.pitch if self._target_radius_arg is None else self._target_radius_arg
         self.half_height = 1.3 * R
         #: top migration speed of a full-strength polarity, 2ΔΓR/(ξR² + 6ζ_s) [l/τ]
         s = self.scene
