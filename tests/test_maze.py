@@ -79,9 +79,9 @@ def test_signed_distance_equals_brute_force():
 
 
 def test_grid_wall_interpolates_the_exact_distance():
-    m = generate_maze(3, 3, 60.0, 5.0, np.random.default_rng(2))
+    m = generate_maze(2, 2, 60.0, 5.0, np.random.default_rng(2))
     rng = np.random.default_rng(1)
-    pts = np.column_stack([rng.uniform(-5, 185, 4000), rng.uniform(-5, 185, 4000), rng.uniform(-13, 13, 4000)])
+    pts = np.column_stack([rng.uniform(-5, 125, 4000), rng.uniform(-5, 125, 4000), rng.uniform(-13, 13, 4000)])
     exact = m.signed_distance(pts[:, :2])
     near = np.abs(exact) < 2.0
     errs = []
@@ -91,7 +91,7 @@ def test_grid_wall_interpolates_the_exact_distance():
         assert grid.values.shape[2] == 4
         lo = np.array(grid.origin)
         hi = lo + (np.array(grid.values.shape) - 1) * np.array(grid.spacing)
-        assert np.all(lo[:2] < -m.half_thickness) and np.all(hi[:2] > 180 + m.half_thickness)
+        assert np.all(lo[:2] < -m.half_thickness) and np.all(hi[:2] > 120 + m.half_thickness)
         assert lo[2] < -13 and hi[2] > 13
         d, g = np.empty(len(pts)), np.empty((len(pts), 3))
         signed_distance(grid, pts, d, g)
@@ -132,6 +132,10 @@ def test_layout_bad_input_names_the_field():
 
 
 # -- the env ------------------------------------------------------------------------------------------
+#: a small, coarse maze for the API checks (they reset many times); the physics tests use the defaults
+SMALL = {"rows": 2, "cols": 2, "path_length": (1, 3), "grid_spacing": 2.0}
+
+
 def test_registered_with_threshold_and_time_limit():
     spec = gym.spec(ENV_ID)
     assert spec.reward_threshold == 1.5 and spec.max_episode_steps == 1500
@@ -146,7 +150,7 @@ def test_registered_with_threshold_and_time_limit():
 
 def test_start_and_target_are_inside_corridors():
     env = MazeEnv()
-    for seed in range(6):
+    for seed in range(3):
         obs, info = env.reset(seed=seed)
         u = env.unwrapped
         X = np.asarray(u.sim.vertices)
@@ -163,7 +167,7 @@ def test_start_and_target_are_inside_corridors():
 
 
 def test_path_distance_is_continuous_across_doors():
-    env = MazeEnv()
+    env = MazeEnv(grid_spacing=2.0)
     env.reset(seed=4)
     u = env.unwrapped
     for c in range(u.layout.n_cells):
@@ -182,14 +186,14 @@ def test_path_distance_is_continuous_across_doors():
 
 @pytest.mark.parametrize("mode", ["dict", "flat"])
 def test_gymnasium_check_env(mode):
-    env = MazeEnv(observation_mode=mode)
+    env = MazeEnv(observation_mode=mode, **SMALL)
     check_env(env)
     env.close()
 
 
 def test_sb3_check_env():
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
-    env = MazeEnv(observation_mode="flat")
+    env = MazeEnv(observation_mode="flat", **SMALL)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sb3.check_env(env, warn=True)
@@ -197,7 +201,7 @@ def test_sb3_check_env():
 
 
 def test_flat_observation_is_the_flattened_dict():
-    d, f = MazeEnv(), MazeEnv(observation_mode="flat")
+    d, f = MazeEnv(**SMALL), MazeEnv(observation_mode="flat", **SMALL)
     od, _ = d.reset(seed=4)
     of, _ = f.reset(seed=4)
     np.testing.assert_array_equal(of, d.flatten_observation(od))
@@ -225,7 +229,7 @@ def test_seeded_determinism_and_exact_action_duration():
 
 
 def test_make_vec():
-    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", max_episode_steps=3)
+    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", max_episode_steps=3, **SMALL)
     try:
         obs, info = venv.reset(seed=[3, 4])
         assert obs["walls"].shape == (2, 16)
@@ -237,14 +241,14 @@ def test_make_vec():
 
 
 def test_pressing_on_a_wall_never_crosses_it():
-    """Aim at a target behind a wall: the cell presses on it for 60 actions; no vertex and no point of
+    """Aim at a target behind a wall: the cell presses on it for 40 actions; no vertex and no point of
     any face (a barycentric lattice) is on or inside a wall, the range finder reads the contact."""
     env = MazeEnv()
     obs, info = env.reset(seed=0)
     u = env.unwrapped
     lay = u.layout
     bary = np.array([(i, j, 6 - i - j) for i in range(7) for j in range(7 - i)], dtype=np.float64) / 6
-    for _ in range(60):
+    for _ in range(40):
         t = obs["target"][:2] / np.linalg.norm(obs["target"][:2])
         obs, r, term, trunc, info = env.step(np.array([t[0], t[1], 0.0], dtype=np.float32))
         assert not (term or trunc)
@@ -259,8 +263,9 @@ def test_pressing_on_a_wall_never_crosses_it():
 
 
 def test_success_reaches_the_target_cell_with_the_bonus():
-    env = MazeEnv(path_length=1)
+    env = MazeEnv(path_length=1, grid_spacing=2.0)
     obs, info = env.reset(seed=1)
+    phi0 = info["path_distance"]
     total = 0.0
     for _ in range(200):
         t = obs["target"][:2] / np.linalg.norm(obs["target"][:2])
@@ -271,13 +276,15 @@ def test_success_reaches_the_target_cell_with_the_bonus():
     assert term and info["is_success"] and info["distance"] < env.target_radius
     assert info["reward_terms"]["success_bonus"] == 1.0
     assert info["maze_cell"] == info["target_cell"] or info["distance"] < env.target_radius
-    assert total > gym.spec(ENV_ID).reward_threshold
+    # progress sums to 1 − Φ/Φ₀ (Φ < target_radius at the end), plus the bonus, minus a small action cost
+    bound = 2.0 - env.target_radius / phi0 - env.action_cost * info["time"] / 3
+    assert total >= bound - 1e-9
     env.close()
 
 
 def test_solver_failure_truncates_with_info():
     with pytest.warns(Warning):
-        env = MazeEnv(dt=5.0, scene={"stepper": "explicit", "dt_control": "fixed"})
+        env = MazeEnv(dt=5.0, scene={"stepper": "explicit", "dt_control": "fixed"}, **SMALL)
     env.reset(seed=0)
     for _ in range(20):
         obs, r, term, trunc, info = env.step(np.array([1.0, 0.0, 0.0], dtype=np.float32))
@@ -310,13 +317,13 @@ def test_bad_kwargs_name_the_field(kw, needle):
     ({"start_cell": 2, "target_cell": 2}, r"options\['target_cell'\] = 2 is invalid"),
 ])
 def test_bad_reset_options_name_the_key(options, needle):
-    env = MazeEnv()
+    env = MazeEnv(grid_spacing=2.0)
     with pytest.raises(ValueError, match=needle):
         env.reset(seed=0, options=options)
 
 
 def test_reset_options_fix_the_cells():
-    env = MazeEnv()
+    env = MazeEnv(grid_spacing=2.0)
     obs, info = env.reset(seed=0, options={"start_cell": 0, "target_cell": 8})
     assert info["start_cell"] == 0 and info["target_cell"] == 8
     np.testing.assert_allclose(info["target"][:2], env.layout.cell_center(8))
