@@ -19,6 +19,12 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
   "target" on the target itself; the label is drawn over the scene, so it stays visible when the
   target lies inside the membrane (as it mostly does: targets are 8–12 l away, R = 10), while the
   sphere is then hidden by the opaque membrane;
+* ``world/walls/<i>``      ``Mesh3D`` (translucent grey, :data:`.walls.WALL_COLOR`): wall i drawn at the
+  frame where its placement changed (or where the cell neared the side of an unbounded wall's
+  drawing box, :mod:`.walls`), with vertex normals to the free side; ``world/walls`` holds the
+  placement (``walls_json``, the wall configs as UTF-8 JSON bytes) at each change;
+* ``walls/force/<i>``, ``walls/contact_area/<i>``  ``Scalars``: |F_i| [Γ₀ l] the cell exerts on wall i and the
+  membrane area [l²] within its contact range (runs with walls);
 * ``metrics/<name>``       ``Scalars``: volume, area, energy, speed, max_speed, reward, and what the
   plots show (volume_change, area_change, energy_change [%], tension_polarity,
   regulator_polarity, distance_to_target, return = the cumulative reward); ``action`` one series
@@ -52,6 +58,7 @@ CELL_FRAME = "world/cell_frame"
 FLOW_ENTITY = "world/flow"
 FLOW_COLOR = (0, 190, 175, 255)       # teal: the flow (velocity arrows orange, target green, path magenta)
 MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
+MIN_FORCE = 1e-3             # force plots span at least [0, 0.001] Γ₀ l: round-off reads as a flat 0
 # (view name, entities, y unit); a plot is left out when none of its entities was logged
 PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("area ΔA/A₀ [%]", ("metrics/area_change",), "percent"),
@@ -62,6 +69,18 @@ PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("return (cumulative reward)", ("metrics/return",), "signed"),
          ("distance to the target [l]", ("metrics/distance_to_target",), "positive"),
          ("shape error ‖q − q*‖ (l = 2 coefficients)", ("metrics/shape_error",), "positive"))
+#: plots of a group of series, one per wall (or cell): (view name, entity root, y unit); entities ``root/<i>``
+GROUP_PLOTS = (("cell speed [l/τ]", "cells/speed", "positive"),
+               ("cell volume ΔV/V₀ [%]", "cells/volume_change", "percent"),
+               ("cell–cell contact area per cell [l²]", "cells/contact_area", "positive"),
+               ("net contact force on each cell |Σ_j F_ij| [Γ₀ l]", "cells/contact_force", "force"),
+               ("wall force |F| [Γ₀ l]", "walls/force", "force"),
+               ("wall contact area [l²]", "walls/contact_area", "positive"))
+#: a population frame's per-cell metric prefixes (.cell_metrics) and their entity roots
+CELL_SERIES = (("cell_speed_", "cells/speed/"), ("cell_volume_change_", "cells/volume_change/"),
+               ("cell_contact_area_", "cells/contact_area/"), ("cell_contact_force_", "cells/contact_force/"),
+               ("wall_force_", "walls/force/"), ("wall_contact_area_", "walls/contact_area/"))
+CELLS_ENTITY = "world/cells"
 #: legend name and colour (RGBA) of each plotted series; the action's components take ACTION_COLORS
 SERIES = {"metrics/volume_change": ("ΔV/V₀", (31, 119, 180, 255)),
           "metrics/area_change": ("ΔA/A₀", (44, 160, 44, 255)),
@@ -120,6 +139,27 @@ def eye_direction(towards=None) -> np.ndarray:
     return e / np.linalg.norm(e)
 
 
+def group_plots(logged) -> tuple:
+    """The :data:`GROUP_PLOTS` that have series among ``logged`` (entity names), as PLOTS-like
+    ``(name, entities, kind)`` rows, entities sorted by index."""
+    out = []
+    for name, root, kind in GROUP_PLOTS:
+        ents = [e for e in (logged or ()) if e.startswith(root + "/") and e[len(root) + 1:].isdigit()]
+        if ents:
+            out.append((name, tuple(sorted(ents, key=lambda e: int(e.rsplit("/", 1)[1]))), kind))
+    return tuple(out)
+
+
+def group_style(entity: str):
+    """(legend name, RGBA) of a group series ``root/<i>`` (tab10 by index), or None."""
+    for _, root, _ in GROUP_PLOTS:
+        if entity.startswith(root + "/") and entity[len(root) + 1:].isdigit():
+            i = int(entity[len(root) + 1:])
+            label = "wall" if root.startswith("walls") else "cell"
+            return f"{label} {i}", ACTION_COLORS[i % len(ACTION_COLORS)] + (255,)
+    return None
+
+
 def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
               eye=None, legends=(), time_span=None):
     """The layout: the 3D view following the cell, and the plots on separate axes.
@@ -134,7 +174,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
     plots = []
-    for name, entities, _ in PLOTS:
+    for name, entities, _ in PLOTS + group_plots(logged):
         if logged is not None and not any(e in logged for e in entities):
             continue
         rng = (ranges or {}).get(name)
@@ -164,13 +204,16 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
 
 
 def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
-    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %."""
+    """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %, up to
+    ``MIN_FORCE`` at least for a force."""
     v = values[np.isfinite(values)]
     if not v.size:
         return None
     lo, hi = min(float(v.min()), 0.0), max(float(v.max()), 0.0)
     if kind == "percent":
         lo, hi = min(lo, -MIN_PERCENT), max(hi, MIN_PERCENT)
+    elif kind == "force":
+        hi = max(hi, MIN_FORCE)
     if hi <= lo:
         hi = lo + 1.0
     pad = 0.05 * (hi - lo)
@@ -227,6 +270,7 @@ class RerunSink:
         self.compact = bool(compact)
         self._previews = 0
         self._sends = 0
+        self._cell_faces = None              # a population's per-cell triangles in force
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
@@ -298,6 +342,28 @@ class RerunSink:
         self._radius = legend["arrow_max_length"] / legend["arrow_fraction"] if legend["arrow_fraction"] else None
         self.rec.log(LEGEND_ENTITY, self.rr.TextDocument(text, media_type="text/plain"), static=True)
 
+    def write_walls(self, frame: Frame, draw, clear, configs=None) -> None:
+        """Wall meshes ``draw`` [(i, V, F), ...] and ``clear`` (indices) at ``frame``; ``configs`` the new
+        placement (stored as ``world/walls``'s ``walls_json``) when it changed."""
+        rr, rec = self.rr, self.rec
+        idx = self._indexes([(int(frame.index), int(frame.step), float(frame.time))])
+        from .walls import WALL_COLOR, vertex_normals
+        for i, V, F in draw:
+            ent = f"world/walls/{i}"
+            pos = rr.Mesh3D.columns(vertex_positions=V.astype(np.float32),
+                                    vertex_normals=vertex_normals(V, F).astype(np.float32)).partition([len(V)])
+            tri = rr.Mesh3D.columns(triangle_indices=F.astype(np.uint32)).partition([len(F)])
+            col = rr.Mesh3D.columns(albedo_factor=[WALL_COLOR])
+            rr.send_columns(ent, indexes=idx, columns=[*pos, *tri, *col], recording=rec)
+        for i in clear:
+            rr.send_columns(f"world/walls/{i}", indexes=idx, columns=rr.Clear.columns(is_recursive=[False]),
+                            recording=rec)
+        if configs is not None:
+            blob = np.frombuffer(json.dumps(configs).encode(), np.uint8)
+            rr.send_columns("world/walls", indexes=idx, columns=[self._list_column("walls_json", [(None, blob)])],
+                            recording=rec)
+        self._sends += 1
+
     # -- per frame --------------------------------------------------------------------------
     def write(self, frame: Frame, faces: np.ndarray, topology_changed: bool, preview: bool,
               levels: np.ndarray | None, metrics: dict, centroid: np.ndarray, path: np.ndarray | None,
@@ -314,6 +380,12 @@ class RerunSink:
             if v is not None and np.isfinite(v):
                 self._push(f"metrics/{name}", frame, v)
                 scalars[name] = float(v)
+        for name, v in metrics.items():
+            if (name.startswith("wall_") or name.startswith("cell_")) and v is not None and np.isfinite(v):
+                for prefix, root in CELL_SERIES:
+                    if name.startswith(prefix) and name[len(prefix):].isdigit():
+                        self._push(root + name[len(prefix):], frame, v)
+                        break
         if frame.action is not None:
             a = np.asarray(frame.action, dtype=float).ravel()
             if a.size:
@@ -325,8 +397,9 @@ class RerunSink:
                                             flow_arrows[0].astype(np.float32), flow_arrows[1].astype(np.float32),
                                             np.asarray(frame.flow, dtype=np.float64)))
             # what the loader will read back of this frame, so that corruption cannot load silently
-            self._batch[CHECKSUM].append(((frame.index, frame.step, float(frame.time)), float(frame_checksum(
-                frame.index, frame.step, time_ns(frame.time), frame.vertices, frame.tension, centroid, scalars, a))))
+            if frame.cell_offsets is None:
+                self._batch[CHECKSUM].append(((frame.index, frame.step, float(frame.time)), float(frame_checksum(
+                    frame.index, frame.step, time_ns(frame.time), frame.vertices, frame.tension, centroid, scalars, a))))
         if self._bytes >= self.chunk_bytes:
             self._send()
 
@@ -334,12 +407,17 @@ class RerunSink:
         b = self._batch
         X = frame.vertices
         row = (frame.index, frame.step, float(frame.time))
-        b["mesh"].append((row, X.astype(np.float32),
-                          colors[levels] if levels is not None and colors is not None else None))
-        if topology_changed:
-            b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
-        if frame.tension is not None:
-            b["tension"].append((row, frame.tension.astype(np.float32)))
+        rgba = colors[levels] if levels is not None and colors is not None else None
+        if frame.cell_offsets is not None:          # a population: each cell its own entity
+            b["cells"].append((row, X.astype(np.float32), rgba, frame.cell_offsets,
+                               faces if topology_changed else None,
+                               None if frame.tension is None else frame.tension.astype(np.float32)))
+        else:
+            b["mesh"].append((row, X.astype(np.float32), rgba))
+            if topology_changed:
+                b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
+            if frame.tension is not None:
+                b["tension"].append((row, frame.tension.astype(np.float32)))
         reg = getattr(frame, "regulator", None)
         if reg is not None:
             b["regulator"].append((row, np.asarray(reg, dtype=np.float32)))
@@ -354,7 +432,7 @@ class RerunSink:
 
     def _new_batch(self):
         self._batch = {k: [] for k in ("mesh", "faces", "tension", "regulator", "arrows", "centroid", "path",
-                                       "flow", CHECKSUM)}
+                                       "flow", "cells", CHECKSUM)}
         self._bytes = 0
 
     def _indexes(self, rows):
@@ -392,6 +470,8 @@ class RerunSink:
                             columns=[*cols.partition([len(f[1]) for f in F]),
                                      rr.AnyBatchValue.column(FACES_CHECKSUM, np.array([f[2] for f in F], np.float64))],
                             recording=rec)
+        if b["cells"]:
+            self._send_cells(b["cells"])
         if b["arrows"]:
             A = b["arrows"]
             rr.send_columns("world/cell/velocity", indexes=self._indexes([a[0] for a in A]),
@@ -421,6 +501,41 @@ class RerunSink:
                             columns=cols.partition([1] * len(P)), recording=rec)
         self._new_batch()
 
+    def _send_cells(self, rows) -> None:
+        """A population's preview frames: cell i's vertices, their normals (the cells are shaded) and
+        colours, tension, and triangles where the topology changed, to ``world/cells/<i>``."""
+        from .cell_metrics import split_faces
+        from .walls import vertex_normals
+        rr, rec = self.rr, self.rec
+        k = len(rows[0][3]) - 1
+        per_row = []                                  # the per-cell faces in force at each row
+        for r, X, c, o, F, t in rows:
+            if F is not None or self._cell_faces is None:
+                if F is None:
+                    continue                          # no triangles yet (cannot happen: the first frame has them)
+                self._cell_faces = split_faces(F, o)
+                for i, Fi in enumerate(self._cell_faces):
+                    cols = rr.Mesh3D.columns(triangle_indices=Fi.astype(np.uint32)).partition([len(Fi)])
+                    rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=cols, recording=rec)
+            per_row.append((r, X, c, o, t, self._cell_faces))
+        for i in range(k):
+            sel = [(r, X[o[i]:o[i + 1]], None if c is None else c[o[i]:o[i + 1]],
+                    None if t is None else t[o[i]:o[i + 1]], fs[i]) for r, X, c, o, t, fs in per_row if len(o) == k + 1]
+            if not sel:
+                continue
+            X = np.concatenate([s_[1] for s_ in sel])
+            N = np.concatenate([vertex_normals(s_[1].astype(np.float64), s_[4]) for s_ in sel]).astype(np.float32)
+            if all(s_[2] is not None for s_ in sel):
+                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_normals=N,
+                                         vertex_colors=np.concatenate([s_[2] for s_ in sel]))
+            else:
+                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_normals=N)
+            cols = list(cols.partition([len(s_[1]) for s_ in sel]))
+            if all(s_[3] is not None for s_ in sel):
+                cols.append(self._list_column("tension", [(s_[0], s_[3]) for s_ in sel]))
+            rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([s_[0] for s_ in sel]), columns=cols,
+                            recording=rec)
+
     def _list_column(self, name, items):
         """An extra component ``name`` (one list per row, float32 or float64 as given) from
         ``[(row, values), ...]``."""
@@ -439,6 +554,9 @@ class RerunSink:
         elif entity in SERIES:
             name, colour = SERIES[entity]
             style = rr.SeriesLines(names=[name], colors=[colour])
+        elif group_style(entity) is not None:
+            name, colour = group_style(entity)
+            style = rr.SeriesLines(names=[name], colors=[colour])
         else:
             return
         self.rec.log(entity, style, static=True)
@@ -446,7 +564,7 @@ class RerunSink:
     def legend_plots(self) -> set:
         """Names of the plots with several series (these show a legend)."""
         out = set()
-        for name, entities, _ in PLOTS:
+        for name, entities, _ in PLOTS + group_plots(self._series):
             n = sum(int(np.size(self._series[e][0])) for e in entities if self._series.get(e))
             if n > 1:
                 out.add(name)
@@ -487,7 +605,7 @@ class RerunSink:
     def plot_ranges(self) -> dict:
         """{plot name: (lo, hi)} for the plots that have data."""
         out = {}
-        for name, entities, kind in PLOTS:
+        for name, entities, kind in PLOTS + group_plots(self._series):
             vals = [np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in self._series[e]])
                     for e in entities if self._series.get(e)]
             if vals:
