@@ -161,7 +161,8 @@ class RecordTrajectory(gym.Wrapper):
                                  velocities=info.get("velocities"), centroid=info.get("centroid"),
                                  action=None if action is None else self._flat(action), reward=reward,
                                  diagnostics=diagnostics, force=force,
-                                 regulator=info.get("regulator"), flow=flow)
+                                 regulator=info.get("regulator"), flow=flow,
+                                 walls=getattr(getattr(sim, "scene", None), "walls", None) or None)
         except NonFiniteFrameError as e:
             refused = e.as_failure()
             if self._failure is None:
