@@ -346,3 +346,9 @@ def test_baseline_cli_rejects_a_bad_preset(capsys):
     with pytest.raises(SystemExit) as e:
         baseline_main(["--preset", "draft"])
     assert e.value.code == 2 and "--preset" in capsys.readouterr().err
+
+
+def test_speed_bench_runs():
+    from cellenv.envs.maze_bench import bench
+    r = bench(rounds=1, steps=3)
+    assert len(r["ratio"]) == 1 and r["median"]["maze"] > 0 and r["median"]["migration"] > 0
