@@ -23,7 +23,7 @@ from cellenv.recording import load_trajectory
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "examples"
 #: examples tested elsewhere (train_ppo*.py and shape_study.py have their own tests, owned with them)
-TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "train_ppo_selfpol.py",
+TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "train_ppo_selfpol.py", "train_ppo_maze.py",
                     "shape_study.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
            "bench_step.py", "bench_viscous_mg.py", "bench_semi_implicit.py", "bench_env.py", "bench_recording.py", "bench_recording_training.py",

@@ -1,0 +1,152 @@
+"""Train Stable-Baselines3 PPO on cellenv/Maze-v0 (find the way through a seeded maze by range finder).
+
+    python examples/train_ppo_maze.py                                   # default budget → runs/ppo-maze/
+    python examples/train_ppo_maze.py --timesteps 2048 --eval-seeds 2 --out runs/ppo-maze-smoke
+
+Set-up: the ``fast`` preset, the ``polarity`` codec restricted to the maze plane by
+:class:`PlanarAction` (the policy's 2 actions are (p_x, p_y); p_z = 0), the flat observation
+rescaled by :class:`MazePolicyObservation` to ``[|t|/pitch, t̂_x, t̂_y, v_x/v_max, v_y/v_max,
+walls/ray_range]`` (t = target − centroid) and stacked over the last ``--frames`` actions (default
+4; the maze needs some memory: which way along a wall it was going).  The env's own reward (path
+progress, +1 on success), 1,500-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch
+thread, ``n_envs`` envs, each in its own process (SubprocVecEnv) on a machine with more than one core.
+
+Default budget: ``--timesteps 300000 --n-envs 2 --seed 0`` (not yet measured: docs/guide/maze-task.md
+says how far a short run got).  Output in ``--out``: ``policy.zip``, ``learning_curve.json`` /
+``.png``, ``evaluation.json`` (PPO, random, aim and the wall follower on held-out seeds, default
+10000..10019).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+import cellenv  # noqa: E402,F401
+from cellenv.envs.maze import ENV_ID  # noqa: E402
+from cellenv.envs.maze_baseline import evaluate, make_controller, summarize  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from train_ppo_flow import parse_training_args, plot_learning_curve, report_evaluations, train  # noqa: E402
+
+DEFAULT_TIMESTEPS = 300_000
+DEFAULT_FRAMES = 4
+ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
+PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
+              "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
+
+
+class PlanarAction(gym.ActionWrapper):
+    """A 2-D action (p_x, p_y) in [−1, 1]² → the env's polarity (p_x, p_y, 0)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def action(self, action):
+        a = np.asarray(action, dtype=np.float32).reshape(2)
+        return np.array([a[0], a[1], 0.0], dtype=np.float32)
+
+
+class MazePolicyObservation(gym.ObservationWrapper):
+    """Flat ``[target, velocity, walls]`` → ``[|t|/pitch, t̂_x, t̂_y, v_x/v_max, v_y/v_max,
+    walls/ray_range]`` (every entry O(1)), stacked over the last ``frames`` observations (oldest first;
+    at reset the first observation fills the stack)."""
+
+    def __init__(self, env: gym.Env, frames: int = DEFAULT_FRAMES):
+        super().__init__(env)
+        base = env.unwrapped
+        if getattr(base, "observation_mode", None) != "flat":
+            raise ValueError(f"observation_mode = {getattr(base, 'observation_mode', None)!r} is invalid for "
+                             f"MazePolicyObservation: allowed is 'flat'")
+        if frames < 1:
+            raise ValueError(f"frames = {frames!r} is invalid: allowed is an integer >= 1")
+        self.pitch, self.vmax, self.range = float(base.pitch), float(base.top_speed), float(base.ray_range)
+        self.frames, self.width = int(frames), 5 + int(base.n_rays)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.frames * self.width,), dtype=np.float32)
+        self._stack = None
+
+    def one(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        t, v, walls = obs[:3], obs[3:6], obs[6:]
+        d = float(np.hypot(t[0], t[1]))
+        direction = t[:2] / d if d > 0 else np.zeros(2)
+        return np.concatenate([[d / self.pitch], direction, v[:2] / self.vmax, walls / self.range])
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._stack = [self.one(obs)] * self.frames
+        return self._stacked(), info
+
+    def observation(self, obs):
+        self._stack = self._stack[1:] + [self.one(obs)]
+        return self._stacked()
+
+    def _stacked(self) -> np.ndarray:
+        return np.concatenate(self._stack).astype(np.float32)
+
+
+def make_env(frames: int = DEFAULT_FRAMES, **overrides) -> gym.Env:
+    return MazePolicyObservation(PlanarAction(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides})), frames)
+
+
+def evaluate_policy(model, seeds, frames: int = DEFAULT_FRAMES) -> dict:
+    """The trained policy (deterministic) once per seed on :func:`make_env`, summarised like the baselines."""
+    env = make_env(frames)
+    episodes = []
+    try:
+        for s in seeds:
+            t0 = time.perf_counter()
+            obs, info = env.reset(seed=int(s))
+            total, steps = 0.0, 0
+            while True:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, r, term, trunc, info = env.step(action)
+                total += r
+                steps += 1
+                if term or trunc:
+                    break
+            failure = info.get("failure")
+            episodes.append({"seed": int(s), "success": bool(info["is_success"]), "steps": steps,
+                             "time": float(info["time"]), "return": float(total),
+                             "final_distance": float(info["distance"]),
+                             "failure": None if failure is None else failure["reason"],
+                             "wall_s": time.perf_counter() - t0})
+    finally:
+        env.close()
+    return summarize(episodes)
+
+
+def main(argv=None) -> int:
+    def extra(p):
+        p.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="observations stacked (default 4)")
+
+    a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-maze", extra)
+    if a.frames < 1:
+        raise SystemExit(f"--frames = {a.frames} is invalid: allowed is an integer >= 1")
+    model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, vec=a.vec,
+                                   env_fn=lambda: make_env(a.frames), ppo_kwargs=PPO_KWARGS)
+    model.save(out / "policy.zip")
+    (out / "learning_curve.json").write_text(json.dumps(episodes))
+    plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on Maze-v0")
+    seeds = list(range(10_000, 10_000 + a.eval_seeds))
+    env = gym.make(ENV_ID, preset="fast")
+    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "frames": a.frames, "ppo_kwargs": PPO_KWARGS,
+              "training": stats, "eval_seeds": seeds}
+    runs = [("ppo", lambda: evaluate_policy(model, seeds, a.frames))]
+    runs += [(n, lambda n=n: evaluate(make_controller(n, env), seeds, env=env)) for n in ("random", "aim", "bug")]
+    report_evaluations(out, report, runs, env)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

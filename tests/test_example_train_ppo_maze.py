@@ -1,0 +1,60 @@
+"""examples/train_ppo_maze.py: the policy's action and observation wrappers, and (slow) PPO end to end."""
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "train_ppo_maze.py"
+
+
+@pytest.fixture(scope="module")
+def tp():
+    spec = importlib.util.spec_from_file_location("train_ppo_maze", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["train_ppo_maze"] = mod
+    spec.loader.exec_module(mod)
+    yield mod
+    sys.modules.pop("train_ppo_maze", None)
+
+
+def test_policy_wrappers_rescale_stack_and_keep_the_cell_in_the_plane(tp):
+    env = tp.make_env(frames=3, grid_spacing=2.0)
+    base = env.unwrapped
+    obs, info = env.reset(seed=3)
+    w = 5 + base.n_rays
+    assert obs.shape == env.observation_space.shape == (3 * w,)
+    np.testing.assert_array_equal(obs[:w], obs[w:2 * w])            # the first observation fills the stack
+    first = obs[-w:].copy()
+    obs, _, _, _, info = env.step(np.array([0.6, -0.8], dtype=np.float32))
+    np.testing.assert_array_equal(obs[w:2 * w], first)               # shifted by one frame
+    t = info["target"] - info["centroid"]
+    d = np.hypot(t[0], t[1])
+    assert obs[-w] == pytest.approx(d / base.pitch, rel=1e-5)
+    np.testing.assert_allclose(obs[-w + 1:-w + 3], t[:2] / d, atol=1e-5)
+    assert (obs[-base.n_rays:] >= 0).all() and (obs[-base.n_rays:] <= 1).all()
+    np.testing.assert_array_equal(env.env.action(np.array([0.6, -0.8])), np.float32([0.6, -0.8, 0.0]))   # p_z = 0
+    assert env.action_space.shape == (2,)
+    env.close()
+
+
+def test_bad_frames_are_rejected(tp, tmp_path):
+    with pytest.raises(SystemExit, match="--frames = 0 is invalid"):
+        tp.main(["--frames", "0", "--timesteps", "8", "--out", str(tmp_path / "x")])
+
+
+@pytest.mark.slow
+def test_train_ppo_maze_smoke(tp, tmp_path):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "ppo"
+    assert tp.main(["--timesteps", "256", "--n-envs", "1", "--eval-seeds", "1", "--out", str(out)]) == 0
+    report = json.loads((out / "evaluation.json").read_text())
+    assert report["eval_seeds"] == [10_000]
+    for name in ("ppo", "random", "aim", "bug"):
+        r = report[name]
+        assert r["n"] == 1 and all(1 <= e["steps"] <= 1500 for e in r["episodes"])
+    assert report["bug"]["success_rate"] == 1.0
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "policy.zip").is_file()
