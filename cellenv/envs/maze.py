@@ -19,18 +19,19 @@ from cellenv.envs.observations import ShapeDescriptor
 ENV_ID = "cellenv/Maze-v0"
 #: the keys ``reset(options=...)`` understands
 MAZE_RESET_OPTIONS = ("start_cell", "target_cell")
-MAX_EPISODE_STEPS = 1500           # 1,500 τ at 1 τ per action
-#: a success returns > 1 + (1 − target_radius/Φ₀) − the action cost ≥ 1.8; a miss < 1 (progress ≤ 1 − Φ/Φ₀)
+MAX_EPISODE_STEPS = 1500           # 2,250 τ at 1.5 τ per action
+#: a success returns ≥ 2 − target_radius/Φ₀ − the action cost ≥ 1.7 (Φ₀ ≥ 145 l, target_radius 30 l); a miss
+#: < 1 (progress ≤ 1 − Φ/Φ₀)
 REWARD_THRESHOLD = 1.5
 
 #: Maze-v0 presets: the CellMigration preset they start from, and what they change
 MAZE_PRESETS: dict[str, dict] = {
     # 162 vertices, the semi-implicit stepper (the contact stiffness in its stabilizer: a cell pressed on a
-    # wall keeps its step), adaptive dt of at most 0.5 τ and 0.1 mean edge lengths per step, shortened by
-    # the walls' non-penetration guard; an action lasts exactly 1 τ
+    # wall keeps its step), adaptive dt of at most 0.75 τ and 0.1 mean edge lengths per step, shortened by
+    # the walls' non-penetration guard; an action lasts exactly action_period (1.5 τ)
     "fast": {"base": "draft", "scene": {"level": 2, "stepper": "semi-implicit", "dt_control": "displacement",
                                         "dt_displacement": 0.1}, "dt": 0.75},
-    # 642 vertices, the same stepper with steps of at most 0.2 τ and 0.05 mean edge lengths
+    # 642 vertices, the same stepper with steps of at most 0.25 τ and 0.05 mean edge lengths
     "accurate": {"base": "fast", "scene": {"level": 3, "stepper": "semi-implicit", "dt_control": "displacement",
                                            "dt_displacement": 0.05}, "dt": 0.25},
 }
@@ -90,7 +91,7 @@ class MazeEnv(CellMigrationEnv):
     plane.  The cell (CellMigration-v0's, R = 10 l, ξ = 0.5, the polarity codec with ΔΓ =
     ``max_delta`` = 0.8, top speed 2ΔΓR/(ξR²) = 0.32 l/τ) starts at the centre of one maze cell;
     the target is the centre of another one whose path from the start crosses ``path_length``
-    passages (default 2–3, drawn uniformly among such cells).
+    passages (default 3–5, drawn uniformly among such cells).
 
     **Observation** — ``Dict`` (float32):
 
@@ -112,15 +113,17 @@ class MazeEnv(CellMigrationEnv):
     0.0002) + ``success_bonus`` (1.0) on reaching the target.  Progress sums to 1 − Φ/Φ₀ over an
     episode.  ``reward_threshold`` = 1.5.
 
-    **Episode** — ``terminated`` when the centroid is within ``target_radius`` (default R = 10 l)
-    of the target; ``truncated`` at 1,500 actions (TimeLimit) or on a solver failure
-    (``info["failure"]``, as CellMigration-v0).  Each action lasts exactly ``action_period`` = 1 τ:
+    **Episode** — ``terminated`` when the centroid is within ``target_radius`` (default half a maze
+    cell, 30 l: the cell has entered the target's maze cell) of the target; ``truncated`` at 1,500
+    actions (TimeLimit) or on a solver failure (``info["failure"]``, as CellMigration-v0).  Each
+    action lasts exactly ``action_period`` = 1.5 τ:
     the solver step is adaptive (``dt_control="displacement"``), and the walls' non-penetration
     guard shortens it near a wall.  ``reset(options=...)``: ``start_cell`` and ``target_cell``
     (maze cell indices i·cols + j) fix the episode's cells (they must differ).
 
-    **Presets** — ``"fast"`` (162 vertices, adaptive explicit steps of at most 0.25 τ) and
-    ``"accurate"`` (642 vertices, at most 0.5 × the stability estimate); docs/guide/maze-task.md.
+    **Presets** — ``"fast"`` (162 vertices, adaptive semi-implicit steps of at most 0.75 τ) and
+    ``"accurate"`` (642 vertices, at most 0.25 τ); why: docs/guide/maze-task.md.  Other keywords
+    are CellMigration-v0's (``scene`` overrides apply on top of the preset's).
 
     **info** — CellMigration-v0's, plus ``path_distance`` (Φ [l]), ``maze_cell`` (the maze cell of
     the centroid), ``start_cell`` and ``target_cell``.  The episode's maze is ``env.unwrapped.layout``
