@@ -127,12 +127,12 @@ def evaluate_policy(model, seeds, frames: int = DEFAULT_FRAMES) -> dict:
 
 
 def main(argv=None) -> int:
+    from cellenv.envs.baseline_cli import positive_workers as positive_int
+
     def extra(p):
-        p.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="observations stacked (default 4)")
+        p.add_argument("--frames", type=positive_int, default=DEFAULT_FRAMES, help="observations stacked (default 4)")
 
     a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-maze", extra)
-    if a.frames < 1:
-        raise SystemExit(f"--frames = {a.frames} is invalid: allowed is an integer >= 1")
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, vec=a.vec,
                                    env_fn=lambda: make_env(a.frames), ppo_kwargs=PPO_KWARGS)
     model.save(out / "policy.zip")

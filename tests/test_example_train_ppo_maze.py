@@ -40,9 +40,10 @@ def test_policy_wrappers_rescale_stack_and_keep_the_cell_in_the_plane(tp):
     env.close()
 
 
-def test_bad_frames_are_rejected(tp, tmp_path):
-    with pytest.raises(SystemExit, match="--frames = 0 is invalid"):
+def test_bad_frames_are_rejected(tp, tmp_path, capsys):
+    with pytest.raises(SystemExit):
         tp.main(["--frames", "0", "--timesteps", "8", "--out", str(tmp_path / "x")])
+    assert "--frames" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 @pytest.mark.slow

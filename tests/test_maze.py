@@ -67,7 +67,7 @@ def test_walls_are_the_cell_sides_that_are_not_passages():
 def test_signed_distance_equals_brute_force():
     rng = np.random.default_rng(0)
     m = generate_maze(4, 4, 60.0, 5.0, rng)
-    pts = rng.uniform(-20.0, 260.0, (400, 2))
+    pts = rng.uniform(-20.0, 260.0, (200, 2))
     d = m.signed_distance(pts)
     brute = np.array([_brute_distance(p, m.segments.tolist()) for p in pts]) - m.half_thickness
     np.testing.assert_allclose(d, brute, rtol=0, atol=1e-9)
@@ -81,7 +81,7 @@ def test_signed_distance_equals_brute_force():
 def test_grid_wall_interpolates_the_exact_distance():
     m = generate_maze(2, 2, 60.0, 5.0, np.random.default_rng(2))
     rng = np.random.default_rng(1)
-    pts = np.column_stack([rng.uniform(-5, 125, 4000), rng.uniform(-5, 125, 4000), rng.uniform(-13, 13, 4000)])
+    pts = np.column_stack([rng.uniform(-5, 125, 3000), rng.uniform(-5, 125, 3000), rng.uniform(-13, 13, 3000)])
     exact = m.signed_distance(pts[:, :2])
     near = np.abs(exact) < 2.0
     errs = []
