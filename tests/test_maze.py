@@ -352,3 +352,22 @@ def test_speed_bench_runs():
     from cellenv.envs.maze_bench import bench
     r = bench(rounds=1, steps=3)
     assert len(r["ratio"]) == 1 and r["median"]["maze"] > 0 and r["median"]["migration"] > 0
+
+
+@pytest.mark.slow
+def test_accurate_preset_agrees_with_fast_on_a_held_out_seed():
+    """The wall follower on seed 10002 at 162 (fast) and 642 vertices (accurate): both reach the target,
+    no vertex crosses a wall, and the times agree within 10 % (measured 334.5 τ and 328.5 τ)."""
+    times = []
+    for preset in ("fast", "accurate"):
+        env = MazeEnv(preset=preset)
+        obs, info = env.reset(seed=10002)
+        ctrl = WallFollower(env.ray_directions, env.radius, env.ray_range)
+        while True:
+            obs, r, term, trunc, info = env.step(ctrl(obs))
+            assert env.sim.wall_crossings() == 0
+            if term or trunc:
+                break
+        assert term and info["is_success"]
+        times.append(info["time"])
+    assert abs(times[0] - times[1]) < 0.1 * times[1]
