@@ -11,8 +11,8 @@ walls/ray_range]`` (t = target − centroid) and stacked over the last ``--frame
 progress, +1 on success), 1,500-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch
 thread, ``n_envs`` envs, each in its own process (SubprocVecEnv) on a machine with more than one core.
 
-Default budget: ``--timesteps 300000 --n-envs 2 --seed 0`` (not yet measured: docs/guide/maze-task.md
-says how far a short run got).  Output in ``--out``: ``policy.zip``, ``learning_curve.json`` /
+Default budget: ``--timesteps 300000 --n-envs 2 --seed 0``, not measured yet; a short run of 61,440
+timesteps reached no target (docs/guide/maze-task.md, "PPO").  Output in ``--out``: ``policy.zip``, ``learning_curve.json`` /
 ``.png``, ``evaluation.json`` (PPO, random, aim and the wall follower on held-out seeds, default
 10000..10019).
 """
