@@ -11,6 +11,8 @@
   cell that polarizes by itself (membrane-bound regulator) steered to a target by a weak added tension.
 * ``cellenv/PoreCrossing-v0`` — :class:`cellenv.envs.pore_crossing.PoreCrossingEnv`: get the cell through a
   pore narrower than itself (a seeded :class:`solver.Pore` wall), by polarizing and elongating it.
+* ``cellenv/Maze-v0`` — :class:`cellenv.envs.maze.MazeEnv`: find the way through a seeded perfect maze
+  (``solver.Grid`` walls) seeing only the walls around the cell (range finder) and the target.
 """
 from cellenv.envs.cell_migration import CellMigrationEnv
 from cellenv.envs.forksafe import ensure_fork_safe_numba
@@ -46,3 +48,7 @@ def register_envs() -> None:
     if pc.ENV_ID not in gymnasium.registry:
         gymnasium.register(id=pc.ENV_ID, entry_point="cellenv.envs.pore_crossing:PoreCrossingEnv",
                            max_episode_steps=pc.MAX_EPISODE_STEPS, reward_threshold=pc.REWARD_THRESHOLD)
+    from cellenv.envs import maze as mz
+    if mz.ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=mz.ENV_ID, entry_point="cellenv.envs.maze:MazeEnv",
+                           max_episode_steps=mz.MAX_EPISODE_STEPS, reward_threshold=mz.REWARD_THRESHOLD)
