@@ -138,7 +138,11 @@ class Population:
                 m = build_mesh(s)
                 placed.append((m.vertices + centers[i], m.faces))
             else:
-                m = meshes[i] if isinstance(meshes[i], Mesh) else Mesh.from_arrays(*meshes[i])
+                try:
+                    m = meshes[i] if isinstance(meshes[i], Mesh) else Mesh.from_arrays(*meshes[i])
+                except (TypeError, ValueError) as e:
+                    raise type(e)(f"Population meshes[{i}] is invalid ({e}): allowed is a solver.Mesh or a "
+                                  f"(vertices (N, 3), faces (F, 3)) pair of a closed, outward-oriented surface") from None
                 if m.is_periodic:
                     raise ValueError(f"Population meshes[{i}] is periodic: allowed are closed meshes")
                 placed.append((m.vertices.copy(), m.faces))

@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "examples"
 #: examples tested elsewhere (train_ppo*.py and shape_study.py have their own tests, owned with them)
 TESTED_ELSEWHERE = {"train_ppo.py", "train_ppo_flow.py", "train_ppo_shape.py", "train_ppo_selfpol.py",
-                    "shape_study.py"}
+                    "shape_study.py", "population_migration.py"}
 COVERED = {"replay.py", "validate_paper_appendix.py", "sweep.py", "steer_to_target.py", "record_run.py",
            "bench_step.py", "bench_viscous_mg.py", "bench_semi_implicit.py", "bench_env.py", "bench_recording.py", "bench_recording_training.py",
            "bench_remesh.py",

@@ -6,6 +6,7 @@
   cellenv validate [CASE ...]    compare the solver with closed forms (exit status 1 on a miss)
   cellenv bench step             time one solver step at 642 / 2562 / 10242 / 40962 vertices beside a numpy reference
   cellenv bench tradeoff         error against closed forms versus wall time (Pareto front, presets)
+  cellenv bench population       time per step per cell of 1 / 8 / 64 cells in contact
   cellenv info                   version, scene presets, Gymnasium envs and their presets
 """
 from __future__ import annotations
@@ -215,6 +216,12 @@ def cmd_bench(args) -> int:
                                 large_budget_s=args.large_budget)
             if not args.json:
                 print(step_table(result))
+        elif args.bench == "population":
+            from cellenv.bench.population import bench_population, population_table
+            result = bench_population(cells=args.cells, level=args.level, rounds=args.rounds, steps=args.steps,
+                                      radius=args.radius, t_end=args.t_end, stream=stream)
+            if not args.json:
+                print(population_table(result))
         else:
             from cellenv.bench.tradeoff import bench_tradeoff, print_report
             result = bench_tradeoff(quick=args.quick, seeds=args.seeds, levels=args.levels, cases=args.cases,
@@ -290,7 +297,8 @@ def _bench_without_benchmark(parser):
     def run(args) -> int:
         parser.print_usage(sys.stderr)
         print(f"{parser.prog}: choose a benchmark: `cellenv bench step` (ms per solver step beside a numpy "
-              f"reference) or `cellenv bench tradeoff` (error against wall time); `cellenv bench step --help` "
+              f"reference), `cellenv bench tradeoff` (error against wall time) or `cellenv bench population` (ms per "
+              f"step per cell of k cells in contact); `cellenv bench step --help` "
               f"lists its options", file=sys.stderr)
         return 2
     return run
@@ -354,9 +362,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print the result as JSON")
     rp.set_defaults(func=cmd_replay)
 
-    b = sub.add_parser("bench", help="benchmarks: step (ms per solver step), tradeoff (error against wall time)")
+    b = sub.add_parser("bench", help="benchmarks: step (ms per solver step), tradeoff (error against wall time), "
+                                    "population (ms per step per cell of k cells)")
     b.set_defaults(func=_bench_without_benchmark(b))
-    bsub = b.add_subparsers(dest="bench", metavar="{step,tradeoff}")
+    bsub = b.add_subparsers(dest="bench", metavar="{step,tradeoff,population}")
     bs = bsub.add_parser("step", help="ms per step at 642 / 2562 / 10242 / 40962 vertices beside a numpy/scipy "
                                       "reference step of the same physics")
     bs.add_argument("--levels", type=int, nargs="+", default=[3, 4, 5, 6],
@@ -389,6 +398,15 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--plots", metavar="DIR", help="write DIR/bench_tradeoff.png")
     bt.add_argument("--json", action="store_true", help="print the result as JSON (progress to stderr)")
     bt.set_defaults(func=cmd_bench)
+    bp = bsub.add_parser("population", help="ms per shared step per cell of k cells in contact (solver.Population)")
+    bp.add_argument("--cells", type=int, nargs="+", default=[1, 8, 64], help="population sizes k (default 1 8 64)")
+    bp.add_argument("--level", type=int, default=3, help="icosphere level of every cell (default 3: 642 vertices)")
+    bp.add_argument("--rounds", type=int, default=4, help="interleaved timing rounds (default 4)")
+    bp.add_argument("--steps", type=int, default=40, help="steps per round (k >= 64: a fifth, at least 2; default 40)")
+    bp.add_argument("--radius", type=float, default=1.0, help="cell radius R [l] (default 1)")
+    bp.add_argument("--t-end", type=float, help="run each population for this simulated time once, timed whole [τ]")
+    bp.add_argument("--json", action="store_true", help="print the result as JSON (progress to stderr)")
+    bp.set_defaults(func=cmd_bench)
 
     i = sub.add_parser("info", help="version, scene presets, Gymnasium envs and their presets")
     i.set_defaults(func=cmd_info)

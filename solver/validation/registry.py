@@ -19,6 +19,12 @@ Cases (``CASES``):
                   and pressure vs the constant-mean-curvature closed form; wall crossings = 0
                   (:mod:`solver.validation.confinement`).
 
+* ``population-fast``  many cells (level 3): a symmetric doublet relaxed from below and above the
+                  Young–Dupré angle (the angle in the band, the band's midpoint, the truncated-sphere
+                  shape), Newton's third law (pair forces, the summed friction force of an unequal
+                  pair, a symmetric pair's common centroid), a triplet relaxing to the equilateral
+                  triangle; vertices inside another cell = 0 (:mod:`solver.validation.population`).
+
 Slow cases (``SLOW_CASES``, run only when named, e.g. ``cellenv validate remesh-gaps``; each takes
 one to three minutes on one core):
 
@@ -40,6 +46,8 @@ one to three minutes on one core):
 * ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (contact
                       angle vs Young–Dupré at two W), channel migration (force-free, speed vs channel
                       radius and ξ_w/ξ) (:mod:`solver.validation.confinement`; several minutes).
+* ``population``      the doublet at W = 0.5 and 1 Γ₀ (4 τ each side), Newton, the triplet and the
+                      tetrahedron (:mod:`solver.validation.population`; about ten minutes).
 """
 from __future__ import annotations
 
@@ -50,6 +58,7 @@ from solver.validation.cases import (case_migration, case_migration_long, case_p
 from solver.validation.confinement import case_confinement, case_confinement_fast
 from solver.validation.extremes import case_extremes
 from solver.validation.polarization import case_polarization, case_polarization_linear
+from solver.validation.population import case_population, case_population_fast
 
 CASES = {
     "sphere": case_sphere,
@@ -61,6 +70,7 @@ CASES = {
     "shear-viscous": lambda levels=None, overrides=(): case_shear(levels, overrides, viscous=True),
     "polarization-linear": case_polarization_linear,
     "confinement-fast": case_confinement_fast,
+    "population-fast": case_population_fast,
 }
 
 #: cases that take minutes; run only when named (``run_cases(None)`` and a bare
@@ -71,6 +81,7 @@ SLOW_CASES = {
     "extremes": case_extremes,
     "polarization": case_polarization,
     "confinement": case_confinement,
+    "population": case_population,
 }
 
 
