@@ -271,3 +271,17 @@ def test_population_doublet_example_prints_its_measurement(tmp_path):
     assert out.returncode == 0, out.stderr
     line = out.stdout.strip().splitlines()[-1]
     assert "cos_phi=" in line and "inside=0" in line
+
+
+def test_bad_meshes_are_refused_naming_the_cell():
+    s = _scene()
+    good = solver.icosphere(2, 1.0)
+    with pytest.raises(ValueError, match=r"Population meshes\[1\] is invalid .*allowed is a solver.Mesh or a"):
+        solver.Population(s, [[0, 0, 0], [3, 0, 0]], meshes=[good, (good.vertices[:, :2], good.faces)])
+    with pytest.raises(ValueError, match=r"Population meshes\[1\] is periodic: allowed are closed meshes"):
+        solver.Population(s, [[0, 0, 0], [3, 0, 0]], meshes=[good, solver.periodic_patch(4.0, 4.0, 4, 4)])
+    with pytest.raises(ValueError, match=r"1 meshes but 2 centers"):
+        solver.Population(s, [[0, 0, 0], [3, 0, 0]], meshes=[good])
+    inner = (good.vertices * 0.5, good.faces)               # a cell wholly inside another
+    with pytest.raises(ValueError, match=r"cells 1 and 0 overlap"):
+        solver.Population(s, [[0, 0, 0], [0, 0, 0]], meshes=[good, inner])
