@@ -46,8 +46,8 @@ one to three minutes on one core):
 * ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (contact
                       angle vs Young–Dupré at two W), channel migration (force-free, speed vs channel
                       radius and ξ_w/ξ) (:mod:`solver.validation.confinement`; several minutes).
-* ``population``      the doublet at W = 0.5 and 1 Γ₀ (4 τ each side), Newton, the triplet and the
-                      tetrahedron (:mod:`solver.validation.population`; about ten minutes).
+* ``population``      the doublet at W = 0.5 and 1 Γ₀ (4 τ each side), Newton, the triplet over 3 τ
+                      (:mod:`solver.validation.population`; about two minutes of CPU).
 """
 from __future__ import annotations
 
