@@ -135,7 +135,8 @@ def _presets() -> dict[str, PopulationPreset]:
                         f"they flatten against each other into two truncated spheres meeting at the "
                         f"Young–Dupré angle cos φ = 1 − W/(2Γ₀) = {d['cos_phi']:g} (φ = {d['phi_deg']:.1f}°), the "
                         f"contact disc growing to radius ρ sin φ = {d['disc']:.3f} and the doublet shrinking "
-                        f"from length 4 to 2ρ(1 + cos φ) = {d['length']:.3f} (docs/theory/many_cells.md §7)."),
+                        f"from length 4 to 2ρ(1 + cos φ) = {d['length']:.3f} (docs/theory/many_cells.md §7); on 642 "
+                        f"vertices the contact line stops a few degrees short of φ, where the mesh pins it (§11)."),
         "cluster": PopulationPreset(
             name="cluster", scenes=(_cell(gamma1=gamma1, polarity=(1.0, 0.0, 0.0)),),
             centers=tuple(map(tuple, hexagonal_cluster(7, 2.0 + 0.6 * delta_c))),
@@ -144,7 +145,7 @@ def _presets() -> dict[str, PopulationPreset]:
                         f"hexagon around a centre, each with the polarized tension Γ = Γ₀ − Γ₁ p̂·r̂ "
                         f"(Γ₁ = {gamma1:g}, p̂ = x̂): the cells flatten against their neighbours and the "
                         f"cluster migrates along x̂ as one body, at about the lone cell's "
-                        f"2Γ₁R/(ξR²) = {2 * gamma1 / 0.5:g} l/τ (docs/theory/many_cells.md §10)."),
+                        f"2Γ₁R/(ξR²) = {2 * gamma1 / 0.5:g} l/τ, within a few per cent (docs/theory/many_cells.md §12)."),
     }
 
 
