@@ -124,7 +124,7 @@ def hexagonal_cluster(k: int, spacing: float) -> np.ndarray:
 
 def _presets() -> dict[str, PopulationPreset]:
     from solver.physics.doublet import doublet_shape
-    W_d, delta_d = 0.5, 0.2
+    W_d, delta_d = 0.5, 0.25
     d = doublet_shape(W_d)
     W_c, delta_c, gamma1 = 0.3, 0.15, 0.2
     return {
@@ -136,7 +136,8 @@ def _presets() -> dict[str, PopulationPreset]:
                         f"Young–Dupré angle cos φ = 1 − W/(2Γ₀) = {d['cos_phi']:g} (φ = {d['phi_deg']:.1f}°), the "
                         f"contact disc growing to radius ρ sin φ = {d['disc']:.3f} and the doublet shrinking "
                         f"from length 4 to 2ρ(1 + cos φ) = {d['length']:.3f} (docs/theory/many_cells.md §7); on 642 "
-                        f"vertices the contact line stops a few degrees short of φ, where the mesh pins it (§11)."),
+                        f"vertices the growing contact disc stops where the mesh pins it, a few degrees short of φ "
+                        f"(the advancing angle, 39° for a doublet started closer to φ, §11)."),
         "cluster": PopulationPreset(
             name="cluster", scenes=(_cell(gamma1=gamma1, polarity=(1.0, 0.0, 0.0)),),
             centers=tuple(map(tuple, hexagonal_cluster(7, 2.0 + 0.6 * delta_c))),
