@@ -137,7 +137,7 @@ def _presets() -> dict[str, PopulationPreset]:
                         f"contact disc growing to radius ρ sin φ = {d['disc']:.3f} and the doublet shrinking "
                         f"from length 4 to 2ρ(1 + cos φ) = {d['length']:.3f} (docs/theory/many_cells.md §7); on 642 "
                         f"vertices the growing contact disc stops where the mesh pins it, a few degrees short of φ "
-                        f"(the advancing angle, 39° for a doublet started closer to φ, §11)."),
+                        f"(φ ≈ 39.5° from 2 τ on; the advancing angle of §11)."),
         "cluster": PopulationPreset(
             name="cluster", scenes=(_cell(gamma1=gamma1, polarity=(1.0, 0.0, 0.0)),),
             centers=tuple(map(tuple, hexagonal_cluster(7, 2.0 + 0.6 * delta_c))),
