@@ -246,6 +246,11 @@ def cmd_info(args) -> int:
     for name, sc in PRESETS.items():
         print(f"  {name:{width}s} terms: {', '.join(sc.terms)}")
         print(f"  {'':{width}s} {sc.description}")
+    from solver.population_presets import POPULATION_PRESETS
+    print("population presets (cellenv run NAME, solver.population_preset(NAME).build()):")
+    for name, pp in POPULATION_PRESETS.items():
+        print(f"  {name:{width}s} {len(pp.centers)} cells, {pp.duration:g} τ")
+        print(f"  {'':{width}s} {pp.description}")
     import gymnasium
     from cellenv.envs import ENV_PRESETS
     ids = sorted(k for k, s in gymnasium.registry.items() if str(s.entry_point).startswith("cellenv."))
