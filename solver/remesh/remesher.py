@@ -15,6 +15,12 @@ One *pass* (:meth:`Remesher.run`) does, in this order:
    first-order Gauss–Newton step that removes the changes the operations left, and an exact
    volume step (:mod:`solver.remesh.correction`).
 
+Walls (the model's contact term among ``terms``): no vertex ends a pass inside a wall or closer to
+it than half the smallest gap before the pass; split and collapse targets and the relaxed vertices
+are projected back along the wall's gradient (and faces off ball obstacles), and a pass that would still leave a vertex inside a
+wall or a face pierced by a convex obstacle is refused (the mesh is kept; ``report.refused`` says
+why) (:mod:`solver.remesh.walls`).  The contact energy is part of U.
+
 Operations are local half-edge edits (:mod:`solver.mesh.halfedge`, :mod:`solver.remesh.ops`) on
 independent sets (each operation locks its neighbourhood for the rest of its sweep) in a
 deterministic order; after a pass that changed the connectivity the mesh is compacted (stable
@@ -137,6 +143,8 @@ class RemeshReport:
     relax_scale: float
     correction_rank: int
     seconds: float
+    wall_projections: int = 0
+    refused: str = ""
 
     @property
     def n_operations(self) -> int:
@@ -289,6 +297,9 @@ class Remesher:
         labels = np.zeros(n0, dtype=np.int64) if labels is None else np.ascontiguousarray(labels, dtype=np.int64)
         use_labels = bool(labels.any())
         gamma_fn = gamma_fn or _no_tension
+        guard = self.wall_guard()
+        floors = guard.floors(X, faces) if guard is not None else None
+        projected = 0
 
         he = self._halfedge(X, faces, fields, labels)
         origin = X.mean(axis=0)                  # reference point of the first moment S
@@ -356,6 +367,8 @@ class Remesher:
             valence = he.val[:n1]
         if p.check:
             he.check()
+        if guard is not None and changed:
+            projected += guard.project(X1, floors, faces1)   # split / collapse targets off the walls
         model = self._constraints(faces1, topo1, n1)
 
         # 4. relaxation and correction (two edge passes and one face pass give the relaxation
@@ -414,6 +427,12 @@ class Remesher:
                 if float(np.abs(d2).max()) > cap:
                     break
                 X1 += d2
+        refused = ""
+        if guard is not None:
+            projected += guard.project(X1, floors, faces1)   # the relaxation and correction off the walls
+            refused = guard.refusal(X1, faces1, floors)
+            if refused:
+                return self._refuse(X, faces, topology, fields, labels, stats, before, origin, refused, t0)
         if scale == 0.0:
             _, cmax, cmin, _ = fold_and_angles(X1, faces1, zero, 0.0, zero, -1.0)
         report = RemeshReport(
@@ -422,7 +441,7 @@ class Remesher:
             origin=[float(v) for v in origin], centroid_shift=float("nan"),
             quality=mesh_quality(X1, faces1, topo1, valence, (cmax, cmin)),
             n_vertices_before=n0, n_vertices=n1, topology_changed=changed, relax_scale=float(scale),
-            correction_rank=rank, seconds=0.0)
+            correction_rank=rank, seconds=0.0, wall_projections=projected)
         if measure:
             report.complete(model.values(X1, gamma_fn, fields1, origin))
         self._faces = faces1
@@ -431,6 +450,31 @@ class Remesher:
         self.passes += 1
         report.seconds = time.perf_counter() - t0
         return RemeshResult(X1, faces1, topo1, fields1, labels1, vmap, report)
+
+    def wall_guard(self):
+        """A :class:`~solver.remesh.walls.WallGuard` for the walls among :attr:`terms` (None without walls)."""
+        walls = [w for t in self.terms if getattr(t, "name", None) == "contact" for w in getattr(t, "walls", ())]
+        if not walls:
+            return None
+        from solver.remesh.walls import WallGuard
+        return WallGuard(walls)
+
+    def _refuse(self, X, faces, topology, fields, labels, stats, before, origin, reason, t0):
+        """The pass's result would leave the walls' floors (:mod:`solver.remesh.walls`): keep the mesh
+        as it was, report what was refused."""
+        self._he = None                              # the half-edge copy holds the refused edit
+        self._faces = None
+        n0 = X.shape[0]
+        _, cmax, cmin, _ = fold_and_angles(X, faces, self._zeros(n0), 0.0, self._zeros(n0), -1.0)
+        zeros = {name: 0 for name in STAT_NAMES}
+        report = RemeshReport(
+            counts=zeros, gaps={}, before={name: float(v) for name, v in zip(GAP_NAMES + MOMENT_NAMES, before)},
+            after={}, origin=[float(v) for v in origin], centroid_shift=float("nan"),
+            quality=mesh_quality(X, faces, topology, None, (cmax, cmin)), n_vertices_before=n0, n_vertices=n0,
+            topology_changed=False, relax_scale=0.0, correction_rank=0, seconds=time.perf_counter() - t0,
+            refused=reason)
+        self.passes += 1
+        return RemeshResult(X.copy(), faces, topology, fields.copy(), labels, np.arange(n0, dtype=np.int64), report)
 
     def _zeros(self, n):
         if getattr(self, "_Z", None) is None or self._Z.shape[0] != n:
