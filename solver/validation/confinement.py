@@ -7,8 +7,9 @@ Rows:
                  volume and the effective gap h − 2d₀ (d₀ the barrier's resting distance under the
                  measured pressure); (c) the plate force against −dE/dh from the energies at the
                  neighbouring gaps h ± Δh; zero wall crossings.
-* ``adhesion``   (b) a cell spreading on an adhesive plane at two adhesion energies W: the contact
-                 angle from the cap's height and volume against Young–Dupré cos θ = W/Γ − 1.
+* ``adhesion``   (b) a cell spread on an adhesive plane at two adhesion energies W: the apparent
+                 contact angle at two levels and its extrapolation against Young–Dupré
+                 cos θ = W/Γ − 1 (:mod:`solver.validation.confinement_adhesion`).
 * ``channel``    (d) a polarized cell migrating in a channel narrower than itself: the summed force
                  on the cell (Σ_i ζ_i v_i = Σ_i F_i, friction with the walls included) vanishes
                  relative to the friction forces themselves; (e) its speed against the channel radius
@@ -19,14 +20,13 @@ per move) and relax at the target gap.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
-from solver.errors import SolverError
 from solver.scene import Scene
 from solver.simulation import Simulation
-from solver.validation.confinement_analytic import cap_cos_angle, plate_squeeze, young_dupre_cos
+from solver.validation.confinement_adhesion import adhesion_scene, apparent_angle, case_adhesion  # noqa: F401
+from solver.validation.confinement_analytic import plate_squeeze
 from solver.validation.result import CaseResult
 from solver.walls.law import WELL_POSITION, equilibrium_distance
 from solver.walls.shapes import Cylinder, Plane
@@ -121,54 +121,6 @@ def case_confinement(levels=None, overrides=()):
         out.rows.extend(part.rows)
         out.series[part.case] = part.series
     return out
-
-
-def adhesion_scene(adhesion, level=3, radius=10.0, wall_range=0.5, kappa=0.1, **kw) -> Scene:
-    """A cell resting on an adhesive plane, its lowest vertex at the bottom of the well (d = x₀δ)."""
-    from solver.mesh.mesh import icosphere
-    zmin = float(icosphere(level, radius).vertices[:, 2].min())
-    kw = {"dt_control": "displacement", "xi": 0.5, **kw}
-    return Scene(name="adhesion", radius=radius, level=level, kappa=kappa, gamma0=1.0,
-                 wall_range=wall_range, wall_adhesion=adhesion,
-                 walls=(Plane((0, 0, zmin - WELL_POSITION * wall_range), (0, 0, 1)),), **kw)
-
-
-def _cap_state(sim):
-    x = np.asarray(sim.vertices)
-    s = sim.scene
-    dp = sim.pi0 * sim.v_ref / sim.volume
-    d0 = equilibrium_distance(dp, s.wall_range, s.wall_adhesion)
-    base = s.walls[0].point[2] + d0
-    height = float(x[:, 2].max()) - base
-    cos = cap_cos_angle(height, sim.volume)
-    return dict(height=height, volume=sim.volume, cos=cos, angle_deg=math.degrees(math.acos(max(-1, min(1, cos)))),
-                contact_area=float(sim.contact_area()[0]), crossings=sim.wall_crossings())
-
-
-def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.8), t_end=150.0):
-    """(b) contact angle of a spread cell vs Young–Dupré cos θ = W/Γ − 1 at two adhesion energies."""
-    levels = levels or [3]
-    res = CaseResult("adhesion")
-    for L in levels:
-        for W in adhesions:
-            scene = adhesion_scene(W, level=L, kappa=0.5).with_overrides(list(overrides))
-            sim = Simulation(scene)
-            expected = math.degrees(math.acos(young_dupre_cos(scene.wall_adhesion, scene.gamma0)))
-            n = sim.mesh.n_vertices
-            try:
-                sim.run(t_end=t_end)
-            except SolverError as e:            # a row that failed, not a crashed case
-                res.add(L, n, f"contact_angle_deg W={W:g}", float("nan"), expected, tolerance=2.0,
-                        error_kind="absolute")
-                res.rows[-1]["passed"] = False
-                res.rows[-1]["note"] = f"W={W:g}: {type(e).__name__} at t = {sim.time:.3g}"
-                continue
-            st = _cap_state(sim)
-            res.add(L, n, f"contact_angle_deg W={W:g}", st["angle_deg"], expected, tolerance=2.0,
-                    error_kind="absolute")
-            res.add(L, n, f"wall_crossings W={W:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
-            res.series.setdefault("states", []).append({**st, "level": L, "adhesion": W, "expected_deg": expected})
-    return res
 
 
 def channel_scene(channel_radius=8.0, level=3, radius=10.0, wall_range=0.5, wall_friction=0.5, gamma1=0.4,

@@ -1,0 +1,142 @@
+"""The adhesion row of ``cellenv validate confinement`` (docs/theory/confinement.md §5): a cell spread on an
+adhesive plane, its apparent contact angle against Young–Dupré cos θ = W/Γ − 1.
+
+The cell is Lagrangian with remeshing (the remesher keeps new vertices off the wall:
+:mod:`solver.remesh.walls`).  It starts as a spherical cap of the sphere's volume whose angle is
+``start_offset_deg`` above Young–Dupré's (less spread than the equilibrium), its base disc in the adhesion
+well, so that the contact line has to *advance* to equilibrium; the osmotic reference (V_ref, Π₀) is the
+initial sphere's.  It relaxes until the angle drifts by less than ``drift_deg`` over ``window`` τ.
+
+The apparent angle (§5.1): a spherical cap fitted to the membrane's height H above the plane of the
+adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure), and its
+volume V: ρ = (3V/(πH²) + H)/3, cos θ = 1 − H/ρ.  Its continuum value differs from Young–Dupré at
+O(δ/a) only (a the contact radius); on the mesh the contact line is resolved to O(l) (the edge length),
+so the angle converges at first order in l at fixed δ.  The row compares the angles at two levels
+(l halves), their first-order (Richardson) extrapolation 2θ_fine − θ_coarse with Young–Dupré, checks
+that the error falls with the level, and counts wall crossings (0).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from solver.mesh.mesh import icosphere, icosphere_mean_edge
+from solver.scene import Scene
+from solver.simulation import Simulation
+from solver.validation.confinement_analytic import cap_cos_angle, young_dupre_cos
+from solver.validation.result import CaseResult
+from solver.walls.law import WELL_POSITION, equilibrium_distance, evaluate
+from solver.walls.shapes import Plane
+
+
+def adhesion_scene(adhesion, level=3, radius=10.0, wall_range=1.0, kappa=0.1, **kw) -> Scene:
+    """A cell resting on an adhesive plane, its lowest vertex at the bottom of the well (d = x₀δ);
+    Lagrangian vertices with remeshing at the initial mesh's edge length."""
+    zmin = float(icosphere(level, radius).vertices[:, 2].min())
+    kw = {"dt_control": "displacement", "xi": 0.5, "remesh": True, "l_d": icosphere_mean_edge(level, radius),
+          **kw}
+    return Scene(name="adhesion", radius=radius, level=level, kappa=kappa, gamma0=1.0,
+                 wall_range=wall_range, wall_adhesion=adhesion,
+                 walls=(Plane((0, 0, zmin - WELL_POSITION * wall_range), (0, 0, 1)),), **kw)
+
+
+def cap_mesh(level: int, volume: float, angle_deg: float, base_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of a spherical cap of ``volume`` [l³] meeting the plane z = ``base_z`` at the
+    contact angle ``angle_deg`` (inside the cap), closed by a flat disc on that plane: the level-``level``
+    icosphere's lowest quarter of polar angle is mapped on the disc (radius linear in the polar angle), the
+    rest on the cap (its polar angle stretched linearly)."""
+    th = math.radians(angle_deg)
+    if not 0 < th < math.pi:
+        raise ValueError(f"cap_mesh: angle_deg = {angle_deg!r} is invalid: allowed is (0, 180)")
+    c = math.cos(th)
+    rho = (3.0 * volume / (math.pi * (1.0 - c) ** 2 * (2.0 + c))) ** (1.0 / 3.0)
+    a = rho * math.sin(th)
+    m = icosphere(level, 1.0)
+    u = m.vertices
+    psi = np.arccos(np.clip(-u[:, 2], -1.0, 1.0))          # polar angle from the lowest point
+    az = np.arctan2(u[:, 1], u[:, 0])
+    cut = 0.25 * math.pi
+    pc = math.pi - th                                      # the rim, seen from the cap's centre
+    zc = base_z + rho * math.cos(pc)
+    X = np.empty_like(u)
+    low = psi < cut
+    r = a * psi[low] / cut
+    X[low] = np.c_[r * np.cos(az[low]), r * np.sin(az[low]), np.full(int(low.sum()), base_z)]
+    up = ~low
+    s = pc + (psi[up] - cut) / (math.pi - cut) * (math.pi - pc)
+    X[up] = np.c_[rho * np.sin(s) * np.cos(az[up]), rho * np.sin(s) * np.sin(az[up]), zc - rho * np.cos(s)]
+    return X, m.faces
+
+
+def spread_cell(scene: Scene, start_angle_deg: float, *, t_min=60.0, t_max=400.0, window=30.0, drift_deg=0.1,
+                quality_passes=5) -> tuple[Simulation, list]:
+    """A cell of ``scene`` (an :func:`adhesion_scene`) started as the cap of :func:`cap_mesh` at
+    ``start_angle_deg`` with the sphere's volume and osmotic reference, relaxed until its apparent angle
+    drifts by less than ``drift_deg`` over ``window`` τ (after ``t_min``, at most ``t_max``); returns the
+    simulation and the (time, angle) history."""
+    sphere = Simulation(scene)
+    scene = scene.replace(v_ref=sphere.v_ref, pi0=sphere.pi0)
+    base = scene.walls[0].point[2] + WELL_POSITION * scene.wall_range
+    sim = Simulation(scene, cap_mesh(scene.level, sphere.volume, start_angle_deg, base))
+    for _ in range(quality_passes):          # the mapped cap's triangles to the remesher's quality
+        sim.remesh()
+    history = []
+    chunk = 10.0
+    while sim.time < t_max - 1e-9:
+        sim.run(t_end=sim.time + chunk)
+        history.append((sim.time, apparent_angle(sim)["angle_deg"]))
+        if sim.time >= t_min:
+            old = [a for t, a in history if t <= sim.time - window + 1e-9]
+            if old and abs(history[-1][1] - old[-1]) < drift_deg:
+                break
+    return sim, history
+
+
+def apparent_angle(sim: Simulation) -> dict:
+    """The apparent contact angle of a cell on the plane ``sim.scene.walls[0]`` (module docstring): a
+    dict of ``angle_deg``, ``cos``, ``height``, ``volume``, ``base`` (z of the adhered membrane),
+    ``pressure``, ``w_eff`` = −φ(d₀) and ``expected_deg`` (Young–Dupré with W_eff, §5.1),
+    ``contact_area`` and ``crossings``."""
+    x = np.asarray(sim.vertices)
+    s = sim.scene
+    dp = sim.pi0 * sim.v_ref / sim.volume
+    d0 = equilibrium_distance(dp, s.wall_range, s.wall_adhesion)
+    base = s.walls[0].point[2] + d0
+    height = float(x[:, 2].max()) - base
+    cos = cap_cos_angle(height, sim.volume)
+    w_eff = -float(evaluate(np.array([d0]), s.wall_range, s.wall_adhesion)[0][0])
+    return dict(angle_deg=math.degrees(math.acos(max(-1.0, min(1.0, cos)))), cos=cos, height=height,
+                volume=sim.volume, base=base, pressure=dp, w_eff=w_eff,
+                expected_deg=math.degrees(math.acos(young_dupre_cos(w_eff, s.gamma0))),
+                contact_area=float(sim.contact_area()[0]), crossings=sim.wall_crossings())
+
+
+def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.7), wall_range=1.0, start_offset_deg=10.0,
+                  tolerance_deg=2.0, **relax):
+    """(b) the spread cell's apparent contact angle vs Young–Dupré at each adhesion energy W: the angle at
+    two levels (``levels``, default 3 and 4; informational, against cos θ = W/Γ − 1), their first-order
+    extrapolation against Young–Dupré with W_eff = −φ(d₀) (tolerance ``tolerance_deg``), the error falling
+    with the level, and the wall crossings (0)."""
+    levels = sorted(levels) if levels and len(levels) >= 2 else [3, 4]
+    coarse, fine = levels[-2], levels[-1]
+    res = CaseResult("adhesion")
+    for W in adhesions:
+        angles = {}
+        for L in (coarse, fine):
+            scene = adhesion_scene(W, level=L, wall_range=wall_range).with_overrides(list(overrides))
+            young = math.degrees(math.acos(young_dupre_cos(scene.wall_adhesion, scene.gamma0)))
+            sim, history = spread_cell(scene, young + start_offset_deg, **relax)
+            st = apparent_angle(sim)
+            n = sim.mesh.n_vertices
+            angles[L] = (st["angle_deg"], st["expected_deg"], n)
+            res.add(L, n, f"contact_angle_deg W={W:g}", st["angle_deg"], young, error_kind="absolute")
+            res.add(L, n, f"wall_crossings W={W:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
+            res.series.setdefault("states", []).append({**st, "level": L, "adhesion": W, "young_deg": young,
+                                                        "time": sim.time, "history": history, "n_vertices": n})
+        (a_c, e_c, _), (a_f, e_f, n_f) = angles[coarse], angles[fine]
+        res.add(fine, n_f, f"contact_angle_deg extrapolated 2·L{fine} − L{coarse} vs W_eff W={W:g}", 2 * a_f - a_c,
+                e_f, tolerance=tolerance_deg, error_kind="absolute")
+        res.add(fine, n_f, f"angle error L{fine} < L{coarse} W={W:g}", float(abs(a_f - e_f) < abs(a_c - e_c)), 1.0,
+                tolerance=0, error_kind="absolute")
+    return res
