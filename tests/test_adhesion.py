@@ -106,3 +106,30 @@ def test_remesher_energy_includes_the_contact_term():
     expected = float(geo_A @ evaluate(d, 0.5, 0.4)[0])
     assert expected < 0
     assert u1[3] - u0[3] == pytest.approx(expected, rel=1e-9)
+
+
+def _spread(start_deg, level=3, t=40.0):
+    from solver.validation.confinement_adhesion import adhesion_scene, apparent_angle, spread_cell
+    scene = adhesion_scene(0.4, level=level)
+    sim, history, _ = spread_cell(scene, start_deg, t_relax=t, quality_passes=3)
+    return apparent_angle(sim), history
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start, direction", [(140.0, -1), (112.0, 1)], ids=["advances", "recedes"])
+def test_contact_line_moves_towards_young_dupre_without_crossings(start, direction):
+    """A cap less spread than Young–Dupré's 126.9° (W = 0.4) spreads, one more spread retracts (Lagrangian
+    vertices with remeshing, level 3, 40 τ); no vertex or face ever crosses the wall."""
+    st, history = _spread(start)
+    assert st["crossings"] == 0
+    angles = [a for _, a in history]
+    assert direction * (angles[-1] - start) > 1.0          # the line moved (the angle's noise is ~0.2°)
+
+
+@pytest.mark.slow
+def test_spread_cell_angle_extrapolates_to_young_dupre():
+    """The validation row at W = 0.4: levels 3 and 4, first-order extrapolation within 2° of Young–Dupré,
+    the error falling with the level, 0 crossings."""
+    from solver.validation.confinement_adhesion import case_adhesion
+    res = case_adhesion(adhesions=(0.4,))
+    assert all(r["passed"] for r in res.rows if r["tolerance"] is not None), res.rows

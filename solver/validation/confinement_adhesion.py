@@ -5,7 +5,8 @@ The cell is Lagrangian with remeshing (the remesher keeps new vertices off the w
 :mod:`solver.remesh.walls`).  It starts as a spherical cap of the sphere's volume whose angle is
 ``start_offset_deg`` above Young–Dupré's (less spread than the equilibrium), its base disc in the adhesion
 well, so that the contact line has to *advance* to equilibrium; the osmotic reference (V_ref, Π₀) is the
-initial sphere's.  It relaxes until the angle drifts by less than ``drift_deg`` over ``window`` τ.
+initial sphere's.  It relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time
+constant of about 60 τ at level 3) and the angle is averaged over the last ``window`` τ.
 
 The apparent angle (§5.1): a spherical cap fitted to the membrane's height H above the plane of the
 adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure), and its
@@ -69,12 +70,12 @@ def cap_mesh(level: int, volume: float, angle_deg: float, base_z: float) -> tupl
     return X, m.faces
 
 
-def spread_cell(scene: Scene, start_angle_deg: float, *, t_min=60.0, t_max=400.0, window=30.0, drift_deg=0.1,
-                quality_passes=5) -> tuple[Simulation, list]:
+def spread_cell(scene: Scene, start_angle_deg: float, *, t_relax=300.0, window=60.0, sample=10.0,
+                quality_passes=5) -> tuple[Simulation, list, float]:
     """A cell of ``scene`` (an :func:`adhesion_scene`) started as the cap of :func:`cap_mesh` at
-    ``start_angle_deg`` with the sphere's volume and osmotic reference, relaxed until its apparent angle
-    drifts by less than ``drift_deg`` over ``window`` τ (after ``t_min``, at most ``t_max``); returns the
-    simulation and the (time, angle) history."""
+    ``start_angle_deg`` with the sphere's volume and osmotic reference, relaxed for ``t_relax`` τ; returns
+    the simulation, the (time, apparent angle) history every ``sample`` τ, and the mean angle over the last
+    ``window`` τ (the angle's step-to-step noise is a few tenths of a degree)."""
     sphere = Simulation(scene)
     scene = scene.replace(v_ref=sphere.v_ref, pi0=sphere.pi0)
     base = scene.walls[0].point[2] + WELL_POSITION * scene.wall_range
@@ -82,15 +83,11 @@ def spread_cell(scene: Scene, start_angle_deg: float, *, t_min=60.0, t_max=400.0
     for _ in range(quality_passes):          # the mapped cap's triangles to the remesher's quality
         sim.remesh()
     history = []
-    chunk = 10.0
-    while sim.time < t_max - 1e-9:
-        sim.run(t_end=sim.time + chunk)
+    while sim.time < t_relax - 1e-9:
+        sim.run(t_end=min(t_relax, sim.time + sample))
         history.append((sim.time, apparent_angle(sim)["angle_deg"]))
-        if sim.time >= t_min:
-            old = [a for t, a in history if t <= sim.time - window + 1e-9]
-            if old and abs(history[-1][1] - old[-1]) < drift_deg:
-                break
-    return sim, history
+    last = [a for t, a in history if t >= sim.time - window + 1e-9]
+    return sim, history, float(np.mean(last))
 
 
 def apparent_angle(sim: Simulation) -> dict:
@@ -126,13 +123,14 @@ def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.7), wall_range=1.
         for L in (coarse, fine):
             scene = adhesion_scene(W, level=L, wall_range=wall_range).with_overrides(list(overrides))
             young = math.degrees(math.acos(young_dupre_cos(scene.wall_adhesion, scene.gamma0)))
-            sim, history = spread_cell(scene, young + start_offset_deg, **relax)
+            sim, history, angle = spread_cell(scene, young + start_offset_deg, **relax)
             st = apparent_angle(sim)
             n = sim.mesh.n_vertices
-            angles[L] = (st["angle_deg"], st["expected_deg"], n)
-            res.add(L, n, f"contact_angle_deg W={W:g}", st["angle_deg"], young, error_kind="absolute")
+            angles[L] = (angle, st["expected_deg"], n)
+            res.add(L, n, f"contact_angle_deg W={W:g}", angle, young, error_kind="absolute")
             res.add(L, n, f"wall_crossings W={W:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
-            res.series.setdefault("states", []).append({**st, "level": L, "adhesion": W, "young_deg": young,
+            res.series.setdefault("states", []).append({**st, "mean_angle_deg": angle, "level": L, "adhesion": W,
+                                                        "young_deg": young,
                                                         "time": sim.time, "history": history, "n_vertices": n})
         (a_c, e_c, _), (a_f, e_f, n_f) = angles[coarse], angles[fine]
         res.add(fine, n_f, f"contact_angle_deg extrapolated 2·L{fine} − L{coarse} vs W_eff W={W:g}", 2 * a_f - a_c,

@@ -37,8 +37,9 @@ one to three minutes on one core):
                       ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
                       semi-implicit steps, env truncation, recordings of failing runs; ``--set
                       rows=NAME,NAME`` selects rows.
-* ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (contact
-                      angle vs Young–Dupré at two W), channel migration (force-free, speed vs channel
+* ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (the
+                      apparent contact angle at levels 3 and 4 and its first-order extrapolation vs
+                      Young–Dupré at two W, :mod:`solver.validation.confinement_adhesion`), channel migration (force-free, speed vs channel
                       radius and ξ_w/ξ) (:mod:`solver.validation.confinement`; several minutes).
 """
 from __future__ import annotations
