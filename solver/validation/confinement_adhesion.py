@@ -2,10 +2,10 @@
 adhesive plane, its apparent contact angle against Young–Dupré cos θ = W/Γ − 1.
 
 The cell is Lagrangian with remeshing (the remesher keeps new vertices off the wall:
-:mod:`solver.remesh.walls`).  It starts as a spherical cap of the sphere's volume whose angle is
+:mod:`solver.remesh.walls`).  It starts as a spherical cap whose angle is
 ``start_offset_deg`` above Young–Dupré's (less spread than the equilibrium), its base disc in the adhesion
 well, so that the contact line has to *advance* to equilibrium; the osmotic reference (V_ref, Π₀) is the
-initial sphere's.  It relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time
+initial sphere's, and the cap's volume balances its Laplace pressure against the osmotic one.  It relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time
 constant of about 60 τ at level 3) and the angle is averaged over the last ``window`` τ.
 
 The apparent angle (§5.1): a spherical cap fitted to the membrane's height H above the plane of the
@@ -73,13 +73,19 @@ def cap_mesh(level: int, volume: float, angle_deg: float, base_z: float) -> tupl
 def spread_cell(scene: Scene, start_angle_deg: float, *, t_relax=300.0, window=60.0, sample=10.0,
                 quality_passes=5) -> tuple[Simulation, list, float]:
     """A cell of ``scene`` (an :func:`adhesion_scene`) started as the cap of :func:`cap_mesh` at
-    ``start_angle_deg`` with the sphere's volume and osmotic reference, relaxed for ``t_relax`` τ; returns
+    ``start_angle_deg`` with the sphere's osmotic reference (V_ref, Π₀) and the volume at which that cap's
+    Laplace pressure 2Γ/ρ equals the osmotic pressure Π₀V_ref/V (so that only the contact line has to move),
+    relaxed for ``t_relax`` τ; returns
     the simulation, the (time, apparent angle) history every ``sample`` τ, and the mean angle over the last
     ``window`` τ (the angle's step-to-step noise is a few tenths of a degree)."""
     sphere = Simulation(scene)
     scene = scene.replace(v_ref=sphere.v_ref, pi0=sphere.pi0)
     base = scene.walls[0].point[2] + WELL_POSITION * scene.wall_range
-    sim = Simulation(scene, cap_mesh(scene.level, sphere.volume, start_angle_deg, base))
+    c = math.cos(math.radians(start_angle_deg))
+    shape = math.pi * (1.0 - c) ** 2 * (2.0 + c) / 3.0           # V = shape · ρ³
+    k = sphere.pi0 * sphere.v_ref / (2.0 * scene.gamma0)          # V/ρ at the osmotic–Laplace balance
+    volume = k * math.sqrt(k / shape)
+    sim = Simulation(scene, cap_mesh(scene.level, volume, start_angle_deg, base))
     for _ in range(quality_passes):          # the mapped cap's triangles to the remesher's quality
         sim.remesh()
     history = []
