@@ -8,9 +8,8 @@ well, so that the contact line has to *advance* to equilibrium; the osmotic refe
 initial sphere's, and the cap's volume balances its Laplace pressure against the osmotic one.  It relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time
 constant of about 60 τ at level 3) and the angle is averaged over the last ``window`` τ.
 
-The apparent angle (§5.1): a spherical cap fitted to the membrane's height H above the plane of the
-adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure), and its
-volume V: ρ = (3V/(πH²) + H)/3, cos θ = 1 − H/ρ.  Its continuum value differs from Young–Dupré at
+The apparent angle (§5.1): the sphere fitted to the free cap's vertices, met with the plane of the
+adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure).  Its continuum value differs from Young–Dupré at
 O(δ/a) only (a the contact radius); on the mesh the contact line is resolved to O(l) (the edge length),
 so the angle converges at first order in l at fixed δ.  The row compares the angles at two levels
 (l halves), their first-order (Richardson) extrapolation 2θ_fine − θ_coarse with Young–Dupré, checks
@@ -96,22 +95,33 @@ def spread_cell(scene: Scene, start_angle_deg: float, *, t_relax=300.0, window=6
     return sim, history, float(np.mean(last))
 
 
-def apparent_angle(sim: Simulation) -> dict:
-    """The apparent contact angle of a cell on the plane ``sim.scene.walls[0]`` (module docstring): a
-    dict of ``angle_deg``, ``cos``, ``height``, ``volume``, ``base`` (z of the adhered membrane),
-    ``pressure``, ``w_eff`` = −φ(d₀) and ``expected_deg`` (Young–Dupré with W_eff, §5.1),
-    ``contact_area`` and ``crossings``."""
+def apparent_angle(sim: Simulation, clearance: float = 3.0) -> dict:
+    """The apparent contact angle of a cell on the plane ``sim.scene.walls[0]`` (module docstring): the
+    least-squares sphere through the vertices more than ``clearance`` · δ above the wall (the free cap;
+    the vertices of the polyhedral cap lie on it, unlike its volume, which falls short by O(l²/ρ²)), met
+    with the plane z_wall + d₀ of the adhered membrane: cos θ = −(z_centre − z_base)/ρ.  A dict of
+    ``angle_deg``, ``cos``, ``radius`` ρ, ``angle_hv_deg`` (the cap through the top with the cell's
+    volume: ρ = (3V/(πH²) + H)/3, cos θ = 1 − H/ρ), ``height``, ``volume``, ``base``, ``pressure``,
+    ``w_eff`` = −φ(d₀), ``expected_deg`` (Young–Dupré with W_eff, §5.1), ``contact_area`` and
+    ``crossings``."""
     x = np.asarray(sim.vertices)
     s = sim.scene
     dp = sim.pi0 * sim.v_ref / sim.volume
     d0 = equilibrium_distance(dp, s.wall_range, s.wall_adhesion)
     base = s.walls[0].point[2] + d0
+    free = x[x[:, 2] > s.walls[0].point[2] + clearance * s.wall_range]
+    A = np.c_[2.0 * free, np.ones(len(free))]
+    sol = np.linalg.lstsq(A, (free * free).sum(axis=1), rcond=None)[0]
+    centre = sol[:3]
+    rho = math.sqrt(sol[3] + centre @ centre)
+    cos = -(centre[2] - base) / rho
     height = float(x[:, 2].max()) - base
-    cos = cap_cos_angle(height, sim.volume)
+    cos_hv = cap_cos_angle(height, sim.volume)
     w_eff = -float(evaluate(np.array([d0]), s.wall_range, s.wall_adhesion)[0][0])
-    return dict(angle_deg=math.degrees(math.acos(max(-1.0, min(1.0, cos)))), cos=cos, height=height,
+    deg = lambda c: math.degrees(math.acos(max(-1.0, min(1.0, c))))      # noqa: E731
+    return dict(angle_deg=deg(cos), cos=cos, radius=rho, angle_hv_deg=deg(cos_hv), height=height,
                 volume=sim.volume, base=base, pressure=dp, w_eff=w_eff,
-                expected_deg=math.degrees(math.acos(young_dupre_cos(w_eff, s.gamma0))),
+                expected_deg=deg(young_dupre_cos(w_eff, s.gamma0)),
                 contact_area=float(sim.contact_area()[0]), crossings=sim.wall_crossings())
 
 
