@@ -495,7 +495,7 @@ def _presets() -> dict[str, Scene]:
                         "cos θ = W/Γ − 1 gives the contact angle θ = 126.9° (docs/theory/confinement.md §5). "
                         "Lagrangian vertices with remeshing (new vertices kept off the wall). From the sphere "
                         "the apparent angle falls towards the mesh's equilibrium, a few degrees above θ at "
-                        "level 3; that error is first order in the edge length (docs §5.2)."),
+                        "level 3 (docs/theory/confinement.md §5.2, §6 (b))."),
         "channel": Scene(
             name="channel", radius=10.0, level=3, gamma0=1.0, gamma1=0.4, kappa=1.0, xi=0.5, mesh_motion="ale",
             dt_control="displacement", walls=(_channel(10.25),), wall_range=0.5, wall_friction=0.5,

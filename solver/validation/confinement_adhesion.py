@@ -5,15 +5,17 @@ The cell is Lagrangian with remeshing (the remesher keeps new vertices off the w
 :mod:`solver.remesh.walls`).  It starts as a spherical cap whose angle is
 ``start_offset_deg`` above Young–Dupré's (less spread than the equilibrium), its base disc in the adhesion
 well, so that the contact line has to *advance* to equilibrium; the osmotic reference (V_ref, Π₀) is the
-initial sphere's, and the cap's volume balances its Laplace pressure against the osmotic one.  It relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time
-constant of about 60 τ at level 3) and the angle is averaged over the last ``window`` τ.
+initial sphere's, and the cap's volume balances its Laplace pressure against the osmotic one.  It
+relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time constant of about 60 τ at
+level 3) and the angle is averaged over the last ``window`` τ.
 
 The apparent angle (§5.1): the sphere fitted to the free cap's vertices, met with the plane of the
-adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure).  Its continuum value differs from Young–Dupré at
-O(δ/a) only (a the contact radius); on the mesh the contact line is resolved to O(l) (the edge length),
-so the angle converges at first order in l at fixed δ.  The row compares the angles at two levels
-(l halves), their first-order (Richardson) extrapolation 2θ_fine − θ_coarse with Young–Dupré, checks
-that the error falls with the level, and counts wall crossings (0).
+adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure).  Its
+continuum value differs from Young–Dupré at O(δ) only (W_eff = −φ(d₀) and the band's line tension, §5.1).  On the mesh the contact line is resolved
+to about an edge length l; the row assumes first-order convergence in l at fixed δ and compares the
+first-order (Richardson) extrapolation 2θ_fine − θ_coarse of the angles at two levels with Young–Dupré at
+W_eff, checks that the error falls with the level, and counts wall crossings (0).  (The data support the
+first order at W = 0.4, not at W = 0.7: docs §6 (b).)
 """
 from __future__ import annotations
 
