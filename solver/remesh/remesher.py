@@ -17,9 +17,9 @@ One *pass* (:meth:`Remesher.run`) does, in this order:
 
 Walls (the model's contact term among ``terms``): no vertex ends a pass inside a wall or closer to
 it than half the smallest gap before the pass; split and collapse targets and the relaxed vertices
-are projected back along the wall's gradient (and faces off ball obstacles), and a pass that would still leave a vertex inside a
-wall or a face pierced by a convex obstacle is refused (the mesh is kept; ``report.refused`` says
-why) (:mod:`solver.remesh.walls`).  The contact energy is part of U.
+are projected back along the wall's gradient (and faces off ball obstacles), and a pass that would
+still leave a vertex inside a wall or a face pierced by a convex obstacle is refused (the mesh is
+kept; ``report.refused`` says why) (:mod:`solver.remesh.walls`).  The contact energy is part of U.
 
 Operations are local half-edge edits (:mod:`solver.mesh.halfedge`, :mod:`solver.remesh.ops`) on
 independent sets (each operation locks its neighbourhood for the rest of its sweep) in a

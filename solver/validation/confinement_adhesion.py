@@ -11,8 +11,8 @@ level 3) and the angle is averaged over the last ``window`` τ.
 
 The apparent angle (§5.1): the sphere fitted to the free cap's vertices, met with the plane of the
 adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure).  Its
-continuum value differs from Young–Dupré at O(δ) only (W_eff = −φ(d₀) and the band's line tension, §5.1).  On the mesh the contact line is resolved
-to about an edge length l; the row assumes first-order convergence in l at fixed δ and compares the
+continuum value differs from Young–Dupré at O(δ) only (W_eff = −φ(d₀) and the band's line tension,
+§5.1).  On the mesh the contact line is resolved to about an edge length l; the row assumes first-order convergence in l at fixed δ and compares the
 first-order (Richardson) extrapolation 2θ_fine − θ_coarse of the angles at two levels with Young–Dupré at
 W_eff, checks that the error falls with the level, and counts wall crossings (0).  (The data support the
 first order at W = 0.4, not at W = 0.7: docs §6 (b).)
