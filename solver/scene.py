@@ -490,7 +490,8 @@ def _presets() -> dict[str, Scene]:
                         "noise it polarizes in ~150 τ and migrates at a steady ≈ 0.18 l/τ."),
         "adhesion": Scene(
             name="adhesion", radius=10.0, level=3, gamma0=1.0, kappa=0.1, xi=0.5, dt_control="displacement",
-            walls=(_plane_below(10.0, 1.0),), wall_range=1.0, wall_adhesion=0.4, remesh=True, duration=300.0,
+            walls=(_plane_below(10.0, 1.0),), wall_range=1.0, wall_adhesion=0.4, remesh=True, remesh_lambda=0.3,
+            duration=300.0,
             description="A cell spreading on an adhesive plane (W = 0.4 Γ₀, range δ = 1): Young–Dupré "
                         "cos θ = W/Γ − 1 gives the contact angle θ = 126.9° (docs/theory/confinement.md §5). "
                         "Lagrangian vertices with remeshing (new vertices kept off the wall). From the sphere "
