@@ -35,8 +35,8 @@ from solver.walls.shapes import Plane
 def adhesion_scene(adhesion, level=3, radius=10.0, wall_range=1.0, kappa=0.1, **kw) -> Scene:
     """A cell resting on an adhesive plane, its lowest vertex at the bottom of the well (d = x₀δ);
     Lagrangian vertices with remeshing at the initial mesh's edge length and the remesher's tangential
-    relaxation λ_r = 0.3 per pass (docs §5.2: with the default 0.01 the rim vertices do not redistribute
-    and the angle is 2–3° further from Young–Dupré)."""
+    relaxation λ_r = 0.3 per pass (docs §5.2: with the default 0.01 the level-3 angle is 2–3° further
+    from Young–Dupré)."""
     zmin = float(icosphere(level, radius).vertices[:, 2].min())
     kw = {"dt_control": "displacement", "xi": 0.5, "remesh": True, "l_d": icosphere_mean_edge(level, radius),
           "remesh_lambda": 0.3, **kw}
