@@ -415,7 +415,8 @@ class CellMigrationEnv(gym.Env):
         self._centroid = volume_centroid(X, self._faces)
         self._path.append(self._centroid.copy())
         self._after_step()
-        distance = float(np.linalg.norm(self.target - self._centroid))
+        gap = self.target - self._centroid
+        distance = math.sqrt(gap.dot(gap))           # np.linalg.norm's own sum and root, without its checks
         effort, tension = self._action_effort(applied, X)
         truncated = self._failure is not None
         obs = self._observation()
@@ -499,8 +500,13 @@ class CellMigrationEnv(gym.Env):
     def _observation(self):
         X = np.asarray(self.sim.vertices)
         shape = self.shape_descriptor.descriptor(X, self._faces, self._centroid)
-        if self.observation_mode == "flat":
-            return np.concatenate([self._centroid, shape, self.target - self._centroid]).astype(np.float32)
+        if self.observation_mode == "flat":             # [centroid, shape, target], cast to float32 in place
+            k = shape.shape[0]
+            flat = np.empty(k + 6, dtype=np.float32)
+            flat[:3] = self._centroid
+            flat[3:3 + k] = shape
+            flat[3 + k:] = self.target - self._centroid
+            return flat
         return {"centroid": self._centroid.astype(np.float32), "shape": shape.astype(np.float32),
                 "target": (self.target - self._centroid).astype(np.float32)}
 

@@ -91,51 +91,54 @@ def volume_centroid(X, F):
 
 @njit(cache=True)
 def _ray_face(X, F, f, cx, cy, cz, dx, dy, dz):
-    """Distance t > 0 along the ray c + t d to face f, or -1 when the ray misses it."""
+    """Distance t > 0 along the ray c + t d to face f, or -1 when the ray misses it.
+
+    Möller–Trumbore with a 1e-9 tolerance on the barycentric coordinates; a face seen edge-on
+    (det² ≤ 1e-24 |e1|²|e2|²) is a miss.  Every quantity is computed and the tests are combined
+    at the end (no early return), so that the branch predictor has one branch per face."""
     a = F[f, 0]
     b = F[f, 1]
     c = F[f, 2]
-    e1x = X[b, 0] - X[a, 0]
-    e1y = X[b, 1] - X[a, 1]
-    e1z = X[b, 2] - X[a, 2]
-    e2x = X[c, 0] - X[a, 0]
-    e2y = X[c, 1] - X[a, 1]
-    e2z = X[c, 2] - X[a, 2]
+    ax = X[a, 0]
+    ay = X[a, 1]
+    az = X[a, 2]
+    e1x = X[b, 0] - ax
+    e1y = X[b, 1] - ay
+    e1z = X[b, 2] - az
+    e2x = X[c, 0] - ax
+    e2y = X[c, 1] - ay
+    e2z = X[c, 2] - az
     px = dy * e2z - dz * e2y
     py = dz * e2x - dx * e2z
     pz = dx * e2y - dy * e2x
     det = e1x * px + e1y * py + e1z * pz
     scale = (e1x * e1x + e1y * e1y + e1z * e1z) * (e2x * e2x + e2y * e2y + e2z * e2z)
-    if det * det <= 1e-24 * scale:
-        return -1.0
-    inv = 1.0 / det
-    tx = cx - X[a, 0]
-    ty = cy - X[a, 1]
-    tz = cz - X[a, 2]
+    seen = det * det > 1e-24 * scale
+    inv = 1.0 / (det if seen else 1.0)
+    tx = cx - ax
+    ty = cy - ay
+    tz = cz - az
     u = (tx * px + ty * py + tz * pz) * inv
-    eps = 1e-9
-    if u < -eps or u > 1.0 + eps:
-        return -1.0
     qx = ty * e1z - tz * e1y
     qy = tz * e1x - tx * e1z
     qz = tx * e1y - ty * e1x
     v = (dx * qx + dy * qy + dz * qz) * inv
-    if v < -eps or u + v > 1.0 + eps:
-        return -1.0
     t = (e2x * qx + e2y * qy + e2z * qz) * inv
-    return t if t > 0.0 else -1.0
+    eps = 1e-9
+    hit = seen & (not ((u < -eps) | (u > 1.0 + eps))) & (not ((v < -eps) | (u + v > 1.0 + eps))) & (t > 0.0)
+    return t if hit else -1.0
 
 
 @njit(cache=True)
-def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, out):
+def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, out, U):
     """Distances from ``c`` to the surface along the unit directions D (K, 3) into ``out`` (K,).
 
     ``nbr_*`` / ``vf_*``: CSR vertex→neighbour and vertex→face tables; ``start`` (K,) holds the
-    vertex each direction's walk starts from and is updated in place (warm start).
+    vertex each direction's walk starts from and is updated in place (warm start); ``U`` (≥ N, 3)
+    is scratch space (the unit directions of the vertices from ``c``).
     Returns the number of directions that needed the all-faces fallback.
     """
     n = X.shape[0]
-    U = np.empty((n, 3))
     for i in range(n):
         rx = X[i, 0] - c[0]
         ry = X[i, 1] - c[1]
@@ -226,6 +229,7 @@ class ShapeDescriptor:
         self._vf = _csr(F.reshape(-1), np.repeat(np.arange(nf, dtype=np.int64), 3), n)
         self._faces = F
         self._n = n
+        self._U = np.empty((n, 3))                 # the kernel's scratch (unit vertex directions)
         self._start[:] = -1
 
     def radii(self, X: np.ndarray, F: np.ndarray, centroid: np.ndarray) -> np.ndarray:
@@ -239,7 +243,7 @@ class ShapeDescriptor:
             self._start[:] = np.argmax(u @ self.directions.T, axis=0)
         out = np.empty(self.n_directions)
         self.fallbacks += radial_distances(X, self._faces, c, self.directions, self._nbr[0], self._nbr[1],
-                                           self._vf[0], self._vf[1], self._start, out)
+                                           self._vf[0], self._vf[1], self._start, out, self._U)
         return out
 
     def descriptor(self, X: np.ndarray, F: np.ndarray, centroid: np.ndarray) -> np.ndarray:
