@@ -185,11 +185,13 @@ def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, out, U
 
 
 def _csr(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR (ptr (n + 1,), idx) of the pairs (rows, cols), int32 (half the cache footprint of int64:
+    the tables are read after every solver step, which has just filled the cache with its own data)."""
     order = np.lexsort((cols, rows))
     rows, cols = rows[order], cols[order]
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.add.at(ptr, rows + 1, 1)
-    return np.cumsum(ptr), np.ascontiguousarray(cols, dtype=np.int64)
+    return np.cumsum(ptr).astype(np.int32), np.ascontiguousarray(cols, dtype=np.int32)
 
 
 class ShapeDescriptor:
