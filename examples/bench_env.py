@@ -9,7 +9,9 @@ Measures:
   for reference, ``sim.step(n)`` under one fixed tension field (warm starts then help the viscous
   solve more than a new action per step allows);
 * a single env (``gymnasium.make``, all wrappers, default ``info``): steps/s, the same actions;
-  env overhead = 1 − env rate / bare-solver-per-action rate;
+  env overhead = 1 − env rate / bare-solver-per-action rate (median of per-round ratios), and the
+  same from the lower quartile of the per-action durations (:func:`per_action_overhead`: on a
+  loaded machine it drops the preempted actions that swamp the round rates);
 * ``SyncVectorEnv`` against ``AsyncVectorEnv`` (one subprocess per env) over 2 workers
   (``gymnasium.make_vec(..., vectorization_mode="sync"|"async")``): env steps/s counted over both;
 * Gymnasium's MuJoCo ``Ant-v5`` (and ``HalfCheetah-v5``) (``pip install -e ".[bench]"``), single env
@@ -45,20 +47,26 @@ def _rounds(fn, rounds: int) -> tuple[float, float]:
     return max(rates), float(np.median(rates))
 
 
-def bench_solver(env, actions) -> float:
+def bench_solver(env, actions, times: list | None = None) -> float:
     """Bare solver env steps/s: per action ``sim.set_tension(codec.decode(a))`` and ``sim.step(substeps)``
-    on the env's own simulation (same scene, dt, perturbed shape), as the env's solver does."""
+    on the env's own simulation (same scene, dt, perturbed shape), as the env's solver does.
+    ``times``: a list that receives each action's own duration [s] (see :func:`per_action_overhead`)."""
     u = env.unwrapped
     env.reset(seed=0)
     sim, codec, n = u.sim, u.codec, u.substeps
     for a in actions[:10]:
         sim.set_tension(codec.decode(a))
         sim.step(n)
-    t0 = time.perf_counter()
+    clock = time.perf_counter
+    t0 = t = clock()
     for a in actions:
         sim.set_tension(codec.decode(a))
         sim.step(n)
-    return len(actions) / (time.perf_counter() - t0)
+        if times is not None:
+            now = clock()
+            times.append(now - t)
+            t = now
+    return len(actions) / (clock() - t0)
 
 
 def bench_solver_fixed(env, steps: int) -> float:
@@ -74,16 +82,31 @@ def bench_solver_fixed(env, steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def bench_single(env, actions) -> float:
+def bench_single(env, actions, times: list | None = None) -> float:
+    """Env steps/s of ``env.step`` under ``actions``; ``times`` as in :func:`bench_solver`."""
     env.reset(seed=0)
     for a in actions[:10]:
         env.step(a)
-    t0 = time.perf_counter()
+    clock = time.perf_counter
+    t0 = t = clock()
     for a in actions:
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
-    return len(actions) / (time.perf_counter() - t0)
+        if times is not None:
+            now = clock()
+            times.append(now - t)
+            t = now
+    return len(actions) / (clock() - t0)
+
+
+def per_action_overhead(solver_times, env_times, quantile: float = 25.0) -> float:
+    """Env overhead 1 − q(solver) / q(env) of the per-action durations at the ``quantile`` [%].
+
+    On a shared machine a round's rate mixes in every preemption; an action that was preempted is
+    slow, so a low quantile of the per-action times keeps the actions that ran undisturbed and
+    compares like with like (best-of-rounds rates are kept beside it)."""
+    return float(1.0 - np.percentile(solver_times, quantile) / np.percentile(env_times, quantile))
 
 
 def bench_vector(venv, actions) -> float:
@@ -226,10 +249,11 @@ def main(argv=None) -> dict:
             bench_plain(menv, mujoco[env_id][1][:200])                         # warm-up
     # interleaved rounds: solver, cellenv, then each MuJoCo env, so that load changes hit all of them
     rates = {"solver": [], "solver_fixed": [], "cellenv": []} | {k: [] for k in mujoco}
+    per_action = {"solver": [], "cellenv": []}
     for _ in range(a.rounds):
-        rates["solver"].append(bench_solver(env, actions))
+        rates["solver"].append(bench_solver(env, actions, per_action["solver"]))
         rates["solver_fixed"].append(bench_solver_fixed(env, steps * u.substeps))
-        rates["cellenv"].append(bench_single(env, actions))
+        rates["cellenv"].append(bench_single(env, actions, per_action["cellenv"]))
         for env_id, (menv, macts) in mujoco.items():
             rates[env_id].append(bench_plain(menv, macts))
     res["solver_env_steps_per_s"], res["solver_median"] = max(rates["solver"]), float(np.median(rates["solver"]))
@@ -238,6 +262,9 @@ def main(argv=None) -> dict:
     res["env_steps_per_s"], res["env_median"] = max(rates["cellenv"]), float(np.median(rates["cellenv"]))
     # per round, so both numbers come from the same stretch of machine time
     res["env_overhead_fraction"] = float(np.median(1.0 - np.array(rates["cellenv"]) / np.array(rates["solver"])))
+    res["env_overhead_per_action_q25"] = per_action_overhead(per_action["solver"], per_action["cellenv"], 25.0)
+    res["solver_action_us_q25"] = 1e6 * float(np.percentile(per_action["solver"], 25))
+    res["env_action_us_q25"] = 1e6 * float(np.percentile(per_action["cellenv"], 25))
     for env_id in mujoco:
         res[f"{env_id}_steps_per_s"] = max(rates[env_id])
         res[f"{env_id}_median"] = float(np.median(rates[env_id]))
@@ -279,6 +306,8 @@ def main(argv=None) -> dict:
               f"= {res['solver_fixed_env_steps_per_s']:.0f} env steps/s")
         print(f"  single env          {res['env_steps_per_s']:8.0f} env steps/s  (median {res['env_median']:.0f});"
               f" env overhead {100 * res['env_overhead_fraction']:.1f} % (median of per-round)")
+        print(f"  per action (lower quartile) solver {res['solver_action_us_q25']:.0f} µs, env "
+              f"{res['env_action_us_q25']:.0f} µs: env overhead {100 * res['env_overhead_per_action_q25']:.1f} %")
         for env_id in MUJOCO_ENVS:
             if f"{env_id}_steps_per_s" in res:
                 print(f"  MuJoCo {env_id:14s} {res[f'{env_id}_steps_per_s']:6.0f} env steps/s  (median "

@@ -306,6 +306,8 @@ def test_bench_env_reports_rates(tmp_path):
     assert res["solver_fixed_env_steps_per_s"] == pytest.approx(res["solver_fixed_steps_per_s"] / 4)
     assert res["env_overhead_fraction"] == pytest.approx(1 - res["env_steps_per_s"] / res["solver_env_steps_per_s"])
     assert res["action_duration"] == pytest.approx(4 * res["dt"])
+    assert _positive(res["solver_action_us_q25"]) and _positive(res["env_action_us_q25"])
+    assert res["env_overhead_per_action_q25"] == pytest.approx(1 - res["solver_action_us_q25"] / res["env_action_us_q25"])
     try:
         import mujoco  # noqa: F401
     except ImportError:
@@ -315,6 +317,15 @@ def test_bench_env_reports_rates(tmp_path):
             assert _positive(res[f"{env_id}_steps_per_s"]) and _positive(res[f"ratio_to_{env_id}"])
         for mode in ("sync", "async"):
             assert _positive(res[f"Ant-v5_{mode}2_env_steps_per_s"]) and _positive(res[f"{mode}2_ratio_to_Ant-v5"])
+
+
+def test_bench_env_per_action_overhead_ignores_preempted_actions():
+    """The per-action overhead compares a low quantile: a few preempted (slow) actions do not move it."""
+    per_action_overhead = load_example("bench_env.py").per_action_overhead
+    solver, env = [1.0e-3] * 40, [1.25e-3] * 40
+    assert per_action_overhead(solver, env) == pytest.approx(0.2)
+    assert per_action_overhead(solver + [50e-3] * 3, env) == pytest.approx(0.2)
+    assert per_action_overhead(solver, env + [50e-3] * 3) == pytest.approx(0.2)
 
 
 def test_bench_recording_reports_sizes_and_overheads(tmp_path):
