@@ -18,6 +18,7 @@ from cellenv.envs.actions import ActionCodec, make_codec, real_harmonics
 from cellenv.envs.observations import ShapeDescriptor, volume_centroid
 from cellenv.envs.presets import env_preset
 from cellenv.numba_cache import announce_if_cold
+from cellenv.envs.reset_options import checked_reset_options
 
 OBSERVATION_MODES = ("dict", "flat")
 #: the keys ``reset(options=...)`` understands
@@ -363,16 +364,7 @@ class CellMigrationEnv(gym.Env):
     def _reset_options(self, options) -> dict:
         """``options`` checked (a ValueError naming a bad key or value) and parsed: ``{"target":
         (3,) point or None}`` (subclasses add their keys)."""
-        if options is None:
-            options = {}
-        if not isinstance(options, Mapping):
-            raise ValueError(f"options = {options!r} is invalid: allowed is None or a dict with the keys "
-                             f"{', '.join(map(repr, RESET_OPTIONS))}")
-        unknown = [k for k in options if k not in RESET_OPTIONS]
-        if unknown:
-            raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-                             f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
-                             f"{', '.join(map(repr, RESET_OPTIONS))} (options['target']: an (x, y, z) point [l])")
+        options = checked_reset_options(options, RESET_OPTIONS, " (options['target']: an (x, y, z) point [l])")
         return {"target": _reset_target(options["target"]) if "target" in options else None}
 
     def _new_simulation(self, mesh, rng, fixed: dict) -> solver.Simulation:

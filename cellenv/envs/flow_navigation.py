@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import numpy as np
 from gymnasium import spaces
@@ -10,6 +9,7 @@ from gymnasium import spaces
 from solver.physics.flows import LinearFlow
 
 from cellenv.envs.cell_migration import CellMigrationEnv, _real_kwarg, _reset_target, _show, _target_distance
+from cellenv.envs.reset_options import checked_reset_options
 
 ENV_ID = "cellenv/FlowNavigation-v0"
 #: the keys ``reset(options=...)`` understands
@@ -104,16 +104,7 @@ class FlowNavigationEnv(CellMigrationEnv):
 
     # -- reset hooks (CellMigrationEnv.reset runs the reset) --------------------------------------
     def _reset_options(self, options) -> dict:
-        if options is None:
-            options = {}
-        if not isinstance(options, Mapping):
-            raise ValueError(f"options = {options!r} is invalid: allowed is None or a dict with the keys "
-                             f"{', '.join(map(repr, FLOW_RESET_OPTIONS))}")
-        unknown = [k for k in options if k not in FLOW_RESET_OPTIONS]
-        if unknown:
-            raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-                             f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
-                             f"{', '.join(map(repr, FLOW_RESET_OPTIONS))}")
+        options = checked_reset_options(options, FLOW_RESET_OPTIONS)
         fixed_flow = _reset_vector("flow", options["flow"]) if "flow" in options else None
         fixed_rate = None
         if "shear_rate" in options:

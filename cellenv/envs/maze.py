@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Mapping
 
 import numpy as np
 from gymnasium import spaces
@@ -15,6 +14,7 @@ from cellenv.envs.cell_migration import CellMigrationEnv, _int_kwarg, _is_int, _
 from cellenv.envs.maze_layout import MazeLayout, generate_maze
 from cellenv.envs.maze_rays import ray_distances
 from cellenv.envs.observations import ShapeDescriptor
+from cellenv.envs.reset_options import checked_reset_options
 
 ENV_ID = "cellenv/Maze-v0"
 #: the keys ``reset(options=...)`` understands
@@ -201,16 +201,7 @@ class MazeEnv(CellMigrationEnv):
         return super().reset(seed=seed, options=options)
 
     def _reset_options(self, options) -> dict:
-        if options is None:
-            options = {}
-        if not isinstance(options, Mapping):
-            raise ValueError(f"options = {options!r} is invalid: allowed is None or a dict with the keys "
-                             f"{', '.join(map(repr, MAZE_RESET_OPTIONS))}")
-        unknown = [k for k in options if k not in MAZE_RESET_OPTIONS]
-        if unknown:
-            raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-                             f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
-                             f"{', '.join(map(repr, MAZE_RESET_OPTIONS))} (maze cell indices i·cols + j)")
+        options = checked_reset_options(options, MAZE_RESET_OPTIONS, " (maze cell indices i·cols + j)")
         n = self.rows * self.cols
         fixed = {"target": None}
         for key in MAZE_RESET_OPTIONS:

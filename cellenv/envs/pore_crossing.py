@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import numpy as np
 from gymnasium import spaces
@@ -13,6 +12,7 @@ from solver.walls.distance import signed_distance
 
 from cellenv.envs.actions import HarmonicsCodec
 from cellenv.envs.cell_migration import CellMigrationEnv, _real_kwarg, _target_distance
+from cellenv.envs.reset_options import checked_reset_options
 
 ENV_ID = "cellenv/PoreCrossing-v0"
 #: the keys ``reset(options=...)`` understands
@@ -134,16 +134,7 @@ class PoreCrossingEnv(CellMigrationEnv):
 
     # -- reset hooks (CellMigrationEnv.reset runs the reset) --------------------------------------
     def _reset_options(self, options) -> dict:
-        if options is None:
-            options = {}
-        if not isinstance(options, Mapping):
-            raise ValueError(f"options = {options!r} is invalid: allowed is None or a dict with the keys "
-                             f"{', '.join(map(repr, PORE_RESET_OPTIONS))}")
-        unknown = [k for k in options if k not in PORE_RESET_OPTIONS]
-        if unknown:
-            raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-                             f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
-                             f"{', '.join(map(repr, PORE_RESET_OPTIONS))}")
+        options = checked_reset_options(options, PORE_RESET_OPTIONS)
         out = {"target": None}
         lt = self.taper_length / self.radius
         checks = {"pore_radius": (f"0 < r_p/R < channel_radius ({self.channel_radius:g}) with taper_length >= "

@@ -4,7 +4,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Mapping
 
 import numpy as np
 from gymnasium import spaces
@@ -16,6 +15,7 @@ from cellenv.envs.cell_migration import (CellMigrationEnv, _reset_target, _real_
                                          stability_estimate)
 from cellenv.envs.observations import volume_centroid
 from cellenv.envs.presets import env_preset
+from cellenv.envs.reset_options import checked_reset_options
 
 ENV_ID = "cellenv/SelfPolarizingCell-v0"
 #: the keys ``reset(options=...)`` understands
@@ -205,16 +205,7 @@ class SelfPolarizingCellEnv(CellMigrationEnv):
 
     # -- reset hooks (CellMigrationEnv.reset runs the reset) --------------------------------------
     def _reset_options(self, options) -> dict:
-        if options is None:
-            options = {}
-        if not isinstance(options, Mapping):
-            raise ValueError(f"options = {options!r} is invalid: allowed is None or a dict with the keys "
-                             f"{', '.join(map(repr, SELFPOL_RESET_OPTIONS))}")
-        unknown = [k for k in options if k not in SELFPOL_RESET_OPTIONS]
-        if unknown:
-            raise ValueError(f"reset option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-                             f"{'are' if len(unknown) > 1 else 'is'} invalid: allowed keys are "
-                             f"{', '.join(map(repr, SELFPOL_RESET_OPTIONS))}")
+        options = checked_reset_options(options, SELFPOL_RESET_OPTIONS)
         fixed_target = _reset_target(options["target"]) if "target" in options else None
         fixed_polarity = None
         if "polarity" in options:
