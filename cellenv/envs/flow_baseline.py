@@ -102,25 +102,39 @@ class DriftCompensatingController:
         return compensating_polarity(np.asarray(obs["target"]), self.drift, self.top_speed).astype(np.float32)
 
 
-def run_episode(env, controller, seed: int) -> dict:
-    """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``,
-    ``final_distance``, ``flow_speed`` (|U₀|/v_max), ``failure`` (reason or None), ``wall_s``."""
+def play_episode(env, controller, seed: int):
+    """Play one episode of ``controller`` (``controller.reset(seed)`` first, if it has one) from
+    ``env.reset(seed=seed)``; returns (the reset's info, the last step's info, the return, the number of
+    actions, the ``time.perf_counter()`` at the start)."""
     t0 = time.perf_counter()
     if hasattr(controller, "reset"):
         controller.reset(seed)
-    obs, info = env.reset(seed=int(seed))
-    total, steps = 0.0, 0
+    obs, first = env.reset(seed=int(seed))
+    info, total, steps = first, 0.0, 0
     while True:
         obs, reward, terminated, truncated, info = env.step(controller(obs))
         total += reward
         steps += 1
         if terminated or truncated:
             break
+    return first, info, total, steps, t0
+
+
+def episode_record(seed: int, info: dict, total: float, steps: int, t0: float, **extra) -> dict:
+    """The per-episode row of the task baselines: ``seed``, ``success``, ``steps``, ``time`` [τ],
+    ``return``, ``final_distance``, ``extra``, ``failure`` (reason or None), ``wall_s``."""
     failure = info.get("failure")
     return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
-            "return": float(total), "final_distance": float(info["distance"]),
-            "flow_speed": float(np.linalg.norm(info["flow_drift"]) / env.unwrapped.top_speed),
+            "return": float(total), "final_distance": float(info["distance"]), **extra,
             "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
+
+
+def run_episode(env, controller, seed: int) -> dict:
+    """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``,
+    ``final_distance``, ``flow_speed`` (|U₀|/v_max), ``failure`` (reason or None), ``wall_s``."""
+    _, info, total, steps, t0 = play_episode(env, controller, seed)
+    return episode_record(seed, info, total, steps, t0,
+                          flow_speed=float(np.linalg.norm(info["flow_drift"]) / env.unwrapped.top_speed))
 
 
 def summarize(episodes: list[dict]) -> dict:

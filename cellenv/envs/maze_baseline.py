@@ -16,11 +16,11 @@
 from __future__ import annotations
 
 import functools
-import time
 
 import numpy as np
 
-from cellenv.envs.flow_baseline import RandomController, evaluate_episodes, print_table, summarize
+from cellenv.envs.flow_baseline import (RandomController, episode_record, evaluate_episodes, play_episode, print_table,
+                                        summarize)
 
 __all__ = ["MazeAimController", "RandomController", "WallFollower", "evaluate", "run_episode", "summarize"]
 ENV_ID = "cellenv/Maze-v0"
@@ -117,24 +117,10 @@ def run_episode(env, controller, seed: int) -> dict:
     """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``,
     ``final_distance``, ``final_path_distance``, ``initial_path_distance`` [l], ``failure`` (reason
     or None), ``crossings`` (vertices on or inside a wall at the end), ``wall_s``."""
-    t0 = time.perf_counter()
-    if hasattr(controller, "reset"):
-        controller.reset(seed)
-    obs, info = env.reset(seed=int(seed))
-    phi0 = float(info["path_distance"])
-    total, steps = 0.0, 0
-    while True:
-        obs, reward, terminated, truncated, info = env.step(controller(obs))
-        total += reward
-        steps += 1
-        if terminated or truncated:
-            break
-    failure = info.get("failure")
-    return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
-            "return": float(total), "final_distance": float(info["distance"]),
-            "final_path_distance": float(info["path_distance"]), "initial_path_distance": phi0,
-            "failure": None if failure is None else failure["reason"],
-            "crossings": int(env.unwrapped.sim.wall_crossings()), "wall_s": time.perf_counter() - t0}
+    first, info, total, steps, t0 = play_episode(env, controller, seed)
+    return episode_record(seed, info, total, steps, t0, final_path_distance=float(info["path_distance"]),
+                          initial_path_distance=float(first["path_distance"]),
+                          crossings=int(env.unwrapped.sim.wall_crossings()))
 
 
 def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:

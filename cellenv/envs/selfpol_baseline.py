@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import functools
 
-import time
 
 import numpy as np
 
-from cellenv.envs.flow_baseline import (AimController, RandomController, _unit, evaluate_episodes, print_table,
-                                        summarize)
+from cellenv.envs.flow_baseline import (AimController, RandomController, _unit, episode_record, evaluate_episodes,
+                                        play_episode, print_table, summarize)
 
 __all__ = ["AimController", "RandomController", "SteerController", "evaluate", "run_episode", "summarize"]
 
@@ -66,22 +65,9 @@ def run_episode(env, controller, seed: int) -> dict:
     """One episode; returns ``seed``, ``success``, ``steps``, ``time`` [τ], ``return``,
     ``final_distance``, ``initial_angle`` (degrees between the initial polarity and the target),
     ``failure`` (reason or None), ``wall_s``."""
-    t0 = time.perf_counter()
-    if hasattr(controller, "reset"):
-        controller.reset(seed)
-    obs, info = env.reset(seed=int(seed))
-    angle = float(np.degrees(np.arccos(np.clip(info["polarity"] @ _unit(info["target"] - info["centroid"]), -1, 1))))
-    total, steps = 0.0, 0
-    while True:
-        obs, reward, terminated, truncated, info = env.step(controller(obs))
-        total += reward
-        steps += 1
-        if terminated or truncated:
-            break
-    failure = info.get("failure")
-    return {"seed": int(seed), "success": bool(info["is_success"]), "steps": steps, "time": float(info["time"]),
-            "return": float(total), "final_distance": float(info["distance"]), "initial_angle": angle,
-            "failure": None if failure is None else failure["reason"], "wall_s": time.perf_counter() - t0}
+    first, info, total, steps, t0 = play_episode(env, controller, seed)
+    angle = float(np.degrees(np.arccos(np.clip(first["polarity"] @ _unit(first["target"] - first["centroid"]), -1, 1))))
+    return episode_record(seed, info, total, steps, t0, initial_angle=angle)
 
 
 def evaluate(controller, seeds, env=None, **env_kwargs) -> dict:
