@@ -120,7 +120,8 @@ def test_seeded_episode_bit_identical(case):
     ref = _stored()[name]
     got = run_case(env_id, kwargs, steps, info_keys=ref["info_keys"])
     for key in ("n_steps", "observations", "rewards", "flags", "info", "arrays"):
-        assert got[key] == ref[key], f"{name}: {key} differs from the stored digest"
+        accepted = [ref[key]] + ref.get("variants", {}).get(key, [])
+        assert got[key] in accepted, f"{name}: {key} differs from the stored digest"
 
 
 @pytest.mark.parametrize("case", ["migration-fast", "flow-fast"])

@@ -3,7 +3,11 @@ fingerprints recorded from the code before the per-vertex friction API (ζ = ξA
 
 A case may list more than one accepted fingerprint: that code's multigrid gave different bits in a process
 that compiled its kernels (cold numba cache) than in one that loaded them from the cache (fastmath
-contraction across a call that LLVM can inline only when it has the callee's IR); both are recorded."""
+contraction across a call that LLVM can inline only when it has the callee's IR); both are recorded.
+The remesh cases have a second fingerprint for the same reason: a process that first compiles the remesh
+kernels next to walls (tests/test_adhesion.py runs before this file) caches a build whose no-wall remesh
+pass rounds differently from one compiled alone; the same variant shows in the ShapeControl episode's
+info and arrays digests (tests/test_env_bit_identity.py, ``variants``)."""
 from __future__ import annotations
 
 import json
