@@ -1,4 +1,4 @@
-"""Seeded bit flips and truncations of real MCAP, .rrd and checkpoint files.
+"""Seeded bit flips and truncations of real MCAP, .rrd and checkpoint files (a single cell's and a population's).
 
 Every case either loads data bitwise identical to the intact file's, or raises the documented
 error (``RecordingFormatError`` for recordings, ``CheckpointError`` for checkpoints): no other
@@ -108,6 +108,109 @@ def _fuzz_recording(path, tmp_path, n_flips, n_cuts, seed):
                 counts["cut, recover=True: a bitwise prefix"] += 1
     print(f"\n{path.name}: {dict(sorted(counts.items()))}")
     return counts
+
+
+@pytest.fixture(scope="module")
+def population_files(tmp_path_factory):
+    """A real population recording (a doublet of 42-vertex cells, both formats)."""
+    from cellenv.recording import record_population_run
+    from solver.population_presets import population_preset
+    d = tmp_path_factory.mktemp("fuzz-pop")
+    res = record_population_run(population_preset("doublet", level=1).build(), d / "run", steps=12, every=3,
+                                backend="thread", preview_interval=0.0)
+    assert res["failure"] is None
+    return {"mcap": d / "run.mcap", "rrd": d / "run.rrd"}
+
+
+def _same_population(a, b, prefix=False) -> bool:
+    """Whether population trajectories ``a`` and ``b`` hold the same frames bitwise (``a`` a prefix of ``b``)."""
+    if a.k != b.k:
+        return False
+    n = len(a)
+    if prefix:
+        if not 0 < n <= len(b) or not np.array_equal(a.step, b.step[:n]):
+            return False
+    elif n != len(b) or a.metadata != b.metadata or a.summary != b.summary:
+        return False
+    if not (np.array_equal(a.time, b.time[:n]) and np.array_equal(a.contact_forces, b.contact_forces[:n], equal_nan=True)
+            and np.array_equal(a.contact_area, b.contact_area[:n], equal_nan=True)):
+        return False
+    for ca, cb in zip(a.cells, b.cells):
+        for t in range(n):
+            for name in ("vertices", "faces", "tension", "velocities"):
+                x, y = getattr(ca, name)[t], getattr(cb, name)[t]
+                if (x is None) != (y is None) or (x is not None and (x.shape != y.shape or not np.array_equal(x, y))):
+                    return False
+            if not np.array_equal(ca.centroid[t], cb.centroid[t]) or ca.diagnostics[t] != cb.diagnostics[t]:
+                return False
+    return True
+
+
+def _fuzz_population(path, tmp_path, n_flips, n_cuts, seed):
+    from cellenv.recording import load_population
+    data = path.read_bytes()
+    ref = load_population(path)
+    counts = collections.Counter()
+    target = tmp_path / f"fuzzed{path.suffix}"
+    for case in _cases(n_flips, n_cuts, len(data), seed):
+        target.write_bytes(_mutate(data, case))
+        try:
+            t = load_population(target)
+        except RecordingFormatError:
+            counts[f"{case[0]}: RecordingFormatError"] += 1
+        else:
+            assert _same_population(t, ref), f"{case} loaded changed data silently"
+            counts[f"{case[0]}: identical"] += 1
+        if case[0] == "cut":
+            try:
+                t = load_population(target, recover=True)
+            except RecordingFormatError:
+                counts["cut, recover=True: RecordingFormatError"] += 1
+            else:
+                assert _same_population(t, ref, prefix=True), f"{case}: recover=True gave frames that differ"
+                counts["cut, recover=True: a bitwise prefix"] += 1
+    print(f"\npopulation {path.name}: {dict(sorted(counts.items()))}")
+    return counts
+
+
+#: (bit flips, truncations) of a population's files
+POP_FAST = {"mcap": (60, 12), "rrd": (16, 4)}
+POP_SLOW = {"mcap": (1000, 150), "rrd": (600, 100)}
+
+
+@pytest.mark.parametrize("kind", ["mcap", "rrd"])
+def test_fuzzed_population_recordings_load_identically_or_raise(population_files, tmp_path, kind):
+    counts = _fuzz_population(population_files[kind], tmp_path, *POP_FAST[kind], seed=21)
+    assert sum(counts.values()) >= sum(POP_FAST[kind])
+
+
+def test_a_flipped_cell_position_in_an_rrd_fails_its_checksum(population_files, tmp_path):
+    """One low mantissa bit flipped inside a cell's stored float32 positions decodes to other valid floats:
+    only the cell's CRC-32 can refuse it.  The positions are found in the file where its LZ4 compression
+    left their first 24 bytes as a literal run (copied verbatim when the chunk is decompressed)."""
+    from cellenv.recording import load_population
+    path = population_files["rrd"]
+    data = path.read_bytes()
+    ref = load_population(path)
+    hits = collections.Counter()
+    target = tmp_path / "flipped.rrd"
+    for i, cell in enumerate(ref.cells):
+        for t in range(len(ref)):
+            at = data.find(cell.vertices[t].astype(np.float32).tobytes()[:24])
+            if at < 0 or data.find(cell.vertices[t].astype(np.float32).tobytes()[:24], at + 1) >= 0:
+                continue                                      # not stored verbatim, or not only there
+            target.write_bytes(_mutate(data, ("flip", at + 4 * 4 + 1, 0)))      # y of vertex 1, a mantissa bit
+            with pytest.raises(RecordingFormatError, match=f"cell {i} fails its checksum"):
+                load_population(target)
+            hits[i] += 1
+            break                                             # one position block per cell
+    assert set(hits) == {0, 1}, f"positions found uncompressed for cells {sorted(hits)} only"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["mcap", "rrd"])
+def test_many_fuzzed_population_recordings(population_files, tmp_path, kind):
+    _fuzz_population(population_files[kind], tmp_path, *POP_SLOW[kind], seed=201)
 
 
 def _state(sim):

@@ -145,3 +145,59 @@ def test_cli_runs_a_population_preset(tmp_path):
         assert tr.cells[i].vertices[-1].tobytes() == back.cells[i].vertices.tobytes()
     with pytest.raises(ValueError, match="--resume"):
         run_scene("doublet", tmp_path / "x", resume=out / "checkpoint", progress=False, handle_signals=False)
+
+
+def test_foxglove_draws_each_cell_as_its_own_entity(recorded):
+    """Foxglove's /cell/mesh holds one triangle list per cell (``cells/<i>``, frame ``world``): that cell's
+    vertices bitwise, its own triangles (local indices) and one colour per vertex; no merged membrane."""
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from mcap.reader import make_reader
+
+    from cellenv.recording.mcap_sink import MESH_TOPIC
+    out, truth = recorded
+    by_time = {round(w["time"] * 1e9): w for w in truth}
+    seen = 0
+    with open(out / "run.mcap", "rb") as fh:
+        for _, _, msg in make_reader(fh).iter_messages(topics=[MESH_TOPIC]):
+            want = by_time[msg.log_time]
+            ent = {e.id: e for e in SceneUpdate.FromString(msg.data).entities}
+            assert "membrane" not in ent and {"cells/0", "cells/1", "centroid"} <= set(ent)
+            assert not {e for e in ent if e.startswith("cells/")} - {"cells/0", "cells/1"}
+            for i in range(2):
+                e = ent[f"cells/{i}"]
+                assert e.frame_id == "world" and e.timestamp.ToNanoseconds() == msg.log_time
+                tri = e.triangles[0]
+                pts = np.array([(q.x, q.y, q.z) for q in tri.points])
+                assert pts.tobytes() == want["vertices"][i].tobytes()
+                assert np.array_equal(np.array(tri.indices).reshape(-1, 3), want["faces"][i])
+                assert len(tri.colors) == len(pts) and all(0 <= c.r <= 1 for c in tri.colors)
+            seen += 1
+    assert seen == len(truth)
+
+
+def test_rrd_cells_carry_checksums_that_the_loader_checks(recorded):
+    """Every cell's frame and triangle list in the .rrd carries its CRC-32 (what the loader reads back), and
+    the loader refuses a cell whose data no longer matches (here: the CRC of another cell's frame)."""
+    from cellenv.recording import population_loader, rrd_reader
+    from cellenv.recording.integrity import cell_checksum, faces_checksum
+    out, truth = recorded
+    (_, _), rows, _, _ = rrd_reader.read_rrd(out / "run.rrd")
+    frames = sorted(f for f, r in rows.items() if "c0:vertices" in r)
+    assert len(frames) == len(truth)
+    for f in frames:
+        r = rows[f]
+        for i in range(2):
+            assert float(r[f"c{i}:checksum"][0]) == cell_checksum(f, r["step"], r["time_ns"], i, r[f"c{i}:vertices"],
+                                                                  r[f"c{i}:tension"])
+    assert float(rows[frames[0]]["c1:faces_checksum"][0]) == faces_checksum(rows[frames[0]]["c1:faces"])
+
+    read = rrd_reader.read_rrd
+
+    def tampered(path, recover=False):                  # cell 1's frame 1 carries cell 0's checksum
+        got = read(path, recover=recover)
+        got[1][frames[1]]["c1:checksum"] = got[1][frames[1]]["c0:checksum"]
+        return got
+    import unittest.mock
+    with unittest.mock.patch.object(rrd_reader, "read_rrd", tampered):
+        with pytest.raises(RecordingFormatError, match=f"frame {frames[1]}: cell 1 fails its checksum"):
+            population_loader.load_population(out / "run.rrd")

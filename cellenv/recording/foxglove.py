@@ -13,7 +13,10 @@ a billboard text on the target itself), entity ``flow``
 (teal arrows of the external flow around the cell, when the run has one), entity ``target_shape`` (a
 translucent violet ghost of ShapeControl-v0's target shape, in frame ``cell``); a transform
 ``world`` → ``cell`` at the centroid lets the 3D panel follow the cell.  Walls go on a topic of their
-own (:func:`walls_update`: entities ``wall/<i>``, written when they change).
+own (:func:`walls_update`: entities ``wall/<i>``, written when they change).  A population (k cells in
+contact) draws each cell as its own entity ``cells/<i>`` (frame ``world``, rerun's ``world/cells/<i>``:
+a triangle list of that cell's vertices and local triangles, coloured on the recording's one range)
+instead of ``membrane``; its centroid and path are the population's.
 """
 from __future__ import annotations
 
@@ -189,13 +192,19 @@ def _entity_raw(entity_id: str, ts: bytes, primitives: bytes) -> bytes:
 def scene_update(log_time_ns: int, X: np.ndarray, faces_u4: np.ndarray, vertex_colors: bytes | None,
                  arrows: tuple[np.ndarray, np.ndarray] | None, path: np.ndarray | None, *,
                  centroid=None, target=None, target_radius: float = 1.0, radius: float = 1.0,
-                 flow: tuple[np.ndarray, np.ndarray] | None = None, ghost: bytes | None = None) -> bytes:
+                 flow: tuple[np.ndarray, np.ndarray] | None = None, ghost: bytes | None = None,
+                 cells=None) -> bytes:
     """One ``SceneUpdate``: the membrane, its velocity arrows, the centroid path, the centroid, the
     target and the external flow's arrows (``flow``: origins, vectors); ``radius`` (R [l]) sizes the
     arrows' shafts and the centroid's sphere; ``ghost`` a :func:`ghost_primitive` (entity ``target_shape``,
-    in frame ``cell``: it follows the centroid)."""
+    in frame ``cell``: it follows the centroid).  ``cells`` (a population): k tuples ``(vertices (N_i, 3),
+    faces_u4 (F_i, 3) local to the cell or their bytes, colour items or None)``, drawn as the entities
+    ``cells/<i>`` in place of ``membrane`` (``X``, ``faces_u4`` and ``vertex_colors`` are then unused)."""
     ts = _timestamp(log_time_ns)
-    out = [_entity("membrane", ts, 12, triangle_list(X, faces_u4, vertex_colors))]
+    if cells is None:
+        out = [_entity("membrane", ts, 12, triangle_list(X, faces_u4, vertex_colors))]
+    else:
+        out = [_entity(f"cells/{i}", ts, 12, triangle_list(Xi, Fi, ci)) for i, (Xi, Fi, ci) in enumerate(cells)]
     if arrows is not None and len(arrows[0]):
         prims = arrow_primitives(arrows[0], arrows[1], 0.024 * radius, (1.0, 0.67, 0.12))
         if prims:

@@ -6,7 +6,8 @@ Channels (log time = simulated time, 1 τ = 1 s, in nanoseconds):
   the regulator c and the external flow [U₀, G, x₀] when the run has them);
 * ``/cell/mesh``     ``foxglove.SceneUpdate``: membrane coloured by tension (or the regulator),
   velocity arrows (``ArrowPrimitive``), the flow's arrows (entity ``flow``), centroid path and
-  centroid, the target (frame ``world``);
+  centroid, the target (frame ``world``); a population's cells as the entities ``cells/<i>`` (one per
+  cell, in place of ``membrane``);
 * ``/tf``            ``foxglove.FrameTransform`` world → cell (the centroid); a target shape (ShapeControl-v0)
   shows as the translucent entity ``target_shape`` in frame ``cell``, beside the cell;
 * ``/walls``         ``foxglove.SceneUpdate``: the walls (entities ``wall/<i>``, translucent grey), a
@@ -111,6 +112,7 @@ class McapSink:
         self.writer = w
         self.colors = None                  # a foxglove.ColorTable, from the legend
         self._faces_u4 = None
+        self._cell_faces = None             # a population's per-cell triangles (local uint32 bytes), per topology
         self.flush()
 
     def write_legend(self, legend: dict) -> None:
@@ -130,21 +132,39 @@ class McapSink:
         w.add_message(self.metrics, t, json.dumps(_finite_or_none(metrics)).encode(), t, seq)
         if topology_changed or self._faces_u4 is None:
             self._faces_u4 = np.ascontiguousarray(faces, dtype="<u4").tobytes()     # laid out once per topology
+            self._cell_faces = None
         if not preview:
             return
         X = frame.vertices
-        vc = self.colors.encode(levels) if levels is not None and self.colors is not None else None
+        vc = self.colors.encode(levels) if levels is not None and self.colors is not None \
+            and frame.cell_offsets is None else None
         if self._target_shape is not None and self._ghost is None:
             from .rerun_sink import ghost_vertices
             self._ghost = foxglove.ghost_primitive(ghost_vertices(self._target_shape, self.radius),
                                                    self._target_shape["faces"])
+        cells = None if frame.cell_offsets is None else self._cells(frame, faces, levels)
         w.add_message(self.mesh, t, foxglove.scene_update(t, X, self._faces_u4, vc, arrows, path, centroid=centroid,
                                                           target=self.target, target_radius=self.target_radius,
                                                           radius=self.radius,
                                                           flow=None if flow_arrows is None else flow_arrows[:2],
-                                                          ghost=self._ghost),
+                                                          ghost=self._ghost, cells=cells),
                       t, seq)
         w.add_message(self.tf, t, foxglove.frame_transform(t, centroid), t, seq)
+
+    def _cells(self, frame: Frame, faces: np.ndarray, levels) -> list:
+        """(vertices, local faces bytes, colour items) of each cell of a population frame (entities
+        ``cells/<i>``); the per-cell triangle lists are laid out once per topology and offsets."""
+        o = np.asarray(frame.cell_offsets, dtype=np.int64)
+        key = tuple(o.tolist())
+        if self._cell_faces is None or self._cell_faces[0] != key:
+            from .cell_metrics import split_faces
+            self._cell_faces = (key, [np.ascontiguousarray(F, dtype="<u4").tobytes() for F in split_faces(faces, o)])
+        X = frame.vertices
+        out = []
+        for i, Fi in enumerate(self._cell_faces[1]):
+            ci = None if levels is None or self.colors is None else self.colors.encode(levels[o[i]:o[i + 1]])
+            out.append((X[o[i]:o[i + 1]], Fi, ci))
+        return out
 
     def write_walls(self, frame: Frame, draw, clear, configs=None) -> None:
         """The ``/walls`` scene (every current wall) after the meshes ``draw`` [(i, V, F)] replaced theirs and

@@ -5,7 +5,9 @@ Returns a :class:`PopulationTrajectory` whose ``cells`` is a list of k per-cell
 frame t, ``traj.cells[i].faces[t]`` its faces, local to the cell; ``centroid`` (T, 3), ``tension``,
 ``velocities`` where recorded, ``diagnostics`` the cell's own entry), plus the shared ``time``, ``step``,
 ``walls`` and the contact matrices.  An MCAP file gives every cell's float64 state bitwise; a ``.rrd``
-file the float32 positions and tension of its preview frames (no contact matrices: NaN).
+file the float32 positions and tension of its preview frames (no contact matrices: NaN), each cell's
+frame and triangle list checked against its CRC-32 (:mod:`.integrity`).  A corrupt file raises
+:class:`~.errors.RecordingFormatError` naming it, as for a single cell's recording.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import numpy as np
 
 from .cell_metrics import split_faces
 from .errors import RecordingFormatError
-from .loaders import Trajectory, _walls_per_frame, rrd_wall_changes, sniff
+from .loaders import Trajectory, _diagnostic_centroid, _walls_per_frame, rrd_wall_changes, sniff
 from .metadata import check_metadata, parse_value
 from .metrics import mesh_geometry
 
@@ -114,7 +116,7 @@ def _from_mcap(p: Path, recover: bool) -> PopulationTrajectory:
             c["V"].append(None if u.velocities[t] is None else u.velocities[t][o[i]:o[i + 1]])
             di = per[i] if isinstance(per[i], dict) else {}
             cen = di.get("centroid")
-            c["C"].append(np.asarray(cen, dtype=float) if cen is not None else mesh_geometry(X, Fi)[2])
+            c["C"].append(_diagnostic_centroid(p, t, cen) if cen is not None else mesh_geometry(X, Fi)[2])
             c["D"].append(di)
         try:
             if d.get("contact_forces") is not None:
@@ -124,6 +126,10 @@ def _from_mcap(p: Path, recover: bool) -> PopulationTrajectory:
         except (TypeError, ValueError):
             raise RecordingFormatError(p, f"frame {t}: its contact_forces/contact_area are not (k, k, 3)/(k, k) "
                                           f"with k = {k}") from None
+        if not (np.isfinite(forces[t]).all() or d.get("contact_forces") is None) \
+                or not (np.isfinite(area[t]).all() or d.get("contact_area") is None):
+            raise RecordingFormatError(p, f"frame {t}: its contact_forces/contact_area hold NaN or inf (a recording "
+                                          f"holds finite values only: the file is corrupt)")
     cells = [_cell_trajectory(p, "mcap", u.metadata, u.time, u.step, c["X"], c["F"], c["T"], c["V"], c["C"],
                               c["D"], u.walls, u.summary, u.recovered, u.frame_index) for c in out]
     return PopulationTrajectory(path=p, format="mcap", metadata=u.metadata, time=u.time, step=u.step, cells=cells,
@@ -132,7 +138,7 @@ def _from_mcap(p: Path, recover: bool) -> PopulationTrajectory:
 
 
 def _from_rrd(p: Path, recover: bool) -> PopulationTrajectory:
-    from .integrity import text_checksum
+    from .integrity import cell_checksum, faces_checksum, text_checksum
     from .rrd_reader import read_rrd
     (meta_text, meta_sum), rows, legacy, salvaged_at = read_rrd(p, recover=recover)
     if meta_text is None:
@@ -151,6 +157,10 @@ def _from_rrd(p: Path, recover: bool) -> PopulationTrajectory:
     faces = [None] * k
     kept, times, steps, wall_cfg = [], [], [], []
     walls_at = rrd_wall_changes(p, rows, order)
+    # a recording that checksums a cell's frames (or triangle lists) checksums every one of them: a frame
+    # without its checksum is then corrupt, not an old file's
+    summed = [any(f"c{i}:checksum" in rows[f] for f in order) for i in range(k)]
+    faces_summed = [any(f"c{i}:faces_checksum" in r for r in rows.values()) for i in range(k)]
     carry = None
     for n_, f in enumerate(order):
         r = rows[f]
@@ -160,6 +170,10 @@ def _from_rrd(p: Path, recover: bool) -> PopulationTrajectory:
                 Fi = r[f"c{i}:faces"]
                 if Fi.ndim != 2 or Fi.shape[1] != 3 or Fi.dtype.kind not in "ui":
                     raise RecordingFormatError(p, f"frame {f}: cell {i}'s triangles are not an (F, 3) integer array")
+                if faces_summed[i] and (f"c{i}:faces_checksum" not in r or float(
+                        r[f"c{i}:faces_checksum"].reshape(-1)[0]) != faces_checksum(Fi)):
+                    raise RecordingFormatError(p, f"frame {f}: cell {i}'s triangle indices fail their checksum "
+                                                  f"(corrupt file)")
                 faces[i] = Fi.astype(np.int64)
         if any(F is None for F in faces):
             if salvaged_at is not None:
@@ -167,11 +181,17 @@ def _from_rrd(p: Path, recover: bool) -> PopulationTrajectory:
             raise RecordingFormatError(p, f"frame {f} has a cell without triangles and no earlier frame gave them")
         for i in range(k):
             X = r[f"c{i}:vertices"]
-            if X.ndim != 2 or X.shape[1] != 3 or not np.isfinite(X).all() or faces[i].max() >= len(X):
-                raise RecordingFormatError(p, f"frame {f}: cell {i}'s vertices are not (N, 3) finite positions "
-                                              f"for its triangles")
-            X = X.astype(np.float64)
+            if X.ndim != 2 or X.shape[1] != 3 or X.dtype != np.float32 or not np.isfinite(X).all() \
+                    or faces[i].max() >= len(X):
+                raise RecordingFormatError(p, f"frame {f}: cell {i}'s vertices are not (N, 3) finite float32 "
+                                              f"positions for its triangles")
             t = r.get(f"c{i}:tension")
+            if t is not None and (t.shape != (len(X),) or t.dtype != np.float32 or not np.isfinite(t).all()):
+                raise RecordingFormatError(p, f"frame {f}: cell {i}'s tension is not {len(X)} finite float32 values")
+            if summed[i] and (f"c{i}:checksum" not in r or float(r[f"c{i}:checksum"].reshape(-1)[0]) != cell_checksum(
+                    f, r.get("step", -1), r.get("time_ns", -1), i, X, t)):
+                raise RecordingFormatError(p, f"frame {f}: cell {i} fails its checksum: the file is corrupt")
+            X = X.astype(np.float64)
             out[i]["X"].append(X)
             out[i]["F"].append(faces[i])
             out[i]["T"].append(None if t is None else t.astype(np.float64))

@@ -6,6 +6,9 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
   range fixed per recording, see :mod:`.colormap`) every preview frame; the triangle indices
   whenever the topology changes (temporal, never static: static data would hide later
   topologies); the tension (and the regulator, when frames carry one) as extra components;
+* ``world/cells/<i>``      a population's cell i (``Mesh3D``, as ``world/cell`` is for one cell, with vertex
+  normals: the cells are shaded), in place of ``world/cell``; each frame and triangle list with its CRC-32
+  (:func:`.integrity.cell_checksum`, :func:`.integrity.faces_checksum`);
 * ``world/cell/velocity``  ``Arrows3D`` at up to ``max_arrows`` vertices, the fastest so far
   ``arrow_fraction`` · R long (:mod:`.arrows`);
 * ``world/flow``           ``Arrows3D`` (teal) of the external flow u_e, when frames carry one, on a
@@ -48,7 +51,8 @@ from pathlib import Path
 import numpy as np
 
 from .frame import Frame
-from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum, text_checksum, time_ns
+from .integrity import (CHECKSUM, FACES_CHECKSUM, cell_checksum, faces_checksum, frame_checksum, text_checksum,
+                        time_ns)
 
 METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward", "return", "volume_change", "area_change",
            "energy_change", "tension_polarity", "regulator_polarity", "distance_to_target", "shape_error")
@@ -516,7 +520,9 @@ class RerunSink:
                 self._cell_faces = split_faces(F, o)
                 for i, Fi in enumerate(self._cell_faces):
                     cols = rr.Mesh3D.columns(triangle_indices=Fi.astype(np.uint32)).partition([len(Fi)])
-                    rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=cols, recording=rec)
+                    crc = rr.AnyBatchValue.column(FACES_CHECKSUM, np.array([faces_checksum(Fi)], np.float64))
+                    rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=[*cols, crc],
+                                    recording=rec)
             per_row.append((r, X, c, o, t, self._cell_faces))
         for i in range(k):
             sel = [(r, X[o[i]:o[i + 1]], None if c is None else c[o[i]:o[i + 1]],
@@ -533,6 +539,9 @@ class RerunSink:
             cols = list(cols.partition([len(s_[1]) for s_ in sel]))
             if all(s_[3] is not None for s_ in sel):
                 cols.append(self._list_column("tension", [(s_[0], s_[3]) for s_ in sel]))
+            # what the loader will read back of this cell at each frame, so that corruption cannot load silently
+            crc = [cell_checksum(r[0], r[1], time_ns(r[2]), i, Xi, ti) for r, Xi, _, ti, _ in sel]
+            cols.append(rr.AnyBatchValue.column(CHECKSUM, np.array(crc, np.float64)))
             rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([s_[0] for s_ in sel]), columns=cols,
                             recording=rec)
 

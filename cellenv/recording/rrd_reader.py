@@ -117,7 +117,8 @@ def _rows(path: str):
         elif ent.startswith("/world/cells/") and ent[len("/world/cells/"):].isdigit():
             c = "c" + ent[len("/world/cells/"):] + ":"
             for col, key, width in (("Mesh3D:vertex_positions", "vertices", 3),
-                                    ("Mesh3D:triangle_indices", "faces", 3), ("tension", "tension", None)):
+                                    ("Mesh3D:triangle_indices", "faces", 3), ("tension", "tension", None),
+                                    ("checksum", "checksum", None), ("faces_checksum", "faces_checksum", None)):
                 if col in names:
                     put(c + key, _list_rows(rb.column(col), width))
         elif ent == "/world/walls" and "walls_json" in names:
