@@ -18,8 +18,10 @@ with walls, ``wall_forces`` (n_walls, 3) and ``contact_area_walls`` (n_walls,) s
 Drawn: each cell its own entity ``world/cells/<i>`` in rerun (tension colours on the recording's one
 range, as for a single cell), the population's centroid and path; per-cell series
 ``cells/<quantity>/<i>`` (speed, volume change, contact area, contact force) with their plots; walls as
-for a single cell (:mod:`.walls`).  The metadata's ``population`` holds k, the contact law, every
-cell's Scene and the preset's name.
+for a single cell (:mod:`.walls`).  Foxglove (the MCAP's ``/cell/mesh``) draws each cell as its own
+entity ``cells/<i>`` the same way.  Every cell's ``.rrd`` frame and triangle list carries its CRC-32
+(:mod:`.integrity`), checked by :func:`.population_loader.load_population`.  The metadata's
+``population`` holds k, the contact law, every cell's Scene and the preset's name.
 """
 from __future__ import annotations
 
