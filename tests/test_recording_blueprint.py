@@ -71,3 +71,20 @@ def test_action_components_have_their_own_colours_and_names(tmp_path, states):
             styles = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names if n.startswith("SeriesLines:")}
     assert styles["SeriesLines:names"] == ["a[0]", "a[1]", "a[2]"]
     assert len(set(styles["SeriesLines:colors"])) == 3
+
+
+def test_a_population_shows_one_cell_legend_tall_enough_for_every_cell():
+    """Seven cells: the per-cell plots colour cell i alike, so only the first shows the legend, and it is tall
+    enough for seven entries (7/3 of a plain plot); a plot of one series shows none; the blueprint builds."""
+    from cellenv.recording.rerun_sink import LEGEND_ROWS_PER_SHARE, blueprint, plot_rows
+    k = 7
+    logged = {"metrics/volume_change", "metrics/speed"} | {f"cells/{q}/{i}" for q in ("speed", "volume_change",
+                                                                                       "contact_force") for i in range(k)}
+    names = {"cell speed [l/τ]", "cell volume ΔV/V₀ [%]", "net contact force on each cell |Σ_j F_ij| [Γ₀ l]"}
+    rows = plot_rows(logged, legends=names)
+    cells = [r for r in rows if r[0] in names]
+    assert [r[3] for r in cells] == [True, False, False]
+    assert cells[0][4] == k / LEGEND_ROWS_PER_SHARE and all(r[4] == 1.0 for r in rows if r is not cells[0])
+    assert len(cells[0][1]) == k and not any(r[3] for r in rows if r[0] not in names)
+    assert [r[3] for r in plot_rows({"cells/speed/0", "cells/speed/1"}, legends={"cell speed [l/τ]"})] == [True]
+    blueprint(logged=logged, legends=names, time_span=(0.0, 3.0))

@@ -164,34 +164,60 @@ def group_style(entity: str):
     return None
 
 
+#: a population's per-cell plots show one legend (every plot colours cell i alike), in the first of them, which
+#: gets ``1/LEGEND_ROWS_PER_SHARE`` of a plot's height per cell beyond the first plot's own, so that all k
+#: entries fit (rerun cuts off a legend taller than its plot: 3 of 7 cells showed in four short plots)
+LEGEND_ROWS_PER_SHARE = 3.0
+
+
+def plot_rows(logged=None, legends=()) -> list:
+    """The time-series plots of the layout, top to bottom, as ``(name, entities, kind, legend, share)``:
+    :data:`PLOTS` and the :func:`group_plots` with data in ``logged`` (all when None), ``legend`` whether the
+    plot shows its legend (it is among ``legends``; of the per-cell ``cells/...`` plots only the first
+    does) and ``share`` its height relative to a plain plot's (that legend plot: k/LEGEND_ROWS_PER_SHARE for
+    k cells, at least 1)."""
+    rows, cell_legend = [], False
+    for name, entities, kind in PLOTS + group_plots(logged):
+        if logged is not None and not any(e in logged for e in entities):
+            continue
+        legend, share = name in legends, 1.0
+        if legend and all(e.startswith("cells/") for e in entities):
+            legend, cell_legend = not cell_legend, True
+            if legend:
+                share = max(1.0, len(entities) / LEGEND_ROWS_PER_SHARE)
+        rows.append((name, entities, kind, legend, share))
+    return rows
+
+
 def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
               eye=None, legends=(), time_span=None):
     """The layout: the 3D view following the cell, and the plots on separate axes.
 
     ``ranges`` maps a plot's name to its y range; ``logged`` (entity names) drops empty plots;
-    ``legends`` names the plots that show a legend (those with several series: it sits in the top
-    right corner, in the strip :data:`LEGEND_MARGIN` of the run's ``time_span`` (first, last [τ]) past
-    its end, so that it covers no data); ``radius`` (R [l]) places the camera
+    ``legends`` names the plots that show a legend (those with several series, :func:`plot_rows`: it sits in
+    the top right corner, in the strip :data:`LEGEND_MARGIN` of the run's ``time_span`` (first, last [τ])
+    past its end, so that it covers no data; every plot then spans that strip, so that one time lies at one
+    x in all of them); ``radius`` (R [l]) places the camera
     3.5 R from the centroid along ``eye`` (a direction, default :func:`eye_direction`); ``duration``
     [τ] sets the playback speed so that the run plays in about 20 s on the ``sim_time`` timeline."""
     import rerun.blueprint as rrb
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
-    plots = []
-    for name, entities, _ in PLOTS + group_plots(logged):
-        if logged is not None and not any(e in logged for e in entities):
-            continue
+    plots, shares = [], []
+    rows = plot_rows(logged, legends)
+    axis_x = whole
+    if any(r[3] for r in rows) and time_span is not None and time_span[1] > time_span[0]:
+        t0, t1 = (float(t) for t in time_span)
+        axis_x = rrb.TimeAxis(view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.infinite(),
+            end=rrb.TimeRangeBoundary.absolute(seconds=t1 + LEGEND_MARGIN * (t1 - t0))))
+    for name, entities, _, shown, share in rows:
         rng = (ranges or {}).get(name)
         axis = rrb.ScalarAxis(range=rng, zoom_lock=False) if rng is not None else None
-        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=name in legends)
-        axis_x = whole
-        if name in legends and time_span is not None and time_span[1] > time_span[0]:
-            t0, t1 = (float(t) for t in time_span)
-            axis_x = rrb.TimeAxis(view_range=rrb.TimeRange(
-                start=rrb.TimeRangeBoundary.infinite(),
-                end=rrb.TimeRangeBoundary.absolute(seconds=t1 + LEGEND_MARGIN * (t1 - t0))))
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=shown)
         plots.append(rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities], axis_y=axis,
                                         axis_x=axis_x, plot_legend=legend))
+        shares.append(share)
     e = (3.5 * radius * (eye_direction() if eye is None else np.asarray(eye, dtype=float))).tolist()
     eye = rrb.EyeControls3D(position=e, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])
     speed = max(float(duration) / 20.0, 1.0) if duration else 10.0
@@ -199,7 +225,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
         rrb.Horizontal(
             rrb.Spatial3DView(origin=CELL_FRAME, contents=["/world/**"], name="cell (camera follows the centroid)",
                               eye_controls=eye),
-            rrb.Vertical(*plots),
+            rrb.Vertical(*plots, row_shares=shares or None),
             column_shares=[3, 2],
         ),
         rrb.TimePanel(timeline="sim_time", playback_speed=speed, state="collapsed"),   # the plots get the height
