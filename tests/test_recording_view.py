@@ -13,7 +13,7 @@ from cellenv.envs.baseline import PolarityController
 from cellenv.recording import RecordTrajectory, load_trajectory, record_simulation_run
 from cellenv.recording import colormap
 from cellenv.recording.mcap_sink import MESH_TOPIC, STATE_TOPIC
-from cellenv.recording.rerun_sink import CELL_FRAME, MIN_PERCENT, y_range
+from cellenv.recording.rerun_sink import CELL_FRAME, MIN_PERCENT, MIN_POLARITY, y_range
 from cellenv.recording.view_check import view_summary
 
 ENV_ID = "cellenv/CellMigration-v0"
@@ -113,6 +113,9 @@ def test_y_ranges_include_zero_and_hide_round_off():
     lo, hi = y_range(speed, "positive")
     assert lo == 0.0 and hi == pytest.approx(0.168)
     assert y_range(np.array([-3.0, 2.0]), "percent") == pytest.approx((-3.25, 2.25))
+    uniform = np.abs(1e-16 * np.sin(np.arange(50.0)))     # a uniform cell's tension polarity (plates, adhesion)
+    assert y_range(uniform, "polarity") == pytest.approx((0.0, 1.05 * MIN_POLARITY))
+    assert y_range(np.array([0.0, 0.4]), "polarity") == pytest.approx((0.0, 0.42))
 
 
 # -- Foxglove ------------------------------------------------------------------------------------

@@ -63,12 +63,13 @@ FLOW_ENTITY = "world/flow"
 FLOW_COLOR = (0, 190, 175, 255)       # teal: the flow (velocity arrows orange, target green, path magenta)
 MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
 MIN_FORCE = 1e-3             # force plots span at least [0, 0.001] Γ₀ l: round-off reads as a flat 0
+MIN_POLARITY = 1e-3          # the polarity plot spans at least [0, 0.001]: a uniform cell's round-off reads as 0
 # (view name, entities, y unit); a plot is left out when none of its entities was logged
 PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("area ΔA/A₀ [%]", ("metrics/area_change",), "percent"),
          ("energy ΔE/|E₀| [%]", ("metrics/energy_change",), "percent"),
          ("speed [l/τ]", ("metrics/speed", "metrics/max_speed"), "positive"),
-         ("polarity", ("metrics/tension_polarity", "metrics/regulator_polarity"), "positive"),
+         ("polarity", ("metrics/tension_polarity", "metrics/regulator_polarity"), "polarity"),
          ("action components", ("action",), "signed"),
          ("return (cumulative reward)", ("metrics/return",), "signed"),
          ("distance to the target [l]", ("metrics/distance_to_target",), "positive"),
@@ -235,7 +236,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
 
 def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
     """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %, up to
-    ``MIN_FORCE`` at least for a force."""
+    ``MIN_FORCE`` at least for a force, up to ``MIN_POLARITY`` for the polarity."""
     v = values[np.isfinite(values)]
     if not v.size:
         return None
@@ -244,6 +245,8 @@ def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
         lo, hi = min(lo, -MIN_PERCENT), max(hi, MIN_PERCENT)
     elif kind == "force":
         hi = max(hi, MIN_FORCE)
+    elif kind == "polarity":
+        hi = max(hi, MIN_POLARITY)
     if hi <= lo:
         hi = lo + 1.0
     pad = 0.05 * (hi - lo)
