@@ -75,7 +75,7 @@ def test_action_components_have_their_own_colours_and_names(tmp_path, states):
 
 def test_a_population_shows_one_cell_legend_tall_enough_for_every_cell():
     """Seven cells: the per-cell plots colour cell i alike, so only the first shows the legend, and it is tall
-    enough for seven entries (7/3 of a plain plot); a plot of one series shows none; the blueprint builds."""
+    enough for seven entries (7/2.4 of a plain plot); a plot of one series shows none; the blueprint builds."""
     from cellenv.recording.rerun_sink import LEGEND_ROWS_PER_SHARE, blueprint, plot_rows
     k = 7
     logged = {"metrics/volume_change", "metrics/speed"} | {f"cells/{q}/{i}" for q in ("speed", "volume_change",

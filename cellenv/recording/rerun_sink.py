@@ -166,9 +166,9 @@ def group_style(entity: str):
 
 
 #: a population's per-cell plots show one legend (every plot colours cell i alike), in the first of them, which
-#: gets ``1/LEGEND_ROWS_PER_SHARE`` of a plot's height per cell beyond the first plot's own, so that all k
-#: entries fit (rerun cuts off a legend taller than its plot: 3 of 7 cells showed in four short plots)
-LEGEND_ROWS_PER_SHARE = 3.0
+#: is k/LEGEND_ROWS_PER_SHARE plain plots tall for k cells (at least one), so that all k entries fit (rerun cuts
+#: off a legend taller than its plot: 3 of 7 cells showed in four plain plots)
+LEGEND_ROWS_PER_SHARE = 2.4
 
 
 def plot_rows(logged=None, legends=()) -> list:
