@@ -88,3 +88,17 @@ def test_a_population_shows_one_cell_legend_tall_enough_for_every_cell():
     assert len(cells[0][1]) == k and not any(r[3] for r in rows if r[0] not in names)
     assert [r[3] for r in plot_rows({"cells/speed/0", "cells/speed/1"}, legends={"cell speed [l/τ]"})] == [True]
     blueprint(logged=logged, legends=names, time_span=(0.0, 3.0))
+
+
+def test_a_horizontal_plane_gets_a_side_view():
+    """Plates or a substrate (a plane with a vertical normal): the camera looks from 7° above the horizon, below
+    an upper plate at 3.5 R (h = 14, R = 10: 7 above the centroid); a channel or no walls keep the default."""
+    from cellenv.recording.rerun_sink import eye_direction, eye_for_walls
+    plates = [{"type": "plane", "point": [0, 0, -7.0], "normal": [0, 0, 1.0]},
+              {"type": "plane", "point": [0, 0, 7.0], "normal": [0, 0, -1.0]}]
+    e = eye_for_walls(plates)
+    assert np.linalg.norm(e) == pytest.approx(1.0) and 0 < 3.5 * 10.0 * e[2] < 7.0
+    assert np.degrees(np.arcsin(e[2])) == pytest.approx(6.9, abs=0.1)
+    assert eye_for_walls([{"type": "plane", "point": [0, 0, 0], "normal": [1.0, 0, 0]}]) is None
+    assert eye_for_walls([{"type": "cylinder", "radius": 10.25, "axis": [1.0, 0, 0], "point": [0, 0, 0]}]) is None
+    assert eye_for_walls(None) is None and eye_direction()[2] > 0.4

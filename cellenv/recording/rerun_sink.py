@@ -144,6 +144,23 @@ def eye_direction(towards=None) -> np.ndarray:
     return e / np.linalg.norm(e)
 
 
+#: the camera's direction for a scene with a horizontal plane (the adhesion substrate, the plates): 7° above
+#: the horizon, so that the view shows the cell's side, its contact with the plane (and, at 3.5 R, stays below
+#: an upper plate instead of looking down through it onto a disc)
+SIDE_EYE = (0.4, -1.0, 0.13)
+
+
+def eye_for_walls(walls) -> np.ndarray | None:
+    """The camera direction :data:`SIDE_EYE` (unit) when ``walls`` (wall configs, as in ``scene.json``) hold a
+    plane whose normal is within 25° of vertical; else None (the default :func:`eye_direction`)."""
+    for w in walls or ():
+        n = np.asarray(w.get("normal", ()) if isinstance(w, dict) and w.get("type") == "plane" else (), dtype=float)
+        if n.shape == (3,) and np.linalg.norm(n) > 0 and abs(n[2]) / np.linalg.norm(n) > np.cos(np.radians(25)):
+            e = np.asarray(SIDE_EYE, dtype=float)
+            return e / np.linalg.norm(e)
+    return None
+
+
 def group_plots(logged) -> tuple:
     """The :data:`GROUP_PLOTS` that have series among ``logged`` (entity names), as PLOTS-like
     ``(name, entities, kind)`` rows, entities sorted by index."""
@@ -316,6 +333,9 @@ class RerunSink:
             start = (metadata.get("source") or {}).get("start")
             self._eye = eye_direction(np.asarray(target, dtype=float) - np.asarray(start if start is not None
                                                                                     else np.zeros(3)))
+        else:
+            walls = (metadata.get("scene") or {}).get("walls")
+            self._eye = eye_for_walls(walls if isinstance(walls, list) else None)
         rec = rr.RecordingStream("cellenv", recording_id=recording_id)
         # One blueprint per file, sent at close (empty plots dropped, y ranges set): a file holding two
         # blueprint stores opens with either of them, depending on the order compaction leaves.
