@@ -3,7 +3,8 @@
 Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time shows as 1 s):
 
 * ``world/cell``           ``Mesh3D``: vertex positions and colours (tension on ``RdBu_r`` over a
-  range fixed per recording, see :mod:`.colormap`) every preview frame; the triangle indices
+  range fixed per recording, see :mod:`.colormap`) every preview frame, with vertex normals (shaded, so
+  that a uniform cell's flattening against a wall shows) in a run with walls; the triangle indices
   whenever the topology changes (temporal, never static: static data would hide later
   topologies); the tension (and the regulator, when frames carry one) as extra components;
 * ``world/cells/<i>``      a population's cell i (``Mesh3D``, as ``world/cell`` is for one cell, with vertex
@@ -321,6 +322,8 @@ class RerunSink:
         self._previews = 0
         self._sends = 0
         self._cell_faces = None              # a population's per-cell triangles in force
+        walls = (metadata.get("scene") or {}).get("walls")
+        self._shaded = bool(walls)           # one cell is drawn with vertex normals (shaded) once walls exist
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
@@ -399,6 +402,7 @@ class RerunSink:
         """Wall meshes ``draw`` [(i, V, F), ...] and ``clear`` (indices) at ``frame``; ``configs`` the new
         placement (stored as ``world/walls``'s ``walls_json``) when it changed."""
         rr, rec = self.rr, self.rec
+        self._shaded = self._shaded or bool(draw)
         idx = self._indexes([(int(frame.index), int(frame.step), float(frame.time))])
         from .walls import WALL_COLOR, vertex_normals
         for i, V, F in draw:
@@ -466,7 +470,11 @@ class RerunSink:
                                faces if topology_changed else None,
                                None if frame.tension is None else frame.tension.astype(np.float32)))
         else:
-            b["mesh"].append((row, X.astype(np.float32), rgba))
+            normals = None
+            if self._shaded:                            # a cell against walls: shaded, so that its shape shows
+                from .walls import vertex_normals
+                normals = vertex_normals(np.asarray(X, dtype=np.float64), np.asarray(faces)).astype(np.float32)
+            b["mesh"].append((row, X.astype(np.float32), rgba, normals))
             if topology_changed:
                 b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
             if frame.tension is not None:
@@ -503,10 +511,12 @@ class RerunSink:
             rows = [m[0] for m in mesh]
             lengths = [len(m[1]) for m in mesh]
             X = np.concatenate([m[1] for m in mesh])
+            kw = {}
             if all(m[2] is not None for m in mesh):
-                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_colors=np.concatenate([m[2] for m in mesh]))
-            else:
-                cols = rr.Mesh3D.columns(vertex_positions=X)
+                kw["vertex_colors"] = np.concatenate([m[2] for m in mesh])
+            if all(m[3] is not None for m in mesh):
+                kw["vertex_normals"] = np.concatenate([m[3] for m in mesh])
+            cols = rr.Mesh3D.columns(vertex_positions=X, **kw)
             cols = list(cols.partition(lengths))
             if [r for r, _ in b[CHECKSUM]] == rows:
                 cols.append(rr.AnyBatchValue.column(CHECKSUM, np.array([c for _, c in b[CHECKSUM]], np.float64)))
