@@ -148,3 +148,33 @@ def test_bad_walls_are_named_and_nothing_is_written(tmp_path, walls, field):
     rec.record(time=0.0, step=0, vertices=m.vertices, faces=m.faces, walls=[Plane((0, 0, -2.0))])
     rec.close()
     assert load_trajectory(tmp_path / "b.mcap").walls == [(Plane((0, 0, -2.0)),)]
+
+
+def _cell_normals(path):
+    """The unit vertex normals logged for world/cell in each frame (None where a frame has none)."""
+    from rerun.chunk import RrdReader
+    out = []
+    for ch in RrdReader(str(path)).stream():
+        if ch.entity_path == "/world/cell" and not ch.is_static:
+            rb = ch.to_record_batch()
+            if "Mesh3D:vertex_positions" in rb.schema.names:
+                col = rb.column("Mesh3D:vertex_normals").to_pylist() if "Mesh3D:vertex_normals" in rb.schema.names \
+                    else [None] * rb.num_rows
+                out += [None if n is None else np.array(n, dtype=float) for n in col]
+    return out
+
+
+def test_a_cell_against_a_horizontal_plane_is_shaded_and_one_in_a_channel_is_not(channel_run, tmp_path):
+    """Plates: world/cell carries outward unit vertex normals every frame (rerun shades it, so a uniform cell's
+    flattening shows); the channel's cell carries none (its tension colours read unshaded)."""
+    out, _ = channel_run
+    assert _cell_normals(out / "run.rrd") and all(n is None for n in _cell_normals(out / "run.rrd"))
+    sim = solver.Simulation(solver.preset("plates", level=1))
+    rec = Recorder(rrd=tmp_path / "p.rrd", scene=sim.scene, backend="thread", preview_interval=0.0)
+    sim.run(steps=4, observer=RecordingObserver(rec), every=2)
+    rec.close()
+    normals = _cell_normals(tmp_path / "p.rrd")
+    X = sim.vertices - sim.centroid
+    assert len(normals) == 3 and all(n is not None and n.shape == X.shape for n in normals)
+    assert np.allclose(np.linalg.norm(normals[-1], axis=1), 1.0, atol=1e-6)
+    assert (np.sum(normals[-1] * X, axis=1) > 0).all()                       # outward

@@ -4,7 +4,7 @@ Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time
 
 * ``world/cell``           ``Mesh3D``: vertex positions and colours (tension on ``RdBu_r`` over a
   range fixed per recording, see :mod:`.colormap`) every preview frame, with vertex normals (shaded, so
-  that a uniform cell's flattening against a wall shows) in a run with walls; the triangle indices
+  that a uniform cell's flattening shows) in a scene with a horizontal plane (:func:`eye_for_walls`); the triangle indices
   whenever the topology changes (temporal, never static: static data would hide later
   topologies); the tension (and the regulator, when frames carry one) as extra components;
 * ``world/cells/<i>``      a population's cell i (``Mesh3D``, as ``world/cell`` is for one cell, with vertex
@@ -323,7 +323,9 @@ class RerunSink:
         self._sends = 0
         self._cell_faces = None              # a population's per-cell triangles in force
         walls = (metadata.get("scene") or {}).get("walls")
-        self._shaded = bool(walls)           # one cell is drawn with vertex normals (shaded) once walls exist
+        # one cell is drawn with vertex normals (shaded) against a horizontal plane (plates, a substrate), where
+        # its flattening is the picture; elsewhere unshaded, where its colours read truest
+        self._shaded = eye_for_walls(walls if isinstance(walls, list) else None) is not None
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
@@ -402,7 +404,6 @@ class RerunSink:
         """Wall meshes ``draw`` [(i, V, F), ...] and ``clear`` (indices) at ``frame``; ``configs`` the new
         placement (stored as ``world/walls``'s ``walls_json``) when it changed."""
         rr, rec = self.rr, self.rec
-        self._shaded = self._shaded or bool(draw)
         idx = self._indexes([(int(frame.index), int(frame.step), float(frame.time))])
         from .walls import WALL_COLOR, vertex_normals
         for i, V, F in draw:
