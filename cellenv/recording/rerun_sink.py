@@ -3,9 +3,13 @@
 Entities (timelines ``frame``, ``step`` and ``sim_time``; 1 τ of simulated time shows as 1 s):
 
 * ``world/cell``           ``Mesh3D``: vertex positions and colours (tension on ``RdBu_r`` over a
-  range fixed per recording, see :mod:`.colormap`) every preview frame; the triangle indices
+  range fixed per recording, see :mod:`.colormap`) every preview frame, with vertex normals (shaded, so
+  that a uniform cell's flattening shows) in a scene with a horizontal plane (:func:`eye_for_walls`); the triangle indices
   whenever the topology changes (temporal, never static: static data would hide later
   topologies); the tension (and the regulator, when frames carry one) as extra components;
+* ``world/cells/<i>``      a population's cell i (``Mesh3D``, as ``world/cell`` is for one cell, with vertex
+  normals: the cells are shaded), in place of ``world/cell``; each frame and triangle list with its CRC-32
+  (:func:`.integrity.cell_checksum`, :func:`.integrity.faces_checksum`);
 * ``world/cell/velocity``  ``Arrows3D`` at up to ``max_arrows`` vertices, the fastest so far
   ``arrow_fraction`` · R long (:mod:`.arrows`);
 * ``world/flow``           ``Arrows3D`` (teal) of the external flow u_e, when frames carry one, on a
@@ -48,7 +52,8 @@ from pathlib import Path
 import numpy as np
 
 from .frame import Frame
-from .integrity import CHECKSUM, FACES_CHECKSUM, faces_checksum, frame_checksum, text_checksum, time_ns
+from .integrity import (CHECKSUM, FACES_CHECKSUM, cell_checksum, faces_checksum, frame_checksum, text_checksum,
+                        time_ns)
 
 METRICS = ("volume", "area", "energy", "speed", "max_speed", "reward", "return", "volume_change", "area_change",
            "energy_change", "tension_polarity", "regulator_polarity", "distance_to_target", "shape_error")
@@ -59,12 +64,13 @@ FLOW_ENTITY = "world/flow"
 FLOW_COLOR = (0, 190, 175, 255)       # teal: the flow (velocity arrows orange, target green, path magenta)
 MIN_PERCENT = 0.5            # relative-change plots span at least ±0.5 %
 MIN_FORCE = 1e-3             # force plots span at least [0, 0.001] Γ₀ l: round-off reads as a flat 0
+MIN_POLARITY = 1e-3          # the polarity plot spans at least [0, 0.001]: a uniform cell's round-off reads as 0
 # (view name, entities, y unit); a plot is left out when none of its entities was logged
 PLOTS = (("volume ΔV/V₀ [%]", ("metrics/volume_change",), "percent"),
          ("area ΔA/A₀ [%]", ("metrics/area_change",), "percent"),
          ("energy ΔE/|E₀| [%]", ("metrics/energy_change",), "percent"),
          ("speed [l/τ]", ("metrics/speed", "metrics/max_speed"), "positive"),
-         ("polarity", ("metrics/tension_polarity", "metrics/regulator_polarity"), "positive"),
+         ("polarity", ("metrics/tension_polarity", "metrics/regulator_polarity"), "polarity"),
          ("action components", ("action",), "signed"),
          ("return (cumulative reward)", ("metrics/return",), "signed"),
          ("distance to the target [l]", ("metrics/distance_to_target",), "positive"),
@@ -139,6 +145,23 @@ def eye_direction(towards=None) -> np.ndarray:
     return e / np.linalg.norm(e)
 
 
+#: the camera's direction for a scene with a horizontal plane (the adhesion substrate, the plates): 7° above
+#: the horizon, so that the view shows the cell's side, its contact with the plane (and, at 3.5 R, stays below
+#: an upper plate instead of looking down through it onto a disc)
+SIDE_EYE = (0.4, -1.0, 0.13)
+
+
+def eye_for_walls(walls) -> np.ndarray | None:
+    """The camera direction :data:`SIDE_EYE` (unit) when ``walls`` (wall configs, as in ``scene.json``) hold a
+    plane whose normal is within 25° of vertical; else None (the default :func:`eye_direction`)."""
+    for w in walls or ():
+        n = np.asarray(w.get("normal", ()) if isinstance(w, dict) and w.get("type") == "plane" else (), dtype=float)
+        if n.shape == (3,) and np.linalg.norm(n) > 0 and abs(n[2]) / np.linalg.norm(n) > np.cos(np.radians(25)):
+            e = np.asarray(SIDE_EYE, dtype=float)
+            return e / np.linalg.norm(e)
+    return None
+
+
 def group_plots(logged) -> tuple:
     """The :data:`GROUP_PLOTS` that have series among ``logged`` (entity names), as PLOTS-like
     ``(name, entities, kind)`` rows, entities sorted by index."""
@@ -160,34 +183,60 @@ def group_style(entity: str):
     return None
 
 
+#: a population's per-cell plots show one legend (every plot colours cell i alike), in the first of them, which
+#: is k/LEGEND_ROWS_PER_SHARE plain plots tall for k cells (at least one), so that all k entries fit (rerun cuts
+#: off a legend taller than its plot: 3 of 7 cells showed in four plain plots)
+LEGEND_ROWS_PER_SHARE = 2.4
+
+
+def plot_rows(logged=None, legends=()) -> list:
+    """The time-series plots of the layout, top to bottom, as ``(name, entities, kind, legend, share)``:
+    :data:`PLOTS` and the :func:`group_plots` with data in ``logged`` (all when None), ``legend`` whether the
+    plot shows its legend (it is among ``legends``; of the per-cell ``cells/...`` plots only the first
+    does) and ``share`` its height relative to a plain plot's (that legend plot: k/LEGEND_ROWS_PER_SHARE for
+    k cells, at least 1)."""
+    rows, cell_legend = [], False
+    for name, entities, kind in PLOTS + group_plots(logged):
+        if logged is not None and not any(e in logged for e in entities):
+            continue
+        legend, share = name in legends, 1.0
+        if legend and all(e.startswith("cells/") for e in entities):
+            legend, cell_legend = not cell_legend, True
+            if legend:
+                share = max(1.0, len(entities) / LEGEND_ROWS_PER_SHARE)
+        rows.append((name, entities, kind, legend, share))
+    return rows
+
+
 def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, duration: float | None = None,
               eye=None, legends=(), time_span=None):
     """The layout: the 3D view following the cell, and the plots on separate axes.
 
     ``ranges`` maps a plot's name to its y range; ``logged`` (entity names) drops empty plots;
-    ``legends`` names the plots that show a legend (those with several series: it sits in the top
-    right corner, in the strip :data:`LEGEND_MARGIN` of the run's ``time_span`` (first, last [τ]) past
-    its end, so that it covers no data); ``radius`` (R [l]) places the camera
+    ``legends`` names the plots that show a legend (those with several series, :func:`plot_rows`: it sits in
+    the top right corner, in the strip :data:`LEGEND_MARGIN` of the run's ``time_span`` (first, last [τ])
+    past its end, so that it covers no data; every plot then spans that strip, so that one time lies at one
+    x in all of them); ``radius`` (R [l]) places the camera
     3.5 R from the centroid along ``eye`` (a direction, default :func:`eye_direction`); ``duration``
     [τ] sets the playback speed so that the run plays in about 20 s on the ``sim_time`` timeline."""
     import rerun.blueprint as rrb
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
-    plots = []
-    for name, entities, _ in PLOTS + group_plots(logged):
-        if logged is not None and not any(e in logged for e in entities):
-            continue
+    plots, shares = [], []
+    rows = plot_rows(logged, legends)
+    axis_x = whole
+    if any(r[3] for r in rows) and time_span is not None and time_span[1] > time_span[0]:
+        t0, t1 = (float(t) for t in time_span)
+        axis_x = rrb.TimeAxis(view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.infinite(),
+            end=rrb.TimeRangeBoundary.absolute(seconds=t1 + LEGEND_MARGIN * (t1 - t0))))
+    for name, entities, _, shown, share in rows:
         rng = (ranges or {}).get(name)
         axis = rrb.ScalarAxis(range=rng, zoom_lock=False) if rng is not None else None
-        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=name in legends)
-        axis_x = whole
-        if name in legends and time_span is not None and time_span[1] > time_span[0]:
-            t0, t1 = (float(t) for t in time_span)
-            axis_x = rrb.TimeAxis(view_range=rrb.TimeRange(
-                start=rrb.TimeRangeBoundary.infinite(),
-                end=rrb.TimeRangeBoundary.absolute(seconds=t1 + LEGEND_MARGIN * (t1 - t0))))
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=shown)
         plots.append(rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{e}" for e in entities], axis_y=axis,
                                         axis_x=axis_x, plot_legend=legend))
+        shares.append(share)
     e = (3.5 * radius * (eye_direction() if eye is None else np.asarray(eye, dtype=float))).tolist()
     eye = rrb.EyeControls3D(position=e, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])
     speed = max(float(duration) / 20.0, 1.0) if duration else 10.0
@@ -195,7 +244,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
         rrb.Horizontal(
             rrb.Spatial3DView(origin=CELL_FRAME, contents=["/world/**"], name="cell (camera follows the centroid)",
                               eye_controls=eye),
-            rrb.Vertical(*plots),
+            rrb.Vertical(*plots, row_shares=shares or None),
             column_shares=[3, 2],
         ),
         rrb.TimePanel(timeline="sim_time", playback_speed=speed, state="collapsed"),   # the plots get the height
@@ -205,7 +254,7 @@ def blueprint(ranges: dict | None = None, logged=None, radius: float = 10.0, dur
 
 def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
     """A y range that includes 0 and the data (5 % margin); ±``MIN_PERCENT`` at least for %, up to
-    ``MIN_FORCE`` at least for a force."""
+    ``MIN_FORCE`` at least for a force, up to ``MIN_POLARITY`` for the polarity."""
     v = values[np.isfinite(values)]
     if not v.size:
         return None
@@ -214,6 +263,8 @@ def y_range(values: np.ndarray, kind: str) -> tuple[float, float] | None:
         lo, hi = min(lo, -MIN_PERCENT), max(hi, MIN_PERCENT)
     elif kind == "force":
         hi = max(hi, MIN_FORCE)
+    elif kind == "polarity":
+        hi = max(hi, MIN_POLARITY)
     if hi <= lo:
         hi = lo + 1.0
     pad = 0.05 * (hi - lo)
@@ -271,6 +322,10 @@ class RerunSink:
         self._previews = 0
         self._sends = 0
         self._cell_faces = None              # a population's per-cell triangles in force
+        walls = (metadata.get("scene") or {}).get("walls")
+        # one cell is drawn with vertex normals (shaded) against a horizontal plane (plates, a substrate), where
+        # its flattening is the picture; elsewhere unshaded, where its colours read truest
+        self._shaded = eye_for_walls(walls if isinstance(walls, list) else None) is not None
         self._new_batch()
         self._scalars: dict[str, tuple[list, list, list, list]] = {}
         self._series: dict[str, list] = {}   # every value per scalar entity, for the plots' y ranges
@@ -283,6 +338,9 @@ class RerunSink:
             start = (metadata.get("source") or {}).get("start")
             self._eye = eye_direction(np.asarray(target, dtype=float) - np.asarray(start if start is not None
                                                                                     else np.zeros(3)))
+        else:
+            walls = (metadata.get("scene") or {}).get("walls")
+            self._eye = eye_for_walls(walls if isinstance(walls, list) else None)
         rec = rr.RecordingStream("cellenv", recording_id=recording_id)
         # One blueprint per file, sent at close (empty plots dropped, y ranges set): a file holding two
         # blueprint stores opens with either of them, depending on the order compaction leaves.
@@ -413,7 +471,11 @@ class RerunSink:
                                faces if topology_changed else None,
                                None if frame.tension is None else frame.tension.astype(np.float32)))
         else:
-            b["mesh"].append((row, X.astype(np.float32), rgba))
+            normals = None
+            if self._shaded:                            # a cell against walls: shaded, so that its shape shows
+                from .walls import vertex_normals
+                normals = vertex_normals(np.asarray(X, dtype=np.float64), np.asarray(faces)).astype(np.float32)
+            b["mesh"].append((row, X.astype(np.float32), rgba, normals))
             if topology_changed:
                 b["faces"].append((row, np.asarray(faces, dtype=np.uint32), float(faces_checksum(faces))))
             if frame.tension is not None:
@@ -450,10 +512,12 @@ class RerunSink:
             rows = [m[0] for m in mesh]
             lengths = [len(m[1]) for m in mesh]
             X = np.concatenate([m[1] for m in mesh])
+            kw = {}
             if all(m[2] is not None for m in mesh):
-                cols = rr.Mesh3D.columns(vertex_positions=X, vertex_colors=np.concatenate([m[2] for m in mesh]))
-            else:
-                cols = rr.Mesh3D.columns(vertex_positions=X)
+                kw["vertex_colors"] = np.concatenate([m[2] for m in mesh])
+            if all(m[3] is not None for m in mesh):
+                kw["vertex_normals"] = np.concatenate([m[3] for m in mesh])
+            cols = rr.Mesh3D.columns(vertex_positions=X, **kw)
             cols = list(cols.partition(lengths))
             if [r for r, _ in b[CHECKSUM]] == rows:
                 cols.append(rr.AnyBatchValue.column(CHECKSUM, np.array([c for _, c in b[CHECKSUM]], np.float64)))
@@ -516,7 +580,9 @@ class RerunSink:
                 self._cell_faces = split_faces(F, o)
                 for i, Fi in enumerate(self._cell_faces):
                     cols = rr.Mesh3D.columns(triangle_indices=Fi.astype(np.uint32)).partition([len(Fi)])
-                    rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=cols, recording=rec)
+                    crc = rr.AnyBatchValue.column(FACES_CHECKSUM, np.array([faces_checksum(Fi)], np.float64))
+                    rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([r]), columns=[*cols, crc],
+                                    recording=rec)
             per_row.append((r, X, c, o, t, self._cell_faces))
         for i in range(k):
             sel = [(r, X[o[i]:o[i + 1]], None if c is None else c[o[i]:o[i + 1]],
@@ -533,6 +599,9 @@ class RerunSink:
             cols = list(cols.partition([len(s_[1]) for s_ in sel]))
             if all(s_[3] is not None for s_ in sel):
                 cols.append(self._list_column("tension", [(s_[0], s_[3]) for s_ in sel]))
+            # what the loader will read back of this cell at each frame, so that corruption cannot load silently
+            crc = [cell_checksum(r[0], r[1], time_ns(r[2]), i, Xi, ti) for r, Xi, _, ti, _ in sel]
+            cols.append(rr.AnyBatchValue.column(CHECKSUM, np.array(crc, np.float64)))
             rr.send_columns(f"{CELLS_ENTITY}/{i}", indexes=self._indexes([s_[0] for s_ in sel]), columns=cols,
                             recording=rec)
 
