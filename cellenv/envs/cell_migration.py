@@ -15,7 +15,8 @@ import solver
 from solver.stepping.integrate import StabilityWarning
 
 from cellenv.envs.actions import ActionCodec, make_codec, real_harmonics
-from cellenv.envs.observations import ShapeDescriptor, volume_centroid
+from cellenv.envs.effort import mean_square_deviation
+from cellenv.envs.observations import ShapeDescriptor
 from cellenv.envs.presets import env_preset
 from cellenv.numba_cache import announce_if_cold
 from cellenv.envs.reset_options import checked_reset_options
@@ -345,7 +346,7 @@ class CellMigrationEnv(gym.Env):
         self.sim = self._new_simulation(mesh, rng, fixed)
         self._faces = np.asarray(self.sim.faces)
         self.shape_descriptor.reset()
-        self._centroid = volume_centroid(np.asarray(self.sim.vertices), self._faces)
+        self._centroid = self.sim.centroid           # the volume centroid the solver's geometry pass computed
         direction = rng.standard_normal(3)
         direction /= np.linalg.norm(direction)
         distance = rng.uniform(*self.target_distance)
@@ -404,7 +405,7 @@ class CellMigrationEnv(gym.Env):
         self._faces = np.asarray(sim.faces)          # remeshing (Scene.remesh) may have changed them
         if arrays and velocities is not None and velocities.shape != X.shape:
             velocities = None                        # a remesh during the last substep: recompute
-        self._centroid = volume_centroid(X, self._faces)
+        self._centroid = sim.centroid                # the volume centroid of the step's last geometry pass
         self._path.append(self._centroid.copy())
         self._after_step()
         gap = self.target - self._centroid
@@ -438,10 +439,7 @@ class CellMigrationEnv(gym.Env):
         tension = self.sim.tension_values
         effort = 0.0
         if self.codec.max_delta > 0:
-            rel = tension - self.codec.gamma0
-            rel /= self.codec.max_delta
-            rel *= rel
-            effort = float(np.add.reduce(rel) / rel.shape[0])     # np.mean's sum and division
+            effort = float(mean_square_deviation(tension, self.codec.gamma0, self.codec.max_delta))
         return effort, tension
 
     def _run_substeps(self, sim: solver.Simulation, want_velocity: bool) -> np.ndarray | None:

@@ -7,10 +7,10 @@ R gives all ones.  The size is fixed whatever remeshing does to the vertex count
 
 Each radius is a ray cast from the centroid: the kernel walks the vertex graph to the vertex
 whose direction is closest to d_k (warm-started from the previous call), intersects the ray with
-that vertex's one-ring of faces and falls back to testing every face when the one-ring misses.
-For a star-shaped surface (every cell shape the env produces) this is the unique crossing; for
-a non-star-shaped one it is the nearest crossing found.  Cost at 642 vertices and K = 162:
-a few tens of µs.
+that vertex's one-ring of faces (the face the previous call crossed first, then the others, up
+to the first crossing) and falls back to the nearest crossing of every face when the one-ring
+misses.  For a star-shaped surface (every cell shape the env produces) this is the unique
+crossing; for a non-star-shaped one it is a crossing near the direction's closest vertex.
 """
 from __future__ import annotations
 
@@ -130,13 +130,21 @@ def _ray_face(X, F, f, cx, cy, cz, dx, dy, dz):
 
 
 @njit(cache=True)
-def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, out, U):
-    """Distances from ``c`` to the surface along the unit directions D (K, 3) into ``out`` (K,).
+def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, hit, out, U, scale):
+    """Distances from ``c`` to the surface along the unit directions D (K, 3), divided by
+    ``scale``, into ``out`` (K,).
 
     ``nbr_*`` / ``vf_*``: CSR vertex→neighbour and vertex→face tables; ``start`` (K,) holds the
-    vertex each direction's walk starts from and is updated in place (warm start); ``U`` (≥ N, 3)
-    is scratch space (the unit directions of the vertices from ``c``).
-    Returns the number of directions that needed the all-faces fallback.
+    vertex each direction's walk starts from and is updated in place (warm start: on return, the
+    vertex whose direction from ``c`` is closest to d_k, found by greedy ascent); ``hit`` (K,) the
+    face each direction crossed last time (−1: none), updated in place; ``U`` (≥ N, 3) is scratch
+    space (the unit directions of the vertices from ``c``).
+
+    Each radius is the first crossing found among the faces around ``start[k]``, testing the
+    previous call's face first when it is one of them; on a star-shaped surface that is the unique
+    crossing (faces sharing an edge or a vertex that the ray meets give the same distance up to
+    round-off).  When none of them is crossed, every face is tested and the nearest crossing is
+    taken.  Returns the number of directions that needed that all-faces fallback.
     """
     n = X.shape[0]
     for i in range(n):
@@ -149,6 +157,7 @@ def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, out, U
         U[i, 0] = rx / r
         U[i, 1] = ry / r
         U[i, 2] = rz / r
+    nf = F.shape[0]
     fallbacks = 0
     for k in range(D.shape[0]):
         dx = D[k, 0]
@@ -170,17 +179,29 @@ def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, out, U
                     improved = True
         start[k] = v
         tmin = -1.0
-        for j in range(vf_ptr[v], vf_ptr[v + 1]):
-            t = _ray_face(X, F, vf_idx[j], c[0], c[1], c[2], dx, dy, dz)
-            if t > 0.0 and (tmin < 0.0 or t < tmin):
-                tmin = t
+        f0 = hit[k]
+        if f0 >= 0 and f0 < nf and (F[f0, 0] == v or F[f0, 1] == v or F[f0, 2] == v):
+            tmin = _ray_face(X, F, f0, c[0], c[1], c[2], dx, dy, dz)
+        if not tmin > 0.0:
+            tmin = -1.0
+            for j in range(vf_ptr[v], vf_ptr[v + 1]):
+                f = vf_idx[j]
+                if f == f0:
+                    continue
+                t = _ray_face(X, F, f, c[0], c[1], c[2], dx, dy, dz)
+                if t > 0.0:
+                    tmin = t
+                    hit[k] = f
+                    break
         if tmin < 0.0:
             fallbacks += 1
-            for f in range(F.shape[0]):
+            hit[k] = -1
+            for f in range(nf):
                 t = _ray_face(X, F, f, c[0], c[1], c[2], dx, dy, dz)
                 if t > 0.0 and (tmin < 0.0 or t < tmin):
                     tmin = t
-        out[k] = tmin if tmin > 0.0 else 0.0
+                    hit[k] = f
+        out[k] = tmin / scale if tmin > 0.0 else 0.0
     return fallbacks
 
 
@@ -210,11 +231,13 @@ class ShapeDescriptor:
         self.reference_radius = r
         self._faces = None
         self._start = np.full(self.n_directions, -1, dtype=np.int64)
+        self._hit = np.full(self.n_directions, -1, dtype=np.int64)
         self.fallbacks = 0
 
     def reset(self):
         """Forget the warm start (call at episode start so results do not depend on history)."""
         self._start[:] = -1
+        self._hit[:] = -1
 
     def _tables(self, F: np.ndarray, n: int):
         if self._faces is not None and (self._faces is F or (self._faces.shape == F.shape
@@ -233,9 +256,17 @@ class ShapeDescriptor:
         self._n = n
         self._U = np.empty((n, 3))                 # the kernel's scratch (unit vertex directions)
         self._start[:] = -1
+        self._hit[:] = -1
 
     def radii(self, X: np.ndarray, F: np.ndarray, centroid: np.ndarray) -> np.ndarray:
         """Unnormalised distances from ``centroid`` to the surface along each direction (K,)."""
+        return self._cast(X, F, centroid, 1.0)
+
+    def descriptor(self, X: np.ndarray, F: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+        """Radii divided by the reference radius (K,)."""
+        return self._cast(X, F, centroid, self.reference_radius)
+
+    def _cast(self, X, F, centroid, scale: float) -> np.ndarray:
         X = np.ascontiguousarray(X, dtype=np.float64)
         self._tables(F, X.shape[0])
         c = np.ascontiguousarray(centroid, dtype=np.float64)
@@ -245,11 +276,5 @@ class ShapeDescriptor:
             self._start[:] = np.argmax(u @ self.directions.T, axis=0)
         out = np.empty(self.n_directions)
         self.fallbacks += radial_distances(X, self._faces, c, self.directions, self._nbr[0], self._nbr[1],
-                                           self._vf[0], self._vf[1], self._start, out, self._U)
-        return out
-
-    def descriptor(self, X: np.ndarray, F: np.ndarray, centroid: np.ndarray) -> np.ndarray:
-        """Radii divided by the reference radius (K,)."""
-        out = self.radii(X, F, centroid)
-        out /= self.reference_radius
+                                           self._vf[0], self._vf[1], self._start, self._hit, out, self._U, scale)
         return out
