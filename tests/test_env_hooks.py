@@ -90,3 +90,24 @@ def test_huge_python_int_action_is_the_envs_error(env_id):
         env.step(a)
     env.step(np.zeros(env.action_space.shape, np.float32))        # the env is still usable
     env.close()
+
+
+def test_the_env_centroid_and_effort_are_those_of_the_returned_state():
+    """The env takes the volume centroid from the solver's last geometry pass and the effort from one
+    numba pass: both equal the direct evaluation on the state it returns (to round-off)."""
+    import gymnasium as gym
+
+    from cellenv.envs.observations import volume_centroid
+
+    env = gym.make("cellenv/CellMigration-v0", preset="draft", info_arrays=True)
+    u = env.unwrapped
+    _, info = env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        np.testing.assert_allclose(info["centroid"], volume_centroid(info["vertices"], info["faces"]),
+                                   rtol=0, atol=1e-12)
+        rel = (info["tension"] - u.codec.gamma0) / u.codec.max_delta
+        effort = -info["reward_terms"]["action_cost"] / (u.action_cost * 0.2)
+        np.testing.assert_allclose(effort, np.mean(rel * rel), rtol=1e-9)
+    env.close()

@@ -75,3 +75,38 @@ def test_new_topology_rebuilds_the_tables():
         m = solver.icosphere(level, 10.0)
         r = sd.descriptor(m.vertices, m.faces, np.zeros(3))
         assert r.shape == (42,) and np.all(np.abs(r - 1) < 0.02)
+
+
+def _nearest_crossings(X, F, c, D):
+    """The nearest crossing of every face by each ray c + t d_k (Möller–Trumbore, plain numpy)."""
+    a, b, q = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    e1, e2 = b - a, q - a
+    out = np.empty(len(D))
+    for k, d in enumerate(D):
+        p = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        tv = c - a
+        u = np.einsum("ij,ij->i", tv, p) / det
+        qv = np.cross(tv, e1)
+        v = qv @ d / det
+        t = np.einsum("ij,ij->i", e2, qv) / det
+        ok = (u >= 0) & (u <= 1) & (v >= 0) & (u + v <= 1) & (t > 0)
+        out[k] = t[ok].min()
+    return out
+
+
+def test_first_crossing_of_the_warm_face_is_the_nearest_crossing_on_star_shaped_surfaces():
+    """The kernel stops at the previous call's face (or the first crossed face of the one-ring); on
+    a star-shaped surface that is the nearest crossing of all faces, step after step of a moving,
+    deforming mesh (so the warm faces go stale and the one-ring scan and walk are exercised)."""
+    m = solver.icosphere(3, 10.0)
+    u = m.vertices / np.linalg.norm(m.vertices, axis=1)[:, None]
+    rng = np.random.default_rng(5)
+    sd = ShapeDescriptor(162, 10.0)
+    for step in range(12):
+        g = 1 + 0.15 * np.sin(3 * u[:, 0] + step) * np.cos(2 * u[:, 2]) + 0.01 * rng.standard_normal(len(u))
+        X = m.vertices * g[:, None] + np.array([0.7 * step, -0.3 * step, 0.1])
+        c = volume_centroid(X, m.faces)
+        r = sd.radii(X, m.faces, c)
+        np.testing.assert_allclose(r, _nearest_crossings(X, m.faces, c, sd.directions), rtol=1e-12)
+    assert sd.fallbacks == 0

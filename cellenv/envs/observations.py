@@ -152,11 +152,10 @@ def radial_distances(X, F, c, D, nbr_ptr, nbr_idx, vf_ptr, vf_idx, start, hit, o
         ry = X[i, 1] - c[1]
         rz = X[i, 2] - c[2]
         r = np.sqrt(rx * rx + ry * ry + rz * rz)
-        if r == 0.0:
-            r = 1.0
-        U[i, 0] = rx / r
-        U[i, 1] = ry / r
-        U[i, 2] = rz / r
+        inv = 1.0 / r if r > 0.0 else 1.0
+        U[i, 0] = rx * inv
+        U[i, 1] = ry * inv
+        U[i, 2] = rz * inv
     nf = F.shape[0]
     fallbacks = 0
     for k in range(D.shape[0]):
