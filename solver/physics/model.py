@@ -84,14 +84,16 @@ class TermList:
         # one contributing term: its own array, as a read-only view (no copy); several: a new array
         total = None
         own = False
+        n = geometry.n_vertices
         for x in terms:
             a = getattr(x, method)(geometry)
             if a is None:
                 continue
-            a = np.asarray(a, dtype=np.float64)
-            if a.shape != (geometry.n_vertices,):
+            if not (type(a) is np.ndarray and a.dtype == np.float64):
+                a = np.asarray(a, dtype=np.float64)
+            if a.shape != (n,):
                 raise ValueError(f"term {x.name!r}: {method}() returned shape {a.shape}: allowed is "
-                                 f"({geometry.n_vertices},) or None")
+                                 f"({n},) or None")
             if nonnegative and not (np.isfinite(a).all() and (a >= 0).all()):
                 bad = int(np.flatnonzero(~(np.isfinite(a) & (a >= 0)))[0])
                 raise ValueError(f"term {x.name!r}: {method}() is {float(a[bad])!r} at vertex {bad}: allowed are "
@@ -100,7 +102,7 @@ class TermList:
                 total, own = a, True
             else:
                 total, own = total + a, False
-        if own:
+        if own and total.flags.writeable:        # (an array the term hands out read-only is passed on)
             total = total.view()
             total.flags.writeable = False
         return total

@@ -65,13 +65,14 @@ class TermGeometry:
     """
 
     __slots__ = ("_X", "_A", "_vertex_normals", "_face_normals", "_face_dbl", "volume", "_centroid", "_faces",
-                 "topology", "time", "_gamma")
+                 "topology", "time", "_gamma", "n_vertices")
 
     def __init__(self, X, A, vertex_normals, face_normals, face_dbl, volume, centroid, faces, topology,
                  time=0.0, gamma=None):
         """``vertex_normals``: the (N, 3) array, or a function of no arguments that returns it.  The
         arrays are handed out as read-only views, each made when first read."""
         self._X = X
+        self.n_vertices = X.shape[0]            # N (the number of rows of X)
         self._A = A
         self._vertex_normals = vertex_normals
         self._face_normals = face_normals
@@ -91,10 +92,6 @@ class TermGeometry:
     centroid = _ReadOnly()
     faces = _ReadOnly()
     gamma = _ReadOnly()
-
-    @property
-    def n_vertices(self) -> int:
-        return self.X.shape[0]
 
 
 def _read_only(a):

@@ -26,10 +26,12 @@ import numpy as np
 from numba import njit
 
 from solver.physics.term import Term, register_term
-from solver.walls.distance import POINT_KINDS, GridMemory, lipschitz, point_distance, signed_distance
+from solver.walls.distance import (POINT_KINDS, GridMemory, _cylinder_point, _plane_point, _sphere_point, lipschitz,
+                                   point_distance, signed_distance)
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law, law_point
 from solver.walls.checks import sphere_face_gaps
-from solver.walls.shapes import GRID, SPHERE, wall_from_config
+from solver.walls.shapes import CYLINDER, GRID, PLANE, SPHERE, wall_from_config
+
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
@@ -44,28 +46,54 @@ GRID_FAR = 1.5
 
 
 @njit(cache=True)
-def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, active, force, n_prev):
+def _scan_wall(kind, X, p, dk_row, delta, near):
+    # near[i] = True where wall ``kind`` (parameters p; kind < 0: the distances dk_row) is within δ of
+    # vertex i (or its distance is NaN); the kind's branch is taken once, outside the loop
+    n = X.shape[0]
+    if kind == PLANE:
+        for i in range(n):
+            if not _plane_point(X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    elif kind == CYLINDER:
+        for i in range(n):
+            if not _cylinder_point(X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    elif kind == SPHERE:
+        for i in range(n):
+            if not _sphere_point(X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    elif kind >= 0:
+        for i in range(n):
+            if not point_distance(kind, X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    else:
+        for i in range(n):
+            if not dk_row[i] >= delta:
+                near[i] = True
+
+
+@njit(cache=True)
+def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, active, force, n_prev, near):
     # every wall k at every vertex i: d_ik (kinds[k] ≥ 0: from point_distance with parameters P[k];
     # kinds[k] < 0: d[k], g[k] given), the law at d_ik, and for the vertices within δ of a wall (the
     # m "active" ones, listed in active[:m]): φ_i = Σ_k φ_ik, s_i = Σ_k s_ik into the dense
     # phi_sum, s_sum (whose other entries stay 0: the previous pass's n_prev active entries are reset)
-    # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  Returns (m, the smallest d_ik).
+    # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  First each wall alone finds the vertices
+    # within δ of it (``near`` (N,) bool scratch), then the law and the sums are taken at those only.
+    # Returns (m, min(δ, the smallest d_ik)): the smallest distance where it is below δ, else δ.
     for j in range(n_prev):
         phi_sum[active[j]] = 0.0
         s_sum[active[j]] = 0.0
+    n = A.shape[0]
+    near[:] = False
+    for k in range(kinds.shape[0]):
+        _scan_wall(kinds[k], X, P[k], d[k], delta, near)
+    dmin = delta
     m = 0
-    dmin = np.inf
-    for i in range(A.shape[0]):
-        x, y, z = X[i, 0], X[i, 1], X[i, 2]
-        near = False
-        for k in range(kinds.shape[0]):
-            dk = point_distance(kinds[k], x, y, z, P[k])[0] if kinds[k] >= 0 else d[k, i]
-            if dk < dmin:
-                dmin = dk
-            if not dk >= delta:
-                near = True
-        if not near:                     # the law is 0 at every wall: φ_i = s_i = 0, no force
+    for i in range(n):
+        if not near[i]:                  # the law is 0 at every wall: φ_i = s_i = 0, no force
             continue
+        x, y, z = X[i, 0], X[i, 1], X[i, 2]
         fx = 0.0
         fy = 0.0
         fz = 0.0
@@ -76,6 +104,8 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, activ
                 dk, gx, gy, gz = point_distance(kinds[k], x, y, z, P[k])
             else:
                 dk, gx, gy, gz = d[k, i], g[k, i, 0], g[k, i, 1], g[k, i, 2]
+            if dk < dmin:
+                dmin = dk
             phi, dp, ddp, sw = law_point(dk, delta, W, eps, x0)
             if dp != 0.0:
                 c = A[i] * dp
@@ -245,8 +275,11 @@ class WallTerm(Term):
             self._g = np.empty((k, n, 3))         # (the others: when read, :attr:`_d`)
             self._force = np.empty((n, 3))        # rows [:m]: the active vertices' forces
             self._active = np.empty(n, dtype=np.int64)
+            self._near = np.empty(n, dtype=np.bool_)
             self._m = 0
             self._phi = np.zeros(n)
+            self._phi_view = self._phi.view()     # what area_weights hands out (read-only)
+            self._phi_view.flags.writeable = False
             self._stiff = np.empty(n)
             self._s = np.zeros(n)
             self._lo = np.empty(n)
@@ -306,7 +339,7 @@ class WallTerm(Term):
                             memory=self._grid_memory(k, w, n, far))
         self._m, self._dmin = _contact_pass(X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion,
                                             self.barrier, WELL_POSITION, self._phi, self._s, self._active,
-                                            self._force, self._m)
+                                            self._force, self._m, self._near)
         self._energy = float(np.dot(A, self._phi))
         self._X = X
         self._d_filled = False
@@ -337,8 +370,9 @@ class WallTerm(Term):
 
     def area_weights(self, geometry) -> np.ndarray:
         """φ_i = Σ_k φ(d_ik) (N,): U_c's area dependence, added by the core like a tension."""
-        self._current(geometry)
-        return self._phi
+        if geometry is not self._geo:
+            self._evaluate(geometry.X, geometry.A, geometry)
+        return self._phi_view
 
     def normal_stiffness(self, geometry) -> np.ndarray:
         """(N,) bound on the contact's normal stiffness per vertex [force/length] over the distances one
@@ -367,9 +401,12 @@ class WallTerm(Term):
     def max_step_fraction(self, geometry, displacement) -> float:
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
-        self._current(geometry)                 # (its pass packed the walls)
-        self._load_wall_step()
+        if geometry is not self._geo:           # (its pass packs the walls)
+            self._evaluate(geometry.X, geometry.A, geometry)
+        if self._wall_step is not None or not self._at_rest:   # (at rest: _shift, _reach are 0 already)
+            self._load_wall_step()
         a = self._alpha
+        # (_dmin is min(δ, the smallest gap): the same cap as the smallest gap's, GAP_FRACTION ≥ RANGE_FRACTION)
         cap = min(GAP_FRACTION * self._dmin, RANGE_FRACTION * self.range) * (1.0 - 1e-9)
         if self._at_rest and self._dmin > 0.0 and self._L2max * _largest_norm2(displacement) <= cap * cap:
             # even the largest move, against the smallest gap, triggers no rule of _guard: every α_k = 1
