@@ -4,7 +4,7 @@ gradient of the membrane–membrane contact energy (Newton's third law pair by p
 import numpy as np
 import pytest
 
-from solver.contact.closest import EDGE_AB, EDGE_BC, EDGE_CA, FACE, VERTEX_A, VERTEX_B, VERTEX_C, point_triangle
+from solver.primitives.closest import EDGE_AB, EDGE_BC, EDGE_CA, FACE, VERTEX_A, VERTEX_B, VERTEX_C, point_triangle
 from solver.contact.grid import pairs_within
 from solver.contact.winding import edge_crossings, inside, interpenetrations
 from solver.mesh.mesh import icosphere

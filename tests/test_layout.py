@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SOLVER = ROOT / "solver"
 
 #: layer of each room; a module may import only from its own layer or below
-LAYERS = {"errors": 0, "scene": 0, "schema": 0, "walls": 0, "contact": 1, "mesh": 1, "physics": 2, "stepping": 2, "remesh": 2,
+LAYERS = {"errors": 0, "scene": 0, "schema": 0, "primitives": 0, "walls": 0, "contact": 1, "mesh": 1, "physics": 2, "stepping": 2, "remesh": 2,
           "checkpoint": 3, "diagnostics": 3, "simulation": 3, "population": 3, "population_presets": 3, "__init__": 3, "validation": 4}
 
 

@@ -94,7 +94,7 @@ def test_step_filter_keeps_every_gap():
         pop.step(1)
         if rp.size:
             X1 = np.vstack([c.vertices for c in pop.cells])
-            from solver.contact.closest import point_triangle
+            from solver.primitives.closest import point_triangle
             _, d2, _ = point_triangle(X1[rp], X1[T[rt, 0]], X1[T[rt, 1]], X1[T[rt, 2]])
             assert (np.sqrt(d2) >= (1 - GAP_FRACTION) * rd - 1e-12).all()
     assert (pop.interpenetrations() == 0).all()

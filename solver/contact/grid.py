@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from solver.contact.closest import closest_point
+from solver.primitives.closest import closest_point
 
 
 @njit(cache=True, inline="always")

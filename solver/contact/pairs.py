@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from solver.contact.closest import closest_point
+from solver.primitives.closest import closest_point
 from solver.contact.grid import cell_key
 
 #: most neighbouring cells a vertex can be within δ of at once

@@ -84,6 +84,11 @@ class TermGeometry:
         self.time = float(time)
         self._gamma = gamma
 
+    def positions_and_areas(self):
+        """(X, A) of the pass as they are, not as read-only views: for the solver's own terms, which
+        only read them (a term of yours reads :attr:`X`, :attr:`A`)."""
+        return self._X, self._A
+
     X = _ReadOnly()
     A = _ReadOnly()
     vertex_normals = _ReadOnly()

@@ -359,7 +359,7 @@ class WallTerm(Term):
 
     def _current(self, geometry):
         if geometry is not self._geo:          # a new pass (the buffers follow its vertex count)
-            self._evaluate(geometry.X, geometry.A, geometry)
+            self._evaluate(*geometry.positions_and_areas(), geometry)
 
     def add_forces(self, geometry, out) -> float:
         """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
@@ -371,7 +371,7 @@ class WallTerm(Term):
     def area_weights(self, geometry) -> np.ndarray:
         """φ_i = Σ_k φ(d_ik) (N,): U_c's area dependence, added by the core like a tension."""
         if geometry is not self._geo:
-            self._evaluate(geometry.X, geometry.A, geometry)
+            self._evaluate(*geometry.positions_and_areas(), geometry)
         return self._phi_view
 
     def normal_stiffness(self, geometry) -> np.ndarray:
@@ -402,7 +402,7 @@ class WallTerm(Term):
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
         if geometry is not self._geo:           # (its pass packs the walls)
-            self._evaluate(geometry.X, geometry.A, geometry)
+            self._evaluate(*geometry.positions_and_areas(), geometry)
         if self._wall_step is not None or not self._at_rest:   # (at rest: _shift, _reach are 0 already)
             self._load_wall_step()
         a = self._alpha

@@ -4,7 +4,8 @@ A wall whose free side is convex (a plane, the inside of a channel, sphere or bo
 crossed by a face whose three corners are free, so vertex checks are exact there.  A convex
 *obstacle* (a sphere, box or post with the membrane outside) can poke through a face between its
 corners: :func:`faces_piercing` tests each face against it, exactly for a sphere (the
-point–triangle distance to the centre), by the separating-axis test against the box's bounding
+point–triangle distance to the centre, :func:`solver.primitives.closest.closest_point`, which also
+handles degenerate triangles), by the separating-axis test against the box's bounding
 box for a box (exact without rounding, conservative with it), and on a barycentric lattice of
 15 points per face for a post.
 """
@@ -15,6 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
+from solver.primitives.closest import closest_point
 from solver.walls.distance import signed_distance
 from solver.walls.shapes import BOX, SPHERE
 
@@ -27,51 +29,11 @@ def vertices_inside(wall, X: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _point_triangle_dist2(p, a, b, c):
-    # closest point on triangle abc to p (Ericson, Real-Time Collision Detection §5.1.5)
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        q = a
-    else:
-        bp = p - b
-        d3 = ab @ bp
-        d4 = ac @ bp
-        if d3 >= 0.0 and d4 <= d3:
-            q = b
-        else:
-            vc = d1 * d4 - d3 * d2
-            if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-                q = a + (d1 / (d1 - d3)) * ab
-            else:
-                cp = p - c
-                d5 = ab @ cp
-                d6 = ac @ cp
-                if d6 >= 0.0 and d5 <= d6:
-                    q = c
-                else:
-                    vb = d5 * d2 - d1 * d6
-                    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-                        q = a + (d2 / (d2 - d6)) * ac
-                    else:
-                        va = d3 * d6 - d5 * d4
-                        if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-                            q = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
-                        else:
-                            den = 1.0 / (va + vb + vc)
-                            q = a + ab * (vb * den) + ac * (vc * den)
-    r = p - q
-    return r @ r
-
-
-@njit(cache=True)
 def _sphere_faces(X, F, center, R):
     bad = np.zeros(F.shape[0], dtype=np.bool_)
+    w = np.empty(3)
     for t in range(F.shape[0]):
-        if _point_triangle_dist2(center, X[F[t, 0]], X[F[t, 1]], X[F[t, 2]]) < R * R:
+        if closest_point(center, X[F[t, 0]], X[F[t, 1]], X[F[t, 2]], w)[0] < R * R:
             bad[t] = True
     return bad
 
@@ -123,8 +85,9 @@ def _box_faces(X, F, c, e):
 @njit(cache=True)
 def sphere_face_gaps(X, F, center, R, out):
     """out[t] = distance of triangle t to ``center`` minus R (the face's gap to a ball obstacle)."""
+    w = np.empty(3)
     for t in range(F.shape[0]):
-        out[t] = math.sqrt(_point_triangle_dist2(center, X[F[t, 0]], X[F[t, 1]], X[F[t, 2]])) - R
+        out[t] = math.sqrt(closest_point(center, X[F[t, 0]], X[F[t, 1]], X[F[t, 2]], w)[0]) - R
 
 
 _LATTICE = np.array([(i / 4, j / 4, 1 - (i + j) / 4) for i in range(5) for j in range(5 - i)])

@@ -1,4 +1,5 @@
-"""The closest point of a triangle to a point (docs/theory/many_cells.md §2).
+"""The closest point of a triangle to a point (docs/theory/many_cells.md §2): the membrane–membrane
+contact's narrow phase (solver/contact/) and the walls' face checks against balls (solver/walls/checks.py).
 
 The triangle's Voronoi regions are tested in turn (the three vertices, the three edges, the
 interior; Ericson, *Real-Time Collision Detection*, 2005, §5.1.5), so exactly one region, and one
