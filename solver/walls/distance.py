@@ -329,15 +329,10 @@ def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, d, g):
 
 
 def grid_gradient_bound(wall) -> float:
-    """A bound on |∇d| of a Grid's interpolant [1]: per axis, a 1-D Catmull–Rom derivative is at most
-    1.5 × the largest sample difference (the coefficients of the three differences sum to ≤ 1.5 in
-    absolute value) and the other two axes' weights to ≤ 1.25 each, so |∂d/∂x_a| ≤ 2.34375
-    max|Δ_a V| / h_a."""
-    v = wall.values
-    s = 0.0
-    for ax in range(3):
-        s += (2.34375 * float(np.abs(np.diff(v, axis=ax)).max()) / wall.spacing[ax]) ** 2
-    return math.sqrt(s)
+    """A rigorous bound on |∇d| of a Grid's interpolant [1] (per cell from the sample differences it
+    reads, the largest over the cells: :func:`solver.walls.shapes._grid_gradient_bound`); the step
+    guard uses max(1, it) (``wall.lipschitz``)."""
+    return float(wall.gradient_bound)
 
 
 class GridMemory:

@@ -190,6 +190,45 @@ class Box:
                 "rounding": self.rounding}
 
 
+#: max over t ∈ [0, 1] of Σ_j |c_j(t)|, the 1-D Catmull–Rom derivative written on the three sample
+#: differences (p′(t) = Σ_j c_j(t) Δ_j, Σ_j c_j = 1), reached at t = ½
+CR_SLOPE_SUM = 1.5
+#: max over t ∈ [0, 1] of Σ_m |w_m(t)|, the 1-D Catmull–Rom weights (Σ_m w_m = 1), reached at t = ½
+CR_WEIGHT_SUM = 1.25
+
+
+def _grid_gradient_bound(pad: np.ndarray, spacing) -> float:
+    """A bound on |∇f| of the tricubic Catmull–Rom interpolant f of the samples ``pad`` (the values
+    padded by one edge sample per side, as the interpolation clamps its indices) [1].
+
+    In a cell, h_a ∂_a f = Σ_j c_j Σ_bc w_b w_c Δ_j,bc over the 3 × 4 × 4 differences Δ along axis a of
+    the samples the cell reads.  With Σ_j c_j = Σ_b w_b = Σ_c w_c = 1, any constant m gives h_a ∂_a f =
+    m + Σ_jbc c_j w_b w_c (Δ_j,bc − m), so |h_a ∂_a f| ≤ |m| + s·max|Δ − m| (s = CR_SLOPE_SUM ×
+    CR_WEIGHT_SUM²); the bound takes the better of m = 0 and m = the midrange of the cell's Δ (exact
+    for linear data).  |∇f| ≤ (Σ_a B_a²)^½ in each cell; the bound is the largest over the cells (f is
+    C¹, so |f(x) − f(y)| ≤ bound × |x − y| along any segment inside the sampled box)."""
+    s = CR_SLOPE_SUM * CR_WEIGHT_SUM * CR_WEIGHT_SUM
+    cells = tuple(k - 3 for k in pad.shape)              # the original sample count − 1, per axis
+    total = np.zeros(cells)
+    for ax in range(3):
+        D = np.diff(pad, axis=ax)
+        lo = np.full(cells, np.inf)
+        hi = np.full(cells, -np.inf)
+        win = [4, 4, 4]
+        win[ax] = 3
+        for a in range(win[0]):
+            for b in range(win[1]):
+                for c in range(win[2]):
+                    blk = D[a:a + cells[0], b:b + cells[1], c:c + cells[2]]
+                    lo = np.minimum(lo, blk)
+                    hi = np.maximum(hi, blk)
+        plain = s * np.maximum(np.abs(lo), np.abs(hi))
+        mid = 0.5 * (lo + hi)
+        centred = np.abs(mid) + s * 0.5 * (hi - lo)
+        total += (np.minimum(plain, centred) / spacing[ax]) ** 2
+    return float(np.sqrt(total.max()))
+
+
 @dataclass(frozen=True, eq=False)
 class Grid:
     """Sampled signed distance: ``values[i, j, k]`` [l] at ``origin + spacing·(i, j, k)``
@@ -226,12 +265,6 @@ class Grid:
         object.__setattr__(self, "values", v)
         object.__setattr__(self, "origin", _vec("Grid", "origin", self.origin))
         object.__setattr__(self, "spacing", sp)
-        # a Lipschitz bound of the interpolant (Catmull–Rom overshoots the sample slopes by ≤ 1.25×
-        # per axis), used by the step filter (docs/theory/confinement.md §3)
-        g = 0.0
-        for ax in range(3):
-            g += (np.abs(np.diff(v, axis=ax)).max() / sp[ax] * 1.25) ** 2
-        object.__setattr__(self, "lipschitz", max(1.0, math.sqrt(g)))
         # per cell (the 4×4×4 samples its interpolant reads): a lower bound of the interpolant there.
         # The Catmull–Rom weights sum to 1 and their absolute values to at most 1.25 per axis (1.953 in
         # 3-D), so the interpolant ≥ min − (1.953 − 1)/2 · (max − min) of the cell's samples.
@@ -248,6 +281,10 @@ class Grid:
         low = lo - 0.4765625 * (hi - lo)
         low.flags.writeable = False
         object.__setattr__(self, "cell_lower_bound", np.ascontiguousarray(low))
+        # a rigorous bound on |∇d| of the interpolant (docs/theory/confinement.md §3), which the step
+        # guard relies on (:attr:`lipschitz`, never below 1, the slope of an exact distance)
+        object.__setattr__(self, "gradient_bound", _grid_gradient_bound(pad, sp))
+        object.__setattr__(self, "lipschitz", max(1.0, self.gradient_bound))
 
     kind = GRID
     convex_obstacle = False           # arbitrary geometry: vertex checks only
