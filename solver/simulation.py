@@ -1288,7 +1288,8 @@ class Simulation:
         return t.contact_area(self._x, self._A)
 
     def wall_crossings(self) -> int:
-        """Vertices on or inside a wall plus faces pierced by a convex obstacle (0 in a valid state)."""
+        """Vertices on or inside a wall, plus faces pierced by a convex obstacle, plus edges with free
+        corners that dip into a Grid or Pore wall (0 in a valid state; solver/walls/checks.py)."""
         from solver.walls.checks import crossings
         return crossings(self.walls, self._x, self.mesh.faces)
 

@@ -102,8 +102,37 @@ def test_the_grid_gradient_bound_holds_on_rough_data():
         signed_distance(wall, P, d, g)
         ratio = np.linalg.norm(g, axis=1).max() / grid_gradient_bound(wall)
         assert ratio <= 1.0
+        assert wall.lipschitz >= grid_gradient_bound(wall)   # what the step guard uses
         worst = max(worst, ratio)
     assert worst > 0.3                                 # the bound is not vacuous
+
+
+def test_the_catmull_rom_sums_behind_the_gradient_bound():
+    from solver.walls.shapes import CR_SLOPE_SUM, CR_WEIGHT_SUM
+    t = np.linspace(0.0, 1.0, 100001)
+    w = 0.5 * np.array([-t**3 + 2 * t**2 - t, 3 * t**3 - 5 * t**2 + 2, -3 * t**3 + 4 * t**2 + t, t**3 - t**2])
+    c = 0.5 * np.array([3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t + 1, 3 * t**2 - 2 * t])   # p' = Σ_j c_j Δ_j
+    dw = np.gradient(w, t, axis=1)
+    assert np.allclose(-np.cumsum(dw, axis=0)[:3], -c, atol=1e-6) and np.allclose(c.sum(axis=0), 1.0)
+    assert np.allclose(w.sum(axis=0), 1.0)
+    assert np.abs(c).sum(axis=0).max() == pytest.approx(CR_SLOPE_SUM, abs=1e-12)
+    assert np.abs(w).sum(axis=0).max() == pytest.approx(CR_WEIGHT_SUM, abs=1e-12)
+
+
+def test_the_gradient_bound_is_tight_for_linear_data_and_holds_where_the_old_rule_did_not():
+    # two plates as one Grid (the bench's walls-grid): slope 1 along z, a kink midway between them
+    n, lo = 26, -13.0
+    z = np.broadcast_to((lo + np.arange(n))[None, None, :], (n, n, n))
+    wall = Grid(np.minimum(z + 10.25, 10.25 - z), (lo, lo, lo), 1.0)
+    P = np.random.default_rng(5).uniform(lo, -lo, size=(100000, 3))
+    d, g = np.empty(P.shape[0]), np.empty_like(P)
+    signed_distance(wall, P, d, g)
+    steepest = np.linalg.norm(g, axis=1).max()
+    assert steepest > 1.25                             # the previous rule (1.25 × the largest sample slope) failed
+    assert steepest <= grid_gradient_bound(wall) == wall.lipschitz
+    # linear data: the bound is its slope
+    lin = Grid(0.5 * np.indices((5, 6, 7))[2] + 1.0, (0.0, 0.0, 0.0), 0.5)
+    assert grid_gradient_bound(lin) == pytest.approx(1.0)
 
 
 def _guard_rules(d, u, L, f, delta, r):
