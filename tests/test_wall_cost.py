@@ -107,13 +107,36 @@ def test_the_grid_gradient_bound_holds_on_rough_data():
     assert worst > 0.3                                 # the bound is not vacuous
 
 
+def test_the_local_gradient_bound_holds_over_a_cells_neighbours():
+    rng = np.random.default_rng(12)
+    for trial in range(3):
+        V = rng.normal(size=(7, 6, 8)) * (1 + 3 * (np.indices((7, 6, 8))[0] > 3))   # rougher on one side
+        wall = Grid(V, (0.0, 0.0, 0.0), (0.7, 0.5, 0.9))
+        n = np.array(V.shape)
+        X = rng.uniform(0.0, 1.0, size=(1500, 3)) * (n - 1) * np.array(wall.spacing)
+        step = rng.normal(size=X.shape)
+        step *= (rng.uniform(0, min(wall.spacing), size=(X.shape[0], 1)) / np.linalg.norm(step, axis=1)[:, None])
+        Y = X + step
+        inside = np.all((Y >= 0) & (Y <= (n - 1) * np.array(wall.spacing)), axis=1)
+        X, Y = X[inside], Y[inside]
+        s = np.linspace(0.0, 1.0, 9)
+        P = (X[:, None, :] + s[None, :, None] * (Y - X)[:, None, :]).reshape(-1, 3)
+        d, g = np.empty(P.shape[0]), np.empty_like(P)
+        signed_distance(wall, P, d, g)
+        steepest = np.linalg.norm(g, axis=1).reshape(X.shape[0], -1).max(axis=1)
+        bound = np.array([_step_bound(wall, x, min(wall.spacing)) for x in X])
+        assert np.all(steepest <= bound)
+        assert bound.min() < 0.8 * wall.gradient_bound          # the local bound is tighter somewhere
+
+
 def test_the_catmull_rom_sums_behind_the_gradient_bound():
     from solver.walls.shapes import CR_SLOPE_SUM, CR_WEIGHT_SUM
     t = np.linspace(0.0, 1.0, 100001)
     w = 0.5 * np.array([-t**3 + 2 * t**2 - t, 3 * t**3 - 5 * t**2 + 2, -3 * t**3 + 4 * t**2 + t, t**3 - t**2])
     c = 0.5 * np.array([3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t + 1, 3 * t**2 - 2 * t])   # p' = Σ_j c_j Δ_j
-    dw = np.gradient(w, t, axis=1)
-    assert np.allclose(-np.cumsum(dw, axis=0)[:3], -c, atol=1e-6) and np.allclose(c.sum(axis=0), 1.0)
+    dw = 0.5 * np.array([-3 * t**2 + 4 * t - 1, 9 * t**2 - 10 * t, -9 * t**2 + 8 * t + 1, 3 * t**2 - 2 * t])
+    # Σ_m w'_m v_m = Σ_j c_j (v_{j+1} − v_j) with c_j = −Σ_{m ≤ j} w'_m, and Σ_j c_j = 1 (linear data exact)
+    assert np.allclose(-np.cumsum(dw, axis=0)[:3], c, atol=1e-12) and np.allclose(c.sum(axis=0), 1.0)
     assert np.allclose(w.sum(axis=0), 1.0)
     assert np.abs(c).sum(axis=0).max() == pytest.approx(CR_SLOPE_SUM, abs=1e-12)
     assert np.abs(w).sum(axis=0).max() == pytest.approx(CR_WEIGHT_SUM, abs=1e-12)
@@ -130,18 +153,35 @@ def test_the_gradient_bound_is_tight_for_linear_data_and_holds_where_the_old_rul
     steepest = np.linalg.norm(g, axis=1).max()
     assert steepest > 1.25                             # the previous rule (1.25 × the largest sample slope) failed
     assert steepest <= grid_gradient_bound(wall) == wall.lipschitz
-    # linear data: the bound is its slope
-    lin = Grid(0.5 * np.indices((5, 6, 7))[2] + 1.0, (0.0, 0.0, 0.0), 0.5)
-    assert grid_gradient_bound(lin) == pytest.approx(1.0)
+    # linear data: away from the box's faces (where the interpolation clamps its indices) the local
+    # bound is the slope itself
+    lin = Grid(0.5 * np.indices((8, 8, 8))[2] + 1.0, (0.0, 0.0, 0.0), 0.5)
+    assert np.allclose(lin.local_gradient_bound[2:5, 2:5, 2:5], 1.0)
+    assert grid_gradient_bound(lin) > 1.0                 # the clamped faces overshoot
 
 
-def _guard_rules(d, u, L, f, delta, r):
+def _step_bound(wall, x, step):
+    """The guard's bound on |∇d| along a step of length ``step`` from x: 1 for an analytic wall; for a
+    Grid the local bound of x's cell if the step is no longer than the smallest spacing, else its
+    global bound (wall.lipschitz)."""
+    if not isinstance(wall, Grid):
+        return 1.0
+    u = (x - np.array(wall.origin)) / np.array(wall.spacing)
+    n = np.array(wall.values.shape)
+    if step > min(wall.spacing) or not np.all((u >= 0) & (u <= n - 1)):
+        return wall.lipschitz
+    c = np.minimum(np.floor(u).astype(int), n - 2)
+    return min(wall.lipschitz, wall.local_gradient_bound[tuple(c)])
+
+
+def _guard_rules(d, u, walls, X, f, delta, r):
     """The step guard's two rules, vertex by vertex (the specification of WallTerm.max_step_fraction)."""
     alpha = 1.0
-    for dk, Lk in zip(d, L):
+    for dk, w in zip(d, walls):
         a = 1.0
         for i in range(u.shape[0]):
-            m = Lk * np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+            un = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+            m = _step_bound(w, X[i], un) * un
             if m * a > f * dk[i]:
                 a = f * dk[i] / m
             if dk[i] - m * a < delta and m * a > r * delta:
@@ -159,8 +199,7 @@ def test_the_step_guard_gives_its_rules_for_small_and_large_steps(scale):
     geo = _geometry(X, A)
     u = np.random.default_rng(4).normal(size=X.shape) * scale
     got = term.max_step_fraction(geo, u)
-    want = _guard_rules(term._d, u, [w.lipschitz if hasattr(w, "lipschitz") else 1.0 for w in walls], GAP_FRACTION,
-                        0.8, RANGE_FRACTION)
+    want = _guard_rules(term._d, u, walls, X, GAP_FRACTION, 0.8, RANGE_FRACTION)
     assert got == want
     assert (got == 1.0) if scale == 1e-5 else (scale < 0.3 or got < 1.0)
 

@@ -26,8 +26,8 @@ import numpy as np
 from numba import njit
 
 from solver.physics.term import Term, register_term
-from solver.walls.distance import (POINT_KINDS, GridMemory, _cylinder_point, _plane_point, _sphere_point, lipschitz,
-                                   point_distance, signed_distance)
+from solver.walls.distance import (POINT_KINDS, GridMemory, _cylinder_point, _plane_point, _sphere_point,
+                                   grid_step_bounds, lipschitz, point_distance, signed_distance)
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law, law_point
 from solver.walls.checks import sphere_face_gaps
 from solver.walls.shapes import CYLINDER, GRID, PLANE, SPHERE, wall_from_config
@@ -142,9 +142,23 @@ def _largest_norm2(u):
 
 
 @njit(cache=True)
-def _guard(d, u, L, shift, reach, f, delta, r, alpha):
+def _step_lengths(u, shift, reach, k, out):
+    # out[i] = |u_i − shift_k| + reach_k: the length of vertex i's step relative to wall k (as _guard)
+    for i in range(u.shape[0]):
+        un = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        if shift[k, 0] != 0.0 or shift[k, 1] != 0.0 or shift[k, 2] != 0.0:
+            ex, ey, ez = u[i, 0] - shift[k, 0], u[i, 1] - shift[k, 1], u[i, 2] - shift[k, 2]
+            un = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if reach[k] != 0.0:
+            un += reach[k]
+        out[i] = un
+
+
+@njit(cache=True)
+def _guard(d, u, L, Lv, shift, reach, f, delta, r, alpha):
     # every wall's step fraction alpha[k] (from 1, vertex by vertex): the bound on the change of d_ik is
-    # m = L_k (|u_i − shift_k| + reach_k) (shift_k, reach_k: the wall's own motion over the step, 0 at rest)
+    # m = L_k (|u_i − shift_k| + reach_k) (shift_k, reach_k: the wall's own motion over the step, 0 at rest);
+    # L_k < 0: the wall's bound is per vertex, Lv[k, i] (a Grid's local bound along that step)
     nk = d.shape[0]
     for k in range(nk):
         alpha[k] = 1.0
@@ -157,7 +171,7 @@ def _guard(d, u, L, shift, reach, f, delta, r, alpha):
                 mk = np.sqrt(ex * ex + ey * ey + ez * ez)
             if reach[k] != 0.0:
                 mk += reach[k]
-            m = L[k] * mk
+            m = (L[k] if L[k] >= 0.0 else Lv[k, i]) * mk
             a = alpha[k]
             if m * a > f * d[k, i]:                    # the guarantee: never cover more than f of the gap
                 a = f * d[k, i] / m
@@ -312,8 +326,36 @@ class WallTerm(Term):
             self._alpha = np.empty(k)
             self._batch = [j for j in range(k) if kinds[j] < 0]       # walls without a point kernel
             self._balls = [j for j, w in enumerate(self.walls) if w.kind == SPHERE and w.convex_obstacle]
+            self._grids = [j for j, w in enumerate(self.walls) if w.kind == GRID]
+            self._Lv_none = np.zeros((k, 0))           # (Lv is not read when every L_k ≥ 0)
+            self._Lv = np.empty((k, 0))
+            self._len = np.empty(0)
             self._packed_walls = self.walls
         return self._kinds, self._P
+
+    def _step_bounds(self, displacement):
+        """(L (k,), Lv (k, N)) for _guard: a wall's bound on |∇d| along each vertex's step.  An analytic
+        wall's is its constant L_k; a Grid's (L_k = −1) is per vertex, Lv[k, i], the local bound of the
+        vertex's cell when the step is shorter than the Grid's smallest spacing (``grid_step_bounds``)."""
+        if not self._grids:
+            return self._L, self._Lv_none
+        X = self._X
+        n = X.shape[0]
+        if self._Lv.shape[1] != n:
+            self._Lv = np.empty((len(self.walls), n))
+        L = self._L.copy()
+        for k in self._grids:
+            w = self.walls[k]
+            _step_lengths(displacement, self._shift, self._reach, k, self._lengths(n))
+            grid_step_bounds(X, self._params[k], w.local_gradient_bound, *w.values.shape, min(w.spacing),
+                             float(self._L[k]), self._len, self._Lv[k])
+            L[k] = -1.0
+        return L, self._Lv
+
+    def _lengths(self, n):
+        if self._len.shape[0] != n:
+            self._len = np.empty(n)
+        return self._len
 
     def _grid_memory(self, k, wall, n, far):
         """The GridMemory of wall k for n vertices (None for an analytic wall)."""
@@ -414,8 +456,8 @@ class WallTerm(Term):
                 return 1.0
             a[:] = 1.0
         else:
-            _guard(self._d, displacement, self._L, self._shift, self._reach, GAP_FRACTION, self.range,
-                   RANGE_FRACTION, a)
+            _guard(self._d, displacement, *self._step_bounds(displacement), self._shift, self._reach, GAP_FRACTION,
+                   self.range, RANGE_FRACTION, a)
         alpha = 1.0
         for k in range(len(self.walls)):
             alpha = min(alpha, float(a[k]))

@@ -335,6 +335,20 @@ def grid_gradient_bound(wall) -> float:
     return float(wall.gradient_bound)
 
 
+@njit(cache=True)
+def grid_step_bounds(X, p, local, n0, n1, n2, hmin, L, steps, out):
+    """out[i] (N,) = a bound on |∇d| along the step of vertex i, a segment of length ``steps[i]`` [l]
+    from X[i] (for the step guard): the local bound of X[i]'s cell (``Grid.local_gradient_bound``,
+    valid over the cell's neighbours) when the step is no longer than ``hmin``, the smallest spacing,
+    and X[i] lies in the sampled box, else ``L``, the bound over the whole Grid."""
+    for i in range(X.shape[0]):
+        out[i] = L
+        if steps[i] <= hmin:
+            inside, c0, c1, c2, u0, u1, u2 = _grid_cell(X, i, p, n0, n1, n2)
+            if inside:
+                out[i] = min(L, local[c0, c1, c2])
+
+
 class GridMemory:
     """The per-point memory of :func:`signed_distance` for one Grid, N points, one ``far`` and one
     output array d (``memory=``): per point a position and a radius around it within which the

@@ -205,8 +205,9 @@ def _grid_gradient_bound(pad: np.ndarray, spacing) -> float:
     the samples the cell reads.  With Σ_j c_j = Σ_b w_b = Σ_c w_c = 1, any constant m gives h_a ∂_a f =
     m + Σ_jbc c_j w_b w_c (Δ_j,bc − m), so |h_a ∂_a f| ≤ |m| + s·max|Δ − m| (s = CR_SLOPE_SUM ×
     CR_WEIGHT_SUM²); the bound takes the better of m = 0 and m = the midrange of the cell's Δ (exact
-    for linear data).  |∇f| ≤ (Σ_a B_a²)^½ in each cell; the bound is the largest over the cells (f is
-    C¹, so |f(x) − f(y)| ≤ bound × |x − y| along any segment inside the sampled box)."""
+    for linear data, away from the box's faces where the indices are clamped).  |∇f| ≤ (Σ_a B_a²)^½ in each cell; the bound is the largest over the cells (f is
+    C¹, so |f(x) − f(y)| ≤ bound × |x − y| along any segment inside the sampled box).  Returns the
+    per-cell bounds, shape (n₀ − 1, n₁ − 1, n₂ − 1)."""
     s = CR_SLOPE_SUM * CR_WEIGHT_SUM * CR_WEIGHT_SUM
     cells = tuple(k - 3 for k in pad.shape)              # the original sample count − 1, per axis
     total = np.zeros(cells)
@@ -226,7 +227,20 @@ def _grid_gradient_bound(pad: np.ndarray, spacing) -> float:
         mid = 0.5 * (lo + hi)
         centred = np.abs(mid) + s * 0.5 * (hi - lo)
         total += (np.minimum(plain, centred) / spacing[ax]) ** 2
-    return float(np.sqrt(total.max()))
+    return np.sqrt(total)
+
+
+def _neighbourhood_max(cells: np.ndarray) -> np.ndarray:
+    """max over each cell and its (up to) 26 neighbours: the bound that holds along any segment that
+    starts in the cell and is no longer than the smallest spacing (it cannot leave those cells)."""
+    pad = np.pad(cells, 1, mode="constant", constant_values=-np.inf)
+    n = cells.shape
+    out = np.full(n, -np.inf)
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                out = np.maximum(out, pad[a:a + n[0], b:b + n[1], c:c + n[2]])
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -283,8 +297,13 @@ class Grid:
         object.__setattr__(self, "cell_lower_bound", np.ascontiguousarray(low))
         # a rigorous bound on |∇d| of the interpolant (docs/theory/confinement.md §3), which the step
         # guard relies on (:attr:`lipschitz`, never below 1, the slope of an exact distance)
-        object.__setattr__(self, "gradient_bound", _grid_gradient_bound(pad, sp))
+        cells = _grid_gradient_bound(pad, sp)
+        object.__setattr__(self, "gradient_bound", float(cells.max()))
         object.__setattr__(self, "lipschitz", max(1.0, self.gradient_bound))
+        # per cell: the bound over the cell and its neighbours (for steps no longer than min(spacing))
+        local = np.ascontiguousarray(_neighbourhood_max(cells))
+        local.flags.writeable = False
+        object.__setattr__(self, "local_gradient_bound", local)
 
     kind = GRID
     convex_obstacle = False           # arbitrary geometry: vertex checks only
