@@ -54,7 +54,11 @@ def test_the_fused_pass_gives_the_per_wall_evaluation_bit_for_bit():
         s += sw
         d_all.append(np.where(near, d, np.nan))
     assert np.array_equal(out, force) and np.array_equal(term.area_weights(geo), phi)
-    assert np.array_equal(term.friction(geo), xi_w * s) and energy == float(np.dot(A, phi))
+    assert np.array_equal(term.friction(geo), xi_w * s)
+    in_order = 0.0                                     # U_c summed over the vertices in range, in index order
+    for i in np.flatnonzero(phi):
+        in_order += A[i] * phi[i]
+    assert energy == in_order and energy == pytest.approx(float(np.dot(A, phi)), rel=1e-13)
     assert (phi != 0).sum() > 50                       # the points do meet the walls
     d_term = term._d
     ok = ~np.isnan(np.array(d_all))

@@ -80,7 +80,8 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, activ
     # phi_sum, s_sum (whose other entries stay 0: the previous pass's n_prev active entries are reset)
     # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  First each wall alone finds the vertices
     # within δ of it (``near`` (N,) bool scratch), then the law and the sums are taken at those only.
-    # Returns (m, min(δ, the smallest d_ik)): the smallest distance where it is below δ, else δ.
+    # Returns (m, min(δ, the smallest d_ik): the smallest distance where it is below δ, else δ,
+    # U_c = Σ_i A_i φ_i summed over the active vertices in index order).
     for j in range(n_prev):
         phi_sum[active[j]] = 0.0
         s_sum[active[j]] = 0.0
@@ -89,6 +90,7 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, activ
     for k in range(kinds.shape[0]):
         _scan_wall(kinds[k], X, P[k], d[k], delta, near)
     dmin = delta
+    energy = 0.0
     m = 0
     for i in range(n):
         if not near[i]:                  # the law is 0 at every wall: φ_i = s_i = 0, no force
@@ -116,12 +118,13 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, activ
             ss += sw
         phi_sum[i] = ps
         s_sum[i] = ss
+        energy += A[i] * ps
         active[m] = i
         force[m, 0] = fx
         force[m, 1] = fy
         force[m, 2] = fz
         m += 1
-    return m, dmin
+    return m, dmin, energy
 
 
 @njit(cache=True)
@@ -379,10 +382,9 @@ class WallTerm(Term):
             w = self.walls[k]
             signed_distance(w, X, self._rows[k], self._g[k], self._params[k], far=far,
                             memory=self._grid_memory(k, w, n, far))
-        self._m, self._dmin = _contact_pass(X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion,
-                                            self.barrier, WELL_POSITION, self._phi, self._s, self._active,
-                                            self._force, self._m, self._near)
-        self._energy = float(np.dot(A, self._phi))
+        self._m, self._dmin, self._energy = _contact_pass(
+            X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion, self.barrier, WELL_POSITION, self._phi,
+            self._s, self._active, self._force, self._m, self._near)
         self._X = X
         self._d_filled = False
         self._geo = geometry
