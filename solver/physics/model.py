@@ -42,7 +42,8 @@ class TermList:
         self.user = tuple(user)
         t = self.terms
         self.conservative = tuple(x for x in t if x.conservative)
-        self.with_friction = tuple(x for x in t if _overrides(x, "friction"))
+        # (a term whose ``friction_off`` is true returns None from friction() for good: e.g. walls with ξ_w = 0)
+        self.with_friction = tuple(x for x in t if _overrides(x, "friction") and not getattr(x, "friction_off", False))
         self.with_stiffness = tuple(x for x in t if _overrides(x, "normal_stiffness"))
         self.with_step_limit = tuple(x for x in t if _overrides(x, "max_step_fraction"))
         self.with_area_weights = tuple(x for x in t if _overrides(x, "area_weights"))

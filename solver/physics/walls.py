@@ -408,7 +408,8 @@ class WallTerm(Term):
     def add_forces(self, geometry, out) -> float:
         """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
         gradient is :meth:`area_weights`)."""
-        self._current(geometry)
+        if geometry is not self._geo:
+            self._evaluate(*geometry.positions_and_areas(), geometry)
         _add_active(out, self._active, self._force, self._m)
         return self._energy
 
@@ -434,6 +435,11 @@ class WallTerm(Term):
                                  GAP_FRACTION, RANGE_FRACTION, well, k, self._lo, t[0], t[1], t[2], t[3])
             self._stiff_A = k
         return self._stiff_A
+
+    @property
+    def friction_off(self) -> bool:
+        """True when ξ_w = 0: :meth:`friction` is None for good (the term list leaves it out)."""
+        return self.wall_friction == 0.0
 
     def friction(self, geometry) -> np.ndarray | None:
         """(N,) added friction per area ξ_w Σ_k s(d_ik); None when ξ_w = 0."""
