@@ -6,8 +6,9 @@ Exact gradient: ∂U_c/∂x_j = A_j Σ_k φ'(d_jk) ∇d_k(x_j) + Σ_i φ_i ∂A_
 returned by :meth:`WallTerm.area_weights` for the core's fused face pass to add.
 
 Non-penetration guarantee (:meth:`WallTerm.max_step_fraction`): a step's displacement u_i is
-scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Lipschitz bound on
-|∇d|, f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
+scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k a rigorous bound on |∇d| along the
+step: 1 for an analytic wall, for a Grid the local bound of the vertex's cell and its neighbours when
+the step is shorter than the spacing, else the Grid's global bound; f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
 stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
 face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
 vertices only, so such a ball stalls the faces that approach it rather than passing through).
