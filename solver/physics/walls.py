@@ -8,8 +8,9 @@ returned by :meth:`WallTerm.area_weights` for the core's fused face pass to add.
 Non-penetration guarantee (:meth:`WallTerm.max_step_fraction`): a step's displacement u_i is
 scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k a rigorous bound on |∇d| along the
 step: 1 for an analytic wall, for a Grid the local bound of the vertex's cell and its neighbours when
-the step is shorter than the spacing, else the Grid's global bound; f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
-stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
+the step is shorter than the spacing, else the Grid's global bound; f = :data:`GAP_FRACTION`): a
+vertex never covers more than a fraction f of its gap, so d stays > 0 (geometrically:
+d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
 face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
 vertices only, so such a ball stalls the faces that approach it rather than passing through).
 
