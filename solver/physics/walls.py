@@ -6,9 +6,11 @@ Exact gradient: ∂U_c/∂x_j = A_j Σ_k φ'(d_jk) ∇d_k(x_j) + Σ_i φ_i ∂A_
 returned by :meth:`WallTerm.area_weights` for the core's fused face pass to add.
 
 Non-penetration guarantee (:meth:`WallTerm.max_step_fraction`): a step's displacement u_i is
-scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k the wall's Lipschitz bound on
-|∇d|, f = :data:`GAP_FRACTION`): a vertex never covers more than a fraction f of its gap, so d
-stays > 0 (geometrically: d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
+scaled so that L_k |u_i| ≤ f d_ik for every vertex and wall (L_k a rigorous bound on |∇d| along the
+step: 1 for an analytic wall, for a Grid the local bound of the vertex's cell and its neighbours when
+the step is shorter than the spacing, else the Grid's global bound; f = :data:`GAP_FRACTION`): a
+vertex never covers more than a fraction f of its gap, so d stays > 0 (geometrically:
+d_new ≥ (1 − f) d_old).  For a ball obstacle the same holds for every
 face's distance to it (a face cannot swallow a ball smaller than the mesh; the energy acts on
 vertices only, so such a ball stalls the faces that approach it rather than passing through).
 
@@ -26,10 +28,12 @@ import numpy as np
 from numba import njit
 
 from solver.physics.term import Term, register_term
-from solver.walls.distance import POINT_KINDS, GridMemory, lipschitz, point_distance, signed_distance
+from solver.walls.distance import (POINT_KINDS, GridMemory, _cylinder_point, _plane_point, _sphere_point,
+                                   grid_step_bounds, lipschitz, point_distance, signed_distance)
 from solver.walls.law import BARRIER_ENERGY, WELL_POSITION, contact_law, law_point
 from solver.walls.checks import sphere_face_gaps
-from solver.walls.shapes import GRID, SPHERE, wall_from_config
+from solver.walls.shapes import CYLINDER, GRID, PLANE, SPHERE, wall_from_config
+
 
 #: largest fraction of its gap a vertex may cover in one step
 GAP_FRACTION = 0.5
@@ -44,28 +48,56 @@ GRID_FAR = 1.5
 
 
 @njit(cache=True)
-def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, active, force, n_prev):
+def _scan_wall(kind, X, p, dk_row, delta, near):
+    # near[i] = True where wall ``kind`` (parameters p; kind < 0: the distances dk_row) is within δ of
+    # vertex i (or its distance is NaN); the kind's branch is taken once, outside the loop
+    n = X.shape[0]
+    if kind == PLANE:
+        for i in range(n):
+            if not _plane_point(X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    elif kind == CYLINDER:
+        for i in range(n):
+            if not _cylinder_point(X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    elif kind == SPHERE:
+        for i in range(n):
+            if not _sphere_point(X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    elif kind >= 0:
+        for i in range(n):
+            if not point_distance(kind, X[i, 0], X[i, 1], X[i, 2], p)[0] >= delta:
+                near[i] = True
+    else:
+        for i in range(n):
+            if not dk_row[i] >= delta:
+                near[i] = True
+
+
+@njit(cache=True)
+def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, active, force, n_prev, near):
     # every wall k at every vertex i: d_ik (kinds[k] ≥ 0: from point_distance with parameters P[k];
     # kinds[k] < 0: d[k], g[k] given), the law at d_ik, and for the vertices within δ of a wall (the
     # m "active" ones, listed in active[:m]): φ_i = Σ_k φ_ik, s_i = Σ_k s_ik into the dense
     # phi_sum, s_sum (whose other entries stay 0: the previous pass's n_prev active entries are reset)
-    # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  Returns (m, the smallest d_ik).
+    # and force_j = −Σ_k A_i φ'_ik ∇d_ik for i = active[j].  First each wall alone finds the vertices
+    # within δ of it (``near`` (N,) bool scratch), then the law and the sums are taken at those only.
+    # Returns (m, min(δ, the smallest d_ik): the smallest distance where it is below δ, else δ,
+    # U_c = Σ_i A_i φ_i summed over the active vertices in index order).
     for j in range(n_prev):
         phi_sum[active[j]] = 0.0
         s_sum[active[j]] = 0.0
+    n = A.shape[0]
+    near[:] = False
+    for k in range(kinds.shape[0]):
+        _scan_wall(kinds[k], X, P[k], d[k], delta, near)
+    dmin = delta
+    energy = 0.0
     m = 0
-    dmin = np.inf
-    for i in range(A.shape[0]):
-        x, y, z = X[i, 0], X[i, 1], X[i, 2]
-        near = False
-        for k in range(kinds.shape[0]):
-            dk = point_distance(kinds[k], x, y, z, P[k])[0] if kinds[k] >= 0 else d[k, i]
-            if dk < dmin:
-                dmin = dk
-            if not dk >= delta:
-                near = True
-        if not near:                     # the law is 0 at every wall: φ_i = s_i = 0, no force
+    for i in range(n):
+        if not near[i]:                  # the law is 0 at every wall: φ_i = s_i = 0, no force
             continue
+        x, y, z = X[i, 0], X[i, 1], X[i, 2]
         fx = 0.0
         fy = 0.0
         fz = 0.0
@@ -76,6 +108,8 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, activ
                 dk, gx, gy, gz = point_distance(kinds[k], x, y, z, P[k])
             else:
                 dk, gx, gy, gz = d[k, i], g[k, i, 0], g[k, i, 1], g[k, i, 2]
+            if dk < dmin:
+                dmin = dk
             phi, dp, ddp, sw = law_point(dk, delta, W, eps, x0)
             if dp != 0.0:
                 c = A[i] * dp
@@ -86,12 +120,13 @@ def _contact_pass(X, A, kinds, P, d, g, delta, W, eps, x0, phi_sum, s_sum, activ
             ss += sw
         phi_sum[i] = ps
         s_sum[i] = ss
+        energy += A[i] * ps
         active[m] = i
         force[m, 0] = fx
         force[m, 1] = fy
         force[m, 2] = fz
         m += 1
-    return m, dmin
+    return m, dmin, energy
 
 
 @njit(cache=True)
@@ -112,9 +147,23 @@ def _largest_norm2(u):
 
 
 @njit(cache=True)
-def _guard(d, u, L, shift, reach, f, delta, r, alpha):
+def _step_lengths(u, shift, reach, k, out):
+    # out[i] = |u_i − shift_k| + reach_k: the length of vertex i's step relative to wall k (as _guard)
+    for i in range(u.shape[0]):
+        un = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        if shift[k, 0] != 0.0 or shift[k, 1] != 0.0 or shift[k, 2] != 0.0:
+            ex, ey, ez = u[i, 0] - shift[k, 0], u[i, 1] - shift[k, 1], u[i, 2] - shift[k, 2]
+            un = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if reach[k] != 0.0:
+            un += reach[k]
+        out[i] = un
+
+
+@njit(cache=True)
+def _guard(d, u, L, Lv, shift, reach, f, delta, r, alpha):
     # every wall's step fraction alpha[k] (from 1, vertex by vertex): the bound on the change of d_ik is
-    # m = L_k (|u_i − shift_k| + reach_k) (shift_k, reach_k: the wall's own motion over the step, 0 at rest)
+    # m = L_k (|u_i − shift_k| + reach_k) (shift_k, reach_k: the wall's own motion over the step, 0 at rest);
+    # L_k < 0: the wall's bound is per vertex, Lv[k, i] (a Grid's local bound along that step)
     nk = d.shape[0]
     for k in range(nk):
         alpha[k] = 1.0
@@ -127,7 +176,7 @@ def _guard(d, u, L, shift, reach, f, delta, r, alpha):
                 mk = np.sqrt(ex * ex + ey * ey + ez * ez)
             if reach[k] != 0.0:
                 mk += reach[k]
-            m = L[k] * mk
+            m = (L[k] if L[k] >= 0.0 else Lv[k, i]) * mk
             a = alpha[k]
             if m * a > f * d[k, i]:                    # the guarantee: never cover more than f of the gap
                 a = f * d[k, i] / m
@@ -245,8 +294,11 @@ class WallTerm(Term):
             self._g = np.empty((k, n, 3))         # (the others: when read, :attr:`_d`)
             self._force = np.empty((n, 3))        # rows [:m]: the active vertices' forces
             self._active = np.empty(n, dtype=np.int64)
+            self._near = np.empty(n, dtype=np.bool_)
             self._m = 0
             self._phi = np.zeros(n)
+            self._phi_view = self._phi.view()     # what area_weights hands out (read-only)
+            self._phi_view.flags.writeable = False
             self._stiff = np.empty(n)
             self._s = np.zeros(n)
             self._lo = np.empty(n)
@@ -279,8 +331,36 @@ class WallTerm(Term):
             self._alpha = np.empty(k)
             self._batch = [j for j in range(k) if kinds[j] < 0]       # walls without a point kernel
             self._balls = [j for j, w in enumerate(self.walls) if w.kind == SPHERE and w.convex_obstacle]
+            self._grids = [j for j, w in enumerate(self.walls) if w.kind == GRID]
+            self._Lv_none = np.zeros((k, 0))           # (Lv is not read when every L_k ≥ 0)
+            self._Lv = np.empty((k, 0))
+            self._len = np.empty(0)
             self._packed_walls = self.walls
         return self._kinds, self._P
+
+    def _step_bounds(self, displacement):
+        """(L (k,), Lv (k, N)) for _guard: a wall's bound on |∇d| along each vertex's step.  An analytic
+        wall's is its constant L_k; a Grid's (L_k = −1) is per vertex, Lv[k, i], the local bound of the
+        vertex's cell when the step is shorter than the Grid's smallest spacing (``grid_step_bounds``)."""
+        if not self._grids:
+            return self._L, self._Lv_none
+        X = self._X
+        n = X.shape[0]
+        if self._Lv.shape[1] != n:
+            self._Lv = np.empty((len(self.walls), n))
+        L = self._L.copy()
+        for k in self._grids:
+            w = self.walls[k]
+            _step_lengths(displacement, self._shift, self._reach, k, self._lengths(n))
+            grid_step_bounds(X, self._params[k], w.local_gradient_bound, *w.values.shape, min(w.spacing),
+                             float(self._L[k]), self._len, self._Lv[k])
+            L[k] = -1.0
+        return L, self._Lv
+
+    def _lengths(self, n):
+        if self._len.shape[0] != n:
+            self._len = np.empty(n)
+        return self._len
 
     def _grid_memory(self, k, wall, n, far):
         """The GridMemory of wall k for n vertices (None for an analytic wall)."""
@@ -304,10 +384,9 @@ class WallTerm(Term):
             w = self.walls[k]
             signed_distance(w, X, self._rows[k], self._g[k], self._params[k], far=far,
                             memory=self._grid_memory(k, w, n, far))
-        self._m, self._dmin = _contact_pass(X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion,
-                                            self.barrier, WELL_POSITION, self._phi, self._s, self._active,
-                                            self._force, self._m)
-        self._energy = float(np.dot(A, self._phi))
+        self._m, self._dmin, self._energy = _contact_pass(
+            X, A, kinds, P, self._dbuf, self._g, self.range, self.adhesion, self.barrier, WELL_POSITION, self._phi,
+            self._s, self._active, self._force, self._m, self._near)
         self._X = X
         self._d_filled = False
         self._geo = geometry
@@ -326,19 +405,21 @@ class WallTerm(Term):
 
     def _current(self, geometry):
         if geometry is not self._geo:          # a new pass (the buffers follow its vertex count)
-            self._evaluate(geometry.X, geometry.A, geometry)
+            self._evaluate(*geometry.positions_and_areas(), geometry)
 
     def add_forces(self, geometry, out) -> float:
         """out (N, 3) −= A_i Σ_k φ'(d_ik) ∇d_ik; returns U_c = Σ_i A_i φ_i [Γ₀ l²] (the area part of the
         gradient is :meth:`area_weights`)."""
-        self._current(geometry)
+        if geometry is not self._geo:
+            self._evaluate(*geometry.positions_and_areas(), geometry)
         _add_active(out, self._active, self._force, self._m)
         return self._energy
 
     def area_weights(self, geometry) -> np.ndarray:
         """φ_i = Σ_k φ(d_ik) (N,): U_c's area dependence, added by the core like a tension."""
-        self._current(geometry)
-        return self._phi
+        if geometry is not self._geo:
+            self._evaluate(*geometry.positions_and_areas(), geometry)
+        return self._phi_view
 
     def normal_stiffness(self, geometry) -> np.ndarray:
         """(N,) bound on the contact's normal stiffness per vertex [force/length] over the distances one
@@ -357,6 +438,11 @@ class WallTerm(Term):
             self._stiff_A = k
         return self._stiff_A
 
+    @property
+    def friction_off(self) -> bool:
+        """True when ξ_w = 0: :meth:`friction` is None for good (the term list leaves it out)."""
+        return self.wall_friction == 0.0
+
     def friction(self, geometry) -> np.ndarray | None:
         """(N,) added friction per area ξ_w Σ_k s(d_ik); None when ξ_w = 0."""
         if self.wall_friction == 0.0:
@@ -367,9 +453,12 @@ class WallTerm(Term):
     def max_step_fraction(self, geometry, displacement) -> float:
         """The fraction α in (0, 1] of ``displacement`` (N, 3) that keeps L_k α|u_i| ≤ f d_ik (the
         guarantee) and, for a vertex that can reach the range δ, L_k α|u_i| ≤ rδ (the law resolved)."""
-        self._current(geometry)                 # (its pass packed the walls)
-        self._load_wall_step()
+        if geometry is not self._geo:           # (its pass packs the walls)
+            self._evaluate(*geometry.positions_and_areas(), geometry)
+        if self._wall_step is not None or not self._at_rest:   # (at rest: _shift, _reach are 0 already)
+            self._load_wall_step()
         a = self._alpha
+        # (_dmin is min(δ, the smallest gap): the same cap as the smallest gap's, GAP_FRACTION ≥ RANGE_FRACTION)
         cap = min(GAP_FRACTION * self._dmin, RANGE_FRACTION * self.range) * (1.0 - 1e-9)
         if self._at_rest and self._dmin > 0.0 and self._L2max * _largest_norm2(displacement) <= cap * cap:
             # even the largest move, against the smallest gap, triggers no rule of _guard: every α_k = 1
@@ -377,8 +466,8 @@ class WallTerm(Term):
                 return 1.0
             a[:] = 1.0
         else:
-            _guard(self._d, displacement, self._L, self._shift, self._reach, GAP_FRACTION, self.range,
-                   RANGE_FRACTION, a)
+            _guard(self._d, displacement, *self._step_bounds(displacement), self._shift, self._reach, GAP_FRACTION,
+                   self.range, RANGE_FRACTION, a)
         alpha = 1.0
         for k in range(len(self.walls)):
             alpha = min(alpha, float(a[k]))

@@ -329,15 +329,24 @@ def _grid_remembered(X, p, V, lower, far, L, tol, P, R2, d, g):
 
 
 def grid_gradient_bound(wall) -> float:
-    """A bound on |∇d| of a Grid's interpolant [1]: per axis, a 1-D Catmull–Rom derivative is at most
-    1.5 × the largest sample difference (the coefficients of the three differences sum to ≤ 1.5 in
-    absolute value) and the other two axes' weights to ≤ 1.25 each, so |∂d/∂x_a| ≤ 2.34375
-    max|Δ_a V| / h_a."""
-    v = wall.values
-    s = 0.0
-    for ax in range(3):
-        s += (2.34375 * float(np.abs(np.diff(v, axis=ax)).max()) / wall.spacing[ax]) ** 2
-    return math.sqrt(s)
+    """A rigorous bound on |∇d| of a Grid's interpolant [1] (per cell from the sample differences it
+    reads, the largest over the cells: :func:`solver.walls.shapes._grid_gradient_bound`); the step
+    guard uses max(1, it) (``wall.lipschitz``)."""
+    return float(wall.gradient_bound)
+
+
+@njit(cache=True)
+def grid_step_bounds(X, p, local, n0, n1, n2, hmin, L, steps, out):
+    """out[i] (N,) = a bound on |∇d| along the step of vertex i, a segment of length ``steps[i]`` [l]
+    from X[i] (for the step guard): the local bound of X[i]'s cell (``Grid.local_gradient_bound``,
+    valid over the cell's neighbours) when the step is no longer than ``hmin``, the smallest spacing,
+    and X[i] lies in the sampled box, else ``L``, the bound over the whole Grid."""
+    for i in range(X.shape[0]):
+        out[i] = L
+        if steps[i] <= hmin:
+            inside, c0, c1, c2, u0, u1, u2 = _grid_cell(X, i, p, n0, n1, n2)
+            if inside:
+                out[i] = min(L, local[c0, c1, c2])
 
 
 class GridMemory:
