@@ -336,7 +336,11 @@ class Population:
     # -- measurements ---------------------------------------------------------------------------
     def contact_forces(self) -> np.ndarray:
         """(k, k, 3): [a, b] the contact force cell b exerts on cell a [Γ₀ l] (antisymmetric: Newton's
-        third law; the area part of the gradient sums to zero over each cell and is left out)."""
+        third law).  The area part of the gradient sums to zero over each cell's vertices, so
+        Σ_b [a, b] is cell a's whole net force Σ_i F_i (its own forces sum to zero too), which with
+        friction only (no flow, ξ_c = 0) equals its summed friction force Σ_i ζ_i v_i.  A resting cell
+        under ALE keeps a net contact force carried by the tangential slip of its contact rim (the
+        mesh-pinned contact line; docs/theory/many_cells.md §4.5)."""
         return self.field.state().pair_force.copy()
 
     def contact_area(self, i: int, j: int) -> float:
