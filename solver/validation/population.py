@@ -15,10 +15,11 @@ Rows:
                 Σ ζ_i v_i = Σ F_i, vanishes relative to Σ |ζ_i v_i| (no external force: the contact
                 forces cancel pair by pair, each cell's own forces sum to zero); a mirror-symmetric
                 pair does not move its common centroid.
-* ``cluster``   (c) three equal adhering cells placed unevenly relax towards the equilateral
-                triangle: the spread (max − min)/mean of the centre distances falls to at most half
-                its start.  (``case_cluster(ks=(4,))``, a fourth cell above them, is measured but not
-                a row: its spread levels off at about 0.6 of its start; many_cells.md §11.)
+* ``cluster``   (c) three equal adhering cells placed unevenly relax to the equilateral triangle:
+                the spread (max − min)/mean of the centre distances ends at most 0.01 and has stopped
+                changing (≤ 0.002 over the last 0.5 τ), with a contact range beyond the mesh's
+                pinning range (:data:`CLUSTER_RANGE`); ``population`` runs it for 4 τ.  (Four
+                cells, the regular tetrahedron, are not a row: many_cells.md §11.)
 """
 from __future__ import annotations
 
@@ -255,29 +256,48 @@ CLUSTER_STARTS = {3: [[0.0, 0.0, 0.0], [2.02, 0.0, 0.0], [0.8303, 1.8743, 0.0]],
                   4: [[0.0, 0.0, 0.0], [2.02, 0.0, 0.0], [0.8303, 1.8743, 0.0], [1.0, 0.62, 1.78]]}
 
 
-def case_cluster(levels=None, overrides=(), ks=(3,), t_end=1.5, adhesion=0.6, cell_range=0.25, reduction=0.5):
-    """(c) three (four) equal cells placed unevenly (:data:`CLUSTER_STARTS`) relax towards the
-    equilateral triangle (regular tetrahedron): the spread (max − min)/mean of the centre distances
-    at ``t_end`` is at most ``reduction`` times the start's.  It does not reach 0 on a mesh: each
-    contact stops within the doublet's hysteresis band (docs/theory/many_cells.md §11)."""
-    levels = levels or [3]
+#: the contact range per level for the cluster rows: wide enough that no contact line is pinned by
+#: the mesh (δ − g ≳ 2h sin φ, g ≈ 0.4δ the barrier gap, h the edge length; many_cells.md §8, §11)
+CLUSTER_RANGE = {2: 0.8, 3: 0.5}
+
+
+def case_cluster(levels=None, overrides=(), ks=(3,), t_end=1.5, adhesion=0.6, cell_range=None, tolerance=0.01,
+                 settle=0.5, stationary=0.002):
+    """(c) three (four) equal adhering cells placed unevenly (:data:`CLUSTER_STARTS`, spread 0.095
+    (0.094)) relax to the equilateral triangle (the regular tetrahedron), the symmetric arrangement:
+    "symmetric" means the spread (max − min)/mean of the centre distances is at most ``tolerance``
+    at ``t_end``, and the arrangement has stopped changing: the spread moved by at most
+    ``stationary`` over the last ``settle`` τ.  ``cell_range`` (default :data:`CLUSTER_RANGE` of the
+    level) must exceed the mesh's pinning range, or each contact line stops inside the doublet's
+    hysteresis band and the spread stalls at about 0.4 of its start (docs/theory/many_cells.md §11)."""
+    levels = levels or [2]
     res = CaseResult("cluster")
     for L in levels:
         s = cell_scene(level=L, kappa=0.005)
+        delta = cell_range if cell_range is not None else CLUSTER_RANGE.get(L)
+        if delta is None:
+            raise ValueError(f"case_cluster(levels=[{L}]) has no default cell_range: allowed levels are "
+                             f"{sorted(CLUSTER_RANGE)}, or give cell_range")
         for k in ks:
             if k not in CLUSTER_STARTS:
                 raise ValueError(f"case_cluster(ks=...) has k = {k!r}: allowed are {sorted(CLUSTER_STARTS)}")
-            pop = Population(s, np.array(CLUSTER_STARTS[k]), cell_adhesion=adhesion, cell_range=cell_range)
+            pop = Population(s, np.array(CLUSTER_STARTS[k]), cell_adhesion=adhesion, cell_range=delta)
             n = pop.cells[0].mesh.n_vertices
             before = _spread(pop.centroids)
+            pop.run(t_end=t_end - settle)
+            mid = _spread(pop.centroids)
             pop.run(t_end=t_end)
             after = _spread(pop.centroids)
             shape = "triangle" if k == 3 else "tetrahedron"
-            res.add(L, n, f"k={k} {shape}: spread of centre distances / start's {before:.3f} (≤ {reduction:g})",
-                    after / before, 0.0, tolerance=reduction, error_kind="absolute")
+            res.add(L, n, f"k={k} {shape} (δ={delta:g}): spread of centre distances at {t_end:g} τ, from "
+                          f"{before:.3f} (≤ {tolerance:g})", after, 0.0, tolerance=tolerance, error_kind="absolute")
+            res.add(L, n, f"k={k}: change of the spread over the last {settle:g} τ (≤ {stationary:g})",
+                    abs(after - mid), 0.0, tolerance=stationary, error_kind="absolute")
             res.add(L, n, f"k={k} inside+crossings", int(pop.interpenetrations().sum() + pop.edge_crossings().sum()),
                     0, tolerance=0, error_kind="absolute")
-            res.series.setdefault("clusters", []).append(dict(level=L, k=k, start=before, end=after, t_end=pop.time))
+            res.series.setdefault("clusters", []).append(dict(level=L, k=k, cell_range=delta, start=before,
+                                                              settle=mid, end=after, t_end=pop.time,
+                                                              steps=pop.step_count))
     return res
 
 
@@ -293,13 +313,14 @@ def _merge(name, parts):
 
 
 def case_population_fast(levels=None, overrides=()):
-    """The fast rows of the default ``cellenv validate``: one doublet at level 3, Newton, the triplet."""
+    """The fast rows of the default ``cellenv validate``: one doublet at level 3, Newton, the triplet
+    at level 2."""
     return _merge("population-fast", [case_doublet(levels, overrides), case_newton(levels, overrides),
                                       case_cluster(levels, overrides)])
 
 
 def case_population(levels=None, overrides=()):
     """``cellenv validate population``: the doublet at two W from both sides over 4 τ, Newton, the
-    triplet over 3 τ."""
+    triplet over 4 τ."""
     return _merge("population", [case_doublet(levels, overrides, adhesions=(0.5, 1.0), t_end=4.0),
-                                 case_newton(levels, overrides), case_cluster(levels, overrides, t_end=3.0)])
+                                 case_newton(levels, overrides), case_cluster(levels, overrides, t_end=4.0)])
