@@ -10,24 +10,13 @@ import numpy as np
 import pytest
 
 from solver.simulation import Simulation
-from solver.validation.population import doublet_population
+from solver.validation.population import contact_balance, doublet_population
 
 
 def _parts(pop, a):
-    """(net contact force, Σ F_i, Σ ζ_i v_i, normal drag, tangential drag within range) of cell a."""
-    c = pop.cells[a]
-    v = c._velocity()
-    st = pop.field.state()
-    o = int(st.offsets[a])
-    n = c._x.shape[0]
-    zeta = c._zeta if c._zeta is not None else c.scene.xi * c._A
-    nrm = c._vertex_normals
-    vn = np.einsum("ij,ij->i", v, nrm)
-    near = st.cap[o:o + n] < pop.cell_range
-    drag_n = ((zeta * vn)[:, None] * nrm).sum(axis=0)
-    drag_t = (zeta[:, None] * (v - vn[:, None] * nrm))[near].sum(axis=0)
-    return (pop.contact_forces()[a].sum(axis=0), c._forces.sum(axis=0), (zeta[:, None] * v).sum(axis=0),
-            drag_n, drag_t, np.abs(c._forces).sum())
+    """(net contact force, Σ F_i, Σ ζ_i v_i, normal drag, tangential drag within range, scale) of cell a."""
+    b = contact_balance(pop, a)
+    return b["contact"], b["forces"], b["friction"], b["normal"], b["slip_near"], b["scale"]
 
 
 def _relax(level, t_end, checks):
@@ -39,6 +28,7 @@ def _relax(level, t_end, checks):
         pop.step(1)
         if pop.time >= mark:
             seen.append([_parts(pop, a) for a in range(2)])
+            assert int(pop.interpenetrations().sum() + pop.edge_crossings().sum()) == 0
             mark = next(marks, np.inf)
     return pop, seen
 
@@ -65,7 +55,6 @@ def test_net_contact_force_is_the_cells_whole_net_force_and_at_rest_its_contact_
     assert np.linalg.norm(drag_n) <= 0.2 * np.linalg.norm(first[3])
     assert np.linalg.norm(drag_n) <= 0.02 * np.linalg.norm(fc)
     assert np.linalg.norm(fc - drag_t - drag_n) <= 0.01 * np.linalg.norm(fc)   # (the rest: slip out of range)
-    assert int(pop.interpenetrations().sum()) == 0
 
 
 @pytest.mark.slow
@@ -75,5 +64,4 @@ def test_the_contact_slip_at_rest_shrinks_as_the_mesh_is_refined():
     for level in (2, 3):
         pop, seen = _relax(level=level, t_end=2.0, checks=1)
         net[level] = float(np.linalg.norm(seen[-1][0][0]))
-        assert int(pop.interpenetrations().sum()) == 0
     assert net[3] <= 0.6 * net[2]

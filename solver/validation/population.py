@@ -246,6 +246,27 @@ def case_newton(levels=None, overrides=(), steps=300):
     return res
 
 
+def contact_balance(pop: Population, a: int) -> dict:
+    """Cell ``a``'s force balance (docs/theory/many_cells.md §4.5), each a (3,) array [Γ₀ l]:
+    ``contact`` Σ_b contact_forces()[a, b]; ``forces`` Σ_i F_i, the cell's whole net force (its own
+    forces, the contact's point and area parts); ``friction`` Σ_i ζ_i v_i; ``normal`` Σ_i ζ_i v_n,i n_i;
+    ``slip_near`` / ``slip_far`` the tangential Σ_i ζ_i (v_i − v_n,i n_i) over the vertices within
+    δ of another cell / the rest; ``scale`` Σ_i |F_i| (a float)."""
+    c = pop.cells[a]
+    v = c._velocity()
+    st = pop.field.state()
+    o, n = int(st.offsets[a]), c._x.shape[0]
+    zeta = c._zeta if c._zeta is not None else c.scene.xi * c._A
+    nrm = c._vertex_normals
+    vn = np.einsum("ij,ij->i", v, nrm)
+    near = st.cap[o:o + n] < pop.cell_range
+    slip = zeta[:, None] * (v - vn[:, None] * nrm)
+    return dict(contact=pop.contact_forces()[a].sum(axis=0), forces=c._forces.sum(axis=0),
+                friction=(zeta[:, None] * v).sum(axis=0), normal=((zeta * vn)[:, None] * nrm).sum(axis=0),
+                slip_near=slip[near].sum(axis=0), slip_far=slip[~near].sum(axis=0),
+                scale=float(np.abs(c._forces).sum()))
+
+
 def _spread(c):
     d = np.linalg.norm(c[:, None] - c[None], axis=2)[np.triu_indices(len(c), 1)]
     return float((d.max() - d.min()) / d.mean())
