@@ -117,3 +117,16 @@ def test_population_sweep_on_local_processes(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         ex.main(["--cells", "0"])
     assert e.value.code == 2 and "hexagonal_cluster(k=0)" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cluster_row_passes_beyond_the_pinning_range_and_fails_inside_it():
+    """The triplet reaches the equilateral triangle (spread ≤ 0.01, stationary) at the row's δ; at
+    δ = 0.25 its contact lines pin and the spread stalls above the tolerance."""
+    from solver.validation.population import case_cluster
+    ok = case_cluster()
+    assert all(r["passed"] for r in ok.rows)
+    assert ok.series["clusters"][0]["end"] < 0.1 * ok.series["clusters"][0]["start"]
+    pinned = case_cluster(cell_range=0.25)
+    assert not pinned.rows[0]["passed"]
+    assert pinned.rows[2]["passed"]                      # still no vertex inside, no crossing
