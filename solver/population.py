@@ -82,12 +82,16 @@ class Population:
     meshes : optional sequence of k :class:`Mesh` (or (vertices, faces)), used instead of the scenes'
         icospheres and *not* moved by ``centers`` when given.
     terms : optional sequence of k sequences of extra :class:`solver.Term` per cell.
+    edge_filter : bool, default False.  Also cap every vertex's step by its edges' distances to the
+        other cells' edges (:mod:`solver.contact.edges`): then no edge passes through another
+        membrane's edge between vertices within a step either.  It about doubles the cost of a step
+        in contact (docs/theory/many_cells.md §4.4).
 
     The initial cells must not overlap (a vertex inside another cell, or touching it, is refused).
     """
 
     def __init__(self, scenes, centers, *, cell_adhesion: float = 0.0, cell_range: float = 0.1,
-                 cell_friction: float = 0.0, walls=(), meshes=None, terms=None):
+                 cell_friction: float = 0.0, walls=(), meshes=None, terms=None, edge_filter: bool = False):
         centers = np.asarray(centers, dtype=np.float64) if centers is not None else None
         if centers is None or centers.ndim != 2 or centers.shape[1] != 3:
             raise ValueError(f"Population(centers=...) has shape {None if centers is None else centers.shape}: "
@@ -130,6 +134,9 @@ class Population:
         self.cell_adhesion = _check_positive("cell_adhesion", cell_adhesion, True)
         self.cell_range = _check_positive("cell_range", cell_range, False)
         self.cell_friction = _check_positive("cell_friction", cell_friction, True)
+        if not isinstance(edge_filter, (bool, np.bool_)):
+            raise ValueError(f"Population(edge_filter={edge_filter!r}) is invalid: allowed is True or False")
+        self.edge_filter = bool(edge_filter)
         if meshes is not None and len(meshes) != k:
             raise ValueError(f"Population: {len(meshes)} meshes but {k} centers: allowed is one mesh per cell")
         if terms is not None and len(terms) != k:
@@ -152,6 +159,7 @@ class Population:
         self._check_overlap(placed)
 
         self.field = ContactField(self.cell_range, self.cell_adhesion, self.cell_friction)
+        self.field.edge_caps = self.edge_filter
         cells = []
         for i, s in enumerate(scenes):
             extra = list(terms[i]) if terms is not None else []
@@ -281,7 +289,8 @@ class Population:
         for a, c in enumerate(self.cells):
             checkpoint.save(c, os.path.join(folder, f"cell_{a:03d}.npz"))
         head = {"format": FORMAT, "version": VERSION, "k": self.k, "cell_adhesion": self.cell_adhesion,
-                "cell_range": self.cell_range, "cell_friction": self.cell_friction, "time": self.time,
+                "cell_range": self.cell_range, "cell_friction": self.cell_friction, "edge_filter": self.edge_filter,
+                "time": self.time,
                 "step_count": self.step_count, "base_dt": list(self._base_dt),
                 "dt_history": [list(x) for x in self.dt_history]}
         tmp = os.path.join(folder, ".population.json.tmp")
@@ -313,7 +322,9 @@ class Population:
         self.cell_adhesion = _check_positive("cell_adhesion", head["cell_adhesion"], True)
         self.cell_range = _check_positive("cell_range", head["cell_range"], False)
         self.cell_friction = _check_positive("cell_friction", head["cell_friction"], True)
+        self.edge_filter = bool(head.get("edge_filter", False))
         self.field = ContactField(self.cell_range, self.cell_adhesion, self.cell_friction)
+        self.field.edge_caps = self.edge_filter
         cells = []
         for a in range(k):
             p = os.path.join(folder, f"cell_{a:03d}.npz")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from solver.contact.edges import edge_candidates, edge_table, listed_edge_caps
 from solver.contact.grid import TriangleGrid
 from solver.contact.pairs import accumulate, candidate_pairs, contact_records, lagged_friction, listed_records
 from solver.physics.term import Term
@@ -35,6 +36,18 @@ class _Result:
 
     __slots__ = ("force", "weights", "stiffness", "switch", "cap", "pair_force", "pair_energy", "records",
                  "offsets", "area_in_range", "friction_drive", "sw", "rw", "T", "A")
+
+
+def _edge_pairs(X, E, owner_e, TE, owner_t, reach, grid, only):
+    """(edge, edge) pairs of different cells closer than ``reach`` (``grid`` built with it)."""
+    size = max(64, E.shape[0] // 4)
+    while True:
+        ce, cf = np.empty(size, np.int64), np.empty(size, np.int64)
+        m = edge_candidates(X, E, owner_e, TE, owner_t, reach, grid.origin, grid.h, grid.mask, grid.dims,
+                            grid.start, grid.entries, only, ce, cf)
+        if m <= size:
+            return ce[:m], cf[:m]
+        size = m
 
 
 class ContactField:
@@ -60,6 +73,12 @@ class ContactField:
         self.verlet = True
         self.verlet_builds = 0
         self._verlet = None
+        self._edges = None
+        self._edge_verlet = None
+        #: the edge–edge pass lowers the caps too (solver.contact.edges), so that no edge passes
+        #: through another membrane's edge within a step; off by default (it doubles the cost of a
+        #: step in contact, many_cells.md §4.4): ``Population(edge_filter=True)`` turns it on
+        self.edge_caps = False
 
     # -- the pass ---------------------------------------------------------------------------------
     def _owners(self, faces_list, sizes):
@@ -82,11 +101,14 @@ class ContactField:
         n = X.shape[0]
         delta = self.range
         cap = np.full(n, delta)
+        E, TE, owner_e = self._edge_topology(T, owner_v) if self.edge_caps else (None, None, None)
         if listed:
-            cand_p, cand_t = self._verlet_list(X, T, owner_v, owner_t)
+            cand_p, cand_t, cand_e, cand_f = self._verlet_list(X, T, owner_v, owner_t, E, TE, owner_e)
         else:
             grid = TriangleGrid(X, T, delta)
             entry_owner = owner_t[grid.entries]
+            if self.edge_caps:
+                cand_e, cand_f = _edge_pairs(X, E, owner_e, TE, owner_t, delta, grid, int(only))
         size = max(64, self._cap_buffers, n // 4)
         while True:
             rp, rb, rt = (np.empty(size, np.int64) for _ in range(3))
@@ -104,6 +126,9 @@ class ContactField:
                 break
             size = m
         self._cap_buffers = max(self._cap_buffers, m)
+        # edge–edge pairs closer than δ lower their four vertices' caps too (solver.contact.edges)
+        if self.edge_caps:
+            listed_edge_caps(X, E, cand_e, cand_f, delta, cap)
         rp, rb, rt, rd, rw, rn = rp[:m], rb[:m], rt[:m], rd[:m], rw[:m], rn[:m]
         phi, dphi, ddphi, sw = (np.empty(m) for _ in range(4))
         # one side of a facing pair: half the adhesion and half the barrier (both sides count)
@@ -127,15 +152,24 @@ class ContactField:
         r.area_in_range = area
         return r
 
-    def _verlet_list(self, X, T, owner_v, owner_t):
-        """The (vertex, triangle) pairs closer than δ + skin at the last build (skin = δ), rebuilt when
-        the connectivity changed or a vertex moved more than skin/2 since: then every pair closer
-        than δ now is in it (a pair's distance changes by at most the two displacements)."""
+    def _edge_topology(self, T, owner_v):
+        """(E, TE, owner_e) of the concatenated triangles ``T`` (cached while T is the same array)."""
+        c = self._edges
+        if c is None or c[0] is not T:
+            E, TE = edge_table(T)
+            c = self._edges = (T, E, TE, np.ascontiguousarray(owner_v[E[:, 0]]))
+        return c[1], c[2], c[3]
+
+    def _verlet_list(self, X, T, owner_v, owner_t, E, TE, owner_e):
+        """The (vertex, triangle) pairs and the (edge, edge) pairs closer than δ + skin at the last
+        build (skin = δ), rebuilt when the connectivity changed or a vertex moved more than skin/2
+        since: then every pair closer than δ now is in it (a pair's distance changes by at most the
+        two displacements)."""
         skin = self.range
         v = self._verlet
         if (v is not None and v["T"] is T and v["X"].shape == X.shape
                 and float(np.einsum("ij,ij->i", X - v["X"], X - v["X"]).max()) <= (0.5 * skin) ** 2):
-            return v["p"], v["t"]
+            return (v["p"], v["t"]) + self._edge_list(X, T, owner_t, E, TE, owner_e)
         reach = self.range + skin
         grid = TriangleGrid(X, T, reach)
         entry_owner = owner_t[grid.entries]
@@ -149,7 +183,24 @@ class ContactField:
             size = m
         self._verlet = {"X": X.copy(), "T": T, "p": cp[:m], "t": ct[:m]}
         self.verlet_builds += 1
-        return self._verlet["p"], self._verlet["t"]
+        ce, cf = self._edge_list(X, T, owner_t, E, TE, owner_e)
+        return self._verlet["p"], self._verlet["t"], ce, cf
+
+    def _edge_list(self, X, T, owner_t, E, TE, owner_e):
+        """The (edge, edge) pairs closer than δ + skin at its last build (skin = δ), rebuilt like the
+        vertex list when a vertex moved more than skin/2 since."""
+        if E is None:
+            return None, None
+        skin = self.range
+        v = self._edge_verlet
+        if (v is not None and v["T"] is T and v["X"].shape == X.shape
+                and float(np.einsum("ij,ij->i", X - v["X"], X - v["X"]).max()) <= (0.5 * skin) ** 2):
+            return v["e"], v["f"]
+        reach = self.range + skin
+        grid = TriangleGrid(X, T, reach)
+        ce, cf = _edge_pairs(X, E, owner_e, TE, owner_t, reach, grid, -1)
+        self._edge_verlet = {"X": X.copy(), "T": T, "e": ce, "f": cf}
+        return ce, cf
 
     # -- the population's current state -------------------------------------------------------------
     def _current_stamp(self):
