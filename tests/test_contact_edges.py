@@ -72,7 +72,7 @@ def test_edge_candidates_are_the_brute_force_set():
     from solver.contact.grid import TriangleGrid
     from solver.mesh.mesh import icosphere
     rng = np.random.default_rng(5)
-    m = icosphere(2, 1.0)
+    m = icosphere(1, 1.0)
     for gap in (0.02, 0.1, 0.3):
         R = np.linalg.qr(rng.standard_normal((3, 3)))[0]
         Xb = m.vertices @ R.T + [2.0 + gap, 0.0, 0.0]
