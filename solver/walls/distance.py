@@ -160,17 +160,15 @@ def _pore(X, p, d, g):
         # arc A: points (h + a sin φ, r_p + a − a cos φ), φ ∈ [0, θ]
         vu, vr = u - h, rho - rp - a
         m = math.sqrt(vu * vu + vr * vr)
-        if m > 0.0:
-            phi = math.atan2(vu, -vr)
-            if 0.0 <= phi <= th:
-                best, bu, br = _pore_closer(u, rho, h + a * vu / m, rp + a + a * vr / m, best, bu, br)
+        # φ = atan2(vu, −vr) ∈ [0, θ] (θ ≤ π/2) without the atan2: vu ≥ 0 and vu cos θ ≤ −vr sin θ
+        if m > 0.0 and vu >= 0.0 and vu * cth <= -vr * sth:
+            best, bu, br = _pore_closer(u, rho, h + a * vu / m, rp + a + a * vr / m, best, bu, br)
         # arc B: points (h + L_t − a sin φ, R_c − a + a cos φ), φ ∈ [0, θ]
         vu, vr = u - h - lt, rho - rc + a
         m = math.sqrt(vu * vu + vr * vr)
-        if m > 0.0:
-            phi = math.atan2(-vu, vr)
-            if 0.0 <= phi <= th:
-                best, bu, br = _pore_closer(u, rho, h + lt + a * vu / m, rc - a + a * vr / m, best, bu, br)
+        # φ = atan2(−vu, vr) ∈ [0, θ]: −vu ≥ 0 and −vu cos θ ≤ vr sin θ
+        if m > 0.0 and -vu >= 0.0 and -vu * cth <= vr * sth:
+            best, bu, br = _pore_closer(u, rho, h + lt + a * vu / m, rc - a + a * vr / m, best, bu, br)
         # the side: inside the lumen when ρ < f(u)
         sgap = min(max(u - h, 0.0), lt)
         if sgap <= 0.5 * lt:
