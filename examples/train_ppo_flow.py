@@ -104,9 +104,10 @@ def vec_env_class(vec: str, n_envs: int):
 
 
 def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None,
-          vec: str = "auto"):
+          vec: str = "auto", policy_kwargs=None, progress_every: int = 0):
     """Train PPO on ``env_fn()`` (default :func:`make_env`) over ``n_envs`` envs (``vec``: see
-    :func:`vec_env_class`); returns ``(model, episodes, stats)``."""
+    :func:`vec_env_class`; ``policy_kwargs`` default :data:`POLICY_KWARGS`; ``progress_every`` > 0: a
+    line on ``stream`` every that many training episodes); returns ``(model, episodes, stats)``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -123,6 +124,12 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
                     self.episodes.append({"timesteps": int(self.num_timesteps), "return": float(info["episode"]["r"]),
                                           "length": int(info["episode"]["l"]),
                                           "success": bool(info.get("is_success", False))})
+                    n = len(self.episodes)
+                    if progress_every > 0 and stream is not None and n % progress_every == 0:
+                        last = self.episodes[-progress_every:]
+                        print(f"{time.perf_counter() - t0:7.0f} s  {self.num_timesteps} timesteps  {n} episodes; "
+                              f"last {len(last)}: success {sum(e['success'] for e in last)}, mean return "
+                              f"{np.mean([e['return'] for e in last]):+.2f}", file=stream, flush=True)
             return True
 
     torch.set_num_threads(1)
@@ -133,7 +140,7 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
     # small budgets: the largest power of two ≤ timesteps / n_envs (≥ 64), so that batches divide the rollout
     kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))
     kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
-    model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
+    model = PPO("MlpPolicy", venv, policy_kwargs=dict(POLICY_KWARGS if policy_kwargs is None else policy_kwargs), seed=seed, device="cpu", verbose=0, **kwargs)
     cb = Curve()
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=cb)
