@@ -47,3 +47,37 @@ def test_train_ppo_pore_smoke(tp, tmp_path):
     assert report["training"]["timesteps"] >= 256
     assert {"ppo", "random", "aim", "laplace"} <= set(report)
     assert (out / "policy.zip").is_file() and (out / "learning_curve.png").is_file()
+
+
+class _Still(gym.Env):
+    """A stub whose centroid never moves and that touches the wall (wall_gap_min 0), or moves 1 l per step."""
+    observation_space = gym.spaces.Box(-1, 1, (1,))
+    action_space = gym.spaces.Box(-1, 1, (1,))
+
+    def __init__(self, speed=0.0, gap=0.0):
+        self.speed, self.gap, self.x = speed, gap, 0.0
+
+    def reset(self, seed=None, options=None):
+        self.x = 0.0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.x += self.speed
+        return np.zeros(1, np.float32), 0.0, False, False, {"centroid": np.array([self.x, 0, 0]),
+                                                            "wall_gap_min": self.gap}
+
+
+@pytest.mark.parametrize("speed, gap, cut", [(0.0, 0.0, True), (1.0, 0.0, False), (0.0, 0.5, False)])
+def test_stall_truncation_uses_the_evaluation_rule(tp, speed, gap, cut):
+    """Training episodes are cut exactly when the evaluation's stall rule fires: no advance over
+    STALL_ACTIONS actions while touching the wall; a moving cell or one off the wall runs on."""
+    from cellenv.envs.pore_baseline import STALL_ACTIONS
+    env = tp.StallTruncation(_Still(speed, gap))
+    env.reset()
+    steps, truncated, info = 0, False, {}
+    while not truncated and steps < 2 * STALL_ACTIONS:
+        _, _, _, truncated, info = env.step(np.zeros(1, np.float32))
+        steps += 1
+    assert truncated is cut
+    if cut:
+        assert steps == STALL_ACTIONS + 1 and info["stalled"]
