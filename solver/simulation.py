@@ -52,6 +52,7 @@ from solver.scene import Scene
 from solver.physics.tension import PolarizedTension, UniformTension
 from solver.physics.model import TermList, scene_terms
 from solver.physics.term import Energies, TermGeometry
+from solver.physics.term_checks import largest_ratio
 from solver.physics.terms import ForceModel, virial_pi0
 
 #: With ``stepper="semi-implicit"`` and ``dt=None`` the step is this many times the explicit default.
@@ -1218,9 +1219,7 @@ class Simulation:
             return 0.0
         zeta = self._state_friction()
         zeta = self.scene.xi * self._A if zeta is None else zeta
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(k > 0, k / zeta, 0.0)
-        return float(r.max()) if r.size else 0.0
+        return float(largest_ratio(np.asarray(k, dtype=np.float64), np.asarray(zeta, dtype=np.float64)))
 
     def stability_limit(self, iterations: int = 40) -> float:
         """Explicit-Euler stability estimate 2/λ_max(A⁻¹H) of the current mesh [τ], and at most

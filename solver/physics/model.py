@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from solver.physics.term import CORE_NAMES, Term, TermGeometry, check_terms
+from solver.physics.term_checks import first_invalid
 
 
 def scene_terms(scene) -> list:
@@ -92,8 +93,8 @@ class TermList:
             if a.shape != (geometry.n_vertices,):
                 raise ValueError(f"term {x.name!r}: {method}() returned shape {a.shape}: allowed is "
                                  f"({geometry.n_vertices},) or None")
-            if nonnegative and not (np.isfinite(a).all() and (a >= 0).all()):
-                bad = int(np.flatnonzero(~(np.isfinite(a) & (a >= 0)))[0])
+            bad = first_invalid(a, True) if nonnegative else -1
+            if bad >= 0:
                 raise ValueError(f"term {x.name!r}: {method}() is {float(a[bad])!r} at vertex {bad}: allowed are "
                                  f"finite values >= 0")
             if total is None:

@@ -223,6 +223,8 @@ class WallTerm(Term):
     def _load_wall_step(self) -> None:
         # the packed per-wall motion of _guard (shift: a linear displacement; reach: a bound on it)
         steps = self._wall_step
+        if steps is None and self._at_rest:          # nothing to load: shift and reach are still all 0
+            return
         self._shift[:] = 0.0
         self._reach[:] = 0.0
         if steps is not None:
