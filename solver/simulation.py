@@ -35,6 +35,7 @@ the new mesh (:class:`solver.remesh.remesher.StepSizeTracker`).  Without remeshi
 """
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Callable
 
@@ -52,7 +53,7 @@ from solver.scene import Scene
 from solver.physics.tension import PolarizedTension, UniformTension
 from solver.physics.model import TermList, scene_terms
 from solver.physics.term import Energies, TermGeometry
-from solver.physics.term_checks import largest_ratio
+from solver.physics.reductions import largest_norm2, largest_ratio
 from solver.physics.terms import ForceModel, virial_pi0
 
 #: With ``stepper="semi-implicit"`` and ``dt=None`` the step is this many times the explicit default.
@@ -688,7 +689,7 @@ class Simulation:
         s = self.scene
         ell = self._length_scale
         cap = self._dt_max
-        if s.stepper == "explicit" and self.dt_stability is not None and np.isfinite(self.dt_stability):
+        if s.stepper == "explicit" and self.dt_stability is not None and math.isfinite(self.dt_stability):
             cap = min(cap, s.dt_safety * self.dt_stability)
         if s.stepper == "explicit" and self.terms.with_stiffness:
             rate = self._stiffness_rate()                # the terms' stiffness at this state
@@ -697,7 +698,7 @@ class Simulation:
         if self.dt_regulator is not None:
             cap = min(cap, s.dt_safety * self.dt_regulator)
         w = self._w_prev if self._w_prev is not None else v
-        wmax = float(np.sqrt(np.einsum("ij,ij->i", w, w).max()))
+        wmax = math.sqrt(largest_norm2(w))   # np.sqrt(np.einsum("ij,ij->i", w, w).max()), bitwise
         if self._wall_motion:                 # a moving wall's own displacement counts like a vertex's
             wmax = max(wmax, max(float(np.linalg.norm(m.velocity(self.time))) for m in self._wall_motion))
         dt = cap if wmax == 0 else min(cap, s.dt_displacement * ell / wmax)

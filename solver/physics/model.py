@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from solver.physics.term import CORE_NAMES, Term, TermGeometry, check_terms
-from solver.physics.term_checks import first_invalid
+from solver.physics.reductions import first_invalid
 
 
 def scene_terms(scene) -> list:
