@@ -174,8 +174,11 @@ def bench(n_actions: int = 300, rounds: int = 3, preset: str = "fast", out=print
     """Env steps/s of PoreCrossing-v0 against CellMigration-v0 (harmonics l ≤ 2, the same preset), in this
     process, interleaved round by round: CellMigration-v0 under random actions; PoreCrossing-v0 under random
     actions (the cell mostly stays in the wide channel) and under :class:`LaplaceController` (from the
-    start: the approach, then ``n_actions`` − 150 in contact at the pore, seed 10000).  Returns the best rate
-    of each and the median of the per-round ratios."""
+    start: the approach, then ``n_actions`` − 150 in contact at the pore, seed 10000).  Each round is timed
+    by the wall clock and by this process's CPU time (``time.process_time``: on a loaded machine the
+    wall-clock rate also counts the time the process waited for a core).  Returns the best rate of each
+    (``migration``, ``pore_random``, ``pore_laplace``; wall clock, and ``cpu_...`` by CPU time) and the
+    medians of the per-round ratios (``pore_random/migration``, ..., ``cpu_pore_random/migration``, ...)."""
     import gymnasium as gym
 
     import cellenv  # noqa: F401
@@ -183,40 +186,47 @@ def bench(n_actions: int = 300, rounds: int = 3, preset: str = "fast", out=print
                    max_episode_steps=10 ** 9)
     pore = gym.make(ENV_ID, preset=preset, max_episode_steps=10 ** 9)
     rng = np.random.default_rng(0)
-    rates = {"migration": [], "pore_random": [], "pore_laplace": []}
+    names = ("migration", "pore_random", "pore_laplace")
+    rates = {k: [] for k in names}
+    cpu = {k: [] for k in names}
 
     def timed(env, policy, seed):
         obs, _ = env.reset(seed=seed)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n_actions):
             obs, _, term, trunc, _ = env.step(policy(obs))
             if term or trunc:
                 obs, _ = env.reset(seed=seed)
-        return n_actions / (time.perf_counter() - t0)
+        return n_actions / (time.perf_counter() - t0), n_actions / (time.process_time() - c0)
 
     def rand(obs):
         return rng.uniform(-1, 1, 8).astype(np.float32)
     lap = LaplaceController()
     try:
         for k in range(rounds):
-            rates["migration"].append(timed(mig, rand, 10000 + k))
-            rates["pore_random"].append(timed(pore, rand, 10000 + k))
-            rates["pore_laplace"].append(timed(pore, lap, 10000))
+            for name, env, policy, seed in (("migration", mig, rand, 10000 + k), ("pore_random", pore, rand, 10000 + k),
+                                            ("pore_laplace", pore, lap, 10000)):
+                wall, c = timed(env, policy, seed)
+                rates[name].append(wall)
+                cpu[name].append(c)
     finally:
         mig.close()
         pore.close()
     res = {k: max(v) for k, v in rates.items()}
+    res.update({f"cpu_{k}": max(v) for k, v in cpu.items()})
     for k in ("pore_random", "pore_laplace"):
         res[f"{k}/migration"] = float(np.median(np.array(rates[k]) / np.array(rates["migration"])))
-    out(f"env steps/s ({preset}, best of {rounds} rounds of {n_actions} actions): CellMigration-v0 "
-        f"{res['migration']:.1f}; PoreCrossing-v0 random {res['pore_random']:.1f} "
-        f"({res['pore_random/migration']:.2f}×), Laplace controller {res['pore_laplace']:.1f} "
-        f"({res['pore_laplace/migration']:.2f}×)")
+        res[f"cpu_{k}/migration"] = float(np.median(np.array(cpu[k]) / np.array(cpu["migration"])))
+    for label, p in (("wall clock", ""), ("CPU time", "cpu_")):
+        out(f"env steps/s by {label} ({preset}, best of {rounds} rounds of {n_actions} actions): CellMigration-v0 "
+            f"{res[p + 'migration']:.1f}; PoreCrossing-v0 random {res[p + 'pore_random']:.1f} "
+            f"({res[p + 'pore_random/migration']:.2f}×, median of the rounds), Laplace controller "
+            f"{res[p + 'pore_laplace']:.1f} ({res[p + 'pore_laplace/migration']:.2f}×)")
     return res
 
 
 def main(argv=None) -> int:
-    from cellenv.envs.baseline_cli import Runner, baseline_parser
+    from cellenv.envs.baseline_cli import Runner, baseline_parser, positive_workers
 
     p = baseline_parser("cellenv.envs.pore_baseline", "Evaluate the scripted PoreCrossing-v0 baselines.",
                         CONTROLLERS, "random,aim,laplace")
@@ -224,10 +234,12 @@ def main(argv=None) -> int:
                    help="instead: r_p/R = 0.4 ... 0.6 against pass/stall for laplace, laplace-elongate, "
                         "laplace-squeeze (target on the axis, L_p = 4)")
     p.add_argument("--bench", action="store_true",
-                   help="instead: env steps/s against CellMigration-v0 (same process, interleaved)")
+                   help="instead: env steps/s against CellMigration-v0 (same process, interleaved; wall clock "
+                        "and CPU time)")
+    p.add_argument("--rounds", type=positive_workers, default=3, help="--bench: rounds of 300 actions (default 3)")
     a = p.parse_args(argv)
     if a.bench:
-        bench(preset=a.preset)
+        bench(rounds=a.rounds, preset=a.preset)
         return 0
     if a.laplace_table:
         import json
