@@ -8,7 +8,7 @@ checks of a run with terms.
   same divisions as ``np.where(k > 0, k / zeta, 0).max()``, and the same value (a maximum does not
   round), a NaN ratio giving NaN;
 * :func:`largest_norm2` — max_i |u_i|² of an (N, 3) array, each |u_i|² summed as (x² + z²) + y²: the
-  order in which ``np.einsum("ij,ij->i", u, u)`` sums (NumPy 2.x pairs the products; checked bitwise
+  order in which ``np.einsum("ij,ij->i", u, u)`` sums (NumPy 2.4 pairs the products; checked bitwise
   on random arrays of every size and alignment), so the value is ``np.einsum(...).max()``'s; NaN if
   one is NaN.
 """
