@@ -1,21 +1,25 @@
-"""The adhesion row of ``cellenv validate confinement`` (docs/theory/confinement.md §5): a cell spread on an
-adhesive plane, its apparent contact angle against Young–Dupré cos θ = W/Γ − 1.
+"""The adhesion row of ``cellenv validate confinement`` and ``cellenv validate adhesion``
+(docs/theory/confinement.md §5–6): a cell spread on an adhesive plane, its apparent contact angle against
+Young–Dupré cos θ = W/Γ − 1.
 
 The cell is Lagrangian with remeshing (the remesher keeps new vertices off the wall:
 :mod:`solver.remesh.walls`).  It starts as a spherical cap whose angle is
 ``start_offset_deg`` above Young–Dupré's (less spread than the equilibrium), its base disc in the adhesion
 well, so that the contact line has to *advance* to equilibrium; the osmotic reference (V_ref, Π₀) is the
 initial sphere's, and the cap's volume balances its Laplace pressure against the osmotic one.  It
-relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time constant of about 60 τ at
+relaxes for ``t_relax`` τ (the angle approaches its equilibrium with a time constant of about 40–60 τ at
 level 3) and the angle is averaged over the last ``window`` τ.
 
 The apparent angle (§5.1): the sphere fitted to the free cap's vertices, met with the plane of the
-adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure).  Its
-continuum value differs from Young–Dupré at O(δ) only (W_eff = −φ(d₀) and the band's line tension,
-§5.1).  On the mesh the contact line is resolved to about an edge length l; the row assumes first-order convergence in l at fixed δ and compares the
-first-order (Richardson) extrapolation 2θ_fine − θ_coarse of the angles at two levels with Young–Dupré at
-W_eff, checks that the error falls with the level, and counts wall crossings (0).  (The data support the
-first order at W = 0.4, not at W = 0.7: docs §6 (b).)
+adhered membrane, z_wall + d₀ (d₀ the barrier's resting distance under the measured pressure).  At a
+finite range δ its continuum value is not Young–Dupré's: it is the angle of the axisymmetric soft-law
+equilibrium at the measured pressure, :func:`solver.validation.adhesion_profile.soft_contact_angle`
+(§5.4), which tends to Young–Dupré at first order in δ.  The contact energy is carried by vertex areas,
+so the mesh resolves the band of width δ only when the edge length l is well below δ (§5.2: at l/δ ≥
+0.75 the angle stays 4–6° above the continuum); the row runs at δ = 3 (l/δ = 0.5 and 0.25 at levels 3
+and 4), compares the fine level's angle with the soft-law continuum and, corrected by the continuum's
+finite-δ shift θ_YD − θ_soft(δ), with Young–Dupré, checks that the error falls with the level (the
+order it measures is in the row), and counts wall crossings (0).
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ import numpy as np
 from solver.mesh.mesh import icosphere, icosphere_mean_edge
 from solver.scene import Scene
 from solver.simulation import Simulation
+from solver.validation.adhesion_profile import soft_contact_angle
 from solver.validation.confinement_analytic import cap_cos_angle, young_dupre_cos
 from solver.validation.result import CaseResult
 from solver.walls.law import WELL_POSITION, equilibrium_distance, evaluate
@@ -129,32 +134,46 @@ def apparent_angle(sim: Simulation, clearance: float = 3.0) -> dict:
                 contact_area=float(sim.contact_area()[0]), crossings=sim.wall_crossings())
 
 
-def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.7), wall_range=1.0, start_offset_deg=10.0,
+def case_adhesion(levels=None, overrides=(), adhesions=(0.4, 0.7), wall_range=3.0, start_offset_deg=10.0,
                   tolerance_deg=2.0, **relax):
-    """(b) the spread cell's apparent contact angle vs Young–Dupré at each adhesion energy W: the angle at
-    two levels (``levels``, default 3 and 4; informational, against cos θ = W/Γ − 1), their first-order
-    extrapolation against Young–Dupré with W_eff = −φ(d₀) (tolerance ``tolerance_deg``), the error falling
-    with the level, and the wall crossings (0)."""
+    """(b) the spread cell's apparent contact angle at each adhesion energy W (``adhesions``) and range
+    δ = ``wall_range`` at two levels (``levels``, default 3 and 4).  Rows per W: the angle at each level
+    against the soft-law continuum θ_soft(δ) at the measured pressure (§5.4; the fine level within
+    ``tolerance_deg``), the continuum's own δ → 0 limit (θ_soft at δ/4, δ/8 and δ/16 extrapolated with its
+    measured order, against Young–Dupré, 0.1°), the fine level's angle shifted by θ_YD − θ_soft(δ)
+    against Young–Dupré (``tolerance_deg``), the error falling with the level (its measured order in the
+    row's ``order``), and the wall crossings (0)."""
     levels = sorted(levels) if levels and len(levels) >= 2 else [3, 4]
     coarse, fine = levels[-2], levels[-1]
     res = CaseResult("adhesion")
     for W in adhesions:
-        angles = {}
+        err = {}
         for L in (coarse, fine):
             scene = adhesion_scene(W, level=L, wall_range=wall_range).with_overrides(list(overrides))
             young = math.degrees(math.acos(young_dupre_cos(scene.wall_adhesion, scene.gamma0)))
             sim, history, angle = spread_cell(scene, young + start_offset_deg, **relax)
             st = apparent_angle(sim)
+            soft = soft_contact_angle(st["pressure"], scene.wall_range, scene.wall_adhesion, scene.gamma0)
             n = sim.mesh.n_vertices
-            angles[L] = (angle, st["expected_deg"], n)
-            res.add(L, n, f"contact_angle_deg W={W:g}", angle, young, error_kind="absolute")
+            err[L] = (angle - soft["angle_deg"], n)
+            res.add(L, n, f"contact_angle_deg vs soft-law continuum δ={scene.wall_range:g} W={W:g}", angle,
+                    soft["angle_deg"], tolerance=tolerance_deg if L == fine else None, error_kind="absolute")
             res.add(L, n, f"wall_crossings W={W:g}", st["crossings"], 0, tolerance=0, error_kind="absolute")
             res.series.setdefault("states", []).append({**st, "mean_angle_deg": angle, "level": L, "adhesion": W,
-                                                        "young_deg": young,
+                                                        "young_deg": young, "soft_deg": soft["angle_deg"],
+                                                        "wall_range": scene.wall_range,
                                                         "time": sim.time, "history": history, "n_vertices": n})
-        (a_c, e_c, _), (a_f, e_f, n_f) = angles[coarse], angles[fine]
-        res.add(fine, n_f, f"contact_angle_deg extrapolated 2·L{fine} − L{coarse} vs W_eff W={W:g}", 2 * a_f - a_c,
-                e_f, tolerance=tolerance_deg, error_kind="absolute")
-        res.add(fine, n_f, f"angle error L{fine} < L{coarse} W={W:g}", float(abs(a_f - e_f) < abs(a_c - e_c)), 1.0,
-                tolerance=0, error_kind="absolute")
+        (e_c, _), (e_f, n_f) = err[coarse], err[fine]
+        delta, p = scene.wall_range, st["pressure"]
+        ladder = [soft_contact_angle(p, delta / 2 ** j, scene.wall_adhesion, scene.gamma0)["angle_deg"]
+                  for j in (2, 3, 4)]
+        q = math.log2(abs(ladder[0] - ladder[1]) / abs(ladder[1] - ladder[2]))
+        limit = ladder[2] + (ladder[2] - ladder[1]) / (2 ** q - 1)
+        res.add(fine, n_f, f"soft-law continuum δ→0 (from δ/4, δ/8, δ/16) vs Young–Dupré W={W:g}", limit, young,
+                tolerance=0.1, order=q, error_kind="absolute")
+        res.add(fine, n_f, f"contact_angle_deg L{fine} + (θ_YD − θ_soft(δ={delta:g})) vs Young–Dupré W={W:g}",
+                young + e_f, young, tolerance=tolerance_deg, error_kind="absolute")
+        order = math.log2(abs(e_c) / abs(e_f)) if e_f != 0 and e_c != 0 else None
+        res.add(fine, n_f, f"angle error L{fine} < L{coarse} (vs soft-law) W={W:g}", float(abs(e_f) < abs(e_c)), 1.0,
+                tolerance=0, order=order, error_kind="absolute")
     return res
