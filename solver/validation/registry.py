@@ -43,10 +43,13 @@ one to three minutes on one core):
                       ζ_s = 1000, 10242 vertices, dt 0.5×/2× the explicit limit, large-capillary shear,
                       semi-implicit steps, env truncation, recordings of failing runs; ``--set
                       rows=NAME,NAME`` selects rows.
-* ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (the
-                      apparent contact angle at levels 3 and 4 and its first-order extrapolation vs
-                      Young–Dupré at two W, :mod:`solver.validation.confinement_adhesion`), channel migration (force-free, speed vs channel
-                      radius and ξ_w/ξ) (:mod:`solver.validation.confinement`; several minutes).
+* ``confinement``     plates at two gaps (CMC force/radius/pressure, F = −dE/dh), adhesion (below), channel
+                      migration (force-free, speed vs channel radius and ξ_w/ξ)
+                      (:mod:`solver.validation.confinement`; several minutes).
+* ``adhesion``        the adhesion rows alone: the apparent contact angle at levels 3 and 4, δ = 3, two W,
+                      against the soft-law continuum at the measured pressure and, with its finite-δ shift,
+                      Young–Dupré (:mod:`solver.validation.confinement_adhesion`; part of ``confinement``;
+                      several minutes).
 * ``plates-moving``   the ``plates`` preset: plates moved in over time to h = 0.7·2R and held; the relaxed
                       plate force, equator radius and pressure vs the CMC squeeze at that gap, crossings
                       counted every step (part of ``confinement``; about half a minute).
@@ -60,6 +63,7 @@ import warnings
 from solver.validation.cases import (case_migration, case_migration_long, case_poiseuille, case_relaxation,
                                      case_remesh_gaps, case_shear, case_sphere)
 from solver.validation.confinement import case_confinement, case_confinement_fast, case_plates_moving
+from solver.validation.confinement_adhesion import case_adhesion
 from solver.validation.extremes import case_extremes
 from solver.validation.polarization import case_polarization, case_polarization_linear
 from solver.validation.population import case_population, case_population_fast
@@ -86,6 +90,7 @@ SLOW_CASES = {
     "polarization": case_polarization,
     "confinement": case_confinement,
     "plates-moving": case_plates_moving,
+    "adhesion": case_adhesion,
     "population": case_population,
 }
 
