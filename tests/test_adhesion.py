@@ -128,13 +128,13 @@ def test_contact_line_moves_towards_young_dupre_without_crossings(start, directi
 
 @pytest.mark.slow
 def test_spread_cell_angle_approaches_young_dupre_with_the_level():
-    """The validation row at W = 0.4 (levels 3 and 4, δ = 3): the level-4 apparent angle is within 2° of the
-    soft-law continuum at the measured pressure and, shifted by the continuum's finite-δ correction, of
-    Young–Dupré; its error is smaller than level 3's; no vertex or face crosses the wall
+    """The validation row at W = 0.4 (levels 3 and 4, δ = 3): the apparent angle at both levels is within 2°
+    of the soft-law continuum at the measured pressure and, shifted by the continuum's finite-δ correction,
+    of Young–Dupré; the level-4 error is the smaller; no vertex or face crosses the wall
     (docs/theory/confinement.md §5.4, §6 (b))."""
     from solver.validation.confinement_adhesion import case_adhesion
     res = case_adhesion(adhesions=(0.4,))
-    rows = {r["quantity"]: r for r in res.rows}
-    assert rows["angle error L4 < L3 (vs soft-law) W=0.4"]["passed"]
-    assert all(r["simulated"] == 0 for q, r in rows.items() if q.startswith("wall_crossings"))
+    err = {r["level"]: abs(r["rel_error"]) for r in res.rows if r["quantity"].startswith("contact_angle_deg vs")}
+    assert err[4] < err[3]
+    assert all(r["simulated"] == 0 for r in res.rows if r["quantity"].startswith("wall_crossings"))
     assert res.passed, [r for r in res.rows if not r["passed"]]
