@@ -10,9 +10,11 @@ Rows:
 * ``plates-moving``  the ``plates`` preset: plates moved in over time (Scene.wall_motion) to the gap
                  h = 0.7·2R and held; the relaxed plate force, equator radius and pressure against the
                  same CMC squeeze at the final gap; zero wall crossings, counted every step.
-* ``adhesion``   (b) a cell spread on an adhesive plane at two adhesion energies W: the apparent
-                 contact angle at two levels and its extrapolation against Young–Dupré
-                 cos θ = W/Γ − 1 (:mod:`solver.validation.confinement_adhesion`).
+* ``adhesion``   (b) a cell spread on an adhesive plane at two adhesion energies W, range δ = 3: the
+                 apparent contact angle at two levels against the soft-law continuum at the measured
+                 pressure and, with the continuum's finite-δ shift, against Young–Dupré
+                 cos θ = W/Γ − 1 (:mod:`solver.validation.confinement_adhesion`,
+                 :mod:`solver.validation.adhesion_profile`).
 * ``channel``    (d) a polarized cell migrating in a channel narrower than itself: the summed force
                  on the cell (Σ_i ζ_i v_i = Σ_i F_i, friction with the walls included) vanishes
                  relative to the friction forces themselves; (e) its speed against the channel radius
