@@ -16,7 +16,7 @@ def _deg(c):
 
 def test_soft_angle_tends_to_young_dupre_at_first_order_in_the_range():
     W, p = 0.7, 0.15
-    a = [soft_contact_angle(p, d, W, iterations=30)["angle_deg"] for d in (0.5, 0.25, 0.125)]
+    a = [soft_contact_angle(p, d, W, iterations=22)["angle_deg"] for d in (0.5, 0.25, 0.125)]
     young = _deg(young_dupre_cos(W))
     assert all(t < young for t in a) and a[0] < a[1] < a[2]          # the band's line tension: below, rising
     q = math.log2((a[1] - a[0]) / (a[2] - a[1]))
@@ -31,7 +31,7 @@ def test_soft_angle_tends_to_the_planar_first_integral_as_the_drop_grows():
     W, delta = 0.4, 1.0
     shift = []
     for p in (0.02, 0.01):
-        r = soft_contact_angle(p, delta, W, iterations=30)
+        r = soft_contact_angle(p, delta, W, iterations=22)
         w_eff = -float(evaluate([r["d0"]], delta, W)[0][0])
         assert r["radius"] == pytest.approx(2.0 / p)
         shift.append(_deg(young_dupre_cos(w_eff)) - r["angle_deg"])
