@@ -30,8 +30,8 @@ def _shoot(zc, rho, p, gamma, delta, W, eps, x0, d0):
     """+1 when the profile from the sphere centred at height zc turns up above the plateau, −1 when it
     reaches the plateau's height still descending."""
     cos_e = (delta - zc) / rho                 # where the sphere enters the band (lower half: ψ > π/2)
-    if cos_e <= -1.0:
-        return -1
+    if cos_e <= -1.0:                          # the whole sphere lies above the band: it never comes down
+        return 1
     psi_e = math.acos(max(-1.0, min(1.0, cos_e)))
     y0 = [rho * math.sin(psi_e), delta, psi_e]
 
