@@ -18,7 +18,9 @@ timesteps reached no target (docs/guide/maze-task.md, "PPO").  Output in ``--out
 """
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -40,6 +42,8 @@ from train_ppo_flow import parse_training_args, plot_learning_curve, report_eval
 
 DEFAULT_TIMESTEPS = 300_000
 DEFAULT_FRAMES = 4
+DEFAULT_FRAME = "target"
+TRAIN_PATH_LENGTH = (1, 5)
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
               "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
@@ -57,12 +61,24 @@ class PlanarAction(gym.ActionWrapper):
         return np.array([a[0], a[1], 0.0], dtype=np.float32)
 
 
-class MazePolicyObservation(gym.ObservationWrapper):
-    """Flat ``[target, velocity, walls]`` → ``[|t|/pitch, t̂_x, t̂_y, v_x/v_max, v_y/v_max,
-    walls/ray_range]`` (every entry O(1)), stacked over the last ``frames`` observations (oldest first;
-    at reset the first observation fills the stack)."""
+class MazePolicyObservation(gym.Wrapper):
+    """The policy's view of Maze-v0 (it reads only the env's observation), stacked over the last
+    ``frames`` observations (oldest first; at reset the first observation fills the stack).
 
-    def __init__(self, env: gym.Env, frames: int = DEFAULT_FRAMES):
+    ``frame="world"``: flat ``[target, velocity, walls]`` → ``[|t|/pitch, t̂_x, t̂_y, v_x/v_max,
+    v_y/v_max, walls/ray_range]`` and the action (p_x, p_y) as it is.
+
+    ``frame="target"``: everything in the frame whose first axis is t̂ (the direction to the target,
+    angle φ from +x): ``[|t|/pitch, v∥/v_max, v⊥/v_max, a∥, a⊥, walls(φ + 2πk/K)/ray_range]``, with
+    a the previous action in this frame and the range finder resampled at the rotated angles (linear
+    interpolation between neighbouring rays, periodic); the policy's action (a∥, a⊥) is rotated by φ
+    back to the maze frame before the env sees it.  The task is then the same from every heading:
+    aiming at the target is the constant action (1, 0).  Every entry is O(1).
+    """
+
+    FRAMES = ("world", "target")
+
+    def __init__(self, env: gym.Env, frames: int = DEFAULT_FRAMES, frame: str = "world"):
         super().__init__(env)
         base = env.unwrapped
         if getattr(base, "observation_mode", None) != "flat":
@@ -70,38 +86,64 @@ class MazePolicyObservation(gym.ObservationWrapper):
                              f"MazePolicyObservation: allowed is 'flat'")
         if frames < 1:
             raise ValueError(f"frames = {frames!r} is invalid: allowed is an integer >= 1")
+        if frame not in self.FRAMES:
+            raise ValueError(f"frame = {frame!r} is invalid: allowed are {self.FRAMES}")
         self.pitch, self.vmax, self.range = float(base.pitch), float(base.top_speed), float(base.ray_range)
-        self.frames, self.width = int(frames), 5 + int(base.n_rays)
+        self.n_rays = int(base.n_rays)
+        self.frames, self.width, self.frame = int(frames), 5 + self.n_rays, frame
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.frames * self.width,), dtype=np.float32)
         self._stack = None
+        self._axes = np.eye(2)             # rows: t̂ and t̂ turned by +90°, in the maze frame
+        self._last = np.zeros(2)           # the previous action in the policy's frame
 
     def one(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         t, v, walls = obs[:3], obs[3:6], obs[6:]
         d = float(np.hypot(t[0], t[1]))
-        direction = t[:2] / d if d > 0 else np.zeros(2)
-        return np.concatenate([[d / self.pitch], direction, v[:2] / self.vmax, walls / self.range])
+        direction = t[:2] / d if d > 0 else np.array([1.0, 0.0])
+        if self.frame == "world":
+            return np.concatenate([[d / self.pitch], direction if d > 0 else np.zeros(2), v[:2] / self.vmax,
+                                   walls / self.range])
+        self._axes = np.array([[direction[0], direction[1]], [-direction[1], direction[0]]])
+        phi = math.atan2(direction[1], direction[0])
+        u = (phi / (2.0 * math.pi) * self.n_rays + np.arange(self.n_rays)) % self.n_rays
+        k0 = np.floor(u).astype(int) % self.n_rays
+        f = u - np.floor(u)
+        rotated = (1.0 - f) * walls[k0] + f * walls[(k0 + 1) % self.n_rays]
+        return np.concatenate([[d / self.pitch], self._axes @ v[:2] / self.vmax, self._last,
+                               rotated / self.range])
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
+        self._last = np.zeros(2)
         self._stack = [self.one(obs)] * self.frames
         return self._stacked(), info
 
-    def observation(self, obs):
+    def action(self, action) -> np.ndarray:
+        """The policy's action → the (p_x, p_y) the env sees (rotated by φ in the target frame)."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        if self.frame == "world":
+            return a.astype(np.float32)
+        self._last = a
+        return (self._axes.T @ a).astype(np.float32)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(self.action(action))
         self._stack = self._stack[1:] + [self.one(obs)]
-        return self._stacked()
+        return self._stacked(), reward, terminated, truncated, info
 
     def _stacked(self) -> np.ndarray:
         return np.concatenate(self._stack).astype(np.float32)
 
 
-def make_env(frames: int = DEFAULT_FRAMES, **overrides) -> gym.Env:
-    return MazePolicyObservation(PlanarAction(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides})), frames)
+def make_env(frames: int = DEFAULT_FRAMES, frame: str = DEFAULT_FRAME, **overrides) -> gym.Env:
+    return MazePolicyObservation(PlanarAction(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides})), frames, frame)
 
 
-def evaluate_policy(model, seeds, frames: int = DEFAULT_FRAMES) -> dict:
-    """The trained policy (deterministic) once per seed on :func:`make_env`, summarised like the baselines."""
-    env = make_env(frames)
+def evaluate_policy(model, seeds, frames: int = DEFAULT_FRAMES, frame: str = DEFAULT_FRAME) -> dict:
+    """The trained policy (deterministic) once per seed on :func:`make_env` (the default Maze-v0),
+    summarised like the baselines."""
+    env = make_env(frames, frame)
     episodes = []
     try:
         for s in seeds:
@@ -126,25 +168,67 @@ def evaluate_policy(model, seeds, frames: int = DEFAULT_FRAMES) -> dict:
     return summarize(episodes)
 
 
+def _path_length_arg(text: str):
+    try:
+        lo, _, hi = text.partition(":")
+        pair = (int(lo), int(hi or lo))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--train-path-length = {text!r} is invalid: allowed is LOW:HIGH, "
+                                         f"integers 1 <= LOW <= HIGH") from None
+    if not 1 <= pair[0] <= pair[1]:
+        raise argparse.ArgumentTypeError(f"--train-path-length = {text!r} is invalid: allowed is LOW:HIGH, "
+                                         f"integers 1 <= LOW <= HIGH")
+    return pair
+
+
+def _ppo_arg(text: str):
+    key, sep, value = text.partition("=")
+    if not sep or key not in PPO_KWARGS:
+        raise argparse.ArgumentTypeError(f"--ppo = {text!r} is invalid: allowed is KEY=VALUE with KEY one of "
+                                         f"{', '.join(PPO_KWARGS)}")
+    try:
+        return key, type(PPO_KWARGS[key])(float(value)) if isinstance(PPO_KWARGS[key], int) else float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--ppo = {text!r} is invalid: VALUE must be a number") from None
+
+
 def main(argv=None) -> int:
     from cellenv.envs.baseline_cli import positive_workers as positive_int
 
     def extra(p):
         p.add_argument("--frames", type=positive_int, default=DEFAULT_FRAMES, help="observations stacked (default 4)")
+        p.add_argument("--frame", choices=MazePolicyObservation.FRAMES, default=DEFAULT_FRAME,
+                       help=f"the policy's frame (default {DEFAULT_FRAME}: along the target direction)")
+        p.add_argument("--train-path-length", type=_path_length_arg, default=TRAIN_PATH_LENGTH,
+                       metavar="LOW:HIGH", help="passages from start to target in the TRAINING mazes "
+                       f"(default {TRAIN_PATH_LENGTH[0]}:{TRAIN_PATH_LENGTH[1]}; evaluation: the env's 3:5)")
+        p.add_argument("--ppo", type=_ppo_arg, action="append", default=[], metavar="KEY=VALUE",
+                       help="override one of PPO_KWARGS (repeatable)")
+        p.add_argument("--eval-first-seed", type=int, default=10_000,
+                       help="first evaluation seed (default 10000: the held-out seeds; tuning used others)")
+        p.add_argument("--no-baselines", action="store_true", help="evaluate only the policy")
 
     a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-maze", extra)
+    ppo_kwargs = {**PPO_KWARGS, **dict(a.ppo)}
+    train_kwargs = {"path_length": tuple(a.train_path_length)}
+    t_start = time.perf_counter()
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, vec=a.vec,
-                                   env_fn=lambda: make_env(a.frames), ppo_kwargs=PPO_KWARGS)
+                                   env_fn=lambda: make_env(a.frames, a.frame, **train_kwargs), ppo_kwargs=ppo_kwargs)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
-    plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on Maze-v0")
-    seeds = list(range(10_000, 10_000 + a.eval_seeds))
+    plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on Maze-v0 (training episodes)")
+    seeds = list(range(a.eval_first_seed, a.eval_first_seed + a.eval_seeds))
     env = gym.make(ENV_ID, preset="fast")
-    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "frames": a.frames, "ppo_kwargs": PPO_KWARGS,
-              "training": stats, "eval_seeds": seeds}
-    runs = [("ppo", lambda: evaluate_policy(model, seeds, a.frames))]
-    runs += [(n, lambda n=n: evaluate(make_controller(n, env), seeds, env=env)) for n in ("random", "aim", "bug")]
+    report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "train_env_kwargs": train_kwargs, "frames": a.frames,
+              "frame": a.frame, "ppo_kwargs": ppo_kwargs, "training": stats, "eval_seeds": seeds}
+    runs = [("ppo", lambda: evaluate_policy(model, seeds, a.frames, a.frame))]
+    if not a.no_baselines:
+        runs += [(n, lambda n=n: evaluate(make_controller(n, env), seeds, env=env)) for n in ("random", "aim", "bug")]
     report_evaluations(out, report, runs, env)
+    wall = time.perf_counter() - t_start
+    report["script_wall_s"] = wall
+    (out / "evaluation.json").write_text(json.dumps(report, indent=1))
+    print(f"script wall time (training + evaluation) {wall:.0f} s")
     return 0
 
 

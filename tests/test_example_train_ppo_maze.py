@@ -21,7 +21,7 @@ def tp():
 
 
 def test_policy_wrappers_rescale_stack_and_keep_the_cell_in_the_plane(tp):
-    env = tp.make_env(frames=3, grid_spacing=2.0)
+    env = tp.make_env(frames=3, frame="world", grid_spacing=2.0)
     base = env.unwrapped
     obs, info = env.reset(seed=3)
     w = 5 + base.n_rays
@@ -37,6 +37,38 @@ def test_policy_wrappers_rescale_stack_and_keep_the_cell_in_the_plane(tp):
     assert (obs[-base.n_rays:] >= 0).all() and (obs[-base.n_rays:] <= 1).all()
     np.testing.assert_array_equal(env.env.action(np.array([0.6, -0.8])), np.float32([0.6, -0.8, 0.0]))   # p_z = 0
     assert env.action_space.shape == (2,)
+    env.close()
+
+
+def test_target_frame_rotates_observation_and_action_by_the_target_direction(tp):
+    env = tp.make_env(frames=2, frame="target", grid_spacing=2.0)
+    base = env.unwrapped
+    obs, info = env.reset(seed=5)
+    w, K = 5 + base.n_rays, base.n_rays
+    for action in ([1.0, 0.0], [0.3, -0.9], [-2.0, 0.5]):
+        t = base.target[:2] - base._centroid[:2]
+        that = t / np.hypot(t[0], t[1])
+        sent = env.action(np.array(action))                         # what the planar wrapper receives
+        a = np.clip(action, -1, 1)
+        np.testing.assert_allclose(sent, a[0] * that + a[1] * np.array([-that[1], that[0]]), atol=1e-6)
+        obs, _, _, _, info = env.step(np.array(action, dtype=np.float32))
+        t = base.target[:2] - base._centroid[:2]
+        d = np.hypot(t[0], t[1])
+        that = t / d
+        new = obs[-w:]
+        assert new[0] == pytest.approx(d / base.pitch, rel=1e-5)
+        v = base._velocity[:2]
+        np.testing.assert_allclose(new[1:3], [v @ that / base.top_speed,
+                                              (-that[1] * v[0] + that[0] * v[1]) / base.top_speed], atol=1e-5)
+        np.testing.assert_allclose(new[3:5], a, atol=1e-6)          # the previous action, in its frame
+        # ray j of the policy looks along φ + 2πj/K: a periodic linear interpolation of the env's rays
+        gaps = base.wall_gaps()
+        phi = np.arctan2(that[1], that[0])
+        angles = 2 * np.pi * np.arange(K) / K
+        want = np.interp((phi + angles) % (2 * np.pi), np.append(angles, 2 * np.pi), np.append(gaps, gaps[0]))
+        np.testing.assert_allclose(new[5:], want / base.ray_range, atol=1e-5)
+    with pytest.raises(ValueError, match="frame = 'polar' is invalid"):
+        tp.make_env(frame="polar")
     env.close()
 
 
