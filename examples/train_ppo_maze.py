@@ -34,8 +34,9 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 import cellenv  # noqa: E402,F401
+from cellenv.envs.flow_baseline import episode_record  # noqa: E402
 from cellenv.envs.maze import ENV_ID  # noqa: E402
-from cellenv.envs.maze_baseline import evaluate, make_controller, summarize  # noqa: E402
+from cellenv.envs.maze_baseline import make_controller, run_episode, summarize  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_ppo_flow import parse_training_args, plot_learning_curve, report_evaluations, train  # noqa: E402
@@ -140,32 +141,72 @@ def make_env(frames: int = DEFAULT_FRAMES, frame: str = DEFAULT_FRAME, **overrid
     return MazePolicyObservation(PlanarAction(gym.make(ENV_ID, **{**ENV_KWARGS, **overrides})), frames, frame)
 
 
+def policy_episode(model, env, seed: int) -> dict:
+    """One episode of the trained policy (deterministic) on ``env`` (a :func:`make_env`), as a baseline row."""
+    t0 = time.perf_counter()
+    obs, first = env.reset(seed=int(seed))
+    info, total, steps = first, 0.0, 0
+    while True:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, r, term, trunc, info = env.step(action)
+        total += r
+        steps += 1
+        if term or trunc:
+            break
+    return episode_record(seed, info, total, steps, t0, final_path_distance=float(info["path_distance"]),
+                          initial_path_distance=float(first["path_distance"]),
+                          crossings=int(env.unwrapped.sim.wall_crossings()))
+
+
 def evaluate_policy(model, seeds, frames: int = DEFAULT_FRAMES, frame: str = DEFAULT_FRAME) -> dict:
-    """The trained policy (deterministic) once per seed on :func:`make_env` (the default Maze-v0),
-    summarised like the baselines."""
+    """The trained policy once per seed on :func:`make_env` (the default Maze-v0), summarised like the baselines."""
     env = make_env(frames, frame)
-    episodes = []
     try:
-        for s in seeds:
-            t0 = time.perf_counter()
-            obs, info = env.reset(seed=int(s))
-            total, steps = 0.0, 0
-            while True:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, r, term, trunc, info = env.step(action)
-                total += r
-                steps += 1
-                if term or trunc:
-                    break
-            failure = info.get("failure")
-            episodes.append({"seed": int(s), "success": bool(info["is_success"]), "steps": steps,
-                             "time": float(info["time"]), "return": float(total),
-                             "final_distance": float(info["distance"]),
-                             "failure": None if failure is None else failure["reason"],
-                             "wall_s": time.perf_counter() - t0})
+        return summarize([policy_episode(model, env, s) for s in seeds])
     finally:
         env.close()
-    return summarize(episodes)
+
+
+#: what an evaluation worker needs (set before the workers fork) and the envs it made
+_EVAL: dict = {}
+
+
+def _evaluation_job(job):
+    name, seed = job
+    if name == "ppo":
+        env = _EVAL.get("ppo_env") or _EVAL.setdefault("ppo_env", make_env(_EVAL["frames"], _EVAL["frame"]))
+        return name, policy_episode(_EVAL["model"], env, seed)
+    env = _EVAL.get("env") or _EVAL.setdefault("env", gym.make(ENV_ID, preset="fast"))
+    return name, run_episode(env, make_controller(name, env), seed)
+
+
+def evaluate_all(model, names, seeds, frames: int = DEFAULT_FRAMES, frame: str = DEFAULT_FRAME,
+                 workers: int = 2) -> dict:
+    """``{name: summary}``: the policy ("ppo") and the baselines in ``names`` once per seed on the
+    default Maze-v0, each (name, seed) episode a job for a pool of ``workers`` forked processes (1: in
+    this process).  Each episode is seeded by its reset, so the results do not depend on ``workers``."""
+    import multiprocessing as mp
+
+    jobs = [(n, int(s)) for s in seeds for n in names]
+    _EVAL.clear()
+    _EVAL.update(model=model, frames=frames, frame=frame)
+    try:
+        if workers <= 1 or "fork" not in mp.get_all_start_methods():
+            done = [_evaluation_job(j) for j in jobs]
+        else:
+            with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
+                done = list(pool.imap_unordered(_evaluation_job, jobs, chunksize=1))
+    finally:
+        for key in ("ppo_env", "env"):
+            if key in _EVAL:
+                _EVAL[key].close()
+        _EVAL.clear()
+    return {n: summarize(sorted((e for m, e in done if m == n), key=lambda e: e["seed"])) for n in names}
+
+
+class _Closable:
+    def close(self):
+        pass
 
 
 def _path_length_arg(text: str):
@@ -218,13 +259,13 @@ def main(argv=None) -> int:
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on Maze-v0 (training episodes)")
     seeds = list(range(a.eval_first_seed, a.eval_first_seed + a.eval_seeds))
-    env = gym.make(ENV_ID, preset="fast")
+    names = ["ppo"] + ([] if a.no_baselines else ["random", "aim", "bug"])
+    t_eval = time.perf_counter()
+    results = evaluate_all(model, names, seeds, a.frames, a.frame, workers=a.n_envs)
+    stats["evaluation_wall_s"] = time.perf_counter() - t_eval
     report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "train_env_kwargs": train_kwargs, "frames": a.frames,
               "frame": a.frame, "ppo_kwargs": ppo_kwargs, "training": stats, "eval_seeds": seeds}
-    runs = [("ppo", lambda: evaluate_policy(model, seeds, a.frames, a.frame))]
-    if not a.no_baselines:
-        runs += [(n, lambda n=n: evaluate(make_controller(n, env), seeds, env=env)) for n in ("random", "aim", "bug")]
-    report_evaluations(out, report, runs, env)
+    report_evaluations(out, report, [(n, lambda n=n: results[n]) for n in names], _Closable())
     wall = time.perf_counter() - t_start
     report["script_wall_s"] = wall
     (out / "evaluation.json").write_text(json.dumps(report, indent=1))
