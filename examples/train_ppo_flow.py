@@ -104,9 +104,11 @@ def vec_env_class(vec: str, n_envs: int):
 
 
 def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None,
-          vec: str = "auto"):
+          vec: str = "auto", max_wall_s: float | None = None):
     """Train PPO on ``env_fn()`` (default :func:`make_env`) over ``n_envs`` envs (``vec``: see
-    :func:`vec_env_class`); returns ``(model, episodes, stats)``."""
+    :func:`vec_env_class`) for ``timesteps``, or until ``max_wall_s`` seconds of training have passed
+    (checked after each rollout; None: no limit; ``stats["stopped_by_wall"]`` says which ended it);
+    returns ``(model, episodes, stats)``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -116,8 +118,15 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
         def __init__(self):
             super().__init__()
             self.episodes = []
+            self.out_of_time = False
+
+        def _on_rollout_end(self) -> None:
+            if max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s:
+                self.out_of_time = True
 
         def _on_step(self) -> bool:
+            if self.out_of_time:
+                return False
             for info, done in zip(self.locals["infos"], self.locals["dones"]):
                 if done and "episode" in info:
                     self.episodes.append({"timesteps": int(self.num_timesteps), "return": float(info["episode"]["r"]),
@@ -140,9 +149,11 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
     wall = time.perf_counter() - t0
     venv.close()
     stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "timesteps_per_s": model.num_timesteps / wall,
-             "episodes": len(cb.episodes), "n_envs": int(n_envs), "vec": vec_cls.__name__}
+             "episodes": len(cb.episodes), "n_envs": int(n_envs), "vec": vec_cls.__name__,
+             "max_wall_s": max_wall_s, "stopped_by_wall": bool(cb.out_of_time)}
     if stream is not None:
-        print(f"trained {stats['timesteps']} timesteps in {wall:.0f} s ({stats['timesteps_per_s']:.0f}/s)", file=stream)
+        print(f"trained {stats['timesteps']} timesteps in {wall:.0f} s ({stats['timesteps_per_s']:.0f}/s)"
+              + (f", stopped by the wall-time limit of {max_wall_s:.0f} s" if cb.out_of_time else ""), file=stream)
     return model, cb.episodes, stats
 
 

@@ -45,6 +45,8 @@ DEFAULT_TIMESTEPS = 300_000
 DEFAULT_FRAMES = 4
 DEFAULT_FRAME = "target"
 TRAIN_PATH_LENGTH = (1, 5)
+#: the training wall-time limit of the default run, so that training plus evaluation fit in 30 min
+MAX_TRAIN_MINUTES = 23.0
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
               "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
@@ -222,6 +224,17 @@ def _path_length_arg(text: str):
     return pair
 
 
+def _minutes_arg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"--max-train-minutes = {text!r} is invalid: allowed is a number >= 0 "
+                                         f"(0: no limit)")
+    return value
+
+
 def _ppo_arg(text: str):
     key, sep, value = text.partition("=")
     if not sep or key not in PPO_KWARGS:
@@ -248,13 +261,17 @@ def main(argv=None) -> int:
         p.add_argument("--eval-first-seed", type=int, default=10_000,
                        help="first evaluation seed (default 10000: the held-out seeds; tuning used others)")
         p.add_argument("--no-baselines", action="store_true", help="evaluate only the policy")
+        p.add_argument("--max-train-minutes", type=_minutes_arg, default=MAX_TRAIN_MINUTES,
+                       help=f"stop training after the rollout that passes this wall time (default "
+                            f"{MAX_TRAIN_MINUTES:g}; 0: no limit)")
 
     a, out = parse_training_args(argv, __doc__.splitlines()[0], DEFAULT_TIMESTEPS, "runs/ppo-maze", extra)
     ppo_kwargs = {**PPO_KWARGS, **dict(a.ppo)}
     train_kwargs = {"path_length": tuple(a.train_path_length)}
     t_start = time.perf_counter()
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, vec=a.vec,
-                                   env_fn=lambda: make_env(a.frames, a.frame, **train_kwargs), ppo_kwargs=ppo_kwargs)
+                                   env_fn=lambda: make_env(a.frames, a.frame, **train_kwargs), ppo_kwargs=ppo_kwargs,
+                                   max_wall_s=60.0 * a.max_train_minutes if a.max_train_minutes > 0 else None)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on Maze-v0 (training episodes)")
