@@ -4,17 +4,25 @@
     python examples/train_ppo_maze.py --timesteps 2048 --eval-seeds 2 --out runs/ppo-maze-smoke
 
 Set-up: the ``fast`` preset, the ``polarity`` codec restricted to the maze plane by
-:class:`PlanarAction` (the policy's 2 actions are (p_x, p_y); p_z = 0), the flat observation
-rescaled by :class:`MazePolicyObservation` to ``[|t|/pitch, t̂_x, t̂_y, v_x/v_max, v_y/v_max,
-walls/ray_range]`` (t = target − centroid) and stacked over the last ``--frames`` actions (default
-4; the maze needs some memory: which way along a wall it was going).  The env's own reward (path
-progress, +1 on success), 1,500-action episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch
-thread, ``n_envs`` envs, each in its own process (SubprocVecEnv) on a machine with more than one core.
+:class:`PlanarAction` (the policy's 2 actions; p_z = 0), and :class:`MazePolicyObservation`: by
+default (``--frame target``) the policy sees and acts in the frame of the target direction t̂
+(t = target − centroid): ``[|t|/pitch, v∥/v_max, v⊥/v_max, previous action, range finder
+resampled at φ_t + 2πk/K / ray_range]``, its action (a∥, a⊥) rotated back by φ_t.  Aiming is then
+the constant action (1, 0) from every heading, and what remains to learn is how walls ahead bend it.
+The observations are stacked over the last ``--frames`` actions (default 4; memory of which way
+along a wall it was going).  Training mazes put the target 1–5 passages away
+(``--train-path-length 1:5``, a curriculum of near targets mixed in); evaluation uses the env as
+registered (3–5 passages).  The env's own reward (path progress, +1 on success), 1,500-action
+episodes.  SB3 PPO, ``MlpPolicy`` 64-64, CPU, one torch thread, ``n_envs`` envs, each in its own
+process (SubprocVecEnv) on a machine with more than one core; the evaluation episodes run over
+``n_envs`` forked processes too.
 
-Default budget: ``--timesteps 300000 --n-envs 2 --seed 0``, not measured yet; a short run of 61,440
-timesteps reached no target (docs/guide/maze-task.md, "PPO").  Output in ``--out``: ``policy.zip``, ``learning_curve.json`` /
-``.png``, ``evaluation.json`` (PPO, random, aim and the wall follower on held-out seeds, default
-10000..10019).
+Default budget: ``--timesteps 300000 --n-envs 2 --seed 0``, training stopped after the rollout that
+passes ``--max-train-minutes 21`` of wall time (so that training and evaluation fit in 30 minutes on a
+shared 2-core machine; ``evaluation.json`` says which ended it and how many timesteps were trained).
+Measured: docs/guide/maze-task.md, "PPO".  Output in ``--out``: ``policy.zip``,
+``learning_curve.json`` / ``.png``, ``evaluation.json`` (PPO, random, aim and the wall follower on
+held-out seeds, default 10000..10019).
 """
 from __future__ import annotations
 
@@ -46,7 +54,7 @@ DEFAULT_FRAMES = 4
 DEFAULT_FRAME = "target"
 TRAIN_PATH_LENGTH = (1, 5)
 #: the training wall-time limit of the default run, so that training plus evaluation fit in 30 min
-MAX_TRAIN_MINUTES = 23.0
+MAX_TRAIN_MINUTES = 21.0
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
               "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
