@@ -78,6 +78,22 @@ def test_bad_frames_are_rejected(tp, tmp_path, capsys):
     assert "--frames" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize("flag, value", [("--train-path-length", "0:3"), ("--train-path-length", "4:2"),
+                                         ("--train-path-length", "a"), ("--ppo", "gamma"), ("--ppo", "beta=1"),
+                                         ("--ppo", "gamma=x"), ("--max-train-minutes", "-1"),
+                                         ("--max-train-minutes", "nan"), ("--frame", "polar")])
+def test_bad_training_options_are_rejected(tp, tmp_path, capsys, flag, value):
+    with pytest.raises(SystemExit):
+        tp.main([flag, value, "--timesteps", "8", "--out", str(tmp_path / "x")])
+    assert flag in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_ppo_overrides_keep_the_types(tp):
+    assert tp._ppo_arg("n_steps=64") == ("n_steps", 64) and isinstance(tp._ppo_arg("n_steps=64")[1], int)
+    assert tp._ppo_arg("gamma=0.99") == ("gamma", 0.99)
+    assert tp._path_length_arg("2") == (2, 2) and tp._path_length_arg("1:5") == (1, 5)
+
+
 @pytest.mark.slow
 def test_train_ppo_maze_smoke(tp, tmp_path):
     pytest.importorskip("stable_baselines3")
