@@ -104,11 +104,12 @@ def vec_env_class(vec: str, n_envs: int):
 
 
 def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None, ppo_kwargs=None,
-          vec: str = "auto", max_wall_s: float | None = None):
+          vec: str = "auto", max_wall_s: float | None = None, on_model=None):
     """Train PPO on ``env_fn()`` (default :func:`make_env`) over ``n_envs`` envs (``vec``: see
     :func:`vec_env_class`) for ``timesteps``, or until ``max_wall_s`` seconds of training have passed
     (checked after each rollout; None: no limit; ``stats["stopped_by_wall"]`` says which ended it);
-    returns ``(model, episodes, stats)``."""
+    ``on_model(model)``, if given, is called on the new model before training (e.g. to initialise the
+    policy); returns ``(model, episodes, stats)``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -143,6 +144,8 @@ def train(timesteps: int, n_envs: int, seed: int, stream=sys.stdout, env_fn=None
     kwargs["n_steps"] = min(kwargs["n_steps"], 1 << max(6, (max(1, timesteps // n_envs)).bit_length() - 1))
     kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
     model = PPO("MlpPolicy", venv, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu", verbose=0, **kwargs)
+    if on_model is not None:
+        on_model(model)
     cb = Curve()
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=cb)

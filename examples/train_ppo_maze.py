@@ -18,7 +18,7 @@ process (SubprocVecEnv) on a machine with more than one core; the evaluation epi
 ``n_envs`` forked processes too.
 
 Default budget: ``--timesteps 300000 --n-envs 2 --seed 0``, training stopped after the rollout that
-passes ``--max-train-minutes 21`` of wall time (so that training and evaluation fit in 30 minutes on a
+passes ``--max-train-minutes 20`` of wall time (so that training and evaluation fit in 30 minutes on a
 shared 2-core machine; ``evaluation.json`` says which ended it and how many timesteps were trained).
 Measured: docs/guide/maze-task.md, "PPO".  Output in ``--out``: ``policy.zip``,
 ``learning_curve.json`` / ``.png``, ``evaluation.json`` (PPO, random, aim and the wall follower on
@@ -54,7 +54,7 @@ DEFAULT_FRAMES = 4
 DEFAULT_FRAME = "target"
 TRAIN_PATH_LENGTH = (1, 5)
 #: the training wall-time limit of the default run, so that training plus evaluation fit in 30 min
-MAX_TRAIN_MINUTES = 21.0
+MAX_TRAIN_MINUTES = 20.0
 ENV_KWARGS = {"preset": "fast", "codec": "polarity", "observation_mode": "flat"}
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.995,
               "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
@@ -145,6 +145,15 @@ class MazePolicyObservation(gym.Wrapper):
 
     def _stacked(self) -> np.ndarray:
         return np.concatenate(self._stack).astype(np.float32)
+
+
+def start_at_aim(model) -> None:
+    """Make the new policy's mean action (1, 0) for every observation: the action head's bias is set to
+    (1, 0), its weights are SB3's near-zero initial ones (orthogonal, gain 0.01).  In the target frame
+    that is the aim controller; PPO then learns the corrections (its exploration noise is unchanged)."""
+    import torch
+    with torch.no_grad():
+        model.policy.action_net.bias.copy_(torch.tensor([1.0, 0.0], dtype=model.policy.action_net.bias.dtype))
 
 
 def make_env(frames: int = DEFAULT_FRAMES, frame: str = DEFAULT_FRAME, **overrides) -> gym.Env:
@@ -268,6 +277,9 @@ def main(argv=None) -> int:
                        help="override one of PPO_KWARGS (repeatable)")
         p.add_argument("--eval-first-seed", type=int, default=10_000,
                        help="first evaluation seed (default 10000: the held-out seeds; tuning used others)")
+        p.add_argument("--start", choices=("aim", "zero"), default="aim",
+                       help="the initial policy's mean action: aim = (1, 0), i.e. at the target (default; needs "
+                            "--frame target), zero = SB3's (0, 0)")
         p.add_argument("--no-baselines", action="store_true", help="evaluate only the policy")
         p.add_argument("--max-train-minutes", type=_minutes_arg, default=MAX_TRAIN_MINUTES,
                        help=f"stop training after the rollout that passes this wall time (default "
@@ -277,9 +289,13 @@ def main(argv=None) -> int:
     ppo_kwargs = {**PPO_KWARGS, **dict(a.ppo)}
     train_kwargs = {"path_length": tuple(a.train_path_length)}
     t_start = time.perf_counter()
+    if a.start == "aim" and a.frame != "target":
+        raise SystemExit(f"--start = 'aim' is invalid with --frame = {a.frame!r}: allowed is --frame target "
+                         f"(aiming is a constant action only there), or --start zero")
     model, episodes, stats = train(a.timesteps, a.n_envs, a.seed, vec=a.vec,
                                    env_fn=lambda: make_env(a.frames, a.frame, **train_kwargs), ppo_kwargs=ppo_kwargs,
-                                   max_wall_s=60.0 * a.max_train_minutes if a.max_train_minutes > 0 else None)
+                                   max_wall_s=60.0 * a.max_train_minutes if a.max_train_minutes > 0 else None,
+                                   on_model=start_at_aim if a.start == "aim" else None)
     model.save(out / "policy.zip")
     (out / "learning_curve.json").write_text(json.dumps(episodes))
     plot_learning_curve(episodes, out / "learning_curve.png", title="PPO on Maze-v0 (training episodes)")
@@ -289,7 +305,7 @@ def main(argv=None) -> int:
     results = evaluate_all(model, names, seeds, a.frames, a.frame, workers=a.n_envs)
     stats["evaluation_wall_s"] = time.perf_counter() - t_eval
     report = {"env_id": ENV_ID, "env_kwargs": ENV_KWARGS, "train_env_kwargs": train_kwargs, "frames": a.frames,
-              "frame": a.frame, "ppo_kwargs": ppo_kwargs, "training": stats, "eval_seeds": seeds}
+              "frame": a.frame, "start": a.start, "ppo_kwargs": ppo_kwargs, "training": stats, "eval_seeds": seeds}
     report_evaluations(out, report, [(n, lambda n=n: results[n]) for n in names], _Closable())
     wall = time.perf_counter() - t_start
     report["script_wall_s"] = wall

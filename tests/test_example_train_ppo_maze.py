@@ -107,3 +107,21 @@ def test_train_ppo_maze_smoke(tp, tmp_path):
     assert report["bug"]["success_rate"] == 1.0
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "policy.zip").is_file()
+
+
+@pytest.mark.slow
+def test_the_aim_start_acts_like_the_aim_controller(tp):
+    sb3 = pytest.importorskip("stable_baselines3")
+    from cellenv.envs.maze_baseline import MazeAimController
+    env = tp.make_env(frames=2, frame="target", grid_spacing=2.0)
+    model = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", n_steps=64, batch_size=64)
+    tp.start_at_aim(model)
+    obs, _ = env.reset(seed=7)
+    aim = MazeAimController()
+    for _ in range(3):
+        t = env.unwrapped.target - env.unwrapped._centroid
+        want = aim({"target": t})[:2]
+        action, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_allclose(env.action(action), want, atol=0.05)    # SB3's head: weights ~0.01
+        obs, *_ = env.step(action)
+    env.close()
