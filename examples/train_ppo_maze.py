@@ -9,7 +9,7 @@ default (``--frame target``) the policy sees and acts in the frame of the target
 (t = target − centroid): ``[|t|/pitch, v∥/v_max, v⊥/v_max, previous action, range finder
 resampled at φ_t + 2πk/K / ray_range]``, its action (a∥, a⊥) rotated back by φ_t.  Aiming is then
 the constant action (1, 0) from every heading, and what remains to learn is how walls ahead bend it.
-The observations are stacked over the last ``--frames`` actions (default 4; memory of which way
+The policy starts at aiming (``--start aim``: the action head's bias (1, 0)).  The observations are stacked over the last ``--frames`` actions (default 4; memory of which way
 along a wall it was going).  Training mazes put the target 1–5 passages away
 (``--train-path-length 1:5``, a curriculum of near targets mixed in); evaluation uses the env as
 registered (3–5 passages).  The env's own reward (path progress, +1 on success), 1,500-action
