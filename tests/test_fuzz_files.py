@@ -84,30 +84,36 @@ def _mutate(data, case):
     return bytes(b)
 
 
-def _fuzz_recording(path, tmp_path, n_flips, n_cuts, seed):
+def _fuzz(path, tmp_path, n_flips, n_cuts, seed, load, same, label=""):
+    """Load every mutated copy of ``path`` with ``load``: each must raise RecordingFormatError or give
+    data ``same`` as the original (a cut read with ``recover=True``: a bitwise prefix); returns the counts."""
     data = path.read_bytes()
-    ref = load_trajectory(path)
+    ref = load(path)
     counts = collections.Counter()
     target = tmp_path / f"fuzzed{path.suffix}"
     for case in _cases(n_flips, n_cuts, len(data), seed):
         target.write_bytes(_mutate(data, case))
         try:
-            t = load_trajectory(target)
+            t = load(target)
         except RecordingFormatError:
             counts[f"{case[0]}: RecordingFormatError"] += 1
         else:
-            assert _same_trajectory(t, ref), f"{case} loaded changed data silently"
+            assert same(t, ref), f"{case} loaded changed data silently"
             counts[f"{case[0]}: identical"] += 1
         if case[0] == "cut":
             try:
-                t = load_trajectory(target, recover=True)
+                t = load(target, recover=True)
             except RecordingFormatError:
                 counts["cut, recover=True: RecordingFormatError"] += 1
             else:
-                assert _same_trajectory(t, ref, prefix=True), f"{case}: recover=True gave frames that differ"
+                assert same(t, ref, prefix=True), f"{case}: recover=True gave frames that differ"
                 counts["cut, recover=True: a bitwise prefix"] += 1
-    print(f"\n{path.name}: {dict(sorted(counts.items()))}")
+    print(f"\n{label}{path.name}: {dict(sorted(counts.items()))}")
     return counts
+
+
+def _fuzz_recording(path, tmp_path, n_flips, n_cuts, seed):
+    return _fuzz(path, tmp_path, n_flips, n_cuts, seed, load_trajectory, _same_trajectory)
 
 
 @pytest.fixture(scope="module")
@@ -148,29 +154,7 @@ def _same_population(a, b, prefix=False) -> bool:
 
 def _fuzz_population(path, tmp_path, n_flips, n_cuts, seed):
     from cellenv.recording import load_population
-    data = path.read_bytes()
-    ref = load_population(path)
-    counts = collections.Counter()
-    target = tmp_path / f"fuzzed{path.suffix}"
-    for case in _cases(n_flips, n_cuts, len(data), seed):
-        target.write_bytes(_mutate(data, case))
-        try:
-            t = load_population(target)
-        except RecordingFormatError:
-            counts[f"{case[0]}: RecordingFormatError"] += 1
-        else:
-            assert _same_population(t, ref), f"{case} loaded changed data silently"
-            counts[f"{case[0]}: identical"] += 1
-        if case[0] == "cut":
-            try:
-                t = load_population(target, recover=True)
-            except RecordingFormatError:
-                counts["cut, recover=True: RecordingFormatError"] += 1
-            else:
-                assert _same_population(t, ref, prefix=True), f"{case}: recover=True gave frames that differ"
-                counts["cut, recover=True: a bitwise prefix"] += 1
-    print(f"\npopulation {path.name}: {dict(sorted(counts.items()))}")
-    return counts
+    return _fuzz(path, tmp_path, n_flips, n_cuts, seed, load_population, _same_population, "population ")
 
 
 #: (bit flips, truncations) of a population's files
