@@ -11,7 +11,7 @@ the evaluation's stall rule (:class:`StallTruncation`).  SB3 PPO, ``MlpPolicy`` 
 action noise σ = e^−1, γ = 0.99, CPU, one torch thread, ``n_envs`` envs in their own processes
 (SubprocVecEnv; ``--vec dummy``: in-process).
 
-Default budget: ``--timesteps 200000 --n-envs 2 --seed 0`` (docs/guide/pore-task.md gives the measured
+Default budget: ``--timesteps 400000 --n-envs 2 --seed 0`` (docs/guide/pore-task.md gives the measured
 run: wall time, load, the held-out result).  Output in ``--out``: ``policy.zip``, ``learning_curve.json``
 / ``.png`` (training episodes), ``evaluation.json`` (PPO and the ``--baselines``, default random, aim and
 the Laplace controller, on the held-out seeds 10000..10000+N−1, evaluated over ``--eval-workers``
@@ -40,7 +40,7 @@ from cellenv.envs.pore_crossing import ENV_ID  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_ppo_flow import parse_training_args, plot_learning_curve, report_evaluations, train  # noqa: E402  (the same PPO set-up and curve)
 
-DEFAULT_TIMESTEPS = 200_000
+DEFAULT_TIMESTEPS = 400_000
 ENV_KWARGS = {"preset": "fast", "observation_mode": "flat"}
 PPO_KWARGS = {"n_steps": 1024, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
               "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
