@@ -12,32 +12,8 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-
 import solver
-
-
-def measure(pop, delta):
-    c = pop.centroids
-    e = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
-    m = c.mean(axis=0)
-    st = pop.field.state()
-    rp, rd = st.records[0], st.records[3]
-    out = []
-    for a in range(2):
-        X = pop.cells[a].vertices
-        o = st.offsets[a]
-        mine = (rp >= o) & (rp < o + len(X))
-        contact = np.zeros(len(X), bool)
-        contact[rp[mine] - o] = True
-        free = (~contact) & (np.abs((X - m) @ e) > 3 * delta)
-        P = X[free]
-        sol = np.linalg.lstsq(np.c_[2 * P, np.ones(len(P))], (P ** 2).sum(1), rcond=None)[0]
-        centre, rho = sol[:3], float(np.sqrt(sol[3] + sol[:3] @ sol[:3]))
-        gap = float(np.median(rd[mine])) if mine.any() else 0.0
-        out.append(((abs((m - centre) @ e) - 0.5 * gap) / rho, rho, gap))
-    z = np.concatenate([(pop.cells[a].vertices - m) @ e for a in range(2)])
-    return out, float(z.max() - z.min())
+from solver.validation.population import measure_doublet
 
 
 def main(argv=None):
@@ -54,11 +30,12 @@ def main(argv=None):
     t0 = time.time()
     while pop.time < a.t_end:
         pop.step(a.every)
-        (c0, c1), L = measure(pop, a.range)
-        cphi, rho, gap = 0.5 * (c0[0] + c1[0]), 0.5 * (c0[1] + c1[1]), c0[2]
+        m = measure_doublet(pop)
+        cphi, gap = m["cos_phi"], m["gap"]
+        rho, L = 0.5 * (m["cells"][0]["rho"] + m["cells"][1]["rho"]), m["length"] + gap
         print(f"t={pop.time:.3f} cos_phi={cphi:.4f} (Young-Dupre {1 - a.adhesion / 2:.4f}) rho={rho:.4f} "
               f"gap={gap:.4f} length={L:.4f} (2rho(1+cos)+gap={2 * rho * (1 + cphi) + gap:.4f}) "
-              f"contact_area={pop.contact_area(0, 1):.4f} inside={int(pop.interpenetrations().sum())} "
+              f"contact_area={pop.contact_area(0, 1):.4f} inside={m['inside']} "
               f"wall={time.time() - t0:.0f}s", flush=True)
 
 
